@@ -1,0 +1,361 @@
+"""Bowden-cable transmission hysteresis (design/metrics.md "Transmission hysteresis"; paper
+Fig. 11): the closed curve of ``motor_current`` (y, A) against ``force`` (x, N), cycle by cycle.
+
+- ``loop_area_an`` = |closed line integral of y dx| by the trapezoid rule, closing the curve from
+  the last sample back to the first (A N).
+- Branches: *loading* where the smoothed force rises, *unloading* where it falls. Smoothing: the
+  Savitzky-Golay first derivative, window :data:`SMOOTH_WINDOW_S` (0.1 s: 101 samples at 1 kHz),
+  polynomial order 2, edges fitted as scipy's ``savgol_filter(..., mode="interp")`` does;
+  :func:`savgol_derivative` computes exactly that in O(n) (tested against scipy) because scipy's
+  version costs 0.6 ms per 8 s cycle and 0.8 s of import, more than the rest of the analysis.
+- :data:`N_BINS` equal force bins between 10 % and 90 % of the cycle's force range; per bin the
+  mean current of each branch (bins where either branch has no sample are left out);
+  ``max_branch_gap_a`` = the largest |loading - unloading| bin difference; ``higher_branch`` =
+  the branch with the larger mean over the bins; ``branch_ratio`` = mean over bins of the higher
+  branch's current / the lower branch's (bins where the lower current is <= 0 are left out).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from exo_cli.analysis._common import FloatArray, as_array, columns, is_frame, num
+
+#: Savitzky-Golay smoothing window (s) for telling the branches apart
+SMOOTH_WINDOW_S = 0.1
+#: Savitzky-Golay polynomial order
+SMOOTH_POLYORDER = 2
+#: number of equal force bins between BIN_LO and BIN_HI of the cycle's force range
+N_BINS = 20
+BIN_LO = 0.10
+BIN_HI = 0.90
+
+LOADING = "loading"
+UNLOADING = "unloading"
+CYCLE_KEYS = ("loop_area_an", "max_branch_gap_a", "branch_ratio", "higher_branch")
+
+
+def loop_area_an(force: Any, current: ArrayLike | None = None) -> float:
+    """|closed line integral of current d(force)| over one closed curve, trapezoid rule, closed
+    from the last sample back to the first (A N; metrics.md). An ellipse x = a cos t,
+    y = b sin t gives pi a b. A DataFrame must hold one cycle (select it first)."""
+    if is_frame(force):
+        cycles = np.unique(force["cycle"].to_numpy()) if "cycle" in force.columns else []
+        if len(cycles) > 1:
+            raise ValueError(
+                f"the DataFrame holds {len(cycles)} cycles; the loop area is per cycle "
+                "(select one, e.g. df[df.cycle == 3])"
+            )
+    x, y = columns(force, [current], ("force", "motor_current"))
+    if x.size < 3:
+        return float("nan")
+    dx = np.roll(x, -1) - x
+    ym = 0.5 * (y + np.roll(y, -1))
+    return float(abs(np.dot(ym, dx)))
+
+
+def smoothing_window(rate_hz: float, n: int | None = None) -> int:
+    """The Savitzky-Golay window in samples: the odd number spanning SMOOTH_WINDOW_S at
+    ``rate_hz`` (101 at 1 kHz), shrunk to fit a cycle of ``n`` samples."""
+    half = max(2, round(0.5 * SMOOTH_WINDOW_S * rate_hz))
+    w = 2 * half + 1
+    if n is not None and w > n:
+        w = n if n % 2 else n - 1
+    return int(w)
+
+
+@lru_cache(maxsize=16)
+def _edge_operators(window: int) -> tuple[FloatArray, FloatArray]:
+    """Matrices giving the derivative at the first and last window//2 samples of a quadratic
+    fitted by least squares to the first / last ``window`` samples (scipy's ``mode="interp"``)."""
+    h = window // 2
+    t = np.arange(window, dtype=np.float64) - (window - 1) / 2.0
+    V = np.vander(t, SMOOTH_POLYORDER + 1, increasing=True)  # 1, t, t^2
+    P = np.linalg.pinv(V)  # (3, window): coefficients = P @ y
+    left_t = t[:h]
+    right_t = t[window - h :]
+    left = P[1][None, :] + 2.0 * left_t[:, None] * P[2][None, :]
+    right = P[1][None, :] + 2.0 * right_t[:, None] * P[2][None, :]
+    return left, right
+
+
+def savgol_derivative(y: ArrayLike, window: int) -> FloatArray:
+    """First derivative (per sample) of the order-2 Savitzky-Golay smoothing of ``y``.
+
+    Equals ``scipy.signal.savgol_filter(y, window, 2, deriv=1, mode="interp")``. Inside, the
+    order-2 derivative kernel is the order-1 one, sum_k k y[i+k] / sum_k k^2 (the t^2 term is
+    even), computed from cumulative sums in O(n); the edges fit a quadratic to the end windows."""
+    v = as_array(y)
+    n = v.size
+    if window % 2 == 0 or window < SMOOTH_POLYORDER + 2:
+        raise ValueError(f"window must be odd and >= {SMOOTH_POLYORDER + 2}, not {window}")
+    if n < window:
+        raise ValueError(f"{n} samples are fewer than the window ({window})")
+    h = window // 2
+    v0 = v - v.mean()  # smaller cumulative sums, better rounding
+    j = np.arange(n, dtype=np.float64)
+    c0 = np.concatenate([[0.0], np.cumsum(v0)])
+    c1 = np.concatenate([[0.0], np.cumsum(j * v0)])
+    # window sums for centres i = h .. n-h-1: c[i + h + 1] - c[i - h], as slices
+    w0 = c0[2 * h + 1 :] - c0[: n - 2 * h]
+    w1 = c1[2 * h + 1 :] - c1[: n - 2 * h]
+    norm = h * (h + 1) * (2 * h + 1) / 3.0
+    out = np.empty(n)
+    out[h : n - h] = (w1 - j[h : n - h] * w0) / norm
+    left, right = _edge_operators(window)
+    out[:h] = left @ v0[:window]
+    out[n - h :] = right @ v0[n - window :]
+    return out
+
+
+def segment_savgol_derivative(
+    y: ArrayLike, starts: ArrayLike, window: int
+) -> FloatArray:
+    """:func:`savgol_derivative` of each segment (cycle) of ``y`` cut at ``starts``, for all
+    segments at once: one cumulative sum with a per-segment local index, and the segment edges
+    as two batched matrix products. Segments shorter than ``window`` use a shrunk window (NaN
+    below 4 samples)."""
+    v = as_array(y)
+    n = v.size
+    st = np.asarray(starts, dtype=np.intp)
+    stops = np.append(st[1:], n).astype(np.intp)
+    counts = stops - st
+    out = np.full(n, np.nan)
+    if n == 0:
+        return out
+    h = window // 2
+    v0 = v - v.mean()
+    if n >= window:
+        local = np.arange(n, dtype=np.float64) - np.repeat(st, counts)
+        c0 = np.concatenate([[0.0], np.cumsum(v0)])
+        c1 = np.concatenate([[0.0], np.cumsum(local * v0)])
+        w0 = c0[2 * h + 1 :] - c0[: n - 2 * h]
+        w1 = c1[2 * h + 1 :] - c1[: n - 2 * h]
+        norm = h * (h + 1) * (2 * h + 1) / 3.0
+        out[h : n - h] = (w1 - local[h : n - h] * w0) / norm  # wrong near segment edges:
+        long = counts >= window  # ... which are overwritten here
+        if long.any():
+            left, right = _edge_operators(window)
+            ar = np.arange(window)
+            a = st[long][:, None]
+            b = stops[long][:, None]
+            out[a + ar[:h]] = v0[a + ar] @ left.T
+            out[b - h + ar[:h]] = v0[b - window + ar] @ right.T
+    for s0, e0 in zip(st[counts < window], stops[counts < window], strict=True):
+        m = int(e0 - s0)
+        w = m if m % 2 else m - 1  # the largest odd window that fits
+        if w >= SMOOTH_POLYORDER + 2:
+            out[s0:e0] = savgol_derivative(v[s0:e0], w)
+    return out
+
+
+def segment_branch_labels(
+    force: ArrayLike, starts: ArrayLike, rate_hz: float = 1000.0
+) -> NDArray[np.int8]:
+    """+1 where the smoothed force rises (loading), -1 where it falls (unloading), 0 where it is
+    flat or the cycle is too short to smooth; cycle by cycle (cut at ``starts``)."""
+    d = segment_savgol_derivative(force, starts, smoothing_window(rate_hz))
+    return np.where(np.isfinite(d), np.sign(d), 0.0).astype(np.int8)
+
+
+def branch_labels(force: ArrayLike, rate_hz: float = 1000.0) -> NDArray[np.int8]:
+    """:func:`segment_branch_labels` of one cycle."""
+    return segment_branch_labels(force, [0], rate_hz)
+
+
+@dataclass(frozen=True)
+class BranchBins:
+    """Mean current of each branch in equal force bins (NaN where a branch has no sample);
+    arrays are (cycles, bins) from :func:`segment_branch_bins`, (bins,) from
+    :func:`branch_bins`."""
+
+    edges: FloatArray  # bin edges (N): (cycles, n_bins + 1) or (n_bins + 1,)
+    loading_a: FloatArray
+    unloading_a: FloatArray
+
+    @property
+    def centers(self) -> FloatArray:
+        return 0.5 * (self.edges[..., 1:] + self.edges[..., :-1])
+
+    @property
+    def used(self) -> NDArray[np.bool_]:
+        """Bins where both branches have samples."""
+        return np.isfinite(self.loading_a) & np.isfinite(self.unloading_a)
+
+
+def segment_branch_bins(
+    force: ArrayLike,
+    current: ArrayLike,
+    labels: ArrayLike,
+    starts: ArrayLike,
+    n_bins: int = N_BINS,
+) -> BranchBins:
+    """Per cycle (cut at ``starts``): bin ``force`` into ``n_bins`` equal bins between 10 % and
+    90 % of that cycle's force range and average ``current`` per bin on each branch (``labels``:
+    +1 loading, -1 unloading). One ``np.bincount`` for all cycles."""
+    f = as_array(force)
+    i = as_array(current)
+    lab = np.asarray(labels)
+    st = np.asarray(starts, dtype=np.intp)
+    S = st.size
+    counts = np.diff(np.append(st, f.size))
+    fmin = np.minimum.reduceat(f, st)
+    fmax = np.maximum.reduceat(f, st)
+    rng = fmax - fmin
+    lo = fmin + BIN_LO * rng
+    hi = fmin + BIN_HI * rng
+    edges = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, n_bins + 1)[None, :]
+    seg = np.repeat(np.arange(S), counts)
+    width = np.where(rng > 0, hi - lo, 1.0)
+    k = np.floor((f - lo[seg]) / width[seg] * n_bins).astype(np.int64)
+    k[f == hi[seg]] = n_bins - 1  # the top edge belongs to the last bin
+    ok = (k >= 0) & (k < n_bins) & (lab != 0) & (rng[seg] > 0)
+    key = (seg[ok] * n_bins + k[ok]) * 2 + (lab[ok] < 0)  # even: loading, odd: unloading
+    nb = np.bincount(key, minlength=2 * n_bins * S).reshape(S, n_bins, 2)
+    sums = np.bincount(key, weights=i[ok], minlength=2 * n_bins * S).reshape(S, n_bins, 2)
+    means = np.full(nb.shape, np.nan)
+    np.divide(sums, nb, out=means, where=nb > 0)
+    return BranchBins(edges, means[:, :, 0], means[:, :, 1])
+
+
+def branch_bins(
+    force: ArrayLike, current: ArrayLike, labels: ArrayLike, n_bins: int = N_BINS
+) -> BranchBins:
+    """:func:`segment_branch_bins` of one cycle (1-D arrays)."""
+    b = segment_branch_bins(force, current, labels, [0], n_bins)
+    return BranchBins(b.edges[0], b.loading_a[0], b.unloading_a[0])
+
+
+def segment_hysteresis(
+    force: ArrayLike, current: ArrayLike, starts: ArrayLike, rate_hz: float = 1000.0,
+    n_bins: int = N_BINS,
+) -> list[dict[str, Any]]:
+    """The per-cycle hysteresis blocks of metrics.md for consecutive cycles cut at ``starts``,
+    vectorised over samples and cycles."""
+    f = as_array(force)
+    i = as_array(current)
+    st = np.asarray(starts, dtype=np.intp)
+    if st.size == 0:
+        return []
+    n = f.size
+    stops = np.append(st[1:], n).astype(np.intp)
+    counts = stops - st
+    # closed trapezoid line integral: each sample to the next, the last back to the first
+    nxt = np.arange(1, n + 1)
+    nxt[stops - 1] = st
+    term = 0.5 * (i + i[nxt]) * (f[nxt] - f)
+    area = np.abs(np.add.reduceat(term, st))
+    area[counts < 3] = np.nan
+    bins = segment_branch_bins(f, i, segment_branch_labels(f, st, rate_hz), st, n_bins)
+    used = bins.used
+    n_used = used.sum(axis=1)
+    load = np.where(used, bins.loading_a, 0.0)
+    unload = np.where(used, bins.unloading_a, 0.0)
+    denom = np.maximum(n_used, 1)
+    loading_higher = load.sum(axis=1) >= unload.sum(axis=1)  # equal bin counts: compare sums
+    diff = load - unload
+    gap = np.where(used, np.abs(diff), -np.inf).max(axis=1)
+    high = np.where(loading_higher[:, None], load, unload)
+    low = np.where(loading_higher[:, None], unload, load)
+    pos = used & (low > 0)
+    ratio_sum = np.where(pos, high / np.where(pos, low, 1.0), 0.0).sum(axis=1)
+    n_pos = pos.sum(axis=1)
+    mean_diff = diff.sum(axis=1) / denom
+    out = []
+    for k in range(st.size):
+        has = bool(n_used[k])
+        out.append(
+            {
+                "loop_area_an": num(area[k]),
+                "max_branch_gap_a": num(gap[k]) if has else None,
+                "branch_ratio": num(ratio_sum[k] / n_pos[k]) if n_pos[k] else None,
+                "higher_branch": (LOADING if loading_higher[k] else UNLOADING) if has else None,
+                "loading_minus_unloading_a": num(mean_diff[k]) if has else None,
+                "bins_used": int(n_used[k]),
+            }
+        )
+    return out
+
+
+def cycle_hysteresis(
+    force: ArrayLike, current: ArrayLike, rate_hz: float = 1000.0, n_bins: int = N_BINS
+) -> dict[str, Any]:
+    """The per-cycle hysteresis block of metrics.md for one cycle's samples."""
+    return segment_hysteresis(force, current, [0], rate_hz, n_bins)[0]
+
+
+def _mean_sd(values: list[float]) -> tuple[float | None, float | None]:
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.size == 0:
+        return None, None
+    sd = float(np.std(arr, ddof=1)) if arr.size > 1 else float("nan")
+    return num(np.mean(arr)), num(sd)
+
+
+def aggregate_hysteresis(cycles: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per-file or pooled hysteresis from per-cycle blocks (metrics.md "Output"): mean and sample
+    SD (ddof = 1) of the loop areas and of the per-cycle max gaps, mean of the per-cycle ratios,
+    and the branch that is higher in most cycles (a tie goes to the larger mean difference)."""
+    areas = [c["loop_area_an"] for c in cycles if c.get("loop_area_an") is not None]
+    gaps = [c["max_branch_gap_a"] for c in cycles if c.get("max_branch_gap_a") is not None]
+    ratios = [c["branch_ratio"] for c in cycles if c.get("branch_ratio") is not None]
+    diffs = [c["loading_minus_unloading_a"] for c in cycles
+             if c.get("loading_minus_unloading_a") is not None]
+    votes = Counter(c["higher_branch"] for c in cycles if c.get("higher_branch"))
+    area_mean, area_sd = _mean_sd(areas)
+    gap_mean, gap_sd = _mean_sd(gaps)
+    ratio_mean, _ = _mean_sd(ratios)
+    higher: str | None = None
+    if votes:
+        if votes[LOADING] != votes[UNLOADING]:
+            higher = LOADING if votes[LOADING] > votes[UNLOADING] else UNLOADING
+        else:
+            higher = LOADING if float(np.mean(diffs)) >= 0 else UNLOADING
+    return {
+        "loop_area_an_mean": area_mean,
+        "loop_area_an_sd": area_sd,
+        "max_branch_gap_a": gap_mean,
+        "branch_ratio": ratio_mean,
+        "higher_branch": higher,
+        "max_branch_gap_a_sd": gap_sd,
+        "max_branch_gap_a_max": num(max(gaps)) if gaps else None,
+        "higher_branch_cycles": {LOADING: votes[LOADING], UNLOADING: votes[UNLOADING]},
+        "cycles": len(cycles),
+    }
+
+
+def hysteresis_metrics(
+    force: Any,
+    current: ArrayLike | None = None,
+    cycle: ArrayLike | None = None,
+    rate_hz: float | None = None,
+) -> dict[str, Any]:
+    """Hysteresis over several cycles: ``hysteresis_metrics(df)`` (complete cycles of a trial
+    DataFrame, ``rate_hz`` from ``df.attrs``) or ``hysteresis_metrics(force, current, cycle,
+    rate_hz)``. Returns the aggregate block plus ``per_cycle`` {cycle id: block}."""
+    from exo_cli.analysis.cycles import cycle_spans, select_cycles
+
+    if is_frame(force):
+        from exo_cli.analysis._common import analysed_rows
+
+        df = force[analysed_rows(force)]
+        f = df["force"].to_numpy(dtype=np.float64)
+        i = df["motor_current"].to_numpy(dtype=np.float64)
+        c = df["cycle"].to_numpy()
+        rate = float(rate_hz or force.attrs.get("rate_hz", 1000.0))
+    else:
+        if current is None or cycle is None:
+            raise TypeError("hysteresis_metrics(force, current, cycle, rate_hz) or (df)")
+        f, i, c = as_array(force), as_array(current), np.asarray(cycle)
+        rate = float(rate_hz or 1000.0)
+    index, ids, starts = select_cycles(c, cycle_spans(c).ids)
+    blocks = segment_hysteresis(f[index], i[index], starts, rate)
+    out = aggregate_hysteresis(blocks)
+    out["per_cycle"] = {int(k): b for k, b in zip(ids, blocks, strict=True)}
+    return out

@@ -1,0 +1,158 @@
+"""Virtual-spring linearity (design/metrics.md "Virtual-spring linearity"; paper Fig. 12).
+
+Least squares of ``force`` on x = sin(``trunk_angle``): ``slope_n``, ``intercept_n``, ``r2``;
+the same for ``force_ref`` (the desired spring); ``slope_ratio`` = force slope / force_ref slope;
+``slope_deviation_pct`` = 100 (force slope - K) / K against the protocol's stiffness gain K (paper
+eq. 14: K = 200 N).
+
+The fit uses centred sums (:class:`Moments`), which pool exactly across files (Chan et al.'s
+parallel update), so a pooled fit equals the fit over the concatenated samples.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from exo_cli.analysis._common import FloatArray, columns, num
+
+#: the paper's stiffness gain (eq. 14, Sec. VI-B), used when a trial's config does not say
+PAPER_STIFFNESS_N = 200.0
+#: where the resolved config holds the force-domain stiffness gain
+STIFFNESS_CONFIG_PATH = ("controller", "impedance", "stiffness_n")
+
+
+@dataclass(frozen=True)
+class LineFit:
+    """y = slope_n x + intercept_n, with the coefficient of determination r2."""
+
+    slope_n: float
+    intercept_n: float
+    r2: float
+    n: int
+
+    def to_dict(self) -> dict[str, float | None]:
+        return {"slope_n": num(self.slope_n), "intercept_n": num(self.intercept_n),
+                "r2": num(self.r2)}
+
+
+@dataclass(frozen=True)
+class Moments:
+    """Count, means and centred second moments of (x, y): what a least-squares line needs."""
+
+    n: int = 0
+    mean_x: float = 0.0
+    mean_y: float = 0.0
+    sxx: float = 0.0
+    syy: float = 0.0
+    sxy: float = 0.0
+
+    @classmethod
+    def from_arrays(cls, x: FloatArray, y: FloatArray) -> Moments:
+        if x.size == 0:
+            return cls()
+        mx = float(np.mean(x))
+        my = float(np.mean(y))
+        dx = x - mx
+        dy = y - my
+        return cls(int(x.size), mx, my, float(dx @ dx), float(dy @ dy), float(dx @ dy))
+
+    def __add__(self, other: Moments) -> Moments:
+        if self.n == 0:
+            return other
+        if other.n == 0:
+            return self
+        n = self.n + other.n
+        dx = other.mean_x - self.mean_x
+        dy = other.mean_y - self.mean_y
+        w = self.n * other.n / n
+        return Moments(
+            n=n,
+            mean_x=self.mean_x + dx * other.n / n,
+            mean_y=self.mean_y + dy * other.n / n,
+            sxx=self.sxx + other.sxx + dx * dx * w,
+            syy=self.syy + other.syy + dy * dy * w,
+            sxy=self.sxy + other.sxy + dx * dy * w,
+        )
+
+    def fit(self) -> LineFit:
+        """The least-squares line; r2 = Sxy^2 / (Sxx Syy) (= 1 - SS_res / SS_tot)."""
+        if self.n < 2 or self.sxx == 0:
+            return LineFit(float("nan"), float("nan"), float("nan"), self.n)
+        slope = self.sxy / self.sxx
+        intercept = self.mean_y - slope * self.mean_x
+        r2 = self.sxy * self.sxy / (self.sxx * self.syy) if self.syy > 0 else float("nan")
+        return LineFit(slope, intercept, r2, self.n)
+
+
+def fit_line(x: ArrayLike, y: ArrayLike) -> LineFit:
+    """Ordinary least squares of ``y`` on ``x`` (with intercept)."""
+    xa, ya = columns(x, [y], ("x", "y"))
+    return Moments.from_arrays(xa, ya).fit()
+
+
+def spring_fit(trunk_angle: Any, force: ArrayLike | None = None, *, column: str = "force"
+               ) -> LineFit:
+    """Least squares of a force on sin(trunk_angle) (paper Fig. 12). With a DataFrame, fits
+    ``column`` (``"force"`` or ``"force_ref"``) over the analysed rows."""
+    theta, f = columns(trunk_angle, [force], ("trunk_angle", column))
+    return Moments.from_arrays(np.sin(theta), f).fit()
+
+
+def linearity_from_fits(
+    force_fit: LineFit, ref_fit: LineFit, design_stiffness_n: float
+) -> dict[str, Any]:
+    """The metrics.md linearity block from the two fits and the design stiffness K."""
+    ratio = force_fit.slope_n / ref_fit.slope_n if ref_fit.slope_n else float("nan")
+    dev = 100.0 * (force_fit.slope_n - design_stiffness_n) / design_stiffness_n
+    return {
+        "force": force_fit.to_dict(),
+        "force_ref": ref_fit.to_dict(),
+        "slope_ratio": num(ratio),
+        "slope_deviation_pct": num(dev),
+        "design_stiffness_n": num(design_stiffness_n),
+    }
+
+
+def linearity_metrics(
+    trunk_angle: Any,
+    force: ArrayLike | None = None,
+    force_ref: ArrayLike | None = None,
+    design_stiffness_n: float | None = None,
+) -> dict[str, Any]:
+    """Both fits, the slope ratio and the slope's deviation from the design stiffness (metrics.md).
+
+    With a DataFrame, the design stiffness comes from ``df.attrs["design_stiffness_n"]`` (set by
+    :func:`exo_cli.analysis.load_dataframe`) unless given; else the paper's 200 N."""
+    theta, f, r = columns(trunk_angle, [force, force_ref], ("trunk_angle", "force", "force_ref"))
+    if design_stiffness_n is None:
+        attrs = getattr(trunk_angle, "attrs", {}) or {}
+        design_stiffness_n = float(attrs.get("design_stiffness_n", PAPER_STIFFNESS_N))
+    x = np.sin(theta)
+    return linearity_from_fits(
+        Moments.from_arrays(x, f).fit(), Moments.from_arrays(x, r).fit(), design_stiffness_n
+    )
+
+
+def design_stiffness(config_json: str | dict[str, Any] | None) -> tuple[float, str | None]:
+    """The protocol's stiffness gain K (N) from a trial's resolved config, and a note when it
+    had to fall back to the paper's 200 N (eq. 14)."""
+    try:
+        config = json.loads(config_json) if isinstance(config_json, str) else config_json
+        node: Any = config
+        for key in STIFFNESS_CONFIG_PATH:
+            node = node[key]
+        value = float(node)
+        if not np.isfinite(value) or value == 0:
+            raise ValueError(value)
+        return value, None
+    except (TypeError, KeyError, ValueError, json.JSONDecodeError):
+        where = ".".join(STIFFNESS_CONFIG_PATH)
+        return PAPER_STIFFNESS_N, (
+            f"the config has no usable '{where}'; slope deviation is against the paper's "
+            f"{PAPER_STIFFNESS_N:g} N (eq. 14)."
+        )

@@ -1,0 +1,333 @@
+"""Build the ``exo-analysis/1`` document (design/metrics.md "Output") from trial files.
+
+One pass per file: read the six channels the metrics use (:data:`ANALYSIS_CHANNELS`), keep the
+samples of complete cycles, compute per-cycle sums with ``np.add.reduceat`` and per-file centred
+moments; pooled and per-control-mode values add those up, so pooling is exact (sample by sample
+over all files) without holding all samples at once.
+
+Layout: ``schema``, ``pooled`` (tracking, linearity, hysteresis, plus counts), ``files``,
+``cycles``, ``problems`` as metrics.md fixes them, and extra keys ``by_mode`` (the same blocks
+per ``control_mode``: figures compare closed and open loop), ``warnings`` and ``notes``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from exo_cli.analysis._common import ANALYSIS_CHANNELS, FloatArray, num
+from exo_cli.analysis.cycles import complete_cycles, cycle_spans, select_cycles
+from exo_cli.analysis.dataframe import stop_tick
+from exo_cli.analysis.health import trial_health
+from exo_cli.analysis.hysteresis import aggregate_hysteresis, segment_hysteresis
+from exo_cli.analysis.linearity import Moments, design_stiffness, linearity_from_fits
+from exo_cli.analysis.tracking import TrackingSums, segment_tracking
+from exo_cli.errors import ExoError, TrialFileError
+
+if TYPE_CHECKING:
+    from exo_cli.trial.reader import Trial
+
+SCHEMA = "exo-analysis/1"
+
+#: columns of the per-cycle CSV table (``exo analyze --csv``)
+CYCLE_COLUMNS: tuple[str, ...] = (
+    "path",
+    "control_mode",
+    "subject",
+    "cycle",
+    "samples",
+    "duration_s",
+    "rmse_n",
+    "mae_n",
+    "max_abs_error_n",
+    "bias_n",
+    "peak_ref_n",
+    "rmse_pct_peak",
+    "loop_area_an",
+    "max_branch_gap_a",
+    "branch_ratio",
+    "higher_branch",
+)
+
+
+@dataclass
+class PreparedTrial:
+    """The samples of a trial's complete cycles, cycle after cycle, ready for the metrics and
+    the figures. ``starts[k]`` is where cycle ``cycle_ids[k]`` begins in the arrays."""
+
+    trial: Trial
+    path: str
+    control_mode: str
+    rate_hz: float
+    cycle_ids: NDArray[np.int64]
+    starts: NDArray[np.intp]
+    incomplete_ids: list[int]
+    time: FloatArray
+    trunk_angle: FloatArray
+    force: FloatArray
+    force_ref: FloatArray
+    motor_current: FloatArray
+    design_stiffness_n: float
+    stiffness_note: str | None = None
+
+    @property
+    def stops(self) -> NDArray[np.intp]:
+        return np.append(self.starts[1:], self.force.size).astype(np.intp)
+
+    def cycle_slices(self) -> list[slice]:
+        """One slice per complete cycle into the arrays."""
+        return [slice(int(s), int(e)) for s, e in zip(self.starts, self.stops, strict=True)]
+
+
+def prepare_trial(trial: Trial) -> PreparedTrial:
+    """Select the samples of the complete cycles of ``trial`` (see :mod:`.cycles` for the rule)."""
+    sig = trial.signals
+    cyc = sig["cycle"]
+    spans = cycle_spans(cyc)
+    complete, incomplete = complete_cycles(cyc, trial.status, stop_tick(trial), spans)
+    index, ids, starts = select_cycles(cyc, complete, spans)
+    contiguous = index.size == 0 or (index[-1] - index[0] + 1 == index.size)
+
+    def pick(name: str) -> FloatArray:
+        arr = np.asarray(sig[name], dtype=np.float64)
+        if contiguous and index.size:
+            return arr[index[0] : index[-1] + 1]  # a view: no copy in the normal case
+        return arr[index]
+
+    try:
+        config: Any = trial.config
+    except ValueError:
+        config = None
+    stiffness, note = design_stiffness(config)
+    return PreparedTrial(
+        trial=trial,
+        path=str(trial.path),
+        control_mode=str(trial.attrs.get("control_mode", "")),
+        rate_hz=float(trial.attrs.get("rate_hz", 1000.0) or 1000.0),
+        cycle_ids=ids,
+        starts=starts,
+        incomplete_ids=incomplete,
+        time=pick("time"),
+        trunk_angle=pick("trunk_angle"),
+        force=pick("force"),
+        force_ref=pick("force_ref"),
+        motor_current=pick("motor_current"),
+        design_stiffness_n=stiffness,
+        stiffness_note=note,
+    )
+
+
+@dataclass
+class FileResult:
+    """Everything computed from one file; pooled values add these up."""
+
+    prepared: PreparedTrial
+    tracking: TrackingSums
+    cycle_tracking: list[TrackingSums]
+    force_moments: Moments
+    ref_moments: Moments
+    cycle_hysteresis: list[dict[str, Any]]
+    health: dict[str, Any] = field(default_factory=dict)
+
+
+def analyze_prepared(p: PreparedTrial) -> FileResult:
+    """Tracking, linearity and hysteresis of one prepared trial."""
+    x = np.sin(p.trunk_angle)
+    per_cycle = segment_tracking(p.force, p.force_ref, p.starts)
+    return FileResult(
+        prepared=p,
+        tracking=_sum(per_cycle, TrackingSums()),
+        cycle_tracking=per_cycle,
+        force_moments=Moments.from_arrays(x, p.force),
+        ref_moments=Moments.from_arrays(x, p.force_ref),
+        cycle_hysteresis=segment_hysteresis(p.force, p.motor_current, p.starts, p.rate_hz),
+        health=trial_health(p.trial, [int(i) for i in p.cycle_ids], p.incomplete_ids),
+    )
+
+
+def _sum(items: Iterable[Any], start: Any) -> Any:
+    total = start
+    for item in items:
+        total = total + item
+    return total
+
+
+def _block(results: Sequence[FileResult]) -> dict[str, Any]:
+    """tracking / linearity / hysteresis over the samples and cycles of ``results``."""
+    tracking: TrackingSums = _sum((r.tracking for r in results), TrackingSums())
+    force_m: Moments = _sum((r.force_moments for r in results), Moments())
+    ref_m: Moments = _sum((r.ref_moments for r in results), Moments())
+    stiffness = {r.prepared.design_stiffness_n for r in results}
+    k = stiffness.pop() if len(stiffness) == 1 else float("nan")
+    linearity = linearity_from_fits(force_m.fit(), ref_m.fit(), k)
+    cycles = [c for r in results for c in r.cycle_hysteresis]
+    return {
+        "tracking": tracking.metrics(),
+        "linearity": linearity,
+        "hysteresis": aggregate_hysteresis(cycles),
+        "files": len(results),
+        "cycles": len(cycles),
+        "samples": tracking.n,
+    }
+
+
+def analyze_trials(
+    trials: Sequence[Trial], problems: Sequence[dict[str, str]] = ()
+) -> dict[str, Any]:
+    """The ``exo-analysis/1`` document for loaded trials (``problems``: files that failed to
+    load, ``{"path", "reason"}``, carried into the document)."""
+    from exo_cli import __version__
+
+    doc_problems = [dict(p) for p in problems]
+    warnings: list[dict[str, str]] = []
+    notes: list[dict[str, str]] = []
+    results: list[FileResult] = []
+    for trial in trials:
+        p = prepare_trial(trial)
+        if p.stiffness_note:
+            notes.append({"path": p.path, "note": p.stiffness_note})
+        if p.cycle_ids.size == 0:
+            why = f"status '{trial.status}'"
+            if p.incomplete_ids:
+                why += f", cycle {p.incomplete_ids[-1]} was cut"
+            doc_problems.append(
+                {"path": p.path, "reason": f"{p.path}: no complete cycle to analyse ({why})."}
+            )
+            continue
+        if p.incomplete_ids or trial.status != "complete":
+            left = ", ".join(str(i) for i in p.incomplete_ids) or "none"
+            what = {
+                "running": "is still marked 'running' (its writer died)",
+                "aborted": f"was aborted ({trial.attrs.get('abort_reason', '') or 'no reason'})",
+            }.get(trial.status, f"has status '{trial.status}'")
+            warnings.append(
+                {
+                    "path": p.path,
+                    "message": f"{p.path} {what}; analysed over its {p.cycle_ids.size} complete "
+                    f"cycles (cut cycles left out: {left}).",
+                }
+            )
+        results.append(analyze_prepared(p))
+
+    files = []
+    cycles = []
+    for r in results:
+        p = r.prepared
+        block = _block([r])
+        files.append(
+            {
+                "path": p.path,
+                "status": p.trial.status,
+                "complete_cycles": int(p.cycle_ids.size),
+                "control_mode": p.control_mode,
+                "subject": str(p.trial.attrs.get("subject", "")),
+                "tracking": block["tracking"],
+                "linearity": block["linearity"],
+                "hysteresis": block["hysteresis"],
+                "health": r.health,
+            }
+        )
+        for k, (cid, sl) in enumerate(zip(p.cycle_ids, p.cycle_slices(), strict=True)):
+            t = p.time[sl]
+            cycles.append(
+                {
+                    "path": p.path,
+                    "cycle": int(cid),
+                    "control_mode": p.control_mode,
+                    "subject": str(p.trial.attrs.get("subject", "")),
+                    "samples": int(t.size),
+                    "duration_s": num(t[-1] - t[0] + 1.0 / p.rate_hz) if t.size else None,
+                    "tracking": r.cycle_tracking[k].metrics(),
+                    "hysteresis": r.cycle_hysteresis[k],
+                }
+            )
+    modes: dict[str, list[FileResult]] = {}
+    for r in results:
+        modes.setdefault(r.prepared.control_mode, []).append(r)
+    pooled = _block(results)
+    if len({r.prepared.design_stiffness_n for r in results}) > 1:
+        notes.append(
+            {"path": "", "note": "the files have different stiffness gains; no pooled slope "
+             "deviation."}
+        )
+    return {
+        "schema": SCHEMA,
+        "software_version": __version__,
+        "pooled": pooled,
+        "by_mode": {mode: _block(rs) for mode, rs in sorted(modes.items())},
+        "files": files,
+        "cycles": cycles,
+        "problems": doc_problems,
+        "warnings": warnings,
+        "notes": notes,
+    }
+
+
+def expand_paths(items: Iterable[str | Path]) -> list[Path]:
+    """Files as given, folders replaced by every ``*.h5`` inside (sorted, not recursive).
+
+    Raises :class:`ExoError` (exit status 2) naming a path that does not exist or a folder
+    without ``.h5`` files."""
+    out: list[Path] = []
+    for item in items:
+        path = Path(item)
+        if path.is_dir():
+            found = sorted(p for p in path.glob("*.h5") if p.is_file())
+            if not found:
+                raise ExoError(f"{path}: the folder holds no .h5 trial files.", exit_code=2)
+            out.extend(found)
+        elif path.exists():
+            out.append(path)
+        else:
+            raise ExoError(f"{path}: no such file or folder.", exit_code=2)
+    return out
+
+
+def load_trials(
+    paths: Iterable[str | Path], *, channels: Sequence[str] | None = ANALYSIS_CHANNELS
+) -> tuple[list[Trial], list[dict[str, str]]]:
+    """Load trial files; a file that is not an ``exo-trial/1`` file becomes one problem
+    ``{"path", "reason"}`` (one sentence) and the others still load. ``channels``: the /signals
+    datasets to read (default: those the analysis and the trial figures use; ``None``: all)."""
+    from exo_cli.trial.reader import load_trial
+
+    trials: list[Trial] = []
+    problems: list[dict[str, str]] = []
+    for path in paths:
+        try:
+            trials.append(load_trial(path, channels=channels, truth=False))
+        except TrialFileError as err:
+            problems.append({"path": str(path), "reason": str(err)})
+    return trials, problems
+
+
+def analyze_files(paths: Iterable[str | Path]) -> dict[str, Any]:
+    """The ``exo-analysis/1`` document for trial files and folders (see :func:`expand_paths`);
+    bad files are listed in ``problems`` with one sentence each, the others analysed."""
+    trials, problems = load_trials(expand_paths(paths))
+    return analyze_trials(trials, problems)
+
+
+def cycle_rows(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    """The per-cycle table of a document, one flat dict per cycle (:data:`CYCLE_COLUMNS`)."""
+    rows = []
+    for c in doc["cycles"]:
+        row = {k: c.get(k) for k in ("path", "control_mode", "subject", "cycle", "samples",
+                                     "duration_s")}
+        row.update(c["tracking"])
+        row.update({k: c["hysteresis"].get(k) for k in
+                    ("loop_area_an", "max_branch_gap_a", "branch_ratio", "higher_branch")})
+        rows.append({k: row.get(k) for k in CYCLE_COLUMNS})
+    return rows
+
+
+def cycle_table(doc: dict[str, Any]) -> Any:
+    """The per-cycle table as a pandas DataFrame (notebooks)."""
+    import pandas as pd
+
+    return pd.DataFrame(cycle_rows(doc), columns=list(CYCLE_COLUMNS))

@@ -1,0 +1,45 @@
+"""``exo``: the console script. Each command lives in its own module and registers itself here."""
+
+from __future__ import annotations
+
+import typer
+
+from exo_cli import __version__
+
+app = typer.Typer(
+    name="exo",
+    help="Experiment and data-analysis toolkit for the spine-inspired soft back exoskeleton.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode="rich",
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"exo-cli {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
+    """Run stoop-lifting trials on the rig or a simulated plant, analyse them, draw the figures."""
+
+
+def _register() -> None:
+    from exo_cli.cli import commands
+
+    for register in commands.REGISTRY:
+        register(app)
+
+
+_register()
+
+
+def main() -> None:
+    app()

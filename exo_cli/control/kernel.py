@@ -1,0 +1,123 @@
+"""Compiled controller step for a batch (one row per plant).
+
+The same code drives one rig at 1 kHz and a thousand simulated plants in a sweep. Inputs are the
+sensor rows of :mod:`exo_cli.plant.base`, outputs the drive commands and the force reference.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from exo_cli.plant.base import (
+    C_CURRENT_REF,
+    C_MODE,
+    C_VELOCITY_REF,
+    S_FORCE,
+    S_TRUNK_ACCELERATION,
+    S_TRUNK_ANGLE,
+    S_TRUNK_VELOCITY,
+)
+
+# --- parameter columns ----------------------------------------------------------------------
+(
+    Q_MODE, Q_J, Q_B, Q_K, Q_PROFILE, Q_THETA_REF, Q_F_LIMIT,
+    Q_KP, Q_KI, Q_KD, Q_D_TAU, Q_U_LIMIT, Q_DT,
+    Q_GEAR, Q_RP, Q_KT, Q_I_LIMIT,
+    N_QPARAMS,
+) = range(18)
+
+# --- state columns --------------------------------------------------------------------------
+(R_INTEGRAL, R_DERIV, R_PREV_ERROR, R_HAS_PREV, N_RSTATE) = range(5)
+
+MODE_CLOSED_LOOP = 0.0
+MODE_OPEN_LOOP = 1.0
+PROFILE_SINE = 0.0
+PROFILE_LINEAR = 1.0
+
+
+@nb.njit(cache=True, inline="always")
+def impedance_force(theta: float, thd: float, thdd: float, q: np.ndarray) -> float:
+    """Virtual impedance, eq. 12 divided by r1 (eq. 13), with theta_r constant (Sec. V-A: the
+    desired trajectory is 0, so its rate and acceleration are 0):
+    F_r = J (thdd_a - 0) + B (thd_a - 0) + K s(theta_a - theta_r), s = sin (eq. 14) or identity.
+    With J = 0, B = 20 N s/rad, K = 200 N and s = sin this is eq. 14."""
+    dth = theta - q[Q_THETA_REF]
+    spring = math.sin(dth) if q[Q_PROFILE] == PROFILE_SINE else dth
+    return q[Q_J] * thdd + q[Q_B] * thd + q[Q_K] * spring
+
+
+@nb.njit(cache=True)
+def step(
+    q: np.ndarray,
+    r: np.ndarray,
+    sensors: np.ndarray,
+    ramp: float,
+    commands: np.ndarray,
+    force_ref: np.ndarray,
+) -> None:
+    """One control tick for every plant of the batch.
+
+    ``ramp`` in [0, 1] scales the clamped reference in at the start. Closed loop: a discrete PID
+    on the load-cell force error outputs the motor velocity reference (mode 1), with a
+    first-order filtered derivative and conditional-integration anti-windup. Open loop: the
+    current reference from the force reference through the ideal transmission
+    i = F r_p / (N K_t) (mode 2), no load-cell feedback.
+    """
+    for b in range(q.shape[0]):
+        qb = q[b]
+        f = impedance_force(
+            sensors[b, S_TRUNK_ANGLE], sensors[b, S_TRUNK_VELOCITY], sensors[b, S_TRUNK_ACCELERATION], qb
+        )
+        # clamp to [0, limit] (a cable only pulls), then ramp in; NaN maps to 0
+        if not (f > 0.0):
+            f = 0.0
+        elif f > qb[Q_F_LIMIT]:
+            f = qb[Q_F_LIMIT]
+        f *= min(max(ramp, 0.0), 1.0)
+        force_ref[b] = f
+        if qb[Q_MODE] == MODE_OPEN_LOOP:
+            i = f * qb[Q_RP] / (qb[Q_GEAR] * qb[Q_KT])
+            commands[b, C_MODE] = 2.0
+            commands[b, C_VELOCITY_REF] = 0.0
+            commands[b, C_CURRENT_REF] = min(i, qb[Q_I_LIMIT])
+            continue
+        dt = qb[Q_DT]
+        err = f - sensors[b, S_FORCE]
+        if not math.isfinite(err):
+            err = 0.0
+        rb = r[b]
+        if rb[R_HAS_PREV] > 0.0:
+            raw_d = (err - rb[R_PREV_ERROR]) / dt
+        else:
+            raw_d = 0.0
+        # derivative through a first-order filter (backward Euler, time constant Q_D_TAU)
+        a = dt / (qb[Q_D_TAU] + dt)
+        rb[R_DERIV] += a * (qb[Q_KD] * raw_d - rb[R_DERIV])
+        rb[R_PREV_ERROR] = err
+        rb[R_HAS_PREV] = 1.0
+        lim = qb[Q_U_LIMIT]
+        u = qb[Q_KP] * err + rb[R_INTEGRAL] + rb[R_DERIV]
+        if u > lim:
+            u = lim
+            saturated = 1.0
+        elif u < -lim:
+            u = -lim
+            saturated = -1.0
+        else:
+            saturated = 0.0
+        # anti-windup: integrate unless saturated and the error pushes further into the limit
+        if saturated == 0.0 or saturated * err < 0.0:
+            rb[R_INTEGRAL] += qb[Q_KI] * err * dt
+            rb[R_INTEGRAL] = min(max(rb[R_INTEGRAL], -lim), lim)
+        commands[b, C_MODE] = 1.0
+        commands[b, C_VELOCITY_REF] = u
+        commands[b, C_CURRENT_REF] = 0.0
+
+
+@nb.njit(cache=True)
+def reset(r: np.ndarray) -> None:
+    for b in range(r.shape[0]):
+        r[b, :] = 0.0

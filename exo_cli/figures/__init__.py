@@ -1,0 +1,1 @@
+"""The paper's figures, each one small function registered by name (see :mod:`.registry`)."""

@@ -1,0 +1,6 @@
+"""The paper's models (Sec. III-IV): kinematics (eq. 1-3), kinetics (eq. 4-8) and the L5/S1
+biomechanics (eq. 9-11), with the corrections and flags of ``design/models.md``.
+
+Modules: :mod:`.params` (parameter sets with sources), :mod:`.kinematics`, :mod:`.kinetics`,
+:mod:`.biomechanics`, :mod:`.report` (results beside the paper's values).
+"""

@@ -1,0 +1,399 @@
+"""Compiled physics of the simulated plant: one call advances a whole batch by one tick.
+
+Each row of the parameter matrix ``p`` is one plant (indices ``P_*``); each row of the state
+matrix ``x`` its state (``X_*``). The loops run over the batch and over the substeps inside
+numba, so a batch of one pays no per-substep Python or numpy overhead and a batch of a thousand
+shares one call (``design/plant.md``, "Design for batches"). Equations are cited inline; the
+parameters and their sources are in :mod:`exo_cli.plant.sim.params`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from exo_cli.plant.base import (
+    C_CURRENT_REF,
+    C_MODE,
+    C_VELOCITY_REF,
+    FLAG_ENABLED,
+    S_COUNTER_LAG,
+    S_DRIVE_AGE,
+    S_DRIVE_FLAGS,
+    S_FORCE,
+    S_IMU_AGE,
+    S_MOTOR_CURRENT,
+    S_MOTOR_POSITION,
+    S_MOTOR_VELOCITY,
+    S_TIME,
+    S_TRUNK_ACCELERATION,
+    S_TRUNK_ANGLE,
+    S_TRUNK_VELOCITY,
+)
+from exo_cli.plant.sim.noise import normal
+
+# --- parameter columns ----------------------------------------------------------------------
+(
+    P_KT, P_J, P_VISC, P_COULOMB, P_WEPS, P_GEAR, P_RP, P_ETA_D, P_ETA_B, P_BACKLASH_M,
+    P_DRIVE_DT, P_NSUB, P_I_TAU, P_I_MAX, P_KPV, P_KIV, P_W_LIMIT, P_CAN_DELAY,
+    P_MU, P_DELTA, P_KB, P_T0, P_SLACK,
+    P_K_LOW, P_STIFFEN, P_C_INT, P_GAMMA, P_CPB,
+    P_IMU_RATE, P_IMU_LAT, P_IMU_NOISE, P_GYRO_NOISE, P_ACC_NOISE, P_IMU_OFFSET,
+    P_DYN_A1, P_DYN_A2, P_DYN_A3, P_DYN_F1, P_DYN_F2, P_DYN_F3, P_DYN_P1, P_DYN_P2, P_DYN_P3,
+    P_LC_FS, P_LC_NOISE, P_LC_OFFSET, P_LC_DRIFT_RATE, P_LC_LSB, P_LC_ALPHA, P_CURRENT_NOISE,
+    P_TICK_DT, P_BOTTOM_FRACTION, P_PAUSE,
+    P_IRR_A1, P_IRR_A2, P_IRR_A3, P_IRR_A4, P_IRR_F1, P_IRR_F2, P_IRR_F3, P_IRR_F4,
+    P_IRR_P1, P_IRR_P2, P_IRR_P3, P_IRR_P4,
+    N_PARAMS,
+) = range(66)
+
+# --- state columns --------------------------------------------------------------------------
+(
+    X_T, X_TICK, X_Q, X_W, X_I, X_IREF, X_VINT, X_XP, X_U, X_UDOT, X_Z, X_LCF,
+    X_MODE, X_VREF, X_CREF, X_APPLIED, X_ISSUED, X_SUB, X_CYCLE_PTR,
+    X_TE, X_TM, X_XE, X_FAULT_FLAGS, X_MU_THETA,
+    N_STATE,
+) = range(25)
+
+QUEUE = 32  # pending drive commands in flight on the CAN link (delay <= 20 ms at 1 kHz)
+
+
+@nb.njit(cache=True)
+def trajectory(
+    t: float, starts: np.ndarray, peaks: np.ndarray, p: np.ndarray, ptr: int
+) -> tuple[float, float, float, int]:
+    """Prescribed trunk motion theta(t) (rad), its rate and acceleration.
+
+    Motion cycle k runs from ``starts[k]`` to ``starts[k + 1]``: a minimum-jerk flexion to
+    ``peaks[k]`` over ``P_BOTTOM_FRACTION`` of the moving time, an optional pause, and a
+    minimum-jerk extension back to upright (``design/plant.md``: smooth, raised cosine or
+    minimum jerk). On top rides a small irregularity (four sines, ``P_IRR_*``) scaled by the
+    progress of the bend, so that the subject stands still when upright. ``ptr`` is the cycle
+    found last time (the search starts there).
+    """
+    n = peaks.shape[0]
+    if t < starts[0] or t >= starts[n]:
+        return 0.0, 0.0, 0.0, ptr
+    k = ptr
+    if k < 0 or k >= n or t < starts[k]:
+        k = 0
+    while k < n - 1 and t >= starts[k + 1]:
+        k += 1
+    d = starts[k + 1] - starts[k]
+    pause = p[P_PAUSE]
+    moving = d - pause
+    tf = p[P_BOTTOM_FRACTION] * moving
+    te = moving - tf
+    tau = t - starts[k]
+    if tau < tf:
+        sg = tau / tf
+        sign = 1.0
+        span = tf
+    elif tau < tf + pause:
+        sg = 1.0
+        sign = 0.0
+        span = 1.0
+    else:
+        sg = 1.0 - (tau - tf - pause) / te
+        sign = -1.0
+        span = te
+    sg = min(max(sg, 0.0), 1.0)
+    # minimum jerk s = 10 g^3 - 15 g^4 + 6 g^5 (Flash and Hogan, J Neurosci 1985)
+    s = sg * sg * sg * (10.0 - 15.0 * sg + 6.0 * sg * sg)
+    sd = sign * 30.0 * sg * sg * (1.0 - sg) * (1.0 - sg) / span
+    sdd = abs(sign) * (60.0 * sg - 180.0 * sg * sg + 120.0 * sg * sg * sg) / (span * span)
+    # irregularity e(t), scaled by s: theta = (A + e) s
+    e = 0.0
+    ed = 0.0
+    edd = 0.0
+    for i in range(4):
+        a = p[P_IRR_A1 + i]
+        w = p[P_IRR_F1 + i]
+        ph = w * t + p[P_IRR_P1 + i]
+        e += a * math.sin(ph)
+        ed += a * w * math.cos(ph)
+        edd -= a * w * w * math.sin(ph)
+    amp = peaks[k] + e
+    pos = amp * s
+    vel = amp * sd + ed * s
+    acc = amp * sdd + 2.0 * ed * sd + edd * s
+    return pos, vel, acc, k
+
+
+@nb.njit(cache=True, inline="always")
+def interface_force(u: float, k_low: float, a: float) -> float:
+    """Braces and soft tissue, a stiffening spring whose tangent stiffness is k_low + a F
+    (``design/plant.md``: 2-5 N/mm at low load rising to 10-20 N/mm near 200 N):
+    F(u) = k_low / a (exp(a u) - 1); linear when a = 0; zero when not compressed."""
+    if u <= 0.0:
+        return 0.0
+    if a <= 0.0:
+        return k_low * u
+    au = min(a * u, 30.0)
+    return k_low / a * (math.exp(au) - 1.0)
+
+
+@nb.njit(cache=True, inline="always")
+def cable_tension(xp: float, xe: float, kb: float, t0: float) -> float:
+    """Mean cable tension T = max(0, T0 + k_b (x_m - x_e)): slack allowed, never pushes."""
+    tension = t0 + kb * (xp - xe)
+    return tension if tension > 0.0 else 0.0
+
+
+@nb.njit(cache=True)
+def initial_state(p: np.ndarray, x: np.ndarray, bends: np.ndarray) -> None:
+    """At rest, standing upright, the cable slack by ``P_SLACK`` (just donned)."""
+    for b in range(p.shape[0]):
+        x[b, :] = 0.0
+        xe = 0.0
+        xp = xe - p[b, P_T0] / p[b, P_KB] - p[b, P_SLACK]
+        x[b, X_XP] = xp
+        # the gearbox output rests on the loaded flank of the backlash
+        x[b, X_Q] = (xp + 0.5 * p[b, P_BACKLASH_M]) * p[b, P_GEAR] / p[b, P_RP]
+        x[b, X_XE] = xe
+        x[b, X_APPLIED] = -1.0
+        x[b, X_ISSUED] = -1.0
+        x[b, X_CYCLE_PTR] = 0.0
+        x[b, X_FAULT_FLAGS] = 0.0
+        x[b, X_MU_THETA] = p[b, P_MU] * (bends[b, 0] if bends.shape[1] > 0 else 1.0)
+
+
+@nb.njit(cache=True)
+def push_command(x: np.ndarray, queue: np.ndarray, commands: np.ndarray) -> None:
+    """Put this tick's command on the (delayed) CAN link of every plant."""
+    for b in range(x.shape[0]):
+        k = int(x[b, X_TICK])
+        slot = k % QUEUE
+        queue[b, slot, 0] = commands[b, C_MODE]
+        queue[b, slot, 1] = commands[b, C_VELOCITY_REF]
+        queue[b, slot, 2] = commands[b, C_CURRENT_REF]
+        x[b, X_ISSUED] = k
+
+
+@nb.njit(cache=True)
+def advance(
+    p: np.ndarray,
+    x: np.ndarray,
+    queue: np.ndarray,
+    starts: np.ndarray,
+    peaks: np.ndarray,
+    bends: np.ndarray,
+    keys: np.ndarray,
+) -> None:
+    """Integrate every plant of the batch over one control tick.
+
+    Substeps of ``P_DRIVE_DT / P_NSUB``; the drive's discrete velocity PI runs once per drive
+    period, its current loop is an exact first-order lag, the motor and the tissue node are
+    integrated semi-implicitly, the friction state exactly for the substep's sliding velocity.
+    """
+    for b in range(p.shape[0]):
+        _advance_one(p[b], x[b], queue[b], starts[b], peaks[b], bends[b], keys[b])
+
+
+@nb.njit(cache=True)
+def _advance_one(
+    p: np.ndarray,
+    x: np.ndarray,
+    queue: np.ndarray,
+    starts: np.ndarray,
+    peaks: np.ndarray,
+    bends: np.ndarray,
+    key: np.uint64,
+) -> None:
+    tick_dt = p[P_TICK_DT]
+    drive_dt = p[P_DRIVE_DT]
+    nsub = int(p[P_NSUB])
+    dt = drive_dt / nsub
+    n_sub_tick = int(round(tick_dt / dt))
+    gear = p[P_GEAR]
+    rp = p[P_RP]
+    ratio = rp / gear  # cable metres per motor radian
+    kb = p[P_KB]
+    t0 = p[P_T0]
+    bl = p[P_BACKLASH_M]
+    k_low = p[P_K_LOW]
+    stiffen = p[P_STIFFEN]
+    c_int = p[P_C_INT]
+    payout = p[P_CPB] * p[P_GAMMA]  # cable paid out per radian of trunk flexion
+    delta = p[P_DELTA]
+    weps = p[P_WEPS]
+    cur_gain = 1.0 - math.exp(-dt / p[P_I_TAU])
+    tick = int(x[X_TICK])
+    t = x[X_T]
+    n_cycles = peaks.shape[0]
+    for _ in range(n_sub_tick):
+        # --- the CAN link: apply every command whose transport delay has elapsed
+        while x[X_APPLIED] < x[X_ISSUED]:
+            nxt = int(x[X_APPLIED]) + 1
+            if nxt * tick_dt + p[P_CAN_DELAY] > t + 1e-12:
+                break
+            slot = nxt % QUEUE
+            x[X_MODE] = queue[slot, 0]
+            x[X_VREF] = queue[slot, 1]
+            x[X_CREF] = queue[slot, 2]
+            x[X_APPLIED] = nxt
+        mode = int(x[X_MODE])
+        if int(x[X_FAULT_FLAGS]) != 0:
+            mode = 0
+        # --- the drive's loops, once per drive period (velocity PI -> current reference)
+        if int(x[X_SUB]) % nsub == 0:
+            if mode == 1:
+                wref = min(max(x[X_VREF], -p[P_W_LIMIT]), p[P_W_LIMIT])
+                err = wref - x[X_W]
+                iref = p[P_KPV] * err + x[X_VINT]
+                imax = p[P_I_MAX]
+                if iref > imax:
+                    iref = imax
+                    if err < 0.0:
+                        x[X_VINT] += p[P_KIV] * err * drive_dt
+                elif iref < -imax:
+                    iref = -imax
+                    if err > 0.0:
+                        x[X_VINT] += p[P_KIV] * err * drive_dt
+                else:
+                    x[X_VINT] += p[P_KIV] * err * drive_dt
+                x[X_IREF] = iref
+            elif mode == 2:
+                x[X_IREF] = min(max(x[X_CREF], -p[P_I_MAX]), p[P_I_MAX])
+                x[X_VINT] = 0.0
+            else:
+                x[X_IREF] = 0.0
+                x[X_VINT] = 0.0
+        x[X_SUB] += 1.0
+        # current loop: first-order lag of bandwidth 1 / (2 pi tau), exact over the substep
+        x[X_I] += (x[X_IREF] - x[X_I]) * cur_gain
+        # --- the human: prescribed trunk motion and the cable it pays out
+        ptr = int(x[X_CYCLE_PTR])
+        th, thd, _thdd, ptr = trajectory(t, starts, peaks, p, ptr)
+        x[X_CYCLE_PTR] = ptr
+        bend = bends[min(max(ptr, 0), n_cycles - 1)] if n_cycles > 0 else 0.0
+        mu_theta = p[P_MU] * bend
+        x[X_MU_THETA] = mu_theta
+        p_h = payout * th
+        v_h = payout * thd
+        # --- Bowden cable: capstan friction with a smooth friction state
+        u = x[X_U]
+        xe = u - p_h
+        xp = x[X_XP]
+        tension = cable_tension(xp, xe, kb, t0)
+        ez = math.exp(0.5 * mu_theta * x[X_Z])
+        t_motor = tension * ez  # T_m = T exp(+mu Theta z / 2): reeling in, the motor pulls harder
+        t_exo = tension / ez  # T_e = T exp(-mu Theta z / 2)
+        # --- braces and soft tissue: massless node, c du/dt = T_e - F_spring(u)
+        f_int = interface_force(u, k_low, stiffen)
+        udot = (t_exo - f_int) / c_int
+        u_new = u + udot * dt
+        if u_new <= 0.0:
+            u_new = 0.0
+            udot = (u_new - u) / dt
+        # --- motor, gear and pulley
+        w = x[X_W]
+        s = math.tanh(w / weps)
+        # gear losses follow the power flow: driving (w > 0, reeling in) 1/eta_d, back-driven eta_b
+        eff = 0.5 * (1.0 + s) / p[P_ETA_D] + 0.5 * (1.0 - s) * p[P_ETA_B]
+        tau_load = t_motor * ratio * eff
+        tau_motor = p[P_KT] * x[X_I]
+        wdot = (tau_motor - tau_load - p[P_VISC] * w - p[P_COULOMB] * s) / p[P_J]
+        w_new = w + wdot * dt
+        q_new = x[X_Q] + w_new * dt
+        # backlash: the pulley follows the gearbox output within the play; a taut cable pulls
+        # it onto the pay-out flank (massless play operator)
+        xg = q_new * ratio
+        lo = xg - 0.5 * bl
+        hi = xg + 0.5 * bl
+        xe_new = u_new - payout * th
+        xp_new = min(max(xp, lo), hi)
+        slack_pos = xe_new - t0 / kb
+        if xp_new > slack_pos:
+            xp_new = max(lo, slack_pos)
+        # friction state: dz/dt = (v_s / delta)(1 - z sign v_s), exact for constant v_s
+        v_s = 0.5 * ((xp_new - xp) / dt + (xe_new - xe) / dt)
+        if v_s != 0.0:
+            target = 1.0 if v_s > 0.0 else -1.0
+            x[X_Z] = target + (x[X_Z] - target) * math.exp(-abs(v_s) * dt / delta)
+        x[X_U] = u_new
+        x[X_UDOT] = udot
+        x[X_W] = w_new
+        x[X_Q] = q_new
+        x[X_XP] = xp_new
+        x[X_XE] = xe_new
+        x[X_TE] = t_exo
+        x[X_TM] = t_motor
+        t += dt
+    # end-of-tick quantities at the new time
+    tick += 1
+    t = tick * tick_dt
+    x[X_T] = t
+    x[X_TICK] = tick
+    ez = math.exp(0.5 * x[X_MU_THETA] * x[X_Z])
+    tension = cable_tension(x[X_XP], x[X_XE], kb, t0)
+    x[X_TE] = tension / ez
+    x[X_TM] = tension * ez
+    # load cell sampled by the drive's ADC once per tick, through its first-order low-pass
+    raw = x[X_TE] + p[P_LC_OFFSET] + p[P_LC_DRIFT_RATE] * t + p[P_LC_NOISE] * normal(key, 0, tick)
+    x[X_LCF] += p[P_LC_ALPHA] * (raw - x[X_LCF])
+
+
+@nb.njit(cache=True)
+def read_sensors(
+    p: np.ndarray,
+    x: np.ndarray,
+    starts: np.ndarray,
+    peaks: np.ndarray,
+    keys: np.ndarray,
+    sensors: np.ndarray,
+) -> None:
+    """The sensor sample every plant would report now."""
+    for b in range(p.shape[0]):
+        t = x[b, X_T]
+        tick = int(x[b, X_TICK])
+        key = keys[b]
+        # IMU: the latest frame j, reporting the motion ``latency`` earlier, with a mounting
+        # offset, a slowly varying fusion error and white noise on angle, rate and acceleration
+        rate = p[b, P_IMU_RATE]
+        j = int(math.floor(t * rate + 1e-9))
+        tj = j / rate
+        ts = tj - p[b, P_IMU_LAT]
+        th, thd, thdd, _ = trajectory(ts, starts[b], peaks[b], p[b], 0)
+        dyn = (
+            p[b, P_DYN_A1] * math.sin(p[b, P_DYN_F1] * tj + p[b, P_DYN_P1])
+            + p[b, P_DYN_A2] * math.sin(p[b, P_DYN_F2] * tj + p[b, P_DYN_P2])
+            + p[b, P_DYN_A3] * math.sin(p[b, P_DYN_F3] * tj + p[b, P_DYN_P3])
+        )
+        sensors[b, S_TIME] = t
+        sensors[b, S_TRUNK_ANGLE] = th + p[b, P_IMU_OFFSET] + dyn + p[b, P_IMU_NOISE] * normal(key, 1, j)
+        sensors[b, S_TRUNK_VELOCITY] = thd + p[b, P_GYRO_NOISE] * normal(key, 2, j)
+        sensors[b, S_TRUNK_ACCELERATION] = thdd + p[b, P_ACC_NOISE] * normal(key, 3, j)
+        sensors[b, S_IMU_AGE] = t - tj
+        # load cell: quantised by the ADC, clipped at full scale
+        lsb = p[b, P_LC_LSB]
+        fs = p[b, P_LC_FS]
+        f = round(x[b, X_LCF] / lsb) * lsb
+        sensors[b, S_FORCE] = min(max(f, -fs), fs)
+        sensors[b, S_MOTOR_CURRENT] = x[b, X_I] + p[b, P_CURRENT_NOISE] * normal(key, 4, tick)
+        sensors[b, S_MOTOR_VELOCITY] = x[b, X_W]
+        sensors[b, S_MOTOR_POSITION] = x[b, X_Q]
+        sensors[b, S_DRIVE_AGE] = 0.0
+        flags = int(x[b, X_FAULT_FLAGS])
+        if int(x[b, X_MODE]) != 0 and flags == 0:
+            flags |= FLAG_ENABLED
+        sensors[b, S_DRIVE_FLAGS] = flags
+        sensors[b, S_COUNTER_LAG] = x[b, X_ISSUED] - x[b, X_APPLIED]
+
+
+@nb.njit(cache=True)
+def read_truth(
+    p: np.ndarray, x: np.ndarray, starts: np.ndarray, peaks: np.ndarray, truth: np.ndarray
+) -> None:
+    """The true state, in the order of ``exo_cli.trial.schema.TRUTH``."""
+    for b in range(p.shape[0]):
+        th, _, _, _ = trajectory(x[b, X_T], starts[b], peaks[b], p[b], 0)
+        truth[b, 0] = th
+        truth[b, 1] = x[b, X_TE]
+        truth[b, 2] = x[b, X_TM]
+        truth[b, 3] = x[b, X_XP]
+        truth[b, 4] = x[b, X_XE]
+        truth[b, 5] = x[b, X_Z]
+        truth[b, 6] = p[b, P_KT] * x[b, X_I]

@@ -1,0 +1,281 @@
+"""The control loop, the same for the simulated plant and the rig.
+
+Per tick: wait for the tick (rig: absolute deadline), read the latest sensor sample, apply the
+tare, let the supervisor check it, step the controller (or hold mode 0 during the tare and
+after a stop), send the command, record the row into the preallocated buffer, and let the plant
+advance. No h5py, no allocation, no imports in the tick; the writer thread does the file.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numba as nb
+import numpy as np
+
+from exo_cli.control.controller import Controller
+from exo_cli.plant.base import (
+    C_CURRENT_REF,
+    C_MODE,
+    C_VELOCITY_REF,
+    MODE_CURRENT,
+    MODE_VELOCITY,
+    S_FORCE,
+    S_MOTOR_CURRENT,
+    S_MOTOR_VELOCITY,
+    S_TRUNK_ACCELERATION,
+    S_TRUNK_ANGLE,
+    S_TRUNK_VELOCITY,
+    Plant,
+    new_commands,
+    new_sensors,
+)
+from exo_cli.protocol.schema import TimingConfig
+from exo_cli.run.clock import RealTimeClock, SimClock
+from exo_cli.run.tare import Tare
+from exo_cli.safety import supervisor as sup
+from exo_cli.trial.writer import BackgroundWriter, SampleBuffer
+
+ProgressFn = Callable[[int, int, int], None]  # (tick, cycle, phase)
+
+
+def cue_schedule(timing: TimingConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The protocol clock: cycle index and phase of every tick (-1 outside the cycles)."""
+    n = timing.n_ticks
+    t = np.arange(n) / timing.rate_hz - timing.lead_in_s
+    cycle = np.floor(t / timing.cycle_s).astype(np.int64)
+    inside = (t >= 0) & (cycle < timing.cycles)
+    within = t - cycle * timing.cycle_s
+    phase = np.where(within < timing.flexion_s, 0, 1)
+    cycle = np.where(inside, cycle, -1)
+    phase = np.where(inside, phase, -1)
+    return cycle.astype(np.int32), phase.astype(np.int8)
+
+
+@nb.njit(cache=True)
+def record(
+    sig: np.ndarray,
+    k: int,
+    t: float,
+    sensors: np.ndarray,
+    commands: np.ndarray,
+    force_ref: np.ndarray,
+    cycle: int,
+    phase: int,
+) -> None:
+    """Row ``k`` of ``/signals`` for every plant, in the order of ``trial.schema.SIGNALS``."""
+    for b in range(sig.shape[0]):
+        row = sig[b, k]
+        row[0] = t
+        row[1] = sensors[b, S_TRUNK_ANGLE]
+        row[2] = sensors[b, S_TRUNK_VELOCITY]
+        row[3] = sensors[b, S_TRUNK_ACCELERATION]
+        row[4] = force_ref[b]
+        row[5] = sensors[b, S_FORCE]
+        row[6] = sensors[b, S_MOTOR_CURRENT]
+        row[7] = sensors[b, S_MOTOR_VELOCITY]
+        mode = commands[b, C_MODE]
+        row[8] = commands[b, C_VELOCITY_REF] if mode == MODE_VELOCITY else 0.0
+        row[9] = commands[b, C_CURRENT_REF] if mode == MODE_CURRENT else 0.0
+        row[10] = cycle
+        row[11] = phase
+
+
+@dataclass
+class Stop:
+    tick: int
+    time_s: float
+    code: int
+    reason: str
+
+
+@dataclass
+class LoopResult:
+    rows: np.ndarray  #: rows recorded per plant
+    stops: list[Stop | None]
+    tare_angle_rad: np.ndarray
+    tare_force_n: np.ndarray
+    wall_s: float
+    timing: dict[str, float] = field(default_factory=dict)
+
+
+class ControlLoop:
+    """Runs one protocol on a batch of plants (one per subject or sweep variant)."""
+
+    def __init__(
+        self,
+        plant: Plant,
+        controller: Controller,
+        supervisor: sup.Supervisor,
+        timing: TimingConfig,
+        buffer: SampleBuffer,
+        *,
+        writer: BackgroundWriter | None = None,
+        clock: SimClock | RealTimeClock | None = None,
+        stop_hold_s: float = 0.1,
+        progress: ProgressFn | None = None,
+        on_event: Callable[[int | None, float, int, str, str], None] | None = None,
+    ) -> None:
+        self.plant = plant
+        self.controller = controller
+        self.supervisor = supervisor
+        self.timing = timing
+        self.buffer = buffer
+        self.writer = writer
+        self.clock = clock or SimClock()
+        self.hold_ticks = int(math.ceil(stop_hold_s * timing.rate_hz))
+        self.progress = progress
+        self.on_event = on_event
+        self.batch = plant.batch
+        self._external_stop: tuple[int, str] | None = None
+
+    def request_stop(self, code: int, reason: str) -> None:
+        """Stop every plant at the next tick (signal handlers, a failing writer)."""
+        if self._external_stop is None:
+            self._external_stop = (code, reason)
+
+    def _event(self, b: int | None, t: float, k: int, kind: str, msg: str) -> None:
+        if self.writer is not None:
+            self.writer.event(b, t, k, kind, msg)
+        if self.on_event is not None:
+            self.on_event(b, t, k, kind, msg)
+
+    def run(self) -> LoopResult:
+        timing = self.timing
+        n_ticks = min(timing.n_ticks, self.buffer.capacity)
+        dt = 1.0 / timing.rate_hz
+        tare_ticks = int(round(timing.tare_s * timing.rate_hz))
+        ramp_ticks = max(1, int(round(timing.ramp_s * timing.rate_hz)))
+        cycles, phases = cue_schedule(timing)
+        batch = self.batch
+        sensors = new_sensors(batch)
+        commands = new_commands(batch)
+        tare = Tare(batch)
+        stops: list[Stop | None] = [None] * batch
+        stopped = np.zeros(batch, dtype=bool)
+        end_tick = np.full(batch, n_ticks)
+        sig = self.buffer.data["signals"]
+        truth = self.buffer.data.get("truth")
+        tim = self.buffer.data.get("timing")
+        realtime = self.clock.realtime
+        plant, controller, supervisor, clock = self.plant, self.controller, self.supervisor, self.clock
+        writer = self.writer
+        progress = self.progress
+        last_start = 0.0
+        lateness = np.zeros(n_ticks) if realtime else None
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        wall0 = time.perf_counter()
+        k = 0
+        try:
+            plant.start()
+            clock.start()
+            for k in range(n_ticks):
+                late = clock.wait(k)
+                t_start = clock.now_s() if realtime else k * dt
+                plant.read(sensors)
+                if tare.done:
+                    tare.apply(sensors)
+                n_bad = supervisor.check(sensors)
+                if self._external_stop is not None:
+                    code, reason = self._external_stop
+                    for b in range(batch):
+                        if not stopped[b]:
+                            self._stop(b, k, k * dt, code, reason, stops, stopped, end_tick)
+                    self._external_stop = None
+                if n_bad:
+                    for b in np.flatnonzero(supervisor.codes):
+                        if not stopped[b]:
+                            code = int(supervisor.codes[b])
+                            reason = sup.describe(code, float(supervisor.detail[b]))
+                            self._stop(b, k, k * dt, code, reason, stops, stopped, end_tick)
+                if k < tare_ticks:
+                    tare.add(sensors)
+                    commands[:] = 0.0
+                    controller.force_ref[:] = 0.0
+                else:
+                    if not tare.done:
+                        tare.finish()
+                        tare.apply(sensors)
+                        controller.reset()
+                        self._event(None, k * dt, k, "tare", "upright tare done; drive enabled")
+                    controller.step(sensors, (k - tare_ticks) / ramp_ticks, commands)
+                if stopped.any():
+                    commands[stopped] = 0.0
+                plant.command(commands)
+                supervisor.note(commands)
+                record(sig, k, t_start, sensors, commands, controller.force_ref, int(cycles[k]), int(phases[k]))
+                if truth is not None:
+                    plant.read_truth(truth[:, k, :])
+                if tim is not None and realtime:
+                    now = clock.now_s()
+                    tim[:, k, 0] = t_start - last_start if k else 1.0 / timing.rate_hz
+                    tim[:, k, 1] = now - t_start
+                    tim[:, k, 2] = late
+                    last_start = t_start
+                if lateness is not None:
+                    lateness[k] = late
+                self.buffer.count = k + 1
+                if writer is not None and writer.error is not None and self._external_stop is None:
+                    self.request_stop(sup.WRITER_FAILED, f"the trial file could not be written ({writer.error})")
+                if stopped.all() and k + 1 >= end_tick.max():
+                    break
+                if progress is not None and k % 250 == 0:
+                    progress(k, int(cycles[k]), int(phases[k]))
+                plant.advance()
+        finally:
+            wall = time.perf_counter() - wall0
+            try:
+                plant.safe_stop()
+            finally:
+                gc.enable()
+                gc.unfreeze()
+        rows = np.minimum(end_tick, self.buffer.count)
+        self.buffer.end[:] = rows
+        result = LoopResult(
+            rows=rows,
+            stops=stops,
+            tare_angle_rad=tare.angle_zero_rad.copy(),
+            tare_force_n=tare.force_offset_n.copy(),
+            wall_s=wall,
+        )
+        if lateness is not None and k > 0:
+            result.timing = timing_summary(lateness[: k + 1], 1.0 / timing.rate_hz)
+        return result
+
+    def _stop(
+        self,
+        b: int,
+        k: int,
+        t: float,
+        code: int,
+        reason: str,
+        stops: list[Stop | None],
+        stopped: np.ndarray,
+        end_tick: np.ndarray,
+    ) -> None:
+        """Stop plant ``b`` now: mode 0 at once, and for ``hold_ticks`` more ticks."""
+        self.plant.safe_stop(b)
+        stopped[b] = True
+        stops[b] = Stop(tick=k, time_s=t, code=code, reason=reason)
+        end_tick[b] = min(end_tick[b], k + self.hold_ticks + 1)
+        self.buffer.end[b] = end_tick[b]
+        self._event(b, t, k, sup.KINDS.get(code, "safety-stop"), reason)
+
+
+def timing_summary(lateness_s: np.ndarray, period_s: float) -> dict[str, float]:
+    """Median, p99, p99.9 and max lateness, and how many ticks were later than one period."""
+    lat = np.asarray(lateness_s)
+    return {
+        "lateness_median_s": float(np.median(lat)),
+        "lateness_p99_s": float(np.percentile(lat, 99)),
+        "lateness_p999_s": float(np.percentile(lat, 99.9)),
+        "lateness_max_s": float(lat.max()),
+        "late_ticks": int(np.count_nonzero(lat > period_s)),
+        "ticks": int(lat.size),
+    }

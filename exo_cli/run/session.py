@@ -1,0 +1,244 @@
+"""A session: one protocol run on a batch of plants, one trial file per plant.
+
+Builds the plant, controller and supervisor from a validated protocol, opens one
+``exo-trial/1`` file per subject, runs the control loop with the writer thread beside it, and
+closes each file as ``complete`` or ``aborted`` with its reason.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from datetime import UTC, datetime
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from exo_cli import __version__
+from exo_cli.config import to_dict
+from exo_cli.control.controller import Controller
+from exo_cli.errors import ExoError, OutputExistsError
+from exo_cli.plant.base import Plant
+from exo_cli.plant.sim.plant import SimElement, SimPlant
+from exo_cli.protocol.schema import Protocol, Subject
+from exo_cli.run.clock import RealTimeClock, SimClock
+from exo_cli.run.loop import ControlLoop, LoopResult, ProgressFn
+from exo_cli.safety import supervisor as sup
+from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
+from exo_cli.trial.writer import BackgroundWriter, SampleBuffer, TrialWriter
+
+
+@dataclass
+class SessionOptions:
+    mode: str | None = None  #: closed-loop / open-loop; None: the protocol's
+    cycles: int | None = None
+    seed: int = 0
+    out: Path = Path("trials")
+    force: bool = False
+    flush_interval_s: float = 0.1
+    fsync: bool = False
+    cli: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class TrialOutcome:
+    subject: str
+    path: Path
+    status: str
+    reason: str
+    rows: int
+
+
+@dataclass
+class SessionResult:
+    outcomes: list[TrialOutcome]
+    loop: LoopResult
+    buffer: SampleBuffer
+    mode: str
+
+
+def trial_filename(protocol: Protocol, subject: Subject, mode: str, seed: int, plant: str) -> str:
+    suffix = f"seed{seed}" if plant == "sim" else datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    return f"{protocol.name}_{subject.id}_{mode}_{plant}_{suffix}.h5"
+
+
+def effective_protocol(protocol: Protocol, opts: SessionOptions) -> Protocol:
+    """The protocol with the command-line overrides applied (cycles, mode)."""
+    body = protocol.body
+    if opts.cycles is not None:
+        body = replace(body, timing=replace(body.timing, cycles=opts.cycles))
+    if opts.mode is not None:
+        body = replace(body, controller=replace(body.controller, mode=opts.mode))  # type: ignore[arg-type]
+    return replace(protocol, body=body)
+
+
+def sim_plant_for(protocol: Protocol, subjects: Sequence[Subject], seed: int) -> SimPlant:
+    index = {s.id: i for i, s in enumerate(protocol.subjects)}
+    elements = [
+        SimElement(params=protocol.sim_params[s.id], motion=s.motion, seed=seed, subject_index=index[s.id])
+        for s in subjects
+    ]
+    return SimPlant(elements, protocol.body.timing)
+
+
+def _config_json(protocol: Protocol, subject: Subject, plant: Plant, b: int, opts: SessionOptions, extra: dict[str, Any]) -> str:
+    body = to_dict(protocol.body)
+    body["controller"]["impedance"]["stiffness_n"] = protocol.body.controller.impedance.force_gains()[2]
+    body["controller"]["impedance"]["damping_n_s_per_rad"] = protocol.body.controller.impedance.force_gains()[1]
+    body["controller"]["impedance"]["inertia_n_s2_per_rad"] = protocol.body.controller.impedance.force_gains()[0]
+    desc = plant.describe()
+    cfg = {
+        "protocol": body,
+        "subject": to_dict(subject),
+        "plant": desc["elements"][b] if "elements" in desc else desc,
+        "seed": opts.seed,
+        "command_line": opts.cli,
+        **extra,
+    }
+    return json.dumps(cfg, sort_keys=True, default=str)
+
+
+class _Signals:
+    """SIGTERM and SIGINT stop the trial safely (the files close as ``aborted``)."""
+
+    def __init__(self, loop: ControlLoop) -> None:
+        self.loop = loop
+        self.previous: dict[int, Any] = {}
+        self.received: int | None = None
+
+    def __enter__(self) -> _Signals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.received = signum
+        name = signal.Signals(signum).name
+        self.loop.request_stop(sup.INTERRUPT, f"stopped by {name}")
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+
+def run_session(
+    protocol: Protocol,
+    subjects: Sequence[Subject],
+    opts: SessionOptions,
+    *,
+    plant: Plant | None = None,
+    progress: ProgressFn | None = None,
+    on_event: Callable[[int | None, float, int, str, str], None] | None = None,
+    extra_config: dict[str, Any] | None = None,
+) -> SessionResult:
+    """Run ``subjects`` of ``protocol`` as one batch and write one file per subject."""
+    protocol = effective_protocol(protocol, opts)
+    body = protocol.body
+    mode = body.controller.mode
+    if plant is None:
+        plant = sim_plant_for(protocol, subjects, opts.seed)
+    if plant.batch != len(subjects):
+        raise ValueError("one plant per subject")
+    out = Path(opts.out)
+    paths = [out / trial_filename(protocol, s, mode, opts.seed, plant.kind) for s in subjects]
+    if not opts.force:
+        for p in paths:
+            if p.exists():
+                raise OutputExistsError(f"{p}: the file exists; use --force to overwrite it.")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ExoError(f"{out}: cannot create the output folder ({err.strerror}).") from None
+    timing = body.timing
+    controller = Controller([body.controller] * len(subjects), [body.safety] * len(subjects), timing.rate_hz)
+    supervisor = sup.Supervisor([body.safety] * len(subjects), timing.rate_hz)
+    groups = ["signals"] + (["truth"] if plant.kind == "sim" else []) + (["timing"] if plant.kind == "rig" else [])
+    buffer = SampleBuffer.allocate(len(subjects), timing.n_ticks, groups)
+    created = datetime.now(UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+    writers: list[TrialWriter] = []
+    try:
+        for b, (s, p) in enumerate(zip(subjects, paths, strict=True)):
+            attrs = {
+                "software_version": __version__,
+                "created_utc": created,
+                "plant": plant.kind,
+                "subject": s.id,
+                "load_kg": float(body.load_kg),
+                "control_mode": mode,
+                "rate_hz": float(timing.rate_hz),
+                "protocol_toml": protocol.text,
+                "config_json": _config_json(protocol, s, plant, b, opts, extra_config or {}),
+                "seed": int(opts.seed) if plant.kind == "sim" else -1,
+                "protocol_path": str(protocol.path),
+                "cycles": int(timing.cycles),
+            }
+            writers.append(
+                TrialWriter(p, attrs, truth="truth" in groups, timing="timing" in groups, overwrite=opts.force, fsync=opts.fsync)
+            )
+    except BaseException:
+        for w in writers:
+            w.abandon()
+        raise
+    bg = BackgroundWriter(writers, buffer, interval_s=opts.flush_interval_s)
+    clock = RealTimeClock(timing.rate_hz) if plant.kind == "rig" else SimClock()
+    loop = ControlLoop(
+        plant, controller, supervisor, timing, buffer,
+        writer=bg, clock=clock, stop_hold_s=body.safety.stop_hold_s, progress=progress, on_event=on_event,
+    )
+    bg.start()
+    try:
+        with _Signals(loop):
+            result = loop.run()
+    except BaseException as err:
+        # the motor is already stopped (the loop's finally); keep what was recorded
+        for b in range(len(writers)):
+            bg.event(b, buffer.count / timing.rate_hz, buffer.count, "error", f"run failed: {err}"[:200])
+        bg.finish([(STATUS_ABORTED, f"run failed: {err}")] * len(writers))
+        raise
+    statuses: list[tuple[str, str]] = []
+    for b, w in enumerate(writers):
+        w.set_group_attrs(
+            "tare",
+            {
+                "trunk_angle_zero_rad": float(result.tare_angle_rad[b]),
+                "force_offset_n": float(result.tare_force_n[b]),
+                "duration_s": float(timing.tare_s),
+                "description": "upright tare, drive disabled: subtracted from trunk_angle and force after it",
+            },
+        )
+        if result.timing:
+            w.set_group_attrs("timing", result.timing)
+        stop = result.stops[b]
+        statuses.append((STATUS_COMPLETE, "") if stop is None else (STATUS_ABORTED, stop.reason))
+    if bg.error is not None:
+        bg.abandon()
+        raise ExoError(f"{paths[0].parent}: writing the trial files failed ({bg.error}); the motor was stopped first.")
+    bg.finish(statuses)
+    outcomes = [
+        TrialOutcome(subject=s.id, path=p, status=st, reason=r, rows=int(result.rows[b]))
+        for b, (s, p, (st, r)) in enumerate(zip(subjects, paths, statuses, strict=True))
+    ]
+    return SessionResult(outcomes=outcomes, loop=result, buffer=buffer, mode=mode)
+
+
+def tracking_rmse(buffer: SessionResult | SampleBuffer) -> tuple[float, float, float]:
+    """Pooled RMSE (N), peak reference (N) and RMSE in % of it over the in-cycle samples."""
+    buf = buffer.buffer if isinstance(buffer, SessionResult) else buffer
+    errs = []
+    peak = 0.0
+    for b in range(buf.end.shape[0]):
+        n = int(buf.end[b])
+        sig = buf.data["signals"][b, :n]
+        inside = sig[:, 10] >= 0
+        errs.append(sig[inside, 5] - sig[inside, 4])
+        if inside.any():
+            peak = max(peak, float(sig[inside, 4].max()))
+    e = np.concatenate(errs) if errs else np.zeros(0)
+    rmse = float(np.sqrt(np.mean(e**2))) if e.size else float("nan")
+    return rmse, peak, 100.0 * rmse / peak if peak > 0 else float("nan")

@@ -1,0 +1,219 @@
+"""Safety supervisor: decides, every tick and for every plant of the batch, whether to stop.
+
+Checks (``design/rig-interface.md``, "Timeouts the host enforces", and ``design/peers.md``): no
+DriveStatus for ``drive_timeout_s``; no valid IMU frame for ``imu_timeout_s``; measured cable
+force above the hard limit; any non-finite sensor value; trunk angle out of range; the drive's
+fault, over-current, over-temperature and watchdog flags; a ``counter_echo`` lagging the sent
+counter; a drive that answers but does not follow its velocity commands. A stop is final for
+the trial: the runner then sends mode 0 for at least ``stop_hold_s`` and closes the file as
+``aborted`` with the reason.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numba as nb
+import numpy as np
+
+from exo_cli.plant.base import (
+    C_MODE,
+    C_VELOCITY_REF,
+    FLAG_ENABLED,
+    FLAG_FAULT,
+    FLAG_OVERCURRENT,
+    FLAG_OVERTEMP,
+    FLAG_WATCHDOG,
+    N_SENSORS,
+    S_COUNTER_LAG,
+    S_DRIVE_AGE,
+    S_DRIVE_FLAGS,
+    S_FORCE,
+    S_IMU_AGE,
+    S_MOTOR_VELOCITY,
+    S_TRUNK_ANGLE,
+)
+from exo_cli.protocol.schema import SafetyConfig
+
+# reason codes (0: all well)
+OK = 0
+FORCE_LIMIT = 1
+NON_FINITE = 2
+ANGLE_RANGE = 3
+IMU_TIMEOUT = 4
+DRIVE_TIMEOUT = 5
+DRIVE_FAULT = 6
+WATCHDOG = 7
+COUNTER_LAG = 8
+NOT_FOLLOWING = 9
+WRITER_FAILED = 10
+INTERRUPT = 11
+DRIVE_DISABLED = 12
+
+KINDS = {
+    FORCE_LIMIT: "safety-stop",
+    NON_FINITE: "safety-stop",
+    ANGLE_RANGE: "safety-stop",
+    IMU_TIMEOUT: "dropout",
+    DRIVE_TIMEOUT: "dropout",
+    DRIVE_FAULT: "drive-fault",
+    WATCHDOG: "drive-fault",
+    COUNTER_LAG: "drive-fault",
+    NOT_FOLLOWING: "drive-fault",
+    WRITER_FAILED: "write-failure",
+    INTERRUPT: "interrupt",
+    DRIVE_DISABLED: "drive-fault",
+}
+
+# limit columns
+(L_MAX_FORCE, L_ANGLE_MIN, L_ANGLE_MAX, L_IMU_TIMEOUT, L_DRIVE_TIMEOUT, L_COUNTER_LAG,
+ L_FOLLOW_ERR, L_FOLLOW_TIME, L_DT, N_LIMITS) = range(10)
+# state columns: time the follow error has lasted, the last mode sent
+(V_FOLLOW_S, V_LAST_MODE, V_LAST_VREF, V_DISABLED_S, N_VSTATE) = range(5)
+
+
+@nb.njit(cache=True)
+def check(
+    lim: np.ndarray, v: np.ndarray, sensors: np.ndarray, detail: np.ndarray, codes: np.ndarray
+) -> int:
+    """Write a reason code per plant into ``codes`` (0: fine) and the offending value into
+    ``detail``; return how many plants must stop."""
+    n_bad = 0
+    for b in range(lim.shape[0]):
+        code = OK
+        val = 0.0
+        for c in range(N_SENSORS):
+            if not math.isfinite(sensors[b, c]):
+                code = NON_FINITE
+                val = float(c)
+                break
+        if code == OK:
+            flags = int(sensors[b, S_DRIVE_FLAGS])
+            force = sensors[b, S_FORCE]
+            angle = sensors[b, S_TRUNK_ANGLE]
+            if sensors[b, S_DRIVE_AGE] > lim[b, L_DRIVE_TIMEOUT]:
+                code = DRIVE_TIMEOUT
+                val = sensors[b, S_DRIVE_AGE]
+            elif sensors[b, S_IMU_AGE] > lim[b, L_IMU_TIMEOUT]:
+                code = IMU_TIMEOUT
+                val = sensors[b, S_IMU_AGE]
+            elif force > lim[b, L_MAX_FORCE]:
+                code = FORCE_LIMIT
+                val = force
+            elif flags & FLAG_WATCHDOG:
+                code = WATCHDOG
+                val = float(flags)
+            elif flags & (FLAG_FAULT | FLAG_OVERCURRENT | FLAG_OVERTEMP):
+                code = DRIVE_FAULT
+                val = float(flags)
+            elif angle < lim[b, L_ANGLE_MIN] or angle > lim[b, L_ANGLE_MAX]:
+                code = ANGLE_RANGE
+                val = angle
+            elif sensors[b, S_COUNTER_LAG] > lim[b, L_COUNTER_LAG]:
+                code = COUNTER_LAG
+                val = sensors[b, S_COUNTER_LAG]
+            elif v[b, V_DISABLED_S] > lim[b, L_DRIVE_TIMEOUT]:
+                # commanded on, reporting off for longer than a drive timeout
+                code = DRIVE_DISABLED
+                val = float(flags)
+            else:
+                # a drive that answers but does not follow: in velocity mode, the measured
+                # velocity stays far from the reference for follow_time
+                if v[b, V_LAST_MODE] == 1.0:
+                    err = abs(v[b, V_LAST_VREF] - sensors[b, S_MOTOR_VELOCITY])
+                    if err > lim[b, L_FOLLOW_ERR]:
+                        v[b, V_FOLLOW_S] += lim[b, L_DT]
+                    else:
+                        v[b, V_FOLLOW_S] = 0.0
+                    if v[b, V_FOLLOW_S] > lim[b, L_FOLLOW_TIME]:
+                        code = NOT_FOLLOWING
+                        val = err
+                else:
+                    v[b, V_FOLLOW_S] = 0.0
+        if code != NON_FINITE and v[b, V_LAST_MODE] != 0.0 and not (int(sensors[b, S_DRIVE_FLAGS]) & FLAG_ENABLED):
+            v[b, V_DISABLED_S] += lim[b, L_DT]
+        else:
+            v[b, V_DISABLED_S] = 0.0
+        codes[b] = code
+        detail[b] = val
+        if code != OK:
+            n_bad += 1
+    return n_bad
+
+
+@nb.njit(cache=True)
+def note_commands(v: np.ndarray, commands: np.ndarray) -> None:
+    """Remember what was sent (the next check compares the drive's answer with it)."""
+    for b in range(v.shape[0]):
+        v[b, V_LAST_MODE] = commands[b, C_MODE]
+        v[b, V_LAST_VREF] = commands[b, C_VELOCITY_REF]
+
+
+SENSOR_NAMES = (
+    "time", "trunk angle", "trunk velocity", "trunk acceleration", "cable force",
+    "motor current", "motor velocity", "motor position", "IMU age", "drive age",
+    "drive flags", "counter lag",
+)
+
+
+def describe(code: int, value: float) -> str:
+    """One sentence for an operator."""
+    if code == FORCE_LIMIT:
+        return f"cable force {value:.1f} N above the hard limit"
+    if code == NON_FINITE:
+        return f"non-finite {SENSOR_NAMES[int(value)]} reading"
+    if code == ANGLE_RANGE:
+        return f"trunk angle {math.degrees(value):.1f} deg out of the allowed range"
+    if code == IMU_TIMEOUT:
+        return f"no valid IMU frame for {value * 1e3:.1f} ms"
+    if code == DRIVE_TIMEOUT:
+        return f"no DriveStatus for {value * 1e3:.1f} ms"
+    if code == DRIVE_FAULT:
+        return f"drive fault flags 0x{int(value):02x}"
+    if code == WATCHDOG:
+        return "drive command watchdog tripped"
+    if code == COUNTER_LAG:
+        return f"drive counter_echo lags by {int(value)} frames: commands are being lost"
+    if code == NOT_FOLLOWING:
+        return f"drive does not follow its velocity commands (error {value:.1f} rad/s)"
+    if code == DRIVE_DISABLED:
+        return f"drive reports disabled while commanded (flags 0x{int(value):02x})"
+    if code == WRITER_FAILED:
+        return "the trial file could not be written"
+    if code == INTERRUPT:
+        return "stopped by the user"
+    return f"unknown reason {code}"
+
+
+class Supervisor:
+    """Batch safety supervisor; allocation-free per tick."""
+
+    def __init__(self, safety: Sequence[SafetyConfig], rate_hz: float) -> None:
+        self.batch = len(safety)
+        self.lim = np.zeros((self.batch, N_LIMITS))
+        for b, s in enumerate(safety):
+            self.lim[b] = self.limits_row(s, rate_hz)
+        self.v = np.zeros((self.batch, N_VSTATE))
+        self.codes = np.zeros(self.batch, dtype=np.int64)
+        self.detail = np.zeros(self.batch)
+
+    @staticmethod
+    def limits_row(s: SafetyConfig, rate_hz: float) -> np.ndarray:
+        row = np.zeros(N_LIMITS)
+        row[L_MAX_FORCE] = s.max_force_n
+        row[L_ANGLE_MIN] = s.trunk_angle_min_rad
+        row[L_ANGLE_MAX] = s.trunk_angle_max_rad
+        row[L_IMU_TIMEOUT] = s.imu_timeout_s
+        row[L_DRIVE_TIMEOUT] = s.drive_timeout_s
+        row[L_COUNTER_LAG] = s.max_counter_lag
+        row[L_FOLLOW_ERR] = s.follow_error_rad_s
+        row[L_FOLLOW_TIME] = s.follow_time_s
+        row[L_DT] = 1.0 / rate_hz
+        return row
+
+    def check(self, sensors: np.ndarray) -> int:
+        return int(check(self.lim, self.v, sensors, self.detail, self.codes))
+
+    def note(self, commands: np.ndarray) -> None:
+        note_commands(self.v, commands)

@@ -1,0 +1,207 @@
+"""Read ``exo-trial/1`` files, refusing anything else with one sentence naming the file and why.
+
+The reader never changes a file: it opens read-only and copies the datasets into memory.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Collection
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from exo_cli.errors import TrialFileError
+from exo_cli.trial.schema import (
+    ROOT_ATTRS,
+    SCHEMA,
+    SCHEMA_NAME,
+    SCHEMA_VERSION,
+    SIGNAL_NAMES,
+    STATUS_RUNNING,
+    STATUSES,
+)
+
+
+@dataclass
+class Event:
+    """One row of ``/events``."""
+
+    time_s: float
+    tick: int
+    kind: str
+    message: str
+
+
+@dataclass
+class Trial:
+    """A trial file in memory: root attributes, ``/signals``, ``/truth`` (simulated plant only),
+    ``/timing`` (rig) and ``/events``."""
+
+    path: Path
+    attrs: dict[str, Any]
+    signals: dict[str, np.ndarray]
+    truth: dict[str, np.ndarray] | None = None
+    timing: dict[str, np.ndarray] | None = None
+    timing_attrs: dict[str, Any] = field(default_factory=dict)
+    events: list[Event] = field(default_factory=list)
+    groups: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def status(self) -> str:
+        return str(self.attrs["status"])
+
+    @property
+    def complete(self) -> bool:
+        return self.status != STATUS_RUNNING
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.signals["time"].shape[0])
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The fully resolved configuration the trial ran with (``config_json``)."""
+        return dict(json.loads(self.attrs["config_json"]))
+
+
+def _attr(value: Any) -> Any:
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _read_group(
+    f: Any, name: str, path: Path, only: Collection[str] | None = None
+) -> tuple[dict[str, np.ndarray], dict[str, Any], dict[str, int]]:
+    """Read the 1-D datasets of group ``name`` (only those in ``only`` if given; the others are
+    checked but not read) and return ``(data, group attrs, length of every dataset)``."""
+    import h5py
+
+    grp = f[name]
+    if not isinstance(grp, h5py.Group):
+        raise TrialFileError(f"{path}: '/{name}' is not a group, so this is not an {SCHEMA} file.")
+    out: dict[str, np.ndarray] = {}
+    lengths: dict[str, int] = {}
+    for key, ds in grp.items():
+        if isinstance(ds, h5py.Dataset):
+            if ds.ndim != 1:
+                raise TrialFileError(f"{path}: dataset '/{name}/{key}' is not one-dimensional.")
+            lengths[key] = int(ds.shape[0])
+            if only is None or key in only:
+                out[key] = ds[()]
+    attrs = {k: _attr(v) for k, v in grp.attrs.items()}
+    return out, attrs, lengths
+
+
+def _check_lengths(lengths: dict[str, int], group: str, path: Path) -> int:
+    n = lengths.get("time", next(iter(lengths.values()), 0))
+    for key, length in lengths.items():
+        if length != n:
+            raise TrialFileError(
+                f"{path}: dataset '/{group}/{key}' has {length} samples but '/{group}/time' "
+                f"has {n}; datasets of unequal length."
+            )
+    return int(n)
+
+
+def load_trial(
+    path: str | Path, *, channels: Collection[str] | None = None, truth: bool = True
+) -> Trial:
+    """Load a whole trial file into memory, validating it against ``exo-trial/1``.
+
+    ``channels`` limits which ``/signals`` datasets are read into ``Trial.signals`` (``time`` is
+    always read; every required dataset is still checked for presence and length), and
+    ``truth=False`` skips ``/truth``: analysis reads only what it uses, which is most of its cost.
+    Raises :class:`TrialFileError` with one sentence naming the file and what is wrong.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise TrialFileError(f"{path}: no such file.")
+    if path.is_dir():
+        raise TrialFileError(f"{path}: is a folder, not a trial file.")
+    if path.stat().st_size == 0:
+        raise TrialFileError(f"{path}: the file is empty.")
+    import h5py
+
+    try:
+        is_hdf5 = h5py.is_hdf5(path)
+    except OSError as err:
+        raise TrialFileError(f"{path}: cannot be read ({err.strerror or err}).") from None
+    if not is_hdf5:
+        raise TrialFileError(f"{path}: not an HDF5 file.")
+    try:
+        f = h5py.File(path, "r", locking=False)
+    except OSError as err:
+        text = str(err)
+        if "truncated" in text:
+            reason = "truncated HDF5 file (its writer may have died before the first flush)"
+        else:
+            reason = f"HDF5 cannot open it ({text.splitlines()[0] if text else 'unknown error'})"
+        raise TrialFileError(f"{path}: {reason}.") from None
+    try:
+        with f:
+            return _load_open(f, path, channels, truth)
+    except TrialFileError:
+        raise
+    except (OSError, KeyError, ValueError, RuntimeError) as err:
+        raise TrialFileError(f"{path}: damaged HDF5 content ({err}).") from None
+
+
+def _load_open(
+    f: Any, path: Path, channels: Collection[str] | None = None, want_truth: bool = True
+) -> Trial:
+    attrs = {k: _attr(v) for k, v in f.attrs.items()}
+    schema = attrs.get("schema")
+    if schema is None:
+        raise TrialFileError(f"{path}: an HDF5 file without a 'schema' attribute, not an {SCHEMA} file.")
+    name, _, version = str(schema).partition("/")
+    if name != SCHEMA_NAME:
+        raise TrialFileError(f"{path}: schema '{schema}' is not {SCHEMA}.")
+    if version != SCHEMA_VERSION:
+        newer = version.isdigit() and int(version) > int(SCHEMA_VERSION)
+        what = "a newer schema than this toolkit reads" if newer else "an unknown schema version"
+        raise TrialFileError(f"{path}: schema '{schema}' is {what} ({SCHEMA}); upgrade exo-cli.")
+    for key in ROOT_ATTRS:
+        if key not in attrs:
+            raise TrialFileError(f"{path}: root attribute '{key}' is missing.")
+    if attrs["status"] not in STATUSES:
+        raise TrialFileError(f"{path}: root attribute 'status' is '{attrs['status']}', not one of {', '.join(STATUSES)}.")
+    if "signals" not in f:
+        raise TrialFileError(f"{path}: group '/signals' is missing.")
+    only = None if channels is None else {"time", *channels}
+    signals, _, lengths = _read_group(f, "signals", path, only)
+    for key in SIGNAL_NAMES:
+        if key not in lengths:
+            raise TrialFileError(f"{path}: dataset '/signals/{key}' is missing.")
+    _check_lengths(lengths, "signals", path)
+    trial = Trial(path=path, attrs=attrs, signals=signals)
+    if "truth" in f and want_truth:
+        truth, _, truth_lengths = _read_group(f, "truth", path)
+        n_truth = _check_lengths(truth_lengths, "truth", path) if truth else 0
+        if truth and n_truth != trial.n_samples:
+            raise TrialFileError(
+                f"{path}: '/truth' has {n_truth} samples but '/signals' has {trial.n_samples}."
+            )
+        trial.truth = truth
+    if "timing" in f:
+        trial.timing, trial.timing_attrs, _ = _read_group(f, "timing", path)
+    if "events" in f:
+        rows = f["events"][()]
+        for row in rows:
+            trial.events.append(
+                Event(
+                    time_s=float(row["time"]),
+                    tick=int(row["tick"]),
+                    kind=_attr(row["kind"]),
+                    message=_attr(row["message"]),
+                )
+            )
+    for gname in ("tare", "summary"):
+        if gname in f:
+            trial.groups[gname] = {k: _attr(v) for k, v in f[gname].attrs.items()}
+    return trial

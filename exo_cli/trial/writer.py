@@ -1,0 +1,299 @@
+"""Write ``exo-trial/1`` files incrementally and crash-safely.
+
+Design (``design/engineering-notes.md``): h5py is never called from the control loop. The loop
+fills preallocated numpy arrays (:class:`SampleBuffer`) and bumps a row count; a writer thread
+(:class:`BackgroundWriter`) appends the new rows to every file and flushes at a fixed wall-time
+interval (0.1 s by default, at most 0.5 s), so a killed process loses at most one interval. Files
+are uncompressed while written (a compressed flush costs milliseconds) and pinned to the HDF5 1.10
+format so that Debian's ``h5dump`` reads them.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from exo_cli.errors import OutputExistsError
+from exo_cli.trial.schema import (
+    EVENT_DTYPE,
+    SCHEMA,
+    SIGNALS,
+    STATUS_ABORTED,
+    STATUS_COMPLETE,
+    STATUS_RUNNING,
+    TIMING,
+    TRUTH,
+    Channel,
+)
+
+CHUNK_ROWS = 4096
+LIBVER = ("v110", "v110")
+
+
+class TrialWriter:
+    """One trial file, open for appending. Not thread-safe: one thread calls it."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        attrs: Mapping[str, Any],
+        *,
+        truth: bool,
+        timing: bool,
+        overwrite: bool = False,
+        fsync: bool = False,
+    ) -> None:
+        self.path = Path(path)
+        if self.path.exists() and not overwrite:
+            raise OutputExistsError(
+                f"{self.path}: the file exists; use --force to overwrite it."
+            )
+        if overwrite and self.path.exists():
+            self.path.unlink()
+        self.fsync = fsync
+        self._f = h5py.File(self.path, "x", libver=LIBVER)
+        for key, value in attrs.items():
+            self._f.attrs[key] = value
+        self._f.attrs["schema"] = SCHEMA
+        self._f.attrs["status"] = STATUS_RUNNING
+        self._f.attrs["abort_reason"] = ""
+        self._groups: list[tuple[str, tuple[Channel, ...]]] = [("signals", SIGNALS)]
+        if truth:
+            self._groups.append(("truth", TRUTH))
+        if timing:
+            self._groups.append(("timing", TIMING))
+        self._ds: dict[str, h5py.Dataset] = {}
+        for gname, channels in self._groups:
+            grp = self._f.create_group(gname)
+            for ch in channels:
+                ds = grp.create_dataset(
+                    ch.name, shape=(0,), maxshape=(None,), dtype=ch.dtype, chunks=(CHUNK_ROWS,)
+                )
+                ds.attrs["unit"] = ch.unit
+                ds.attrs["description"] = ch.description
+                self._ds[f"{gname}/{ch.name}"] = ds
+        ev = self._f.create_dataset(
+            "events", shape=(0,), maxshape=(None,), dtype=EVENT_DTYPE, chunks=(64,)
+        )
+        ev.attrs["description"] = "what the operator should know: stops, dropouts, faults"
+        ev.attrs["time_unit"] = "s"
+        self._events = ev
+        self.rows = 0
+        self.flush()
+
+    @property
+    def group_names(self) -> list[str]:
+        return [g for g, _ in self._groups]
+
+    def append(self, blocks: Mapping[str, Mapping[str, np.ndarray]]) -> None:
+        """Append equal-length blocks: ``{"signals": {"time": arr, ...}, "truth": {...}}``."""
+        n = None
+        for gname, channels in self._groups:
+            block = blocks[gname]
+            for ch in channels:
+                data = np.asarray(block[ch.name], dtype=ch.dtype)
+                if n is None:
+                    n = data.shape[0]
+                elif data.shape[0] != n:
+                    raise ValueError(f"block '{gname}/{ch.name}' has {data.shape[0]} rows, not {n}")
+        if not n:
+            return
+        for gname, channels in self._groups:
+            block = blocks[gname]
+            for ch in channels:
+                ds = self._ds[f"{gname}/{ch.name}"]
+                ds.resize((self.rows + n,))
+                ds[self.rows :] = block[ch.name]
+        self.rows += n
+
+    def add_events(self, events: Sequence[tuple[float, int, str, str]]) -> None:
+        if not events:
+            return
+        rows = np.array(
+            [(t, k, kind.encode()[:24], msg.encode()[:200]) for t, k, kind, msg in events],
+            dtype=EVENT_DTYPE,
+        )
+        n0 = self._events.shape[0]
+        self._events.resize((n0 + len(rows),))
+        self._events[n0:] = rows
+
+    def set_group_attrs(self, group: str, attrs: Mapping[str, Any]) -> None:
+        grp = self._f.require_group(group)
+        for key, value in attrs.items():
+            grp.attrs[key] = value
+
+    def set_attrs(self, attrs: Mapping[str, Any]) -> None:
+        for key, value in attrs.items():
+            self._f.attrs[key] = value
+
+    def flush(self) -> None:
+        self._f.flush()
+        if self.fsync:
+            os.fsync(self._f.id.get_vfd_handle())
+
+    def close(self, status: str, reason: str = "") -> None:
+        """Set the final status (``complete`` or ``aborted``) and close the file."""
+        if not self._f.id.valid:
+            return
+        if status not in (STATUS_COMPLETE, STATUS_ABORTED):
+            raise ValueError(status)
+        self._f.attrs["status"] = status
+        self._f.attrs["abort_reason"] = reason if status == STATUS_ABORTED else ""
+        self.flush()
+        self._f.close()
+
+    def abandon(self) -> None:
+        """Close without changing the status (the file stays ``running``)."""
+        if self._f.id.valid:
+            self._f.close()
+
+
+@dataclass
+class SampleBuffer:
+    """Preallocated rows for a batch of trials, filled by the control loop.
+
+    ``data[group]`` is one float64 array ``(batch, capacity, channels)`` in the channel order of
+    :mod:`exo_cli.trial.schema` (integer channels are stored exactly as floats and cast when
+    written). The loop writes row ``k`` and then sets ``count = k + 1``; rows below ``count``
+    are final and may be read by the writer thread. ``end[b]`` is where trial ``b`` ends
+    (a trial stopped early ends before the others).
+    """
+
+    data: dict[str, np.ndarray]
+    channels: dict[str, tuple[Channel, ...]]
+    capacity: int
+    end: np.ndarray
+    count: int = 0
+
+    @classmethod
+    def allocate(cls, batch: int, capacity: int, groups: Sequence[str]) -> SampleBuffer:
+        tables = {"signals": SIGNALS, "truth": TRUTH, "timing": TIMING}
+        channels = {g: tables[g] for g in groups}
+        data = {g: np.zeros((batch, capacity, len(tables[g]))) for g in groups}
+        return cls(data=data, channels=channels, capacity=capacity, end=np.full(batch, capacity))
+
+    def stop_at(self, b: int) -> int:
+        """Rows of trial ``b`` that are final now."""
+        return int(min(self.count, self.end[b]))
+
+    def rows(self, b: int, start: int, stop: int) -> dict[str, dict[str, np.ndarray]]:
+        return {
+            g: {ch.name: arr[b, start:stop, i].astype(ch.dtype) for i, ch in enumerate(self.channels[g])}
+            for g, arr in self.data.items()
+        }
+
+    def column(self, group: str, name: str) -> np.ndarray:
+        """A ``(batch, count)`` view of one channel."""
+        names = [ch.name for ch in self.channels[group]]
+        return self.data[group][:, : self.count, names.index(name)]
+
+
+class BackgroundWriter:
+    """A thread that appends new buffer rows to each trial file and flushes every ``interval_s``.
+
+    Events are queued with :meth:`event` from any thread and written on the next flush. Any error
+    in the thread (a full disk, a failed write) is kept in :attr:`error` and the thread stops; the
+    control loop checks :attr:`error` every tick and stops the motor when it is set.
+    """
+
+    def __init__(
+        self, writers: Sequence[TrialWriter], buffer: SampleBuffer, interval_s: float = 0.1
+    ) -> None:
+        if not 0 < interval_s <= 0.5:
+            raise ValueError("the flush interval must be in (0, 0.5] s")
+        self.writers = list(writers)
+        self.buffer = buffer
+        self.interval_s = interval_s
+        self.error: BaseException | None = None
+        self.flushes = 0
+        self.last_flush_wall = time.monotonic()
+        self._written = [0] * len(self.writers)
+        self._events: list[list[tuple[float, int, str, str]]] = [[] for _ in self.writers]
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="exo-trial-writer", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def event(self, b: int | None, time_s: float, tick: int, kind: str, message: str) -> None:
+        """Queue an event for trial ``b`` (``None``: every trial of the batch)."""
+        with self._lock:
+            targets = range(len(self.writers)) if b is None else [b]
+            for i in targets:
+                self._events[i].append((time_s, tick, kind, message))
+
+    def _drain(self) -> None:
+        with self._lock:
+            events = self._events
+            self._events = [[] for _ in self.writers]
+        for b, w in enumerate(self.writers):
+            stop = self.buffer.stop_at(b)
+            if stop > self._written[b]:
+                w.append(self.buffer.rows(b, self._written[b], stop))
+                self._written[b] = stop
+            w.add_events(events[b])
+            w.flush()
+        self.flushes += 1
+        self.last_flush_wall = time.monotonic()
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.wait(self.interval_s):
+                self._drain()
+        except BaseException as err:  # noqa: BLE001 - reported to the control loop
+            self.error = err
+
+    def finish(self, statuses: Sequence[tuple[str, str]]) -> None:
+        """Stop the thread, write what is left, set each file's status and close it."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+        if self.error is None:
+            self._drain()
+        for w, (status, reason) in zip(self.writers, statuses, strict=True):
+            w.close(status, reason)
+
+    def abandon(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+        for w in self.writers:
+            w.abandon()
+
+
+def write_trial_file(
+    path: str | Path,
+    attrs: Mapping[str, Any],
+    signals: Mapping[str, np.ndarray],
+    *,
+    truth: Mapping[str, np.ndarray] | None = None,
+    timing: Mapping[str, np.ndarray] | None = None,
+    events: Sequence[tuple[float, int, str, str]] = (),
+    status: str = STATUS_COMPLETE,
+    reason: str = "",
+    overwrite: bool = False,
+) -> Path:
+    """Write a whole trial at once (tests, converters, synthetic data). Same layout as the loop's."""
+    w = TrialWriter(path, attrs, truth=truth is not None, timing=timing is not None, overwrite=overwrite)
+    blocks: dict[str, Mapping[str, np.ndarray]] = {"signals": signals}
+    if truth is not None:
+        blocks["truth"] = truth
+    if timing is not None:
+        blocks["timing"] = timing
+    w.append(blocks)
+    w.add_events(events)
+    if status == STATUS_RUNNING:
+        w.flush()
+        w.abandon()
+    else:
+        w.close(status, reason)
+    return w.path
