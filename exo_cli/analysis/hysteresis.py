@@ -57,7 +57,7 @@ def loop_area_an(force: Any, current: ArrayLike | None = None) -> float:
         return float("nan")
     dx = np.roll(x, -1) - x
     ym = 0.5 * (y + np.roll(y, -1))
-    return float(abs(np.dot(ym, dx)))
+    return float(abs(np.einsum("i,i->", ym, dx)))
 
 
 def smoothing_window(rate_hz: float, n: int | None = None) -> int:
@@ -115,43 +115,56 @@ def savgol_derivative(y: ArrayLike, window: int) -> FloatArray:
 
 
 def segment_savgol_derivative(
-    y: ArrayLike, starts: ArrayLike, window: int
+    y: ArrayLike, starts: ArrayLike, window: int, *, scaled: bool = True
 ) -> FloatArray:
     """:func:`savgol_derivative` of each segment (cycle) of ``y`` cut at ``starts``, for all
-    segments at once: one cumulative sum with a per-segment local index, and the segment edges
-    as two batched matrix products. Segments shorter than ``window`` use a shrunk window (NaN
-    below 4 samples)."""
+    segments at once. Inside, with C = cumsum(y) and D = cumsum(C) (Abel summation),
+    sum_{k=-h..h} k y[i+k] = h (C[i+h] + C[i-h-1]) - (D[i+h-1] - D[i-h-1]); the segment edges
+    are two batched matrix products. Segments shorter than ``window`` use the largest odd window
+    that fits (0, "flat", below 4 samples). Agrees with the per-segment function to rounding
+    (about 1e-10 relative). ``scaled=False`` skips the division by sum k^2 (sign only)."""
     v = as_array(y)
     n = v.size
     st = np.asarray(starts, dtype=np.intp)
     stops = np.append(st[1:], n).astype(np.intp)
     counts = stops - st
-    out = np.full(n, np.nan)
+    out = np.zeros(n)
     if n == 0:
         return out
     h = window // 2
-    v0 = v - v.mean()
+    norm = h * (h + 1) * (2 * h + 1) / 3.0
+    v0 = v - v.mean()  # smaller cumulative sums, better rounding
     if n >= window:
-        local = np.arange(n, dtype=np.float64) - np.repeat(st, counts)
-        c0 = np.concatenate([[0.0], np.cumsum(v0)])
-        c1 = np.concatenate([[0.0], np.cumsum(local * v0)])
-        w0 = c0[2 * h + 1 :] - c0[: n - 2 * h]
-        w1 = c1[2 * h + 1 :] - c1[: n - 2 * h]
-        norm = h * (h + 1) * (2 * h + 1) / 3.0
-        out[h : n - h] = (w1 - local[h : n - h] * w0) / norm  # wrong near segment edges:
-        long = counts >= window  # ... which are overwritten here
+        # C[m + 1] = sum of v0[:m + 1] and D[m + 1] = sum of C[:m + 2], shifted by one so that
+        # index -1 of the formula is position 0 here
+        C = np.empty(n + 1)
+        C[0] = 0.0
+        np.cumsum(v0, out=C[1:])
+        D = np.cumsum(C)
+        # centres i = h .. n-h-1: C[i+h] -> C[i+h+1], C[i-h-1] -> C[i-h], D likewise
+        num = C[2 * h + 1 :] + C[: n - 2 * h]
+        num *= h
+        num -= D[2 * h : n]
+        num += D[: n - 2 * h]
+        if scaled:
+            num /= norm
+        out[h : n - h] = num  # wrong within h of a segment edge: those are overwritten here
+        long = counts >= window
         if long.any():
             left, right = _edge_operators(window)
+            if not scaled:
+                left, right = left * norm, right * norm
             ar = np.arange(window)
             a = st[long][:, None]
             b = stops[long][:, None]
-            out[a + ar[:h]] = v0[a + ar] @ left.T
-            out[b - h + ar[:h]] = v0[b - window + ar] @ right.T
+            out[a + ar[:h]] = np.einsum("sw,hw->sh", v0[a + ar], left)
+            out[b - h + ar[:h]] = np.einsum("sw,hw->sh", v0[b - window + ar], right)
     for s0, e0 in zip(st[counts < window], stops[counts < window], strict=True):
         m = int(e0 - s0)
         w = m if m % 2 else m - 1  # the largest odd window that fits
         if w >= SMOOTH_POLYORDER + 2:
-            out[s0:e0] = savgol_derivative(v[s0:e0], w)
+            d = savgol_derivative(v[s0:e0], w)
+            out[s0:e0] = d if scaled else d * (w // 2) * (w // 2 + 1) * w / 3.0
     return out
 
 
@@ -161,7 +174,7 @@ def segment_branch_labels(
     """+1 where the smoothed force rises (loading), -1 where it falls (unloading), 0 where it is
     flat or the cycle is too short to smooth; cycle by cycle (cut at ``starts``)."""
     d = segment_savgol_derivative(force, starts, smoothing_window(rate_hz))
-    return np.where(np.isfinite(d), np.sign(d), 0.0).astype(np.int8)
+    return np.sign(d).astype(np.int8)
 
 
 def branch_labels(force: ArrayLike, rate_hz: float = 1000.0) -> NDArray[np.int8]:
@@ -192,33 +205,52 @@ class BranchBins:
 def segment_branch_bins(
     force: ArrayLike,
     current: ArrayLike,
-    labels: ArrayLike,
+    slope: ArrayLike,
     starts: ArrayLike,
     n_bins: int = N_BINS,
 ) -> BranchBins:
     """Per cycle (cut at ``starts``): bin ``force`` into ``n_bins`` equal bins between 10 % and
-    90 % of that cycle's force range and average ``current`` per bin on each branch (``labels``:
-    +1 loading, -1 unloading). One ``np.bincount`` for all cycles."""
+    90 % of that cycle's force range and average ``current`` per bin on each branch. ``slope``
+    tells the branches apart by its sign (> 0 loading, < 0 unloading, 0 neither): branch labels
+    or the smoothed force's derivative itself. One ``np.bincount`` for all cycles and bins."""
     f = as_array(force)
     i = as_array(current)
-    lab = np.asarray(labels)
+    d = np.asarray(slope)
     st = np.asarray(starts, dtype=np.intp)
     S = st.size
     counts = np.diff(np.append(st, f.size))
     fmin = np.minimum.reduceat(f, st)
-    fmax = np.maximum.reduceat(f, st)
-    rng = fmax - fmin
+    rng = np.maximum.reduceat(f, st) - fmin
     lo = fmin + BIN_LO * rng
     hi = fmin + BIN_HI * rng
     edges = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, n_bins + 1)[None, :]
-    seg = np.repeat(np.arange(S), counts)
-    width = np.where(rng > 0, hi - lo, 1.0)
-    k = np.floor((f - lo[seg]) / width[seg] * n_bins).astype(np.int64)
-    k[f == hi[seg]] = n_bins - 1  # the top edge belongs to the last bin
-    ok = (k >= 0) & (k < n_bins) & (lab != 0) & (rng[seg] > 0)
-    key = (seg[ok] * n_bins + k[ok]) * 2 + (lab[ok] < 0)  # even: loading, odd: unloading
-    nb = np.bincount(key, minlength=2 * n_bins * S).reshape(S, n_bins, 2)
-    sums = np.bincount(key, weights=i[ok], minlength=2 * n_bins * S).reshape(S, n_bins, 2)
+    flat = ~(rng > 0)
+    scale = n_bins / np.where(flat, 1.0, hi - lo)
+    lo = np.where(flat, np.inf, lo)  # a flat cycle has no bins: every sample falls below
+    u = f - np.repeat(lo, counts)
+    u *= np.repeat(scale, counts)  # bin coordinate: 0 .. n_bins across 10-90 % of the range
+    ok = u >= 0.0
+    ok &= u <= n_bins
+    ok &= d != 0
+    np.minimum(u, n_bins - 0.5, out=u)  # the top edge belongs to the last bin
+    # key = 2 (cycle * n_bins + bin) + (1 if unloading), everything else in one dump slot
+    key = u.astype(np.intp)
+    key += np.repeat(np.arange(0, S * n_bins, n_bins, dtype=np.intp), counts)
+    key *= 2
+    key += d < 0
+    dump = 2 * n_bins * S
+    key[~ok] = dump
+    # the force moves slowly through the bins, so the keys come in runs: sum the current over
+    # each run (reduceat), then add the runs up per key (a bincount over a few runs per bin)
+    run = np.flatnonzero(key[1:] != key[:-1]) + 1
+    run = np.concatenate(([0], run))
+    run_key = key[run]
+    run_len = np.diff(np.append(run, key.size))
+    run_sum = np.add.reduceat(i, run)
+    nb = np.bincount(run_key, weights=run_len, minlength=dump + 1)[:dump].reshape(S, n_bins, 2)
+    sums = np.bincount(run_key, weights=run_sum, minlength=dump + 1)[:dump].reshape(
+        S, n_bins, 2
+    )
     means = np.full(nb.shape, np.nan)
     np.divide(sums, nb, out=means, where=nb > 0)
     return BranchBins(edges, means[:, :, 0], means[:, :, 1])
@@ -246,13 +278,19 @@ def segment_hysteresis(
     n = f.size
     stops = np.append(st[1:], n).astype(np.intp)
     counts = stops - st
-    # closed trapezoid line integral: each sample to the next, the last back to the first
-    nxt = np.arange(1, n + 1)
-    nxt[stops - 1] = st
-    term = 0.5 * (i + i[nxt]) * (f[nxt] - f)
-    area = np.abs(np.add.reduceat(term, st))
+    # closed trapezoid line integral: each sample to the next (slices over all cycles; the
+    # term from a cycle's last sample into the next cycle is swapped for the closing term back
+    # to its own first sample)
+    term = np.empty(n)
+    term[-1] = 0.0
+    np.add(i[:-1], i[1:], out=term[:-1])
+    term[:-1] *= np.diff(f)
+    last = stops - 1
+    term[last] = (i[last] + i[st]) * (f[st] - f[last])
+    area = 0.5 * np.abs(np.add.reduceat(term, st))
     area[counts < 3] = np.nan
-    bins = segment_branch_bins(f, i, segment_branch_labels(f, st, rate_hz), st, n_bins)
+    slope = segment_savgol_derivative(f, st, smoothing_window(rate_hz), scaled=False)
+    bins = segment_branch_bins(f, i, slope, st, n_bins)
     used = bins.used
     n_used = used.sum(axis=1)
     load = np.where(used, bins.loading_a, 0.0)

@@ -26,6 +26,16 @@ PAPER_STIFFNESS_N = 200.0
 STIFFNESS_CONFIG_PATH = ("controller", "impedance", "stiffness_n")
 
 
+def _dot(a: FloatArray, b: FloatArray) -> float:
+    """sum(a * b) by numpy's own loop: a BLAS dot wakes OpenBLAS's threads, which cost up to
+    15 ms per call on a 2-core machine."""
+    return float(np.einsum("i,i->", a, b))
+
+
+def _sum1(a: FloatArray) -> float:
+    return float(np.einsum("i->", a))
+
+
 @dataclass(frozen=True)
 class LineFit:
     """y = slope_n x + intercept_n, with the coefficient of determination r2."""
@@ -59,7 +69,25 @@ class Moments:
         my = float(np.mean(y))
         dx = x - mx
         dy = y - my
-        return cls(int(x.size), mx, my, float(dx @ dx), float(dy @ dy), float(dx @ dy))
+        return cls(int(x.size), mx, my, _dot(dx, dx), _dot(dy, dy), _dot(dx, dy))
+
+    @classmethod
+    def from_shared_x(cls, x: FloatArray, *ys: FloatArray) -> list[Moments]:
+        """Moments of (x, y) for several y against one x, from raw sums without temporaries:
+        Sxy = sum(x y) - n mean(x) mean(y). For trial signals (|mean| of the order of the SD)
+        this loses under one digit against centring first; :meth:`from_arrays` centres."""
+        n = int(x.size)
+        if n == 0:
+            return [cls() for _ in ys]
+        mx = _sum1(x) / n
+        sxx = _dot(x, x) - n * mx * mx
+        out = []
+        for y in ys:
+            my = _sum1(y) / n
+            syy = _dot(y, y) - n * my * my
+            sxy = _dot(x, y) - n * mx * my
+            out.append(cls(n, mx, my, max(sxx, 0.0), max(syy, 0.0), sxy))
+        return out
 
     def __add__(self, other: Moments) -> Moments:
         if self.n == 0:

@@ -12,7 +12,7 @@ per ``control_mode``: figures compare closed and open loop), ``warnings`` and ``
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -90,14 +90,18 @@ def prepare_trial(trial: Trial) -> PreparedTrial:
     cyc = sig["cycle"]
     spans = cycle_spans(cyc)
     complete, incomplete = complete_cycles(cyc, trial.status, stop_tick(trial), spans)
-    index, ids, starts = select_cycles(cyc, complete, spans)
-    contiguous = index.size == 0 or (index[-1] - index[0] + 1 == index.size)
+    want = np.isin(spans.ids, complete)
+    first, last = spans.first[want], spans.last[want]
+    if spans.contiguous and first.size and np.all(first[1:] == last[:-1] + 1):
+        # the normal case: complete cycles back to back, one slice (views, no copies)
+        ids = spans.ids[want]
+        starts = (first - first[0]).astype(np.intp)
+        index: slice | NDArray[np.intp] = slice(int(first[0]), int(last[-1]) + 1)
+    else:
+        index, ids, starts = select_cycles(cyc, complete, spans)
 
     def pick(name: str) -> FloatArray:
-        arr = np.asarray(sig[name], dtype=np.float64)
-        if contiguous and index.size:
-            return arr[index[0] : index[-1] + 1]  # a view: no copy in the normal case
-        return arr[index]
+        return np.asarray(sig[name], dtype=np.float64)[index]
 
     try:
         config: Any = trial.config
@@ -124,9 +128,17 @@ def prepare_trial(trial: Trial) -> PreparedTrial:
 
 @dataclass
 class FileResult:
-    """Everything computed from one file; pooled values add these up."""
+    """Everything computed from one file (no sample arrays: files are analysed one at a time
+    and dropped); pooled values add these up."""
 
-    prepared: PreparedTrial
+    path: str
+    status: str
+    control_mode: str
+    subject: str
+    design_stiffness_n: float
+    cycle_ids: list[int]
+    cycle_samples: list[int]
+    cycle_durations_s: list[float | None]
     tracking: TrackingSums
     cycle_tracking: list[TrackingSums]
     force_moments: Moments
@@ -137,14 +149,25 @@ class FileResult:
 
 def analyze_prepared(p: PreparedTrial) -> FileResult:
     """Tracking, linearity and hysteresis of one prepared trial."""
-    x = np.sin(p.trunk_angle)
     per_cycle = segment_tracking(p.force, p.force_ref, p.starts)
+    force_m, ref_m = Moments.from_shared_x(np.sin(p.trunk_angle), p.force, p.force_ref)
+    stops = p.stops
+    counts = stops - p.starts
+    dt = 1.0 / p.rate_hz
+    durations = (p.time[stops - 1] - p.time[p.starts] + dt) if p.starts.size else []
     return FileResult(
-        prepared=p,
+        path=p.path,
+        status=p.trial.status,
+        control_mode=p.control_mode,
+        subject=str(p.trial.attrs.get("subject", "")),
+        design_stiffness_n=p.design_stiffness_n,
+        cycle_ids=[int(i) for i in p.cycle_ids],
+        cycle_samples=[int(c) for c in counts],
+        cycle_durations_s=[num(d) for d in durations],
         tracking=_sum(per_cycle, TrackingSums()),
         cycle_tracking=per_cycle,
-        force_moments=Moments.from_arrays(x, p.force),
-        ref_moments=Moments.from_arrays(x, p.force_ref),
+        force_moments=force_m,
+        ref_moments=ref_m,
         cycle_hysteresis=segment_hysteresis(p.force, p.motor_current, p.starts, p.rate_hz),
         health=trial_health(p.trial, [int(i) for i in p.cycle_ids], p.incomplete_ids),
     )
@@ -162,7 +185,7 @@ def _block(results: Sequence[FileResult]) -> dict[str, Any]:
     tracking: TrackingSums = _sum((r.tracking for r in results), TrackingSums())
     force_m: Moments = _sum((r.force_moments for r in results), Moments())
     ref_m: Moments = _sum((r.ref_moments for r in results), Moments())
-    stiffness = {r.prepared.design_stiffness_n for r in results}
+    stiffness = {r.design_stiffness_n for r in results}
     k = stiffness.pop() if len(stiffness) == 1 else float("nan")
     linearity = linearity_from_fits(force_m.fit(), ref_m.fit(), k)
     cycles = [c for r in results for c in r.cycle_hysteresis]
@@ -176,96 +199,109 @@ def _block(results: Sequence[FileResult]) -> dict[str, Any]:
     }
 
 
-def analyze_trials(
-    trials: Sequence[Trial], problems: Sequence[dict[str, str]] = ()
-) -> dict[str, Any]:
-    """The ``exo-analysis/1`` document for loaded trials (``problems``: files that failed to
-    load, ``{"path", "reason"}``, carried into the document)."""
-    from exo_cli import __version__
+class _Collector:
+    """Analyses trials one at a time and builds the document at the end."""
 
-    doc_problems = [dict(p) for p in problems]
-    warnings: list[dict[str, str]] = []
-    notes: list[dict[str, str]] = []
-    results: list[FileResult] = []
-    for trial in trials:
+    def __init__(self, problems: Sequence[dict[str, str]] = ()) -> None:
+        self.problems = [dict(p) for p in problems]
+        self.warnings: list[dict[str, str]] = []
+        self.notes: list[dict[str, str]] = []
+        self.results: list[FileResult] = []
+
+    def add(self, trial: Trial) -> None:
         p = prepare_trial(trial)
         if p.stiffness_note:
-            notes.append({"path": p.path, "note": p.stiffness_note})
+            self.notes.append({"path": p.path, "note": f"{p.path}: {p.stiffness_note}"})
         if p.cycle_ids.size == 0:
             why = f"status '{trial.status}'"
             if p.incomplete_ids:
                 why += f", cycle {p.incomplete_ids[-1]} was cut"
-            doc_problems.append(
+            self.problems.append(
                 {"path": p.path, "reason": f"{p.path}: no complete cycle to analyse ({why})."}
             )
-            continue
+            return
         if p.incomplete_ids or trial.status != "complete":
             left = ", ".join(str(i) for i in p.incomplete_ids) or "none"
             what = {
                 "running": "is still marked 'running' (its writer died)",
                 "aborted": f"was aborted ({trial.attrs.get('abort_reason', '') or 'no reason'})",
             }.get(trial.status, f"has status '{trial.status}'")
-            warnings.append(
+            self.warnings.append(
                 {
                     "path": p.path,
                     "message": f"{p.path} {what}; analysed over its {p.cycle_ids.size} complete "
                     f"cycles (cut cycles left out: {left}).",
                 }
             )
-        results.append(analyze_prepared(p))
+        self.results.append(analyze_prepared(p))
 
-    files = []
-    cycles = []
-    for r in results:
-        p = r.prepared
-        block = _block([r])
-        files.append(
-            {
-                "path": p.path,
-                "status": p.trial.status,
-                "complete_cycles": int(p.cycle_ids.size),
-                "control_mode": p.control_mode,
-                "subject": str(p.trial.attrs.get("subject", "")),
-                "tracking": block["tracking"],
-                "linearity": block["linearity"],
-                "hysteresis": block["hysteresis"],
-                "health": r.health,
-            }
-        )
-        for k, (cid, sl) in enumerate(zip(p.cycle_ids, p.cycle_slices(), strict=True)):
-            t = p.time[sl]
-            cycles.append(
+    def problem(self, path: str | Path, reason: str) -> None:
+        self.problems.append({"path": str(path), "reason": reason})
+
+    def document(self) -> dict[str, Any]:
+        from exo_cli import __version__
+
+        files = []
+        cycles = []
+        for r in self.results:
+            block = _block([r])
+            files.append(
                 {
-                    "path": p.path,
-                    "cycle": int(cid),
-                    "control_mode": p.control_mode,
-                    "subject": str(p.trial.attrs.get("subject", "")),
-                    "samples": int(t.size),
-                    "duration_s": num(t[-1] - t[0] + 1.0 / p.rate_hz) if t.size else None,
-                    "tracking": r.cycle_tracking[k].metrics(),
-                    "hysteresis": r.cycle_hysteresis[k],
+                    "path": r.path,
+                    "status": r.status,
+                    "complete_cycles": len(r.cycle_ids),
+                    "control_mode": r.control_mode,
+                    "subject": r.subject,
+                    "tracking": block["tracking"],
+                    "linearity": block["linearity"],
+                    "hysteresis": block["hysteresis"],
+                    "health": r.health,
                 }
             )
-    modes: dict[str, list[FileResult]] = {}
-    for r in results:
-        modes.setdefault(r.prepared.control_mode, []).append(r)
-    pooled = _block(results)
-    if len({r.prepared.design_stiffness_n for r in results}) > 1:
-        notes.append(
-            {"path": "", "note": "the files have different stiffness gains; no pooled slope "
-             "deviation."}
-        )
-    return {
-        "schema": SCHEMA,
-        "software_version": __version__,
-        "pooled": pooled,
-        "by_mode": {mode: _block(rs) for mode, rs in sorted(modes.items())},
-        "files": files,
-        "cycles": cycles,
-        "problems": doc_problems,
-        "warnings": warnings,
-        "notes": notes,
-    }
+            for k, cid in enumerate(r.cycle_ids):
+                cycles.append(
+                    {
+                        "path": r.path,
+                        "cycle": cid,
+                        "control_mode": r.control_mode,
+                        "subject": r.subject,
+                        "samples": r.cycle_samples[k],
+                        "duration_s": r.cycle_durations_s[k],
+                        "tracking": r.cycle_tracking[k].metrics(),
+                        "hysteresis": r.cycle_hysteresis[k],
+                    }
+                )
+        modes: dict[str, list[FileResult]] = {}
+        for r in self.results:
+            modes.setdefault(r.control_mode, []).append(r)
+        notes = list(self.notes)
+        if len({r.design_stiffness_n for r in self.results}) > 1:
+            notes.append(
+                {"path": "", "note": "the files have different stiffness gains; no pooled "
+                 "slope deviation."}
+            )
+        return {
+            "schema": SCHEMA,
+            "software_version": __version__,
+            "pooled": _block(self.results),
+            "by_mode": {mode: _block(rs) for mode, rs in sorted(modes.items())},
+            "files": files,
+            "cycles": cycles,
+            "problems": self.problems,
+            "warnings": self.warnings,
+            "notes": notes,
+        }
+
+
+def analyze_trials(
+    trials: Iterable[Trial], problems: Sequence[dict[str, str]] = ()
+) -> dict[str, Any]:
+    """The ``exo-analysis/1`` document for loaded trials (``problems``: files that failed to
+    load, ``{"path", "reason"}``, carried into the document)."""
+    collector = _Collector(problems)
+    for trial in trials:
+        collector.add(trial)
+    return collector.document()
 
 
 def expand_paths(items: Iterable[str | Path]) -> list[Path]:
@@ -306,11 +342,36 @@ def load_trials(
     return trials, problems
 
 
+def iter_trials(
+    paths: Iterable[str | Path], *, channels: Sequence[str] | None = ANALYSIS_CHANNELS
+) -> Iterator[Trial | tuple[Path, str]]:
+    """Load trial files one at a time (at most one in memory while the caller works on it).
+    Yields a ``Trial``, or ``(path, one-sentence reason)`` for a file that is not an
+    ``exo-trial/1`` file. (Reading the next file in a thread was measured slower: h5py holds
+    the interpreter lock while it reads.)"""
+    from exo_cli.trial.reader import load_trial
+
+    for path in paths:
+        try:
+            yield load_trial(path, channels=channels, truth=False)
+        except TrialFileError as err:
+            yield (Path(path), str(err))
+
+
 def analyze_files(paths: Iterable[str | Path]) -> dict[str, Any]:
     """The ``exo-analysis/1`` document for trial files and folders (see :func:`expand_paths`);
-    bad files are listed in ``problems`` with one sentence each, the others analysed."""
-    trials, problems = load_trials(expand_paths(paths))
-    return analyze_trials(trials, problems)
+    bad files are listed in ``problems`` with one sentence each, the others analysed. Files
+    are read and analysed one at a time (memory stays flat over many files)."""
+    from exo_cli.analysis._alloc import tune_allocator
+
+    tune_allocator()
+    collector = _Collector()
+    for item in iter_trials(expand_paths(paths)):
+        if isinstance(item, tuple):
+            collector.problem(*item)
+        else:
+            collector.add(item)
+    return collector.document()
 
 
 def cycle_rows(doc: dict[str, Any]) -> list[dict[str, Any]]:

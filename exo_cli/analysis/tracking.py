@@ -92,7 +92,7 @@ class TrackingSums:
         return cls(
             n=int(e.size),
             sum_e=float(np.sum(e)),
-            sum_e2=float(np.dot(e, e)),
+            sum_e2=float(np.einsum("i,i->", e, e)),
             sum_abs=float(np.sum(a)),
             max_abs=float(np.max(a)),
             peak_ref=float(np.max(force_ref)),
@@ -132,12 +132,13 @@ def segment_tracking(
     if starts.size == 0:
         return []
     e = force - force_ref
-    a = np.abs(e)
     counts = np.diff(np.append(starts, e.size))
     s_e = np.add.reduceat(e, starts)
-    s_e2 = np.add.reduceat(e * e, starts)
-    s_a = np.add.reduceat(a, starts)
-    m_a = np.maximum.reduceat(a, starts)
+    tmp = np.abs(e)
+    s_a = np.add.reduceat(tmp, starts)
+    m_a = np.maximum.reduceat(tmp, starts)
+    np.multiply(e, e, out=tmp)
+    s_e2 = np.add.reduceat(tmp, starts)
     peak = np.maximum.reduceat(force_ref, starts)
     return [
         TrackingSums(int(c), float(se), float(se2), float(sa), float(ma), float(p))

@@ -8,7 +8,7 @@ Heavy imports (numpy, rich, the models) stay inside the command functions.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -49,7 +49,8 @@ def _emit_json(command: str, payload: dict[str, Any]) -> None:
             return [clean(v) for v in x]
         return x
 
-    typer.echo(json.dumps(clean({"schema": "exo-model/1", "command": command, **payload}), indent=2))
+    doc = clean({"schema": "exo-model/1", "command": command, **payload})
+    typer.echo(json.dumps(doc, indent=2))
 
 
 def _print(table: Table, notes: list[str]) -> None:
@@ -136,8 +137,15 @@ def rom_command(
         return
     table = _table(
         f"Range of motion: n = {discs}, beta = {math.degrees(beta):.2f} deg ({source})",
-        ["motion", "required [deg]", "capacity [deg]", "per joint [deg]", "limit [deg]",
-         "min discs", "ok"],
+        [
+            "motion",
+            "required [deg]",
+            "capacity [deg]",
+            "per joint [deg]",
+            "limit [deg]",
+            "min discs",
+            "ok",
+        ],
     )
     for r in rows:
         table.add_row(
@@ -339,12 +347,14 @@ def _reduction_rows(table: Table, reds: dict[str, Any]) -> None:
 @model_app.command("spine")
 @user_errors
 def spine_command(
-    trial: Path | None = typer.Option(
-        None,
-        "--trial",
-        help="Replay a recorded trial: its trunk angle and cable force (tension) instead of the "
-        "paper's prescribed lift.",
-    ),
+    trial: Annotated[
+        Path | None,
+        typer.Option(
+            "--trial",
+            help="Replay a recorded trial: its trunk angle and cable force (tension) instead of "
+            "the paper's prescribed lift.",
+        ),
+    ] = None,
     mass_kg: float = typer.Option(78.0, "--mass", help="Subject body mass \\[kg]."),
     height_m: float = typer.Option(1.75, "--height", help="Subject height \\[m]."),
     load_kg: float | None = typer.Option(
@@ -445,8 +455,7 @@ def spine_command(
             f"L5/S1 loads, prescribed lift: trunk {start_deg:g} -> 0 deg in {duration_s:g} s, "
             f"{peak_force_n:g} cos(pi t/{2 * duration_s:g}) N; {mass_kg:g} kg, {height_m:g} m, "
             f"load {body.load_mass_kg:g} kg, D_e {body.erector_arm_m:g} m",
-            ["quantity", "without [N @ s]", "with [N @ s]", "peak-to-peak [%]",
-             "same instant [%]"],
+            ["quantity", "without [N @ s]", "with [N @ s]", "peak-to-peak [%]", "same instant [%]"],
         )
         _reduction_rows(table, rep.reductions)
         if rep.clipped_samples:
@@ -510,14 +519,15 @@ def spine_command(
     relief = _table(
         f"Predicted L5/S1 relief: load {body.load_mass_kg:g} kg, subject {mass_kg:g} kg, "
         f"{height_m:g} m, D_e {body.erector_arm_m:g} m",
-        ["cycle", "F_p peak [N]", "p2p [%]", "same [%]", "mean [%]", "F_s peak [N]",
-         "p2p [%]"],
+        ["cycle", "F_p peak [N]", "p2p [%]", "same [%]", "mean [%]", "F_s peak [N]", "p2p [%]"],
     )
     for c in [*rel.cycles, rel.pooled]:
         comp, shear = c.reductions["compression"], c.reductions["shear"]
         label = "all" if c.cycle < 0 else str(c.cycle)
         forces.add_row(
-            label, f"{c.peak_tension_n:.0f}", f"{c.peak_f_exo_n:.0f}",
+            label,
+            f"{c.peak_tension_n:.0f}",
+            f"{c.peak_f_exo_n:.0f}",
             f"{c.peak_exo_moment_nm:.1f}",
         )
         relief.add_row(

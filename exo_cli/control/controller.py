@@ -26,6 +26,7 @@ def pack_controller(cfg: ControllerConfig, safety: SafetyConfig, rate_hz: float)
     q[K.Q_KD] = pid.kd_rad_per_n
     q[K.Q_D_TAU] = 1.0 / (2.0 * math.pi * pid.derivative_filter_hz)
     q[K.Q_U_LIMIT] = pid.output_limit_rad_s
+    q[K.Q_SLACK_N] = pid.slack_force_n
     q[K.Q_DT] = 1.0 / rate_hz
     tr = cfg.transmission
     q[K.Q_GEAR] = tr.gear_ratio

@@ -25,9 +25,9 @@ from exo_cli.plant.base import (
 (
     Q_MODE, Q_J, Q_B, Q_K, Q_PROFILE, Q_THETA_REF, Q_F_LIMIT,
     Q_KP, Q_KI, Q_KD, Q_D_TAU, Q_U_LIMIT, Q_DT,
-    Q_GEAR, Q_RP, Q_KT, Q_I_LIMIT,
+    Q_GEAR, Q_RP, Q_KT, Q_I_LIMIT, Q_SLACK_N,
     N_QPARAMS,
-) = range(18)
+) = range(19)
 
 # --- state columns --------------------------------------------------------------------------
 (R_INTEGRAL, R_DERIV, R_PREV_ERROR, R_HAS_PREV, N_RSTATE) = range(5)
@@ -99,17 +99,21 @@ def step(
         rb[R_PREV_ERROR] = err
         rb[R_HAS_PREV] = 1.0
         lim = qb[Q_U_LIMIT]
+        # a cable cannot push: with the cable (nearly) slack and the force above the reference,
+        # paying out more cable or integrating the error only winds out slack
+        slack = sensors[b, S_FORCE] < qb[Q_SLACK_N] and err < 0.0
         u = qb[Q_KP] * err + rb[R_INTEGRAL] + rb[R_DERIV]
+        low = 0.0 if slack else -lim
         if u > lim:
             u = lim
             saturated = 1.0
-        elif u < -lim:
-            u = -lim
+        elif u < low:
+            u = low
             saturated = -1.0
         else:
             saturated = 0.0
         # anti-windup: integrate unless saturated and the error pushes further into the limit
-        if saturated == 0.0 or saturated * err < 0.0:
+        if not slack and (saturated == 0.0 or saturated * err < 0.0):
             rb[R_INTEGRAL] += qb[Q_KI] * err * dt
             rb[R_INTEGRAL] = min(max(rb[R_INTEGRAL], -lim), lim)
         commands[b, C_MODE] = 1.0

@@ -11,8 +11,9 @@ half a control period (zero-order hold). The rule: a PI controller C = kp (1 + w
 zero at ``integral_ratio`` times the crossover, no derivative (the plant already has the
 integrator; a derivative would only amplify load-cell noise), and the crossover w_c placed at
 the highest frequency that leaves the required phase margin at the *stiffest* operating point
-(near the peak force, where the stiffening interface gives the largest loop gain). At lower
-forces the loop is softer, so the margin only grows.
+the device will meet: the peak force (where the stiffening interface gives the largest loop
+gain) on the stiffest wearer expected (interface stiffness x2, ``design/plant.md``). Softer
+wearers and lower forces give a slower loop with more margin, never less.
 """
 
 from __future__ import annotations
@@ -31,12 +32,16 @@ class PidDesignInputs:
     actual parameters: the controller never reads those)."""
 
     cable_stiffness_n_per_m: float = param(40_000.0, "[E] design/plant.md k_b 40 N/mm", unit="N/m", gt=0)
-    interface_stiffness_n_per_m: float = param(15_000.0, "[L] tangent stiffness near 200 N (10-20 N/mm)", unit="N/m", gt=0)
+    interface_stiffness_n_per_m: float = param(
+        30_000.0,
+        "[L]+[E] the stiffest wearer expected: 15 N/mm near 200 N (10-20 N/mm) x2 (subjects vary x0.5-x2)",
+        unit="N/m", gt=0,
+    )
     gear_ratio: float = param(36.0, "[P] Sec. VI", unit="1", gt=0)
     pulley_radius_m: float = param(0.05, "[P] Sec. VI", unit="m", gt=0)
     velocity_bandwidth_hz: float = param(100.0, "[E] drive velocity loop 50-200 Hz", unit="Hz", gt=0)
     load_cell_filter_hz: float = param(30.0, "[E] drive's load-cell low-pass 20-50 Hz", unit="Hz", gt=0)
-    delay_s: float = param(0.0015, "[E] CAN transport 1-2 ms", unit="s", ge=0)
+    delay_s: float = param(0.003, "[E] CAN transport 1-2 ms each way: command out, load cell back", unit="s", ge=0)
     rate_hz: float = param(1000.0, "[P] control rate", unit="Hz", gt=0)
     phase_margin_deg: float = param(60.0, "design target", unit="deg", gt=10, lt=89)
     integral_ratio: float = param(0.25, "PI zero at this fraction of the crossover", unit="1", ge=0, lt=1)

@@ -49,18 +49,36 @@ def fig2d(ctx: FigureContext) -> Figure:
     beta_design = math.degrees(float(beta_eq3(design.radius_m, design.gap_m)))
     with publication_style():
         fig, ax = new_figure("single", aspect=0.78)
-        filled = ax.contourf(1e3 * rr, 1e3 * dd, beta_deg, levels=np.arange(0, 181, 10),
-                             cmap="viridis")
-        lines = ax.contour(1e3 * rr, 1e3 * dd, beta_deg, levels=[10, 20, 40, 60, 90, 120],
-                           colors="white", linewidths=0.5)
+        filled = ax.contourf(
+            1e3 * rr, 1e3 * dd, beta_deg, levels=np.arange(0, 181, 10), cmap="viridis"
+        )
+        lines = ax.contour(
+            1e3 * rr,
+            1e3 * dd,
+            beta_deg,
+            levels=[10, 20, 40, 60, 90, 120],
+            colors="white",
+            linewidths=0.5,
+        )
         ax.clabel(lines, fmt="%d°", fontsize=6, inline_spacing=2)
-        ax.plot(1e3 * design.radius_m, 1e3 * design.gap_m, marker="*", color=PAPER,
-                markersize=8, markeredgecolor="white", markeredgewidth=0.5, linestyle="none")
+        ax.plot(
+            1e3 * design.radius_m,
+            1e3 * design.gap_m,
+            marker="*",
+            color=PAPER,
+            markersize=8,
+            markeredgecolor="white",
+            markeredgewidth=0.5,
+            linestyle="none",
+        )
         ax.annotate(
             f"design (Sec. III-A)\nr = {1e3 * design.radius_m:g} mm, d = {1e3 * design.gap_m:g} mm"
             f"\nβ = {beta_design:.1f}°",
-            xy=(1e3 * design.radius_m, 1e3 * design.gap_m), xytext=(52, 6.5),
-            color="white", fontsize=6, ha="left",
+            xy=(1e3 * design.radius_m, 1e3 * design.gap_m),
+            xytext=(52, 6.5),
+            color="white",
+            fontsize=6,
+            ha="left",
             arrowprops={"arrowstyle": "->", "color": "white", "linewidth": 0.6},
         )
         ax.set_xlabel(axis_label("disc radius r", "mm"))
@@ -97,25 +115,52 @@ def fig10(ctx: FigureContext) -> Figure:
     )
     with publication_style():
         fig, ax = new_figure("single", aspect=0.72)
-        ax.plot(np.degrees(bend), 100 * chord, color=COLORS["model"],
-                label=f"chord model, {design.n_discs} discs, offset "
-                f"{1e3 * design.cable_offset_m:g} mm")
-        ax.plot(np.degrees(bend), 100 * cmap.cable_m(bend), color=WITH, linestyle="--",
-                label="calibrated map (quadratic through the points)")
+        ax.plot(
+            np.degrees(bend),
+            100 * chord,
+            color=COLORS["model"],
+            label=f"chord model, {design.n_discs} discs, offset {1e3 * design.cable_offset_m:g} mm",
+        )
+        ax.plot(
+            np.degrees(bend),
+            100 * cmap.cable_m(bend),
+            color=WITH,
+            linestyle="--",
+            label="calibrated map (quadratic through the points)",
+        )
         pb = [0.0, *(math.degrees(b) for b in cal.bending_rad)]
         pc = [0.0, *(100 * c for c in cal.cable_m)]
-        ax.plot(pb, pc, marker="o", linestyle="none", color=PAPER, markersize=4, clip_on=False,
-                zorder=5, label="paper (Sec. VI-A, Fig. 10)")
+        ax.plot(
+            pb,
+            pc,
+            marker="o",
+            linestyle="none",
+            color=PAPER,
+            markersize=4,
+            clip_on=False,
+            zorder=5,
+            label="paper (Sec. VI-A, Fig. 10)",
+        )
         for b, c in zip(pb[1:], pc[1:], strict=True):
-            ax.annotate(f"{c:.2f} cm", (b, c), textcoords="offset points", xytext=(4, -9),
-                        fontsize=6, color=PAPER)
+            ax.annotate(
+                f"{c:.2f} cm",
+                (b, c),
+                textcoords="offset points",
+                xytext=(4, -9),
+                fontsize=6,
+                color=PAPER,
+            )
         ax.set_xlabel(axis_label("bending angle", "deg"))
         ax.set_ylabel(axis_label("cable displacement", "cm"))
         ax.set_xlim(0, 105)
         ax.set_ylim(0, 6.0)
         ax.legend(loc="upper left")
-        annotate_box(ax, f"offset = r = {1e3 * design.radius_m:g} mm would need\n"
-                     f"{100 * r_as_offset:.1f} cm at 100°", loc="lower right")
+        annotate_box(
+            ax,
+            f"offset = r = {1e3 * design.radius_m:g} mm would need\n"
+            f"{100 * r_as_offset:.1f} cm at 100°",
+            loc="lower right",
+        )
     return fig
 
 
@@ -133,18 +178,32 @@ def disc_forces(ctx: FigureContext) -> Figure:
 
     design = DiscDesign()
     cable_n = float(ctx.extra.get("cable_force_n", 200.0))
-    res = disc_forces_eq4_8(design.n_discs, cable_n, design.cable_offset_m,
-                            design.backbone_arm_m)
+    res = disc_forces_eq4_8(design.n_discs, cable_n, design.cable_offset_m, design.backbone_arm_m)
     rows = sorted(res.rows, key=lambda r: r.disc)
     idx = np.array([r.disc for r in rows])
     with publication_style():
         fig, ax = new_figure("single", aspect=0.62)
-        ax.bar(idx - 0.2, [r.backbone_n for r in rows], width=0.4, color=WITH,
-               label="backbone reaction $F_a$")
-        ax.bar(idx + 0.2, [r.joint_n for r in rows], width=0.4, color=COLORS["model"],
-               label="joint reaction $F_r$")
-        ax.axhline(cable_n, color="black", linewidth=0.6, linestyle=":",
-                   label=f"cable force $F_c$ = {cable_n:g} N")
+        ax.bar(
+            idx - 0.2,
+            [r.backbone_n for r in rows],
+            width=0.4,
+            color=WITH,
+            label="backbone reaction $F_a$",
+        )
+        ax.bar(
+            idx + 0.2,
+            [r.joint_n for r in rows],
+            width=0.4,
+            color=COLORS["model"],
+            label="joint reaction $F_r$",
+        )
+        ax.axhline(
+            cable_n,
+            color="black",
+            linewidth=0.6,
+            linestyle=":",
+            label=f"cable force $F_c$ = {cable_n:g} N",
+        )
         ax.set_xticks([0, 5, 10, 15, 20])
         ax.set_xticklabels(["base", "5", "10", "15", "20"])
         ax.set_xlabel(axis_label("disc index (base = 0, distal = 20)", None))
@@ -197,19 +256,32 @@ def fig6(ctx: FigureContext) -> Figure:
                 if key is not None:
                     ax.axhline(pv[key]["value"], color=colour, linestyle=":", linewidth=0.8)
             if attr == "compression_n":
-                ax.axhline(NIOSH_ACTION_LIMIT_N, color=PAPER, linestyle="--", linewidth=0.8,
-                           label="NIOSH action limit 3400 N")
+                ax.axhline(
+                    NIOSH_ACTION_LIMIT_N,
+                    color=PAPER,
+                    linestyle="--",
+                    linewidth=0.8,
+                    label="NIOSH action limit 3400 N",
+                )
             ax.set_xlabel(axis_label("time", "s"))
             ax.set_ylabel(axis_label(label, "N"))
             ax.set_xlim(0, float(t[-1]))
             ax.set_ylim(0, 1.18 * float(max(np.max(y0), pv[p0]["value"] if p0 else 0.0)))
             ax.set_title(f"({letter})", loc="left")
         axes[0].legend(loc="lower left", fontsize=6)
-        axes[1].plot([], [], color="black", linestyle=":", linewidth=0.8,
-                     label="paper peaks (CoBi-Dyn)")
+        axes[1].plot(
+            [], [], color="black", linestyle=":", linewidth=0.8, label="paper peaks (CoBi-Dyn)"
+        )
         axes[1].legend(handles=axes[1].get_lines()[-1:], loc="upper right", fontsize=6)
-        axes[2].text(0.97, 0.95, "not comparable with the paper's\n33.5 N per-fascicle mean",
-                     transform=axes[2].transAxes, ha="right", va="top", fontsize=6)
+        axes[2].text(
+            0.97,
+            0.95,
+            "not comparable with the paper's\n33.5 N per-fascicle mean",
+            transform=axes[2].transAxes,
+            ha="right",
+            va="top",
+            fontsize=6,
+        )
     return fig
 
 
@@ -244,8 +316,9 @@ def spine_relief(ctx: FigureContext) -> Figure:
             load_mass_kg=float(trial.attrs.get("load_kg", 15.0))
         )
         sig = trial.signals
-        rel = replay_recorded(sig["time"], sig["trunk_angle"], sig["force"], sig["cycle"], body,
-                              transmission)
+        rel = replay_recorded(
+            sig["time"], sig["trunk_angle"], sig["force"], sig["cycle"], body, transmission
+        )
         cyc = np.asarray(sig["cycle"])
         t = np.asarray(sig["time"], dtype=float)
         for c in rel.cycles:
@@ -253,7 +326,8 @@ def spine_relief(ctx: FigureContext) -> Figure:
             tm = t[m]
             theta = np.asarray(sig["trunk_angle"], dtype=float)[m]
             f_exo = transmission.exo_force_per_tension * np.maximum(
-                np.asarray(sig["force"], dtype=float)[m], 0.0)
+                np.asarray(sig["force"], dtype=float)[m], 0.0
+            )
             curves0.append(_resample(tm, spine_loads(theta, 0.0, body).compression_n))
             curves1.append(_resample(tm, spine_loads(theta, f_exo, body).compression_n))
             p2p.append(c.reductions["compression"].peak_to_peak_pct)
@@ -262,15 +336,23 @@ def spine_relief(ctx: FigureContext) -> Figure:
     c0, c1 = np.array(curves0), np.array(curves1)
     pct = np.linspace(0, 100, c0.shape[1])
     with publication_style():
-        fig, (ax0, ax1) = new_figure("double", aspect=0.30, ncols=2,
-                                     gridspec_kw={"width_ratios": [1.2, 1.0]})
-        for arr, colour, name in ((c0, WITHOUT, "without exo"),
-                                  (c1, WITH, "with the recorded force")):
+        fig, (ax0, ax1) = new_figure(
+            "double", aspect=0.30, ncols=2, gridspec_kw={"width_ratios": [1.2, 1.0]}
+        )
+        for arr, colour, name in (
+            (c0, WITHOUT, "without exo"),
+            (c1, WITH, "with the recorded force"),
+        ):
             mean, sd = arr.mean(axis=0), arr.std(axis=0)
             ax0.plot(pct, mean, color=colour, label=f"{name} (mean ± SD)")
             ax0.fill_between(pct, mean - sd, mean + sd, color=colour, alpha=0.25, linewidth=0)
-        ax0.axhline(NIOSH_ACTION_LIMIT_N, color=PAPER, linestyle="--", linewidth=0.8,
-                    label="NIOSH action limit 3400 N")
+        ax0.axhline(
+            NIOSH_ACTION_LIMIT_N,
+            color=PAPER,
+            linestyle="--",
+            linewidth=0.8,
+            label="NIOSH action limit 3400 N",
+        )
         ax0.set_xlabel(axis_label("stoop cycle", "%"))
         ax0.set_ylabel(axis_label("L5/S1 compression", "N"))
         ax0.set_xlim(0, 100)

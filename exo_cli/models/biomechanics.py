@@ -139,9 +139,11 @@ def spine_loads(
     f_exo = np.broadcast_to(np.asarray(f_exo_n, dtype=float), theta.shape).astype(float)
     if np.any(f_exo < 0):
         raise ConfigError("the force on the back F_exo must be zero or positive.")
-    alpha = theta if disc_angle_rad is None else np.broadcast_to(
-        np.asarray(disc_angle_rad, dtype=float), theta.shape
-    ).astype(float)
+    alpha = (
+        theta
+        if disc_angle_rad is None
+        else np.broadcast_to(np.asarray(disc_angle_rad, dtype=float), theta.shape).astype(float)
+    )
     d_body, d_load = horizontal_levers_m(theta, b)
     m_body, m_load, g = b.upper_mass_kg, b.load_mass_kg, b.gravity_m_s2
     raw = erector_force_eq9(f_exo, b.exo_arm_m, m_load, d_load, m_body, d_body, b.erector_arm_m, g)
@@ -329,9 +331,7 @@ class RecordedRelief:
     replay: Replay  # the in-cycle samples
 
 
-def _relief(
-    cycle: int, time_s: Array, tension: Array, rep: Replay
-) -> CycleRelief:
+def _relief(cycle: int, time_s: Array, tension: Array, rep: Replay) -> CycleRelief:
     return CycleRelief(
         cycle=cycle,
         n_samples=int(time_s.size),

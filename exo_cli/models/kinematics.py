@@ -50,9 +50,7 @@ def tran(vector_m: ArrayLike) -> Array:
     return t
 
 
-def disc_transform_eq1(
-    phi_rad: float, theta_rad: float, psi_rad: float, spacing_m: float
-) -> Array:
+def disc_transform_eq1(phi_rad: float, theta_rad: float, psi_rad: float, spacing_m: float) -> Array:
     """Eq. 1: T_{i+1} = Rot_x(phi) Rot_y(theta) Rot_z(psi) Tran(l), l = (0, 0, l)."""
     return rot_x(phi_rad) @ rot_y(theta_rad) @ rot_z(psi_rad) @ tran((0.0, 0.0, spacing_m))
 
@@ -201,9 +199,10 @@ def rom_check(
     tilt = float(joint_tilt_rad(req.flexion_rad / n_discs, req.lateral_rad / n_discs))
     # fewest discs for the combined tilt: the tilt per joint falls as 1/n
     n_min = 1
-    while float(
-        joint_tilt_rad(req.flexion_rad / n_min, req.lateral_rad / n_min)
-    ) > beta_rad + 1e-12 and n_min < 10_000:
+    while (
+        float(joint_tilt_rad(req.flexion_rad / n_min, req.lateral_rad / n_min)) > beta_rad + 1e-12
+        and n_min < 10_000
+    ):
         n_min += 1
     rows.append(
         RomRow(
@@ -322,7 +321,9 @@ def steer_table(
     b = np.asarray(bending_rad, dtype=float)
     chord = cable_displacement_chord(b, des.n_discs, des.cable_offset_m)
     calibrated = cmap.cable_m(b)
-    paper = {round(math.degrees(x), 6): c for x, c in zip(cal.bending_rad, cal.cable_m, strict=True)}
+    paper = {
+        round(math.degrees(x), 6): c for x, c in zip(cal.bending_rad, cal.cable_m, strict=True)
+    }
     paper[0.0] = 0.0
     rows = []
     for bi, ch, ca in zip(b, chord, calibrated, strict=True):

@@ -99,7 +99,9 @@ class DiscForceTable:
         return "even" if self.n_discs % 2 == 0 else "odd"
 
 
-def disc_forces_eq4_8(n_discs: int, cable_force_n: float, r1_m: float, r2_m: float) -> DiscForceTable:
+def disc_forces_eq4_8(
+    n_discs: int, cable_force_n: float, r1_m: float, r2_m: float
+) -> DiscForceTable:
     """Eq. 4-8: per-disc backbone and joint reactions, and the base reaction (and moment).
 
     Distal disc: F_an = F_c r1/r2, F_rn = F_c sqrt(r1^2 + r2^2)/r2 (eq. 4, 6). Other discs:
@@ -110,7 +112,8 @@ def disc_forces_eq4_8(n_discs: int, cable_force_n: float, r1_m: float, r2_m: flo
         raise ConfigError(f"the number of discs must be a positive integer, got {n_discs!r}.")
     if not (cable_force_n >= 0 and math.isfinite(cable_force_n)):
         raise ConfigError(
-            f"the cable force must be zero or positive (a cable cannot push), got {cable_force_n!r}."
+            "the cable force must be zero or positive (a cable cannot push), "
+            f"got {cable_force_n!r}."
         )
     alpha = kinetic_angle_eq4(r1_m, r2_m)
     f_an, f_rn = distal_disc_forces_eq4(cable_force_n, r1_m, r2_m)

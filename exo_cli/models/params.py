@@ -264,9 +264,7 @@ class Transmission:
 class AssistProfile:
     """The paper's prescribed assistance and trunk motion for the simulated lift (Sec. IV-B)."""
 
-    peak_force_n: float = _p(
-        250.0, "N", "[P] Sec. IV-B: 250 N at full flexion, cosine to 0 at 4 s"
-    )
+    peak_force_n: float = _p(250.0, "N", "[P] Sec. IV-B: 250 N at full flexion, cosine to 0 at 4 s")
     duration_s: float = _p(4.0, "s", "[P] Sec. IV-B: 0 to 4 s, from full flexion to erect")
     start_angle_rad: float = _p(
         math.radians(110.0), "rad", "[E] models.md: trunk from 110 deg to 0 over 4 s"

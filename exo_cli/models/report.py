@@ -150,7 +150,8 @@ def model_results() -> list[dict[str, Any]]:
             "%",
             "assist_compression_claim",
             f"{p0:.0f} -> {p1:.0f} N with D_e = 0.06 m and horizontal levers (models.md). The "
-            f"paper's 30 % is not tied to a stated posture or model.",
+            f"paper's 30 % (Sec. II-A) is tied to no stated posture or model, and its own "
+            f"Sec. IV-B reports 37 % for the same 250 N.",
         )
     )
 

@@ -109,6 +109,12 @@ class PidConfig:
     kd_rad_per_n: float = param(0.0, "design rule (0: the force plant is already an integrator)", unit="rad/N", ge=0, le=10)
     derivative_filter_hz: float = param(50.0, "first-order filter on the derivative", unit="Hz", gt=0, le=1000)
     output_limit_rad_s: float = param(1500 * 2 * math.pi / 60, "[P] the motor's nominal speed", unit="rad/s", gt=0, le=1000)
+    slack_force_n: float = param(
+        2.0,
+        "a cable cannot push: below this measured force the loop neither pays cable out nor "
+        "integrates a negative error (else a zero reference winds out slack while standing)",
+        unit="N", ge=0, le=50,
+    )
 
 
 @dataclass(frozen=True)
@@ -236,22 +242,31 @@ class Protocol:
 def resolve_sim_params(
     plant: dict[str, Any], subject: dict[str, Any], *, source: str, where: str
 ) -> SimParams:
-    """Protocol-level plant table overridden by the subject's, validated as :class:`SimParams`."""
+    """Protocol-level plant table overridden by the subject's, validated as :class:`SimParams`.
+    An error names the table it comes from (``plant.`` or ``subjects[i].plant.``)."""
+    from_mapping(SimParams, plant, source=source, where="plant")
     try:
         return from_mapping(SimParams, merge(plant, subject), source=source, where="plant")
     except ConfigError as err:
-        msg = str(err)
-        if subject:
-            msg = msg.replace(f"{source}: plant.", f"{source}: plant (or {where}.plant).", 1)
-        raise ConfigError(msg) from None
+        raise ConfigError(str(err).replace(f"{source}: plant.", f"{source}: {where}.plant.", 1)) from None
 
 
 def load_protocol(path: str | Path, overrides: dict[str, Any] | None = None) -> Protocol:
-    """Read and validate a protocol file. ``overrides`` (from the command line) win over it."""
+    """Read and validate a protocol file. ``overrides`` (dotted key paths, see
+    :mod:`exo_cli.protocol.overrides`) win over it."""
     path = Path(path)
     data, text = read_toml(path, "protocol")
+    return protocol_from_table(data, text, path, overrides)
+
+
+def protocol_from_table(
+    data: dict[str, Any], text: str, path: Path, overrides: dict[str, Any] | None = None
+) -> Protocol:
+    """Validate an already parsed protocol table (``text`` is what the trial file records)."""
     if overrides:
-        data = merge(data, overrides)
+        from exo_cli.protocol.overrides import apply_overrides
+
+        data = apply_overrides(data, overrides, source=str(path))
     body = from_mapping(ProtocolBody, data, source=str(path))
     sim = {
         s.id: resolve_sim_params(body.plant, s.plant, source=str(path), where=f"subjects[{i}]")

@@ -172,6 +172,7 @@ class ControlLoop:
         gc.disable()
         wall0 = time.perf_counter()
         k = 0
+        n_stopped = 0
         try:
             plant.start()
             clock.start()
@@ -188,12 +189,14 @@ class ControlLoop:
                         if not stopped[b]:
                             self._stop(b, k, k * dt, code, reason, stops, stopped, end_tick)
                     self._external_stop = None
+                    n_stopped = int(stopped.sum())
                 if n_bad:
                     for b in np.flatnonzero(supervisor.codes):
                         if not stopped[b]:
                             code = int(supervisor.codes[b])
                             reason = sup.describe(code, float(supervisor.detail[b]))
                             self._stop(b, k, k * dt, code, reason, stops, stopped, end_tick)
+                    n_stopped = int(stopped.sum())
                 if k < tare_ticks:
                     tare.add(sensors)
                     commands[:] = 0.0
@@ -205,7 +208,7 @@ class ControlLoop:
                         controller.reset()
                         self._event(None, k * dt, k, "tare", "upright tare done; drive enabled")
                     controller.step(sensors, (k - tare_ticks) / ramp_ticks, commands)
-                if stopped.any():
+                if n_stopped:
                     commands[stopped] = 0.0
                 plant.command(commands)
                 supervisor.note(commands)
@@ -223,7 +226,7 @@ class ControlLoop:
                 self.buffer.count = k + 1
                 if writer is not None and writer.error is not None and self._external_stop is None:
                     self.request_stop(sup.WRITER_FAILED, f"the trial file could not be written ({writer.error})")
-                if stopped.all() and k + 1 >= end_tick.max():
+                if n_stopped == batch and k + 1 >= end_tick.max():
                     break
                 if progress is not None and k % 250 == 0:
                     progress(k, int(cycles[k]), int(phases[k]))

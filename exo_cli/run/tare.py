@@ -4,6 +4,7 @@ calibration and zeroing are what users ask for). Both are recorded in the trial 
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 from exo_cli.plant.base import S_FORCE, S_TRUNK_ANGLE
@@ -33,5 +34,11 @@ class Tare:
 
     def apply(self, sensors: np.ndarray) -> None:
         if self.done:
-            sensors[:, S_TRUNK_ANGLE] -= self.angle_zero_rad
-            sensors[:, S_FORCE] -= self.force_offset_n
+            _apply(sensors, self.angle_zero_rad, self.force_offset_n)
+
+
+@nb.njit(cache=True)
+def _apply(sensors: np.ndarray, angle_zero: np.ndarray, force_offset: np.ndarray) -> None:
+    for b in range(sensors.shape[0]):
+        sensors[b, S_TRUNK_ANGLE] -= angle_zero[b]
+        sensors[b, S_FORCE] -= force_offset[b]

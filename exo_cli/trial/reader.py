@@ -79,7 +79,10 @@ def _read_group(
     f: Any, name: str, path: Path, only: Collection[str] | None = None
 ) -> tuple[dict[str, np.ndarray], dict[str, Any], dict[str, int]]:
     """Read the 1-D datasets of group ``name`` (only those in ``only`` if given; the others are
-    checked but not read) and return ``(data, group attrs, length of every dataset)``."""
+    checked but not read) and return ``(data, group attrs, length of every dataset)``.
+
+    Uses h5py's low-level dataset handles: a high-level ``Dataset`` object costs about 50 us to
+    create, which for a dozen datasets was a sizeable part of reading a whole trial."""
     import h5py
 
     grp = f[name]
@@ -87,13 +90,24 @@ def _read_group(
         raise TrialFileError(f"{path}: '/{name}' is not a group, so this is not an {SCHEMA} file.")
     out: dict[str, np.ndarray] = {}
     lengths: dict[str, int] = {}
-    for key, ds in grp.items():
-        if isinstance(ds, h5py.Dataset):
-            if ds.ndim != 1:
-                raise TrialFileError(f"{path}: dataset '/{name}/{key}' is not one-dimensional.")
-            lengths[key] = int(ds.shape[0])
-            if only is None or key in only:
-                out[key] = ds[()]
+    for key in grp.keys():
+        try:
+            dsid = h5py.h5d.open(grp.id, key.encode())
+        except KeyError:
+            continue  # a subgroup or a dangling link, not a dataset
+        shape = dsid.shape
+        if len(shape) != 1:
+            raise TrialFileError(f"{path}: dataset '/{name}/{key}' is not one-dimensional.")
+        lengths[key] = int(shape[0])
+        if only is None or key in only:
+            dtype = dsid.dtype
+            if dtype.kind in "biuf" and dtype.names is None:
+                arr = np.empty(shape, dtype=dtype)
+                if arr.size:
+                    dsid.read(h5py.h5s.ALL, h5py.h5s.ALL, arr)
+                out[key] = arr
+            else:
+                out[key] = grp[key][()]
     attrs = {k: _attr(v) for k, v in grp.attrs.items()}
     return out, attrs, lengths
 

@@ -1,4 +1,4 @@
-"""Kinematics (eq. 1-3), range of motion and steerability against known answers and golden values."""
+"""Kinematics (eq. 1-3), range of motion and steerability: known answers and golden values."""
 
 from __future__ import annotations
 
@@ -58,49 +58,50 @@ def test_rotations_are_proper(rot: object) -> None:
 
 
 def test_eq1_order_rot_x_then_rot_y_then_translate() -> None:
-    phi, theta, l = 0.3, 0.5, 0.02
-    t = disc_transform_eq1(phi, theta, 0.0, l)
+    phi, theta, spacing = 0.3, 0.5, 0.02
+    t = disc_transform_eq1(phi, theta, 0.0, spacing)
     # Rot_x(phi) Rot_y(theta) (0, 0, l) worked by hand
-    expected = l * np.array(
+    expected = spacing * np.array(
         [math.sin(theta), -math.sin(phi) * math.cos(theta), math.cos(phi) * math.cos(theta)]
     )
     assert np.allclose(t[:3, 3], expected)
-    assert not np.allclose(t, rot_y(theta) @ rot_x(phi) @ disc_transform_eq1(0, 0, 0, l))
+    assert not np.allclose(t, rot_y(theta) @ rot_x(phi) @ disc_transform_eq1(0, 0, 0, spacing))
 
 
 def test_straight_column_when_all_joints_zero() -> None:
-    n, l = 20, 0.0235
-    pose = forward_kinematics_eq2(n, l, end_offset_m=(0.0, 0.0, 0.01))
-    expected = np.stack([np.zeros(n + 1), np.zeros(n + 1), l * np.arange(n + 1)], axis=1)
+    n, spacing = 20, 0.0235
+    pose = forward_kinematics_eq2(n, spacing, end_offset_m=(0.0, 0.0, 0.01))
+    expected = np.stack([np.zeros(n + 1), np.zeros(n + 1), spacing * np.arange(n + 1)], axis=1)
     assert np.allclose(pose.origins_m, expected)
-    assert np.allclose(pose.end_effector[:3, 3], (0.0, 0.0, n * l + 0.01))
+    assert np.allclose(pose.end_effector[:3, 3], (0.0, 0.0, n * spacing + 0.01))
     assert np.allclose(pose.end_effector[:3, :3], np.eye(3))
     assert pose.bending_rad == pytest.approx(0.0)
 
 
 def test_pure_sagittal_bending_is_a_circular_arc() -> None:
-    n, l, phi = 20, 0.0235, math.radians(5.0)
-    pose = forward_kinematics_eq2(n, l, phi_rad=phi)
+    n, spacing, phi = 20, 0.0235, math.radians(5.0)
+    pose = forward_kinematics_eq2(n, spacing, phi_rad=phi)
     pts = pose.origins_m
     assert np.allclose(pts[:, 0], 0.0)  # stays in the sagittal (y-z) plane
-    radius = l / (2.0 * math.sin(phi / 2.0))  # circumradius of the equal-sided polygon
+    radius = spacing / (2.0 * math.sin(phi / 2.0))  # circumradius of the equal-sided polygon
     # centre from the first three points (circumcentre in the y-z plane)
     (ay, az), (by, bz), (cy, cz) = pts[0, 1:], pts[1, 1:], pts[2, 1:]
     den = 2 * (ay * (bz - cz) + by * (cz - az) + cy * (az - bz))
-    uy = ((ay**2 + az**2) * (bz - cz) + (by**2 + bz**2) * (cz - az) + (cy**2 + cz**2) * (az - bz)) / den
-    uz = ((ay**2 + az**2) * (cy - by) + (by**2 + bz**2) * (ay - cy) + (cy**2 + cz**2) * (by - ay)) / den
+    sa, sb, sc = ay**2 + az**2, by**2 + bz**2, cy**2 + cz**2
+    uy = (sa * (bz - cz) + sb * (cz - az) + sc * (az - bz)) / den
+    uz = (sa * (cy - by) + sb * (ay - cy) + sc * (by - ay)) / den
     dist = np.hypot(pts[:, 1] - uy, pts[:, 2] - uz)
     assert np.allclose(dist, radius, rtol=1e-9)
     assert pose.bending_rad == pytest.approx(n * phi)
 
 
 def test_frontal_and_transverse_rotations() -> None:
-    n, l = 10, 0.02
-    lateral = forward_kinematics_eq2(n, l, theta_rad=math.radians(2.0))
+    n, spacing = 10, 0.02
+    lateral = forward_kinematics_eq2(n, spacing, theta_rad=math.radians(2.0))
     assert np.allclose(lateral.origins_m[:, 1], 0.0)  # bends in the frontal (x-z) plane
     assert lateral.bending_rad == pytest.approx(math.radians(20.0))
-    twist = forward_kinematics_eq2(n, l, psi_rad=math.radians(9.0))
-    assert np.allclose(twist.end_effector[:3, 3], (0, 0, n * l))  # axial rotation: no bending
+    twist = forward_kinematics_eq2(n, spacing, psi_rad=math.radians(9.0))
+    assert np.allclose(twist.end_effector[:3, 3], (0, 0, n * spacing))  # axial rotation: no bending
     assert np.allclose(twist.end_effector[:3, :3], rot_z(math.radians(90.0))[:3, :3])
 
 

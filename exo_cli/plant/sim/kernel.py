@@ -45,9 +45,9 @@ from exo_cli.plant.sim.noise import normal
     P_LC_FS, P_LC_NOISE, P_LC_OFFSET, P_LC_DRIFT_RATE, P_LC_LSB, P_LC_ALPHA, P_CURRENT_NOISE,
     P_TICK_DT, P_BOTTOM_FRACTION, P_PAUSE,
     P_IRR_A1, P_IRR_A2, P_IRR_A3, P_IRR_A4, P_IRR_F1, P_IRR_F2, P_IRR_F3, P_IRR_F4,
-    P_IRR_P1, P_IRR_P2, P_IRR_P3, P_IRR_P4,
+    P_IRR_P1, P_IRR_P2, P_IRR_P3, P_IRR_P4, P_K_SCALE, P_SENSOR_DELAY,
     N_PARAMS,
-) = range(66)
+) = range(68)
 
 # --- state columns --------------------------------------------------------------------------
 (
@@ -58,6 +58,8 @@ from exo_cli.plant.sim.noise import normal
 ) = range(25)
 
 QUEUE = 32  # pending drive commands in flight on the CAN link (delay <= 20 ms at 1 kHz)
+# drive-side sensor history (one row per tick), for the drive-to-host transport delay
+H_FORCE, H_CURRENT, H_VELOCITY, H_POSITION, N_HIST = range(5)
 
 
 @nb.njit(cache=True)
@@ -123,15 +125,16 @@ def trajectory(
 
 
 @nb.njit(cache=True, inline="always")
-def interface_force(u: float, k_low: float, a: float) -> float:
-    """Braces and soft tissue, a stiffening spring whose tangent stiffness is k_low + a F
-    (``design/plant.md``: 2-5 N/mm at low load rising to 10-20 N/mm near 200 N):
-    F(u) = k_low / a (exp(a u) - 1); linear when a = 0; zero when not compressed."""
+def interface_force(u: float, k_low: float, a: float, scale: float) -> float:
+    """Braces and soft tissue, a stiffening spring whose tangent stiffness is
+    scale (k_low + a F) (``design/plant.md``: 2-5 N/mm at low load rising to 10-20 N/mm near
+    200 N, x0.5-x2 per subject): F(u) = k_low / a (exp(a scale u) - 1); linear when a = 0;
+    zero when not compressed."""
     if u <= 0.0:
         return 0.0
     if a <= 0.0:
-        return k_low * u
-    au = min(a * u, 30.0)
+        return scale * k_low * u
+    au = min(a * scale * u, 30.0)
     return k_low / a * (math.exp(au) - 1.0)
 
 
@@ -181,6 +184,7 @@ def advance(
     peaks: np.ndarray,
     bends: np.ndarray,
     keys: np.ndarray,
+    hist: np.ndarray,
 ) -> None:
     """Integrate every plant of the batch over one control tick.
 
@@ -189,7 +193,7 @@ def advance(
     integrated semi-implicitly, the friction state exactly for the substep's sliding velocity.
     """
     for b in range(p.shape[0]):
-        _advance_one(p[b], x[b], queue[b], starts[b], peaks[b], bends[b], keys[b])
+        _advance_one(p[b], x[b], queue[b], starts[b], peaks[b], bends[b], keys[b], hist[b])
 
 
 @nb.njit(cache=True)
@@ -201,6 +205,7 @@ def _advance_one(
     peaks: np.ndarray,
     bends: np.ndarray,
     key: np.uint64,
+    hist: np.ndarray,
 ) -> None:
     tick_dt = p[P_TICK_DT]
     drive_dt = p[P_DRIVE_DT]
@@ -222,7 +227,17 @@ def _advance_one(
     cur_gain = 1.0 - math.exp(-dt / p[P_I_TAU])
     tick = int(x[X_TICK])
     t = x[X_T]
+    t_tick0 = t
     n_cycles = peaks.shape[0]
+    # the trunk moves slowly against the substep: evaluate the prescribed motion at both ends of
+    # the tick and interpolate linearly (error below 1e-8 m of cable at 1 kHz)
+    ptr = int(x[X_CYCLE_PTR])
+    th0, _, _, ptr = trajectory(t, starts, peaks, p, ptr)
+    th1, _, _, ptr1 = trajectory(t + tick_dt, starts, peaks, p, ptr)
+    x[X_CYCLE_PTR] = ptr
+    bend = bends[min(max(ptr, 0), n_cycles - 1)] if n_cycles > 0 else 0.0
+    mu_theta = p[P_MU] * bend
+    x[X_MU_THETA] = mu_theta
     for _ in range(n_sub_tick):
         # --- the CAN link: apply every command whose transport delay has elapsed
         while x[X_APPLIED] < x[X_ISSUED]:
@@ -264,15 +279,10 @@ def _advance_one(
         x[X_SUB] += 1.0
         # current loop: first-order lag of bandwidth 1 / (2 pi tau), exact over the substep
         x[X_I] += (x[X_IREF] - x[X_I]) * cur_gain
-        # --- the human: prescribed trunk motion and the cable it pays out
-        ptr = int(x[X_CYCLE_PTR])
-        th, thd, _thdd, ptr = trajectory(t, starts, peaks, p, ptr)
-        x[X_CYCLE_PTR] = ptr
-        bend = bends[min(max(ptr, 0), n_cycles - 1)] if n_cycles > 0 else 0.0
-        mu_theta = p[P_MU] * bend
-        x[X_MU_THETA] = mu_theta
+        # --- the human: the cable paid out by the bend (trunk angle interpolated in the tick)
+        frac = (t - t_tick0) / tick_dt
+        th = th0 + (th1 - th0) * frac
         p_h = payout * th
-        v_h = payout * thd
         # --- Bowden cable: capstan friction with a smooth friction state
         u = x[X_U]
         xe = u - p_h
@@ -282,7 +292,7 @@ def _advance_one(
         t_motor = tension * ez  # T_m = T exp(+mu Theta z / 2): reeling in, the motor pulls harder
         t_exo = tension / ez  # T_e = T exp(-mu Theta z / 2)
         # --- braces and soft tissue: massless node, c du/dt = T_e - F_spring(u)
-        f_int = interface_force(u, k_low, stiffen)
+        f_int = interface_force(u, k_low, stiffen, p[P_K_SCALE])
         udot = (t_exo - f_int) / c_int
         u_new = u + udot * dt
         if u_new <= 0.0:
@@ -303,7 +313,7 @@ def _advance_one(
         xg = q_new * ratio
         lo = xg - 0.5 * bl
         hi = xg + 0.5 * bl
-        xe_new = u_new - payout * th
+        xe_new = u_new - payout * (th0 + (th1 - th0) * (t + dt - t_tick0) / tick_dt)
         xp_new = min(max(xp, lo), hi)
         slack_pos = xe_new - t0 / kb
         if xp_new > slack_pos:
@@ -334,6 +344,30 @@ def _advance_one(
     # load cell sampled by the drive's ADC once per tick, through its first-order low-pass
     raw = x[X_TE] + p[P_LC_OFFSET] + p[P_LC_DRIFT_RATE] * t + p[P_LC_NOISE] * normal(key, 0, tick)
     x[X_LCF] += p[P_LC_ALPHA] * (raw - x[X_LCF])
+    record_drive_sensors(p, x, key, hist)
+
+
+@nb.njit(cache=True)
+def record_drive_sensors(p: np.ndarray, x: np.ndarray, key: np.uint64, hist: np.ndarray) -> None:
+    """What the drive measures at this tick (load cell through its ADC, current, encoder),
+    kept for the drive-to-host transport delay."""
+    tick = int(x[X_TICK])
+    row = hist[tick % QUEUE]
+    lsb = p[P_LC_LSB]
+    fs = p[P_LC_FS]
+    f = round(x[X_LCF] / lsb) * lsb
+    row[H_FORCE] = min(max(f, -fs), fs)
+    row[H_CURRENT] = x[X_I] + p[P_CURRENT_NOISE] * normal(key, 4, tick)
+    row[H_VELOCITY] = x[X_W]
+    row[H_POSITION] = x[X_Q]
+
+
+@nb.njit(cache=True)
+def init_history(p: np.ndarray, x: np.ndarray, keys: np.ndarray, hist: np.ndarray) -> None:
+    for b in range(p.shape[0]):
+        record_drive_sensors(p[b], x[b], keys[b], hist[b])
+        for j in range(QUEUE):
+            hist[b, j, :] = hist[b, 0, :]
 
 
 @nb.njit(cache=True)
@@ -343,9 +377,11 @@ def read_sensors(
     starts: np.ndarray,
     peaks: np.ndarray,
     keys: np.ndarray,
+    hist: np.ndarray,
     sensors: np.ndarray,
 ) -> None:
-    """The sensor sample every plant would report now."""
+    """The sensor sample every plant would report now: the IMU's latest frame, and the drive's
+    measurements as they were ``P_SENSOR_DELAY`` ago (they come back over CAN)."""
     for b in range(p.shape[0]):
         t = x[b, X_T]
         tick = int(x[b, X_TICK])
@@ -362,20 +398,26 @@ def read_sensors(
             + p[b, P_DYN_A2] * math.sin(p[b, P_DYN_F2] * tj + p[b, P_DYN_P2])
             + p[b, P_DYN_A3] * math.sin(p[b, P_DYN_F3] * tj + p[b, P_DYN_P3])
         )
+        # the fusion error grows with the bend (it is a dynamic error: none standing still)
+        progress = min(abs(th) / max(peaks[b, 0], 0.1), 1.5) if peaks.shape[1] > 0 else 0.0
         sensors[b, S_TIME] = t
-        sensors[b, S_TRUNK_ANGLE] = th + p[b, P_IMU_OFFSET] + dyn + p[b, P_IMU_NOISE] * normal(key, 1, j)
+        sensors[b, S_TRUNK_ANGLE] = th + p[b, P_IMU_OFFSET] + dyn * progress + p[b, P_IMU_NOISE] * normal(key, 1, j)
         sensors[b, S_TRUNK_VELOCITY] = thd + p[b, P_GYRO_NOISE] * normal(key, 2, j)
         sensors[b, S_TRUNK_ACCELERATION] = thdd + p[b, P_ACC_NOISE] * normal(key, 3, j)
         sensors[b, S_IMU_AGE] = t - tj
-        # load cell: quantised by the ADC, clipped at full scale
-        lsb = p[b, P_LC_LSB]
-        fs = p[b, P_LC_FS]
-        f = round(x[b, X_LCF] / lsb) * lsb
-        sensors[b, S_FORCE] = min(max(f, -fs), fs)
-        sensors[b, S_MOTOR_CURRENT] = x[b, X_I] + p[b, P_CURRENT_NOISE] * normal(key, 4, tick)
-        sensors[b, S_MOTOR_VELOCITY] = x[b, X_W]
-        sensors[b, S_MOTOR_POSITION] = x[b, X_Q]
-        sensors[b, S_DRIVE_AGE] = 0.0
+        # drive-side measurements, delayed by the return transport (linear between ticks)
+        age = p[b, P_SENSOR_DELAY] / p[b, P_TICK_DT]
+        back = int(math.floor(age))
+        frac = age - back
+        k0 = max(tick - back, 0)
+        k1 = max(k0 - 1, 0)
+        h0 = hist[b, k0 % QUEUE]
+        h1 = hist[b, k1 % QUEUE]
+        sensors[b, S_FORCE] = h0[H_FORCE] + (h1[H_FORCE] - h0[H_FORCE]) * frac
+        sensors[b, S_MOTOR_CURRENT] = h0[H_CURRENT] + (h1[H_CURRENT] - h0[H_CURRENT]) * frac
+        sensors[b, S_MOTOR_VELOCITY] = h0[H_VELOCITY] + (h1[H_VELOCITY] - h0[H_VELOCITY]) * frac
+        sensors[b, S_MOTOR_POSITION] = h0[H_POSITION] + (h1[H_POSITION] - h0[H_POSITION]) * frac
+        sensors[b, S_DRIVE_AGE] = p[b, P_SENSOR_DELAY]
         flags = int(x[b, X_FAULT_FLAGS])
         if int(x[b, X_MODE]) != 0 and flags == 0:
             flags |= FLAG_ENABLED

@@ -53,6 +53,11 @@ class DriveParams:
     velocity_integral_ratio: float = param(0.2, "[E] PI zero at this fraction of the velocity bandwidth", unit="1", ge=0, le=1)
     velocity_limit_rad_s: float = param(1500 * RPM, "[P] nominal speed; the drive clamps its reference", unit="rad/s", gt=0)
     can_delay_s: float = param(0.0015, "[E] 1 to 2 ms host-to-drive transport", unit="s", ge=0, le=0.02)
+    sensor_delay_s: float = param(
+        0.0015,
+        "[E] 1 to 2 ms drive-to-host transport: DriveStatus and DriveSensors (the load cell) come back over CAN (design/rig-interface.md)",
+        unit="s", ge=0, le=0.02,
+    )
 
 
 @dataclass(frozen=True)
@@ -77,7 +82,7 @@ class InterfaceParams:
 
     stiffness_low_n_per_m: float = param(3000.0, "[L] Schiebl et al., Sensors 2025; Yandell et al., JNER 2017: 2 to 5 N/mm at low load", unit="N/m", gt=0)
     stiffening_per_m: float = param(60.0, "[D] tangent stiffness k_low + a F: 15 N/mm at 200 N (10 to 20 N/mm)", unit="1/m", ge=0)
-    stiffness_scale: float = param(1.0, "[E] per subject x0.5 to x2", unit="1", ge=0.1, le=10)
+    stiffness_scale: float = param(1.0, "[E] per subject x0.5 to x2 (scales the tangent stiffness at every force)", unit="1", ge=0.1, le=10)
     damping_n_s_per_m: float = param(300.0, "[L] 100 to 500 N s/m, same sources", unit="N s/m", ge=1)
     bending_ratio: float = param(0.6, "[E] gamma: mechanism bending / trunk angle, 0.4 to 0.8", unit="1", ge=0, le=1.5)
     cable_per_bend_m_per_rad: float = param(0.0523 / (100 * DEG), "[P] Sec. VI-A: 5.23 cm of cable for 100 deg", unit="m/rad", gt=0)

@@ -89,12 +89,14 @@ def pack_params(
     p[K.P_KIV] = p[K.P_KPV] * w_v * d.velocity_integral_ratio
     p[K.P_W_LIMIT] = d.velocity_limit_rad_s
     p[K.P_CAN_DELAY] = d.can_delay_s
+    p[K.P_SENSOR_DELAY] = d.sensor_delay_s
     p[K.P_MU] = c.mu
     p[K.P_DELTA] = c.slip_distance_m
     p[K.P_KB] = c.stiffness_n_per_m
     p[K.P_T0] = c.pretension_n
     p[K.P_SLACK] = c.initial_slack_m
-    p[K.P_K_LOW] = i.stiffness_low_n_per_m * i.stiffness_scale
+    p[K.P_K_LOW] = i.stiffness_low_n_per_m
+    p[K.P_K_SCALE] = i.stiffness_scale
     p[K.P_STIFFEN] = i.stiffening_per_m
     p[K.P_C_INT] = i.damping_n_s_per_m
     p[K.P_GAMMA] = i.bending_ratio
@@ -170,16 +172,18 @@ class SimPlant(Plant):
         K.initial_state(self.p, self.x, self.bends)
         # the load-cell filter starts settled on what it reads at rest
         self.x[:, K.X_LCF] = self.p[:, K.P_LC_OFFSET]
+        self.hist = np.zeros((self.batch, K.QUEUE, K.N_HIST))
+        K.init_history(self.p, self.x, self.keys, self.hist)
 
     # --- Plant interface ------------------------------------------------------------------
     def read(self, sensors: np.ndarray) -> None:
-        K.read_sensors(self.p, self.x, self.starts, self.peaks, self.keys, sensors)
+        K.read_sensors(self.p, self.x, self.starts, self.peaks, self.keys, self.hist, sensors)
 
     def command(self, commands: np.ndarray) -> None:
         K.push_command(self.x, self.queue, commands)
 
     def advance(self) -> None:
-        K.advance(self.p, self.x, self.queue, self.starts, self.peaks, self.bends, self.keys)
+        K.advance(self.p, self.x, self.queue, self.starts, self.peaks, self.bends, self.keys, self.hist)
 
     def safe_stop(self, b: int | None = None) -> None:
         # a mode-0 frame sent now, ahead of any command still in flight: the drive applies it

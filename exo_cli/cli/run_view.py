@@ -1,0 +1,84 @@
+"""What ``exo run-trial`` shows: a progress bar (subject, cycle, phase) and one result line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from exo_cli.errors import ConfigError, ExoError
+
+PHASES = {0: "flexion", 1: "extension", -1: "standing"}
+
+
+def run_trial_command(
+    *, protocol: Path, subject: str, mode: str | None, cycles: int | None, seed: int, out: Path,
+    force: bool, quiet: bool, plant: str, rig: Path | None, fsync: bool,
+) -> int:
+    from exo_cli.protocol import load_protocol
+    from exo_cli.run.session import SessionOptions, run_session
+
+    proto = load_protocol(protocol)
+    subjects = list(proto.subjects) if subject == "all" else [proto.subject(subject)]
+    opts = SessionOptions(
+        mode=mode, cycles=cycles, seed=seed, out=out, force=force, fsync=fsync,
+        cli={"subject": subject, "mode": mode, "cycles": cycles, "seed": seed, "plant": plant},
+    )
+    plant_obj = None
+    if plant == "rig":
+        if rig is None:
+            raise ConfigError("--plant rig needs --rig RIG.toml (the rig configuration file).")
+        try:
+            from exo_cli.rig.session import open_rig_plant
+        except ModuleNotFoundError:
+            raise ExoError("the rig driver is not part of this version of exo-cli.") from None
+        if len(subjects) != 1:
+            raise ConfigError("--plant rig runs one subject at a time: give --subject ID.")
+        plant_obj = open_rig_plant(rig, proto, subjects[0])
+    elif rig is not None:
+        raise ConfigError("--rig is only used with --plant rig.")
+    n_cycles = cycles or proto.body.timing.cycles
+    ids = ",".join(s.id for s in subjects)
+
+    def events(b: int | None, t: float, k: int, kind: str, msg: str) -> None:
+        if kind != "tare":
+            who = ids if b is None else subjects[b].id
+            typer.echo(f"{kind} ({who}, t = {t:.3f} s): {msg}", err=True)
+
+    if quiet:
+        result = run_session(proto, subjects, opts, plant=plant_obj, on_event=events)
+    else:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        with Progress(
+            TextColumn("[bold]{task.fields[who]}"),
+            BarColumn(),
+            TextColumn("cycle {task.fields[cycle]}/{task.fields[n]} {task.fields[phase]:<9}"),
+            TimeRemainingColumn(),
+            transient=False,
+        ) as bar:
+            total = proto.body.timing.n_ticks if cycles is None else None
+            task = bar.add_task("trial", total=total or 1, who=ids, cycle="-", n=n_cycles, phase="standing")
+
+            def progress(k: int, cycle: int, phase: int) -> None:
+                bar.update(task, completed=k, cycle=cycle + 1 if cycle >= 0 else "-", phase=PHASES.get(phase, ""))
+
+            if total is None:
+                from dataclasses import replace
+
+                t = proto.body.timing
+                bar.update(task, total=replace(t, cycles=n_cycles).n_ticks)
+            result = run_session(proto, subjects, opts, plant=plant_obj, progress=progress, on_event=events)
+            bar.update(task, completed=bar.tasks[0].total, phase="done")
+    from exo_cli.run.session import tracking_rmse
+
+    for o in result.outcomes:
+        status = o.status if not o.reason else f"{o.status}: {o.reason}"
+        typer.echo(f"wrote {o.path} ({status}, {o.rows} samples)")
+    rmse, peak, pct = tracking_rmse(result)
+    typer.echo(
+        f"{result.mode}, {len(subjects)} subject(s) x {n_cycles} cycles: RMS tracking error "
+        f"{rmse:.2f} N ({pct:.2f} % of the {peak:.0f} N peak reference)"
+    )
+    aborted = [o for o in result.outcomes if o.status != "complete"]
+    return 3 if aborted else 0

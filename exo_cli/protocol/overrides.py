@@ -1,0 +1,48 @@
+"""Dotted-path overrides of a protocol's TOML table (``--set`` and sweeps).
+
+``controller.pid.kp_rad_s_per_n = 3`` sets one key; ``plant.cable.mu`` sets the protocol-level
+plant parameter (every subject's, unless a subject overrides it again); ``subjects.*.motion.
+peak_angle_rad`` sets it for every subject and ``subjects.S2.plant.cable.mu`` for one subject.
+The result is validated like any protocol file.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from typing import Any
+
+from exo_cli.errors import ConfigError
+
+
+def _set(table: dict[str, Any], keys: list[str], value: Any, where: str) -> None:
+    node = table
+    for key in keys[:-1]:
+        nxt = node.get(key)
+        if nxt is None:
+            nxt = node[key] = {}
+        if not isinstance(nxt, dict):
+            raise ConfigError(f"{where}: '{key}' is not a table")
+        node = nxt
+    node[keys[-1]] = value
+
+
+def apply_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any], source: str = "override") -> dict[str, Any]:
+    """A deep copy of ``data`` with every ``dotted.path = value`` applied."""
+    out = copy.deepcopy(dict(data))
+    for path, value in overrides.items():
+        keys = path.split(".")
+        if not all(keys):
+            raise ConfigError(f"{source}: '{path}' is not a dotted key path")
+        if keys[0] == "subjects":
+            if len(keys) < 3:
+                raise ConfigError(f"{source}: '{path}' needs subjects.ID.key or subjects.*.key")
+            subjects = out.get("subjects", [])
+            chosen = [s for s in subjects if keys[1] == "*" or s.get("id") == keys[1]]
+            if not chosen:
+                raise ConfigError(f"{source}: '{path}': no subject {keys[1]!r} in the protocol")
+            for s in chosen:
+                _set(s, keys[2:], value, f"{source}: {path}")
+        else:
+            _set(out, keys, value, f"{source}: {path}")
+    return out
