@@ -45,5 +45,5 @@ def tune_allocator() -> bool:
         )
     except (OSError, AttributeError):  # not glibc (musl, macOS): nothing to tune
         return False
-    _done = ok
-    return ok
+    _done = bool(ok)
+    return _done

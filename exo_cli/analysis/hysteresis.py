@@ -46,7 +46,7 @@ def loop_area_an(force: Any, current: ArrayLike | None = None) -> float:
     from the last sample back to the first (A N; metrics.md). An ellipse x = a cos t,
     y = b sin t gives pi a b. A DataFrame must hold one cycle (select it first)."""
     if is_frame(force):
-        cycles = np.unique(force["cycle"].to_numpy()) if "cycle" in force.columns else []
+        cycles: Any = np.unique(force["cycle"].to_numpy()) if "cycle" in force.columns else []
         if len(cycles) > 1:
             raise ValueError(
                 f"the DataFrame holds {len(cycles)} cycles; the loop area is per cycle "
@@ -240,17 +240,8 @@ def segment_branch_bins(
     key += d < 0
     dump = 2 * n_bins * S
     key[~ok] = dump
-    # the force moves slowly through the bins, so the keys come in runs: sum the current over
-    # each run (reduceat), then add the runs up per key (a bincount over a few runs per bin)
-    run = np.flatnonzero(key[1:] != key[:-1]) + 1
-    run = np.concatenate(([0], run))
-    run_key = key[run]
-    run_len = np.diff(np.append(run, key.size))
-    run_sum = np.add.reduceat(i, run)
-    nb = np.bincount(run_key, weights=run_len, minlength=dump + 1)[:dump].reshape(S, n_bins, 2)
-    sums = np.bincount(run_key, weights=run_sum, minlength=dump + 1)[:dump].reshape(
-        S, n_bins, 2
-    )
+    nb = np.bincount(key, minlength=dump + 1)[:dump].reshape(S, n_bins, 2)
+    sums = np.bincount(key, weights=i, minlength=dump + 1)[:dump].reshape(S, n_bins, 2)
     means = np.full(nb.shape, np.nan)
     np.divide(sums, nb, out=means, where=nb > 0)
     return BranchBins(edges, means[:, :, 0], means[:, :, 1])

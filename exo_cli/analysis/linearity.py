@@ -22,8 +22,9 @@ from exo_cli.analysis._common import FloatArray, columns, num
 
 #: the paper's stiffness gain (eq. 14, Sec. VI-B), used when a trial's config does not say
 PAPER_STIFFNESS_N = 200.0
-#: where the resolved config holds the force-domain stiffness gain
-STIFFNESS_CONFIG_PATH = ("controller", "impedance", "stiffness_n")
+#: where a resolved config may hold the controller's impedance block (the runner nests the
+#: protocol under "protocol"; the first one present wins)
+IMPEDANCE_CONFIG_PATHS = (("protocol", "controller", "impedance"), ("controller", "impedance"))
 
 
 def _dot(a: FloatArray, b: FloatArray) -> float:
@@ -167,20 +168,31 @@ def linearity_metrics(
 
 
 def design_stiffness(config_json: str | dict[str, Any] | None) -> tuple[float, str | None]:
-    """The protocol's stiffness gain K (N) from a trial's resolved config, and a note when it
-    had to fall back to the paper's 200 N (eq. 14)."""
+    """The protocol's force-domain stiffness gain K (N) from a trial's resolved config, and a
+    note when it had to fall back to the paper's 200 N (eq. 14).
+
+    Looks for ``stiffness_n`` in the impedance block (:data:`IMPEDANCE_CONFIG_PATHS`), else the
+    torque form ``stiffness_nm / r1_m`` (eq. 13: F = T / r1)."""
     try:
         config = json.loads(config_json) if isinstance(config_json, str) else config_json
+    except (TypeError, ValueError):
+        config = None
+    for path in IMPEDANCE_CONFIG_PATHS:
         node: Any = config
-        for key in STIFFNESS_CONFIG_PATH:
-            node = node[key]
-        value = float(node)
-        if not np.isfinite(value) or value == 0:
-            raise ValueError(value)
-        return value, None
-    except (TypeError, KeyError, ValueError, json.JSONDecodeError):
-        where = ".".join(STIFFNESS_CONFIG_PATH)
-        return PAPER_STIFFNESS_N, (
-            f"the config has no usable '{where}'; slope deviation is against the paper's "
-            f"{PAPER_STIFFNESS_N:g} N (eq. 14)."
-        )
+        for key in path:
+            node = node.get(key) if isinstance(node, dict) else None
+        if not isinstance(node, dict):
+            continue
+        value = node.get("stiffness_n")
+        if value is None and node.get("stiffness_nm") is not None and node.get("r1_m"):
+            value = float(node["stiffness_nm"]) / float(node["r1_m"])
+        try:
+            k = float(value) if value is not None else float("nan")
+        except (TypeError, ValueError):
+            k = float("nan")
+        if np.isfinite(k) and k != 0:
+            return k, None
+    return PAPER_STIFFNESS_N, (
+        "the config holds no usable impedance stiffness_n; slope deviation is against the "
+        f"paper's {PAPER_STIFFNESS_N:g} N (eq. 14)."
+    )

@@ -154,7 +154,7 @@ def analyze_prepared(p: PreparedTrial) -> FileResult:
     stops = p.stops
     counts = stops - p.starts
     dt = 1.0 / p.rate_hz
-    durations = (p.time[stops - 1] - p.time[p.starts] + dt) if p.starts.size else []
+    durations: Any = (p.time[stops - 1] - p.time[p.starts] + dt) if p.starts.size else []
     return FileResult(
         path=p.path,
         status=p.trial.status,
@@ -211,7 +211,7 @@ class _Collector:
     def add(self, trial: Trial) -> None:
         p = prepare_trial(trial)
         if p.stiffness_note:
-            self.notes.append({"path": p.path, "note": f"{p.path}: {p.stiffness_note}"})
+            self.notes.append({"path": p.path, "note": p.stiffness_note})
         if p.cycle_ids.size == 0:
             why = f"status '{trial.status}'"
             if p.incomplete_ids:
@@ -325,18 +325,22 @@ def expand_paths(items: Iterable[str | Path]) -> list[Path]:
 
 
 def load_trials(
-    paths: Iterable[str | Path], *, channels: Sequence[str] | None = ANALYSIS_CHANNELS
+    paths: Iterable[str | Path],
+    *,
+    channels: Sequence[str] | None = ANALYSIS_CHANNELS,
+    truth: bool = False,
 ) -> tuple[list[Trial], list[dict[str, str]]]:
     """Load trial files; a file that is not an ``exo-trial/1`` file becomes one problem
     ``{"path", "reason"}`` (one sentence) and the others still load. ``channels``: the /signals
-    datasets to read (default: those the analysis and the trial figures use; ``None``: all)."""
+    datasets to read (default: those the analysis and the trial figures use; ``None``: all);
+    ``truth``: also read ``/truth``."""
     from exo_cli.trial.reader import load_trial
 
     trials: list[Trial] = []
     problems: list[dict[str, str]] = []
     for path in paths:
         try:
-            trials.append(load_trial(path, channels=channels, truth=False))
+            trials.append(load_trial(path, channels=channels, truth=truth))
         except TrialFileError as err:
             problems.append({"path": str(path), "reason": str(err)})
     return trials, problems

@@ -130,7 +130,7 @@ def write_synthetic_trial(
 
     signals = synthetic_signals(spec)
     if cut_at_s is not None:
-        keep = int(round(cut_at_s * spec.rate_hz))
+        keep = round(cut_at_s * spec.rate_hz)
         signals = {k: v[:keep] for k, v in signals.items()}
     return write_trial_file(
         path,

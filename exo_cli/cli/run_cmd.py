@@ -32,6 +32,9 @@ def run_trial(
     plant: PlantKind = typer.Option(PlantKind.sim, "--plant", help="Simulated plant or the real rig."),
     rig: Path | None = typer.Option(None, "--rig", help="Rig configuration TOML (with --plant rig)."),
     fsync: bool = typer.Option(False, "--fsync", help="fsync after every flush (survives a power cut)."),
+    fault: list[str] = typer.Option(
+        [], "--fault", help="Simulated plant: inject KIND@TIME\[:VALUE] (repeatable); see `exo faults`."
+    ),
 ) -> None:
     """Run PROTOCOL and write one exo-trial/1 HDF5 file per subject."""
     from exo_cli.cli.run_view import run_trial_command
@@ -39,6 +42,7 @@ def run_trial(
     code = run_trial_command(
         protocol=protocol, subject=subject, mode=mode.value if mode else None, cycles=cycles,
         seed=seed, out=out, force=force, quiet=quiet, plant=plant.value, rig=rig, fsync=fsync,
+        faults=fault,
     )
     if code:
         raise typer.Exit(code)
@@ -60,6 +64,15 @@ def tune() -> None:
     typer.echo(f"  kd_rad_per_n          {r.kd_rad_per_n:.4g}")
 
 
+def faults() -> None:
+    """List the faults the simulated plant can inject (run-trial --fault)."""
+    from exo_cli.plant.sim.faults import FAULT_KINDS
+
+    for kind, text in FAULT_KINDS.items():
+        typer.echo(f"{kind:22s} {text}")
+
+
 def register(app: typer.Typer) -> None:
     app.command("run-trial")(user_errors(run_trial))
     app.command("tune")(user_errors(tune))
+    app.command("faults")(user_errors(faults))

@@ -87,7 +87,7 @@ RC_PARAMS: dict[str, Any] = {
 }
 
 
-def _rc() -> dict[str, Any]:
+def _rc() -> Any:  # matplotlib types rcParams keys as literals
     from cycler import cycler
 
     rc = dict(RC_PARAMS)
@@ -136,13 +136,14 @@ def new_figure(
     Uses :class:`matplotlib.figure.Figure` directly (no pyplot state machine), so figures are
     not kept alive by pyplot and nothing opens a window. Call it inside
     :func:`publication_style` (the rcParams are read when the figure is created and saved).
-    Returns ``(fig, axes)`` as ``Figure.subplots`` does.
+    Returns ``(fig, axes)`` as ``Figure.subplots`` does (``squeeze=False`` for a 2-D array).
     """
     from matplotlib.figure import Figure
 
     w = width_in(width)
     fig = Figure(figsize=(w, w * aspect), layout="constrained")
-    axes = fig.subplots(nrows, ncols, squeeze=True, **subplots_kw)
+    subplots_kw.setdefault("squeeze", True)
+    axes = fig.subplots(nrows, ncols, **subplots_kw)
     return fig, axes
 
 

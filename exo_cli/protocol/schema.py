@@ -150,6 +150,24 @@ class SafetyConfig:
     max_counter_lag: int = param(5, "counter_echo lagging the sent counter by more frames: commands lost", unit="1", ge=1, le=100)
     follow_error_rad_s: float = param(30.0, "drive not following: |velocity_ref - velocity| above this ...", unit="rad/s", gt=0)
     follow_time_s: float = param(0.1, "... for this long while enabled in velocity mode", unit="s", gt=0, le=5)
+    max_trunk_rate_rad_s: float = param(8.0, "a trunk does not turn faster: a larger IMU rate is a sensor fault", unit="rad/s", gt=0, le=100)
+    max_angle_step_rad: float = param(0.1, "IMU angle jump between two ticks above this: sensor fault (100 rad/s at 1 kHz)", unit="rad", gt=0, le=3)
+    force_check_min_n: float = param(
+        40.0, "the load cell is cross-checked against the motor current above this current-implied force", unit="N", gt=0,
+    )
+    force_current_ratio_min: float = param(
+        0.4, "measured / current-implied force below this (capstan and gear losses keep it in 0.47-2.1 for mu*Theta <= 0.6) ...", unit="1", gt=0, lt=1,
+    )
+    force_current_ratio_max: float = param(2.5, "... or above this: the load cell disagrees with the motor ...", unit="1", gt=1)
+    force_check_time_s: float = param(0.2, "... for this long: load-cell fault (drift, saturation, unplugged)", unit="s", gt=0, le=5)
+    max_force_rate_n_s: float = param(
+        15000.0,
+        "the chain cannot change force faster than its stiffness x the cable speed limit (17 N/mm x 0.22 m/s = 3.7 kN/s): "
+        "a faster change is a slip, a break or a load-cell fault",
+        unit="N/s", gt=0,
+    )
+    slack_force_n: float = param(5.0, "below this measured force the cable counts as slack ...", unit="N", ge=0, le=100)
+    max_takeup_m: float = param(0.05, "... and reeling in more cable than this without force: broken or unhooked cable", unit="m", gt=0, le=1)
 
     def __post_init__(self) -> None:
         if self.force_ref_limit_n > self.max_force_n:

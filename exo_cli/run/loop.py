@@ -83,6 +83,7 @@ def record(
         row[9] = commands[b, C_CURRENT_REF] if mode == MODE_CURRENT else 0.0
         row[10] = cycle
         row[11] = phase
+        row[12] = mode
 
 
 @dataclass

@@ -24,6 +24,7 @@ from exo_cli.config import to_dict
 from exo_cli.control.controller import Controller
 from exo_cli.errors import ExoError, OutputExistsError
 from exo_cli.plant.base import Plant
+from exo_cli.plant.sim.faults import SimFault
 from exo_cli.plant.sim.plant import SimElement, SimPlant
 from exo_cli.protocol.schema import Protocol, Subject
 from exo_cli.run.clock import RealTimeClock, SimClock
@@ -43,6 +44,7 @@ class SessionOptions:
     flush_interval_s: float = 0.1
     fsync: bool = False
     cli: dict[str, Any] = field(default_factory=dict)
+    faults: Sequence[SimFault] = ()
 
 
 @dataclass
@@ -77,13 +79,15 @@ def effective_protocol(protocol: Protocol, opts: SessionOptions) -> Protocol:
     return replace(protocol, body=body)
 
 
-def sim_plant_for(protocol: Protocol, subjects: Sequence[Subject], seed: int) -> SimPlant:
+def sim_plant_for(
+    protocol: Protocol, subjects: Sequence[Subject], seed: int, faults: Sequence[SimFault] = ()
+) -> SimPlant:
     index = {s.id: i for i, s in enumerate(protocol.subjects)}
     elements = [
         SimElement(params=protocol.sim_params[s.id], motion=s.motion, seed=seed, subject_index=index[s.id])
         for s in subjects
     ]
-    return SimPlant(elements, protocol.body.timing)
+    return SimPlant(elements, protocol.body.timing, faults)
 
 
 def _config_json(protocol: Protocol, subject: Subject, plant: Plant, b: int, opts: SessionOptions, extra: dict[str, Any]) -> str:
@@ -95,7 +99,7 @@ def _config_json(protocol: Protocol, subject: Subject, plant: Plant, b: int, opt
     cfg = {
         "protocol": body,
         "subject": to_dict(subject),
-        "plant": desc["elements"][b] if "elements" in desc else desc,
+        "plant": {**desc["elements"][b], "faults": desc.get("faults", [])} if "elements" in desc else desc,
         "seed": opts.seed,
         "command_line": opts.cli,
         **extra,
@@ -142,7 +146,7 @@ def run_session(
     body = protocol.body
     mode = body.controller.mode
     if plant is None:
-        plant = sim_plant_for(protocol, subjects, opts.seed)
+        plant = sim_plant_for(protocol, subjects, opts.seed, opts.faults)
     if plant.batch != len(subjects):
         raise ValueError("one plant per subject")
     out = Path(opts.out)
@@ -157,7 +161,7 @@ def run_session(
         raise ExoError(f"{out}: cannot create the output folder ({err.strerror}).") from None
     timing = body.timing
     controller = Controller([body.controller] * len(subjects), [body.safety] * len(subjects), timing.rate_hz)
-    supervisor = sup.Supervisor([body.safety] * len(subjects), timing.rate_hz)
+    supervisor = sup.Supervisor([body.safety] * len(subjects), timing.rate_hz, [body.controller.transmission] * len(subjects))
     groups = ["signals"] + (["truth"] if plant.kind == "sim" else []) + (["timing"] if plant.kind == "rig" else [])
     buffer = SampleBuffer.allocate(len(subjects), timing.n_ticks, groups)
     created = datetime.now(UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
@@ -235,7 +239,7 @@ def tracking_rmse(buffer: SessionResult | SampleBuffer) -> tuple[float, float, f
     for b in range(buf.end.shape[0]):
         n = int(buf.end[b])
         sig = buf.data["signals"][b, :n]
-        inside = sig[:, 10] >= 0
+        inside = sig[:, 10] >= 0  # cycle
         errs.append(sig[inside, 5] - sig[inside, 4])
         if inside.any():
             peak = max(peak, float(sig[inside, 4].max()))

@@ -31,10 +31,13 @@ from exo_cli.plant.base import (
     S_DRIVE_FLAGS,
     S_FORCE,
     S_IMU_AGE,
+    S_MOTOR_CURRENT,
+    S_MOTOR_POSITION,
     S_MOTOR_VELOCITY,
     S_TRUNK_ANGLE,
+    S_TRUNK_VELOCITY,
 )
-from exo_cli.protocol.schema import SafetyConfig
+from exo_cli.protocol.schema import SafetyConfig, TransmissionConfig
 
 # reason codes (0: all well)
 OK = 0
@@ -50,6 +53,10 @@ NOT_FOLLOWING = 9
 WRITER_FAILED = 10
 INTERRUPT = 11
 DRIVE_DISABLED = 12
+IMU_IMPLAUSIBLE = 13
+LOAD_CELL_DISAGREES = 14
+CABLE_TAKEUP = 15
+FORCE_JUMP = 16
 
 KINDS = {
     FORCE_LIMIT: "safety-stop",
@@ -64,13 +71,20 @@ KINDS = {
     WRITER_FAILED: "write-failure",
     INTERRUPT: "interrupt",
     DRIVE_DISABLED: "drive-fault",
+    IMU_IMPLAUSIBLE: "sensor-fault",
+    LOAD_CELL_DISAGREES: "sensor-fault",
+    CABLE_TAKEUP: "safety-stop",
+    FORCE_JUMP: "safety-stop",
 }
 
 # limit columns
 (L_MAX_FORCE, L_ANGLE_MIN, L_ANGLE_MAX, L_IMU_TIMEOUT, L_DRIVE_TIMEOUT, L_COUNTER_LAG,
- L_FOLLOW_ERR, L_FOLLOW_TIME, L_DT, N_LIMITS) = range(10)
-# state columns: time the follow error has lasted, the last mode sent
-(V_FOLLOW_S, V_LAST_MODE, V_LAST_VREF, V_DISABLED_S, N_VSTATE) = range(5)
+ L_FOLLOW_ERR, L_FOLLOW_TIME, L_DT, L_MAX_RATE, L_MAX_STEP, L_CHECK_MIN_N, L_RATIO_MIN,
+ L_RATIO_MAX, L_CHECK_TIME, L_SLACK_N, L_MAX_TAKEUP, L_N_PER_A, L_M_PER_RAD, L_MAX_DF,
+ N_LIMITS) = range(21)
+# state columns: how long conditions have lasted, what was sent last, the previous angle
+(V_FOLLOW_S, V_LAST_MODE, V_LAST_VREF, V_DISABLED_S, V_PREV_ANGLE, V_HAS_PREV, V_RATIO_S,
+ V_SLACK, V_SLACK_POS, V_PREV_FORCE, N_VSTATE) = range(11)
 
 
 @nb.njit(cache=True)
@@ -113,6 +127,15 @@ def check(
             elif sensors[b, S_COUNTER_LAG] > lim[b, L_COUNTER_LAG]:
                 code = COUNTER_LAG
                 val = sensors[b, S_COUNTER_LAG]
+            elif v[b, V_HAS_PREV] > 0.0 and abs(force - v[b, V_PREV_FORCE]) > lim[b, L_MAX_DF]:
+                code = FORCE_JUMP
+                val = force - v[b, V_PREV_FORCE]
+            elif abs(sensors[b, S_TRUNK_VELOCITY]) > lim[b, L_MAX_RATE]:
+                code = IMU_IMPLAUSIBLE
+                val = sensors[b, S_TRUNK_VELOCITY]
+            elif v[b, V_HAS_PREV] > 0.0 and abs(angle - v[b, V_PREV_ANGLE]) > lim[b, L_MAX_STEP]:
+                code = IMU_IMPLAUSIBLE
+                val = angle - v[b, V_PREV_ANGLE]
             elif v[b, V_DISABLED_S] > lim[b, L_DRIVE_TIMEOUT]:
                 # commanded on, reporting off for longer than a drive timeout
                 code = DRIVE_DISABLED
@@ -131,6 +154,38 @@ def check(
                         val = err
                 else:
                     v[b, V_FOLLOW_S] = 0.0
+                # analytic redundancy: the load cell against the force the motor current implies
+                # through the nameplate transmission (friction keeps the ratio within 0.5-2)
+                implied = abs(sensors[b, S_MOTOR_CURRENT]) * lim[b, L_N_PER_A]
+                if v[b, V_LAST_MODE] != 0.0 and implied > lim[b, L_CHECK_MIN_N]:
+                    ratio = force / implied
+                    if ratio < lim[b, L_RATIO_MIN] or ratio > lim[b, L_RATIO_MAX]:
+                        v[b, V_RATIO_S] += lim[b, L_DT]
+                    else:
+                        v[b, V_RATIO_S] = 0.0
+                else:
+                    v[b, V_RATIO_S] = 0.0
+                # a broken or unhooked cable: the motor reels in and no force comes
+                pos = sensors[b, S_MOTOR_POSITION]
+                if force < lim[b, L_SLACK_N]:
+                    if v[b, V_SLACK] == 0.0:
+                        v[b, V_SLACK] = 1.0
+                        v[b, V_SLACK_POS] = pos
+                    v[b, V_SLACK_POS] = min(v[b, V_SLACK_POS], pos)
+                    takeup = (pos - v[b, V_SLACK_POS]) * lim[b, L_M_PER_RAD]
+                else:
+                    v[b, V_SLACK] = 0.0
+                    takeup = 0.0
+                if code == OK and v[b, V_RATIO_S] > lim[b, L_CHECK_TIME]:
+                    code = LOAD_CELL_DISAGREES
+                    val = force / implied if implied > 0 else 0.0
+                elif code == OK and takeup > lim[b, L_MAX_TAKEUP]:
+                    code = CABLE_TAKEUP
+                    val = takeup
+        if code != NON_FINITE:
+            v[b, V_PREV_ANGLE] = sensors[b, S_TRUNK_ANGLE]
+            v[b, V_PREV_FORCE] = sensors[b, S_FORCE]
+            v[b, V_HAS_PREV] = 1.0
         if code != NON_FINITE and v[b, V_LAST_MODE] != 0.0 and not (int(sensors[b, S_DRIVE_FLAGS]) & FLAG_ENABLED):
             v[b, V_DISABLED_S] += lim[b, L_DT]
         else:
@@ -179,6 +234,17 @@ def describe(code: int, value: float) -> str:
         return f"drive does not follow its velocity commands (error {value:.1f} rad/s)"
     if code == DRIVE_DISABLED:
         return f"drive reports disabled while commanded (flags 0x{int(value):02x})"
+    if code == IMU_IMPLAUSIBLE:
+        return f"implausible IMU reading ({value:.3g} rad or rad/s): sensor fault"
+    if code == LOAD_CELL_DISAGREES:
+        return (
+            f"load cell and motor current disagree (measured / current-implied force {value:.2f}): "
+            "load-cell fault or broken cable"
+        )
+    if code == FORCE_JUMP:
+        return f"cable force changed by {value:.0f} N in one tick: cable slipped or broke, or load-cell fault"
+    if code == CABLE_TAKEUP:
+        return f"motor reeled in {value * 1e3:.0f} mm of cable without force: broken or unhooked cable"
     if code == WRITER_FAILED:
         return "the trial file could not be written"
     if code == INTERRUPT:
@@ -189,18 +255,36 @@ def describe(code: int, value: float) -> str:
 class Supervisor:
     """Batch safety supervisor; allocation-free per tick."""
 
-    def __init__(self, safety: Sequence[SafetyConfig], rate_hz: float) -> None:
+    def __init__(
+        self,
+        safety: Sequence[SafetyConfig],
+        rate_hz: float,
+        transmission: Sequence[TransmissionConfig] | None = None,
+    ) -> None:
         self.batch = len(safety)
         self.lim = np.zeros((self.batch, N_LIMITS))
-        for b, s in enumerate(safety):
-            self.lim[b] = self.limits_row(s, rate_hz)
+        trans = transmission or [TransmissionConfig()] * self.batch
+        for b, (s, tr) in enumerate(zip(safety, trans, strict=True)):
+            self.lim[b] = self.limits_row(s, rate_hz, tr)
         self.v = np.zeros((self.batch, N_VSTATE))
         self.codes = np.zeros(self.batch, dtype=np.int64)
         self.detail = np.zeros(self.batch)
 
     @staticmethod
-    def limits_row(s: SafetyConfig, rate_hz: float) -> np.ndarray:
+    def limits_row(s: SafetyConfig, rate_hz: float, tr: TransmissionConfig) -> np.ndarray:
         row = np.zeros(N_LIMITS)
+        row[L_MAX_RATE] = s.max_trunk_rate_rad_s
+        row[L_MAX_STEP] = s.max_angle_step_rad
+        row[L_CHECK_MIN_N] = s.force_check_min_n
+        row[L_RATIO_MIN] = s.force_current_ratio_min
+        row[L_RATIO_MAX] = s.force_current_ratio_max
+        row[L_CHECK_TIME] = s.force_check_time_s
+        row[L_SLACK_N] = s.slack_force_n
+        row[L_MAX_TAKEUP] = s.max_takeup_m
+        row[L_MAX_DF] = s.max_force_rate_n_s / rate_hz
+        # nameplate transmission: N of cable force per A, m of cable per motor rad
+        row[L_N_PER_A] = tr.torque_constant_nm_per_a * tr.gear_ratio / tr.pulley_radius_m
+        row[L_M_PER_RAD] = tr.pulley_radius_m / tr.gear_ratio
         row[L_MAX_FORCE] = s.max_force_n
         row[L_ANGLE_MIN] = s.trunk_angle_min_rad
         row[L_ANGLE_MAX] = s.trunk_angle_max_rad

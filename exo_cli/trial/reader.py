@@ -19,7 +19,7 @@ from exo_cli.trial.schema import (
     SCHEMA,
     SCHEMA_NAME,
     SCHEMA_VERSION,
-    SIGNAL_NAMES,
+    REQUIRED_SIGNALS,
     STATUS_RUNNING,
     STATUSES,
 )
@@ -189,7 +189,7 @@ def _load_open(
         raise TrialFileError(f"{path}: group '/signals' is missing.")
     only = None if channels is None else {"time", *channels}
     signals, _, lengths = _read_group(f, "signals", path, only)
-    for key in SIGNAL_NAMES:
+    for key in REQUIRED_SIGNALS:
         if key not in lengths:
             raise TrialFileError(f"{path}: dataset '/signals/{key}' is missing.")
     _check_lengths(lengths, "signals", path)

@@ -38,6 +38,7 @@ SIGNALS: tuple[Channel, ...] = (
     Channel("current_ref", np.float64, "A", "motor current reference sent (open loop; else 0)"),
     Channel("cycle", np.int32, "1", "stoop cycle index from 0; -1 outside the cycles"),
     Channel("phase", np.int8, "1", "0 flexion, 1 extension, -1 outside a cycle"),
+    Channel("drive_mode", np.int8, "1", "drive mode sent: 0 disabled, 1 velocity, 2 current; -1 unknown"),
 )
 
 TRUTH: tuple[Channel, ...] = (
@@ -87,4 +88,6 @@ EVENT_DTYPE = np.dtype(
 )
 
 SIGNAL_NAMES = tuple(c.name for c in SIGNALS)
+#: what design/trial-format.md fixes; later additions (``drive_mode``) are optional for readers
+REQUIRED_SIGNALS = SIGNAL_NAMES[:12]
 TRUTH_NAMES = tuple(c.name for c in TRUTH)

@@ -24,6 +24,7 @@ import numpy as np
 from exo_cli.errors import OutputExistsError
 from exo_cli.trial.schema import (
     EVENT_DTYPE,
+    REQUIRED_SIGNALS,
     SCHEMA,
     SIGNALS,
     STATUS_ABORTED,
@@ -284,7 +285,14 @@ def write_trial_file(
 ) -> Path:
     """Write a whole trial at once (tests, converters, synthetic data). Same layout as the loop's."""
     w = TrialWriter(path, attrs, truth=truth is not None, timing=timing is not None, overwrite=overwrite)
-    blocks: dict[str, Mapping[str, np.ndarray]] = {"signals": signals}
+    n = len(signals["time"])
+    # channels added after design/trial-format.md's minimum may be missing: -1 is "unknown"
+    full = {
+        ch.name: signals[ch.name] if ch.name in signals else np.full(n, -1, dtype=ch.dtype)
+        for ch in SIGNALS
+        if ch.name in signals or ch.name not in REQUIRED_SIGNALS
+    }
+    blocks: dict[str, Mapping[str, np.ndarray]] = {"signals": {**signals, **full}}
     if truth is not None:
         blocks["truth"] = truth
     if timing is not None:

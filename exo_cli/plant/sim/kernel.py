@@ -53,9 +53,9 @@ from exo_cli.plant.sim.noise import normal
 (
     X_T, X_TICK, X_Q, X_W, X_I, X_IREF, X_VINT, X_XP, X_U, X_UDOT, X_Z, X_LCF,
     X_MODE, X_VREF, X_CREF, X_APPLIED, X_ISSUED, X_SUB, X_CYCLE_PTR,
-    X_TE, X_TM, X_XE, X_FAULT_FLAGS, X_MU_THETA,
+    X_TE, X_TM, X_XE, X_FAULT_FLAGS, X_MU_THETA, X_IGNORE,
     N_STATE,
-) = range(25)
+) = range(26)
 
 QUEUE = 32  # pending drive commands in flight on the CAN link (delay <= 20 ms at 1 kHz)
 # drive-side sensor history (one row per tick), for the drive-to-host transport delay
@@ -240,7 +240,7 @@ def _advance_one(
     x[X_MU_THETA] = mu_theta
     for _ in range(n_sub_tick):
         # --- the CAN link: apply every command whose transport delay has elapsed
-        while x[X_APPLIED] < x[X_ISSUED]:
+        while x[X_APPLIED] < x[X_ISSUED] and x[X_IGNORE] == 0.0:
             nxt = int(x[X_APPLIED]) + 1
             if nxt * tick_dt + p[P_CAN_DELAY] > t + 1e-12:
                 break

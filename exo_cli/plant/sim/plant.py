@@ -16,7 +16,22 @@ from typing import Any
 import numpy as np
 
 from exo_cli.config import to_dict
-from exo_cli.plant.base import Plant
+from exo_cli.plant.base import (
+    FLAG_FAULT,
+    S_COUNTER_LAG,
+    S_DRIVE_AGE,
+    S_DRIVE_FLAGS,
+    S_FORCE,
+    S_IMU_AGE,
+    S_MOTOR_CURRENT,
+    S_MOTOR_POSITION,
+    S_MOTOR_VELOCITY,
+    S_TRUNK_ACCELERATION,
+    S_TRUNK_ANGLE,
+    S_TRUNK_VELOCITY,
+    Plant,
+)
+from exo_cli.plant.sim.faults import SimFault
 from exo_cli.plant.sim import kernel as K
 from exo_cli.plant.sim.params import SimParams
 from exo_cli.protocol.schema import MotionConfig, TimingConfig
@@ -143,9 +158,14 @@ class SimPlant(Plant):
 
     kind = "sim"
 
-    def __init__(self, elements: Sequence[SimElement], timing: TimingConfig) -> None:
+    def __init__(
+        self, elements: Sequence[SimElement], timing: TimingConfig, faults: Sequence[SimFault] = ()
+    ) -> None:
         if not elements:
             raise ValueError("a batch needs at least one element")
+        self.faults = list(faults)
+        self._held: dict[int, np.ndarray] = {}
+        self._physical_done: set[int] = set()
         self.elements = list(elements)
         self.batch = len(self.elements)
         self.timing = timing
@@ -178,11 +198,15 @@ class SimPlant(Plant):
     # --- Plant interface ------------------------------------------------------------------
     def read(self, sensors: np.ndarray) -> None:
         K.read_sensors(self.p, self.x, self.starts, self.peaks, self.keys, self.hist, sensors)
+        if self.faults:
+            self._sensor_faults(sensors)
 
     def command(self, commands: np.ndarray) -> None:
         K.push_command(self.x, self.queue, commands)
 
     def advance(self) -> None:
+        if self.faults:
+            self._physical_faults()
         K.advance(self.p, self.x, self.queue, self.starts, self.peaks, self.bends, self.keys, self.hist)
 
     def safe_stop(self, b: int | None = None) -> None:
@@ -196,12 +220,69 @@ class SimPlant(Plant):
         K.read_truth(self.p, self.x, self.starts, self.peaks, truth)
         return True
 
+    # --- injected faults (exo_cli.plant.sim.faults) --------------------------------------------
+    def _targets(self, f: SimFault) -> range | list[int]:
+        return range(self.batch) if f.element is None else [f.element]
+
+    def _sensor_faults(self, sensors: np.ndarray) -> None:
+        t = float(self.x[0, K.X_T])
+        for i, f in enumerate(self.faults):
+            if t < f.at_s:
+                continue
+            for b in self._targets(f):
+                row = sensors[b]
+                if f.kind in ("drive-dropout", "imu-dropout", "imu-freeze"):
+                    held = self._held.setdefault(i * 1000 + b, row.copy())
+                    if f.kind == "drive-dropout":
+                        cols = [S_FORCE, S_MOTOR_CURRENT, S_MOTOR_VELOCITY, S_MOTOR_POSITION, S_DRIVE_FLAGS, S_COUNTER_LAG]
+                        row[cols] = held[cols]
+                        row[S_DRIVE_AGE] = held[S_DRIVE_AGE] + t - f.at_s
+                    else:
+                        cols = [S_TRUNK_ANGLE, S_TRUNK_VELOCITY, S_TRUNK_ACCELERATION]
+                        row[cols] = held[cols]
+                        row[S_IMU_AGE] = held[S_IMU_AGE] + t - f.at_s
+                elif f.kind == "imu-noise":
+                    rng = np.random.default_rng([int(self.x[b, K.X_TICK]), b, 7])
+                    row[S_TRUNK_ANGLE] += f.value * rng.standard_normal()
+                elif f.kind == "imu-nan":
+                    row[S_TRUNK_ANGLE] = np.nan
+                elif f.kind == "force-nan":
+                    row[S_FORCE] = np.nan
+                elif f.kind == "force-spike":
+                    row[S_FORCE] += f.value
+                elif f.kind == "load-cell-drift":
+                    row[S_FORCE] += f.value * (t - f.at_s)
+                elif f.kind == "load-cell-saturation":
+                    row[S_FORCE] = self.p[b, K.P_LC_FS]
+
+    def _physical_faults(self) -> None:
+        t = float(self.x[0, K.X_T])
+        for i, f in enumerate(self.faults):
+            if t < f.at_s or i in self._physical_done:
+                continue
+            if f.kind not in ("cable-slack", "cable-break", "drive-fault", "drive-ignores"):
+                continue
+            self._physical_done.add(i)
+            for b in self._targets(f):
+                if f.kind == "cable-slack":
+                    # the cable slips at its anchor: as if the pulley had paid out VALUE metres
+                    self.x[b, K.X_XP] -= f.value
+                    self.x[b, K.X_Q] -= f.value * self.p[b, K.P_GEAR] / self.p[b, K.P_RP]
+                elif f.kind == "cable-break":
+                    self.p[b, K.P_KB] = 1e-9
+                    self.p[b, K.P_T0] = 0.0
+                elif f.kind == "drive-fault":
+                    self.inject_fault(b, FLAG_FAULT)
+                elif f.kind == "drive-ignores":
+                    self.x[b, K.X_IGNORE] = 1.0
+
     def inject_fault(self, b: int, flags: int) -> None:
         """Set drive fault flags on element ``b`` (the drive then disables itself)."""
         self.x[b, K.X_FAULT_FLAGS] = float(flags)
 
     def describe(self) -> dict[str, Any]:
         return {
+            "faults": [vars(f) for f in self.faults],
             "elements": [
                 {
                     "params": to_dict(el.params),

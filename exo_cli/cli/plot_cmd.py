@@ -1,0 +1,182 @@
+"""``exo plot-figures [FILES...] --out DIR``: draw every registered figure whose inputs are there
+(trial figures need trial files; model figures need none) into ``DIR/NAME.EXT``. Heavy imports
+stay inside the command so that ``exo --help`` starts fast."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from exo_cli.cli.common import user_errors
+
+FORMATS = ("png", "pdf", "svg")
+
+
+def _split(values: list[str] | None) -> list[str]:
+    out: list[str] = []
+    for value in values or []:
+        out.extend(v.strip() for v in value.split(",") if v.strip())
+    return out
+
+
+def _umask() -> int:
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _save(fig: Any, path: Path, fmt: str) -> None:
+    """Save through a temporary file in the same folder, so that an interrupted save never
+    leaves a half-written figure under the final name."""
+    import os
+    import tempfile
+
+    from exo_cli.figures.style import publication_style
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".{fmt}", dir=path.parent)
+    os.close(fd)
+    try:
+        with publication_style():
+            fig.savefig(tmp, format=fmt)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give a normal file's mode
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def plot_figures(
+    files: list[Path],
+    out: Path,
+    *,
+    formats: tuple[str, ...] = FORMATS,
+    only: list[str] | None = None,
+    width: str | None = None,
+    force: bool = False,
+    echo: Any = print,
+    echo_err: Any = None,
+) -> tuple[list[Path], list[dict[str, str]]]:
+    """Draw the selected figures for ``files`` into ``out``; returns ``(written, problems)``.
+
+    The library side of ``exo plot-figures`` (also for ``exo reproduce``). Raises ExoError for
+    an unknown figure name, a trial figure asked for without trial files, or an existing output
+    file without ``force``."""
+    from exo_cli.analysis.report import analyze_trials, expand_paths, load_trials
+    from exo_cli.errors import ExoError, OutputExistsError
+    from exo_cli.figures.registry import FigureContext, all_figures
+    from exo_cli.figures.trial_figs import FigureUnavailable
+
+    echo_err = echo_err or echo
+    specs = all_figures()
+    if only:
+        unknown = [n for n in only if n not in specs]
+        if unknown:
+            raise ExoError(
+                f"unknown figure {', '.join(repr(u) for u in unknown)}; the figures are: "
+                f"{', '.join(sorted(specs))}.",
+                exit_code=2,
+            )
+        selected = [specs[n] for n in dict.fromkeys(only)]
+    else:
+        selected = list(specs.values())
+    paths = expand_paths(files) if files else []
+    trials, problems = load_trials(paths, channels=None, truth=True) if paths else ([], [])
+    for problem in problems:
+        echo_err(f"error: {problem['reason']}")
+    extra: dict[str, Any] = {"width": width} if width else {}
+    todo = []
+    for spec in selected:
+        missing = [k for k in spec.needs if k not in extra]
+        if spec.needs_trials and not trials:
+            if only:
+                raise ExoError(f"figure '{spec.name}' needs trial files; give some.", exit_code=2)
+            echo_err(f"skipped {spec.name}: it needs trial files")
+        elif missing:
+            echo_err(f"skipped {spec.name}: it needs {', '.join(missing)}")
+        else:
+            todo.append(spec)
+    targets = [out / f"{spec.name}.{fmt}" for spec in todo for fmt in formats]
+    existing = [t for t in targets if t.exists()]
+    if existing and not force:
+        more = f" (and {len(existing) - 1} more)" if len(existing) > 1 else ""
+        raise OutputExistsError(
+            f"{existing[0]}: the figure exists{more}; use --force to overwrite."
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    ctx = FigureContext(trials=trials, analysis=analyze_trials(trials) if trials else None,
+                        extra=extra)
+    for problem in (ctx.analysis or {}).get("problems", []):
+        echo_err(f"warning: {problem['reason']} It is not drawn.")
+    written: list[Path] = []
+    for spec in todo:
+        try:
+            fig = spec.func(ctx)
+        except FigureUnavailable as err:
+            echo_err(f"skipped {spec.name}: {err}")
+            continue
+        for fmt in formats:
+            path = out / f"{spec.name}.{fmt}"
+            _save(fig, path, fmt)
+            written.append(path)
+            echo(f"wrote {path}")
+    return written, problems
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("plot-figures")
+    @user_errors
+    def plot_figures_cmd(
+        files: list[Path] | None = typer.Argument(  # noqa: B008
+            None, help="Trial files (.h5) or folders of them; none: model figures only.",
+            show_default=False,
+        ),
+        out: Path = typer.Option(Path("figures"), "--out", "-o", help="Output folder."),  # noqa: B008
+        fmt: str = typer.Option(
+            "png,pdf,svg", "--format", "-f", help="Comma-separated: png, pdf, svg."
+        ),
+        only: list[str] | None = typer.Option(  # noqa: B008
+            None, "--only", help="Only these figures (NAME[,NAME]; repeatable).",
+            metavar="NAMES",
+        ),
+        width: str | None = typer.Option(
+            None, "--width", help="Force every figure to IEEE 'single' (3.5 in) or 'double' "
+            "(7.16 in) column width (default: each figure's own).",
+        ),
+        force: bool = typer.Option(False, "--force", help="Overwrite existing figure files."),
+        list_only: bool = typer.Option(False, "--list", help="List the figures and exit."),
+    ) -> None:
+        """Draw the paper's figures (Fig. 11-13 and a closed- vs open-loop comparison from trial
+        files; the model figures without files) as DIR/NAME.EXT.
+
+        Never overwrites a figure file unless --force. Exit status 1 when a trial file could
+        not be read (the other figures are still drawn), 2 for a usage error.
+        """
+        from exo_cli.errors import ExoError
+        from exo_cli.figures.registry import all_figures
+
+        if list_only:
+            for name, spec in sorted(all_figures().items()):
+                kind = "trials" if spec.needs_trials else "models"
+                typer.echo(f"{name:22s} [{kind}] {spec.description}")
+            return
+        formats = tuple(dict.fromkeys(f.strip().lower().lstrip(".") for f in fmt.split(",")
+                                      if f.strip()))
+        bad = [f for f in formats if f not in FORMATS]
+        if bad or not formats:
+            raise ExoError(
+                f"unknown format {', '.join(repr(b) for b in bad) or repr(fmt)}; use "
+                f"{', '.join(FORMATS)} (comma-separated).",
+                exit_code=2,
+            )
+        if width is not None and width not in ("single", "double"):
+            raise ExoError(f"--width must be 'single' or 'double', not '{width}'.", exit_code=2)
+        _, problems = plot_figures(
+            list(files or []), out, formats=formats, only=_split(only) or None, width=width,
+            force=force, echo=typer.echo, echo_err=lambda m: typer.echo(m, err=True),
+        )
+        if problems:
+            raise typer.Exit(1)
