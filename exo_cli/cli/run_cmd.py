@@ -33,7 +33,7 @@ def run_trial(
     rig: Path | None = typer.Option(None, "--rig", help="Rig configuration TOML (with --plant rig)."),
     fsync: bool = typer.Option(False, "--fsync", help="fsync after every flush (survives a power cut)."),
     fault: list[str] = typer.Option(
-        [], "--fault", help="Simulated plant: inject KIND@TIME\[:VALUE] (repeatable); see `exo faults`."
+        [], "--fault", help=r"Simulated plant: inject KIND@TIME\[:VALUE] (repeatable); see `exo faults`."
     ),
 ) -> None:
     """Run PROTOCOL and write one exo-trial/1 HDF5 file per subject."""

@@ -76,6 +76,7 @@ def run_trial_command(
             result = run_session(proto, subjects, opts, plant=plant_obj, progress=progress, on_event=events)
             bar.update(task, completed=bar.tasks[0].total, phase="done")
     from exo_cli.run.session import tracking_rmse
+    from exo_cli.safety.supervisor import INTERRUPT
 
     for o in result.outcomes:
         status = o.status if not o.reason else f"{o.status}: {o.reason}"
@@ -85,5 +86,7 @@ def run_trial_command(
         f"{result.mode}, {len(subjects)} subject(s) x {n_cycles} cycles: RMS tracking error "
         f"{rmse:.2f} N ({pct:.2f} % of the {peak:.0f} N peak reference)"
     )
-    aborted = [o for o in result.outcomes if o.status != "complete"]
-    return 3 if aborted else 0
+    stops = [s for s in result.loop.stops if s is not None]
+    if any(s.code == INTERRUPT for s in stops):
+        return 130
+    return 3 if stops else 0

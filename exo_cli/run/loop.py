@@ -283,3 +283,32 @@ def timing_summary(lateness_s: np.ndarray, period_s: float) -> dict[str, float]:
         "late_ticks": int(np.count_nonzero(lat > period_s)),
         "ticks": int(lat.size),
     }
+
+
+def warm_up() -> None:
+    """Load (or compile) every kernel the loop calls, before any file is opened or any motor
+    enabled: the first call of a numba function costs 0.3-1 s, which must not land inside the
+    1 kHz loop nor leave a just-created trial file unflushed."""
+    from exo_cli.control.controller import Controller
+    from exo_cli.plant.sim.plant import SimElement, SimPlant
+    from exo_cli.plant.sim.params import SimParams
+    from exo_cli.protocol.schema import ControllerConfig, MotionConfig, SafetyConfig
+
+    timing = TimingConfig(cycles=1)
+    plant = SimPlant([SimElement(SimParams(), MotionConfig(), seed=0, subject_index=0)], timing)
+    sensors, commands = new_sensors(1), new_commands(1)
+    sig = np.zeros((1, 2, 13))
+    truth = np.zeros((1, 2, 7))
+    plant.read(sensors)
+    tare = Tare(1)
+    tare.add(sensors)
+    tare.finish()
+    tare.apply(sensors)
+    sup.Supervisor([SafetyConfig()], timing.rate_hz).check(sensors)
+    controller = Controller([ControllerConfig()], [SafetyConfig()], timing.rate_hz)
+    controller.step(sensors, 0.0, commands)
+    plant.command(commands)
+    sup.Supervisor([SafetyConfig()], timing.rate_hz).note(commands)
+    record(sig, 0, 0.0, sensors, commands, controller.force_ref, 0, 0)
+    plant.read_truth(truth[:, 0, :])
+    plant.advance()

@@ -28,7 +28,7 @@ from exo_cli.plant.sim.faults import SimFault
 from exo_cli.plant.sim.plant import SimElement, SimPlant
 from exo_cli.protocol.schema import Protocol, Subject
 from exo_cli.run.clock import RealTimeClock, SimClock
-from exo_cli.run.loop import ControlLoop, LoopResult, ProgressFn
+from exo_cli.run.loop import ControlLoop, LoopResult, ProgressFn, warm_up
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
 from exo_cli.trial.writer import BackgroundWriter, SampleBuffer, TrialWriter
@@ -160,6 +160,7 @@ def run_session(
     except OSError as err:
         raise ExoError(f"{out}: cannot create the output folder ({err.strerror}).") from None
     timing = body.timing
+    warm_up()
     controller = Controller([body.controller] * len(subjects), [body.safety] * len(subjects), timing.rate_hz)
     supervisor = sup.Supervisor([body.safety] * len(subjects), timing.rate_hz, [body.controller.transmission] * len(subjects))
     groups = ["signals"] + (["truth"] if plant.kind == "sim" else []) + (["timing"] if plant.kind == "rig" else [])

@@ -4,8 +4,10 @@ Design (``design/engineering-notes.md``): h5py is never called from the control 
 fills preallocated numpy arrays (:class:`SampleBuffer`) and bumps a row count; a writer thread
 (:class:`BackgroundWriter`) appends the new rows to every file and flushes at a fixed wall-time
 interval (0.1 s by default, at most 0.5 s), so a killed process loses at most one interval. Files
-are uncompressed while written (a compressed flush costs milliseconds) and pinned to the HDF5 1.10
-format so that Debian's ``h5dump`` reads them.
+are uncompressed while written (a compressed flush costs milliseconds) and use HDF5's earliest
+file format: every tool reads it (Debian's HDF5 1.10 ``h5dump`` included), and unlike the 1.10
+format's superblock it has no "open for writing" flag that would lock a crashed file against
+readers until ``h5clear``.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from exo_cli.trial.schema import (
 )
 
 CHUNK_ROWS = 4096
-LIBVER = ("v110", "v110")
+LIBVER = ("earliest", "v110")
 
 
 class TrialWriter:
@@ -136,6 +138,8 @@ class TrialWriter:
             self._f.attrs[key] = value
 
     def flush(self) -> None:
+        # when the data last reached the file: a reader of a crashed file knows how fresh it is
+        self._f.attrs["last_flush_unix_s"] = time.time()
         self._f.flush()
         if self.fsync:
             os.fsync(self._f.id.get_vfd_handle())
