@@ -232,7 +232,7 @@ def segment_branch_bins(
     ok = u >= 0.0
     ok &= u <= n_bins
     ok &= d != 0
-    np.minimum(u, n_bins - 0.5, out=u)  # the top edge belongs to the last bin
+    np.clip(u, 0.0, n_bins - 0.5, out=u)  # the top edge belongs to the last bin; +-inf out
     # key = 2 (cycle * n_bins + bin) + (1 if unloading), everything else in one dump slot
     key = u.astype(np.intp)
     key += np.repeat(np.arange(0, S * n_bins, n_bins, dtype=np.intp), counts)

@@ -156,9 +156,12 @@ class SafetyConfig:
         40.0, "the load cell is cross-checked against the motor current above this current-implied force", unit="N", gt=0,
     )
     force_current_ratio_min: float = param(
-        0.4, "measured / current-implied force below this (capstan and gear losses keep it in 0.47-2.1 for mu*Theta <= 0.6) ...", unit="1", gt=0, lt=1,
+        0.3,
+        "measured / current-implied force below this (capstan and gear losses keep it within 0.4-2.6 for mu*Theta up to "
+        "0.75, design/plant.md's 0.6 plus the +-20 % per cycle) ...",
+        unit="1", gt=0, lt=1,
     )
-    force_current_ratio_max: float = param(2.5, "... or above this: the load cell disagrees with the motor ...", unit="1", gt=1)
+    force_current_ratio_max: float = param(3.5, "... or above this: the load cell disagrees with the motor ...", unit="1", gt=1)
     force_check_time_s: float = param(0.2, "... for this long: load-cell fault (drift, saturation, unplugged)", unit="s", gt=0, le=5)
     max_force_rate_n_s: float = param(
         15000.0,

@@ -1,0 +1,166 @@
+"""The CAN link to the motor drive (``design/rig-interface.md``, "CAN bus").
+
+:class:`DriveLink` opens a python-can bus from the rig file's ``[can]`` table (any python-can
+interface: socketcan, pcan, kvaser, slcan, virtual, udp_multicast, ...), receives
+``DriveStatus`` (0x281) and ``DriveSensors`` (0x282) in its own thread, and keeps the latest of
+each with its arrival time (``time.perf_counter``). :meth:`DriveLink.send` encodes one
+``DriveCommand`` (0x200) with cantools and sends it at once, stepping the command counter
+(+1 mod 256, rig-interface.md byte 7).
+
+A plain receive thread rather than ``can.Notifier``: a Notifier stops delivering after the first
+exception in a listener unless ``on_error`` is overridden (``design/engineering-notes.md``);
+here a bad frame is counted and the thread goes on.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+from exo_cli.errors import ConfigError, ExoError
+from exo_cli.rig.config import CanConfig
+from exo_cli.rig.dbc import RigDatabase, load_database
+
+MODE_DISABLED = 0  #: rig-interface.md 0x200 byte 6: 0 disabled (no torque)
+
+
+def open_bus(can_cfg: CanConfig, *, source: str, receive_own_messages: bool = False) -> Any:
+    """``can.Bus(interface=..., channel=..., bitrate=...)`` from ``[can]``; one sentence naming
+    the rig file for any problem (an unknown interface name is a configuration error)."""
+    import can
+
+    if can_cfg.interface not in can.interfaces.VALID_INTERFACES:
+        known = ", ".join(sorted(can.interfaces.VALID_INTERFACES))
+        raise ConfigError(
+            f'{source}: can.interface "{can_cfg.interface}" is not a python-can interface (known: {known}).'
+        )
+    kwargs: dict[str, Any] = {}
+    if receive_own_messages:
+        kwargs["receive_own_messages"] = True
+    try:
+        return can.Bus(
+            interface=can_cfg.interface, channel=can_cfg.channel, bitrate=can_cfg.bitrate, **kwargs
+        )
+    except (can.CanError, OSError, ValueError, ImportError, TypeError) as err:
+        raise ExoError(
+            f"{source}: cannot open the CAN bus {can_cfg.interface} channel {can_cfg.channel} ({err})."
+        ) from None
+
+
+class DriveLink:
+    """The host's side of the CAN bus: latest drive frames in, commands out."""
+
+    def __init__(self, bus: Any, *, db: RigDatabase | None = None, name: str = "can-rx") -> None:
+        import can
+
+        self._message = can.Message
+        self.bus = bus
+        self.db = db or load_database()
+        self.command_id: int = self.db.command.frame_id
+        self.status_id: int = self.db.status.frame_id
+        self.sensors_id: int = self.db.sensors.frame_id
+        #: (arrival_s, velocity_rad_s, current_a, flags, counter_echo) of the latest DriveStatus
+        self.status: tuple[float, float, float, int, int] | None = None
+        #: (arrival_s, cable_force_n, position_rad) of the latest DriveSensors
+        self.sensors: tuple[float, float, float] | None = None
+        #: the counter of the last DriveCommand sent (rig-interface.md byte 7)
+        self.counter = 255
+        self.sent = 0
+        self.send_errors = 0
+        self.last_send_error: str | None = None
+        self.last_send_s = 0.0
+        self.received = {"status": 0, "sensors": 0, "bad": 0, "other": 0}
+        self._send_lock = threading.Lock()
+        # reused: encode() takes the same dict every tick instead of a new one
+        self._fields: dict[str, float | int] = {"velocity_ref": 0.0, "current_ref": 0.0, "mode": 0, "counter": 0}
+        self._encode = self.db.command.encode
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        try:
+            bus.set_filters(
+                [
+                    {"can_id": self.status_id, "can_mask": 0x7FF, "extended": False},
+                    {"can_id": self.sensors_id, "can_mask": 0x7FF, "extended": False},
+                ]
+            )
+        except Exception:  # an interface without filters: the thread filters by identifier
+            pass
+
+    def start(self) -> None:
+        self._thread.start()
+
+    # --- host -> drive ----------------------------------------------------------------------
+    def send(self, mode: int, velocity_ref_rad_s: float, current_ref_a: float) -> int:
+        """Encode and send one DriveCommand now; return its counter (-1 if the send failed).
+        The caller bounds the values (cantools' strict range check is the last line)."""
+        with self._send_lock:
+            counter = (self.counter + 1) & 0xFF
+            f = self._fields
+            f["velocity_ref"] = velocity_ref_rad_s
+            f["current_ref"] = current_ref_a
+            f["mode"] = mode
+            f["counter"] = counter
+            try:
+                data = self._encode(f)
+                self.bus.send(self._message(arbitration_id=self.command_id, data=data, is_extended_id=False))
+            except Exception as err:  # the drive's watchdog disables it if this persists
+                self.send_errors += 1
+                self.last_send_error = f"{type(err).__name__}: {err}"
+                return -1
+            self.counter = counter
+            self.sent += 1
+            self.last_send_s = time.perf_counter()
+            return counter
+
+    def send_disable(self) -> int:
+        """Mode 0 now (rig-interface.md: 0 = disabled, no torque)."""
+        return self.send(MODE_DISABLED, 0.0, 0.0)
+
+    # --- drive -> host ----------------------------------------------------------------------
+    def _run(self) -> None:
+        bus = self.bus
+        perf = time.perf_counter
+        status_id, sensors_id = self.status_id, self.sensors_id
+        dec_status, dec_sensors = self.db.status.decode, self.db.sensors.decode
+        received = self.received
+        while not self._stop.is_set():
+            try:
+                msg = bus.recv(0.01)
+            except Exception:
+                received["bad"] += 1
+                if self._stop.wait(0.01):
+                    break
+                continue
+            if msg is None:
+                continue
+            arrival = perf()
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                received["other"] += 1
+                continue
+            aid = msg.arbitration_id
+            try:
+                if aid == status_id:
+                    d = dec_status(msg.data, decode_choices=False)
+                    self.status = (arrival, float(d["velocity"]), float(d["current"]), int(d["flags"]), int(d["counter_echo"]))
+                    received["status"] += 1
+                elif aid == sensors_id:
+                    d = dec_sensors(msg.data, decode_choices=False)
+                    self.sensors = (arrival, float(d["cable_force"]), float(d["position"]))
+                    received["sensors"] += 1
+                else:
+                    received["other"] += 1  # our own commands echoed back (udp_multicast), others
+            except Exception:  # a short or malformed frame: counted, never fatal to the thread
+                received["bad"] += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
+        try:
+            self.bus.shutdown()
+        except Exception:
+            pass
+
+    def stats(self) -> dict[str, int]:
+        return {"sent": self.sent, "send_errors": self.send_errors, **self.received}

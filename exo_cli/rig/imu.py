@@ -1,0 +1,207 @@
+"""The trunk IMU's serial frames (``design/rig-interface.md``, "IMU serial line").
+
+A frame is 22 bytes, little-endian: sync 0xA5 0x5A, ``sequence`` uint16, ``timestamp_us``
+uint32, ``pitch_deg`` / ``pitch_rate_dps`` / ``pitch_acc_dps2`` float32, and a CRC-16/CCITT-FALSE
+over bytes 2-19. Degrees exist only here, at the wire: :class:`ImuParser` hands out SI radians.
+
+:class:`ImuParser` is the byte-level state machine (robust to any split of the byte stream into
+reads, resynchronises on the sync bytes after garbage, drops and counts bad-CRC frames, counts
+sequence gaps as lost frames and repeated sequences as duplicates: a frozen IMU repeating its
+last frame never refreshes the sample's age). :class:`ImuReader` runs it in its own thread over
+a pyserial port and exposes the latest valid sample and its arrival time
+(``time.perf_counter``), so that the control loop reads it without waiting.
+"""
+
+from __future__ import annotations
+
+import binascii
+import math
+import struct
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+SYNC = b"\xa5\x5a"  #: rig-interface.md: bytes 0-1
+FRAME_BYTES = 22  #: rig-interface.md: "Frame, 22 bytes"
+_BODY = struct.Struct("<HIfff")  #: bytes 2-19: sequence, timestamp_us, pitch, rate, acceleration
+_CRC = struct.Struct("<H")  #: bytes 20-21
+DEG = math.pi / 180.0
+
+
+def crc16_ccitt_false(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
+    """CRC-16/CCITT-FALSE: polynomial 0x1021, initial 0xFFFF, no reflection, no final XOR
+    (rig-interface.md; check value 0x29B1 for b"123456789"). ``binascii.crc_hqx`` is exactly
+    this MSB-first CRC-CCITT with a caller-given initial value, in C."""
+    return binascii.crc_hqx(data, crc)
+
+
+def encode_frame(
+    sequence: int, timestamp_us: int, pitch_deg: float, pitch_rate_dps: float, pitch_acc_dps2: float,
+    *, corrupt_crc: bool = False,
+) -> bytes:
+    """One IMU frame as the IMU sends it (the emulator's side). ``corrupt_crc`` flips the CRC
+    (a fault to inject)."""
+    body = _BODY.pack(sequence & 0xFFFF, timestamp_us & 0xFFFFFFFF, pitch_deg, pitch_rate_dps, pitch_acc_dps2)
+    crc = crc16_ccitt_false(body)
+    if corrupt_crc:
+        crc ^= 0x5A5A
+    return SYNC + body + _CRC.pack(crc)
+
+
+@dataclass
+class ImuSample:
+    """A decoded frame, SI units."""
+
+    sequence: int
+    timestamp_us: int
+    pitch_rad: float
+    pitch_rate_rad_s: float
+    pitch_acc_rad_s2: float
+
+
+class ImuParser:
+    """Feed bytes in any pieces; complete valid frames update :attr:`latest`.
+
+    ``latest`` is one tuple ``(arrival_s, pitch_rad, pitch_rate_rad_s, pitch_acc_rad_s2,
+    sequence)``, replaced whole (a single reference assignment, atomic under the interpreter
+    lock), so a reader in another thread never sees half of one frame and half of another.
+    """
+
+    def __init__(self) -> None:
+        self.buf = bytearray()
+        self.latest: tuple[float, float, float, float, int] | None = None
+        self.frames = 0  #: valid frames
+        self.bad_crc = 0  #: candidate frames dropped for a bad CRC
+        self.lost = 0  #: frames missing according to the sequence counter
+        self.duplicates = 0  #: valid frames repeating the previous sequence (a frozen IMU)
+        self.garbage_bytes = 0  #: bytes skipped while looking for the sync
+        self._last_seq: int | None = None
+
+    def feed(self, data: bytes | bytearray, arrival_s: float) -> int:
+        """Parse ``data`` (appended to what is pending); return the number of valid new frames."""
+        buf = self.buf
+        buf += data
+        n = len(buf)
+        i = 0
+        new = 0
+        while True:
+            j = buf.find(SYNC, i)
+            if j < 0:
+                # keep a trailing 0xA5: it may be the first half of the next sync
+                keep = 1 if n > i and buf[n - 1] == 0xA5 else 0
+                self.garbage_bytes += n - i - keep
+                i = n - keep
+                break
+            self.garbage_bytes += j - i
+            if n - j < FRAME_BYTES:
+                i = j  # an incomplete frame: wait for the rest
+                break
+            (crc,) = _CRC.unpack_from(buf, j + 20)
+            if binascii.crc_hqx(memoryview(buf)[j + 2 : j + 20], 0xFFFF) != crc:
+                # a corrupted frame, or a false sync inside garbage: resynchronise one byte on
+                self.bad_crc += 1
+                i = j + 1
+                continue
+            seq, _ts, pitch, rate, acc = _BODY.unpack_from(buf, j + 2)
+            i = j + FRAME_BYTES
+            last = self._last_seq
+            if last is not None:
+                if seq == last:
+                    self.duplicates += 1  # no new information: the sample's age keeps growing
+                    continue
+                self.lost += (seq - last - 1) & 0xFFFF
+            self._last_seq = seq
+            self.frames += 1
+            new += 1
+            # degrees on the wire, radians from here on (rig-interface.md field units)
+            self.latest = (arrival_s, pitch * DEG, rate * DEG, acc * DEG, seq)
+        if i:
+            del buf[:i]
+        return new
+
+    def stats(self) -> dict[str, int]:
+        return {
+            "frames": self.frames, "bad_crc": self.bad_crc, "lost": self.lost,
+            "duplicates": self.duplicates, "garbage_bytes": self.garbage_bytes,
+        }
+
+
+def decode_frame(frame: bytes) -> ImuSample:
+    """Decode one whole frame (tests and tools); raises ValueError for a bad one."""
+    if len(frame) != FRAME_BYTES or frame[:2] != SYNC:
+        raise ValueError("not a 22-byte IMU frame starting with 0xA5 0x5A")
+    (crc,) = _CRC.unpack_from(frame, 20)
+    if crc16_ccitt_false(frame[2:20]) != crc:
+        raise ValueError("bad CRC")
+    seq, ts, pitch, rate, acc = _BODY.unpack_from(frame, 2)
+    return ImuSample(seq, ts, pitch * DEG, rate * DEG, acc * DEG)
+
+
+def open_serial(port: str, baudrate: int, timeout_s: float = 0.01) -> Any:
+    """Open ``port`` with pyserial, 8N1 (rig-interface.md); a URL (``loop://``, ``socket://``)
+    works too. Imported here so that ``exo --help`` never pays for pyserial."""
+    import serial
+
+    ser = serial.serial_for_url(
+        port, baudrate=baudrate, bytesize=8, parity="N", stopbits=1, timeout=timeout_s,
+        do_not_open=False,
+    )
+    # a USB-serial adapter buffers for up to 16 ms by default: ask the driver not to
+    # (not supported on pseudo-terminals and URLs: ignored there)
+    setter = getattr(ser, "set_low_latency_mode", None)
+    if setter is not None:
+        try:
+            setter(True)
+        except (OSError, ValueError, NotImplementedError, AttributeError):
+            pass
+    return ser
+
+
+class ImuReader:
+    """Reads the IMU in its own thread; :attr:`parser.latest` is the latest valid sample.
+
+    Each read blocks for the first byte (at most ``timeout_s``, so that :meth:`close` is
+    prompt) and then takes whatever else is waiting, so a frame is parsed as soon as it has
+    arrived rather than when some fixed-size read fills up.
+    """
+
+    def __init__(self, ser: Any, *, name: str = "imu-reader") -> None:
+        self.ser = ser
+        self.parser = ImuParser()
+        self.read_errors = 0
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        ser = self.ser
+        parser = self.parser
+        perf = time.perf_counter
+        while not self._stop.is_set():
+            try:
+                data = ser.read(1)
+                if not data:
+                    continue
+                waiting = ser.in_waiting
+                if waiting:
+                    data += ser.read(waiting)
+            except Exception as err:  # a port that went away: stop reading, the age grows
+                self.read_errors += 1
+                self.error = f"{type(err).__name__}: {err}"
+                if self._stop.wait(0.05):
+                    break
+                continue
+            parser.feed(data, perf())
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
+        try:
+            self.ser.close()
+        except Exception:
+            pass
