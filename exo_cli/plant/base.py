@@ -10,9 +10,12 @@ simulated plants; the column indices below are the contract.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from exo_cli.protocol.schema import SafetyConfig
 
 # --- sensor sample columns -------------------------------------------------------------------
 S_TIME = 0  #: s, time of the sample (plant clock, since the trial started)
@@ -91,6 +94,11 @@ class Plant(ABC):
     def describe(self) -> dict[str, Any]:
         """Plant parameters for the trial file's ``config_json``."""
         return {}
+
+    def safety_limits(self, safety: SafetyConfig) -> SafetyConfig:
+        """The limits the supervisor and controller enforce on this plant: the protocol's
+        ``safety``, made stricter by the plant's own (the rig file's ``[limits]``), never looser."""
+        return safety
 
     def close(self) -> None:
         """Release the plant's resources (the rig: the bus, the serial port)."""

@@ -107,6 +107,31 @@ def _config_json(protocol: Protocol, subject: Subject, plant: Plant, b: int, opt
     return json.dumps(cfg, sort_keys=True, default=str)
 
 
+def trial_attrs(
+    protocol: Protocol, subject: Subject, plant: Plant, b: int, seed: int, created: str, config_json: str
+) -> dict[str, Any]:
+    """The root attributes of a trial file (design/trial-format.md), less status and schema."""
+    body = protocol.body
+    return {
+        "software_version": __version__,
+        "created_utc": created,
+        "plant": plant.kind,
+        "subject": subject.id,
+        "load_kg": float(body.load_kg),
+        "control_mode": body.controller.mode,
+        "rate_hz": float(body.timing.rate_hz),
+        "protocol_toml": protocol.text,
+        "config_json": config_json,
+        "seed": int(seed) if plant.kind == "sim" else -1,
+        "protocol_path": str(protocol.path),
+        "cycles": int(body.timing.cycles),
+    }
+
+
+def now_utc() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
 class _Signals:
     """SIGTERM and SIGINT stop the trial safely (the files close as ``aborted``)."""
 
@@ -161,28 +186,16 @@ def run_session(
         raise ExoError(f"{out}: cannot create the output folder ({err.strerror}).") from None
     timing = body.timing
     warm_up()
-    controller = Controller([body.controller] * len(subjects), [body.safety] * len(subjects), timing.rate_hz)
-    supervisor = sup.Supervisor([body.safety] * len(subjects), timing.rate_hz, [body.controller.transmission] * len(subjects))
+    safety = plant.safety_limits(body.safety)  # the rig: the stricter of protocol and rig file
+    controller = Controller([body.controller] * len(subjects), [safety] * len(subjects), timing.rate_hz)
+    supervisor = sup.Supervisor([safety] * len(subjects), timing.rate_hz, [body.controller.transmission] * len(subjects))
     groups = ["signals"] + (["truth"] if plant.kind == "sim" else []) + (["timing"] if plant.kind == "rig" else [])
     buffer = SampleBuffer.allocate(len(subjects), timing.n_ticks, groups)
-    created = datetime.now(UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+    created = now_utc()
     writers: list[TrialWriter] = []
     try:
         for b, (s, p) in enumerate(zip(subjects, paths, strict=True)):
-            attrs = {
-                "software_version": __version__,
-                "created_utc": created,
-                "plant": plant.kind,
-                "subject": s.id,
-                "load_kg": float(body.load_kg),
-                "control_mode": mode,
-                "rate_hz": float(timing.rate_hz),
-                "protocol_toml": protocol.text,
-                "config_json": _config_json(protocol, s, plant, b, opts, extra_config or {}),
-                "seed": int(opts.seed) if plant.kind == "sim" else -1,
-                "protocol_path": str(protocol.path),
-                "cycles": int(timing.cycles),
-            }
+            attrs = trial_attrs(protocol, s, plant, b, opts.seed, created, _config_json(protocol, s, plant, b, opts, extra_config or {}))
             writers.append(
                 TrialWriter(p, attrs, truth="truth" in groups, timing="timing" in groups, overwrite=opts.force, fsync=opts.fsync)
             )
@@ -194,7 +207,7 @@ def run_session(
     clock = RealTimeClock(timing.rate_hz) if plant.kind == "rig" else SimClock()
     loop = ControlLoop(
         plant, controller, supervisor, timing, buffer,
-        writer=bg, clock=clock, stop_hold_s=body.safety.stop_hold_s, progress=progress, on_event=on_event,
+        writer=bg, clock=clock, stop_hold_s=safety.stop_hold_s, progress=progress, on_event=on_event,
     )
     bg.start()
     try:

@@ -196,7 +196,7 @@ def advance(
         _advance_one(p[b], x[b], queue[b], starts[b], peaks[b], bends[b], keys[b], hist[b])
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _advance_one(
     p: np.ndarray,
     x: np.ndarray,
@@ -233,105 +233,140 @@ def _advance_one(
     # the tick and interpolate linearly (error below 1e-8 m of cable at 1 kHz)
     ptr = int(x[X_CYCLE_PTR])
     th0, _, _, ptr = trajectory(t, starts, peaks, p, ptr)
-    th1, _, _, ptr1 = trajectory(t + tick_dt, starts, peaks, p, ptr)
+    th1, _, _, _ = trajectory(t + tick_dt, starts, peaks, p, ptr)
     x[X_CYCLE_PTR] = ptr
     bend = bends[min(max(ptr, 0), n_cycles - 1)] if n_cycles > 0 else 0.0
     mu_theta = p[P_MU] * bend
     x[X_MU_THETA] = mu_theta
+    half_mu_theta = 0.5 * mu_theta
+    dpay = payout * (th1 - th0) / n_sub_tick  # cable paid out per substep
+    # parameters used in the substep loop, as locals
+    can_delay = p[P_CAN_DELAY]
+    w_limit = p[P_W_LIMIT]
+    kpv = p[P_KPV]
+    kiv_dt = p[P_KIV] * drive_dt
+    imax = p[P_I_MAX]
+    k_scale = p[P_K_SCALE]
+    inv_eta_d = 1.0 / p[P_ETA_D]
+    eta_b = p[P_ETA_B]
+    kt = p[P_KT]
+    visc = p[P_VISC]
+    coulomb = p[P_COULOMB]
+    inv_j = 1.0 / p[P_J]
+    slack_offset = t0 / kb
+    ignore = x[X_IGNORE] != 0.0
+    faulted = int(x[X_FAULT_FLAGS]) != 0
+    # state, as locals (written back after the loop)
+    applied = int(x[X_APPLIED])
+    issued = int(x[X_ISSUED])
+    mode = int(x[X_MODE])
+    vref = x[X_VREF]
+    cref = x[X_CREF]
+    sub = int(x[X_SUB])
+    iref = x[X_IREF]
+    vint = x[X_VINT]
+    cur = x[X_I]
+    u = x[X_U]
+    udot = x[X_UDOT]
+    xp = x[X_XP]
+    z = x[X_Z]
+    w = x[X_W]
+    q = x[X_Q]
+    p_h = payout * th0
+    xe = u - p_h
+    t_exo = x[X_TE]
+    t_motor = x[X_TM]
     for _ in range(n_sub_tick):
         # --- the CAN link: apply every command whose transport delay has elapsed
-        while x[X_APPLIED] < x[X_ISSUED] and x[X_IGNORE] == 0.0:
-            nxt = int(x[X_APPLIED]) + 1
-            if nxt * tick_dt + p[P_CAN_DELAY] > t + 1e-12:
-                break
-            slot = nxt % QUEUE
-            x[X_MODE] = queue[slot, 0]
-            x[X_VREF] = queue[slot, 1]
-            x[X_CREF] = queue[slot, 2]
-            x[X_APPLIED] = nxt
-        mode = int(x[X_MODE])
-        if int(x[X_FAULT_FLAGS]) != 0:
-            mode = 0
+        while applied < issued and not ignore and (applied + 1) * tick_dt + can_delay <= t + 1e-12:
+            applied += 1
+            slot = applied % QUEUE
+            mode = int(queue[slot, 0])
+            vref = queue[slot, 1]
+            cref = queue[slot, 2]
+        active = 0 if faulted else mode
         # --- the drive's loops, once per drive period (velocity PI -> current reference)
-        if int(x[X_SUB]) % nsub == 0:
-            if mode == 1:
-                wref = min(max(x[X_VREF], -p[P_W_LIMIT]), p[P_W_LIMIT])
-                err = wref - x[X_W]
-                iref = p[P_KPV] * err + x[X_VINT]
-                imax = p[P_I_MAX]
+        if sub % nsub == 0:
+            if active == 1:
+                wref = min(max(vref, -w_limit), w_limit)
+                err = wref - w
+                iref = kpv * err + vint
                 if iref > imax:
                     iref = imax
                     if err < 0.0:
-                        x[X_VINT] += p[P_KIV] * err * drive_dt
+                        vint += kiv_dt * err
                 elif iref < -imax:
                     iref = -imax
                     if err > 0.0:
-                        x[X_VINT] += p[P_KIV] * err * drive_dt
+                        vint += kiv_dt * err
                 else:
-                    x[X_VINT] += p[P_KIV] * err * drive_dt
-                x[X_IREF] = iref
-            elif mode == 2:
-                x[X_IREF] = min(max(x[X_CREF], -p[P_I_MAX]), p[P_I_MAX])
-                x[X_VINT] = 0.0
+                    vint += kiv_dt * err
+            elif active == 2:
+                iref = min(max(cref, -imax), imax)
+                vint = 0.0
             else:
-                x[X_IREF] = 0.0
-                x[X_VINT] = 0.0
-        x[X_SUB] += 1.0
+                iref = 0.0
+                vint = 0.0
+        sub += 1
         # current loop: first-order lag of bandwidth 1 / (2 pi tau), exact over the substep
-        x[X_I] += (x[X_IREF] - x[X_I]) * cur_gain
-        # --- the human: the cable paid out by the bend (trunk angle interpolated in the tick)
-        frac = (t - t_tick0) / tick_dt
-        th = th0 + (th1 - th0) * frac
-        p_h = payout * th
+        cur += (iref - cur) * cur_gain
         # --- Bowden cable: capstan friction with a smooth friction state
-        u = x[X_U]
-        xe = u - p_h
-        xp = x[X_XP]
         tension = cable_tension(xp, xe, kb, t0)
-        ez = math.exp(0.5 * mu_theta * x[X_Z])
+        ez = math.exp(half_mu_theta * z)
         t_motor = tension * ez  # T_m = T exp(+mu Theta z / 2): reeling in, the motor pulls harder
         t_exo = tension / ez  # T_e = T exp(-mu Theta z / 2)
         # --- braces and soft tissue: massless node, c du/dt = T_e - F_spring(u)
-        f_int = interface_force(u, k_low, stiffen, p[P_K_SCALE])
+        f_int = interface_force(u, k_low, stiffen, k_scale)
         udot = (t_exo - f_int) / c_int
         u_new = u + udot * dt
         if u_new <= 0.0:
             u_new = 0.0
-            udot = (u_new - u) / dt
+            udot = -u / dt
         # --- motor, gear and pulley
-        w = x[X_W]
-        s = math.tanh(w / weps)
+        sw = math.tanh(w / weps)
         # gear losses follow the power flow: driving (w > 0, reeling in) 1/eta_d, back-driven eta_b
-        eff = 0.5 * (1.0 + s) / p[P_ETA_D] + 0.5 * (1.0 - s) * p[P_ETA_B]
+        eff = 0.5 * (1.0 + sw) * inv_eta_d + 0.5 * (1.0 - sw) * eta_b
         tau_load = t_motor * ratio * eff
-        tau_motor = p[P_KT] * x[X_I]
-        wdot = (tau_motor - tau_load - p[P_VISC] * w - p[P_COULOMB] * s) / p[P_J]
-        w_new = w + wdot * dt
-        q_new = x[X_Q] + w_new * dt
+        wdot = (kt * cur - tau_load - visc * w - coulomb * sw) * inv_j
+        w += wdot * dt
+        q += w * dt
         # backlash: the pulley follows the gearbox output within the play; a taut cable pulls
         # it onto the pay-out flank (massless play operator)
-        xg = q_new * ratio
+        xg = q * ratio
         lo = xg - 0.5 * bl
         hi = xg + 0.5 * bl
-        xe_new = u_new - payout * (th0 + (th1 - th0) * (t + dt - t_tick0) / tick_dt)
+        p_h += dpay
+        xe_new = u_new - p_h
         xp_new = min(max(xp, lo), hi)
-        slack_pos = xe_new - t0 / kb
+        slack_pos = xe_new - slack_offset
         if xp_new > slack_pos:
             xp_new = max(lo, slack_pos)
         # friction state: dz/dt = (v_s / delta)(1 - z sign v_s), exact for constant v_s
-        v_s = 0.5 * ((xp_new - xp) / dt + (xe_new - xe) / dt)
+        v_s = 0.5 * ((xp_new - xp) + (xe_new - xe)) / dt
         if v_s != 0.0:
             target = 1.0 if v_s > 0.0 else -1.0
-            x[X_Z] = target + (x[X_Z] - target) * math.exp(-abs(v_s) * dt / delta)
-        x[X_U] = u_new
-        x[X_UDOT] = udot
-        x[X_W] = w_new
-        x[X_Q] = q_new
-        x[X_XP] = xp_new
-        x[X_XE] = xe_new
-        x[X_TE] = t_exo
-        x[X_TM] = t_motor
+            z = target + (z - target) * math.exp(-abs(v_s) * dt / delta)
+        u = u_new
+        xp = xp_new
+        xe = xe_new
         t += dt
+    x[X_APPLIED] = applied
+    x[X_MODE] = mode
+    x[X_VREF] = vref
+    x[X_CREF] = cref
+    x[X_SUB] = sub
+    x[X_IREF] = iref
+    x[X_VINT] = vint
+    x[X_I] = cur
+    x[X_U] = u
+    x[X_UDOT] = udot
+    x[X_XP] = xp
+    x[X_XE] = xe
+    x[X_Z] = z
+    x[X_W] = w
+    x[X_Q] = q
+    x[X_TE] = t_exo
+    x[X_TM] = t_motor
     # end-of-tick quantities at the new time
     tick += 1
     t = tick * tick_dt

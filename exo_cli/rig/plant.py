@@ -1,0 +1,439 @@
+"""The real rig behind the :class:`~exo_cli.plant.base.Plant` interface (a batch of one).
+
+The motor drive over CAN (:mod:`exo_cli.rig.drive`), the trunk IMU over a serial line
+(:mod:`exo_cli.rig.imu`), the load cell from ``DriveSensors.cable_force``; everything as
+``design/rig-interface.md`` fixes it. The control loop, the controller, the supervisor and the
+trial writer are the same as for the simulated plant.
+
+Safety, in the order things happen:
+
+* :meth:`RigPlant.open` opens the bus and the port and starts a keep-alive thread that sends
+  mode 0 every millisecond: the drive answers (it must, within ``startup_timeout_s``), its
+  command watchdog is re-armed by the mode-0 frames (rig-interface.md: "stays disabled until it
+  has received a command with mode 0 followed by one with mode 1 or 2"), and it stays fed while
+  the trial files are created. The first :meth:`command` of the loop takes over; the first mode
+  1 or 2 it sends is the enable.
+* :meth:`command` bounds every reference (``limits.max_motor_velocity_rad_s``,
+  ``limits.max_motor_current_a``) and sends at once; a non-finite value or an unknown mode
+  sends mode 0 and latches the stop (the supervisor then sees a drive commanded on but
+  reporting off, and stops the trial within its drive timeout).
+* :meth:`safe_stop` sends mode 0 at once from the caller's thread, latches, and restarts the
+  keep-alive so mode 0 keeps flowing after the loop has ended; :meth:`close` keeps sending it
+  for at least 100 ms (rig-interface.md, "A safety stop sends mode 0 at once, keeps sending it
+  for at least 100 ms") before it releases the bus and the port.
+
+The per-tick methods (:meth:`read`, :meth:`command`) allocate nothing but the CAN frame and
+import nothing; the receive threads have done the decoding.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from exo_cli.config import to_dict
+from exo_cli.errors import ExoError
+from exo_cli.plant.base import (
+    C_CURRENT_REF,
+    C_MODE,
+    C_VELOCITY_REF,
+    FLAG_ENABLED,
+    FLAG_FAULT,
+    FLAG_OVERCURRENT,
+    FLAG_OVERTEMP,
+    FLAG_WATCHDOG,
+    MODE_CURRENT,
+    MODE_DISABLED,
+    MODE_VELOCITY,
+    S_COUNTER_LAG,
+    S_DRIVE_AGE,
+    S_DRIVE_FLAGS,
+    S_FORCE,
+    S_IMU_AGE,
+    S_MOTOR_CURRENT,
+    S_MOTOR_POSITION,
+    S_MOTOR_VELOCITY,
+    S_TIME,
+    S_TRUNK_ACCELERATION,
+    S_TRUNK_ANGLE,
+    S_TRUNK_VELOCITY,
+    Plant,
+)
+from exo_cli.protocol.schema import SafetyConfig, TimingConfig
+from exo_cli.rig.config import RigFile, merged_safety
+from exo_cli.rig.dbc import load_database
+from exo_cli.rig.drive import DriveLink, open_bus
+from exo_cli.rig.imu import ImuReader, open_serial
+
+CueFn = Callable[[str], None]
+
+STOP_HOLD_S = 0.100  #: rig-interface.md: keep sending mode 0 for at least 100 ms
+KEEPALIVE_PERIOD_S = 0.001  #: mode 0 as often as the loop would send commands (1 kHz)
+IMU_FRAMES_AT_START = 3  #: valid frames the IMU must deliver before a trial starts
+FAULT_FLAGS = FLAG_FAULT | FLAG_OVERCURRENT | FLAG_OVERTEMP
+
+
+def stderr_cue(text: str) -> None:
+    """Default cue: one line on standard error (a progress bar prints it above itself)."""
+    sys.stderr.write(f"cue: {text}\n")
+    sys.stderr.flush()
+
+
+def cue_list(timing: TimingConfig) -> list[tuple[int, str]]:
+    """(tick, what the subject hears) at every phase change of the protocol clock, the same
+    clock the loop records (``exo_cli.run.loop.cue_schedule``)."""
+    rate = timing.rate_hz
+    n = timing.cycles
+    tare = int(round(timing.tare_s * rate))
+    cues = [
+        (0, "stand upright and still: taring, the drive is disabled"),
+        (tare, "tare done: the drive is enabled and the assistance ramps in; stay upright"),
+    ]
+    for c in range(n):
+        t0 = timing.lead_in_s + c * timing.cycle_s
+        cues.append((int(math.ceil(t0 * rate - 1e-9)), f"cycle {c + 1}/{n}: bend forward"))
+        cues.append((int(math.ceil((t0 + timing.flexion_s) * rate - 1e-9)), f"cycle {c + 1}/{n}: straighten up"))
+    end = timing.lead_in_s + n * timing.cycle_s
+    cues.append((int(math.ceil(end * rate - 1e-9)), "last cycle done: stand upright and still"))
+    return sorted(cues, key=lambda c: c[0])
+
+
+class RigPlant(Plant):
+    """The rig: one drive, one IMU, one load cell (``design/rig-interface.md``)."""
+
+    kind = "rig"
+    batch = 1
+
+    def __init__(
+        self,
+        rig: RigFile,
+        protocol_safety: SafetyConfig,
+        timing: TimingConfig,
+        *,
+        cue: CueFn | None = stderr_cue,
+        bus: Any = None,
+        serial_port: Any = None,
+    ) -> None:
+        self.rig = rig
+        self.subject_id = ""
+        self.source = str(rig.path)
+        self.limits = rig.config.limits
+        #: what the supervisor enforces on this rig: the stricter of protocol and rig file
+        self.safety = merged_safety(protocol_safety, self.limits, source=self.source)
+        self.timing = timing
+        self.rate_hz = timing.rate_hz
+        self._bus_given = bus
+        self._serial_given = serial_port
+        self.link: DriveLink | None = None
+        self.imu: ImuReader | None = None
+        self._vmax = float(self.limits.max_motor_velocity_rad_s)
+        self._imax = float(self.limits.max_motor_current_a)
+        self._t0 = time.perf_counter()
+        self._opened = False
+        self._closed = False
+        self._stopped = False  #: latched by safe_stop / a bad command: mode 0 from then on
+        self.stop_cause: str | None = None
+        self._stop_s: float | None = None
+        self.bad_commands = 0
+        self._keepalive_on = threading.Event()
+        self._closing = threading.Event()
+        self._keepalive = threading.Thread(target=self._keepalive_run, name="rig-keepalive", daemon=True)
+        # cues: the tick only counts and, at a phase change, wakes the cue thread
+        self._cue_fn = cue
+        self._cues = cue_list(timing)
+        self._cue_next = 0
+        self._cue_tick = self._cues[0][0] if self._cues else -1
+        self._cue_shown = 0
+        self._cue_event = threading.Event()
+        self._cue_thread = threading.Thread(target=self._cue_run, name="rig-cues", daemon=True)
+        self._tick = 0
+        self._loop_started = False
+
+    # --- set-up ------------------------------------------------------------------------------
+    def open(self) -> None:
+        """Open the bus and the IMU port, start the receive threads and the keep-alive, and
+        check that the drive answers and the IMU streams (one sentence naming what failed)."""
+        if self._opened:
+            return
+        cfg = self.rig.config
+        load_database()  # parse the DBC file now, not in the first tick
+        bus = self._bus_given if self._bus_given is not None else open_bus(cfg.can, source=self.source)
+        self.link = DriveLink(bus)
+        self.link.start()
+        try:
+            ser = self._serial_given
+            if ser is None:
+                try:
+                    ser = open_serial(cfg.imu.port, cfg.imu.baudrate)
+                except Exception as err:
+                    raise ExoError(f"{self.source}: cannot open the IMU port {cfg.imu.port} ({err}).") from None
+            self.imu = ImuReader(ser)
+            self.imu.start()
+            self._opened = True
+            atexit.register(self.close)
+            self._t0 = time.perf_counter()
+            self._keepalive_on.set()
+            self._keepalive.start()
+            self._cue_thread.start()
+            self._check_startup(self.limits.startup_timeout_s)
+        except BaseException:
+            self.close(hold_s=0.0 if not self._opened else STOP_HOLD_S)
+            raise
+
+    def _check_startup(self, timeout_s: float) -> None:
+        """The drive answers the keep-alive's mode-0 frames, echoes their counter, reports
+        neither a fault nor enabled; the IMU delivers valid frames."""
+        link, imu = self.link, self.imu
+        assert link is not None and imu is not None
+        cfg = self.rig.config
+        t_open = time.perf_counter()
+        deadline = t_open + timeout_s
+        where = f"{cfg.can.interface} channel {cfg.can.channel}"
+        while time.perf_counter() < deadline:
+            st, se = link.status, link.sensors
+            if st is not None and se is not None and st[0] > t_open and se[0] > t_open and link.received["status"] >= 5:
+                break
+            time.sleep(0.002)
+        else:
+            st, se = link.status, link.sensors
+            if st is None or st[0] <= t_open:
+                extra = f"; sending failed: {link.last_send_error}" if link.send_errors else ""
+                raise ExoError(
+                    f"{self.source}: the drive did not answer on {where} within {timeout_s:g} s "
+                    f"(no DriveStatus 0x281 to DriveCommand 0x200 mode 0{extra})."
+                )
+            raise ExoError(
+                f"{self.source}: the drive answers on {where} but sent no DriveSensors 0x282 "
+                f"(the load cell) within {timeout_s:g} s."
+            )
+        # the keep-alive's frames must be echoed: a drive that applies nothing is not driven
+        time.sleep(0.005)
+        st = link.status
+        assert st is not None
+        lag = (link.counter - st[4]) & 0xFF
+        if lag > self.safety.max_counter_lag:
+            raise ExoError(
+                f"{self.source}: the drive does not echo the command counter (counter_echo {st[4]}, "
+                f"last counter sent {link.counter}): it is not applying commands."
+            )
+        flags = st[3]
+        if flags & FAULT_FLAGS:
+            raise ExoError(
+                f"{self.source}: the drive reports a fault at start-up (flags 0x{flags:02x}); clear "
+                "it on the drive before a trial."
+            )
+        if flags & FLAG_WATCHDOG:
+            raise ExoError(
+                f"{self.source}: the drive's command watchdog stays tripped after mode 0 "
+                f"(flags 0x{flags:02x}): it did not re-arm."
+            )
+        if flags & FLAG_ENABLED:
+            raise ExoError(
+                f"{self.source}: the drive reports enabled while commanded mode 0 (flags "
+                f"0x{flags:02x}): it does not obey the disable command."
+            )
+        while imu.parser.frames < IMU_FRAMES_AT_START and time.perf_counter() < deadline:
+            time.sleep(0.002)
+        if imu.parser.frames < IMU_FRAMES_AT_START:
+            p = imu.parser
+            why = []
+            if p.garbage_bytes:
+                why.append(f"{p.garbage_bytes} bytes of garbage")
+            if p.bad_crc:
+                why.append(f"{p.bad_crc} frames with a bad CRC")
+            if p.duplicates:
+                why.append(f"{p.duplicates} repeated frames")
+            if imu.error:
+                why.append(f"read error {imu.error}")
+            detail = f" ({', '.join(why)}: check imu.baudrate and the wiring)" if why else ""
+            raise ExoError(
+                f"{self.source}: the IMU sent no valid frames on {cfg.imu.port} within "
+                f"{timeout_s:g} s{detail}."
+            )
+
+    def start(self) -> None:
+        """Called by the loop just before its first tick: the link must still be fresh."""
+        self.open()
+        link, imu = self.link, self.imu
+        assert link is not None and imu is not None
+        now = time.perf_counter()
+        st, se, im = link.status, link.sensors, imu.parser.latest
+        s = self.safety
+        if st is None or se is None or now - min(st[0], se[0]) > s.drive_timeout_s:
+            raise ExoError(f"{self.source}: the drive stopped answering before the trial started.")
+        if im is None or now - im[0] > s.imu_timeout_s:
+            raise ExoError(f"{self.source}: the IMU stopped streaming before the trial started.")
+        if self._stopped:
+            raise ExoError(f"{self.source}: the rig was stopped before the trial started ({self.stop_cause}).")
+        self._t0 = now
+
+    def safety_limits(self, safety: SafetyConfig) -> SafetyConfig:
+        """The limits the supervisor enforces: the protocol's made stricter by ``[limits]``."""
+        self.safety = merged_safety(safety, self.limits, source=self.source)
+        return self.safety
+
+    # --- the tick ----------------------------------------------------------------------------
+    def read(self, sensors: np.ndarray) -> None:
+        link, imu = self.link, self.imu
+        if link is None or imu is None:
+            raise ExoError(f"{self.source}: the rig is not open.")
+        now = time.perf_counter()
+        st = link.status
+        se = link.sensors
+        im = imu.parser.latest
+        row = sensors[0]
+        row[S_TIME] = now - self._t0
+        if im is not None:
+            row[S_TRUNK_ANGLE] = im[1]
+            row[S_TRUNK_VELOCITY] = im[2]
+            row[S_TRUNK_ACCELERATION] = im[3]
+            row[S_IMU_AGE] = now - im[0]
+        else:
+            row[S_IMU_AGE] = now - self._t0 + 1e3
+        if st is not None and se is not None:
+            row[S_MOTOR_VELOCITY] = st[1]
+            row[S_MOTOR_CURRENT] = st[2]
+            row[S_DRIVE_FLAGS] = st[3]
+            row[S_COUNTER_LAG] = (link.counter - st[4]) & 0xFF
+            row[S_FORCE] = se[1]
+            row[S_MOTOR_POSITION] = se[2]
+            # the older of the pair: the load cell is as vital as the status
+            row[S_DRIVE_AGE] = now - (st[0] if st[0] < se[0] else se[0])
+        else:
+            row[S_DRIVE_AGE] = now - self._t0 + 1e3
+
+    def command(self, commands: np.ndarray) -> None:
+        link = self.link
+        if link is None:
+            raise ExoError(f"{self.source}: the rig is not open.")
+        if not self._loop_started:
+            self._loop_started = True
+            self._keepalive_on.clear()  # the loop feeds the drive from now on
+        tick = self._tick
+        self._tick = tick + 1
+        if tick == self._cue_tick:
+            self._next_cue()
+        if self._stopped:
+            link.send(MODE_DISABLED, 0.0, 0.0)
+            return
+        mode = commands.item(0, C_MODE)
+        vel = commands.item(0, C_VELOCITY_REF)
+        cur = commands.item(0, C_CURRENT_REF)
+        if mode == MODE_VELOCITY and math.isfinite(vel):
+            vmax = self._vmax
+            link.send(MODE_VELOCITY, vmax if vel > vmax else (-vmax if vel < -vmax else vel), 0.0)
+        elif mode == MODE_CURRENT and math.isfinite(cur):
+            imax = self._imax
+            link.send(MODE_CURRENT, 0.0, imax if cur > imax else (-imax if cur < -imax else cur))
+        elif mode == MODE_DISABLED:
+            link.send(MODE_DISABLED, 0.0, 0.0)
+        else:
+            self.bad_commands += 1
+            self._latch(f"invalid command (mode {mode}, velocity_ref {vel}, current_ref {cur})")
+            link.send(MODE_DISABLED, 0.0, 0.0)
+
+    def _next_cue(self) -> None:
+        self._cue_next += 1
+        self._cue_tick = self._cues[self._cue_next][0] if self._cue_next < len(self._cues) else -1
+        self._cue_event.set()
+
+    # --- stopping ----------------------------------------------------------------------------
+    def _latch(self, cause: str) -> None:
+        if not self._stopped:
+            self._stopped = True
+            self.stop_cause = cause
+            self._stop_s = time.perf_counter()
+        self._keepalive_on.set()
+
+    def safe_stop(self, b: int | None = None) -> None:
+        """Mode 0 now, from the caller's thread; mode 0 from then on, fed by the keep-alive
+        once the loop stops sending. Never raises."""
+        try:
+            self._latch("safe stop")
+            if self.link is not None:
+                self.link.send_disable()
+        except Exception as err:  # the keep-alive retries; the drive's watchdog is the backstop
+            sys.stderr.write(f"rig: sending mode 0 failed ({err})\n")
+
+    def _keepalive_run(self) -> None:
+        perf = time.perf_counter
+        while not self._closing.is_set():
+            if not self._keepalive_on.wait(0.05):
+                continue
+            link = self.link
+            if link is not None and perf() - link.last_send_s >= KEEPALIVE_PERIOD_S * 0.9:
+                link.send_disable()
+            time.sleep(KEEPALIVE_PERIOD_S * 0.5)
+
+    def _cue_run(self) -> None:
+        while not self._closing.is_set():
+            if not self._cue_event.wait(0.1):
+                continue
+            self._cue_event.clear()
+            upto = self._cue_next
+            while self._cue_shown < upto:
+                text = self._cues[self._cue_shown][1]
+                self._cue_shown += 1
+                if self._cue_fn is not None:
+                    try:
+                        self._cue_fn(text)
+                    except Exception:
+                        pass
+
+    def close(self, hold_s: float = STOP_HOLD_S) -> None:
+        """Mode 0 for ``hold_s`` (at least 100 ms by default), then release the bus and the
+        port. Idempotent; also registered with ``atexit``."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            atexit.unregister(self.close)
+        except Exception:
+            pass
+        try:
+            if self.link is not None and self._keepalive.is_alive():
+                self._latch("closed")
+                self.link.send_disable()
+                time.sleep(hold_s)
+        finally:
+            self._closing.set()
+            if self._keepalive.is_alive():
+                self._keepalive.join(timeout=1.0)
+            if self._cue_thread.is_alive():
+                self._cue_event.set()
+                self._cue_thread.join(timeout=1.0)
+            if self.link is not None:
+                try:
+                    self.link.send_disable()
+                finally:
+                    self.link.close()
+            if self.imu is not None:
+                self.imu.close()
+
+    # --- records -----------------------------------------------------------------------------
+    def stats(self) -> dict[str, Any]:
+        """Link counters: frames sent and received, IMU CRC errors, lost and repeated frames."""
+        out: dict[str, Any] = {"bad_commands": self.bad_commands}
+        if self.link is not None:
+            out["can"] = self.link.stats()
+        if self.imu is not None:
+            out["imu"] = {**self.imu.parser.stats(), "read_errors": self.imu.read_errors}
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        db = load_database()
+        return {
+            "kind": "rig",
+            "interface": "design/rig-interface.md version 1",
+            "rig": self.rig.describe(),
+            "dbc": {"file": db.path, "sha256": db.sha256},
+            "safety_applied": to_dict(self.safety),
+            "command_bounds": {"max_motor_velocity_rad_s": self._vmax, "max_motor_current_a": self._imax},
+        }

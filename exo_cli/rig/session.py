@@ -1,0 +1,50 @@
+"""``exo run-trial PROTOCOL --plant rig --rig RIG.toml``: open the rig for one subject.
+
+:func:`open_rig_plant` validates the rig file (one sentence naming the file and the key, exit
+status 2), merges its ``[limits]`` into the protocol's ``[safety]`` (the stricter of each: the
+plant's :meth:`~exo_cli.rig.plant.RigPlant.safety_limits` hands them to the supervisor and the
+controller), opens the bus and the IMU port, checks that the drive answers and the IMU streams,
+and returns a :class:`~exo_cli.rig.plant.RigPlant` that feeds the drive mode 0 (its
+keep-alive) until the control loop's first command: the loop's kernel warm-up and the file
+creation in ``run_session`` happen while the drive's watchdog stays fed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from exo_cli.protocol.schema import Protocol, SafetyConfig, Subject, TimingConfig
+from exo_cli.rig.config import load_rig_file, merged_safety
+from exo_cli.rig.plant import CueFn, RigPlant, stderr_cue
+
+
+def rig_safety(rig_path: str | Path, safety: SafetyConfig) -> SafetyConfig:
+    """The limits the supervisor enforces on this rig: ``safety`` made stricter by the rig
+    file's ``[limits]`` (never looser)."""
+    rig = load_rig_file(rig_path)
+    return merged_safety(safety, rig.config.limits, source=str(rig.path))
+
+
+def open_rig_plant(
+    rig_path: Path,
+    protocol: Protocol,
+    subject: Subject,
+    *,
+    cycles: int | None = None,
+    cue: CueFn | None = stderr_cue,
+    bus: Any = None,
+    serial_port: Any = None,
+) -> RigPlant:
+    """Validate ``rig_path``, open the rig and check it; the returned plant is feeding the
+    drive mode 0. ``cycles`` is the ``--cycles`` override (the subject's cues follow it);
+    ``bus`` and ``serial_port`` replace the ones the rig file names (tests, tools)."""
+    rig = load_rig_file(rig_path)
+    timing: TimingConfig = protocol.body.timing
+    if cycles is not None:
+        timing = replace(timing, cycles=cycles)
+    plant = RigPlant(rig, protocol.body.safety, timing, cue=cue, bus=bus, serial_port=serial_port)
+    plant.open()
+    plant.subject_id = subject.id
+    return plant

@@ -1,0 +1,90 @@
+"""Many simulated trials at once, in memory: the engine of sweeps.
+
+Each variant is a validated protocol (with its overrides), one of its subjects and a seed; all
+variants of a batch share the protocol's timing. They run as one batch through the same
+controller, plant, supervisor and control loop as ``exo run-trial`` (a single trial is a batch
+of one of this code), and come back as in-memory :class:`~exo_cli.trial.reader.Trial` objects
+whose signals are exactly what ``run-trial`` would have written, so ``exo analyze``'s functions
+give the same numbers.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from exo_cli.config import to_dict
+from exo_cli.control.controller import Controller
+from exo_cli.plant.sim.plant import SimElement, SimPlant
+from exo_cli.protocol.schema import Protocol, Subject
+from exo_cli.run.loop import ControlLoop, ProgressFn, warm_up
+from exo_cli.run.session import now_utc, trial_attrs
+from exo_cli.safety import supervisor as sup
+from exo_cli.trial.reader import Event, Trial
+from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
+from exo_cli.trial.writer import SampleBuffer
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One simulated trial of a batch."""
+
+    protocol: Protocol  #: with every override applied (cycles and mode included)
+    subject: Subject
+    seed: int
+    label: str = ""
+
+
+def run_batch(variants: Sequence[Variant], *, truth: bool = False, progress: ProgressFn | None = None) -> list[Trial]:
+    """Simulate every variant as one batch; return one in-memory trial per variant."""
+    if not variants:
+        return []
+    timing = variants[0].protocol.body.timing
+    for v in variants:
+        if v.protocol.body.timing != timing:
+            raise ValueError("the variants of one batch must share the protocol's timing")
+    warm_up()
+    elements = []
+    for v in variants:
+        index = [s.id for s in v.protocol.subjects].index(v.subject.id)
+        elements.append(SimElement(v.protocol.sim_params[v.subject.id], v.subject.motion, v.seed, index))
+    plant = SimPlant(elements, timing)
+    bodies = [v.protocol.body for v in variants]
+    controller = Controller([b.controller for b in bodies], [b.safety for b in bodies], timing.rate_hz)
+    supervisor = sup.Supervisor([b.safety for b in bodies], timing.rate_hz, [b.controller.transmission for b in bodies])
+    groups = ["signals", "truth"] if truth else ["signals"]
+    buffer = SampleBuffer.allocate(len(variants), timing.n_ticks, groups)
+    loop = ControlLoop(plant, controller, supervisor, timing, buffer, stop_hold_s=max(b.safety.stop_hold_s for b in bodies), progress=progress)
+    result = loop.run()
+    desc = plant.describe()
+    created = now_utc()
+    trials = []
+    for b, v in enumerate(variants):
+        rows = buffer.rows(b, 0, int(result.rows[b]))
+        stop = result.stops[b]
+        body = to_dict(v.protocol.body)
+        j, d, k = v.protocol.body.controller.impedance.force_gains()
+        body["controller"]["impedance"].update(stiffness_n=k, damping_n_s_per_rad=d, inertia_n_s2_per_rad=j)
+        config = json.dumps(
+            {"protocol": body, "subject": to_dict(v.subject), "plant": desc["elements"][b], "seed": v.seed, "label": v.label},
+            sort_keys=True, default=str,
+        )
+        attrs = trial_attrs(v.protocol, v.subject, plant, b, v.seed, created, config)
+        attrs.update(
+            schema="exo-trial/1",
+            status=STATUS_COMPLETE if stop is None else STATUS_ABORTED,
+            abort_reason="" if stop is None else stop.reason,
+        )
+        events = [] if stop is None else [Event(stop.time_s, stop.tick, sup.KINDS.get(stop.code, "safety-stop"), stop.reason)]
+        trials.append(
+            Trial(
+                path=Path(v.label or f"variant-{b}"),
+                attrs=attrs,
+                signals=rows["signals"],
+                truth=rows.get("truth"),
+                events=events,
+            )
+        )
+    return trials
