@@ -255,12 +255,41 @@ def branch_bins(
     return BranchBins(b.edges[0], b.loading_a[0], b.unloading_a[0])
 
 
+def _numba_bins(
+    f: FloatArray, i: FloatArray, st: NDArray[np.intp], stops: NDArray[np.intp], rate_hz: float,
+    n_bins: int,
+) -> tuple[FloatArray, BranchBins]:
+    """Loop areas and branch bins from the compiled kernel (:mod:`._kernels`); cycles shorter
+    than the smoothing window are redone with numpy."""
+    from exo_cli.analysis._kernels import hysteresis_sums
+
+    window = smoothing_window(rate_hz)
+    left, right = _edge_operators(window)
+    area, lohi, sums, nb = hysteresis_sums(f, i, st, stops, window, left, right, n_bins,
+                                           BIN_LO, BIN_HI)
+    counts = stops - st
+    area[counts < 3] = np.nan
+    means = np.full(nb.shape, np.nan)
+    np.divide(sums, nb, out=means, where=nb > 0)
+    lo, hi = lohi[:, 0], lohi[:, 1]
+    edges = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, n_bins + 1)[None, :]
+    bins = BranchBins(edges, means[:, :, 0], means[:, :, 1])
+    for k in np.flatnonzero(counts < window):
+        s0, e0 = int(st[k]), int(stops[k])
+        slope = segment_savgol_derivative(f[s0:e0], [0], window, scaled=False)
+        one = segment_branch_bins(f[s0:e0], i[s0:e0], slope, [0], n_bins)
+        bins.loading_a[k] = one.loading_a[0]
+        bins.unloading_a[k] = one.unloading_a[0]
+    return area, bins
+
+
 def segment_hysteresis(
     force: ArrayLike, current: ArrayLike, starts: ArrayLike, rate_hz: float = 1000.0,
-    n_bins: int = N_BINS,
+    n_bins: int = N_BINS, *, engine: str = "numpy",
 ) -> list[dict[str, Any]]:
     """The per-cycle hysteresis blocks of metrics.md for consecutive cycles cut at ``starts``,
-    vectorised over samples and cycles."""
+    vectorised over samples and cycles. ``engine="numba"``: the same numbers from a compiled
+    loop (faster for many files; importing numba costs ~0.4 s)."""
     f = as_array(force)
     i = as_array(current)
     st = np.asarray(starts, dtype=np.intp)
@@ -269,6 +298,11 @@ def segment_hysteresis(
     n = f.size
     stops = np.append(st[1:], n).astype(np.intp)
     counts = stops - st
+    if engine == "numba":
+        area, bins = _numba_bins(f, i, st, stops, rate_hz, n_bins)
+        return _blocks(area, bins)
+    if engine != "numpy":
+        raise ValueError(f"engine must be 'numpy' or 'numba', not {engine!r}")
     # closed trapezoid line integral: each sample to the next (slices over all cycles; the
     # term from a cycle's last sample into the next cycle is swapped for the closing term back
     # to its own first sample)
@@ -281,7 +315,11 @@ def segment_hysteresis(
     area = 0.5 * np.abs(np.add.reduceat(term, st))
     area[counts < 3] = np.nan
     slope = segment_savgol_derivative(f, st, smoothing_window(rate_hz), scaled=False)
-    bins = segment_branch_bins(f, i, slope, st, n_bins)
+    return _blocks(area, segment_branch_bins(f, i, slope, st, n_bins))
+
+
+def _blocks(area: FloatArray, bins: BranchBins) -> list[dict[str, Any]]:
+    """Per-cycle blocks from the loop areas and the branch bins (both engines)."""
     used = bins.used
     n_used = used.sum(axis=1)
     load = np.where(used, bins.loading_a, 0.0)
@@ -297,7 +335,7 @@ def segment_hysteresis(
     n_pos = pos.sum(axis=1)
     mean_diff = diff.sum(axis=1) / denom
     out = []
-    for k in range(st.size):
+    for k in range(area.size):
         has = bool(n_used[k])
         out.append(
             {

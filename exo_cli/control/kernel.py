@@ -79,7 +79,7 @@ def step(
         f *= min(max(ramp, 0.0), 1.0)
         force_ref[b] = f
         if qb[Q_MODE] == MODE_OPEN_LOOP:
-            i = f * qb[Q_RP] / (qb[Q_GEAR] * qb[Q_KT])
+            i = f * qb[Q_RP] / (qb[Q_GEAR] * qb[Q_KT])  # f is finite and in [0, limit]
             commands[b, C_MODE] = 2.0
             commands[b, C_VELOCITY_REF] = 0.0
             commands[b, C_CURRENT_REF] = min(i, qb[Q_I_LIMIT])
@@ -116,6 +116,13 @@ def step(
         if not slack and (saturated == 0.0 or saturated * err < 0.0):
             rb[R_INTEGRAL] += qb[Q_KI] * err * dt
             rb[R_INTEGRAL] = min(max(rb[R_INTEGRAL], -lim), lim)
+        if not (math.isfinite(u) and math.isfinite(rb[R_INTEGRAL]) and math.isfinite(rb[R_DERIV])):
+            # absurd inputs (the supervisor stops the trial on them): never send a non-finite
+            # command, and do not carry the poisoned state into the next tick
+            u = 0.0
+            rb[R_INTEGRAL] = 0.0
+            rb[R_DERIV] = 0.0
+            rb[R_HAS_PREV] = 0.0
         commands[b, C_MODE] = 1.0
         commands[b, C_VELOCITY_REF] = u
         commands[b, C_CURRENT_REF] = 0.0

@@ -193,8 +193,10 @@ class RigEmulator:
         idle_reset_s: float = 1.0,
         timing: TimingConfig | None = None,
         db: RigDatabase | None = None,
+        own_bus: bool = False,
     ) -> None:
         self.bus = bus
+        self.own_bus = own_bus  #: shut the bus down on close
         self.protocol = protocol
         self.subject = subject
         self.seed = seed
@@ -450,6 +452,9 @@ class RigEmulator:
             if t.is_alive():
                 t.join(timeout=1.0)
         self.link.close()
+        if self.own_bus:
+            with contextlib.suppress(Exception):
+                self.bus.shutdown()
 
     def __enter__(self) -> RigEmulator:
         return self.start()

@@ -259,20 +259,34 @@ class RigPlant(Plant):
             )
 
     def start(self) -> None:
-        """Called by the loop just before its first tick: the link must still be fresh."""
+        """Called by the loop just before its first tick: a DriveStatus, a DriveSensors and an
+        IMU frame must arrive after this call (the set-up before it may have held the
+        interpreter for a while; the keep-alive has kept feeding the drive mode 0 since), and
+        the drive must report neither a fault nor enabled."""
         self.open()
         link, imu = self.link, self.imu
         assert link is not None and imu is not None
-        now = time.perf_counter()
-        st, se, im = link.status, link.sensors, imu.parser.latest
-        s = self.safety
-        if st is None or se is None or now - min(st[0], se[0]) > s.drive_timeout_s:
-            raise ExoError(f"{self.source}: the drive stopped answering before the trial started.")
-        if im is None or now - im[0] > s.imu_timeout_s:
-            raise ExoError(f"{self.source}: the IMU stopped streaming before the trial started.")
         if self._stopped:
             raise ExoError(f"{self.source}: the rig was stopped before the trial started ({self.stop_cause}).")
-        self._t0 = now
+        t_call = time.perf_counter()
+        deadline = t_call + self.limits.startup_timeout_s
+        while True:
+            st, se, im = link.status, link.sensors, imu.parser.latest
+            drive_ok = st is not None and se is not None and min(st[0], se[0]) > t_call
+            imu_ok = im is not None and im[0] > t_call
+            if drive_ok and imu_ok:
+                break
+            if time.perf_counter() > deadline:
+                what = "the drive stopped answering" if not drive_ok else "the IMU stopped streaming"
+                raise ExoError(f"{self.source}: {what} before the trial started.")
+            time.sleep(0.0005)
+        assert st is not None
+        if st[3] & (FAULT_FLAGS | FLAG_ENABLED):
+            raise ExoError(
+                f"{self.source}: the drive reports flags 0x{st[3]:02x} while commanded mode 0 "
+                "just before the trial; not starting."
+            )
+        self._t0 = time.perf_counter()
 
     def safety_limits(self, safety: SafetyConfig) -> SafetyConfig:
         """The limits the supervisor enforces: the protocol's made stricter by ``[limits]``."""
