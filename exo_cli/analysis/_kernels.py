@@ -107,3 +107,65 @@ def hysteresis_sums(
         int(window), left, right, int(n_bins), float(lo_frac), float(hi_frac),
     )
     return out  # type: ignore[no-any-return]
+
+
+@nb.njit(cache=True)
+def _tracking_moments(
+    f: Any, r: Any, x: Any, starts: Any, stops: Any, x0: float, f0: float, r0: float
+) -> tuple[Any, Any]:  # pragma: no cover - compiled
+    """Per cycle: n, sum e, sum e^2, sum |e|, max |e|, max force_ref (e = f - r); over all
+    samples, of x - x0, f - f0, r - r0 (shifted near their means, so that the centred moments
+    lose no digits): sums of x, x^2, f, f^2, x f, r, r^2, x r."""
+    S = starts.size
+    cyc = np.zeros((S, 6))
+    tot = np.zeros(8)
+    for s in range(S):
+        se = 0.0
+        se2 = 0.0
+        sa = 0.0
+        ma = 0.0
+        pk = -np.inf
+        for k in range(starts[s], stops[s]):
+            e = f[k] - r[k]
+            a = abs(e)
+            se += e
+            se2 += e * e
+            sa += a
+            if a > ma:
+                ma = a
+            if r[k] > pk:
+                pk = r[k]
+            xk = x[k] - x0
+            fk = f[k] - f0
+            rk = r[k] - r0
+            tot[0] += xk
+            tot[1] += xk * xk
+            tot[2] += fk
+            tot[3] += fk * fk
+            tot[4] += xk * fk
+            tot[5] += rk
+            tot[6] += rk * rk
+            tot[7] += xk * rk
+        cyc[s, 0] = stops[s] - starts[s]
+        cyc[s, 1] = se
+        cyc[s, 2] = se2
+        cyc[s, 3] = sa
+        cyc[s, 4] = ma
+        cyc[s, 5] = pk
+    return cyc, tot
+
+
+def tracking_moments(
+    force: FloatArray, force_ref: FloatArray, x: FloatArray, starts: Any, stops: Any,
+    shifts: tuple[float, float, float],
+) -> tuple[FloatArray, FloatArray]:
+    """Typed entry to :func:`_tracking_moments`; ``shifts`` = (x0, f0, r0)."""
+    out = _tracking_moments(
+        np.ascontiguousarray(force, dtype=np.float64),
+        np.ascontiguousarray(force_ref, dtype=np.float64),
+        np.ascontiguousarray(x, dtype=np.float64),
+        np.asarray(starts, dtype=np.int64),
+        np.asarray(stops, dtype=np.int64),
+        *map(float, shifts),
+    )
+    return out  # type: ignore[no-any-return]

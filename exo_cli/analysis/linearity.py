@@ -90,6 +90,17 @@ class Moments:
             out.append(cls(n, mx, my, max(sxx, 0.0), max(syy, 0.0), sxy))
         return out
 
+    @classmethod
+    def from_sums(cls, n: int, sx: float, sxx: float, sy: float, syy: float, sxy: float,
+                  x0: float = 0.0, y0: float = 0.0) -> Moments:
+        """Moments from raw sums (n, sum x, sum x^2, sum y, sum y^2, sum x y) of x - x0 and
+        y - y0 (shifts near the means keep the centred sums accurate)."""
+        if n == 0:
+            return cls()
+        mx, my = sx / n, sy / n
+        return cls(n, mx + x0, my + y0, max(sxx - n * mx * mx, 0.0),
+                   max(syy - n * my * my, 0.0), sxy - n * mx * my)
+
     def __add__(self, other: Moments) -> Moments:
         if self.n == 0:
             return other
@@ -167,12 +178,33 @@ def linearity_metrics(
     )
 
 
+def _impedance_block(text: str) -> dict[str, Any] | None:
+    """The one ``"impedance"`` object of a config JSON, parsed alone (a resolved config runs to
+    several kB and parsing all of it cost 0.36 ms per file); None when it is not unambiguous."""
+    key = '"impedance"'
+    at = text.find(key)
+    if at < 0 or text.find(key, at + 1) >= 0:
+        return None
+    brace = text.find("{", at + len(key))
+    if brace < 0 or text[at + len(key) : brace].strip() != ":":
+        return None
+    try:
+        obj, _ = json.JSONDecoder().raw_decode(text, brace)
+    except ValueError:
+        return None
+    return obj if isinstance(obj, dict) else None
+
+
 def design_stiffness(config_json: str | dict[str, Any] | None) -> tuple[float, str | None]:
     """The protocol's force-domain stiffness gain K (N) from a trial's resolved config, and a
     note when it had to fall back to the paper's 200 N (eq. 14).
 
     Looks for ``stiffness_n`` in the impedance block (:data:`IMPEDANCE_CONFIG_PATHS`), else the
     torque form ``stiffness_nm / r1_m`` (eq. 13: F = T / r1)."""
+    if isinstance(config_json, str):
+        quick = _impedance_block(config_json)
+        if quick is not None:
+            config_json = {"controller": {"impedance": quick}}
     try:
         config = json.loads(config_json) if isinstance(config_json, str) else config_json
     except (TypeError, ValueError):

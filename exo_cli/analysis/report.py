@@ -103,11 +103,7 @@ def prepare_trial(trial: Trial) -> PreparedTrial:
     def pick(name: str) -> FloatArray:
         return np.asarray(sig[name], dtype=np.float64)[index]
 
-    try:
-        config: Any = trial.config
-    except ValueError:
-        config = None
-    stiffness, note = design_stiffness(config)
+    stiffness, note = design_stiffness(trial.attrs.get("config_json"))
     return PreparedTrial(
         trial=trial,
         path=str(trial.path),
@@ -147,11 +143,29 @@ class FileResult:
     health: dict[str, Any] = field(default_factory=dict)
 
 
-def analyze_prepared(p: PreparedTrial) -> FileResult:
-    """Tracking, linearity and hysteresis of one prepared trial."""
-    per_cycle = segment_tracking(p.force, p.force_ref, p.starts)
-    force_m, ref_m = Moments.from_shared_x(np.sin(p.trunk_angle), p.force, p.force_ref)
+#: from this many files on, ``analyze_files`` computes the hysteresis with the compiled numba
+#: kernel (same numbers; importing numba costs ~0.4 s, repaid after a few files)
+NUMBA_MIN_FILES = 8
+
+
+def analyze_prepared(p: PreparedTrial, engine: str = "numpy") -> FileResult:
+    """Tracking, linearity and hysteresis of one prepared trial (``engine``: see
+    :func:`exo_cli.analysis.hysteresis.segment_hysteresis`)."""
     stops = p.stops
+    x = np.sin(p.trunk_angle)
+    if engine == "numba":  # one compiled pass for the tracking sums and the moments
+        from exo_cli.analysis._kernels import tracking_moments
+
+        sub = slice(None, None, 97)  # rough means from a subsample: shifts for the sums
+        x0, f0, r0 = (float(np.mean(a[sub])) for a in (x, p.force, p.force_ref))
+        cyc, tot = tracking_moments(p.force, p.force_ref, x, p.starts, stops, (x0, f0, r0))
+        per_cycle = [TrackingSums(int(c[0]), *map(float, c[1:])) for c in cyc]
+        n = int(x.size)
+        force_m = Moments.from_sums(n, tot[0], tot[1], tot[2], tot[3], tot[4], x0, f0)
+        ref_m = Moments.from_sums(n, tot[0], tot[1], tot[5], tot[6], tot[7], x0, r0)
+    else:
+        per_cycle = segment_tracking(p.force, p.force_ref, p.starts)
+        force_m, ref_m = Moments.from_shared_x(x, p.force, p.force_ref)
     counts = stops - p.starts
     dt = 1.0 / p.rate_hz
     durations: Any = (p.time[stops - 1] - p.time[p.starts] + dt) if p.starts.size else []
@@ -168,7 +182,8 @@ def analyze_prepared(p: PreparedTrial) -> FileResult:
         cycle_tracking=per_cycle,
         force_moments=force_m,
         ref_moments=ref_m,
-        cycle_hysteresis=segment_hysteresis(p.force, p.motor_current, p.starts, p.rate_hz),
+        cycle_hysteresis=segment_hysteresis(p.force, p.motor_current, p.starts, p.rate_hz,
+                                            engine=engine),
         health=trial_health(p.trial, [int(i) for i in p.cycle_ids], p.incomplete_ids),
     )
 
@@ -202,7 +217,8 @@ def _block(results: Sequence[FileResult]) -> dict[str, Any]:
 class _Collector:
     """Analyses trials one at a time and builds the document at the end."""
 
-    def __init__(self, problems: Sequence[dict[str, str]] = ()) -> None:
+    def __init__(self, problems: Sequence[dict[str, str]] = (), engine: str = "numpy") -> None:
+        self.engine = engine
         self.problems = [dict(p) for p in problems]
         self.warnings: list[dict[str, str]] = []
         self.notes: list[dict[str, str]] = []
@@ -233,7 +249,7 @@ class _Collector:
                     f"cycles (cut cycles left out: {left}).",
                 }
             )
-        self.results.append(analyze_prepared(p))
+        self.results.append(analyze_prepared(p, self.engine))
 
     def problem(self, path: str | Path, reason: str) -> None:
         self.problems.append({"path": str(path), "reason": reason})
@@ -294,11 +310,12 @@ class _Collector:
 
 
 def analyze_trials(
-    trials: Iterable[Trial], problems: Sequence[dict[str, str]] = ()
+    trials: Sequence[Trial], problems: Sequence[dict[str, str]] = (), *, engine: str = "auto"
 ) -> dict[str, Any]:
     """The ``exo-analysis/1`` document for loaded trials (``problems``: files that failed to
-    load, ``{"path", "reason"}``, carried into the document)."""
-    collector = _Collector(problems)
+    load, ``{"path", "reason"}``, carried into the document; ``engine`` as in
+    :func:`analyze_files`)."""
+    collector = _Collector(problems, _engine(engine, len(trials)))
     for trial in trials:
         collector.add(trial)
     return collector.document()
@@ -362,15 +379,30 @@ def iter_trials(
             yield (Path(path), str(err))
 
 
-def analyze_files(paths: Iterable[str | Path]) -> dict[str, Any]:
+def _engine(engine: str, n_files: int) -> str:
+    if engine == "auto":
+        engine = "numba" if n_files >= NUMBA_MIN_FILES else "numpy"
+    if engine == "numba":
+        try:
+            import exo_cli.analysis._kernels  # noqa: F401
+        except ImportError:  # numba missing or broken: the numpy path gives the same numbers
+            return "numpy"
+    return engine
+
+
+def analyze_files(paths: Iterable[str | Path], *, engine: str = "auto") -> dict[str, Any]:
     """The ``exo-analysis/1`` document for trial files and folders (see :func:`expand_paths`);
     bad files are listed in ``problems`` with one sentence each, the others analysed. Files
-    are read and analysed one at a time (memory stays flat over many files)."""
+    are read and analysed one at a time (memory stays flat over many files).
+
+    ``engine``: ``"numpy"``, ``"numba"`` (compiled hysteresis, same numbers) or ``"auto"``
+    (numba from :data:`NUMBA_MIN_FILES` files on)."""
     from exo_cli.analysis._alloc import tune_allocator
 
     tune_allocator()
-    collector = _Collector()
-    for item in iter_trials(expand_paths(paths)):
+    files = expand_paths(paths)
+    collector = _Collector(engine=_engine(engine, len(files)))
+    for item in iter_trials(files):
         if isinstance(item, tuple):
             collector.problem(*item)
         else:

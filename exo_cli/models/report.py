@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from exo_cli.errors import ConfigError
+from exo_cli.resources import resource_path
 from exo_cli.models.biomechanics import peak_compression_static, replay_paper_lift, spine_loads
 from exo_cli.models.kinematics import (
     CalibratedSteerMap,
@@ -29,7 +30,7 @@ from exo_cli.models.params import (
     describe,
 )
 
-PAPER_VALUES_PATH = Path(__file__).resolve().parents[2] / "data" / "paper_values_models.toml"
+PAPER_VALUES_PATH = resource_path("data", "paper_values_models.toml")
 
 
 @lru_cache(maxsize=1)

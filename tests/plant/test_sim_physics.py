@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from exo_cli.plant.base import C_CURRENT_REF, C_MODE, C_VELOCITY_REF, N_SENSORS, S_FORCE, new_commands
+from exo_cli.plant.sim import calibration
 from exo_cli.plant.sim import kernel as K
 from exo_cli.plant.sim.params import CableParams, SimParams
 from exo_cli.plant.sim.plant import SimElement, SimPlant
@@ -18,7 +19,9 @@ TRUTH_TE, TRUTH_TM, TRUTH_XP = 1, 2, 3
 
 
 def still_plant(params: SimParams | None = None, batch: int = 1) -> SimPlant:
-    """A plant whose wearer stands still (the motion starts after the test)."""
+    """A plant (batch of ``batch``) whose wearer stands still."""
+    if batch == 1:
+        return calibration.still_plant(params)
     els = [SimElement(params or SimParams(), MotionConfig(), seed=1, subject_index=i) for i in range(batch)]
     plant = SimPlant(els, TimingConfig(cycles=1))
     plant.starts[:] = 1e9
@@ -26,17 +29,7 @@ def still_plant(params: SimParams | None = None, batch: int = 1) -> SimPlant:
 
 
 def run(plant: SimPlant, ticks: int, mode: int, vref: float = 0.0, iref: float = 0.0) -> np.ndarray:
-    """Hold one command; return the truth rows (ticks, 7)."""
-    cmd = new_commands(plant.batch)
-    cmd[:, C_MODE], cmd[:, C_VELOCITY_REF], cmd[:, C_CURRENT_REF] = mode, vref, iref
-    truth = np.zeros((plant.batch, 7))
-    rows = np.zeros((ticks, 7))
-    for k in range(ticks):
-        plant.command(cmd)
-        plant.advance()
-        plant.read_truth(truth)
-        rows[k] = truth[0]
-    return rows
+    return calibration.hold(plant, ticks, mode, velocity_rad_s=vref, current_a=iref)
 
 
 def test_steady_reel_in_and_pay_out_give_the_capstan_ratio() -> None:
@@ -63,23 +56,18 @@ def test_slack_cable_never_pushes() -> None:
 
 
 def test_pull_at_nominal_motor_torque() -> None:
-    params = SimParams()
-    plant = still_plant(params)
-    i_nominal = params.motor.nominal_torque_nm / params.motor.torque_constant_nm_per_a
+    # design/plant.md target 1: about 1440-1560 N (2 Nm x 36 / 0.05 m = 1440 N ideal)
+    assert 1440.0 <= calibration.pull_at_nominal_torque_n() <= 1560.0
+    plant = still_plant()
+    i_nominal = 2.0 / 0.2886
     rows = run(plant, 6000, 2, iref=i_nominal)
-    pull = rows[-1, TRUTH_TM]
-    assert 1440.0 <= pull <= 1560.0
     assert np.ptp(rows[-500:, TRUTH_TM]) < 1.0  # settled
 
 
 def test_cable_speed_at_nominal_motor_speed() -> None:
-    params = SimParams()
-    plant = still_plant(params)
-    w = params.motor.nominal_speed_rad_s
-    rows = run(plant, 600, 1, vref=-w)  # pay out a slack cable at full speed
-    speed = -(rows[-1, TRUTH_XP] - rows[-101, TRUTH_XP]) / 0.1
-    assert speed == pytest.approx(0.218, abs=0.005)
-    assert speed == pytest.approx(w * 0.05 / 36.0, rel=1e-3)
+    speed = calibration.speed_at_nominal_speed_m_s()
+    assert speed == pytest.approx(0.218, abs=0.005)  # [P] Sec. VI: 0.22 m/s
+    assert speed == pytest.approx(SimParams().motor.nominal_speed_rad_s * 0.05 / 36.0, rel=1e-3)
 
 
 def test_disabled_drive_gives_no_torque() -> None:
