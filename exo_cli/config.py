@@ -10,6 +10,7 @@ key path (``stoop.toml: controller.pid.kp must be a number, not "high"``), as a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 import types
@@ -114,8 +115,15 @@ def _convert(value: Any, tp: Any, where: str, meta: Mapping[str, Any]) -> Any:
     return value
 
 
+@functools.cache
+def _type_hints(cls: type[Any]) -> dict[str, Any]:
+    """``get_type_hints`` of a dataclass, cached: it evaluates every string annotation on each
+    call (two thirds of a protocol's validation time), and a class's hints never change."""
+    return get_type_hints(cls)
+
+
 def _build(cls: type[T], data: Mapping[str, Any], where: str) -> T:
-    hints = get_type_hints(cls)
+    hints = _type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     for key in data:
         if key not in fields:

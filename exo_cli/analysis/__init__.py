@@ -47,6 +47,7 @@ from exo_cli.analysis.linearity import (
 )
 from exo_cli.analysis.report import (
     CYCLE_COLUMNS,
+    NUMBA_MIN_FILES,
     SCHEMA,
     PreparedTrial,
     analyze_files,
@@ -54,6 +55,7 @@ from exo_cli.analysis.report import (
     cycle_rows,
     cycle_table,
     expand_paths,
+    iter_trials,
     load_trials,
     prepare_trial,
 )
@@ -71,6 +73,7 @@ from exo_cli.analysis.tracking import (
 __all__ = [
     "ANALYSIS_CHANNELS",
     "CYCLE_COLUMNS",
+    "NUMBA_MIN_FILES",
     "N_BINS",
     "N_POINTS",
     "PAPER_STIFFNESS_N",
@@ -94,6 +97,7 @@ __all__ = [
     "expand_paths",
     "fit_line",
     "hysteresis_metrics",
+    "iter_trials",
     "linearity_metrics",
     "load_dataframe",
     "load_trials",

@@ -68,7 +68,7 @@ def plot_figures(
     from exo_cli.analysis.report import analyze_trials, expand_paths, load_trials
     from exo_cli.errors import ExoError, OutputExistsError
     from exo_cli.figures.registry import FigureContext, all_figures
-    from exo_cli.figures.trial_figs import FigureUnavailable
+    from exo_cli.figures.trial_figs import FigureUnavailableError
 
     echo_err = echo_err or echo
     specs = all_figures()
@@ -115,7 +115,7 @@ def plot_figures(
     for spec in todo:
         try:
             fig = spec.func(ctx)
-        except FigureUnavailable as err:
+        except FigureUnavailableError as err:
             echo_err(f"skipped {spec.name}: {err}")
             continue
         for fmt in formats:

@@ -39,7 +39,7 @@ MODE_TITLE = {
 SCATTER_EVERY = 4
 
 
-class FigureUnavailable(ExoError):
+class FigureUnavailableError(ExoError):
     """The inputs of a figure are not there (e.g. a comparison given only one control mode)."""
 
     exit_code = 1
@@ -66,7 +66,7 @@ def _by_mode(ctx: FigureContext) -> dict[str, list[PreparedTrial]]:
         if p.cycle_ids.size:
             groups.setdefault(p.control_mode, []).append(p)
     if not groups:
-        raise FigureUnavailable("no trial with a complete cycle to draw.")
+        raise FigureUnavailableError("no trial with a complete cycle to draw.")
     order = [m for m in MODE_ORDER if m in groups] + sorted(set(groups) - set(MODE_ORDER))
     return {m: groups[m] for m in order}
 
@@ -257,12 +257,12 @@ def fig13(ctx: FigureContext) -> Figure:
             _width(ctx, "single"), aspect=1.0, nrows=2, sharex=True,
             gridspec_kw={"height_ratios": [1.6, 1.0]},
         )
-        pct, ref_m, ref_sd = _mean_sd_curves(trials, "force_ref")
+        pct, ref_m, _ref_sd = _mean_sd_curves(trials, "force_ref")
         _, f_m, f_sd = _mean_sd_curves(trials, "force")
         _, a_m, a_sd = _mean_sd_curves(trials, "trunk_angle", scale=180.0 / math.pi)
-        ax.plot(pct, ref_m, color=COLORS["force_ref"], linestyle="--", linewidth=1.1,
+        ax.plot(pct, ref_m, color=COLORS["force_ref"], linestyle=(0, (3, 2.5)), linewidth=0.9,
                 label="reference $F_r$ (mean)", zorder=3)
-        ax.plot(pct, f_m, color=COLORS["force"], linewidth=1.1, label="measured (mean)")
+        ax.plot(pct, f_m, color=COLORS["force"], linewidth=1.6, label="measured (mean)")
         ax.fill_between(pct, f_m - f_sd, f_m + f_sd, color=COLORS["force"], alpha=0.22,
                         linewidth=0, label="measured ± 1 SD")
         annotate_box(
@@ -300,7 +300,7 @@ def tracking_comparison(ctx: FigureContext) -> Figure:
     mean ± SD per mode, the legend giving each mode's RMSE from the analysis."""
     groups = _by_mode(ctx)
     if len(groups) < 2:
-        raise FigureUnavailable(
+        raise FigureUnavailableError(
             "tracking_comparison needs closed-loop and open-loop trials; got "
             f"{', '.join(groups)} only."
         )

@@ -84,7 +84,9 @@ def hysteresis_of_cycle(f: np.ndarray, i: np.ndarray, rate: float) -> dict[str, 
 
 
 def independent(paths: list[Path]) -> dict[str, Any]:
-    files, cycles, pooled = [], [], {k: [] for k in ("force", "force_ref", "x", "hyst")}
+    files: list[dict[str, Any]] = []
+    cycles: list[dict[str, Any]] = []
+    pooled: dict[str, list[Any]] = {k: [] for k in ("force", "force_ref", "x", "hyst")}
     for path in paths:
         d = raw(path)
         c = d["cycle"]
@@ -127,7 +129,7 @@ def close(got: Any, expected: Any) -> None:
 def analyze_json(paths: list[Path]) -> dict[str, Any]:
     res = runner.invoke(app, ["analyze", "--json", *map(str, paths)])
     assert res.exit_code == 0, res.stderr
-    doc = json.loads(res.stdout)  # stdout holds the JSON document and nothing else
+    doc: dict[str, Any] = json.loads(res.stdout)  # stdout holds the JSON document only
     assert doc["schema"] == "exo-analysis/1"
     return doc
 
@@ -175,6 +177,48 @@ def test_analyze_json_on_simulated_trials(sim_session: dict[str, list[Path]]) ->
     with h5py.File(paths[0], "r") as f:
         assert f.attrs["plant"] == "sim"
     check(analyze_json(paths), independent(paths), len(paths))
+
+
+def test_numba_engine_matches_independent_computation(synthetic_files: list[Path]) -> None:
+    """Batches of >= 8 files use the compiled kernels: the same comparison through them."""
+    from exo_cli.analysis import analyze_files
+
+    check(analyze_files(synthetic_files, engine="numba"), independent(synthetic_files), 3)
+
+
+def flatten(node: Any, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if isinstance(node, dict):
+        for key, val in node.items():
+            out.update(flatten(val, f"{prefix}.{key}"))
+    elif isinstance(node, list):
+        for i, val in enumerate(node):
+            out.update(flatten(val, f"{prefix}[{i}]"))
+    else:
+        out[prefix] = node
+    return out
+
+
+def test_engines_agree_with_a_short_cycle(tmp_path: Path) -> None:
+    """numpy and numba engines give the same document, also for a cycle shorter than the
+    smoothing window (the kernel hands it back to numpy)."""
+    from exo_cli.analysis import analyze_files
+
+    path = write_synthetic_trial(tmp_path / "s.h5", SyntheticSpec(cycles=3, seed=9))
+    with h5py.File(path, "r+") as f:
+        cyc = f["signals"]["cycle"]
+        c = cyc[()]
+        c[np.flatnonzero(c == 2)[60:]] = -1  # cycle 2 keeps 60 samples (< 101)
+        cyc[...] = c
+    a = flatten(analyze_files([path], engine="numpy"))
+    b = flatten(analyze_files([path], engine="numba"))
+    assert a[".cycles[2].samples"] == 60 and a[".cycles[2].hysteresis.bins_used"] > 0
+    assert a.keys() == b.keys()
+    for key, value in a.items():
+        if isinstance(value, float):
+            assert b[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+        else:
+            assert b[key] == value, key
 
 
 def test_folder_argument_expands_to_sorted_h5_files(synthetic_files: list[Path]) -> None:

@@ -21,7 +21,9 @@ from exo_cli.analysis.linearity import Moments
 # --- tracking -----------------------------------------------------------------------------------
 
 
-def sinusoidal_error(amplitude: float, n_periods: int = 7, n: int = 7000) -> tuple:
+def sinusoidal_error(
+    amplitude: float, n_periods: int = 7, n: int = 7000
+) -> tuple[np.ndarray, np.ndarray]:
     t = np.arange(n) / n * n_periods * 2 * np.pi  # whole periods, equally spaced
     ref = 150.0 + 50.0 * np.sin(0.5 * t)
     return ref + amplitude * np.sin(t), ref
@@ -173,7 +175,9 @@ def test_open_curve_is_closed_last_to_first() -> None:
     assert xa.loop_area_an([0.0, 10.0, 10.0], [0.0, 0.0, 1.0]) == pytest.approx(5.0)
 
 
-def branch_cycle(gap: float, loading_higher: bool, n: int = 8000) -> tuple:
+def branch_cycle(
+    gap: float, loading_higher: bool, n: int = 8000
+) -> tuple[np.ndarray, np.ndarray]:
     """Force rising 0 -> 200 N then falling back; the current on one branch offset by gap."""
     up = np.linspace(0.0, 200.0, n // 2, endpoint=False)
     force = np.concatenate([up, 200.0 - up])

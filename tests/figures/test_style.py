@@ -10,7 +10,7 @@ from exo_cli.figures import style
 
 def test_new_figure_widths_and_aspect() -> None:
     with style.publication_style():
-        fig, ax = style.new_figure("single", aspect=0.5)
+        fig, _ax = style.new_figure("single", aspect=0.5)
         assert tuple(fig.get_size_inches()) == pytest.approx((3.5, 1.75))
         fig, axes = style.new_figure("double", nrows=2, ncols=3, squeeze=False)
         assert fig.get_size_inches()[0] == pytest.approx(7.16) and axes.shape == (2, 3)
@@ -27,7 +27,7 @@ def test_style_is_scoped_and_print_ready() -> None:
         assert mpl.rcParams["pdf.fonttype"] == 42  # TrueType embedded, editable text
         assert mpl.rcParams["svg.fonttype"] == "none"  # text stays text in SVG
         assert mpl.rcParams["savefig.dpi"] == 300
-        fig, ax = style.new_figure()
+        _fig, ax = style.new_figure()
         label = ax.set_xlabel("x")
         assert label.get_fontsize() == 8.0
     assert mpl.rcParams["font.size"] == before

@@ -117,12 +117,13 @@ def test_layout_no_clipped_text_no_overlaps(ctx: FigureContext, name: str) -> No
     with publication_style():
         fig = all_figures()[name].func(ctx)
         agg = FigureCanvasAgg(fig)
-        agg.draw()
-        renderer = agg.get_renderer()
+        agg.draw()  # type: ignore[no-untyped-call]
+        renderer = agg.get_renderer()  # type: ignore[no-untyped-call]
         canvas = fig.bbox
         for ax in fig.axes:
             # everything drawn for the axes: tick labels, axis labels, title, legend, boxes
             bb = ax.get_tightbbox(renderer)
+            assert bb is not None
             assert bb.x0 >= canvas.x0 - 1 and bb.x1 <= canvas.x1 + 1, (name, ax.get_title())
             assert bb.y0 >= canvas.y0 - 1 and bb.y1 <= canvas.y1 + 1, (name, ax.get_title())
             boxes = [c.get_window_extent(renderer) for c in ax.get_children()
