@@ -158,14 +158,14 @@ def register(app: typer.Typer) -> None:
     @app.command("analyze")
     @user_errors
     def analyze(
-        paths: list[Path] = typer.Argument(  # noqa: B008
+        paths: list[Path] = typer.Argument(
             ..., help="Trial files (.h5), or folders: every *.h5 inside, sorted.",
             show_default=False,
         ),
         json_out: bool = typer.Option(
             False, "--json", help="Print one exo-analysis/1 JSON document on stdout, only that."
         ),
-        csv_path: Path | None = typer.Option(  # noqa: B008
+        csv_path: Path | None = typer.Option(
             None, "--csv", help="Write the per-cycle table to this CSV file.", metavar="PATH"
         ),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing --csv file."),

@@ -130,15 +130,15 @@ def register(app: typer.Typer) -> None:
     @app.command("plot-figures")
     @user_errors
     def plot_figures_cmd(
-        files: list[Path] | None = typer.Argument(  # noqa: B008
+        files: list[Path] | None = typer.Argument(
             None, help="Trial files (.h5) or folders of them; none: model figures only.",
             show_default=False,
         ),
-        out: Path = typer.Option(Path("figures"), "--out", "-o", help="Output folder."),  # noqa: B008
+        out: Path = typer.Option(Path("figures"), "--out", "-o", help="Output folder."),
         fmt: str = typer.Option(
             "png,pdf,svg", "--format", "-f", help="Comma-separated: png, pdf, svg."
         ),
-        only: list[str] | None = typer.Option(  # noqa: B008
+        only: list[str] | None = typer.Option(
             None, "--only", help="Only these figures (NAME[,NAME]; repeatable).",
             metavar="NAMES",
         ),

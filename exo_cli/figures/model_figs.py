@@ -310,8 +310,10 @@ def spine_relief(ctx: FigureContext) -> Figure:
     if not ctx.trials:
         raise ConfigError("the spine_relief figure needs at least one trial file.")
     transmission = ctx.extra.get("transmission", Transmission())
+    # the relief the controller delivered: closed-loop trials when there are any
+    trials = [t for t in ctx.trials if t.attrs.get("control_mode") == "closed-loop"] or list(ctx.trials)
     curves0, curves1, p2p, same, labels = [], [], [], [], []
-    for k, trial in enumerate(ctx.trials):
+    for trial in trials:
         body = ctx.extra.get("body") or BodyParams(
             load_mass_kg=float(trial.attrs.get("load_kg", 15.0))
         )
@@ -332,7 +334,7 @@ def spine_relief(ctx: FigureContext) -> Figure:
             curves1.append(_resample(tm, spine_loads(theta, f_exo, body).compression_n))
             p2p.append(c.reductions["compression"].peak_to_peak_pct)
             same.append(c.reductions["compression"].same_instant_pct)
-            labels.append(f"{k}:{c.cycle}" if len(ctx.trials) > 1 else str(c.cycle))
+            labels.append((str(trial.attrs.get("subject", "")), int(c.cycle)))
     c0, c1 = np.array(curves0), np.array(curves1)
     pct = np.linspace(0, 100, c0.shape[1])
     with publication_style():
@@ -362,9 +364,17 @@ def spine_relief(ctx: FigureContext) -> Figure:
         x = np.arange(len(p2p))
         ax1.bar(x - 0.2, p2p, width=0.4, color=WITH, label="peak to peak")
         ax1.bar(x + 0.2, same, width=0.4, color=COLORS["model"], label="same instant")
-        ax1.set_xticks(x)
-        ax1.set_xticklabels(labels, fontsize=6)
-        ax1.set_xlabel(axis_label("cycle", None))
+        if len(labels) <= 12:
+            ax1.set_xticks(x)
+            ax1.set_xticklabels([str(c) for _, c in labels], fontsize=6)
+            ax1.set_xlabel(axis_label("cycle", None))
+        else:
+            # many cycles: one labelled tick per subject, a minor tick per cycle
+            firsts = [i for i, (sub, _) in enumerate(labels) if i == 0 or labels[i - 1][0] != sub]
+            ax1.set_xticks(x, minor=True)
+            ax1.set_xticks(firsts)
+            ax1.set_xticklabels([labels[i][0] or str(i) for i in firsts], fontsize=6, ha="left")
+            ax1.set_xlabel(axis_label("cycle, by subject", None))
         ax1.set_ylabel(axis_label("peak compression reduction", "%"))
         top = max(max(p2p, default=0.0), max(same, default=0.0), 1.0)
         ax1.set_ylim(0, 1.35 * top)

@@ -194,9 +194,13 @@ class RigEmulator:
         timing: TimingConfig | None = None,
         db: RigDatabase | None = None,
         own_bus: bool = False,
+        watchdog_s: float = WATCHDOG_S,
     ) -> None:
         self.bus = bus
         self.own_bus = own_bus  #: shut the bus down on close
+        #: rig-interface.md: 20 ms. Longer only to dry-run on a machine that freezes for longer
+        #: (the host would then also see its drive timeout and stop; see stall_probe)
+        self.watchdog_s = float(watchdog_s)
         self.protocol = protocol
         self.subject = subject
         self.seed = seed
@@ -398,7 +402,7 @@ class RigEmulator:
 
     def _physics_tick(self, now: float, wall_ticks: int) -> None:
         if self._active:
-            if not self._latched and now - self._last_cmd_s > WATCHDOG_S:
+            if not self._latched and now - self._last_cmd_s > self.watchdog_s:
                 self._trip()  # rig-interface.md: the 20 ms command watchdog
             if now - self._last_cmd_s > self.idle_reset_s:
                 self._new_session_state()  # the host has gone: the next one gets a fresh subject

@@ -78,6 +78,18 @@ STOP_HOLD_S = 0.100  #: rig-interface.md: keep sending mode 0 for at least 100 m
 KEEPALIVE_PERIOD_S = 0.001  #: mode 0 as often as the loop would send commands (1 kHz)
 IMU_FRAMES_AT_START = 3  #: valid frames the IMU must deliver before a trial starts
 FAULT_FLAGS = FLAG_FAULT | FLAG_OVERCURRENT | FLAG_OVERTEMP
+#: the interpreter's thread switch interval while the rig is open. CPython's default (5 ms)
+#: lets a thread that never blocks keep the lock for 5 ms while the CAN and IMU receive threads
+#: wait: after any stall the loop runs its missed ticks back to back, the replies to those
+#: commands sit unread, and the counter_echo lag looks like lost commands. 0.5 ms is longer
+#: than the loop's 0.3 ms final spin, so it does not cut into the spin.
+SWITCH_INTERVAL_S = 0.0005
+#: a command less than this after the previous one means the loop is running missed ticks back
+#: to back (after a stall); each such tick then yields the lock for YIELD_S after its command,
+#: so that the receive threads take the drive's replies and the IMU frames as they come, instead
+#: of all at once after the burst (the counter_echo would look lost, the ages would jump)
+BURST_GAP_S = 0.0005
+YIELD_S = 0.00005
 
 
 def stderr_cue(text: str) -> None:
@@ -155,6 +167,7 @@ class RigPlant(Plant):
         self._cue_thread = threading.Thread(target=self._cue_run, name="rig-cues", daemon=True)
         self._tick = 0
         self._loop_started = False
+        self._switch_interval: float | None = None
 
     # --- set-up ------------------------------------------------------------------------------
     def open(self) -> None:
@@ -176,6 +189,8 @@ class RigPlant(Plant):
                     raise ExoError(f"{self.source}: cannot open the IMU port {cfg.imu.port} ({err}).") from None
             self.imu = ImuReader(ser)
             self.imu.start()
+            self._switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
             self._opened = True
             atexit.register(self.close)
             self._t0 = time.perf_counter()
@@ -330,6 +345,12 @@ class RigPlant(Plant):
         if not self._loop_started:
             self._loop_started = True
             self._keepalive_on.clear()  # the loop feeds the drive from now on
+        burst = time.perf_counter() - link.last_send_s < BURST_GAP_S
+        self._send_command(link, commands)
+        if burst:
+            time.sleep(YIELD_S)
+
+    def _send_command(self, link: DriveLink, commands: np.ndarray) -> None:
         tick = self._tick
         self._tick = tick + 1
         if tick == self._cue_tick:
@@ -430,6 +451,8 @@ class RigPlant(Plant):
                     self.link.close()
             if self.imu is not None:
                 self.imu.close()
+            if self._switch_interval is not None:
+                sys.setswitchinterval(self._switch_interval)
 
     # --- records -----------------------------------------------------------------------------
     def stats(self) -> dict[str, Any]:

@@ -86,3 +86,19 @@ def test_split_cycles_of_arrays() -> None:
 def test_degenerate_cycles(n: int) -> None:
     out = xa.resample_cycle(np.ones(n))
     assert out.shape == (101,)
+
+
+def test_rig_timing_summary() -> None:
+    """Control-period statistics (metrics.md "Trial health"): 1 ms ticks, twenty 3 ms ticks
+    (0.2 %: the 99.9th percentile falls among them, the 99th does not)."""
+    period = np.full(10_000, 0.001)
+    period[::500] = 0.003
+    lateness = np.zeros(10_000)
+    lateness[::500] = 0.002  # started 2 ms after its deadline: more than one period late
+    s = xa.timing_summary(period, 1000.0, lateness)
+    assert s["period_median_s"] == pytest.approx(0.001)
+    assert s["period_max_s"] == pytest.approx(0.003)
+    assert s["period_p99_9_s"] == pytest.approx(0.003)
+    assert s["period_p99_s"] == pytest.approx(0.001)
+    assert s["late_ticks"] == 20
+    assert xa.timing_summary(period, 1000.0)["late_ticks"] == 20  # from the periods alone
