@@ -68,17 +68,27 @@ def main() -> None:
     exo = shutil.which("exo") or sys.exit("exo is not on PATH")
 
     def cli() -> None:
-        subprocess.run([exo, "run-trial", str(PROTOCOL), "--subject", "all", "--out", str(tmp / "c"), "--force", "-q"],
-                       check=True, capture_output=True)
+        subprocess.run(
+            [exo, "run-trial", str(PROTOCOL), "--subject", "all", "--out", str(tmp / "c"), "--force", "-q"],
+            check=True,
+            capture_output=True,
+        )
 
     t_cli = best(cli, args.repeat)
     t_help = best(lambda: subprocess.run([exo, "--help"], check=True, capture_output=True), args.repeat + 2)
     t_py = best(lambda: subprocess.run([sys.executable, "-c", "pass"], check=True), args.repeat + 2)
     print(f"session: 3 subjects x 10 cycles = {in_cycles_s:.0f} s of cycles ({sim_s:.0f} s with standing), 1 kHz")
-    print(f"  simulated + written, in process : {t_session:6.3f} s  = {sim_s / t_session:6.0f} x real time  (target <= 3 s)")
+    print(
+        f"  simulated + written, in process : {t_session:6.3f} s  = {sim_s / t_session:6.0f} x real time"
+        "  (target <= 3 s)"
+    )
     print(f"  whole `exo run-trial` command   : {t_cli:6.3f} s  = {sim_s / t_cli:6.0f} x real time")
-    print(f"  baseline, h5py writing the same datasets alone: {t_h5:6.3f} s; session / baseline = {t_session / t_h5:5.1f}")
-    print(f"`exo --help`: {t_help:6.3f} s (target <= 0.3 s); bare interpreter {t_py:6.3f} s; ratio {t_help / t_py:4.1f}")
+    print(
+        f"  baseline, h5py writing the same datasets alone: {t_h5:6.3f} s; session / baseline = {t_session / t_h5:5.1f}"
+    )
+    print(
+        f"`exo --help`: {t_help:6.3f} s (target <= 0.3 s); bare interpreter {t_py:6.3f} s; ratio {t_help / t_py:4.1f}"
+    )
     shutil.rmtree(tmp, ignore_errors=True)
 
 

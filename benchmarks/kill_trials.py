@@ -42,7 +42,8 @@ def main() -> int:
             out = Path(tmp) / f"run{i}"
             proc = subprocess.Popen(
                 [exo, "run-trial", str(ROOT / "protocols/stoop-8s.toml"), "--subject", "all", "--out", str(out), "-q"],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
             )
             # start-up (imports, compiled kernels from cache) takes about a second; the
             # session itself 1-3 s: kill anywhere in between
@@ -63,13 +64,13 @@ def main() -> int:
                     rows_seen.append(rows)
                     if status == "running":
                         worst_loss = max(worst_loss, loss)
-                except Exception as err:  # noqa: BLE001 - counted and shown
+                except Exception as err:
                     print(f"  {f.name}: does not open ({err})")
                     continue
                 if h5dump:
                     ok = subprocess.run([h5dump, "-H", str(f)], capture_output=True).returncode == 0
                     dumped += ok
-            print(f"kill {i + 1:2d}: {len(files)} files, rows {rows_seen[-len(files):] if files else []}")
+            print(f"kill {i + 1:2d}: {len(files)} files, rows {rows_seen[-len(files) :] if files else []}")
     print(f"\nkills: {args.kills}; trial files found: {files_total}")
     print(f"opened with h5py: {opened} of {files_total}")
     if h5dump:

@@ -81,8 +81,10 @@ def main() -> None:
             "baseline": {},
             "no motion irregularity": {"subjects.*.motion.irregularity_rad": 0.0},
             "no IMU noise/latency": {
-                "plant.imu.angle_noise_rad": 0.0, "plant.imu.gyro_noise_density": 0.0,
-                "plant.imu.acceleration_noise_rad_s2": 0.0, "plant.imu.dynamic_error_rad": 0.0,
+                "plant.imu.angle_noise_rad": 0.0,
+                "plant.imu.gyro_noise_density": 0.0,
+                "plant.imu.acceleration_noise_rad_s2": 0.0,
+                "plant.imu.dynamic_error_rad": 0.0,
                 "plant.imu.latency_s": 0.0,
             },
             "no load-cell noise/drift": {"plant.load_cell.noise_rms_n": 0.0, "plant.load_cell.drift_n": 0.0},
@@ -90,7 +92,10 @@ def main() -> None:
             "no CAN delay": {"plant.drive.can_delay_s": 0.0, "plant.drive.sensor_delay_s": 0.0},
             "no sheath friction": {"plant.cable.mu": 0.0},
             "no backlash, no slack": {"plant.motor.backlash_rad": 0.0, "plant.cable.initial_slack_m": 0.0},
-            "linear interface": {"plant.interface.stiffening_per_m": 0.0, "plant.interface.stiffness_low_n_per_m": 10000.0},
+            "linear interface": {
+                "plant.interface.stiffening_per_m": 0.0,
+                "plant.interface.stiffness_low_n_per_m": 10000.0,
+            },
         }
         base = None
         for label, ov in budget.items():

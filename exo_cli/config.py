@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import operator
 import tomllib
 import types
 import typing
@@ -85,7 +86,7 @@ def _convert(value: Any, tp: Any, where: str, meta: Mapping[str, Any]) -> Any:
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, Mapping):
             raise ConfigError(f"{where} must be a table, not {_fmt(value)}")
-        return _build(tp, value, where)
+        return _build(typing.cast(type[Any], tp), value, where)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} must be a number, not {_fmt(value)}")
@@ -95,19 +96,17 @@ def _convert(value: Any, tp: Any, where: str, meta: Mapping[str, Any]) -> Any:
     elif tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{where} must be an integer, not {_fmt(value)}")
-    elif tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where} must be true or false, not {_fmt(value)}")
-    elif tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where} must be a string, not {_fmt(value)}")
+    elif tp is bool and not isinstance(value, bool):
+        raise ConfigError(f"{where} must be true or false, not {_fmt(value)}")
+    elif tp is str and not isinstance(value, str):
+        raise ConfigError(f"{where} must be a string, not {_fmt(value)}")
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         unit = f" {meta['unit']}" if meta.get("unit") else ""
         for key, ok, word in (
-            ("ge", lambda v, b: v >= b, "at least"),
-            ("gt", lambda v, b: v > b, "greater than"),
-            ("le", lambda v, b: v <= b, "at most"),
-            ("lt", lambda v, b: v < b, "less than"),
+            ("ge", operator.ge, "at least"),
+            ("gt", operator.gt, "greater than"),
+            ("le", operator.le, "at most"),
+            ("lt", operator.lt, "less than"),
         ):
             bound = meta.get(key)
             if bound is not None and not ok(value, bound):
@@ -123,7 +122,7 @@ def _type_hints(cls: type[Any]) -> dict[str, Any]:
 
 
 def _build(cls: type[T], data: Mapping[str, Any], where: str) -> T:
-    hints = _type_hints(cls)
+    hints = _type_hints(cls)  # type: ignore[arg-type]
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     for key in data:
         if key not in fields:

@@ -54,14 +54,26 @@ def with_difference(row: dict[str, Any]) -> dict[str, Any]:
     return {**row, "difference": diff, "difference_pct": 100.0 * diff / float(p) if diff is not None and p else None}  # type: ignore[arg-type]
 
 
-def _row(name: str, computed: float | str | None, unit: str, paper_key: str | None, note: str,
-         paper: dict[str, dict[str, Any]], source: str | None = None) -> dict[str, Any]:
+def _row(
+    name: str,
+    computed: float | str | None,
+    unit: str,
+    paper_key: str | None,
+    note: str,
+    paper: dict[str, dict[str, Any]],
+    source: str | None = None,
+) -> dict[str, Any]:
     pv = paper.get(paper_key or "", {})
-    return with_difference({
-        "name": name, "computed": computed, "unit": unit, "paper": pv.get("value"),
-        "paper_source": pv.get("source", source or "not in the paper"),
-        "note": note,
-    })
+    return with_difference(
+        {
+            "name": name,
+            "computed": computed,
+            "unit": unit,
+            "paper": pv.get("value"),
+            "paper_source": pv.get("source", source or "not in the paper"),
+            "note": note,
+        }
+    )
 
 
 def _mean_trunk_peak(paths: list[Path]) -> tuple[float, float]:
@@ -89,42 +101,115 @@ def trial_rows(closed: dict[str, Any], open_: dict[str, Any], closed_paths: list
     n_cycles = sum(f["complete_cycles"] for f in closed["files"])
     peak_deg, peak_pct = _mean_trunk_peak(closed_paths)
     return [
-        _row("RMS force-tracking error, closed loop, pooled", tc["rmse_n"], "N", "rmse_n",
-             f"Pooled over {len(closed['files'])} simulated subjects x {n_cycles // max(len(closed['files']), 1)} cycles. "
-             "The simulated error comes from the unsmooth part of the wearer's bend, the stiffening "
-             "brace-tissue interface (the loop is slowest at low force), sheath friction reversals, "
-             "the load-cell filter and the CAN delays, against a PI loop whose gains come from a stated "
-             "design rule (`exo tune`), not from this number (benchmarks/plant_sweep.py gives the budget). "
-             "The paper's gains are not published.", paper),
-        _row("RMS error in % of the 200 N peak", 100.0 * tc["rmse_n"] / 200.0, "%", "rmse_pct_of_200n",
-             "The paper divides by the nominal 200 N peak.", paper),
-        _row("RMS error in % of the largest reference (metrics.md rmse_pct_peak)", tc["rmse_pct_peak"], "%", None,
-             f"metrics.md divides by max(force_ref) = {tc['peak_ref_n']:.1f} N: the damping term 20 dtheta/dt "
-             "lifts the reference above 200 N during flexion.", paper, source="design/metrics.md"),
-        _row("slope of force against sin(theta) (Fig. 12)", lc["force"]["slope_n"], "N", "spring_gain_n",
-             f"Least squares over every in-cycle sample; R^2 = {lc['force']['r2']:.4f}, the desired spring's "
-             f"own slope {lc['force_ref']['slope_n']:.1f} N (the damping term and the ramp move it off 200).", paper),
-        _row("R^2 of force against sin(theta) (Fig. 12)", lc["force"]["r2"], "1", "linearity_r2",
-             "The paper shows the relation as 'highly linear' without a number.", paper),
-        _row("RMS error, open loop (current only), pooled", to["rmse_n"], "N", "open_loop",
-             f"{to['rmse_n'] / tc['rmse_n']:.1f} x the closed-loop error. The open loop delivers up to "
-             f"{to['peak_ref_n'] + to['max_abs_error_n']:.0f} N at the bottom of the stoop (the hard limit "
-             f"is raised to {OPEN_LOOP_MAX_FORCE_N:.0f} N for this simulated comparison).", paper),
-        _row("current-force loop area, closed loop (Fig. 11)", hc["loop_area_an_mean"], "A N", "hysteresis",
-             f"Mean over cycles (SD {hc['loop_area_an_sd']:.1f}); higher branch: {hc['higher_branch']}, "
-             f"branch ratio {hc['branch_ratio']:.2f}, largest gap {hc['max_branch_gap_a']:.2f} A.", paper),
-        _row("current-force loop area, open loop (Fig. 11)", ho["loop_area_an_mean"], "A N", "hysteresis",
-             f"Higher branch: {ho['higher_branch']}, branch ratio {ho['branch_ratio']:.2f}, largest gap "
-             f"{ho['max_branch_gap_a']:.2f} A.", paper),
-        _row("cable pull at the nominal motor torque", pull_at_nominal_torque_n(), "N", "max_pull_n",
-             "Simulated stall against the standing wearer; 2 Nm x 36 / 0.05 m = 1440 N ideal, the gear "
-             "losses change sign at standstill.", paper),
-        _row("cable speed at the nominal motor speed", speed_at_nominal_speed_m_s(), "m/s", "max_cable_speed_m_s",
-             "Simulated free pay-out at 1500 rpm.", paper),
-        _row("peak of the mean trunk angle", peak_deg, "deg", "peak_trunk_angle_deg",
-             "The simulated subjects' motion parameters are set within design/plant.md's ranges.", paper),
-        _row("where the mean trunk angle peaks", peak_pct, "%", "peak_trunk_angle_time_pct",
-             "The subjects' bottom fraction (0.42-0.44) sets it.", paper),
+        _row(
+            "RMS force-tracking error, closed loop, pooled",
+            tc["rmse_n"],
+            "N",
+            "rmse_n",
+            f"Pooled over {len(closed['files'])} simulated subjects, {n_cycles} cycles in all. "
+            "The simulated error comes from the unsmooth part of the wearer's bend, the stiffening "
+            "brace-tissue interface (the loop is slowest at low force), sheath friction reversals, "
+            "the load-cell filter and the CAN delays, against a PI loop whose gains come from a stated "
+            "design rule (`exo tune`), not from this number (benchmarks/plant_sweep.py gives the budget). "
+            "The paper's gains are not published.",
+            paper,
+        ),
+        _row(
+            "RMS error in % of the 200 N peak",
+            100.0 * tc["rmse_n"] / 200.0,
+            "%",
+            "rmse_pct_of_200n",
+            "The paper divides by the nominal 200 N peak.",
+            paper,
+        ),
+        _row(
+            "RMS error in % of the largest reference (metrics.md rmse_pct_peak)",
+            tc["rmse_pct_peak"],
+            "%",
+            None,
+            f"metrics.md divides by max(force_ref) = {tc['peak_ref_n']:.1f} N: the damping term 20 dtheta/dt "
+            "lifts the reference above 200 N during flexion.",
+            paper,
+            source="design/metrics.md",
+        ),
+        _row(
+            "slope of force against sin(theta) (Fig. 12)",
+            lc["force"]["slope_n"],
+            "N",
+            "spring_gain_n",
+            f"Least squares over every in-cycle sample; R^2 = {lc['force']['r2']:.4f}, the desired spring's "
+            f"own slope {lc['force_ref']['slope_n']:.1f} N (the damping term and the ramp move it off 200).",
+            paper,
+        ),
+        _row(
+            "R^2 of force against sin(theta) (Fig. 12)",
+            lc["force"]["r2"],
+            "1",
+            "linearity_r2",
+            "The paper shows the relation as 'highly linear' without a number.",
+            paper,
+        ),
+        _row(
+            "RMS error, open loop (current only), pooled",
+            to["rmse_n"],
+            "N",
+            "open_loop",
+            f"{to['rmse_n'] / tc['rmse_n']:.1f} x the closed-loop error. The open loop delivers up to "
+            f"{to['peak_ref_n'] + to['max_abs_error_n']:.0f} N at the bottom of the stoop (the hard limit "
+            f"is raised to {OPEN_LOOP_MAX_FORCE_N:.0f} N for this simulated comparison).",
+            paper,
+        ),
+        _row(
+            "current-force loop area, closed loop (Fig. 11)",
+            hc["loop_area_an_mean"],
+            "A N",
+            "hysteresis",
+            f"Mean over cycles (SD {hc['loop_area_an_sd']:.1f}); higher branch: {hc['higher_branch']}, "
+            f"branch ratio {hc['branch_ratio']:.2f}, largest gap {hc['max_branch_gap_a']:.2f} A.",
+            paper,
+        ),
+        _row(
+            "current-force loop area, open loop (Fig. 11)",
+            ho["loop_area_an_mean"],
+            "A N",
+            "hysteresis",
+            f"Higher branch: {ho['higher_branch']}, branch ratio {ho['branch_ratio']:.2f}, largest gap "
+            f"{ho['max_branch_gap_a']:.2f} A.",
+            paper,
+        ),
+        _row(
+            "cable pull at the nominal motor torque",
+            pull_at_nominal_torque_n(),
+            "N",
+            "max_pull_n",
+            "Simulated stall against the standing wearer; 2 Nm x 36 / 0.05 m = 1440 N ideal, the gear "
+            "losses change sign at standstill.",
+            paper,
+        ),
+        _row(
+            "cable speed at the nominal motor speed",
+            speed_at_nominal_speed_m_s(),
+            "m/s",
+            "max_cable_speed_m_s",
+            "Simulated free pay-out at 1500 rpm.",
+            paper,
+        ),
+        _row(
+            "peak of the mean trunk angle",
+            peak_deg,
+            "deg",
+            "peak_trunk_angle_deg",
+            "The simulated subjects' motion parameters are set within design/plant.md's ranges.",
+            paper,
+        ),
+        _row(
+            "where the mean trunk angle peaks",
+            peak_pct,
+            "%",
+            "peak_trunk_angle_time_pct",
+            "The subjects' bottom fraction (0.42-0.44) sets it.",
+            paper,
+        ),
     ]
 
 
@@ -145,14 +230,24 @@ def render_markdown(doc: dict[str, Any]) -> str:
         "or from the models; the paper's values and their sources are in `data/`.",
         "",
     ]
-    for title, key in (("Experiment (Sec. VI, Fig. 11-13)", "trial_results"), ("Models (Sec. III-IV)", "model_results")):
-        lines += [f"## {title}", "", "| result | computed | paper | difference | unit | source |",
-                  "| --- | --- | --- | --- | --- | --- |"]
+    for title, key in (
+        ("Experiment (Sec. VI, Fig. 11-13)", "trial_results"),
+        ("Models (Sec. III-IV)", "model_results"),
+    ):
+        lines += [
+            f"## {title}",
+            "",
+            "| result | computed | paper | difference | unit | source |",
+            "| --- | --- | --- | --- | --- | --- |",
+        ]
         for r in doc[key]:
             diff = "-" if r.get("difference") is None else f"{r['difference']:+.3g}"
             if r.get("difference_pct") is not None:
                 diff += f" ({r['difference_pct']:+.0f} %)"
-            lines.append(f"| {r['name']} | {_fmt(r['computed'])} | {_fmt(r['paper'])} | {diff} | {r['unit']} | {r['paper_source']} |")
+            lines.append(
+                f"| {r['name']} | {_fmt(r['computed'])} | {_fmt(r['paper'])} | {diff} | {r['unit']} "
+                f"| {r['paper_source']} |"
+            )
         lines += ["", "Notes:", ""]
         for r in doc[key]:
             lines.append(f"- **{r['name']}**: {r['note']}")
@@ -197,9 +292,16 @@ def reproduce(
     for mode, proto in protocols.items():
         say(f"simulating {mode}")
         res = run_session(
-            proto, proto.subjects,
-            SessionOptions(mode=mode, cycles=cycles, seed=seed, out=out / "trials" / mode, force=force,
-                           cli={"command": "reproduce", "seed": seed, "cycles": cycles}),
+            proto,
+            proto.subjects,
+            SessionOptions(
+                mode=mode,
+                cycles=cycles,
+                seed=seed,
+                out=out / "trials" / mode,
+                force=force,
+                cli={"command": "reproduce", "seed": seed, "cycles": cycles},
+            ),
         )
         trials[mode] = [o.path for o in res.outcomes]
         stops += [f"{o.path.name}: {o.reason}" for o in res.outcomes if o.status != "complete"]
@@ -209,7 +311,11 @@ def reproduce(
         (out / f"analysis-{mode}.json").write_text(json.dumps(doc, indent=1, default=str))
     say("drawing figures")
     figures, _ = plot_figures(
-        [p for paths in trials.values() for p in paths], out / "figures", formats=formats, force=force, echo=lambda _m: None,
+        [p for paths in trials.values() for p in paths],
+        out / "figures",
+        formats=formats,
+        force=force,
+        echo=lambda _m: None,
     )
     say("writing the report")
     wall = time.perf_counter() - t0
@@ -229,6 +335,8 @@ def reproduce(
     report_md = out / "report.md"
     report_json.write_text(json.dumps(doc, indent=1, default=str))
     report_md.write_text(render_markdown(doc))
-    echo(f"wrote {report_md}, {report_json}, {len(figures)} figures in {out / 'figures'}, "
-         f"{sum(len(v) for v in trials.values())} trial files in {out / 'trials'} ({time.perf_counter() - t0:.1f} s)")
+    echo(
+        f"wrote {report_md}, {report_json}, {len(figures)} figures in {out / 'figures'}, "
+        f"{sum(len(v) for v in trials.values())} trial files in {out / 'trials'} ({time.perf_counter() - t0:.1f} s)"
+    )
     return ReproduceResult(out, report_md, report_json, figures, trials, time.perf_counter() - t0)

@@ -22,12 +22,21 @@ def inspect(
     trial = load_trial(file)  # validates; one sentence if it is not a trial file
     with h5py.File(file, "r", locking=False) as f:
         datasets = {
-            f"{g}/{k}": {"unit": str(f[g][k].attrs.get("unit", "")), "samples": int(f[g][k].shape[0]), "dtype": str(f[g][k].dtype)}
-            for g in ("signals", "truth", "timing") if g in f for k in f[g]
+            f"{g}/{k}": {
+                "unit": str(f[g][k].attrs.get("unit", "")),
+                "samples": int(f[g][k].shape[0]),
+                "dtype": str(f[g][k].dtype),
+            }
+            for g in ("signals", "truth", "timing")
+            if g in f
+            for k in f[g]
         }
     attrs = {k: v for k, v in trial.attrs.items() if k not in ("protocol_toml", "config_json")}
     doc = {
-        "path": str(file), "attrs": attrs, "datasets": datasets, "groups": trial.groups,
+        "path": str(file),
+        "attrs": attrs,
+        "datasets": datasets,
+        "groups": trial.groups,
         "events": [vars(e) for e in trial.events],
         "duration_s": float(trial.signals["time"][-1]) if trial.n_samples else 0.0,
     }
@@ -35,8 +44,19 @@ def inspect(
         typer.echo(json.dumps(doc, indent=2, default=str))
         return
     typer.echo(f"{file}")
-    for key in ("schema", "status", "abort_reason", "plant", "subject", "control_mode", "load_kg", "rate_hz", "seed",
-                "created_utc", "software_version"):
+    for key in (
+        "schema",
+        "status",
+        "abort_reason",
+        "plant",
+        "subject",
+        "control_mode",
+        "load_kg",
+        "rate_hz",
+        "seed",
+        "created_utc",
+        "software_version",
+    ):
         if key in attrs:
             typer.echo(f"  {key:18s} {attrs[key]}")
     typer.echo(f"  {'samples':18s} {trial.n_samples} ({doc['duration_s']:.3f} s)")

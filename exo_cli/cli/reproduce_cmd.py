@@ -22,8 +22,15 @@ def reproduce(
     from exo_cli.reproduce import reproduce as run
 
     fmts = tuple(f.strip() for f in formats.split(",") if f.strip())
-    run(out, seed=seed, cycles=cycles, formats=fmts, force=force, echo=typer.echo,
-        progress=None if quiet else (lambda m: typer.echo(f"... {m}", err=True)))
+    run(
+        out,
+        seed=seed,
+        cycles=cycles,
+        formats=fmts,
+        force=force,
+        echo=typer.echo,
+        progress=None if quiet else (lambda m: typer.echo(f"... {m}", err=True)),
+    )
 
 
 def register(app: typer.Typer) -> None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 
 import typer
@@ -10,12 +10,12 @@ import typer
 from exo_cli.cli.common import user_errors
 
 
-class PlantKind(str, Enum):
+class PlantKind(StrEnum):
     sim = "sim"
     rig = "rig"
 
 
-class ControlMode(str, Enum):
+class ControlMode(StrEnum):
     closed = "closed-loop"
     open = "open-loop"
 
@@ -40,8 +40,17 @@ def run_trial(
     from exo_cli.cli.run_view import run_trial_command
 
     code = run_trial_command(
-        protocol=protocol, subject=subject, mode=mode.value if mode else None, cycles=cycles,
-        seed=seed, out=out, force=force, quiet=quiet, plant=plant.value, rig=rig, fsync=fsync,
+        protocol=protocol,
+        subject=subject,
+        mode=mode.value if mode else None,
+        cycles=cycles,
+        seed=seed,
+        out=out,
+        force=force,
+        quiet=quiet,
+        plant=plant.value,
+        rig=rig,
+        fsync=fsync,
         faults=fault,
     )
     if code:
@@ -54,8 +63,10 @@ def tune() -> None:
 
     d = PidDesignInputs()
     r = design_pid(d)
-    typer.echo("PID design rule (exo_cli/control/tuning.py): PI, zero at "
-               f"{d.integral_ratio:g} x crossover, {d.phase_margin_deg:g} deg phase margin at the stiffest point")
+    typer.echo(
+        "PID design rule (exo_cli/control/tuning.py): PI, zero at "
+        f"{d.integral_ratio:g} x crossover, {d.phase_margin_deg:g} deg phase margin at the stiffest point"
+    )
     typer.echo(f"  series stiffness      {r.series_stiffness_n_per_m / 1000:.2f} N/mm")
     typer.echo(f"  crossover             {r.crossover_rad_s:.1f} rad/s ({r.crossover_rad_s / 6.2832:.2f} Hz)")
     typer.echo(f"  gain margin           {r.gain_margin_db:.1f} dB")

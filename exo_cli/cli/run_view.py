@@ -12,8 +12,19 @@ PHASES = {0: "flexion", 1: "extension", -1: "standing"}
 
 
 def run_trial_command(
-    *, protocol: Path, subject: str, mode: str | None, cycles: int | None, seed: int, out: Path,
-    force: bool, quiet: bool, plant: str, rig: Path | None, fsync: bool, faults: list[str] | None = None,
+    *,
+    protocol: Path,
+    subject: str,
+    mode: str | None,
+    cycles: int | None,
+    seed: int,
+    out: Path,
+    force: bool,
+    quiet: bool,
+    plant: str,
+    rig: Path | None,
+    fsync: bool,
+    faults: list[str] | None = None,
 ) -> int:
     from exo_cli.protocol import load_protocol
     from exo_cli.run.session import SessionOptions, run_session
@@ -26,7 +37,13 @@ def run_trial_command(
     if injected and plant != "sim":
         raise ConfigError("--fault injects faults into the simulated plant only; use the rig emulator's switches.")
     opts = SessionOptions(
-        mode=mode, cycles=cycles, seed=seed, out=out, force=force, fsync=fsync, faults=injected,
+        mode=mode,
+        cycles=cycles,
+        seed=seed,
+        out=out,
+        force=force,
+        fsync=fsync,
+        faults=injected,
         cli={"subject": subject, "mode": mode, "cycles": cycles, "seed": seed, "plant": plant, "faults": faults or []},
     )
     plant_obj = None

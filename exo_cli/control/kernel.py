@@ -22,15 +22,19 @@ from exo_cli.plant.base import (
 )
 
 # --- parameter columns ----------------------------------------------------------------------
+# fmt: off
 (
     Q_MODE, Q_J, Q_B, Q_K, Q_PROFILE, Q_THETA_REF, Q_F_LIMIT,
     Q_KP, Q_KI, Q_KD, Q_D_TAU, Q_U_LIMIT, Q_DT,
     Q_GEAR, Q_RP, Q_KT, Q_I_LIMIT, Q_SLACK_N,
     N_QPARAMS,
 ) = range(19)
+# fmt: on
 
 # --- state columns --------------------------------------------------------------------------
+# fmt: off
 (R_INTEGRAL, R_DERIV, R_PREV_ERROR, R_HAS_PREV, N_RSTATE) = range(5)
+# fmt: on
 
 MODE_CLOSED_LOOP = 0.0
 MODE_OPEN_LOOP = 1.0
@@ -46,7 +50,7 @@ def impedance_force(theta: float, thd: float, thdd: float, q: np.ndarray) -> flo
     With J = 0, B = 20 N s/rad, K = 200 N and s = sin this is eq. 14."""
     dth = theta - q[Q_THETA_REF]
     spring = math.sin(dth) if q[Q_PROFILE] == PROFILE_SINE else dth
-    return q[Q_J] * thdd + q[Q_B] * thd + q[Q_K] * spring
+    return float(q[Q_J] * thdd + q[Q_B] * thd + q[Q_K] * spring)
 
 
 @nb.njit(cache=True)
@@ -89,10 +93,7 @@ def step(
         if not math.isfinite(err):
             err = 0.0
         rb = r[b]
-        if rb[R_HAS_PREV] > 0.0:
-            raw_d = (err - rb[R_PREV_ERROR]) / dt
-        else:
-            raw_d = 0.0
+        raw_d = (err - rb[R_PREV_ERROR]) / dt if rb[R_HAS_PREV] > 0.0 else 0.0
         # derivative through a first-order filter (backward Euler, time constant Q_D_TAU)
         a = dt / (qb[Q_D_TAU] + dt)
         rb[R_DERIV] += a * (qb[Q_KD] * raw_d - rb[R_DERIV])

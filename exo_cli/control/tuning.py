@@ -35,7 +35,8 @@ class PidDesignInputs:
     interface_stiffness_n_per_m: float = param(
         30_000.0,
         "[L]+[E] the stiffest wearer expected: 15 N/mm near 200 N (10-20 N/mm) x2 (subjects vary x0.5-x2)",
-        unit="N/m", gt=0,
+        unit="N/m",
+        gt=0,
     )
     gear_ratio: float = param(36.0, "[P] Sec. VI", unit="1", gt=0)
     pulley_radius_m: float = param(0.05, "[P] Sec. VI", unit="m", gt=0)

@@ -67,7 +67,7 @@ class Plant(ABC):
     #: nominal control rate
     rate_hz: float
 
-    def start(self) -> None:
+    def start(self) -> None:  # noqa: B027 - a plant without start-up checks
         """Start-up checks before the trial (the rig: drive answers, IMU streams, re-arm)."""
 
     @abstractmethod
@@ -78,7 +78,7 @@ class Plant(ABC):
     def command(self, commands: np.ndarray) -> None:
         """Send one drive command per plant (mode, velocity reference, current reference)."""
 
-    def advance(self) -> None:
+    def advance(self) -> None:  # noqa: B027 - time passes by itself on the rig
         """Let one control period pass: the simulated plant integrates its physics; on the rig
         time passes by itself and this does nothing."""
 
@@ -100,5 +100,5 @@ class Plant(ABC):
         ``safety``, made stricter by the plant's own (the rig file's ``[limits]``), never looser."""
         return safety
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - nothing to release by default
         """Release the plant's resources (the rig: the bus, the serial port)."""

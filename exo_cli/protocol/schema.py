@@ -28,7 +28,9 @@ class TimingConfig:
     cycles: int = param(10, "[P] Sec. VI: 10 repetitions", unit="1", ge=1, le=10_000)
     flexion_s: float = param(4.0, "[P] Sec. VI: 4 s bending forward", unit="s", gt=0, le=60)
     extension_s: float = param(4.0, "[P] Sec. VI: 4 s extending", unit="s", gt=0, le=60)
-    lead_in_s: float = param(2.0, "standing upright before the first cue: tare, then force ramp-in", unit="s", ge=0.5, le=60)
+    lead_in_s: float = param(
+        2.0, "standing upright before the first cue: tare, then force ramp-in", unit="s", ge=0.5, le=60
+    )
     lead_out_s: float = param(1.0, "standing after the last cycle", unit="s", ge=0.2, le=60)
     tare_s: float = param(0.5, "upright tare: IMU zero and load-cell offset, drive disabled", unit="s", gt=0, le=10)
     ramp_s: float = param(1.0, "force reference ramps in over this time after the tare", unit="s", ge=0, le=10)
@@ -64,7 +66,9 @@ class ImpedanceConfig:
 
     stiffness_n: float | None = param(None, "[P] eq. 14: 200 N", unit="N", ge=0, le=2000)
     damping_n_s_per_rad: float | None = param(None, "[P] eq. 14: 20 N s/rad", unit="N s/rad", ge=0, le=500)
-    inertia_n_s2_per_rad: float | None = param(None, "[P] eq. 12: J_d / r1 (0 in eq. 14)", unit="N s^2/rad", ge=0, le=100)
+    inertia_n_s2_per_rad: float | None = param(
+        None, "[P] eq. 12: J_d / r1 (0 in eq. 14)", unit="N s^2/rad", ge=0, le=100
+    )
     stiffness_nm: float | None = param(None, "[P] eq. 12: K_d", unit="N m", ge=0, le=500)
     damping_nm_s_per_rad: float | None = param(None, "[P] eq. 12: B_d", unit="N m s/rad", ge=0, le=100)
     inertia_nm_s2_per_rad: float | None = param(None, "[P] eq. 12: J_d", unit="N m s^2/rad", ge=0, le=50)
@@ -86,7 +90,11 @@ class ImpedanceConfig:
 
     def force_gains(self) -> tuple[float, float, float]:
         """(inertia N s^2/rad, damping N s/rad, stiffness N): eq. 12 divided by r1 (eq. 13)."""
-        if self.stiffness_nm is not None or self.damping_nm_s_per_rad is not None or self.inertia_nm_s2_per_rad is not None:
+        if (
+            self.stiffness_nm is not None
+            or self.damping_nm_s_per_rad is not None
+            or self.inertia_nm_s2_per_rad is not None
+        ):
             r1 = float(self.r1_m)  # type: ignore[arg-type]
             return (
                 (self.inertia_nm_s2_per_rad or 0.0) / r1,
@@ -106,14 +114,20 @@ class PidConfig:
 
     kp_rad_s_per_n: float = param(0.0, "design rule, exo_cli.control.tuning", unit="rad/s/N", ge=0, le=1e3)
     ki_rad_s2_per_n: float = param(0.0, "design rule", unit="rad/s^2/N", ge=0, le=1e5)
-    kd_rad_per_n: float = param(0.0, "design rule (0: the force plant is already an integrator)", unit="rad/N", ge=0, le=10)
+    kd_rad_per_n: float = param(
+        0.0, "design rule (0: the force plant is already an integrator)", unit="rad/N", ge=0, le=10
+    )
     derivative_filter_hz: float = param(50.0, "first-order filter on the derivative", unit="Hz", gt=0, le=1000)
-    output_limit_rad_s: float = param(1500 * 2 * math.pi / 60, "[P] the motor's nominal speed", unit="rad/s", gt=0, le=1000)
+    output_limit_rad_s: float = param(
+        1500 * 2 * math.pi / 60, "[P] the motor's nominal speed", unit="rad/s", gt=0, le=1000
+    )
     slack_force_n: float = param(
         2.0,
         "a cable cannot push: below this measured force the loop neither pays cable out nor "
         "integrates a negative error (else a zero reference winds out slack while standing)",
-        unit="N", ge=0, le=50,
+        unit="N",
+        ge=0,
+        le=50,
     )
 
 
@@ -125,7 +139,9 @@ class TransmissionConfig:
     gear_ratio: float = param(36.0, "[P] Sec. VI", unit="1", gt=0)
     pulley_radius_m: float = param(0.05, "[P] Sec. VI", unit="m", gt=0)
     torque_constant_nm_per_a: float = param(0.2886, "[L] Yu et al., T-Mech 2020", unit="N m/A", gt=0)
-    current_limit_a: float = param(15.0, "[E] host-side clamp of the open-loop current reference", unit="A", gt=0, le=50)
+    current_limit_a: float = param(
+        15.0, "[E] host-side clamp of the open-loop current reference", unit="A", gt=0, le=50
+    )
 
 
 @dataclass(frozen=True)
@@ -146,31 +162,55 @@ class SafetyConfig:
     trunk_angle_max_rad: float = param(140 * DEG, "trunk angle above this: safety stop", unit="rad", gt=0, le=math.pi)
     stop_hold_s: float = param(0.1, "a stop keeps sending mode 0 for this long", unit="s", ge=0.1, le=5)
     drive_timeout_s: float = param(0.010, "[P] design/rig-interface.md: no DriveStatus for 10 ms", unit="s", gt=0, le=1)
-    imu_timeout_s: float = param(0.020, "[P] design/rig-interface.md: no valid IMU frame for 20 ms", unit="s", gt=0, le=1)
-    max_counter_lag: int = param(5, "counter_echo lagging the sent counter by more frames: commands lost", unit="1", ge=1, le=100)
-    follow_error_rad_s: float = param(30.0, "drive not following: |velocity_ref - velocity| above this ...", unit="rad/s", gt=0)
+    imu_timeout_s: float = param(
+        0.020, "[P] design/rig-interface.md: no valid IMU frame for 20 ms", unit="s", gt=0, le=1
+    )
+    max_counter_lag: int = param(
+        5, "counter_echo lagging the sent counter by more frames: commands lost", unit="1", ge=1, le=100
+    )
+    follow_error_rad_s: float = param(
+        30.0, "drive not following: |velocity_ref - velocity| above this ...", unit="rad/s", gt=0
+    )
     follow_time_s: float = param(0.1, "... for this long while enabled in velocity mode", unit="s", gt=0, le=5)
-    max_trunk_rate_rad_s: float = param(8.0, "a trunk does not turn faster: a larger IMU rate is a sensor fault", unit="rad/s", gt=0, le=100)
-    max_angle_step_rad: float = param(0.1, "IMU angle jump between two ticks above this: sensor fault (100 rad/s at 1 kHz)", unit="rad", gt=0, le=3)
+    max_trunk_rate_rad_s: float = param(
+        8.0, "a trunk does not turn faster: a larger IMU rate is a sensor fault", unit="rad/s", gt=0, le=100
+    )
+    max_angle_step_rad: float = param(
+        0.1, "IMU angle jump between two ticks above this: sensor fault (100 rad/s at 1 kHz)", unit="rad", gt=0, le=3
+    )
     force_check_min_n: float = param(
-        40.0, "the load cell is cross-checked against the motor current above this current-implied force", unit="N", gt=0,
+        40.0,
+        "the load cell is cross-checked against the motor current above this current-implied force",
+        unit="N",
+        gt=0,
     )
     force_current_ratio_min: float = param(
         0.3,
-        "measured / current-implied force below this (capstan and gear losses keep it within 0.4-2.6 for mu*Theta up to "
+        "measured / current-implied force below this (capstan and gear losses keep it within 0.4-2.6 "
+        "for mu*Theta up to "
         "0.75, design/plant.md's 0.6 plus the +-20 % per cycle) ...",
-        unit="1", gt=0, lt=1,
+        unit="1",
+        gt=0,
+        lt=1,
     )
-    force_current_ratio_max: float = param(3.5, "... or above this: the load cell disagrees with the motor ...", unit="1", gt=1)
-    force_check_time_s: float = param(0.2, "... for this long: load-cell fault (drift, saturation, unplugged)", unit="s", gt=0, le=5)
+    force_current_ratio_max: float = param(
+        3.5, "... or above this: the load cell disagrees with the motor ...", unit="1", gt=1
+    )
+    force_check_time_s: float = param(
+        0.2, "... for this long: load-cell fault (drift, saturation, unplugged)", unit="s", gt=0, le=5
+    )
     max_force_rate_n_s: float = param(
         15000.0,
-        "the chain cannot change force faster than its stiffness x the cable speed limit (17 N/mm x 0.22 m/s = 3.7 kN/s): "
+        "the chain cannot change force faster than its stiffness x the cable speed limit "
+        "(17 N/mm x 0.22 m/s = 3.7 kN/s): "
         "a faster change is a slip, a break or a load-cell fault",
-        unit="N/s", gt=0,
+        unit="N/s",
+        gt=0,
     )
     slack_force_n: float = param(5.0, "below this measured force the cable counts as slack ...", unit="N", ge=0, le=100)
-    max_takeup_m: float = param(0.05, "... and reeling in more cable than this without force: broken or unhooked cable", unit="m", gt=0, le=1)
+    max_takeup_m: float = param(
+        0.05, "... and reeling in more cable than this without force: broken or unhooked cable", unit="m", gt=0, le=1
+    )
 
     def __post_init__(self) -> None:
         if self.force_ref_limit_n > self.max_force_n:
@@ -191,7 +231,9 @@ class MotionConfig:
     irregularity_rad: float = param(
         1.0 * DEG,
         "[E] RMS of the unsmooth part of a real bend (band irregularity_hz), scaled by its progress",
-        unit="rad", ge=0, le=0.2,
+        unit="rad",
+        ge=0,
+        le=0.2,
     )
     irregularity_hz: float = param(2.0, "[E] upper edge of the irregularity band (0.3 to this)", unit="Hz", gt=0, le=20)
 
@@ -260,9 +302,7 @@ class Protocol:
         raise ConfigError(f"{self.path}: no subject {subject_id!r} (subjects: {known}).")
 
 
-def resolve_sim_params(
-    plant: dict[str, Any], subject: dict[str, Any], *, source: str, where: str
-) -> SimParams:
+def resolve_sim_params(plant: dict[str, Any], subject: dict[str, Any], *, source: str, where: str) -> SimParams:
     """Protocol-level plant table overridden by the subject's, validated as :class:`SimParams`.
     An error names the table it comes from (``plant.`` or ``subjects[i].plant.``)."""
     from_mapping(SimParams, plant, source=source, where="plant")

@@ -70,6 +70,8 @@ class DriveLink:
         self.send_errors = 0
         self.last_send_error: str | None = None
         self.last_send_s = 0.0
+        #: perf_counter time each counter value was last sent (for the in-flight allowance)
+        self.send_times = [0.0] * 256
         self.received = {"status": 0, "sensors": 0, "bad": 0, "other": 0}
         self._send_lock = threading.Lock()
         # reused: encode() takes the same dict every tick instead of a new one
@@ -108,10 +110,25 @@ class DriveLink:
                 self.send_errors += 1
                 self.last_send_error = f"{type(err).__name__}: {err}"
                 return -1
+            now = time.perf_counter()
             self.counter = counter
             self.sent += 1
-            self.last_send_s = time.perf_counter()
+            self.last_send_s = now
+            self.send_times[counter] = now
             return counter
+
+    def counter_lag(self, echo: int, now_s: float, inflight_s: float) -> int:
+        """Commands sent at least ``inflight_s`` before ``now_s`` that ``echo`` (the drive's
+        ``counter_echo``) does not cover: rig-interface.md's "lags the last sent counter",
+        less the commands whose reply may still be on its way or not yet read."""
+        c = self.counter
+        times = self.send_times
+        cutoff = now_s - inflight_s
+        steps = 0
+        while c != echo and times[c] > cutoff and steps < 255:
+            c = (c - 1) & 0xFF
+            steps += 1
+        return (c - echo) & 0xFF
 
     def send_disable(self) -> int:
         """Mode 0 now (rig-interface.md: 0 = disabled, no torque)."""

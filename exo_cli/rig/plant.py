@@ -89,6 +89,11 @@ SWITCH_INTERVAL_S = 0.0005
 #: so that the receive threads take the drive's replies and the IMU frames as they come, instead
 #: of all at once after the burst (the counter_echo would look lost, the ages would jump)
 BURST_GAP_S = 0.0005
+#: a command's reply may still be on its way this long after it was sent (round trip p99 about
+#: 0.3 ms on a quiet machine, engineering-notes.md; about 1 ms here under load); younger
+#: commands do not count in the counter_echo lag. A frozen echo is still seen within
+#: max_counter_lag ticks plus this.
+INFLIGHT_S = 0.003
 YIELD_S = 0.00005
 
 
@@ -330,7 +335,7 @@ class RigPlant(Plant):
             row[S_MOTOR_VELOCITY] = st[1]
             row[S_MOTOR_CURRENT] = st[2]
             row[S_DRIVE_FLAGS] = st[3]
-            row[S_COUNTER_LAG] = (link.counter - st[4]) & 0xFF
+            row[S_COUNTER_LAG] = link.counter_lag(st[4], now, INFLIGHT_S)
             row[S_FORCE] = se[1]
             row[S_MOTOR_POSITION] = se[2]
             # the older of the pair: the load cell is as vital as the status

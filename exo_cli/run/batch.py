@@ -56,7 +56,15 @@ def run_batch(variants: Sequence[Variant], *, truth: bool = False, progress: Pro
     supervisor = sup.Supervisor([b.safety for b in bodies], timing.rate_hz, [b.controller.transmission for b in bodies])
     groups = ["signals", "truth"] if truth else ["signals"]
     buffer = SampleBuffer.allocate(len(variants), timing.n_ticks, groups)
-    loop = ControlLoop(plant, controller, supervisor, timing, buffer, stop_hold_s=max(b.safety.stop_hold_s for b in bodies), progress=progress)
+    loop = ControlLoop(
+        plant,
+        controller,
+        supervisor,
+        timing,
+        buffer,
+        stop_hold_s=max(b.safety.stop_hold_s for b in bodies),
+        progress=progress,
+    )
     result = loop.run()
     desc = plant.describe()
     created = now_utc()
@@ -68,8 +76,15 @@ def run_batch(variants: Sequence[Variant], *, truth: bool = False, progress: Pro
         j, d, k = v.protocol.body.controller.impedance.force_gains()
         body["controller"]["impedance"].update(stiffness_n=k, damping_n_s_per_rad=d, inertia_n_s2_per_rad=j)
         config = json.dumps(
-            {"protocol": body, "subject": to_dict(v.subject), "plant": desc["elements"][b], "seed": v.seed, "label": v.label},
-            sort_keys=True, default=str,
+            {
+                "protocol": body,
+                "subject": to_dict(v.subject),
+                "plant": desc["elements"][b],
+                "seed": v.seed,
+                "label": v.label,
+            },
+            sort_keys=True,
+            default=str,
         )
         attrs = trial_attrs(v.protocol, v.subject, plant, b, v.seed, created, config)
         attrs.update(
@@ -77,7 +92,11 @@ def run_batch(variants: Sequence[Variant], *, truth: bool = False, progress: Pro
             status=STATUS_COMPLETE if stop is None else STATUS_ABORTED,
             abort_reason="" if stop is None else stop.reason,
         )
-        events = [] if stop is None else [Event(stop.time_s, stop.tick, sup.KINDS.get(stop.code, "safety-stop"), stop.reason)]
+        events = (
+            []
+            if stop is None
+            else [Event(stop.time_s, stop.tick, sup.KINDS.get(stop.code, "safety-stop"), stop.reason)]
+        )
         trials.append(
             Trial(
                 path=Path(v.label or f"variant-{b}"),

@@ -192,7 +192,8 @@ class ControlLoop:
                     self._external_stop = None
                     n_stopped = int(stopped.sum())
                 if n_bad:
-                    for b in np.flatnonzero(supervisor.codes):
+                    for bad in np.flatnonzero(supervisor.codes):
+                        b = int(bad)
                         if not stopped[b]:
                             code = int(supervisor.codes[b])
                             reason = sup.describe(code, float(supervisor.detail[b]))
@@ -290,8 +291,8 @@ def warm_up() -> None:
     enabled: the first call of a numba function costs 0.3-1 s, which must not land inside the
     1 kHz loop nor leave a just-created trial file unflushed."""
     from exo_cli.control.controller import Controller
-    from exo_cli.plant.sim.plant import SimElement, SimPlant
     from exo_cli.plant.sim.params import SimParams
+    from exo_cli.plant.sim.plant import SimElement, SimPlant
     from exo_cli.protocol.schema import ControllerConfig, MotionConfig, SafetyConfig
 
     timing = TimingConfig(cycles=1)

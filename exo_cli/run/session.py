@@ -90,7 +90,9 @@ def sim_plant_for(
     return SimPlant(elements, protocol.body.timing, faults)
 
 
-def _config_json(protocol: Protocol, subject: Subject, plant: Plant, b: int, opts: SessionOptions, extra: dict[str, Any]) -> str:
+def _config_json(
+    protocol: Protocol, subject: Subject, plant: Plant, b: int, opts: SessionOptions, extra: dict[str, Any]
+) -> str:
     body = to_dict(protocol.body)
     body["controller"]["impedance"]["stiffness_n"] = protocol.body.controller.impedance.force_gains()[2]
     body["controller"]["impedance"]["damping_n_s_per_rad"] = protocol.body.controller.impedance.force_gains()[1]
@@ -188,16 +190,22 @@ def run_session(
     warm_up()
     safety = plant.safety_limits(body.safety)  # the rig: the stricter of protocol and rig file
     controller = Controller([body.controller] * len(subjects), [safety] * len(subjects), timing.rate_hz)
-    supervisor = sup.Supervisor([safety] * len(subjects), timing.rate_hz, [body.controller.transmission] * len(subjects))
+    supervisor = sup.Supervisor(
+        [safety] * len(subjects), timing.rate_hz, [body.controller.transmission] * len(subjects)
+    )
     groups = ["signals"] + (["truth"] if plant.kind == "sim" else []) + (["timing"] if plant.kind == "rig" else [])
     buffer = SampleBuffer.allocate(len(subjects), timing.n_ticks, groups)
     created = now_utc()
     writers: list[TrialWriter] = []
     try:
         for b, (s, p) in enumerate(zip(subjects, paths, strict=True)):
-            attrs = trial_attrs(protocol, s, plant, b, opts.seed, created, _config_json(protocol, s, plant, b, opts, extra_config or {}))
+            attrs = trial_attrs(
+                protocol, s, plant, b, opts.seed, created, _config_json(protocol, s, plant, b, opts, extra_config or {})
+            )
             writers.append(
-                TrialWriter(p, attrs, truth="truth" in groups, timing="timing" in groups, overwrite=opts.force, fsync=opts.fsync)
+                TrialWriter(
+                    p, attrs, truth="truth" in groups, timing="timing" in groups, overwrite=opts.force, fsync=opts.fsync
+                )
             )
     except BaseException:
         for w in writers:
@@ -206,8 +214,16 @@ def run_session(
     bg = BackgroundWriter(writers, buffer, interval_s=opts.flush_interval_s)
     clock = RealTimeClock(timing.rate_hz) if plant.kind == "rig" else SimClock()
     loop = ControlLoop(
-        plant, controller, supervisor, timing, buffer,
-        writer=bg, clock=clock, stop_hold_s=safety.stop_hold_s, progress=progress, on_event=on_event,
+        plant,
+        controller,
+        supervisor,
+        timing,
+        buffer,
+        writer=bg,
+        clock=clock,
+        stop_hold_s=safety.stop_hold_s,
+        progress=progress,
+        on_event=on_event,
     )
     bg.start()
     try:

@@ -78,19 +78,21 @@ KINDS = {
 }
 
 # limit columns
+# fmt: off
 (L_MAX_FORCE, L_ANGLE_MIN, L_ANGLE_MAX, L_IMU_TIMEOUT, L_DRIVE_TIMEOUT, L_COUNTER_LAG,
  L_FOLLOW_ERR, L_FOLLOW_TIME, L_DT, L_MAX_RATE, L_MAX_STEP, L_CHECK_MIN_N, L_RATIO_MIN,
  L_RATIO_MAX, L_CHECK_TIME, L_SLACK_N, L_MAX_TAKEUP, L_N_PER_A, L_M_PER_RAD, L_MAX_DF,
  N_LIMITS) = range(21)
+# fmt: on
 # state columns: how long conditions have lasted, what was sent last, the previous angle
+# fmt: off
 (V_FOLLOW_S, V_LAST_MODE, V_LAST_VREF, V_DISABLED_S, V_PREV_ANGLE, V_HAS_PREV, V_RATIO_S,
  V_SLACK, V_SLACK_POS, V_PREV_FORCE, N_VSTATE) = range(11)
+# fmt: on
 
 
 @nb.njit(cache=True)
-def check(
-    lim: np.ndarray, v: np.ndarray, sensors: np.ndarray, detail: np.ndarray, codes: np.ndarray
-) -> int:
+def check(lim: np.ndarray, v: np.ndarray, sensors: np.ndarray, detail: np.ndarray, codes: np.ndarray) -> int:
     """Write a reason code per plant into ``codes`` (0: fine) and the offending value into
     ``detail``; return how many plants must stop."""
     n_bad = 0
@@ -206,9 +208,18 @@ def note_commands(v: np.ndarray, commands: np.ndarray) -> None:
 
 
 SENSOR_NAMES = (
-    "time", "trunk angle", "trunk velocity", "trunk acceleration", "cable force",
-    "motor current", "motor velocity", "motor position", "IMU age", "drive age",
-    "drive flags", "counter lag",
+    "time",
+    "trunk angle",
+    "trunk velocity",
+    "trunk acceleration",
+    "cable force",
+    "motor current",
+    "motor velocity",
+    "motor position",
+    "IMU age",
+    "drive age",
+    "drive flags",
+    "counter lag",
 )
 
 

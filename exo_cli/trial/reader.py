@@ -15,11 +15,11 @@ import numpy as np
 
 from exo_cli.errors import TrialFileError
 from exo_cli.trial.schema import (
+    REQUIRED_SIGNALS,
     ROOT_ATTRS,
     SCHEMA,
     SCHEMA_NAME,
     SCHEMA_VERSION,
-    REQUIRED_SIGNALS,
     STATUS_RUNNING,
     STATUSES,
 )

@@ -56,9 +56,7 @@ class TrialWriter:
     ) -> None:
         self.path = Path(path)
         if self.path.exists() and not overwrite:
-            raise OutputExistsError(
-                f"{self.path}: the file exists; use --force to overwrite it."
-            )
+            raise OutputExistsError(f"{self.path}: the file exists; use --force to overwrite it.")
         if overwrite and self.path.exists():
             self.path.unlink()
         self.fsync = fsync
@@ -77,15 +75,11 @@ class TrialWriter:
         for gname, channels in self._groups:
             grp = self._f.create_group(gname)
             for ch in channels:
-                ds = grp.create_dataset(
-                    ch.name, shape=(0,), maxshape=(None,), dtype=ch.dtype, chunks=(CHUNK_ROWS,)
-                )
+                ds = grp.create_dataset(ch.name, shape=(0,), maxshape=(None,), dtype=ch.dtype, chunks=(CHUNK_ROWS,))
                 ds.attrs["unit"] = ch.unit
                 ds.attrs["description"] = ch.description
                 self._ds[f"{gname}/{ch.name}"] = ds
-        ev = self._f.create_dataset(
-            "events", shape=(0,), maxshape=(None,), dtype=EVENT_DTYPE, chunks=(64,)
-        )
+        ev = self._f.create_dataset("events", shape=(0,), maxshape=(None,), dtype=EVENT_DTYPE, chunks=(64,))
         ev.attrs["description"] = "what the operator should know: stops, dropouts, faults"
         ev.attrs["time_unit"] = "s"
         self._events = ev
@@ -102,7 +96,7 @@ class TrialWriter:
         for gname, channels in self._groups:
             block = blocks[gname]
             for ch in channels:
-                data = np.asarray(block[ch.name], dtype=ch.dtype)
+                data: np.ndarray = np.asarray(block[ch.name], dtype=ch.dtype)
                 if n is None:
                     n = data.shape[0]
                 elif data.shape[0] != n:
@@ -209,9 +203,7 @@ class BackgroundWriter:
     control loop checks :attr:`error` every tick and stops the motor when it is set.
     """
 
-    def __init__(
-        self, writers: Sequence[TrialWriter], buffer: SampleBuffer, interval_s: float = 0.1
-    ) -> None:
+    def __init__(self, writers: Sequence[TrialWriter], buffer: SampleBuffer, interval_s: float = 0.1) -> None:
         if not 0 < interval_s <= 0.5:
             raise ValueError("the flush interval must be in (0, 0.5] s")
         self.writers = list(writers)
@@ -254,7 +246,7 @@ class BackgroundWriter:
         try:
             while not self._stop.wait(self.interval_s):
                 self._drain()
-        except BaseException as err:  # noqa: BLE001 - reported to the control loop
+        except BaseException as err:
             self.error = err
 
     def finish(self, statuses: Sequence[tuple[str, str]]) -> None:

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from exo_cli.plant.base import C_CURRENT_REF, C_MODE, C_VELOCITY_REF, N_SENSORS, S_FORCE, new_commands
+from exo_cli.plant.base import C_CURRENT_REF, C_MODE, N_SENSORS, S_FORCE, new_commands
 from exo_cli.plant.sim import calibration
 from exo_cli.plant.sim import kernel as K
 from exo_cli.plant.sim.params import CableParams, SimParams

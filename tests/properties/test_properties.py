@@ -33,14 +33,26 @@ ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, width=64)
     linear=st.booleans(),
 )
 def test_force_reference_within_zero_and_limit(
-    samples: np.ndarray, ramp: float, limit: float, open_loop: bool, stiffness: float, damping: float,
-    inertia: float, linear: bool,
+    samples: np.ndarray,
+    ramp: float,
+    limit: float,
+    open_loop: bool,
+    stiffness: float,
+    damping: float,
+    inertia: float,
+    linear: bool,
 ) -> None:
     imp = ImpedanceConfig(
-        stiffness_n=stiffness, damping_n_s_per_rad=damping, inertia_n_s2_per_rad=inertia,
+        stiffness_n=stiffness,
+        damping_n_s_per_rad=damping,
+        inertia_n_s2_per_rad=inertia,
         stiffness_profile="linear" if linear else "sine",
     )
-    cfg = ControllerConfig(mode="open-loop" if open_loop else "closed-loop", impedance=imp, pid=PidConfig(kp_rad_s_per_n=1.1, ki_rad_s2_per_n=7.4))
+    cfg = ControllerConfig(
+        mode="open-loop" if open_loop else "closed-loop",
+        impedance=imp,
+        pid=PidConfig(kp_rad_s_per_n=1.1, ki_rad_s2_per_n=7.4),
+    )
     ctl = Controller([cfg], [SafetyConfig(force_ref_limit_n=limit, max_force_n=max(limit, 300.0))], 1000.0)
     cmd = new_commands(1)
     for row in samples:
@@ -71,18 +83,29 @@ def trials(draw: st.DrawFn) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray
 
 
 ATTRS = {
-    "software_version": "test", "created_utc": "2026-01-01T00:00:00Z", "plant": "sim", "subject": "S1",
-    "load_kg": 15.0, "control_mode": "closed-loop", "rate_hz": 1000.0, "protocol_toml": "x = 1",
-    "config_json": "{}", "seed": 1,
+    "software_version": "test",
+    "created_utc": "2026-01-01T00:00:00Z",
+    "plant": "sim",
+    "subject": "S1",
+    "load_kg": 15.0,
+    "control_mode": "closed-loop",
+    "rate_hz": 1000.0,
+    "protocol_toml": "x = 1",
+    "config_json": "{}",
+    "seed": 1,
 }
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=trials(), status=st.sampled_from(["complete", "aborted", "running"]))
-def test_signals_round_trip_exactly(tmp_path: Path, data: tuple[dict[str, np.ndarray], dict[str, np.ndarray]], status: str) -> None:
+def test_signals_round_trip_exactly(
+    tmp_path: Path, data: tuple[dict[str, np.ndarray], dict[str, np.ndarray]], status: str
+) -> None:
     signals, truth = data
     path = tmp_path / "t.h5"
-    write_trial_file(path, ATTRS, signals, truth=truth, status=status, reason="why" if status == "aborted" else "", overwrite=True)
+    write_trial_file(
+        path, ATTRS, signals, truth=truth, status=status, reason="why" if status == "aborted" else "", overwrite=True
+    )
     trial = load_trial(path)
     assert trial.status == status
     for ch in SIGNALS:

@@ -36,21 +36,65 @@ def test_bundled_protocol_is_the_papers(protocol_path: Path) -> None:
 
 BAD = [
     ("bad TOML", lambda t: t + "\n[timing\n", "not valid TOML"),
-    ("unknown key", lambda t: t.replace("cycles = 10 ", "cycles = 10\ncycels = 3 "), "timing.cycels is not a known key"),
+    (
+        "unknown key",
+        lambda t: t.replace("cycles = 10 ", "cycles = 10\ncycels = 3 "),
+        "timing.cycels is not a known key",
+    ),
     ("wrong type", lambda t: t.replace("cycles = 10 ", 'cycles = "ten" '), "timing.cycles must be an integer"),
     ("zero cycles", lambda t: t.replace("cycles = 10 ", "cycles = 0 "), "timing.cycles must be at least 1"),
-    ("negative rate", lambda t: t.replace("rate_hz = 1000.0 ", "rate_hz = -5.0 "), "timing.rate_hz must be at least 100"),
-    ("non-finite gain", lambda t: t.replace("kp_rad_s_per_n = 1.108", "kp_rad_s_per_n = nan"), "controller.pid.kp_rad_s_per_n must be a finite number"),
-    ("infinite gain", lambda t: t.replace("ki_rad_s2_per_n = 7.449", "ki_rad_s2_per_n = inf"), "controller.pid.ki_rad_s2_per_n must be a finite number"),
+    (
+        "negative rate",
+        lambda t: t.replace("rate_hz = 1000.0 ", "rate_hz = -5.0 "),
+        "timing.rate_hz must be at least 100",
+    ),
+    (
+        "non-finite gain",
+        lambda t: t.replace("kp_rad_s_per_n = 1.108", "kp_rad_s_per_n = nan"),
+        "controller.pid.kp_rad_s_per_n must be a finite number",
+    ),
+    (
+        "infinite gain",
+        lambda t: t.replace("ki_rad_s2_per_n = 7.449", "ki_rad_s2_per_n = inf"),
+        "controller.pid.ki_rad_s2_per_n must be a finite number",
+    ),
     ("bad mode", lambda t: t.replace('mode = "closed-loop"', 'mode = "fast"'), "controller.mode must be one of"),
-    ("bad plant key", lambda t: t.replace("[plant]\n", "[plant]\ncable = { muu = 0.2 }\n"), "plant.cable.muu is not a known key"),
-    ("bad subject plant", lambda t: t.replace("stiffness_scale = 0.8", "stiffness_scale = -1.0"), "subjects[0].plant.interface.stiffness_scale must be at least 0.1"),
-    ("bad subject motion", lambda t: t.replace("bottom_fraction = 0.44", "bottom_fraction = 2.0"), "subjects[0].motion.bottom_fraction must be less than 0.9"),
+    (
+        "bad plant key",
+        lambda t: t.replace("[plant]\n", "[plant]\ncable = { muu = 0.2 }\n"),
+        "plant.cable.muu is not a known key",
+    ),
+    (
+        "bad subject plant",
+        lambda t: t.replace("stiffness_scale = 0.8", "stiffness_scale = -1.0"),
+        "subjects[0].plant.interface.stiffness_scale must be at least 0.1",
+    ),
+    (
+        "bad subject motion",
+        lambda t: t.replace("bottom_fraction = 0.44", "bottom_fraction = 2.0"),
+        "subjects[0].motion.bottom_fraction must be less than 0.9",
+    ),
     ("empty subject list", lambda t: t.split("[[subjects]]")[0], "subjects is empty"),
     ("duplicate subject", lambda t: t.replace('id = "S2"', 'id = "S1"'), "duplicate id 'S1'"),
-    ("both impedance forms", lambda t: t.replace("stiffness_n = 200.0", "stiffness_n = 200.0\nstiffness_nm = 6.0"), "not both"),
-    ("torque form without r1", lambda t: t.replace("stiffness_n = 200.0", "stiffness_nm = 6.0").replace("damping_n_s_per_rad = 20.0", "").replace("inertia_n_s2_per_rad = 0.0", ""), "r1_m is missing"),
-    ("limit below reference clamp", lambda t: t.replace("max_force_n = 300.0", "max_force_n = 200.0"), "force_ref_limit_n must not exceed"),
+    (
+        "both impedance forms",
+        lambda t: t.replace("stiffness_n = 200.0", "stiffness_n = 200.0\nstiffness_nm = 6.0"),
+        "not both",
+    ),
+    (
+        "torque form without r1",
+        lambda t: (
+            t.replace("stiffness_n = 200.0", "stiffness_nm = 6.0")
+            .replace("damping_n_s_per_rad = 20.0", "")
+            .replace("inertia_n_s2_per_rad = 0.0", "")
+        ),
+        "r1_m is missing",
+    ),
+    (
+        "limit below reference clamp",
+        lambda t: t.replace("max_force_n = 300.0", "max_force_n = 200.0"),
+        "force_ref_limit_n must not exceed",
+    ),
     ("missing name", lambda t: t.replace('name = "stoop-8s"', ""), "name is missing"),
 ]
 
@@ -91,7 +135,9 @@ def test_unknown_subject(protocol_path: Path, tmp_path: Path) -> None:
 
 
 def test_dotted_overrides(protocol_path: Path) -> None:
-    p = load_protocol(protocol_path, overrides={"plant.cable.mu": 0.2, "subjects.S2.motion.pause_s": 0.5, "timing.cycles": 2})
+    p = load_protocol(
+        protocol_path, overrides={"plant.cable.mu": 0.2, "subjects.S2.motion.pause_s": 0.5, "timing.cycles": 2}
+    )
     assert p.body.timing.cycles == 2
     assert all(p.sim_params[s.id].cable.mu == 0.2 for s in p.subjects)
     assert p.subject("S2").motion.pause_s == 0.5 and p.subject("S1").motion.pause_s == 0.0

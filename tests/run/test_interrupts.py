@@ -27,7 +27,8 @@ EXO = [sys.executable, "-m", "exo_cli"]
 def start(protocol_path: Path, out: Path) -> subprocess.Popen[bytes]:
     return subprocess.Popen(
         [*EXO, "run-trial", str(protocol_path), "--subject", "all", "--cycles", "40", "--out", str(out), "-q"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
     )
 
 
@@ -84,7 +85,9 @@ def test_sigkill_leaves_a_readable_running_file(protocol_path: Path, tmp_path: P
         assert load_trial(f).status == "running"
 
 
-def test_write_failure_stops_the_motor_first(protocol_path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_write_failure_stops_the_motor_first(
+    protocol_path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     calls = {"n": 0}
     real_append = writer_mod.TrialWriter.append
 
@@ -99,10 +102,12 @@ def test_write_failure_stops_the_motor_first(protocol_path: Path, tmp_path: Path
     events: list[tuple[str, str]] = []
     with pytest.raises(ExoError, match="the motor was stopped first"):
         run_session(
-            proto, [proto.subject("S1")], SessionOptions(cycles=10, out=tmp_path, flush_interval_s=0.01),
+            proto,
+            [proto.subject("S1")],
+            SessionOptions(cycles=10, out=tmp_path, flush_interval_s=0.01),
             on_event=lambda b, t, k, kind, msg: events.append((kind, msg)),
         )
-    assert ("write-failure" in [k for k, _ in events])
+    assert "write-failure" in [k for k, _ in events]
     f = next(tmp_path.glob("*.h5"))
     trial = load_trial(f)  # what was written before the failure is still readable
     assert trial.status == "running"
@@ -121,7 +126,9 @@ def test_output_folder_that_cannot_be_written(protocol_path: Path, tmp_path: Pat
 
     from exo_cli.cli.main import app
 
-    res = CliRunner().invoke(app, ["run-trial", str(protocol_path), "-s", "S1", "--cycles", "1", "--out", str(target), "-q"])
+    res = CliRunner().invoke(
+        app, ["run-trial", str(protocol_path), "-s", "S1", "--cycles", "1", "--out", str(target), "-q"]
+    )
     assert res.exit_code != 0
     assert "Traceback" not in res.output
     assert str(target) in res.output

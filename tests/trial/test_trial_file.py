@@ -78,7 +78,9 @@ def test_h5dump_reads_the_file(sim_session: dict[str, list[Path]]) -> None:
         ["h5dump", "-d", "/signals/force", "-c", "5", "-A", "0", str(path)], capture_output=True, text=True, check=True
     ).stdout
     assert "DATA" in data
-    unit = subprocess.run(["h5dump", "-a", "/signals/force/unit", str(path)], capture_output=True, text=True, check=True).stdout
+    unit = subprocess.run(
+        ["h5dump", "-a", "/signals/force/unit", str(path)], capture_output=True, text=True, check=True
+    ).stdout
     assert '"N"' in unit
 
 
@@ -114,7 +116,9 @@ def test_progress_bar_and_all_subjects(protocol_path: Path, tmp_path: Path) -> N
 def test_same_seed_same_signals_other_seed_different(protocol_path: Path, tmp_path: Path) -> None:
     def signals(seed: int, sub: str) -> dict[str, np.ndarray]:
         out = tmp_path / sub
-        code, msg = run(["run-trial", str(protocol_path), "-s", "S1", "--cycles", "1", "--seed", str(seed), "--out", str(out), "-q"])
+        code, msg = run(
+            ["run-trial", str(protocol_path), "-s", "S1", "--cycles", "1", "--seed", str(seed), "--out", str(out), "-q"]
+        )
         assert code == 0, msg
         return load_trial(next(out.glob("*.h5"))).signals
 

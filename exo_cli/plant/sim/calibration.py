@@ -18,7 +18,9 @@ TRUTH_CABLE_MOTOR = 3
 
 def still_plant(params: SimParams | None = None) -> SimPlant:
     """One plant whose wearer stands still for the whole test."""
-    plant = SimPlant([SimElement(params or SimParams(), MotionConfig(), seed=1, subject_index=0)], TimingConfig(cycles=1))
+    plant = SimPlant(
+        [SimElement(params or SimParams(), MotionConfig(), seed=1, subject_index=0)], TimingConfig(cycles=1)
+    )
     plant.starts[:] = 1e9  # the motion never starts
     return plant
 

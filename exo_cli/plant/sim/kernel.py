@@ -35,6 +35,7 @@ from exo_cli.plant.base import (
 from exo_cli.plant.sim.noise import normal
 
 # --- parameter columns ----------------------------------------------------------------------
+# fmt: off
 (
     P_KT, P_J, P_VISC, P_COULOMB, P_WEPS, P_GEAR, P_RP, P_ETA_D, P_ETA_B, P_BACKLASH_M,
     P_DRIVE_DT, P_NSUB, P_I_TAU, P_I_MAX, P_KPV, P_KIV, P_W_LIMIT, P_CAN_DELAY,
@@ -48,14 +49,17 @@ from exo_cli.plant.sim.noise import normal
     P_IRR_P1, P_IRR_P2, P_IRR_P3, P_IRR_P4, P_K_SCALE, P_SENSOR_DELAY,
     N_PARAMS,
 ) = range(68)
+# fmt: on
 
 # --- state columns --------------------------------------------------------------------------
+# fmt: off
 (
     X_T, X_TICK, X_Q, X_W, X_I, X_IREF, X_VINT, X_XP, X_U, X_UDOT, X_Z, X_LCF,
     X_MODE, X_VREF, X_CREF, X_APPLIED, X_ISSUED, X_SUB, X_CYCLE_PTR,
     X_TE, X_TM, X_XE, X_FAULT_FLAGS, X_MU_THETA, X_IGNORE,
     N_STATE,
 ) = range(26)
+# fmt: on
 
 QUEUE = 32  # pending drive commands in flight on the CAN link (delay <= 20 ms at 1 kHz)
 # drive-side sensor history (one row per tick), for the drive-to-host transport delay
@@ -227,7 +231,6 @@ def _advance_one(
     cur_gain = 1.0 - math.exp(-dt / p[P_I_TAU])
     tick = int(x[X_TICK])
     t = x[X_T]
-    t_tick0 = t
     n_cycles = peaks.shape[0]
     # the trunk moves slowly against the substep: evaluate the prescribed motion at both ends of
     # the tick and interpolate linearly (error below 1e-8 m of cable at 1 kHz)
@@ -461,9 +464,7 @@ def read_sensors(
 
 
 @nb.njit(cache=True)
-def read_truth(
-    p: np.ndarray, x: np.ndarray, starts: np.ndarray, peaks: np.ndarray, truth: np.ndarray
-) -> None:
+def read_truth(p: np.ndarray, x: np.ndarray, starts: np.ndarray, peaks: np.ndarray, truth: np.ndarray) -> None:
     """The true state, in the order of ``exo_cli.trial.schema.TRUTH``."""
     for b in range(p.shape[0]):
         th, _, _, _ = trajectory(x[b, X_T], starts[b], peaks[b], p[b], 0)

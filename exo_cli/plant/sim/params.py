@@ -26,9 +26,13 @@ class MotorParams:
     torque_constant_nm_per_a: float = param(0.2886, YU_TMECH_2020, unit="N m/A", gt=0)
     rotor_inertia_kg_m2: float = param(8.95e-5, YU_TMECH_2020, unit="kg m^2", gt=0)
     extra_inertia_kg_m2: float = param(1e-5, "[E] gearbox and pulley at the motor shaft", unit="kg m^2", ge=0)
-    viscous_nm_s_per_rad: float = param(3e-4, "[E] 1e-4 to 1e-3 (the table's 0.08 is not a shaft value)", unit="N m s/rad", ge=0)
+    viscous_nm_s_per_rad: float = param(
+        3e-4, "[E] 1e-4 to 1e-3 (the table's 0.08 is not a shaft value)", unit="N m s/rad", ge=0
+    )
     coulomb_nm: float = param(0.02, "[E] 0.01 to 0.05", unit="N m", ge=0)
-    friction_smoothing_rad_s: float = param(1.0, "[E] velocity over which Coulomb friction and gear losses change sign", unit="rad/s", gt=0)
+    friction_smoothing_rad_s: float = param(
+        1.0, "[E] velocity over which Coulomb friction and gear losses change sign", unit="rad/s", gt=0
+    )
     nominal_torque_nm: float = param(2.0, "[P] Sec. V-B (2.165 in the lab's table)", unit="N m", gt=0)
     nominal_speed_rad_s: float = param(1500 * RPM, "[P] Sec. VI, 1500 rpm", unit="rad/s", gt=0)
     gear_ratio: float = param(36.0, "[P] Sec. V-B and VI, 36:1", unit="1", gt=0)
@@ -50,13 +54,20 @@ class DriveParams:
     current_bandwidth_hz: float = param(2000.0, "[E] 1 to 3 kHz, first order", unit="Hz", gt=0)
     current_limit_a: float = param(18.0, "[E] peak 15 to 22 A", unit="A", gt=0)
     velocity_bandwidth_hz: float = param(100.0, "[E] 50 to 200 Hz velocity PI", unit="Hz", gt=0)
-    velocity_integral_ratio: float = param(0.2, "[E] PI zero at this fraction of the velocity bandwidth", unit="1", ge=0, le=1)
-    velocity_limit_rad_s: float = param(1500 * RPM, "[P] nominal speed; the drive clamps its reference", unit="rad/s", gt=0)
+    velocity_integral_ratio: float = param(
+        0.2, "[E] PI zero at this fraction of the velocity bandwidth", unit="1", ge=0, le=1
+    )
+    velocity_limit_rad_s: float = param(
+        1500 * RPM, "[P] nominal speed; the drive clamps its reference", unit="rad/s", gt=0
+    )
     can_delay_s: float = param(0.0015, "[E] 1 to 2 ms host-to-drive transport", unit="s", ge=0, le=0.02)
     sensor_delay_s: float = param(
         0.0015,
-        "[E] 1 to 2 ms drive-to-host transport: DriveStatus and DriveSensors (the load cell) come back over CAN (design/rig-interface.md)",
-        unit="s", ge=0, le=0.02,
+        "[E] 1 to 2 ms drive-to-host transport: DriveStatus and DriveSensors (the load cell) come back "
+        "over CAN (design/rig-interface.md)",
+        unit="s",
+        ge=0,
+        le=0.02,
     )
 
 
@@ -80,12 +91,20 @@ class CableParams:
 class InterfaceParams:
     """Continuum mechanism, braces and soft tissue between the load cell and the back."""
 
-    stiffness_low_n_per_m: float = param(3000.0, "[L] Schiebl et al., Sensors 2025; Yandell et al., JNER 2017: 2 to 5 N/mm at low load", unit="N/m", gt=0)
-    stiffening_per_m: float = param(60.0, "[D] tangent stiffness k_low + a F: 15 N/mm at 200 N (10 to 20 N/mm)", unit="1/m", ge=0)
-    stiffness_scale: float = param(1.0, "[E] per subject x0.5 to x2 (scales the tangent stiffness at every force)", unit="1", ge=0.1, le=10)
+    stiffness_low_n_per_m: float = param(
+        3000.0, "[L] Schiebl et al., Sensors 2025; Yandell et al., JNER 2017: 2 to 5 N/mm at low load", unit="N/m", gt=0
+    )
+    stiffening_per_m: float = param(
+        60.0, "[D] tangent stiffness k_low + a F: 15 N/mm at 200 N (10 to 20 N/mm)", unit="1/m", ge=0
+    )
+    stiffness_scale: float = param(
+        1.0, "[E] per subject x0.5 to x2 (scales the tangent stiffness at every force)", unit="1", ge=0.1, le=10
+    )
     damping_n_s_per_m: float = param(300.0, "[L] 100 to 500 N s/m, same sources", unit="N s/m", ge=1)
     bending_ratio: float = param(0.6, "[E] gamma: mechanism bending / trunk angle, 0.4 to 0.8", unit="1", ge=0, le=1.5)
-    cable_per_bend_m_per_rad: float = param(0.0523 / (100 * DEG), "[P] Sec. VI-A: 5.23 cm of cable for 100 deg", unit="m/rad", gt=0)
+    cable_per_bend_m_per_rad: float = param(
+        0.0523 / (100 * DEG), "[P] Sec. VI-A: 5.23 cm of cable for 100 deg", unit="m/rad", gt=0
+    )
 
 
 @dataclass(frozen=True)
@@ -99,7 +118,9 @@ class ImuParams:
     dynamic_error_hz: float = param(0.2, "[E] bandwidth of the slowly varying error", unit="Hz", gt=0)
     gyro_noise_density: float = param(0.0075 * DEG, "[E] 0.005 to 0.01 deg/s/sqrt(Hz)", unit="rad/s/sqrt(Hz)", ge=0)
     acceleration_noise_rad_s2: float = param(2.0 * DEG, "[E] differentiated gyro, RMS", unit="rad/s^2", ge=0)
-    mount_offset_rad: float = param(1.0 * DEG, "[E] 0 to 2 deg, removed by the upright tare", unit="rad", ge=-0.2, le=0.2)
+    mount_offset_rad: float = param(
+        1.0 * DEG, "[E] 0 to 2 deg, removed by the upright tare", unit="rad", ge=-0.2, le=0.2
+    )
 
 
 @dataclass(frozen=True)

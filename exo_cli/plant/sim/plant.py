@@ -31,8 +31,8 @@ from exo_cli.plant.base import (
     S_TRUNK_VELOCITY,
     Plant,
 )
-from exo_cli.plant.sim.faults import SimFault
 from exo_cli.plant.sim import kernel as K
+from exo_cli.plant.sim.faults import SimFault
 from exo_cli.plant.sim.params import SimParams
 from exo_cli.protocol.schema import MotionConfig, TimingConfig
 
@@ -76,12 +76,15 @@ def motion_tables(
     return starts, peaks
 
 
-def pack_params(
-    params: SimParams, motion: MotionConfig, rate_hz: float, rng: np.random.Generator
-) -> np.ndarray:
+def pack_params(params: SimParams, motion: MotionConfig, rate_hz: float, rng: np.random.Generator) -> np.ndarray:
     """One row of the kernel's parameter matrix (see ``kernel.P_*``)."""
     m, d, c, i, imu, lc = (
-        params.motor, params.drive, params.cable, params.interface, params.imu, params.load_cell,
+        params.motor,
+        params.drive,
+        params.cable,
+        params.interface,
+        params.imu,
+        params.load_cell,
     )
     p = np.zeros(K.N_PARAMS)
     p[K.P_KT] = m.torque_constant_nm_per_a
@@ -158,9 +161,7 @@ class SimPlant(Plant):
 
     kind = "sim"
 
-    def __init__(
-        self, elements: Sequence[SimElement], timing: TimingConfig, faults: Sequence[SimFault] = ()
-    ) -> None:
+    def __init__(self, elements: Sequence[SimElement], timing: TimingConfig, faults: Sequence[SimFault] = ()) -> None:
         if not elements:
             raise ValueError("a batch needs at least one element")
         self.faults = list(faults)
@@ -234,7 +235,14 @@ class SimPlant(Plant):
                 if f.kind in ("drive-dropout", "imu-dropout", "imu-freeze"):
                     held = self._held.setdefault(i * 1000 + b, row.copy())
                     if f.kind == "drive-dropout":
-                        cols = [S_FORCE, S_MOTOR_CURRENT, S_MOTOR_VELOCITY, S_MOTOR_POSITION, S_DRIVE_FLAGS, S_COUNTER_LAG]
+                        cols = [
+                            S_FORCE,
+                            S_MOTOR_CURRENT,
+                            S_MOTOR_VELOCITY,
+                            S_MOTOR_POSITION,
+                            S_DRIVE_FLAGS,
+                            S_COUNTER_LAG,
+                        ]
                         row[cols] = held[cols]
                         row[S_DRIVE_AGE] = held[S_DRIVE_AGE] + t - f.at_s
                     else:
@@ -294,5 +302,5 @@ class SimPlant(Plant):
                     "sheath_bends_rad": self.bends[b].tolist(),
                 }
                 for b, el in enumerate(self.elements)
-            ]
+            ],
         }
