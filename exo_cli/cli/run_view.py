@@ -103,6 +103,13 @@ def run_trial_command(
         f"{result.mode}, {len(subjects)} subject(s) x {n_cycles} cycles: RMS tracking error "
         f"{rmse:.2f} N ({pct:.2f} % of the {peak:.0f} N peak reference)"
     )
+    tm = result.loop.timing
+    if tm:
+        typer.echo(
+            f"timing: {tm['ticks']} ticks, lateness median {tm['lateness_median_s'] * 1e6:.0f} us, "
+            f"p99 {tm['lateness_p99_s'] * 1e6:.0f} us, p99.9 {tm['lateness_p999_s'] * 1e6:.0f} us, "
+            f"max {tm['lateness_max_s'] * 1e6:.0f} us, {tm['late_ticks']} later than one period"
+        )
     stops = [s for s in result.loop.stops if s is not None]
     if any(s.code == INTERRUPT for s in stops):
         return 130
