@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -117,3 +118,40 @@ def test_signals_round_trip_exactly(
         np.testing.assert_array_equal(trial.truth[ch.name], truth[ch.name])
     assert set(REQUIRED_SIGNALS) <= set(trial.signals)
     assert math.isclose(trial.attrs["load_kg"], 15.0)
+
+
+@pytest.fixture(scope="module")
+def four_trials(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    from exo_cli.analysis.synthetic import SyntheticSpec, write_synthetic_trial
+
+    out = tmp_path_factory.mktemp("order")
+    return [
+        write_synthetic_trial(out / f"t{i}.h5", SyntheticSpec(cycles=2 + i % 2, seed=i, subject=f"S{i}", friction_mu=0.05 * (i + 1)))
+        for i in range(4)
+    ]
+
+
+def _numbers(block: object, prefix: str = "") -> dict[str, float]:
+    out: dict[str, float] = {}
+    if isinstance(block, dict):
+        for k, v in block.items():
+            out.update(_numbers(v, f"{prefix}.{k}"))
+    elif isinstance(block, (int, float)) and not isinstance(block, bool):
+        out[prefix] = float(block)
+    return out
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(order=st.permutations(range(4)))
+def test_metrics_do_not_depend_on_file_order(four_trials: list[Path], order: list[int]) -> None:
+    from exo_cli.analysis import analyze_files
+
+    base = analyze_files(four_trials)
+    shuffled = analyze_files([four_trials[i] for i in order])
+    a, b = _numbers(base["pooled"]), _numbers(shuffled["pooled"])
+    assert a.keys() == b.keys() and a
+    for key, value in a.items():
+        assert math.isclose(value, b[key], rel_tol=1e-9, abs_tol=1e-12), key
+    per_file = {f["path"]: _numbers(f) for f in base["files"]}
+    for f in shuffled["files"]:
+        assert _numbers(f) == pytest.approx(per_file[f["path"]], rel=1e-12)
