@@ -101,7 +101,7 @@ def _convert(value: Any, tp: Any, where: str, meta: Mapping[str, Any]) -> Any:
     elif tp is str and not isinstance(value, str):
         raise ConfigError(f"{where} must be a string, not {_fmt(value)}")
     if isinstance(value, (int, float)) and not isinstance(value, bool):
-        unit = f" {meta['unit']}" if meta.get("unit") else ""
+        unit = f" {meta['unit']}" if meta.get("unit") not in (None, "", "1") else ""  # "1": dimensionless
         for key, ok, word in (
             ("ge", operator.ge, "at least"),
             ("gt", operator.gt, "greater than"),

@@ -159,7 +159,8 @@ def register(app: typer.Typer) -> None:
     @user_errors
     def analyze(
         paths: list[Path] = typer.Argument(
-            ..., help="Trial files (.h5), or folders: every *.h5 inside, sorted.",
+            ..., help="Trial files (.h5), or folders: every *.h5 inside, sorted; or one sweep "
+            "table (.parquet).",
             show_default=False,
         ),
         json_out: bool = typer.Option(
@@ -184,6 +185,11 @@ def register(app: typer.Typer) -> None:
         from exo_cli.analysis.report import analyze_files, expand_paths
         from exo_cli.errors import OutputExistsError
 
+        if any(p.suffix == ".parquet" for p in paths):  # a sweep table: exo_cli.sweep.summary
+            from exo_cli.sweep.summary import analyze_sweep_command
+
+            analyze_sweep_command(paths, json_out=json_out, csv_path=csv_path, echo=typer.echo)
+            return
         files = expand_paths(paths)
         if csv_path is not None and csv_path.exists() and not force:
             raise OutputExistsError(f"{csv_path}: the file exists; use --force to overwrite it.")

@@ -83,11 +83,19 @@ def plot_figures(
         selected = [specs[n] for n in dict.fromkeys(only)]
     else:
         selected = list(specs.values())
+    sweeps = [f for f in files if Path(f).suffix == ".parquet"]  # sweep tables (exo sweep)
+    files = [f for f in files if Path(f).suffix != ".parquet"]
     paths = expand_paths(files) if files else []
     trials, problems = load_trials(paths, channels=None, truth=True) if paths else ([], [])
     for problem in problems:
         echo_err(f"error: {problem['reason']}")
     extra: dict[str, Any] = {"width": width} if width else {}
+    if sweeps:
+        from exo_cli.sweep.results import figure_inputs
+
+        extra.update(figure_inputs(sweeps))
+        if not files and not only:  # a sweep table alone: its figures only
+            selected = [s for s in selected if "sweep" in s.needs]
     todo = []
     for spec in selected:
         missing = [k for k in spec.needs if k not in extra]
@@ -131,7 +139,8 @@ def register(app: typer.Typer) -> None:
     @user_errors
     def plot_figures_cmd(
         files: list[Path] | None = typer.Argument(
-            None, help="Trial files (.h5) or folders of them; none: model figures only.",
+            None, help="Trial files (.h5) or folders of them, or a sweep table (.parquet); "
+            "none: model figures only.",
             show_default=False,
         ),
         out: Path = typer.Option(Path("figures"), "--out", "-o", help="Output folder."),

@@ -56,7 +56,7 @@ def run_trial_command(
             raise ExoError("the rig driver is not part of this version of exo-cli.") from None
         if len(subjects) != 1:
             raise ConfigError("--plant rig runs one subject at a time: give --subject ID.")
-        plant_obj = open_rig_plant(rig, proto, subjects[0])
+        plant_obj = open_rig_plant(rig, proto, subjects[0], cycles=cycles)
     elif rig is not None:
         raise ConfigError("--rig is only used with --plant rig.")
     n_cycles = cycles or proto.body.timing.cycles

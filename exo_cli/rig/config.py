@@ -50,7 +50,9 @@ class ImuConfig:
 
     port: str = _required("any port pyserial opens (/dev/ttyUSB0, a pseudo-terminal, a pyserial URL)")
     baudrate: int = param(921_600, "rig-interface.md: 921600 baud by default", unit="baud", ge=1200, le=12_000_000)
-    rate_hz: float = param(500.0, "rig-interface.md: the IMU streams at 500 Hz by default, up to 1 kHz", unit="Hz", ge=50, le=1000)
+    rate_hz: float = param(
+        500.0, "rig-interface.md: the IMU streams at 500 Hz by default, up to 1 kHz", unit="Hz", ge=50, le=1000
+    )
 
     def __post_init__(self) -> None:
         if not self.port:

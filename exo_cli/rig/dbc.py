@@ -46,7 +46,7 @@ def load_database(path: str | None = None) -> RigDatabase:
     import cantools
 
     p = Path(path) if path else dbc_path()
-    db = cantools.database.load_file(str(p), database_format="dbc", strict=True)
+    db: Any = cantools.database.load_file(str(p), database_format="dbc", strict=True)
     digest = hashlib.sha256(p.read_bytes()).hexdigest()
     return RigDatabase(
         db=db,

@@ -14,6 +14,7 @@ here a bad frame is counted and the thread goes on.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from typing import Any
@@ -23,6 +24,11 @@ from exo_cli.rig.config import CanConfig
 from exo_cli.rig.dbc import RigDatabase, load_database
 
 MODE_DISABLED = 0  #: rig-interface.md 0x200 byte 6: 0 disabled (no torque)
+#: python-can stamps a received frame on the time.time() clock (socketcan: the kernel's
+#: reception time; virtual, udp_multicast: the sender's); a frame read this much later than
+#: its stamp at most is dated back by the difference, so that a receive thread that waited for
+#: the interpreter lock does not make an old frame look fresh (the age would be underestimated)
+MAX_STAMP_CORRECTION_S = 0.05
 
 
 def open_bus(can_cfg: CanConfig, *, source: str, receive_own_messages: bool = False) -> Any:
@@ -79,15 +85,14 @@ class DriveLink:
         self._encode = self.db.command.encode
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-        try:
+        # an interface without filters: the thread filters by identifier anyway
+        with contextlib.suppress(Exception):
             bus.set_filters(
                 [
                     {"can_id": self.status_id, "can_mask": 0x7FF, "extended": False},
                     {"can_id": self.sensors_id, "can_mask": 0x7FF, "extended": False},
                 ]
             )
-        except Exception:  # an interface without filters: the thread filters by identifier
-            pass
 
     def start(self) -> None:
         self._thread.start()
@@ -138,6 +143,8 @@ class DriveLink:
     def _run(self) -> None:
         bus = self.bus
         perf = time.perf_counter
+        wall = time.time
+        cmax = MAX_STAMP_CORRECTION_S
         status_id, sensors_id = self.status_id, self.sensors_id
         dec_status, dec_sensors = self.db.status.decode, self.db.sensors.decode
         received = self.received
@@ -152,6 +159,9 @@ class DriveLink:
             if msg is None:
                 continue
             arrival = perf()
+            waited = wall() - msg.timestamp
+            if 0.0 < waited <= cmax:  # older stamps, or none: an interface with its own clock
+                arrival -= waited
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 received["other"] += 1
                 continue
@@ -159,7 +169,9 @@ class DriveLink:
             try:
                 if aid == status_id:
                     d = dec_status(msg.data, decode_choices=False)
-                    self.status = (arrival, float(d["velocity"]), float(d["current"]), int(d["flags"]), int(d["counter_echo"]))
+                    self.status = (
+                        arrival, float(d["velocity"]), float(d["current"]), int(d["flags"]), int(d["counter_echo"])
+                    )
                     received["status"] += 1
                 elif aid == sensors_id:
                     d = dec_sensors(msg.data, decode_choices=False)
@@ -174,10 +186,8 @@ class DriveLink:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
-        try:
+        with contextlib.suppress(Exception):
             self.bus.shutdown()
-        except Exception:
-            pass
 
     def stats(self) -> dict[str, int]:
         return {"sent": self.sent, "send_errors": self.send_errors, **self.received}

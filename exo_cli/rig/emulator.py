@@ -50,6 +50,7 @@ from exo_cli.plant.base import (
     FLAG_ENABLED,
     FLAG_FAULT,
     FLAG_WATCHDOG,
+    S_DRIVE_FLAGS,
     S_FORCE,
     S_MOTOR_CURRENT,
     S_MOTOR_POSITION,
@@ -232,7 +233,9 @@ class RigEmulator:
     def _new_session_state(self) -> None:
         """Power-up state: a fresh subject standing, the drive disabled and waiting for the
         re-arm sequence (no command has arrived, so its watchdog has tripped)."""
-        self.sim = emulated_sim_plant(self.protocol, self.subject, self.seed, imu_rate_hz=self.imu_rate_hz, timing=self.timing)
+        self.sim = emulated_sim_plant(
+            self.protocol, self.subject, self.seed, imu_rate_hz=self.imu_rate_hz, timing=self.timing
+        )
         self.sim.read(self._sens)
         self._active = False  #: the host has started a session (the subject's clock runs)
         self._latched = True  #: disabled until mode 0 then mode 1/2 (rig-interface.md)
@@ -253,8 +256,12 @@ class RigEmulator:
 
     def _snapshot(self) -> tuple[float, float, float, float, int]:
         s = self._sens[0]
-        enabled = FLAG_ENABLED if (int(s[10]) & FLAG_ENABLED) and not self._latched and not self._fault_flags else 0
-        return (float(s[S_MOTOR_VELOCITY]), float(s[S_MOTOR_CURRENT]), float(s[S_FORCE]), float(s[S_MOTOR_POSITION]), enabled)
+        on = (int(s[S_DRIVE_FLAGS]) & FLAG_ENABLED) and not self._latched and not self._fault_flags
+        enabled = FLAG_ENABLED if on else 0
+        return (
+            float(s[S_MOTOR_VELOCITY]), float(s[S_MOTOR_CURRENT]), float(s[S_FORCE]), float(s[S_MOTOR_POSITION]),
+            enabled,
+        )
 
     @property
     def imu_port(self) -> str:
@@ -320,7 +327,9 @@ class RigEmulator:
                 if self._stop.wait(0.01):
                     break
                 continue
-            if msg is None or msg.arbitration_id != cmd_id or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            if msg is None or msg.arbitration_id != cmd_id or msg.is_extended_id:
+                continue
+            if msg.is_remote_frame or msg.is_error_frame:
                 continue
             now = perf()
             try:
@@ -329,7 +338,9 @@ class RigEmulator:
                 self.stats.bad_commands += 1
                 continue
             with self._lock:
-                self._on_command(now, int(d["mode"]), float(d["velocity_ref"]), float(d["current_ref"]), int(d["counter"]))
+                self._on_command(
+                    now, int(d["mode"]), float(d["velocity_ref"]), float(d["current_ref"]), int(d["counter"])
+                )
                 self._reply()
 
     def _on_command(self, now: float, mode: int, vel: float, cur: float, counter: int) -> None:
@@ -363,6 +374,8 @@ class RigEmulator:
         if "drive_silent" in faults:
             return
         vel, cur, force, pos, enabled = self._snap
+        if self._latched or self._fault_flags:
+            enabled = 0  # a fault or a trip disables at once, whatever the last physics tick said
         flags = enabled | self._fault_flags | (FLAG_WATCHDOG if self._wd_flag else 0)
         spike = faults.get("force_spike")
         if spike is not None:
@@ -371,13 +384,18 @@ class RigEmulator:
             else:
                 faults.pop("force_spike", None)
         try:
+            # clamped into the DBC ranges: an emulator never sends a frame the drive could not
             status = self.db.status.encode(
-                {"velocity": _clamp(vel, 2.1e6), "current": _clamp(cur, 32.7), "flags": flags & 0xFF, "counter_echo": self._echo}
+                {
+                    "velocity": _clamp(vel, 2.1e6), "current": _clamp(cur, 32.7),
+                    "flags": flags & 0xFF, "counter_echo": self._echo,
+                }
             )
-            self.bus.send(self._message(arbitration_id=self.db.status.frame_id, data=status, is_extended_id=False))
+            message = self._message
+            self.bus.send(message(arbitration_id=self.db.status.frame_id, data=status, is_extended_id=False))
             if "sensors_silent" not in faults:
                 sensors = self.db.sensors.encode({"cable_force": _clamp(force, 2.1e7), "position": _clamp(pos, 2.1e5)})
-                self.bus.send(self._message(arbitration_id=self.db.sensors.frame_id, data=sensors, is_extended_id=False))
+                self.bus.send(message(arbitration_id=self.db.sensors.frame_id, data=sensors, is_extended_id=False))
             self.stats.replies += 1
         except Exception:
             self.stats.send_errors += 1

@@ -15,6 +15,7 @@ a pyserial port and exposes the latest valid sample and its arrival time
 from __future__ import annotations
 
 import binascii
+import contextlib
 import math
 import struct
 import threading
@@ -68,8 +69,15 @@ class ImuParser:
     lock), so a reader in another thread never sees half of one frame and half of another.
     """
 
+    #: the host-minus-IMU clock offset may creep up this much per frame (500 ppm at 500 Hz): the
+    #: two clocks drift apart, and the smallest offset seen must follow them
+    OFFSET_CREEP_S = 1e-6
+
     def __init__(self) -> None:
         self.buf = bytearray()
+        self._offset_s: float | None = None  #: smallest host arrival minus IMU timestamp
+        self._ts_last = -1
+        self._ts_wraps = 0
         self.latest: tuple[float, float, float, float, int] | None = None
         self.frames = 0  #: valid frames
         self.bad_crc = 0  #: candidate frames dropped for a bad CRC
@@ -103,7 +111,7 @@ class ImuParser:
                 self.bad_crc += 1
                 i = j + 1
                 continue
-            seq, _ts, pitch, rate, acc = _BODY.unpack_from(buf, j + 2)
+            seq, ts, pitch, rate, acc = _BODY.unpack_from(buf, j + 2)
             i = j + FRAME_BYTES
             last = self._last_seq
             if last is not None:
@@ -115,10 +123,28 @@ class ImuParser:
             self.frames += 1
             new += 1
             # degrees on the wire, radians from here on (rig-interface.md field units)
-            self.latest = (arrival_s, pitch * DEG, rate * DEG, acc * DEG, seq)
+            self.latest = (self._arrival(ts, arrival_s), pitch * DEG, rate * DEG, acc * DEG, seq)
         if i:
             del buf[:i]
         return new
+
+    def _arrival(self, ts_us: int, read_s: float) -> float:
+        """When the frame most likely arrived: the IMU's own timestamp on the host clock (the
+        smallest offset seen, creeping up to follow clock drift), if that is earlier than the
+        moment this thread got to read it (a reader that waited for the interpreter lock would
+        otherwise make an old frame look fresh). Never later than the read."""
+        if ts_us < self._ts_last and self._ts_last - ts_us > 0x80000000:
+            self._ts_wraps += 1  # timestamp_us wraps every 71.6 min (rig-interface.md uint32)
+        self._ts_last = ts_us
+        imu_s = (self._ts_wraps * 0x100000000 + ts_us) * 1e-6
+        offset = read_s - imu_s
+        if self._offset_s is None or offset < self._offset_s + self.OFFSET_CREEP_S:
+            self._offset_s = offset
+        else:
+            self._offset_s += self.OFFSET_CREEP_S
+        if offset - self._offset_s > 1.0:  # the IMU restarted its clock: start over
+            self._offset_s = offset
+        return min(read_s, imu_s + self._offset_s)
 
     def stats(self) -> dict[str, int]:
         return {
@@ -151,10 +177,8 @@ def open_serial(port: str, baudrate: int, timeout_s: float = 0.01) -> Any:
     # (not supported on pseudo-terminals and URLs: ignored there)
     setter = getattr(ser, "set_low_latency_mode", None)
     if setter is not None:
-        try:
+        with contextlib.suppress(OSError, ValueError, NotImplementedError, AttributeError):
             setter(True)
-        except (OSError, ValueError, NotImplementedError, AttributeError):
-            pass
     return ser
 
 
@@ -201,7 +225,5 @@ class ImuReader:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
-        try:
+        with contextlib.suppress(Exception):
             self.ser.close()
-        except Exception:
-            pass

@@ -29,6 +29,7 @@ import nothing; the receive threads have done the decoding.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import math
 import sys
 import threading
@@ -84,17 +85,11 @@ FAULT_FLAGS = FLAG_FAULT | FLAG_OVERCURRENT | FLAG_OVERTEMP
 #: commands sit unread, and the counter_echo lag looks like lost commands. 0.5 ms is longer
 #: than the loop's 0.3 ms final spin, so it does not cut into the spin.
 SWITCH_INTERVAL_S = 0.0005
-#: a command less than this after the previous one means the loop is running missed ticks back
-#: to back (after a stall); each such tick then yields the lock for YIELD_S after its command,
-#: so that the receive threads take the drive's replies and the IMU frames as they come, instead
-#: of all at once after the burst (the counter_echo would look lost, the ages would jump)
-BURST_GAP_S = 0.0005
 #: a command's reply may still be on its way this long after it was sent (round trip p99 about
 #: 0.3 ms on a quiet machine, engineering-notes.md; about 1 ms here under load); younger
 #: commands do not count in the counter_echo lag. A frozen echo is still seen within
 #: max_counter_lag ticks plus this.
 INFLIGHT_S = 0.003
-YIELD_S = 0.00005
 
 
 def stderr_cue(text: str) -> None:
@@ -173,6 +168,9 @@ class RigPlant(Plant):
         self._tick = 0
         self._loop_started = False
         self._switch_interval: float | None = None
+        self._auto_close: threading.Timer | None = None
+        self._close_lock = threading.Lock()
+        self._close_done = threading.Event()
 
     # --- set-up ------------------------------------------------------------------------------
     def open(self) -> None:
@@ -350,12 +348,6 @@ class RigPlant(Plant):
         if not self._loop_started:
             self._loop_started = True
             self._keepalive_on.clear()  # the loop feeds the drive from now on
-        burst = time.perf_counter() - link.last_send_s < BURST_GAP_S
-        self._send_command(link, commands)
-        if burst:
-            time.sleep(YIELD_S)
-
-    def _send_command(self, link: DriveLink, commands: np.ndarray) -> None:
         tick = self._tick
         self._tick = tick + 1
         if tick == self._cue_tick:
@@ -394,23 +386,36 @@ class RigPlant(Plant):
 
     def safe_stop(self, b: int | None = None) -> None:
         """Mode 0 now, from the caller's thread; mode 0 from then on, fed by the keep-alive
-        once the loop stops sending. Never raises."""
+        once the loop stops sending. ``b=None`` (the loop's last call, once the run is over)
+        also closes the plant after 100 ms of mode 0. Never raises."""
         try:
             self._latch("safe stop")
-            if self.link is not None:
+            if self.link is not None and not self._closed:
                 self.link.send_disable()
         except Exception as err:  # the keep-alive retries; the drive's watchdog is the backstop
             sys.stderr.write(f"rig: sending mode 0 failed ({err})\n")
+        if b is None and self._opened and not self._closed and self._auto_close is None:
+            self._auto_close = threading.Timer(STOP_HOLD_S, self.close)
+            self._auto_close.daemon = True
+            self._auto_close.start()
 
     def _keepalive_run(self) -> None:
+        """Mode 0 every KEEPALIVE_PERIOD_S whenever nobody else has sent a command for that
+        long, while switched on (before the loop's first command, after a stop)."""
         perf = time.perf_counter
         while not self._closing.is_set():
             if not self._keepalive_on.wait(0.05):
                 continue
             link = self.link
-            if link is not None and perf() - link.last_send_s >= KEEPALIVE_PERIOD_S * 0.9:
+            if link is None:
+                time.sleep(KEEPALIVE_PERIOD_S)
+                continue
+            due = link.last_send_s + KEEPALIVE_PERIOD_S
+            early = due - perf()
+            if early <= 0.0001:
                 link.send_disable()
-            time.sleep(KEEPALIVE_PERIOD_S * 0.5)
+            else:
+                time.sleep(early - 0.0001)  # sleep overshoots by about 0.1 ms
 
     def _cue_run(self) -> None:
         while not self._closing.is_set():
@@ -422,29 +427,37 @@ class RigPlant(Plant):
                 text = self._cues[self._cue_shown][1]
                 self._cue_shown += 1
                 if self._cue_fn is not None:
-                    try:
+                    with contextlib.suppress(Exception):
                         self._cue_fn(text)
-                    except Exception:
-                        pass
 
     def close(self, hold_s: float = STOP_HOLD_S) -> None:
-        """Mode 0 for ``hold_s`` (at least 100 ms by default), then release the bus and the
-        port. Idempotent; also registered with ``atexit``."""
-        if self._closed:
-            return
-        self._closed = True
+        """Mode 0 until ``hold_s`` (100 ms by default) have passed since the stop, then
+        release the bus and the port. Idempotent (a second caller waits for the first to
+        finish); also registered with ``atexit``."""
+        with self._close_lock:
+            if self._closed:
+                self._close_done.wait(2.0 + hold_s)
+                return
+            self._closed = True
         try:
+            self._close_now(hold_s)
+        finally:
+            self._close_done.set()
+
+    def _close_now(self, hold_s: float) -> None:
+        with contextlib.suppress(Exception):
             atexit.unregister(self.close)
-        except Exception:
-            pass
         try:
             if self.link is not None and self._keepalive.is_alive():
                 self._latch("closed")
                 self.link.send_disable()
-                time.sleep(hold_s)
+                stop_s = self._stop_s if self._stop_s is not None else time.perf_counter()
+                remaining = stop_s + hold_s - time.perf_counter()
+                if remaining > 0:
+                    time.sleep(remaining)  # the keep-alive sends mode 0 meanwhile
         finally:
             self._closing.set()
-            if self._keepalive.is_alive():
+            if self._keepalive.is_alive() and self._keepalive is not threading.current_thread():
                 self._keepalive.join(timeout=1.0)
             if self._cue_thread.is_alive():
                 self._cue_event.set()

@@ -26,7 +26,7 @@ from __future__ import annotations
 import os
 import socket
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -94,8 +94,7 @@ def simulate_batch(task: BatchTask) -> BatchResult:
         for pt, ov in task.points.items()
     }
     variants = [
-        Variant(protocols[pt], protocols[pt].subject(sid), seed, label=f"run-{run}")
-        for run, pt, sid, seed in task.runs
+        Variant(protocols[pt], protocols[pt].subject(sid), seed, label=f"run-{run}") for run, pt, sid, seed in task.runs
     ]
     trials = run_batch(variants)
     names = ("run", "point", "subject", "seed", *task.metrics, "status", "abort_reason")
@@ -114,8 +113,11 @@ def simulate_batch(task: BatchTask) -> BatchResult:
         rows["abort_reason"].append(str(trial.attrs.get("abort_reason", "")))
     del trials
     return BatchResult(
-        batch=task.batch, rows=rows, elapsed_s=time.perf_counter() - t0,
-        software_version=__version__, worker=f"{socket.gethostname()}:{os.getpid()}",
+        batch=task.batch,
+        rows=rows,
+        elapsed_s=time.perf_counter() - t0,
+        software_version=__version__,
+        worker=f"{socket.gethostname()}:{os.getpid()}",
     )
 
 
@@ -127,12 +129,12 @@ def local_cores() -> int:
         return os.cpu_count() or 1
 
 
-def _in_process(tasks: Sequence[BatchTask]) -> Iterator[BatchResult]:
+def _in_process(tasks: Sequence[BatchTask]) -> Generator[BatchResult, None, None]:
     for task in tasks:
         yield simulate_batch(task)
 
 
-def _process_pool(tasks: Sequence[BatchTask], workers: int) -> Iterator[BatchResult]:
+def _process_pool(tasks: Sequence[BatchTask], workers: int) -> Generator[BatchResult, None, None]:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -152,13 +154,14 @@ def _process_pool(tasks: Sequence[BatchTask], workers: int) -> Iterator[BatchRes
         pool.shutdown(wait=finished, cancel_futures=True)
 
 
-def _dask(tasks: Sequence[BatchTask], address: str) -> Iterator[BatchResult]:
+def _dask(tasks: Sequence[BatchTask], address: str) -> Generator[BatchResult, None, None]:
     try:
         from distributed import Client, as_completed
     except ImportError:
         raise ExoError("--scheduler needs dask.distributed: pip install 'exo-cli[sweep]'.") from None
     try:
-        client = Client(address, timeout="20s", set_as_default=False)
+        # the connect timeout is dask's own setting (distributed.comm.timeouts.connect, 30 s)
+        client = Client(address, set_as_default=False)  # type: ignore[no-untyped-call]
     except (OSError, TimeoutError, ValueError) as err:
         raise ExoError(f"--scheduler {address}: cannot reach a Dask scheduler there ({err}).") from None
     futures: list[Any] = []
@@ -166,12 +169,13 @@ def _dask(tasks: Sequence[BatchTask], address: str) -> Iterator[BatchResult]:
         for t in tasks:
             key = f"exo-sweep-{t.spec_hash[:16]}-batch-{t.batch:05d}"
             futures.append(client.submit(simulate_batch, t, key=key, pure=False))
-        for fut in as_completed(futures):
-            yield fut.result()
+        with client.as_current():  # as_completed looks for the current client
+            for fut in as_completed(futures):  # type: ignore[no-untyped-call]
+                yield fut.result()
     finally:
         if futures:
-            client.cancel(futures)
-        client.close()
+            client.cancel(futures)  # type: ignore[no-untyped-call]
+        client.close()  # type: ignore[no-untyped-call]
 
 
 @dataclass
@@ -198,6 +202,7 @@ class SweepOutcome:
     batches_run: int
     batches_reused: int
     elapsed_s: float
+    #: simulated trial time of the batches this call ran (s)
     simulated_s: float
     where: str
     statuses: dict[str, int] = field(default_factory=dict)
@@ -210,16 +215,17 @@ def run_sweep(
     scheduler: str | None = None,
     workers: int | None = None,
     force: bool = False,
-    on_start: Callable[[int, int, str], None] | None = None,
+    on_start: Callable[[BatchDone, str], None] | None = None,
     on_batch: Callable[[BatchDone], None] | None = None,
 ) -> SweepOutcome:
     """Run every batch of ``plan`` not already finished on disk and write the table ``out``.
 
     ``scheduler``: a Dask scheduler address; else ``workers`` local processes (default: every
     core; 1: in this process). ``force``: overwrite an existing ``out`` and discard finished
-    batches of another sweep. ``on_start(total, already_done, where)`` and ``on_batch`` report
-    progress. Raises :class:`~exo_cli.errors.OutputExistsError` if ``out`` exists, ExoError for
-    a failed batch (the finished ones stay on disk for the next run)."""
+    batches of another sweep. ``on_start(info, where)`` (``info.done``: batches found finished)
+    and ``on_batch(info)`` report progress. Raises :class:`~exo_cli.errors.OutputExistsError`
+    if ``out`` exists, ExoError for a failed batch (the finished ones stay on disk for the next
+    run)."""
     pyarrow()  # before any work: the parts are Parquet
     out = Path(out)
     if scheduler is not None and workers is not None:
@@ -245,9 +251,9 @@ def run_sweep(
         else:
             where = f"{n_workers} local processes"
             runner = _process_pool([make_task(plan, b) for b in todo], n_workers)
-        if on_start is not None:
-            on_start(len(plan.batches), reused, where)
         runs_done = sum(len(plan.batches[b].runs) for b in store.done)
+        if on_start is not None:
+            on_start(BatchDone(-1, reused, len(plan.batches), runs_done, len(plan.runs), 0.0, ""), where)
         n_run = 0
         try:
             while True:
@@ -258,9 +264,10 @@ def run_sweep(
                 except ExoError:
                     raise
                 except Exception as err:
+                    first = (str(err).strip().splitlines() or [""])[0]
                     raise ExoError(
-                        f"a batch failed ({type(err).__name__}: {str(err).strip().splitlines()[0] if str(err).strip() else ''}); "
-                        f"the {len(store.done)} finished batches are kept in {store.dir}: run the same command to resume."
+                        f"a batch failed ({type(err).__name__}: {first}); the {len(store.done)} finished batches "
+                        f"are kept in {store.dir}: run the same command to resume."
                     ) from err
                 if result.software_version != __version__:
                     raise ExoError(
@@ -272,8 +279,17 @@ def run_sweep(
                 n_run += 1
                 runs_done += len(batch.runs)
                 if on_batch is not None:
-                    on_batch(BatchDone(batch.index, len(store.done), len(plan.batches), runs_done,
-                                       len(plan.runs), result.elapsed_s, result.worker))
+                    on_batch(
+                        BatchDone(
+                            batch.index,
+                            len(store.done),
+                            len(plan.batches),
+                            runs_done,
+                            len(plan.runs),
+                            result.elapsed_s,
+                            result.worker,
+                        )
+                    )
         finally:
             runner.close()
         table = store.merged()
@@ -291,8 +307,15 @@ def run_sweep(
     for s in statuses:
         counts[s] = counts.get(s, 0) + 1
     return SweepOutcome(
-        out=out, runs=len(plan.runs), complete=counts.get("complete", 0),
-        aborted=len(statuses) - counts.get("complete", 0), batches=len(plan.batches),
-        batches_run=n_run, batches_reused=reused, elapsed_s=time.perf_counter() - t0,
-        simulated_s=plan.simulated_s, where=where, statuses=counts,
+        out=out,
+        runs=len(plan.runs),
+        complete=counts.get("complete", 0),
+        aborted=len(statuses) - counts.get("complete", 0),
+        batches=len(plan.batches),
+        batches_run=n_run,
+        batches_reused=reused,
+        elapsed_s=time.perf_counter() - t0,
+        simulated_s=sum(plan.batches[b].simulated_s for b in todo),
+        where=where,
+        statuses=counts,
     )

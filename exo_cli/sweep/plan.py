@@ -57,6 +57,11 @@ class Batch:
     index: int
     runs: tuple[Run, ...]
     n_ticks: int
+    duration_s: float
+
+    @property
+    def simulated_s(self) -> float:
+        return len(self.runs) * self.duration_s
 
 
 @dataclass(frozen=True)
@@ -71,13 +76,12 @@ class SweepPlan:
     @property
     def simulated_s(self) -> float:
         """Simulated trial time of the whole sweep (s), for throughput figures."""
-        rate = self.loaded.protocol.body.timing.rate_hz
-        return sum(len(b.runs) * b.n_ticks for b in self.batches) / rate
+        return sum(b.simulated_s for b in self.batches)
 
 
 def _strip(message: str, protocol_path: Path) -> str:
     prefix = f"{protocol_path}: "
-    return message[len(prefix):] if message.startswith(prefix) else message
+    return message[len(prefix) :] if message.startswith(prefix) else message
 
 
 def _check_level(loaded: LoadedSpec, p: ResolvedParameter, value: Any) -> None:
@@ -106,7 +110,9 @@ def build_plan(loaded: LoadedSpec) -> SweepPlan:
     n_points = count_points(params, spec.sampling)
     n_runs = n_points * len(loaded.subjects) * len(loaded.seeds)
     if n_runs > MAX_RUNS:
-        raise ConfigError(f"{source}: the sweep has {n_runs:,} runs; at most {MAX_RUNS:,} (fewer levels, samples or seeds).")
+        raise ConfigError(
+            f"{source}: the sweep has {n_runs:,} runs; at most {MAX_RUNS:,} (fewer levels, samples or seeds)."
+        )
     for p in params:  # clearer messages first: each level alone
         for v in grid_levels(p, source) if p.kind == "grid" else level_bounds(p):
             _check_level(loaded, p, v)
@@ -120,7 +126,9 @@ def build_plan(loaded: LoadedSpec) -> SweepPlan:
             proto = loaded.build_protocol(overrides)
         except ConfigError as err:
             shown = ", ".join(f"{k} = {v!r}" for k, v in values.items())
-            raise ConfigError(f"{source}: the point {shown} is not a valid protocol: {_strip(str(err), loaded.protocol_path)}") from None
+            raise ConfigError(
+                f"{source}: the point {shown} is not a valid protocol: {_strip(str(err), loaded.protocol_path)}"
+            ) from None
         points.append(Point(i, values, overrides))
         timings.append(proto.body.timing)
     runs: list[Run] = []
@@ -144,11 +152,10 @@ def build_plan(loaded: LoadedSpec) -> SweepPlan:
             )
         n = min(size, fit)
         for k in range(0, len(members), n):
-            batches.append(Batch(len(batches), tuple(members[k : k + n]), ticks))
+            batches.append(Batch(len(batches), tuple(members[k : k + n]), ticks, timing.duration_s))
     return SweepPlan(loaded, tuple(points), tuple(runs), tuple(batches), size, spec_hash(loaded))
 
 
 def load_plan(path: str | Path) -> SweepPlan:
     """:func:`~exo_cli.sweep.spec.load_spec` then :func:`build_plan`."""
     return build_plan(load_spec(path))
-

@@ -43,7 +43,7 @@ def pyarrow() -> Any:
     """Import pyarrow, or say how to install it (it is an optional dependency)."""
     try:
         import pyarrow as pa
-        import pyarrow.parquet  # noqa: F401
+        import pyarrow.parquet
     except ImportError:
         raise ExoError("sweeps need pyarrow: pip install 'exo-cli[sweep]'.") from None
     return pa
@@ -75,14 +75,19 @@ def part_table(plan: SweepPlan, batch: Batch, rows: dict[str, list[Any]]) -> pa.
     pa = pyarrow()
     runs = rows["run"]
     if list(runs) != [r.run for r in batch.runs]:
-        raise ExoError(f"batch {batch.index} came back with other runs than it was given (a worker of another version?).")
+        raise ExoError(
+            f"batch {batch.index} came back with other runs than it was given (a worker of another version?)."
+        )
     data = dict(rows)
     for p in plan.loaded.parameters:
         data[p.column] = [plan.points[pt].values[p.column] for pt in rows["point"]]
     schema = table_schema(plan)
     meta = {
-        "spec_hash": plan.spec_hash, "batch": batch.index, "batches": len(plan.batches),
-        "runs": len(runs), "software_version": __version__,
+        "spec_hash": plan.spec_hash,
+        "batch": batch.index,
+        "batches": len(plan.batches),
+        "runs": len(runs),
+        "software_version": __version__,
     }
     table = pa.Table.from_pydict({f.name: data[f.name] for f in schema}, schema=schema)
     return table.replace_schema_metadata({PART_KEY: json.dumps(meta).encode()})
@@ -91,6 +96,7 @@ def part_table(plan: SweepPlan, batch: Batch, rows: dict[str, list[Any]]) -> pa.
 def sweep_metadata(plan: SweepPlan, extra: dict[str, Any] | None = None) -> dict[bytes, bytes]:
     """The metadata of the final table."""
     loaded = plan.loaded
+    swept = {t.path for p in loaded.parameters for t in p.targets}
     doc = {
         "schema": SCHEMA,
         "name": loaded.name,
@@ -102,8 +108,8 @@ def sweep_metadata(plan: SweepPlan, extra: dict[str, Any] | None = None) -> dict
         "protocol_path": str(loaded.protocol_path),
         "protocol_toml": loaded.protocol_text,
         "protocol_name": loaded.protocol.name,
-        "control_mode": loaded.protocol.body.controller.mode,
-        "cycles": loaded.protocol.body.timing.cycles,
+        "control_mode": "swept" if "controller.mode" in swept else loaded.protocol.body.controller.mode,
+        "cycles": "swept" if "timing.cycles" in swept else loaded.protocol.body.timing.cycles,
         "subjects": list(loaded.subjects),
         "seeds": list(loaded.seeds),
         "parameters": [p.metadata() for p in loaded.parameters],
@@ -170,7 +176,11 @@ class PartStore:
         except OSError as err:
             raise ExoError(f"{self.dir}: cannot create the folder for the finished batches ({err.strerror}).") from None
         self._take_lock()
-        self.done = self._scan(force)
+        try:
+            self.done = self._scan(force)
+        except BaseException:
+            self.close()
+            raise
         return self
 
     def _take_lock(self) -> None:
@@ -203,7 +213,11 @@ class PartStore:
                 foreign.append(path)
                 continue
             b = int(meta["batch"])
-            if 0 <= b < len(self.plan.batches) and meta.get("runs") == len(self.plan.batches[b].runs) and path == self.part_path(b):
+            if (
+                0 <= b < len(self.plan.batches)
+                and meta.get("runs") == len(self.plan.batches[b].runs)
+                and path == self.part_path(b)
+            ):
                 done[b] = path
             else:
                 path.unlink(missing_ok=True)
@@ -238,7 +252,9 @@ class PartStore:
         table = pa.concat_tables(tables).sort_by("run")
         runs = table.column("run").to_pylist()
         if runs != list(range(len(self.plan.runs))):
-            raise ExoError(f"{self.dir}: the finished batches do not hold every run once; remove the folder and run again.")
+            raise ExoError(
+                f"{self.dir}: the finished batches do not hold every run once; remove the folder and run again."
+            )
         return table
 
     def close(self) -> None:
@@ -292,3 +308,10 @@ def read_sweep(path: str | Path) -> SweepTable:
     if meta.get("schema") != SCHEMA:
         raise ExoError(f"{path}: sweep table schema {meta.get('schema')!r}, this version reads {SCHEMA!r}.")
     return SweepTable(path=path, frame=table.to_pandas(), meta=meta)
+
+
+def figure_inputs(paths: list[Path]) -> dict[str, Any]:
+    """``FigureContext.extra`` for ``exo plot-figures SWEEP.parquet``: ``{"sweep": SweepTable}``."""
+    if len(paths) != 1:
+        raise ExoError("give one sweep table (.parquet) at a time.", exit_code=2)
+    return {"sweep": read_sweep(paths[0])}

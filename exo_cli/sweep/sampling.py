@@ -28,14 +28,15 @@ def grid_levels(p: ResolvedParameter, source: str = "") -> list[Any]:
     if s.values is not None:
         return [p.convert(v) for v in s.values]
     assert s.start is not None and s.stop is not None and s.num is not None
-    if s.spacing == "log":
-        raw = np.geomspace(s.start, s.stop, s.num)
-    else:
-        raw = np.linspace(s.start, s.stop, s.num)
+    spread = np.geomspace if s.spacing == "log" else np.linspace
+    raw = spread(s.start, s.stop, s.num)
     levels = [p.convert(float(v)) for v in raw]
     if len(set(levels)) != len(levels):
         where = f"{source}: " if source else ""
-        raise ConfigError(f"{where}{p.where}: start/stop/num gives repeated integer values for '{p.column}'; list them (values = [...]).")
+        raise ConfigError(
+            f"{where}{p.where}: start/stop/num gives repeated integer values for '{p.column}'; "
+            "list them (values = [...])."
+        )
     return levels
 
 

@@ -50,7 +50,6 @@ runs.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import types
 import typing
@@ -150,7 +149,9 @@ class ParameterSpec:
             if not self.name:
                 raise ConfigError("name is missing: a scale parameter needs a column name")
             if "." in self.name or not all(c.isalnum() or c in "-_" for c in self.name):
-                raise ConfigError(f"name must be letters, digits, - or _ (no dots: dotted names are key paths), not {_fmt(self.name)}")
+                raise ConfigError(
+                    f"name must be letters, digits, - or _ (no dots: dotted names are key paths), not {_fmt(self.name)}"
+                )
         elif self.name is not None:
             raise ConfigError("name is only used with scale (a path parameter's column is its path)")
         grid_range = self.start is not None or self.stop is not None or self.num is not None
@@ -170,7 +171,7 @@ class ParameterSpec:
                 if getattr(self, key) is None:
                     raise ConfigError(f"{key} is missing (a grid range needs start, stop and num)")
             if self.spacing == "log" and (self.start <= 0 or self.stop <= 0):  # type: ignore[operator]
-                raise ConfigError("spacing = \"log\" needs start and stop greater than 0")
+                raise ConfigError('spacing = "log" needs start and stop greater than 0')
             if self.num == 1 and self.start != self.stop:
                 raise ConfigError("num = 1 needs start equal to stop")
         elif self.spacing != "linear":
@@ -193,11 +194,13 @@ class ParameterSpec:
                 raise ConfigError("a normal distribution needs mean and sd")
             dist = NormalDist(self.mean, self.sd)
             if dist.cdf(self.high) - dist.cdf(self.low) < 1e-6:
-                raise ConfigError("low and high leave almost none of the normal distribution (move them nearer the mean)")
+                raise ConfigError(
+                    "low and high leave almost none of the normal distribution (move them nearer the mean)"
+                )
         else:
             for key in ("mean", "sd"):
                 if getattr(self, key) is not None:
-                    raise ConfigError(f"{key} is only used with distribution = \"normal\"")
+                    raise ConfigError(f'{key} is only used with distribution = "normal"')
             if d == "log-uniform" and self.low <= 0:
                 raise ConfigError("a log-uniform distribution needs low greater than 0")
 
@@ -207,7 +210,7 @@ class ParameterSpec:
 
     @property
     def column(self) -> str:
-        return self.name if self.scale is not None else str(self.path)
+        return str(self.name) if self.scale is not None else str(self.path)
 
 
 @dataclass(frozen=True)
@@ -228,7 +231,7 @@ class SweepSpec:
     description: str = param("", "free text")
     mode: Literal["closed-loop", "open-loop"] | None = param(None, "the protocol's controller.mode otherwise")
     cycles: int | None = param(None, "the protocol's timing.cycles otherwise", ge=1, le=10_000)
-    subjects: Any = param("all", "\"all\" or a list of subject ids")
+    subjects: Any = param("all", '"all" or a list of subject ids')
     replicates: int | None = param(None, "seeds 0 .. replicates-1 (default 1)", ge=1, le=1_000_000)
     seeds: tuple[int, ...] | None = param(None, "the seeds of the simulated plant")
     batch_size: int | None = param(None, "runs simulated together (default 100, less if memory needs)", ge=1, le=5000)
@@ -243,14 +246,14 @@ class SweepSpec:
         s = self.subjects
         if isinstance(s, str):
             if s != "all":
-                raise ConfigError(f"subjects must be \"all\" or a list of subject ids, not {_fmt(s)}")
+                raise ConfigError(f'subjects must be "all" or a list of subject ids, not {_fmt(s)}')
         elif isinstance(s, list):
             if not s or not all(isinstance(x, str) for x in s):
-                raise ConfigError("subjects must be \"all\" or a non-empty list of subject ids")
+                raise ConfigError('subjects must be "all" or a non-empty list of subject ids')
             if len(set(s)) != len(s):
                 raise ConfigError("subjects lists a subject twice")
         else:
-            raise ConfigError(f"subjects must be \"all\" or a list of subject ids, not {_fmt(s)}")
+            raise ConfigError(f'subjects must be "all" or a list of subject ids, not {_fmt(s)}')
         if self.replicates is not None and self.seeds is not None:
             raise ConfigError("give replicates or seeds, not both")
         if self.seeds is not None:
@@ -318,9 +321,14 @@ class Leaf:
         return self.subject is not None or self.rest[0] == "plant"
 
 
-@functools.cache
+_HINTS: dict[type[Any], dict[str, Any]] = {}
+
+
 def _hints(cls: type[Any]) -> dict[str, Any]:
-    return get_type_hints(cls)
+    """``get_type_hints``, cached (it evaluates every string annotation on each call)."""
+    if cls not in _HINTS:
+        _HINTS[cls] = get_type_hints(cls)
+    return _HINTS[cls]
 
 
 def _strip_optional(tp: Any) -> Any:
@@ -513,9 +521,9 @@ def _resolve_parameter(
                         f"{where}: subject {s.id} sets {tail} again in {protocol.path.name}, so sweeping '{path}' "
                         f"would not change it; sweep 'subjects.*.{tail}' (or scale it) instead."
                     )
-        if p.kind == "random" or p.start is not None or p.scale is not None:
-            if not leaf.numeric:
-                raise ConfigError(f"{where}: '{path}' takes {'a string' if leaf.tp != 'bool' else 'true or false'}; list its values (values = [...]).")
+        if (p.kind == "random" or p.start is not None or p.scale is not None) and not leaf.numeric:
+            takes = "a string" if leaf.tp != "bool" else "true or false"
+            raise ConfigError(f"{where}: '{path}' takes {takes}; list its values (values = [...]).")
         if p.scale is not None and leaf.tp != "float":
             raise ConfigError(f"{where}: '{path}' is an integer; scale only real-valued keys.")
         leaves.append(leaf)
@@ -526,12 +534,14 @@ def _resolve_parameter(
         for leaf in leaves:
             if leaf.per_subject:
                 who = subjects if leaf.subject in (None, "*") else (str(leaf.subject),)
-                base = {sid: protocol_value(protocol, leaf, sid) for sid in who}
+                base: dict[str | None, Any] = {sid: protocol_value(protocol, leaf, sid) for sid in who}
             else:
                 base = {None: protocol_value(protocol, leaf, None)}
             missing = [k for k, v in base.items() if v is None]
             if missing:
-                raise ConfigError(f"{where}: '{leaf.path}' has no value in the protocol to scale; set it there, or sweep it by path.")
+                raise ConfigError(
+                    f"{where}: '{leaf.path}' has no value in the protocol to scale; set it there, or sweep it by path."
+                )
             bases.append({k: float(v) for k, v in base.items()})
     return ResolvedParameter(i, p, tuple(leaves), tuple(bases), subjects)
 
@@ -602,24 +612,40 @@ def load_spec(path: str | Path) -> LoadedSpec:
     else:
         for sid in spec.subjects:
             if sid not in ids:
-                raise ConfigError(f"{source}: subjects: no subject '{sid}' in {protocol_path} (subjects: {', '.join(ids)}).")
+                raise ConfigError(
+                    f"{source}: subjects: no subject '{sid}' in {protocol_path} (subjects: {', '.join(ids)})."
+                )
         subjects = tuple(spec.subjects)
     resolved = [_resolve_parameter(i, p, protocol, subjects, source) for i, p in enumerate(spec.parameters)]
     fixed = {"controller.mode": "mode", "timing.cycles": "cycles"}
     for r in resolved:
         for leaf in r.targets:
             if leaf.path in fixed and leaf.path in base:
-                raise ConfigError(f"{source}: {r.where} sweeps '{leaf.path}', which the sweep's {fixed[leaf.path]} key also sets; drop one.")
+                raise ConfigError(
+                    f"{source}: {r.where} sweeps '{leaf.path}', which the sweep's {fixed[leaf.path]} key also "
+                    "sets; drop one."
+                )
     for a in resolved:
         for b in resolved[: a.index]:
             for ta in a.targets:
                 for tb in b.targets:
                     if _targets_overlap(ta, tb):
-                        raise ConfigError(f"{source}: {a.where} ('{ta.path}') and {b.where} ('{tb.path}') set the same value.")
+                        raise ConfigError(
+                            f"{source}: {a.where} ('{ta.path}') and {b.where} ('{tb.path}') set the same value."
+                        )
     return LoadedSpec(
-        path=path, text=text, spec=spec, protocol_path=protocol_path, protocol_data=protocol_data,
-        protocol_text=protocol_text, base_overrides=base, protocol=protocol, subjects=subjects,
-        seeds=spec.seed_list, metrics=spec.metric_list, parameters=tuple(resolved),
+        path=path,
+        text=text,
+        spec=spec,
+        protocol_path=protocol_path,
+        protocol_data=protocol_data,
+        protocol_text=protocol_text,
+        base_overrides=base,
+        protocol=protocol,
+        subjects=subjects,
+        seeds=spec.seed_list,
+        metrics=spec.metric_list,
+        parameters=tuple(resolved),
     )
 
 

@@ -1,0 +1,135 @@
+"""``exo emulate-rig``: the rig emulator as a process, to dry-run a rig file before anyone wears
+the device.
+
+It opens the bus that the rig file's ``[can]`` names (an interface that crosses processes:
+``udp_multicast``, ``socketcan`` on a vcan or a real adapter in loopback), creates a
+pseudo-terminal for the IMU (or writes to ``--imu-port``), prints the port to put in the rig
+file's ``[imu] port`` (``--imu-link`` makes a stable symlink to it), and answers like the drive
+of ``design/rig-interface.md`` with the protocol's simulated subject inside, until Ctrl-C.
+python-can, cantools and pyserial are imported only when the command runs.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import typer
+
+from exo_cli.cli.common import user_errors
+from exo_cli.errors import ConfigError
+
+
+def _parse_fault(text: str) -> tuple[str, float]:
+    name, _, at = text.partition("@")
+    try:
+        return name.strip(), float(at) if at else 0.0
+    except ValueError:
+        raise ConfigError(f"--fault {text!r}: give NAME@SECONDS, e.g. drive_silent@3.0.") from None
+
+
+def emulate_rig(
+    rig: Path = typer.Option(..., "--rig", help="Rig configuration TOML: its \\[can] bus is the one emulated."),
+    protocol: Path = typer.Option(..., "--protocol", "-p", help="Protocol TOML: the simulated subject inside."),
+    subject: str = typer.Option(..., "--subject", "-s", help="Subject id from the protocol."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Random seed of the simulated subject."),
+    imu_port: str | None = typer.Option(
+        None, "--imu-port", help="Write IMU frames to this existing serial port instead of a new pseudo-terminal."
+    ),
+    imu_link: Path | None = typer.Option(
+        None, "--imu-link", help="Make this path a symlink to the pseudo-terminal (a stable \\[imu] port)."
+    ),
+    fault: list[str] = typer.Option(
+        [], "--fault", help="Inject NAME@SECONDS after the drive is enabled (repeatable); see --list-faults."
+    ),
+    list_faults: bool = typer.Option(False, "--list-faults", help="List the fault switches and exit."),
+    duration_s: float | None = typer.Option(
+        None, "--duration", min=0.1, help="Stop after this many seconds (default: until Ctrl-C)."
+    ),
+    watchdog_ms: float = typer.Option(
+        20.0, "--watchdog-ms", min=1.0, max=1000.0,
+        help="The drive's command watchdog (rig-interface.md: 20 ms). Longer only on a computer "
+        "that stalls for longer (python -m exo_cli.rig.stall_probe).",
+    ),
+) -> None:
+    """Emulate the rig (drive on CAN, IMU on a serial line) for `exo run-trial --plant rig`."""
+    from exo_cli.protocol import load_protocol
+    from exo_cli.rig.config import load_rig_file
+    from exo_cli.rig.drive import open_bus
+    from exo_cli.rig.emulator import FAULTS, RigEmulator
+
+    if list_faults:
+        for name in FAULTS:
+            typer.echo(name)
+        return
+    rig_file = load_rig_file(rig)
+    cfg = rig_file.config
+    if cfg.can.interface == "virtual":
+        raise ConfigError(
+            f"{rig}: can.interface \"virtual\" does not cross processes; for a dry run in another "
+            "process use udp_multicast (or the RigEmulator test fixture in the same process)."
+        )
+    faults = [_parse_fault(f) for f in fault]
+    for name, _ in faults:
+        if name not in FAULTS:
+            raise ConfigError(f"--fault {name!r}: unknown fault switch (known: {', '.join(FAULTS)}).")
+    proto = load_protocol(protocol)
+    subj = proto.subject(subject)
+    bus = open_bus(cfg.can, source=str(rig))
+    emu = RigEmulator(
+        bus, proto, subj, seed=seed, imu_rate_hz=cfg.imu.rate_hz, imu_port=imu_port,
+        imu_baudrate=cfg.imu.baudrate, own_bus=True, watchdog_s=watchdog_ms / 1e3,
+    )
+    for name, at in faults:
+        emu.inject_after_enable(name, at)
+    if imu_link is not None and imu_port is None:
+        if imu_link.is_symlink():
+            imu_link.unlink()
+        elif imu_link.exists():
+            emu.close()
+            raise ConfigError(f"{imu_link}: exists and is not a symlink; not replacing it.")
+        os.symlink(emu.imu_port, imu_link)
+    stop = {"now": False}
+
+    def _handle(signum: int, frame: object) -> None:
+        stop["now"] = True
+
+    previous = signal.signal(signal.SIGTERM, _handle)
+    emu.start()
+    port = str(imu_link) if imu_link is not None and imu_port is None else emu.imu_port
+    typer.echo(f"rig emulator: drive on {cfg.can.interface} channel {cfg.can.channel}, IMU on {port}")
+    if port != cfg.imu.port:
+        typer.echo(f'set [imu] port = "{port}" in {rig} (it says "{cfg.imu.port}")')
+    typer.echo("waiting for exo run-trial --plant rig; Ctrl-C to stop")
+    t_end = None if duration_s is None else time.monotonic() + duration_s
+    sessions = 0
+    reported: dict[str, float] = {}
+    try:
+        while not stop["now"] and (t_end is None or time.monotonic() < t_end):
+            time.sleep(0.1)
+            st = emu.stats
+            if st.sessions != sessions:
+                sessions = st.sessions
+                typer.echo(f"session {sessions}: the host is commanding the drive", err=False)
+            for name, t in list(st.injected.items()):
+                if reported.get(name) != t:
+                    reported[name] = t
+                    typer.echo(f"session {sessions}: injected {name}")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        emu.close()
+        if imu_link is not None and imu_port is None and imu_link.is_symlink():
+            imu_link.unlink()
+    st = emu.stats
+    typer.echo(
+        f"stopped: {st.commands} commands, {st.replies} replies, {st.watchdog_trips} watchdog trips, "
+        f"{st.imu_frames} IMU frames"
+    )
+
+
+def register(app: typer.Typer) -> None:
+    app.command("emulate-rig")(user_errors(emulate_rig))

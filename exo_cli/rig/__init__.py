@@ -1,0 +1,7 @@
+"""The real rig behind the plant interface: the motor drive over CAN, the trunk IMU over a
+serial line, the load cell from the drive (``design/rig-interface.md``), and an emulator that
+speaks the same wire protocol with the simulated plant inside.
+
+Nothing is imported here: python-can, cantools and pyserial load only when a rig module is
+imported (``exo --help`` stays fast).
+"""

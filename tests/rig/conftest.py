@@ -1,0 +1,38 @@
+"""Fixtures of the rig tests (helpers in ``rig_harness.py``)."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+
+import pytest
+
+# pseudo-terminals, and CLOCK_MONOTONIC shared between processes as time.perf_counter's clock
+collect_ignore_glob = [] if sys.platform.startswith("linux") else ["test_*.py"]
+
+
+@pytest.fixture(scope="session")
+def stall_probe() -> Iterator[object]:
+    """The machine-stall probe, running for the whole rig test session."""
+    from rig_harness import PROBE_PERIOD_S, PROBE_THRESHOLD_S
+
+    from exo_cli.rig.stall_probe import StallProbe
+
+    probe = StallProbe(threshold_s=PROBE_THRESHOLD_S, period_s=PROBE_PERIOD_S).start()
+    assert probe.clock_ok, "the probe's CLOCK_MONOTONIC is not time.perf_counter's clock"
+    yield probe
+    probe.stop()
+
+
+@pytest.fixture(scope="session")
+def lock_probe() -> Iterator[object]:
+    """Late wake-ups of a thread of this process (the interpreter lock held elsewhere)."""
+    from rig_harness import LockProbe
+
+    probe = LockProbe()
+    yield probe
+    probe.stop()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "slow: runs seconds of real time (kept in the default run)")
