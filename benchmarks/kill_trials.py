@@ -37,6 +37,8 @@ def main() -> int:
     opened = dumped = running = files_total = 0
     worst_loss = 0.0
     rows_seen: list[int] = []
+    losses: list[float] = []
+    kills_ok = 0
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.kills):
             out = Path(tmp) / f"run{i}"
@@ -45,14 +47,18 @@ def main() -> int:
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,
             )
-            # start-up (imports, compiled kernels from cache) takes about a second; the
-            # session itself 1-3 s: kill anywhere in between
-            time.sleep(rng.uniform(0.8, 2.5))
+            # wait until the trial files exist (start-up: imports, cached kernels), then kill at
+            # a random moment of the session (it lasts 1-3 s of wall time)
+            t0 = time.monotonic()
+            while len(list(out.glob("*.h5"))) < 3 and proc.poll() is None and time.monotonic() - t0 < 60:
+                time.sleep(0.01)
+            time.sleep(rng.uniform(0.0, 1.2))
             t_kill = time.time()
             proc.send_signal(signal.SIGKILL)
             proc.wait()
             files = sorted(out.glob("*.h5"))
             files_total += len(files)
+            opened_before = opened
             for f in files:
                 try:
                     with h5py.File(f, "r") as h:
@@ -64,20 +70,27 @@ def main() -> int:
                     rows_seen.append(rows)
                     if status == "running":
                         worst_loss = max(worst_loss, loss)
+                        losses.append(loss)
                 except Exception as err:
                     print(f"  {f.name}: does not open ({err})")
                     continue
                 if h5dump:
                     ok = subprocess.run([h5dump, "-H", str(f)], capture_output=True).returncode == 0
                     dumped += ok
-            print(f"kill {i + 1:2d}: {len(files)} files, rows {rows_seen[-len(files) :] if files else []}")
-    print(f"\nkills: {args.kills}; trial files found: {files_total}")
+            kills_ok += len(files) == 3 and opened - opened_before == 3
+            mine = losses[-len(files) :] if files else []
+            print(
+                f"kill {i + 1:2d}: {len(files)} files, rows {rows_seen[-len(files) :] if files else []}, "
+                f"loss {max(mine) * 1e3 if mine else 0:.0f} ms"
+            )
+    print(f"\nkills: {args.kills}; kills that left all 3 trial files readable: {kills_ok} of {args.kills}")
+    print(f"trial files found: {files_total}")
     print(f"opened with h5py: {opened} of {files_total}")
     if h5dump:
         print(f"read by h5dump -H: {dumped} of {files_total}")
     print(f"status still 'running': {running} of {opened}")
     print(f"largest loss (kill time - last flush), wall time: {worst_loss * 1e3:.0f} ms (limit 500 ms)")
-    return 0 if opened == files_total and worst_loss <= 0.5 else 1
+    return 0 if kills_ok == args.kills and worst_loss <= 0.5 else 1
 
 
 if __name__ == "__main__":

@@ -168,6 +168,8 @@ class ControlLoop:
         progress = self.progress
         last_start = 0.0
         lateness = np.zeros(n_ticks) if realtime else None
+        if writer is not None:
+            writer.inline = not realtime
         gc.collect()
         gc.freeze()
         gc.disable()
@@ -226,6 +228,8 @@ class ControlLoop:
                 if lateness is not None:
                     lateness[k] = late
                 self.buffer.count = k + 1
+                if writer is not None and not realtime:
+                    writer.drain_if_due()
                 if writer is not None and writer.error is not None and self._external_stop is None:
                     self.request_stop(sup.WRITER_FAILED, f"the trial file could not be written ({writer.error})")
                 if n_stopped == batch and k + 1 >= end_tick.max():

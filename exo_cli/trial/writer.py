@@ -201,6 +201,11 @@ class BackgroundWriter:
     Events are queued with :meth:`event` from any thread and written on the next flush. Any error
     in the thread (a full disk, a failed write) is kept in :attr:`error` and the thread stops; the
     control loop checks :attr:`error` every tick and stops the motor when it is set.
+
+    On the rig the loop sleeps most of each tick and the thread writes meanwhile. The simulated
+    plant's loop never sleeps, so a thread would get the interpreter lock only in 5 ms slices
+    (one per h5py call: a 10 ms drain took 800 ms): there the loop calls :meth:`drain_if_due`
+    between ticks instead, and the thread only stands by.
     """
 
     def __init__(self, writers: Sequence[TrialWriter], buffer: SampleBuffer, interval_s: float = 0.1) -> None:
@@ -215,6 +220,9 @@ class BackgroundWriter:
         self._written = [0] * len(self.writers)
         self._events: list[list[tuple[float, int, str, str]]] = [[] for _ in self.writers]
         self._lock = threading.Lock()
+        self._drain_lock = threading.Lock()
+        #: set by a loop that drains between its ticks (the simulated plant): the thread stands by
+        self.inline = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="exo-trial-writer", daemon=True)
 
@@ -229,23 +237,36 @@ class BackgroundWriter:
                 self._events[i].append((time_s, tick, kind, message))
 
     def _drain(self) -> None:
-        with self._lock:
-            events = self._events
-            self._events = [[] for _ in self.writers]
-        for b, w in enumerate(self.writers):
-            stop = self.buffer.stop_at(b)
-            if stop > self._written[b]:
-                w.append(self.buffer.rows(b, self._written[b], stop))
-                self._written[b] = stop
-            w.add_events(events[b])
-            w.flush()
-        self.flushes += 1
-        self.last_flush_wall = time.monotonic()
+        with self._drain_lock:
+            with self._lock:
+                events = self._events
+                self._events = [[] for _ in self.writers]
+            for b, w in enumerate(self.writers):
+                stop = self.buffer.stop_at(b)
+                if stop > self._written[b]:
+                    w.append(self.buffer.rows(b, self._written[b], stop))
+                    self._written[b] = stop
+                w.add_events(events[b])
+                w.flush()
+            self.flushes += 1
+            self.last_flush_wall = time.monotonic()
+
+    def due(self) -> bool:
+        return time.monotonic() - self.last_flush_wall >= self.interval_s
+
+    def drain_if_due(self) -> None:
+        """Write and flush now if a flush is due (the caller's thread, between two ticks)."""
+        if self.error is None and self.due() and not self._drain_lock.locked():
+            try:
+                self._drain()
+            except Exception as err:  # reported to the control loop, which stops the motor
+                self.error = err
 
     def _run(self) -> None:
         try:
-            while not self._stop.wait(self.interval_s):
-                self._drain()
+            while not self._stop.wait(self.interval_s / 2):
+                if self.due() and not self.inline:
+                    self._drain()
         except BaseException as err:
             self.error = err
 
