@@ -110,25 +110,33 @@ class DriveLink:
             f["counter"] = counter
             try:
                 data = self._encode(f)
+            except Exception as err:  # out of the DBC ranges: nothing is sent
+                self.send_errors += 1
+                self.last_send_error = f"{type(err).__name__}: {err}"
+                return -1
+            # the counter is spent before the frame leaves: the reply can be read by the receive
+            # thread before bus.send returns here, and must never echo a counter "not yet sent".
+            # A frame that then fails to go out counts as a lost command (counter_echo lags).
+            now = time.perf_counter()
+            self.counter = counter
+            self.last_send_s = now
+            self.send_times[counter] = now
+            try:
                 self.bus.send(self._message(arbitration_id=self.command_id, data=data, is_extended_id=False))
             except Exception as err:  # the drive's watchdog disables it if this persists
                 self.send_errors += 1
                 self.last_send_error = f"{type(err).__name__}: {err}"
                 return -1
-            now = time.perf_counter()
-            self.counter = counter
             self.sent += 1
-            self.last_send_s = now
-            self.send_times[counter] = now
             return counter
 
-    def counter_lag(self, echo: int, now_s: float, inflight_s: float) -> int:
-        """Commands sent at least ``inflight_s`` before ``now_s`` that ``echo`` (the drive's
-        ``counter_echo``) does not cover: rig-interface.md's "lags the last sent counter",
-        less the commands whose reply may still be on its way or not yet read."""
+    def counter_lag(self, echo: int, at_s: float, inflight_s: float) -> int:
+        """Commands sent at least ``inflight_s`` before ``at_s`` (when the DriveStatus carrying
+        ``echo`` arrived) that ``echo`` (its ``counter_echo``) does not cover: rig-interface.md's
+        "lags the last sent counter", less the commands the drive could not have applied yet."""
         c = self.counter
         times = self.send_times
-        cutoff = now_s - inflight_s
+        cutoff = at_s - inflight_s
         steps = 0
         while c != echo and times[c] > cutoff and steps < 255:
             c = (c - 1) & 0xFF

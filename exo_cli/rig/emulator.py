@@ -21,9 +21,11 @@ watchdog, or it keeps answering but ignores commands (``counter_echo`` frozen, o
 while the motor does not follow). Each switch records when it took effect
 (``time.perf_counter``), so tests can time the host's reaction.
 
-The subject's motion starts with the host's session: the simulated plant waits, standing,
-until the first DriveCommand arrives, and is rebuilt (a fresh subject) after the host has been
-silent for ``idle_reset_s``, so one emulator serves several dry runs.
+The subject follows the host's cues: until the host first enables the drive it stands upright
+(the host tares then), and at that first enable, which the protocol places at the end of the
+tare, the simulated plant becomes one that has stood through exactly ``tare_s``, so the
+subject's protocol clock is the host's from then on, however long the host took to start. After
+the host has been silent for ``idle_reset_s`` a fresh subject waits for the next dry run.
 
 Threads, not a busy loop: the physics thread sleeps to absolute deadlines and catches up when
 late, and the receive thread blocks on the bus, so an emulator in the control loop's process
@@ -108,7 +110,9 @@ class EmulatorStats:
     overruns: int = 0
     sessions: int = 0
     send_errors: int = 0
-    injected: dict[str, float] = field(default_factory=dict)
+    injected: dict[str, float] = field(default_factory=dict)  #: when each switch was turned on
+    #: when each fault first showed on the wire (the first frame it changed or left out)
+    effect: dict[str, float] = field(default_factory=dict)
 
 
 class PtyLink:
@@ -233,9 +237,9 @@ class RigEmulator:
     def _new_session_state(self) -> None:
         """Power-up state: a fresh subject standing, the drive disabled and waiting for the
         re-arm sequence (no command has arrived, so its watchdog has tripped)."""
-        self.sim = emulated_sim_plant(
-            self.protocol, self.subject, self.seed, imu_rate_hz=self.imu_rate_hz, timing=self.timing
-        )
+        self.sim = self._build_sim(0)
+        #: the subject as it is at the end of the tare: swapped in at the first enable
+        self._cued_sim: SimPlant | None = self._build_sim(int(round(self.timing.tare_s * self.timing.rate_hz)))
         self.sim.read(self._sens)
         self._active = False  #: the host has started a session (the subject's clock runs)
         self._latched = True  #: disabled until mode 0 then mode 1/2 (rig-interface.md)
@@ -253,6 +257,16 @@ class RigEmulator:
         self._faults.clear()
         for s in self._schedules:
             s.fired = False
+
+    def _build_sim(self, standing_ticks: int) -> SimPlant:
+        """The subject's simulated plant, advanced ``standing_ticks`` with the drive disabled."""
+        sim = emulated_sim_plant(
+            self.protocol, self.subject, self.seed, imu_rate_hz=self.imu_rate_hz, timing=self.timing
+        )
+        for _ in range(standing_ticks):
+            sim.command(self._zero_cmd)
+            sim.advance()
+        return sim
 
     def _snapshot(self) -> tuple[float, float, float, float, int]:
         s = self._sens[0]
@@ -288,7 +302,12 @@ class RigEmulator:
             options.setdefault("frame", self._last_frame)
         self._faults[fault] = options
         self.stats.injected[fault] = now
+        self.stats.effect.pop(fault, None)
         return now
+
+    def _effect(self, fault: str) -> None:
+        if fault not in self.stats.effect:
+            self.stats.effect[fault] = time.perf_counter()
 
     def clear(self, fault: str) -> None:
         """Turn a switch off (a fault flag stays latched until the re-arm sequence)."""
@@ -351,6 +370,7 @@ class RigEmulator:
             self.stats.sessions += 1
         ignore = self._faults.get("ignore_commands")
         if ignore is not None:
+            self._effect("ignore_commands")
             if ignore.get("echo", False):
                 self._echo = counter
             return
@@ -372,6 +392,7 @@ class RigEmulator:
         """DriveStatus, then DriveSensors (rig-interface.md: "sent right after DriveStatus")."""
         faults = self._faults
         if "drive_silent" in faults:
+            self._effect("drive_silent")
             return
         vel, cur, force, pos, enabled = self._snap
         if self._latched or self._fault_flags:
@@ -381,6 +402,7 @@ class RigEmulator:
         if spike is not None:
             if time.perf_counter() < self._spike_until:
                 force += float(spike["spike_n"])
+                self._effect("force_spike")
             else:
                 faults.pop("force_spike", None)
         try:
@@ -393,7 +415,13 @@ class RigEmulator:
             )
             message = self._message
             self.bus.send(message(arbitration_id=self.db.status.frame_id, data=status, is_extended_id=False))
-            if "sensors_silent" not in faults:
+            if self._fault_flags and "fault_flag" in faults:
+                self._effect("fault_flag")
+            if self._wd_flag and "watchdog_trip" in faults:
+                self._effect("watchdog_trip")
+            if "sensors_silent" in faults:
+                self._effect("sensors_silent")
+            else:
                 sensors = self.db.sensors.encode({"cable_force": _clamp(force, 2.1e7), "position": _clamp(pos, 2.1e5)})
                 self.bus.send(message(arbitration_id=self.db.sensors.frame_id, data=sensors, is_extended_id=False))
             self.stats.replies += 1
@@ -425,6 +453,10 @@ class RigEmulator:
             if now - self._last_cmd_s > self.idle_reset_s:
                 self._new_session_state()  # the host has gone: the next one gets a fresh subject
                 return
+            if self.enabled_since is not None and self._cued_sim is not None:
+                self.sim, self._cued_sim = self._cued_sim, None  # the subject's clock: the host's
+                if self._fault_flags:
+                    self.sim.inject_fault(0, self._fault_flags)
             cmd = self._cmd_in
             mode, vel, cur = (0, 0.0, 0.0) if (self._latched or self._fault_flags) else self._cmd
             cmd[0, C_MODE] = mode
@@ -447,6 +479,9 @@ class RigEmulator:
 
     def _send_imu(self, now: float) -> None:
         faults = self._faults
+        for name in ("imu_stop", "imu_freeze", "imu_garbage", "imu_bad_crc", "imu_nan"):
+            if name in faults:
+                self._effect(name)
         if "imu_stop" in faults:
             return
         if "imu_freeze" in faults:

@@ -85,10 +85,11 @@ FAULT_FLAGS = FLAG_FAULT | FLAG_OVERCURRENT | FLAG_OVERTEMP
 #: commands sit unread, and the counter_echo lag looks like lost commands. 0.5 ms is longer
 #: than the loop's 0.3 ms final spin, so it does not cut into the spin.
 SWITCH_INTERVAL_S = 0.0005
-#: a command's reply may still be on its way this long after it was sent (round trip p99 about
-#: 0.3 ms on a quiet machine, engineering-notes.md; about 1 ms here under load); younger
-#: commands do not count in the counter_echo lag. A frozen echo is still seen within
-#: max_counter_lag ticks plus this.
+#: counter_echo lag: the commands sent at least this long before a DriveStatus arrived that its
+#: counter_echo does not cover (round trip p99 about 0.3 ms on a quiet machine,
+#: engineering-notes.md; a drive working through a backlog, or an emulator waiting for the
+#: interpreter lock, a few ms). A frozen echo is still seen within max_counter_lag ticks plus
+#: this.
 INFLIGHT_S = 0.003
 
 
@@ -333,7 +334,9 @@ class RigPlant(Plant):
             row[S_MOTOR_VELOCITY] = st[1]
             row[S_MOTOR_CURRENT] = st[2]
             row[S_DRIVE_FLAGS] = st[3]
-            row[S_COUNTER_LAG] = link.counter_lag(st[4], now, INFLIGHT_S)
+            # against the commands sent before this DriveStatus arrived (by its bus time stamp):
+            # a receive thread that fell behind after a stall does not look like lost commands
+            row[S_COUNTER_LAG] = link.counter_lag(st[4], st[0], INFLIGHT_S)
             row[S_FORCE] = se[1]
             row[S_MOTOR_POSITION] = se[2]
             # the older of the pair: the load cell is as vital as the status

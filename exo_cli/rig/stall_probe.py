@@ -14,6 +14,7 @@ trials.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -68,10 +69,8 @@ class StallProbe:
             t = threading.Thread(target=self._read, args=(proc, cpu), name=f"stall-probe-{cpu}", daemon=True)
             self._readers.append(t)
             t.start()
-        try:
+        with contextlib.suppress(threading.BrokenBarrierError):
             self._ready.wait(timeout_s)
-        except threading.BrokenBarrierError:
-            pass
         return self
 
     def _read(self, proc: subprocess.Popen[str], cpu: int) -> None:
@@ -82,10 +81,8 @@ class StallProbe:
             if parts and parts[0] == "clock":
                 # the same clock as perf_counter here? (it is on Linux)
                 self.clock_ok = abs(float(parts[1]) - time.perf_counter()) < 0.5
-                try:
+                with contextlib.suppress(threading.BrokenBarrierError):
                     self._ready.wait(0.0 if self._ready.broken else 5.0)
-                except threading.BrokenBarrierError:
-                    pass
             elif len(parts) == 2:
                 out.append((float(parts[0]), float(parts[1])))
 

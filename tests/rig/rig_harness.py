@@ -160,6 +160,12 @@ class FrameListener:
                 return f.t
         return None
 
+    def first_mode0_frame_after(self, t0: float) -> Frame | None:
+        for f in list(self.frames):
+            if f.t >= t0 and f.mode == 0:
+                return f
+        return None
+
     def first_enable(self) -> float | None:
         for f in list(self.frames):
             if f.mode in (1, 2):
@@ -167,16 +173,15 @@ class FrameListener:
         return None
 
     def hold_after(self, t0: float, plant: Any) -> tuple[float, int]:
-        """How long (s) the host kept sending mode 0 from the first mode-0 frame the listener
-        received after ``t0``, by the host's own send times (``DriveLink.send_times``, looked up
-        by the frames' counters: independent of when this thread got to read them), and how
-        many mode-0 frames there were."""
+        """How long (s) the host kept sending mode 0 after it decided to stop (the plant's
+        latch time, just before the first mode-0 frame) to the last mode-0 frame the listener
+        received, by the host's own send time of that frame (``DriveLink.send_times``, looked
+        up by its counter: independent of when this thread got to read it); and how many
+        mode-0 frames came from ``t0`` on."""
         zeros = [f for f in list(self.frames) if f.t >= t0 and f.mode == 0]
-        if not zeros:
-            return 0.0, 0
-        assert len(zeros) < 256, "the counter wrapped: send_times no longer holds the first frame"
-        times = plant.link.send_times
-        return times[zeros[-1].counter] - times[zeros[0].counter], len(zeros)
+        if not zeros or plant._stop_s is None:
+            return 0.0, len(zeros)
+        return plant.link.send_times[zeros[-1].counter] - plant._stop_s, len(zeros)
 
     def close(self) -> None:
         self._stop.set()

@@ -6,18 +6,19 @@ DriveCommand after the injection (``time.perf_counter``); the test asserts
 
     latency - machine stall  <=  timeout + ticks + MARGIN_S
 
-where ``timeout`` is the configured one under test (design/rig-interface.md values), ``ticks``
-is the host's sampling (1 tick) plus, where the fault reaches the host in a DriveStatus, the
-reply path (DriveStatus comes once per received command, so a value changed just after a
-command is seen one tick later), MARGIN_S the scheduling allowance of ``rig_harness`` (2.5 ms: four thread hand-offs in this
-one process, 0.5 ms each, plus tick lateness)
-and ``machine stall`` the time the stall probe saw the whole machine frozen inside the
-interval (see ``rig_harness``). The reason must be in ``/events`` and ``abort_reason``, the file
-readable and ``aborted``, and mode 0 must keep coming for at least 100 ms.
+``timeout`` is the configured one under test (the design/rig-interface.md values); ``ticks``
+the host's sampling (1 tick), plus one where the fault reaches the host in a DriveStatus
+(DriveStatus comes once per received command: a value changed just after a command is seen one
+tick later) or one IMU period where it comes in the next IMU frame; MARGIN_S the scheduling
+allowance of ``rig_harness`` (2.5 ms: up to four thread hand-offs in this one process, 0.5 ms
+each, plus tick lateness); ``machine stall`` the time the stall probe saw every CPU frozen at
+once inside the interval (see ``rig_harness``). The reason must be in ``/events`` and
+``abort_reason``, the file readable and ``aborted``, and mode 0 must keep coming for at least
+100 ms (by the host's own send times).
 
 Only the timeout under test has its design value; the others are relaxed so that a machine
-freeze before the injection does not stop the trial for another reason (an attempt that a
-freeze stopped early is repeated, at most ``ATTEMPTS`` times).
+freeze does not stop the trial for another reason first. A disturbed attempt is repeated (at
+most ``ATTEMPTS``; each repeat is printed with its cause, see :func:`run_fault`).
 """
 
 from __future__ import annotations
@@ -84,12 +85,13 @@ def run_fault(
     extra_safety: dict[str, Any] | None = None, reason: str = "", bound_s: float | None = None,
     lock_probe: Any = None,
 ) -> FaultRun:
-    """One fault on a fresh emulated rig, checked; an attempt is repeated (at most ATTEMPTS)
-    only when it was disturbed: the trial stopped before the injection, or the stop missed its
-    bound or its reason while, in that window, the loop itself was late (the file's /timing
-    lateness above MARGIN_S), a thread of this process could not run for longer than MARGIN_S
-    (the lock probe) or one CPU stood still that long (the stall probe): scheduling, which the loop benchmark measures, not the safety
-    logic under test. Anything else fails at once; every repeat is printed."""
+    """One fault on a fresh emulated rig, checked. An attempt is repeated only when it was
+    disturbed: the trial stopped before the injection, or the stop missed its bound or its
+    reason while, in the window, the loop was late (its /timing lateness above MARGIN_S), a
+    thread of this process could not run for longer than MARGIN_S (the lock probe), one CPU
+    stood still that long (the stall probe), or the emulator or the listener, the test's own
+    parts, were more than 0.5 ms late. Those are scheduling, which the loop benchmark
+    measures, not the safety logic under test. Anything else fails at once."""
     safety = {**RELAXED_SAFETY, **(extra_safety or {}), **tested}
     limits = {**RELAXED_LIMITS, **{k: v for k, v in tested.items() if k in RELAXED_LIMITS}}
     notes: list[str] = []
@@ -104,11 +106,15 @@ def run_fault(
             result, plant = run_on_emulated_rig(rig, proto_path, "S1", d / "out")
             t_enable = rig.listener.first_enable() or 0.0
             t_inj = rig.emulator.stats.injected.get(fault)
-            t_stop = rig.listener.first_mode0_after(t_inj) if t_inj is not None else None
+            # the stop: the first mode-0 frame once the drive was enabled; and when the host sent
+            # it (its own send time, looked up by the frame's counter)
+            stop = rig.listener.first_mode0_frame_after(t_enable)
+            t_stop = stop.t if stop is not None else None
+            sent = plant.link.send_times[stop.counter] if stop is not None else 0.0
             span, count = rig.listener.hold_after(t_stop, plant) if t_stop is not None else (0.0, 0)
         o = result.outcomes[0]
-        if t_inj is None or t_stop is None:
-            t_end = rig.listener.first_mode0_after(t_enable) or t_enable
+        if t_inj is None or t_stop is None or sent < t_inj:
+            t_end = t_stop or t_enable
             notes.append(f"attempt {attempt}: stopped before the injection ({o.reason}); longest machine "
                          f"stall before it {probe.longest(t_enable - 0.05, t_end) * 1e3:.0f} ms")
             continue
@@ -125,11 +131,20 @@ def run_fault(
         late = loop_lateness_before_stop(run)
         held = lock_probe.longest(t_inj - 0.001, t_stop) if lock_probe is not None else 0.0
         cpu = probe.longest(t_inj - 0.001, t_stop)
-        if late > MARGIN_S or held > MARGIN_S or cpu > MARGIN_S:
+        # the emulator's own delay: its next frame carrying the fault should follow the injection
+        # within one command (1 ms) or IMU (2 ms) period
+        period = IMU_PERIOD_S if fault.startswith("imu_") else TICK_S
+        effect = rig.emulator.stats.effect.get(fault, t_inj)
+        emu_late = effect - t_inj - period
+        # and the listener's: it received the frame this long after the host sent it
+        listener_late = t_stop - sent
+        disturbed = max(late, held, cpu) > MARGIN_S or max(emu_late, listener_late) > 0.0005
+        if disturbed:
             notes.append(
                 f"attempt {attempt}: {o.reason!r} {run.net_latency_s * 1e3:.1f} ms net; in the window the "
                 f"loop was {late * 1e3:.1f} ms late, the interpreter lock held {held * 1e3:.1f} ms, a CPU "
-                f"stalled {cpu * 1e3:.1f} ms"
+                f"stalled {cpu * 1e3:.1f} ms, the emulator {max(emu_late, 0.0) * 1e3:.1f} ms and the "
+                f"listener {listener_late * 1e3:.1f} ms late"
             )
             continue
         return run  # undisturbed and wrong: check_stopped says why

@@ -148,7 +148,7 @@ def test_an_unknown_mode_sends_mode_0(open_rig) -> None:
     assert got and all(f.mode == 0 for f in got) and plant.bad_commands == 1
 
 
-def test_safe_stop_then_close_holds_mode_0_for_100_ms(open_rig) -> None:
+def test_safe_stop_then_close_holds_mode_0_for_100_ms(open_rig, stall_probe) -> None:
     rig, plant = open_rig
     plant.start()
     cmd = new_commands(1)
@@ -165,7 +165,12 @@ def test_safe_stop_then_close_holds_mode_0_for_100_ms(open_rig) -> None:
     after = frames_after(rig.listener, t_stop)
     assert after and all(f.mode == 0 for f in after)
     span, count = rig.listener.hold_after(t_stop, plant)
-    assert span >= 0.1 and count >= 80
+    # the keep-alive aims at 1 kHz (a loaded machine's sleep overshoot and the threads of this
+    # process make it 200-900 Hz here): what matters is no gap the drive's 20 ms watchdog
+    # would notice, unless the machine itself froze
+    times = sorted(plant.link.send_times[f.counter] for f in after)
+    gap = max(b - a for a, b in itertools.pairwise(times))
+    assert span >= 0.1 and count >= 20 and gap < 0.02 + stall_probe.longest(t_stop, t_closed)
     assert not frames_after(rig.listener, t_closed + 0.01)  # the bus is closed: silence
     plant.safe_stop()  # callable again after close, never raises
     plant.close()

@@ -1,0 +1,289 @@
+"""Benchmark: the rig's 1 kHz control loop against the rig emulator (issue 5 targets).
+
+The real path: ``run_session`` with a :class:`~exo_cli.rig.plant.RigPlant` (CAN over python-can,
+the IMU over a pseudo-terminal), so the loop is ``ControlLoop`` with its ``RealTimeClock``
+(absolute deadlines, sleep then a 0.3 ms spin, the garbage collector frozen, the file written
+by the writer thread). For every tick its lateness against its deadline t0 + k dt (the loop's
+own /timing record). Then, in the same run, the same session with the clock swapped for a naive
+``time.sleep(dt)`` after each tick (what peers.md warns about), and the figures side by side:
+
+    median, p99 (target <= 200 us), p99.9 (<= 500 us), ticks later than 1 ms (<= 1 in 10 000),
+    mean rate against 1 kHz (within 0.05 %)
+
+The emulator runs in another process by default (``--emulator process``: python-can
+``udp_multicast``, as a real drive is another computer) or in this one (``--emulator thread``:
+python-can ``virtual``, sharing the interpreter lock). A stall probe (one sleeping process per
+CPU, ``exo_cli.rig.stall_probe``) measures how long the machine itself stood still meanwhile,
+and late ticks are split into those a machine stall explains and the rest.
+
+So that a 60 s run measures timing instead of ending at the first machine freeze (a safety
+stop is the right answer to one, and the fault tests show it), the host's drive and IMU
+timeouts are 1 s here and the counter_echo lag check is out of reach (255: after a long freeze
+the loop runs its missed ticks back to back, and an emulator in this process answers them late),
+set in code because the rig file and the protocol refuse such values; the emulator's watchdog
+is 1 s. Everything else is the production path. Not a test; prints figures.
+
+Usage: ``python benchmarks/bench_rig_loop.py [--seconds 60] [--emulator process|thread]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+PROTOCOL = ROOT / "protocols" / "stoop-8s.toml"
+GROUP = "239.74.163.{}"
+BENCH_SAFETY = {
+    "safety.drive_timeout_s": 1.0, "safety.imu_timeout_s": 1.0,
+    "safety.max_angle_step_rad": 3.0, "safety.max_force_rate_n_s": 1e7,
+}
+
+
+def overrides(seconds: float) -> dict[str, Any]:
+    cycles = max(1, int((seconds - 3.0) // 8.0))
+    lead_out = max(0.2, seconds - 2.0 - 8.0 * cycles)
+    return {"timing.cycles": cycles, "timing.lead_out_s": lead_out, **BENCH_SAFETY}
+
+
+# --- the emulator in another process --------------------------------------------------------
+def serve_emulator(args: argparse.Namespace) -> int:
+    import can
+
+    from exo_cli.protocol import load_protocol
+    from exo_cli.rig.emulator import RigEmulator
+
+    proto = load_protocol(PROTOCOL, overrides=json.loads(args.overrides))
+    bus = can.Bus(interface="udp_multicast", channel=args.channel)
+    emu = RigEmulator(bus, proto, proto.subject("S1"), own_bus=True, watchdog_s=1.0, idle_reset_s=0.5)
+    emu.start()
+    print(f"IMU {emu.imu_port}", flush=True)
+    try:
+        sys.stdin.readline()  # until the parent closes our stdin
+    finally:
+        emu.close()
+        st = emu.stats
+        print(f"emulator: {st.commands} commands, {st.replies} replies, {st.overruns} overruns", flush=True)
+    return 0
+
+
+class Emulator:
+    """The emulator in a child process (udp_multicast) or in this one (virtual)."""
+
+    def __init__(self, mode: str, ov: dict[str, Any]) -> None:
+        self.mode = mode
+        self.proc: subprocess.Popen[str] | None = None
+        self.emu: Any = None
+        if mode == "process":
+            self.interface, self.channel = "udp_multicast", GROUP.format(100 + os.getpid() % 100)
+            self.proc = subprocess.Popen(
+                [sys.executable, __file__, "--serve-emulator", "--channel", self.channel,
+                 "--overrides", json.dumps(ov)],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
+            )
+            assert self.proc.stdout is not None
+            line = self.proc.stdout.readline()
+            if not line.startswith("IMU "):
+                raise SystemExit(f"the emulator process did not start: {line!r}")
+            self.imu_port = line.split(" ", 1)[1].strip()
+        else:
+            import can
+
+            from exo_cli.protocol import load_protocol
+            from exo_cli.rig.emulator import RigEmulator
+
+            self.interface, self.channel = "virtual", f"bench-{uuid.uuid4().hex[:6]}"
+            proto = load_protocol(PROTOCOL, overrides=ov)
+            bus = can.Bus(interface="virtual", channel=self.channel)
+            self.emu = RigEmulator(bus, proto, proto.subject("S1"), own_bus=True, watchdog_s=1.0, idle_reset_s=0.5)
+            self.emu.start()
+            self.imu_port = self.emu.imu_port
+
+    def close(self) -> None:
+        if self.proc is not None:
+            assert self.proc.stdin is not None and self.proc.stdout is not None
+            self.proc.stdin.close()
+            print("  " + self.proc.stdout.read().strip())
+            self.proc.wait(timeout=10)
+        if self.emu is not None:
+            self.emu.close()
+
+
+# --- the clocks ------------------------------------------------------------------------------
+def recording_clock() -> type:
+    """The production RealTimeClock, remembering its t0 (to place ticks on the probe's clock)."""
+    from exo_cli.run.clock import RealTimeClock
+
+    class RecordingClock(RealTimeClock):
+        started: ClassVar[list[float]] = []
+
+        def start(self) -> None:
+            super().start()
+            RecordingClock.started.append(self.t0_ns * 1e-9)
+
+    return RecordingClock
+
+
+class NaiveSleepClock:
+    """The naive loop: ``time.sleep(dt)`` after each tick, no deadline; lateness still measured
+    against the absolute deadlines t0 + k dt."""
+
+    realtime = True
+    started: ClassVar[list[float]] = []
+
+    def __init__(self, rate_hz: float, spin_s: float = 0.0) -> None:
+        self.dt = 1.0 / rate_hz
+        self.t0 = 0.0
+
+    def start(self) -> None:
+        self.t0 = time.perf_counter()
+        NaiveSleepClock.started.append(self.t0)
+
+    def now_s(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def wait(self, k: int) -> float:
+        if k:
+            time.sleep(self.dt)
+        return max(0.0, time.perf_counter() - (self.t0 + k * self.dt))
+
+
+# --- one run ---------------------------------------------------------------------------------
+def run_once(emu: Emulator, ov: dict[str, Any], clock_cls: type, out: Path, probe: Any) -> dict[str, Any]:
+    import exo_cli.run.session as session
+    from exo_cli.protocol import load_protocol
+    from exo_cli.rig.config import CanConfig, ImuConfig, LimitsConfig, RigConfig, RigFile
+    from exo_cli.rig.plant import RigPlant
+    from exo_cli.run.session import SessionOptions, run_session
+
+    proto = load_protocol(PROTOCOL, overrides=ov)
+    # out of reach of a machine freeze: see the module docstring (validation would refuse 255)
+    safety = dataclasses.replace(proto.body.safety, max_counter_lag=255)
+    proto = dataclasses.replace(proto, body=dataclasses.replace(proto.body, safety=safety))
+    subj = proto.subject("S1")
+    cfg = RigConfig(
+        can=CanConfig(interface=emu.interface, channel=emu.channel),
+        imu=ImuConfig(port=emu.imu_port),
+        limits=LimitsConfig(drive_timeout_s=1.0, imu_timeout_s=1.0),  # built in code: see the docstring
+    )
+    rig = RigFile(path=out / "bench-rig.toml", text="(built in bench_rig_loop.py)", config=cfg)
+    plant = RigPlant(rig, proto.body.safety, proto.body.timing, cue=None)
+    plant.open()
+    saved = session.RealTimeClock
+    session.RealTimeClock = clock_cls  # type: ignore[misc]
+    ru0 = resource.getrusage(resource.RUSAGE_SELF)
+    try:
+        res = run_session(proto, [subj], SessionOptions(out=out, force=True), plant=plant)
+    finally:
+        session.RealTimeClock = saved  # type: ignore[misc]
+        plant.close()
+    ru1 = resource.getrusage(resource.RUSAGE_SELF)
+    o = res.outcomes[0]
+    n = int(o.rows)
+    tim = res.buffer.data["timing"][0, :n]
+    period, compute, late = tim[:, 0], tim[:, 1], tim[:, 2]
+    t0 = clock_cls.started[-1]
+    dt = 1.0 / proto.body.timing.rate_hz
+    deadlines = t0 + np.arange(n) * dt
+    explained = 0
+    for k in np.flatnonzero(late > 1e-3):
+        start = deadlines[k] + late[k]
+        if probe.longest(start - 10 * late[k] - 0.005, start) >= 0.5 * late[k]:
+            explained += 1
+    wall = deadlines[-1] + late[-1] - t0
+    return {
+        "status": o.status, "reason": o.reason, "ticks": n,
+        "median": float(np.median(late)), "p99": float(np.percentile(late, 99)),
+        "p999": float(np.percentile(late, 99.9)), "max": float(late.max()),
+        "late_1ms": int(np.count_nonzero(late > 1e-3)), "late_1ms_explained": explained,
+        "rate_hz": (n - 1) / float(np.sum(period[1:])),
+        "compute_median": float(np.median(compute)), "compute_p99": float(np.percentile(compute, 99)),
+        "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime), "wall_s": float(wall),
+        "frozen_s": probe.frozen_s(t0, t0 + wall), "stalls_5ms": sum(
+            1 for a, b in probe.overlapping(t0, t0 + wall) if b - a > 0.005
+        ),
+    }
+
+
+def fmt_us(x: float) -> str:
+    return f"{x * 1e6:10.0f} us" if x < 0.1 else f"{x * 1e3:10.1f} ms"
+
+
+def report(loop: dict[str, Any], naive: dict[str, Any]) -> None:
+    def ratio(a: float, b: float) -> str:
+        return f"{b / a:9.1f}x" if a > 0 else "        -"
+
+    def row(name: str, a: str, b: str, r: str = "", target: str = "") -> None:
+        print(f"{name:28s}{a:>22s}{b:>20s}{r:>12s}   {target}")
+
+    print()
+    row("", "loop (RealTimeClock)", "naive sleep(dt)", "naive/loop", "target")
+    for key, name, target in (
+        ("median", "lateness median", ""), ("p99", "lateness p99", "<= 200 us"),
+        ("p999", "lateness p99.9", "<= 500 us"), ("max", "lateness max", ""),
+    ):
+        row(name, fmt_us(loop[key]), fmt_us(naive[key]), ratio(loop[key], naive[key]), target)
+    per = [r["late_1ms"] / r["ticks"] * 1e4 for r in (loop, naive)]
+    row("later than 1 ms per 10 000", f"{per[0]:.1f}", f"{per[1]:.1f}", ratio(per[0], per[1]), "<= 1")
+    exp = [r["late_1ms_explained"] / r["ticks"] * 1e4 for r in (loop, naive)]
+    row("  of which a machine stall", f"{exp[0]:.1f}", f"{exp[1]:.1f}")
+    row("mean rate (Hz)", f"{loop['rate_hz']:.3f}", f"{naive['rate_hz']:.3f}")
+    dev = [100.0 * (r["rate_hz"] - 1000.0) / 1000.0 for r in (loop, naive)]
+    row("  off 1 kHz (%)", f"{dev[0]:+.4f}", f"{dev[1]:+.4f}", "", "within 0.05 %")
+    row(
+        "tick compute median / p99",
+        f"{loop['compute_median'] * 1e6:.0f} / {loop['compute_p99'] * 1e6:.0f} us",
+        f"{naive['compute_median'] * 1e6:.0f} / {naive['compute_p99'] * 1e6:.0f} us",
+    )
+    cpu = [f"{100 * r['cpu_s'] / r['wall_s']:.0f} %" for r in (loop, naive)]
+    row("CPU of this process", cpu[0], cpu[1])
+    row("machine frozen (all CPUs)", f"{loop['frozen_s'] * 1e3:.0f} ms", f"{naive['frozen_s'] * 1e3:.0f} ms")
+    row("machine stalls > 5 ms", str(loop["stalls_5ms"]), str(naive["stalls_5ms"]))
+    for name, r in (("loop", loop), ("naive", naive)):
+        if r["status"] != "complete":
+            print(f"note: the {name} run ended {r['status']}: {r['reason']}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--emulator", choices=("process", "thread"), default="process")
+    ap.add_argument("--serve-emulator", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--channel", default="", help=argparse.SUPPRESS)
+    ap.add_argument("--overrides", default="{}", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.serve_emulator:
+        return serve_emulator(args)
+
+    from exo_cli.rig.stall_probe import StallProbe
+
+    ov = overrides(args.seconds)
+    print(f"bench_rig_loop: {args.seconds:g} s per run, emulator in a {args.emulator}, "
+          f"{os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp, StallProbe(threshold_s=0.001) as probe:
+        for name, clock in (("loop", recording_clock()), ("naive", NaiveSleepClock)):
+            emu = Emulator(args.emulator, ov)
+            try:
+                print(f"- {name} run ...", flush=True)
+                results[name] = run_once(emu, ov, clock, Path(tmp) / name, probe)
+            finally:
+                emu.close()
+    report(results["loop"], results["naive"])
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
