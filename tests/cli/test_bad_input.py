@@ -108,6 +108,63 @@ def reproduce_into_full_folder(d: Path, _trial: Path) -> list[str]:
     return ["reproduce", "--out", str(d / "rep"), "-q"]
 
 
+RIG_OK = (
+    '[can]\ninterface = "virtual"\nchannel = "exo-bad-input"\nbitrate = 1000000\n'
+    '[imu]\nport = "/dev/null"\nbaudrate = 921600\n'
+    "[limits]\nmax_force_n = 250.0\ndrive_timeout_s = 0.010\nimu_timeout_s = 0.020\n"
+)
+
+
+def rig_file(text: str) -> Callable[[Path, Path], list[str]]:
+    def setup(d: Path, _trial: Path) -> list[str]:
+        (d / "rig.toml").write_text(text)
+        return [
+            "run-trial",
+            str(PROTOCOL),
+            "-s",
+            "S1",
+            "--plant",
+            "rig",
+            "--rig",
+            str(d / "rig.toml"),
+            "-q",
+            "--out",
+            str(d / "o"),
+        ]
+
+    return setup
+
+
+LIVE_WRITER = """
+import sys, time
+import numpy as np
+from exo_cli.analysis.synthetic import SyntheticSpec, synthetic_attrs, synthetic_signals
+from exo_cli.trial.writer import TrialWriter
+spec = SyntheticSpec(cycles=2)
+sig = synthetic_signals(spec)
+sig["drive_mode"] = np.ones(len(sig["time"]), dtype=np.int8)
+attrs = {k: v for k, v in synthetic_attrs(spec).items() if k not in ("schema", "status", "abort_reason")}
+w = TrialWriter(sys.argv[1], attrs, truth=False, timing=False)
+w.append({"signals": {k: v[: len(v) // 3] for k, v in sig.items()}})
+w.flush()
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def file_being_written(d: Path, _trial: Path) -> list[str]:
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", LIVE_WRITER, str(d / "live.h5")], stdout=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == b"ready"
+    _LIVE.append(proc)
+    return ["analyze", str(d / "live.h5")]
+
+
+_LIVE: list[object] = []
+
+
 CASES = [
     # --- protocol files
     Case("protocol-bad-toml", protocol_with(lambda t: t + "\n[timing\n"), "not valid TOML", 2),
@@ -211,6 +268,38 @@ CASES = [
         2,
     ),
     Case("reproduce-into-full-folder", reproduce_into_full_folder, "not empty; use --force"),
+    Case("trial-still-being-written", file_being_written, "no complete cycle"),
+    # --- rig files
+    Case("rig-bad-toml", rig_file("[can\n"), "not valid TOML", 2),
+    Case(
+        "rig-unknown-key",
+        rig_file(RIG_OK.replace("bitrate = 1000000", "bitrate = 1000000\nspeed = 3")),
+        "can.speed is not a known key",
+        2,
+    ),
+    Case(
+        "rig-wrong-type",
+        rig_file(RIG_OK.replace("bitrate = 1000000", 'bitrate = "fast"')),
+        "can.bitrate must be an integer",
+        2,
+    ),
+    Case(
+        "rig-negative-timeout",
+        rig_file(RIG_OK.replace("drive_timeout_s = 0.010", "drive_timeout_s = -0.01")),
+        "limits.drive_timeout_s must be greater than 0",
+        2,
+    ),
+    Case(
+        "rig-missing-file",
+        lambda d, _t: ["run-trial", str(PROTOCOL), "-s", "S1", "--plant", "rig", "--rig", str(d / "none.toml"), "-q"],
+        "none.toml",
+        2,
+    ),
+    Case(
+        "rig-imu-port-missing",
+        rig_file(RIG_OK.replace("/dev/null", "/dev/exo-no-such-tty")),
+        "cannot open the IMU port /dev/exo-no-such-tty",
+    ),
 ]
 
 
@@ -243,3 +332,6 @@ def test_bad_input(case: Case, tmp_path: Path, good_trial: Path) -> None:
     for name, digest in before.items():
         assert after.get(name) == digest, f"{name} changed"
     assert hashlib.sha256(good_trial.read_bytes()).hexdigest() == trial_before
+    for proc in _LIVE:
+        proc.kill()  # type: ignore[attr-defined]
+    _LIVE.clear()
