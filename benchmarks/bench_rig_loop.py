@@ -46,6 +46,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOL = ROOT / "protocols" / "stoop-8s.toml"
 GROUP = "239.74.163.{}"
+CLEAR_S = 0.05  #: a tick this long after the end of a machine stall counts as clear of it
 BENCH_SAFETY = {
     "safety.drive_timeout_s": 1.0, "safety.imu_timeout_s": 1.0,
     "safety.max_angle_step_rad": 3.0, "safety.max_force_rate_n_s": 1e7,
@@ -203,7 +204,19 @@ def run_once(emu: Emulator, ov: dict[str, Any], clock_cls: type, out: Path, prob
         if probe.longest(start - 10 * late[k] - 0.005, start) >= 0.5 * late[k]:
             explained += 1
     wall = deadlines[-1] + late[-1] - t0
+    # the ticks clear of the machine: no CPU stalled for more than 2 ms from 2 ms before the
+    # tick's deadline back to CLEAR_S before it (the loop catches up within that)
+    clear = np.ones(n, dtype=bool)
+    for a, b in probe.overlapping(t0 - CLEAR_S, t0 + wall + 0.01):
+        if b - a > 0.002:
+            k0 = max(0, int((a - 0.002 - t0) / dt))
+            k1 = min(n, int((b + CLEAR_S - t0) / dt) + 1)
+            clear[k0:k1] = False
+    lc = late[clear] if clear.any() else np.zeros(1)
     return {
+        "clear_ticks": int(clear.sum()), "clear_median": float(np.median(lc)),
+        "clear_p99": float(np.percentile(lc, 99)), "clear_p999": float(np.percentile(lc, 99.9)),
+        "clear_late_1ms": int(np.count_nonzero(lc > 1e-3)),
         "status": o.status, "reason": o.reason, "ticks": n,
         "median": float(np.median(late)), "p99": float(np.percentile(late, 99)),
         "p999": float(np.percentile(late, 99.9)), "max": float(late.max()),
@@ -215,6 +228,25 @@ def run_once(emu: Emulator, ov: dict[str, Any], clock_cls: type, out: Path, prob
             1 for a, b in probe.overlapping(t0, t0 + wall) if b - a > 0.005
         ),
     }
+
+
+class NoProbe:
+    """Stands in for the stall probe with ``--no-probe``: sees no stalls."""
+
+    def __enter__(self) -> NoProbe:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+    def overlapping(self, t0: float, t1: float) -> list[tuple[float, float]]:
+        return []
+
+    def longest(self, t0: float, t1: float) -> float:
+        return 0.0
+
+    def frozen_s(self, t0: float, t1: float, less_s: float = 0.0) -> float:
+        return 0.0
 
 
 def fmt_us(x: float) -> str:
@@ -251,6 +283,13 @@ def report(loop: dict[str, Any], naive: dict[str, Any]) -> None:
     row("CPU of this process", cpu[0], cpu[1])
     row("machine frozen (all CPUs)", f"{loop['frozen_s'] * 1e3:.0f} ms", f"{naive['frozen_s'] * 1e3:.0f} ms")
     row("machine stalls > 5 ms", str(loop["stalls_5ms"]), str(naive["stalls_5ms"]))
+    print(f"\nticks clear of machine stalls (none over 2 ms from {CLEAR_S * 1e3:.0f} ms before the deadline on):")
+    row("  clear ticks", f"{loop['clear_ticks']} of {loop['ticks']}", f"{naive['clear_ticks']} of {naive['ticks']}")
+    for key, name, target in (("clear_median", "  lateness median", ""), ("clear_p99", "  lateness p99", "<= 200 us"),
+                              ("clear_p999", "  lateness p99.9", "<= 500 us")):
+        row(name, fmt_us(loop[key]), fmt_us(naive[key]), ratio(loop[key], naive[key]), target)
+    cl = [r["clear_late_1ms"] / max(r["clear_ticks"], 1) * 1e4 for r in (loop, naive)]
+    row("  later than 1 ms per 10 000", f"{cl[0]:.1f}", f"{cl[1]:.1f}", "", "<= 1")
     for name, r in (("loop", loop), ("naive", naive)):
         if r["status"] != "complete":
             print(f"note: the {name} run ended {r['status']}: {r['reason']}")
@@ -260,6 +299,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--emulator", choices=("process", "thread"), default="process")
+    ap.add_argument("--no-probe", action="store_true", help="no stall probe (it wakes each CPU 2000 times a second)")
     ap.add_argument("--serve-emulator", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--channel", default="", help=argparse.SUPPRESS)
     ap.add_argument("--overrides", default="{}", help=argparse.SUPPRESS)
@@ -273,7 +313,8 @@ def main() -> int:
     print(f"bench_rig_loop: {args.seconds:g} s per run, emulator in a {args.emulator}, "
           f"{os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
     results = {}
-    with tempfile.TemporaryDirectory() as tmp, StallProbe(threshold_s=0.001) as probe:
+    probe_cm: Any = NoProbe() if args.no_probe else StallProbe(threshold_s=0.001)
+    with tempfile.TemporaryDirectory() as tmp, probe_cm as probe:
         for name, clock in (("loop", recording_clock()), ("naive", NaiveSleepClock)):
             emu = Emulator(args.emulator, ov)
             try:

@@ -88,7 +88,7 @@ def open_rig(tmp_path: Path):
             plant.close()
 
 
-def test_keepalive_feeds_the_drive_until_the_loop_commands(open_rig) -> None:
+def test_keepalive_feeds_the_drive_until_the_loop_commands(open_rig, stall_probe) -> None:
     rig, plant = open_rig
     t0 = time.perf_counter()
     time.sleep(0.2)  # the loop has not started: the keep-alive sends mode 0
@@ -96,10 +96,12 @@ def test_keepalive_feeds_the_drive_until_the_loop_commands(open_rig) -> None:
     assert len(got) > 100 and all(f.mode == 0 for f in got)
     counters = [f.counter for f in got]
     assert all((b - a) & 0xFF == 1 for a, b in itertools.pairwise(counters))  # +1 mod 256
+    t_start = time.perf_counter()
     plant.start()
     sensors = new_sensors(1)
     plant.read(sensors)
-    assert sensors[0, S_DRIVE_AGE] < 0.05 and sensors[0, S_IMU_AGE] < 0.05
+    fresh = 0.05 + stall_probe.longest(t_start - 0.05, time.perf_counter())  # unless the machine froze
+    assert sensors[0, S_DRIVE_AGE] < fresh and sensors[0, S_IMU_AGE] < fresh
     assert abs(sensors[0, S_TRUNK_ANGLE]) < 0.2  # radians, the subject upright
 
 
@@ -176,7 +178,7 @@ def test_safe_stop_then_close_holds_mode_0_for_100_ms(open_rig, stall_probe) -> 
     plant.close()
 
 
-def test_read_fills_si_units_and_ages(open_rig) -> None:
+def test_read_fills_si_units_and_ages(open_rig, stall_probe) -> None:
     rig, plant = open_rig
     plant.start()
     s = new_sensors(1)
@@ -186,7 +188,8 @@ def test_read_fills_si_units_and_ages(open_rig) -> None:
         time.sleep(0.001)
     plant.read(s)
     assert np.all(np.isfinite(s))
-    assert 0 <= s[0, S_DRIVE_AGE] < 0.05 and 0 <= s[0, S_IMU_AGE] < 0.05
+    fresh = 0.05 + stall_probe.longest(time.perf_counter() - 0.1, time.perf_counter())
+    assert 0 <= s[0, S_DRIVE_AGE] < fresh and 0 <= s[0, S_IMU_AGE] < fresh
     rig.emulator.inject("imu_stop")
     time.sleep(0.05)
     plant.read(s)
