@@ -34,6 +34,7 @@ from exo_cli.plant.base import (
     S_MOTOR_CURRENT,
     S_MOTOR_POSITION,
     S_MOTOR_VELOCITY,
+    S_TIME,
     S_TRUNK_ANGLE,
     S_TRUNK_VELOCITY,
 )
@@ -87,7 +88,7 @@ KINDS = {
 # state columns: how long conditions have lasted, what was sent last, the previous angle
 # fmt: off
 (V_FOLLOW_S, V_LAST_MODE, V_LAST_VREF, V_DISABLED_S, V_PREV_ANGLE, V_HAS_PREV, V_RATIO_S,
- V_SLACK, V_SLACK_POS, V_PREV_FORCE, N_VSTATE) = range(11)
+ V_SLACK, V_SLACK_POS, V_PREV_FORCE, V_PREV_TIME, N_VSTATE) = range(12)
 # fmt: on
 
 
@@ -108,6 +109,9 @@ def check(lim: np.ndarray, v: np.ndarray, sensors: np.ndarray, detail: np.ndarra
             flags = int(sensors[b, S_DRIVE_FLAGS])
             force = sensors[b, S_FORCE]
             angle = sensors[b, S_TRUNK_ANGLE]
+            # the rate checks allow for the real time since the previous sample: after a stall
+            # of the host, one tick sees the change of several
+            ticks = max((sensors[b, S_TIME] - v[b, V_PREV_TIME]) / lim[b, L_DT], 1.0) if v[b, V_HAS_PREV] > 0.0 else 1.0
             if sensors[b, S_DRIVE_AGE] > lim[b, L_DRIVE_TIMEOUT]:
                 code = DRIVE_TIMEOUT
                 val = sensors[b, S_DRIVE_AGE]
@@ -129,13 +133,13 @@ def check(lim: np.ndarray, v: np.ndarray, sensors: np.ndarray, detail: np.ndarra
             elif sensors[b, S_COUNTER_LAG] > lim[b, L_COUNTER_LAG]:
                 code = COUNTER_LAG
                 val = sensors[b, S_COUNTER_LAG]
-            elif v[b, V_HAS_PREV] > 0.0 and abs(force - v[b, V_PREV_FORCE]) > lim[b, L_MAX_DF]:
+            elif v[b, V_HAS_PREV] > 0.0 and abs(force - v[b, V_PREV_FORCE]) > lim[b, L_MAX_DF] * ticks:
                 code = FORCE_JUMP
                 val = force - v[b, V_PREV_FORCE]
             elif abs(sensors[b, S_TRUNK_VELOCITY]) > lim[b, L_MAX_RATE]:
                 code = IMU_IMPLAUSIBLE
                 val = sensors[b, S_TRUNK_VELOCITY]
-            elif v[b, V_HAS_PREV] > 0.0 and abs(angle - v[b, V_PREV_ANGLE]) > lim[b, L_MAX_STEP]:
+            elif v[b, V_HAS_PREV] > 0.0 and abs(angle - v[b, V_PREV_ANGLE]) > lim[b, L_MAX_STEP] * ticks:
                 code = IMU_IMPLAUSIBLE
                 val = angle - v[b, V_PREV_ANGLE]
             elif v[b, V_DISABLED_S] > lim[b, L_DRIVE_TIMEOUT]:
@@ -187,6 +191,7 @@ def check(lim: np.ndarray, v: np.ndarray, sensors: np.ndarray, detail: np.ndarra
         if code != NON_FINITE:
             v[b, V_PREV_ANGLE] = sensors[b, S_TRUNK_ANGLE]
             v[b, V_PREV_FORCE] = sensors[b, S_FORCE]
+            v[b, V_PREV_TIME] = sensors[b, S_TIME]
             v[b, V_HAS_PREV] = 1.0
         if code != NON_FINITE and v[b, V_LAST_MODE] != 0.0 and not (int(sensors[b, S_DRIVE_FLAGS]) & FLAG_ENABLED):
             v[b, V_DISABLED_S] += lim[b, L_DT]

@@ -1,0 +1,70 @@
+"""The supervisor on hand-made sensor rows: each limit stops, nominal rows do not, and the rate
+checks allow for the real time between samples (a stalled host sees several ticks in one)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from exo_cli.plant.base import (
+    FLAG_ENABLED,
+    FLAG_WATCHDOG,
+    S_DRIVE_AGE,
+    S_DRIVE_FLAGS,
+    S_FORCE,
+    S_IMU_AGE,
+    S_TIME,
+    S_TRUNK_ANGLE,
+    new_sensors,
+)
+from exo_cli.protocol.schema import SafetyConfig
+from exo_cli.safety import supervisor as sup
+
+
+def row(t: float = 1.0, **cols: float) -> np.ndarray:
+    s = new_sensors(1)
+    s[0, S_TIME] = t
+    s[0, S_DRIVE_FLAGS] = FLAG_ENABLED
+    s[0, S_TRUNK_ANGLE] = 0.5
+    s[0, S_FORCE] = 100.0
+    for name, value in cols.items():
+        s[0, globals()[name]] = value
+    return s
+
+
+@pytest.mark.parametrize(
+    ("cols", "code"),
+    [
+        ({"S_FORCE": 301.0}, sup.FORCE_LIMIT),
+        ({"S_FORCE": math.nan}, sup.NON_FINITE),
+        ({"S_DRIVE_AGE": 0.0101}, sup.DRIVE_TIMEOUT),
+        ({"S_IMU_AGE": 0.0201}, sup.IMU_TIMEOUT),
+        ({"S_TRUNK_ANGLE": 2.6}, sup.ANGLE_RANGE),
+        ({"S_DRIVE_FLAGS": FLAG_ENABLED | FLAG_WATCHDOG}, sup.WATCHDOG),
+    ],
+)
+def test_each_limit_stops(cols: dict[str, float], code: int) -> None:
+    s = sup.Supervisor([SafetyConfig()], 1000.0)
+    assert s.check(row()) == 0
+    assert s.check(row(t=1.001, **cols)) == 1
+    assert s.codes[0] == code
+
+
+def test_nominal_rows_do_not_stop() -> None:
+    s = sup.Supervisor([SafetyConfig()], 1000.0)
+    for k in range(100):
+        assert s.check(row(t=1.0 + k * 1e-3, S_FORCE=100.0 + 0.5 * k, S_TRUNK_ANGLE=0.5 + 1e-3 * k)) == 0
+
+
+def test_rate_checks_allow_for_the_time_between_samples() -> None:
+    s = sup.Supervisor([SafetyConfig()], 1000.0)
+    s.check(row(t=1.0, S_TRUNK_ANGLE=0.5))
+    # 0.2 rad in one 1 ms tick: a sensor fault (max 0.1 rad per tick)
+    assert s.check(row(t=1.001, S_TRUNK_ANGLE=0.7)) == 1
+    assert s.codes[0] == sup.IMU_IMPLAUSIBLE
+    s = sup.Supervisor([SafetyConfig()], 1000.0)
+    s.check(row(t=1.0, S_TRUNK_ANGLE=0.5))
+    # the same change after a 5 ms stall of the host: plausible (0.04 rad per tick)
+    assert s.check(row(t=1.005, S_TRUNK_ANGLE=0.7)) == 0
