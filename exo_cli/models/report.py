@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 from exo_cli.errors import ConfigError
-from exo_cli.resources import resource_path
 from exo_cli.models.biomechanics import peak_compression_static, replay_paper_lift, spine_loads
 from exo_cli.models.kinematics import (
     CalibratedSteerMap,
@@ -29,6 +28,7 @@ from exo_cli.models.params import (
     Transmission,
     describe,
 )
+from exo_cli.resources import resource_path
 
 PAPER_VALUES_PATH = resource_path("data", "paper_values_models.toml")
 

@@ -90,7 +90,7 @@ def _read_group(
         raise TrialFileError(f"{path}: '/{name}' is not a group, so this is not an {SCHEMA} file.")
     out: dict[str, np.ndarray] = {}
     lengths: dict[str, int] = {}
-    for key in grp.keys():
+    for key in grp:
         try:
             dsid = h5py.h5d.open(grp.id, key.encode())
         except KeyError:
@@ -123,9 +123,7 @@ def _check_lengths(lengths: dict[str, int], group: str, path: Path) -> int:
     return int(n)
 
 
-def load_trial(
-    path: str | Path, *, channels: Collection[str] | None = None, truth: bool = True
-) -> Trial:
+def load_trial(path: str | Path, *, channels: Collection[str] | None = None, truth: bool = True) -> Trial:
     """Load a whole trial file into memory, validating it against ``exo-trial/1``.
 
     ``channels`` limits which ``/signals`` datasets are read into ``Trial.signals`` (``time`` is
@@ -166,9 +164,7 @@ def load_trial(
         raise TrialFileError(f"{path}: damaged HDF5 content ({err}).") from None
 
 
-def _load_open(
-    f: Any, path: Path, channels: Collection[str] | None = None, want_truth: bool = True
-) -> Trial:
+def _load_open(f: Any, path: Path, channels: Collection[str] | None = None, want_truth: bool = True) -> Trial:
     attrs = {k: _attr(v) for k, v in f.attrs.items()}
     schema = attrs.get("schema")
     if schema is None:
@@ -184,7 +180,9 @@ def _load_open(
         if key not in attrs:
             raise TrialFileError(f"{path}: root attribute '{key}' is missing.")
     if attrs["status"] not in STATUSES:
-        raise TrialFileError(f"{path}: root attribute 'status' is '{attrs['status']}', not one of {', '.join(STATUSES)}.")
+        raise TrialFileError(
+            f"{path}: root attribute 'status' is '{attrs['status']}', not one of {', '.join(STATUSES)}."
+        )
     if "signals" not in f:
         raise TrialFileError(f"{path}: group '/signals' is missing.")
     only = None if channels is None else {"time", *channels}
@@ -198,9 +196,7 @@ def _load_open(
         truth, _, truth_lengths = _read_group(f, "truth", path)
         n_truth = _check_lengths(truth_lengths, "truth", path) if truth else 0
         if truth and n_truth != trial.n_samples:
-            raise TrialFileError(
-                f"{path}: '/truth' has {n_truth} samples but '/signals' has {trial.n_samples}."
-            )
+            raise TrialFileError(f"{path}: '/truth' has {n_truth} samples but '/signals' has {trial.n_samples}.")
         trial.truth = truth
     if "timing" in f:
         trial.timing, trial.timing_attrs, _ = _read_group(f, "timing", path)

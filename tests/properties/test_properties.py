@@ -126,7 +126,9 @@ def four_trials(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
 
     out = tmp_path_factory.mktemp("order")
     return [
-        write_synthetic_trial(out / f"t{i}.h5", SyntheticSpec(cycles=2 + i % 2, seed=i, subject=f"S{i}", friction_mu=0.05 * (i + 1)))
+        write_synthetic_trial(
+            out / f"t{i}.h5", SyntheticSpec(cycles=2 + i % 2, seed=i, subject=f"S{i}", friction_mu=0.05 * (i + 1))
+        )
         for i in range(4)
     ]
 

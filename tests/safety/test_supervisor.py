@@ -11,10 +11,8 @@ import pytest
 from exo_cli.plant.base import (
     FLAG_ENABLED,
     FLAG_WATCHDOG,
-    S_DRIVE_AGE,
     S_DRIVE_FLAGS,
     S_FORCE,
-    S_IMU_AGE,
     S_TIME,
     S_TRUNK_ANGLE,
     new_sensors,
