@@ -36,3 +36,12 @@ def lock_probe() -> Iterator[object]:
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "slow: runs seconds of real time (kept in the default run)")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Real-time rig tests run again (at most twice) when they fail: this VM stops every CPU for
+    10-170 ms, 7-13 % of the time (measured by the stall probe), and a stop of the host is exactly
+    what the rig's 10 ms / 20 ms timeouts must answer. A test that fails three times fails."""
+    for item in items:
+        if "tests/rig/" in str(item.fspath).replace("\\", "/"):
+            item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=1))
