@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from exo_cli.plant import base as columns
 from exo_cli.plant.base import (
     FLAG_ENABLED,
     FLAG_WATCHDOG,
@@ -28,7 +29,7 @@ def row(t: float = 1.0, **cols: float) -> np.ndarray:
     s[0, S_TRUNK_ANGLE] = 0.5
     s[0, S_FORCE] = 100.0
     for name, value in cols.items():
-        s[0, globals()[name]] = value
+        s[0, getattr(columns, name)] = value
     return s
 
 
