@@ -262,17 +262,21 @@ def run_session(
 
 
 def tracking_rmse(buffer: SessionResult | SampleBuffer) -> tuple[float, float, float]:
-    """Pooled RMSE (N), peak reference (N) and RMSE in % of it over the in-cycle samples."""
+    """Pooled RMSE (N), peak reference (N) and RMSE in % of it over the in-cycle samples, with
+    ``exo analyze``'s functions (exo_cli.analysis.tracking)."""
+    from exo_cli.analysis.tracking import peak_ref_n, rmse_n
+
     buf = buffer.buffer if isinstance(buffer, SessionResult) else buffer
-    errs = []
-    peak = 0.0
-    for b in range(buf.end.shape[0]):
-        n = int(buf.end[b])
-        sig = buf.data["signals"][b, :n]
-        inside = sig[:, 10] >= 0  # cycle
-        errs.append(sig[inside, 5] - sig[inside, 4])
-        if inside.any():
-            peak = max(peak, float(sig[inside, 4].max()))
-    e = np.concatenate(errs) if errs else np.zeros(0)
-    rmse = float(np.sqrt(np.mean(e**2))) if e.size else float("nan")
+    cycle = buf.column("signals", "cycle")
+    force = buf.column("signals", "force")
+    force_ref = buf.column("signals", "force_ref")
+    parts = [
+        (force[b, : int(buf.end[b])], force_ref[b, : int(buf.end[b])], cycle[b, : int(buf.end[b])] >= 0)
+        for b in range(cycle.shape[0])
+    ]
+    f = np.concatenate([p[0][p[2]] for p in parts])
+    r = np.concatenate([p[1][p[2]] for p in parts])
+    if not f.size:
+        return float("nan"), 0.0, float("nan")
+    rmse, peak = rmse_n(f, r), peak_ref_n(r)
     return rmse, peak, 100.0 * rmse / peak if peak > 0 else float("nan")
