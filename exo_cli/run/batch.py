@@ -10,17 +10,15 @@ give the same numbers.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from exo_cli.config import to_dict
 from exo_cli.control.controller import Controller
 from exo_cli.plant.sim.plant import SimElement, SimPlant
 from exo_cli.protocol.schema import Protocol, Subject
 from exo_cli.run.loop import ControlLoop, ProgressFn, warm_up
-from exo_cli.run.session import now_utc, trial_attrs
+from exo_cli.run.session import config_json, now_utc, trial_attrs
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.reader import Event, Trial
 from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
@@ -72,20 +70,7 @@ def run_batch(variants: Sequence[Variant], *, truth: bool = False, progress: Pro
     for b, v in enumerate(variants):
         rows = buffer.rows(b, 0, int(result.rows[b]))
         stop = result.stops[b]
-        body = to_dict(v.protocol.body)
-        j, d, k = v.protocol.body.controller.impedance.force_gains()
-        body["controller"]["impedance"].update(stiffness_n=k, damping_n_s_per_rad=d, inertia_n_s2_per_rad=j)
-        config = json.dumps(
-            {
-                "protocol": body,
-                "subject": to_dict(v.subject),
-                "plant": desc["elements"][b],
-                "seed": v.seed,
-                "label": v.label,
-            },
-            sort_keys=True,
-            default=str,
-        )
+        config = config_json(v.protocol, v.subject, desc, b, v.seed, {"label": v.label})
         attrs = trial_attrs(v.protocol, v.subject, plant, b, v.seed, created, config)
         attrs.update(
             schema="exo-trial/1",

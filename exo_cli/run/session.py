@@ -90,22 +90,18 @@ def sim_plant_for(
     return SimPlant(elements, protocol.body.timing, faults)
 
 
-def _config_json(
-    protocol: Protocol, subject: Subject, plant: Plant, b: int, opts: SessionOptions, extra: dict[str, Any]
+def config_json(
+    protocol: Protocol, subject: Subject, plant_desc: dict[str, Any], b: int, seed: int, extra: dict[str, Any]
 ) -> str:
+    """The fully resolved configuration of trial ``b`` (the file's ``config_json``): the protocol
+    with the impedance in its force form (eq. 14; what the analysis reads), the subject, the
+    plant's parameters as described by the plant, the seed, and ``extra``."""
     body = to_dict(protocol.body)
-    body["controller"]["impedance"]["stiffness_n"] = protocol.body.controller.impedance.force_gains()[2]
-    body["controller"]["impedance"]["damping_n_s_per_rad"] = protocol.body.controller.impedance.force_gains()[1]
-    body["controller"]["impedance"]["inertia_n_s2_per_rad"] = protocol.body.controller.impedance.force_gains()[0]
-    desc = plant.describe()
-    cfg = {
-        "protocol": body,
-        "subject": to_dict(subject),
-        "plant": {**desc["elements"][b], "faults": desc.get("faults", [])} if "elements" in desc else desc,
-        "seed": opts.seed,
-        "command_line": opts.cli,
-        **extra,
-    }
+    j, d, k = protocol.body.controller.impedance.force_gains()
+    body["controller"]["impedance"].update(stiffness_n=k, damping_n_s_per_rad=d, inertia_n_s2_per_rad=j)
+    elements = plant_desc.get("elements")
+    plant = {**elements[b], "faults": plant_desc.get("faults", [])} if elements else plant_desc
+    cfg = {"protocol": body, "subject": to_dict(subject), "plant": plant, "seed": seed, **extra}
     return json.dumps(cfg, sort_keys=True, default=str)
 
 
@@ -197,10 +193,12 @@ def run_session(
     buffer = SampleBuffer.allocate(len(subjects), timing.n_ticks, groups)
     created = now_utc()
     writers: list[TrialWriter] = []
+    desc = plant.describe()
+    extra = {"command_line": opts.cli, **(extra_config or {})}
     try:
         for b, (s, p) in enumerate(zip(subjects, paths, strict=True)):
             attrs = trial_attrs(
-                protocol, s, plant, b, opts.seed, created, _config_json(protocol, s, plant, b, opts, extra_config or {})
+                protocol, s, plant, b, opts.seed, created, config_json(protocol, s, desc, b, opts.seed, extra)
             )
             writers.append(
                 TrialWriter(
