@@ -4,8 +4,16 @@ The real path: ``run_session`` with a :class:`~exo_cli.rig.plant.RigPlant` (CAN 
 the IMU over a pseudo-terminal), so the loop is ``ControlLoop`` with its ``RealTimeClock``
 (absolute deadlines, sleep then a 0.3 ms spin, the garbage collector frozen, the file written
 by the writer thread). For every tick its lateness against its deadline t0 + k dt (the loop's
-own /timing record). Then, in the same run, the same session with the clock swapped for a naive
-``time.sleep(dt)`` after each tick (what peers.md warns about), and the figures side by side:
+own /timing record). Then, in the same run, three baselines:
+
+- the same session with the trial writer in a thread of the loop's process (``writer="thread"``,
+  the design before the writer process: h5py keeps the interpreter lock about 1.5 ms per flush);
+- the same session with the clock swapped for a naive ``time.sleep(dt)`` after each tick (what
+  peers.md warns about);
+- the machine's floor: the same ``RealTimeClock`` pacing an empty tick (no plant, no emulator,
+  no writer) for as long. No loop in this process can be more punctual than this.
+
+and the figures side by side:
 
     median, p99 (target <= 200 us), p99.9 (<= 500 us), ticks later than 1 ms (<= 1 in 10 000),
     mean rate against 1 kHz (within 0.05 %)
@@ -23,7 +31,8 @@ the loop runs its missed ticks back to back, and an emulator in this process ans
 set in code because the rig file and the protocol refuse such values; the emulator's watchdog
 is 1 s. Everything else is the production path. Not a test; prints figures.
 
-Usage: ``python benchmarks/bench_rig_loop.py [--seconds 60] [--emulator process|thread]``.
+Usage: ``python benchmarks/bench_rig_loop.py [--seconds 60] [--emulator process|thread] [--quick]``
+(``--quick``: the production loop and the floor only).
 """
 
 from __future__ import annotations
@@ -162,7 +171,9 @@ class NaiveSleepClock:
 
 
 # --- one run ---------------------------------------------------------------------------------
-def run_once(emu: Emulator, ov: dict[str, Any], clock_cls: type, out: Path, probe: Any) -> dict[str, Any]:
+def run_once(
+    emu: Emulator, ov: dict[str, Any], clock_cls: Any, out: Path, probe: Any, writer: str = "auto"
+) -> dict[str, Any]:
     import exo_cli.run.session as session
     from exo_cli.protocol import load_protocol
     from exo_cli.rig.config import CanConfig, ImuConfig, LimitsConfig, RigConfig, RigFile
@@ -182,13 +193,13 @@ def run_once(emu: Emulator, ov: dict[str, Any], clock_cls: type, out: Path, prob
     rig = RigFile(path=out / "bench-rig.toml", text="(built in bench_rig_loop.py)", config=cfg)
     plant = RigPlant(rig, proto.body.safety, proto.body.timing, cue=None)
     plant.open()
-    saved = session.RealTimeClock
-    session.RealTimeClock = clock_cls  # type: ignore[misc]
+    saved = session.RealTimeClock  # type: ignore[attr-defined]
+    session.RealTimeClock = clock_cls  # type: ignore[attr-defined]
     ru0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
-        res = run_session(proto, [subj], SessionOptions(out=out, force=True), plant=plant)
+        res = run_session(proto, [subj], SessionOptions(out=out, force=True, writer=writer), plant=plant)
     finally:
-        session.RealTimeClock = saved  # type: ignore[misc]
+        session.RealTimeClock = saved  # type: ignore[attr-defined]
         plant.close()
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
     o = res.outcomes[0]
@@ -198,6 +209,46 @@ def run_once(emu: Emulator, ov: dict[str, Any], clock_cls: type, out: Path, prob
     t0 = clock_cls.started[-1]
     dt = 1.0 / proto.body.timing.rate_hz
     deadlines = t0 + np.arange(n) * dt
+    return summarise(late, period, compute, deadlines, t0, dt, probe) | {
+        "status": o.status, "reason": o.reason,
+        "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
+    }
+
+
+def run_floor(seconds: float, probe: Any) -> dict[str, Any]:
+    """The machine's floor: the production clock pacing an empty tick, nothing else running."""
+    import gc
+
+    from exo_cli.run.clock import RealTimeClock
+
+    n = int(seconds * 1000)
+    clock = RealTimeClock(1000.0)
+    late = np.zeros(n)
+    start = np.zeros(n)
+    ru0 = resource.getrusage(resource.RUSAGE_SELF)
+    gc.collect()
+    gc.disable()
+    try:
+        clock.start()
+        for k in range(n):
+            late[k] = clock.wait(k)
+            start[k] = clock.now_s()
+    finally:
+        gc.enable()
+    ru1 = resource.getrusage(resource.RUSAGE_SELF)
+    period = np.diff(start, prepend=start[0] - 1e-3)
+    t0 = clock.t0_ns * 1e-9
+    deadlines = t0 + np.arange(n) * 1e-3
+    out = summarise(late, period, np.zeros(n), deadlines, t0, 1e-3, probe)
+    cpu_s = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+    return out | {"status": "complete", "reason": "", "cpu_s": cpu_s}
+
+
+def summarise(
+    late: np.ndarray, period: np.ndarray, compute: np.ndarray, deadlines: np.ndarray, t0: float, dt: float, probe: Any
+) -> dict[str, Any]:
+    """The figures of one run, and which late ticks a machine stall explains."""
+    n = late.size
     explained = 0
     for k in np.flatnonzero(late > 1e-3):
         start = deadlines[k] + late[k]
@@ -216,14 +267,13 @@ def run_once(emu: Emulator, ov: dict[str, Any], clock_cls: type, out: Path, prob
     return {
         "clear_ticks": int(clear.sum()), "clear_median": float(np.median(lc)),
         "clear_p99": float(np.percentile(lc, 99)), "clear_p999": float(np.percentile(lc, 99.9)),
-        "clear_late_1ms": int(np.count_nonzero(lc > 1e-3)),
-        "status": o.status, "reason": o.reason, "ticks": n,
+        "clear_late_1ms": int(np.count_nonzero(lc > 1e-3)), "ticks": n,
         "median": float(np.median(late)), "p99": float(np.percentile(late, 99)),
         "p999": float(np.percentile(late, 99.9)), "max": float(late.max()),
         "late_1ms": int(np.count_nonzero(late > 1e-3)), "late_1ms_explained": explained,
         "rate_hz": (n - 1) / float(np.sum(period[1:])),
         "compute_median": float(np.median(compute)), "compute_p99": float(np.percentile(compute, 99)),
-        "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime), "wall_s": float(wall),
+        "wall_s": float(wall),
         "frozen_s": probe.frozen_s(t0, t0 + wall), "stalls_5ms": sum(
             1 for a, b in probe.overlapping(t0, t0 + wall) if b - a > 0.005
         ),
@@ -253,52 +303,65 @@ def fmt_us(x: float) -> str:
     return f"{x * 1e6:10.0f} us" if x < 0.1 else f"{x * 1e3:10.1f} ms"
 
 
-def report(loop: dict[str, Any], naive: dict[str, Any]) -> None:
-    def ratio(a: float, b: float) -> str:
-        return f"{b / a:9.1f}x" if a > 0 else "        -"
+COLUMNS = {
+    "loop": "loop (production)", "thread": "writer in a thread", "naive": "naive sleep(dt)",
+    "floor": "empty tick (floor)",
+}
 
-    def row(name: str, a: str, b: str, r: str = "", target: str = "") -> None:
-        print(f"{name:28s}{a:>22s}{b:>20s}{r:>12s}   {target}")
+
+def report(results: dict[str, dict[str, Any]]) -> None:
+    """One column per run; ratios of every baseline against the production loop."""
+    names = list(results)
+    loop = results["loop"]
+    width = 22
+
+    def row(label: str, cells: list[str], target: str = "") -> None:
+        print(f"{label:30s}" + "".join(f"{c:>{width}s}" for c in cells) + f"   {target}")
+
+    def ratio(key: str) -> None:
+        cells = [f"{results[n][key] / loop[key]:.2f}x" if loop[key] > 0 else "-" for n in names]
+        row("  against the loop", cells)
 
     print()
-    row("", "loop (RealTimeClock)", "naive sleep(dt)", "naive/loop", "target")
-    for key, name, target in (
+    row("", [COLUMNS[n] for n in names], "target")
+    for key, label, target in (
         ("median", "lateness median", ""), ("p99", "lateness p99", "<= 200 us"),
         ("p999", "lateness p99.9", "<= 500 us"), ("max", "lateness max", ""),
     ):
-        row(name, fmt_us(loop[key]), fmt_us(naive[key]), ratio(loop[key], naive[key]), target)
-    per = [r["late_1ms"] / r["ticks"] * 1e4 for r in (loop, naive)]
-    row("later than 1 ms per 10 000", f"{per[0]:.1f}", f"{per[1]:.1f}", ratio(per[0], per[1]), "<= 1")
-    exp = [r["late_1ms_explained"] / r["ticks"] * 1e4 for r in (loop, naive)]
-    row("  of which a machine stall", f"{exp[0]:.1f}", f"{exp[1]:.1f}")
-    row("mean rate (Hz)", f"{loop['rate_hz']:.3f}", f"{naive['rate_hz']:.3f}")
-    dev = [100.0 * (r["rate_hz"] - 1000.0) / 1000.0 for r in (loop, naive)]
-    row("  off 1 kHz (%)", f"{dev[0]:+.4f}", f"{dev[1]:+.4f}", "", "within 0.05 %")
-    row(
-        "tick compute median / p99",
-        f"{loop['compute_median'] * 1e6:.0f} / {loop['compute_p99'] * 1e6:.0f} us",
-        f"{naive['compute_median'] * 1e6:.0f} / {naive['compute_p99'] * 1e6:.0f} us",
-    )
-    cpu = [f"{100 * r['cpu_s'] / r['wall_s']:.0f} %" for r in (loop, naive)]
-    row("CPU of this process", cpu[0], cpu[1])
-    row("machine frozen (all CPUs)", f"{loop['frozen_s'] * 1e3:.0f} ms", f"{naive['frozen_s'] * 1e3:.0f} ms")
-    row("machine stalls > 5 ms", str(loop["stalls_5ms"]), str(naive["stalls_5ms"]))
+        row(label, [fmt_us(results[n][key]) for n in names], target)
+        if key in ("p99", "p999"):
+            ratio(key)
+    per = {n: r["late_1ms"] / r["ticks"] * 1e4 for n, r in results.items()}
+    row("later than 1 ms per 10 000", [f"{per[n]:.1f}" for n in names], "<= 1")
+    row("  of which a machine stall", [f"{r['late_1ms_explained'] / r['ticks'] * 1e4:.1f}" for r in results.values()])
+    row("mean rate (Hz)", [f"{r['rate_hz']:.3f}" for r in results.values()])
+    row("  off 1 kHz (%)", [f"{100.0 * (r['rate_hz'] - 1000.0) / 1000.0:+.4f}" for r in results.values()],
+        "within 0.05 %")
+    row("tick compute median / p99",
+        [f"{r['compute_median'] * 1e6:.0f} / {r['compute_p99'] * 1e6:.0f} us" for r in results.values()])
+    row("CPU of this process", [f"{100 * r['cpu_s'] / r['wall_s']:.0f} %" for r in results.values()])
+    row("machine frozen (all CPUs)", [f"{r['frozen_s'] * 1e3:.0f} ms" for r in results.values()])
+    row("machine stalls > 5 ms", [str(r["stalls_5ms"]) for r in results.values()])
     print(f"\nticks clear of machine stalls (none over 2 ms from {CLEAR_S * 1e3:.0f} ms before the deadline on):")
-    row("  clear ticks", f"{loop['clear_ticks']} of {loop['ticks']}", f"{naive['clear_ticks']} of {naive['ticks']}")
-    for key, name, target in (("clear_median", "  lateness median", ""), ("clear_p99", "  lateness p99", "<= 200 us"),
-                              ("clear_p999", "  lateness p99.9", "<= 500 us")):
-        row(name, fmt_us(loop[key]), fmt_us(naive[key]), ratio(loop[key], naive[key]), target)
-    cl = [r["clear_late_1ms"] / max(r["clear_ticks"], 1) * 1e4 for r in (loop, naive)]
-    row("  later than 1 ms per 10 000", f"{cl[0]:.1f}", f"{cl[1]:.1f}", "", "<= 1")
-    for name, r in (("loop", loop), ("naive", naive)):
+    row("  clear ticks", [f"{r['clear_ticks']} of {r['ticks']}" for r in results.values()])
+    for key, label, target in (("clear_median", "  lateness median", ""), ("clear_p99", "  lateness p99", "<= 200 us"),
+                               ("clear_p999", "  lateness p99.9", "<= 500 us")):
+        row(label, [fmt_us(results[n][key]) for n in names], target)
+    row("  later than 1 ms per 10 000",
+        [f"{r['clear_late_1ms'] / max(r['clear_ticks'], 1) * 1e4:.1f}" for r in results.values()], "<= 1")
+    for n, r in results.items():
         if r["status"] != "complete":
-            print(f"note: the {name} run ended {r['status']}: {r['reason']}")
+            print(f"note: the {COLUMNS[n]} run ended {r['status']}: {r['reason']}")
+    floor = results.get("floor")
+    if floor is not None and (floor["p99"] > 200e-6 or floor["late_1ms"] / floor["ticks"] * 1e4 > 1):
+        print("note: an empty tick already misses the targets on this machine: it cannot host them.")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--emulator", choices=("process", "thread"), default="process")
+    ap.add_argument("--quick", action="store_true", help="the production loop and the floor only")
     ap.add_argument("--no-probe", action="store_true", help="no stall probe (it wakes each CPU 2000 times a second)")
     ap.add_argument("--serve-emulator", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--channel", default="", help=argparse.SUPPRESS)
@@ -312,17 +375,22 @@ def main() -> int:
     ov = overrides(args.seconds)
     print(f"bench_rig_loop: {args.seconds:g} s per run, emulator in a {args.emulator}, "
           f"{os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
-    results = {}
+    runs = [("loop", recording_clock(), "auto")]
+    if not args.quick:
+        runs += [("thread", recording_clock(), "thread"), ("naive", NaiveSleepClock, "auto")]
+    results: dict[str, dict[str, Any]] = {}
     probe_cm: Any = NoProbe() if args.no_probe else StallProbe(threshold_s=0.001)
     with tempfile.TemporaryDirectory() as tmp, probe_cm as probe:
-        for name, clock in (("loop", recording_clock()), ("naive", NaiveSleepClock)):
+        for name, clock, writer in runs:
             emu = Emulator(args.emulator, ov)
             try:
-                print(f"- {name} run ...", flush=True)
-                results[name] = run_once(emu, ov, clock, Path(tmp) / name, probe)
+                print(f"- {COLUMNS[name]} ...", flush=True)
+                results[name] = run_once(emu, ov, clock, Path(tmp) / name, probe, writer=writer)
             finally:
                 emu.close()
-    report(results["loop"], results["naive"])
+        print(f"- {COLUMNS['floor']} ...", flush=True)
+        results["floor"] = run_floor(args.seconds, probe)
+    report(results)
     return 0
 
 

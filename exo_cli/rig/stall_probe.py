@@ -14,6 +14,7 @@ trials.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import os
 import subprocess
@@ -39,6 +40,21 @@ while True:
 """
 
 
+def _intersect(x: list[tuple[float, float]], y: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Where two time-ordered lists of disjoint intervals overlap (one pass over both)."""
+    out: list[tuple[float, float]] = []
+    i = j = 0
+    while i < len(x) and j < len(y):
+        a, b = max(x[i][0], y[j][0]), min(x[i][1], y[j][1])
+        if b > a:
+            out.append((a, b))
+        if x[i][1] < y[j][1]:
+            i += 1
+        else:
+            j += 1
+    return out
+
+
 class StallProbe:
     """Runs the probe processes and keeps the stalls they report: ``(start_s, end_s)``
     intervals on the ``time.perf_counter`` clock, per CPU."""
@@ -53,11 +69,22 @@ class StallProbe:
         self._procs: list[subprocess.Popen[str]] = []
         self._readers: list[threading.Thread] = []
         self._ready = threading.Barrier(len(cpus) + 1)
+        self._cache: tuple[int, list[tuple[float, float]], list[float], float] | None = None
 
     @property
     def stalls(self) -> list[tuple[float, float]]:
-        """Every stall of every CPU."""
-        return sorted(x for v in self.by_cpu.values() for x in list(v))
+        """Every stall of every CPU, by start time."""
+        return self._sorted()[0]
+
+    def _sorted(self) -> tuple[list[tuple[float, float]], list[float], float]:
+        """(stalls by start, their starts, the longest duration), rebuilt only when new stalls came."""
+        n = sum(len(v) for v in self.by_cpu.values())
+        if self._cache is None or self._cache[0] != n:
+            every = sorted(x for v in self.by_cpu.values() for x in list(v))
+            longest = max((b - a for a, b in every), default=0.0)
+            self._cache = (len(every), every, [a for a, _ in every], longest)
+        _, every, starts, longest = self._cache
+        return every, starts, longest
 
     def start(self, timeout_s: float = 5.0) -> StallProbe:
         for cpu in self.cpus:
@@ -88,7 +115,10 @@ class StallProbe:
 
     def overlapping(self, t0: float, t1: float) -> list[tuple[float, float]]:
         """Stalls of any CPU that overlap the interval [t0, t1] (perf_counter seconds)."""
-        return [(a, b) for a, b in self.stalls if b > t0 and a < t1]
+        every, starts, longest = self._sorted()
+        lo = bisect.bisect_left(starts, t0 - longest)
+        hi = bisect.bisect_left(starts, t1)
+        return [(a, b) for a, b in every[lo:hi] if b > t0]
 
     def longest(self, t0: float, t1: float) -> float:
         """The longest stall of any one CPU overlapping [t0, t1], in s (0 if none)."""
@@ -101,12 +131,7 @@ class StallProbe:
         for stalls in self.by_cpu.values():
             mine = [(max(a, t0), min(b - less_s, t1)) for a, b in list(stalls) if b > t0 and a < t1]
             mine = [(a, b) for a, b in mine if b > a]
-            if common is None:
-                common = mine
-                continue
-            common = [
-                (max(a, c), min(b, d)) for a, b in common for c, d in mine if min(b, d) > max(a, c)
-            ]
+            common = mine if common is None else _intersect(common, mine)
         return sum(b - a for a, b in common or [])
 
     def stop(self) -> None:

@@ -39,6 +39,7 @@ from exo_cli.run.clock import RealTimeClock, SimClock
 from exo_cli.run.tare import Tare
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.writer import BackgroundWriter, SampleBuffer
+from exo_cli.trial.writer_process import ProcessWriter
 
 ProgressFn = Callable[[int, int, int], None]  # (tick, cycle, phase)
 
@@ -115,7 +116,7 @@ class ControlLoop:
         timing: TimingConfig,
         buffer: SampleBuffer,
         *,
-        writer: BackgroundWriter | None = None,
+        writer: BackgroundWriter | ProcessWriter | None = None,
         clock: SimClock | RealTimeClock | None = None,
         stop_hold_s: float = 0.1,
         progress: ProgressFn | None = None,

@@ -32,6 +32,7 @@ from exo_cli.run.loop import ControlLoop, LoopResult, ProgressFn, warm_up
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
 from exo_cli.trial.writer import BackgroundWriter, SampleBuffer, TrialWriter
+from exo_cli.trial.writer_process import ProcessWriter
 
 
 @dataclass
@@ -45,6 +46,10 @@ class SessionOptions:
     fsync: bool = False
     cli: dict[str, Any] = field(default_factory=dict)
     faults: Sequence[SimFault] = ()
+    #: where h5py runs: "thread" (beside the loop), "process" (its own, over shared memory), or
+    #: "auto": a process for a real-time plant (h5py holds the interpreter lock 1.5 ms per
+    #: flush), the loop's own thread between ticks for the simulated plant
+    writer: str = "auto"
 
 
 @dataclass
@@ -190,7 +195,10 @@ def run_session(
         [safety] * len(subjects), timing.rate_hz, [body.controller.transmission] * len(subjects)
     )
     groups = ["signals"] + (["truth"] if plant.kind == "sim" else []) + (["timing"] if plant.kind == "rig" else [])
-    buffer = SampleBuffer.allocate(len(subjects), timing.n_ticks, groups)
+    in_process = opts.writer == "process" or (opts.writer == "auto" and plant.kind == "rig")
+    if opts.writer not in ("auto", "thread", "process"):
+        raise ValueError(f"unknown writer {opts.writer!r}")
+    buffer = SampleBuffer.allocate(len(subjects), timing.n_ticks, groups, shared=in_process)
     created = now_utc()
     writers: list[TrialWriter] = []
     desc = plant.describe()
@@ -209,7 +217,11 @@ def run_session(
         for w in writers:
             w.abandon()
         raise
-    bg = BackgroundWriter(writers, buffer, interval_s=opts.flush_interval_s)
+    bg: BackgroundWriter | ProcessWriter
+    if in_process:
+        bg = ProcessWriter(writers, buffer, interval_s=opts.flush_interval_s)
+    else:
+        bg = BackgroundWriter(writers, buffer, interval_s=opts.flush_interval_s)
     clock = RealTimeClock(timing.rate_hz) if plant.kind == "rig" else SimClock()
     loop = ControlLoop(
         plant,
@@ -223,7 +235,11 @@ def run_session(
         progress=progress,
         on_event=on_event,
     )
-    bg.start()
+    try:
+        bg.start()
+    except BaseException:
+        bg.abandon()
+        raise
     try:
         with _Signals(loop):
             result = loop.run()
@@ -234,8 +250,9 @@ def run_session(
         bg.finish([(STATUS_ABORTED, f"run failed: {err}")] * len(writers))
         raise
     statuses: list[tuple[str, str]] = []
-    for b, w in enumerate(writers):
-        w.set_group_attrs(
+    for b in range(len(writers)):
+        bg.set_group_attrs(
+            b,
             "tare",
             {
                 "trunk_angle_zero_rad": float(result.tare_angle_rad[b]),
@@ -245,9 +262,16 @@ def run_session(
             },
         )
         if result.timing:
-            w.set_group_attrs("timing", result.timing)
+            bg.set_group_attrs(b, "timing", result.timing)
         stop = result.stops[b]
         statuses.append((STATUS_COMPLETE, "") if stop is None else (STATUS_ABORTED, stop.reason))
+    if bg.error is not None and isinstance(bg, ProcessWriter):
+        cause = bg.error
+        bg.finish(statuses)  # the rows the writer missed, from the shared memory; raises if it cannot
+        raise ExoError(
+            f"{paths[0].parent}: the trial writer process failed ({cause}); the motor was stopped first "
+            "and every recorded row was written to the files, marked aborted."
+        )
     if bg.error is not None:
         bg.abandon()
         raise ExoError(f"{paths[0].parent}: writing the trial files failed ({bg.error}); the motor was stopped first.")

@@ -12,11 +12,11 @@ readers until ``h5clear``.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 import threading
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -86,6 +86,36 @@ class TrialWriter:
         self.rows = 0
         self.flush()
 
+    @classmethod
+    def reopen(cls, path: str | Path, *, fsync: bool = False) -> TrialWriter:
+        """Open a ``running`` file this class created, to append to it (a writer process takes
+        over a file the control process created and :meth:`detach`-ed)."""
+        self = cls.__new__(cls)
+        self.path = Path(path)
+        self.fsync = fsync
+        self._f = h5py.File(self.path, "r+", libver=LIBVER)
+        if self._f.attrs.get("status") != STATUS_RUNNING:
+            self._f.close()
+            raise ValueError(f"{self.path}: not a trial being written")
+        tables = {"signals": SIGNALS, "truth": TRUTH, "timing": TIMING}
+        self._groups = [
+            (g, chans) for g, chans in tables.items() if g in self._f and all(ch.name in self._f[g] for ch in chans)
+        ]
+        self._ds = {f"{g}/{ch.name}": self._f[g][ch.name] for g, chans in self._groups for ch in chans}
+        self._events = self._f["events"]
+        # a writer killed inside an append leaves some datasets longer: keep the rows all have
+        self.rows = min(int(ds.shape[0]) for ds in self._ds.values())
+        for ds in self._ds.values():
+            if ds.shape[0] != self.rows:
+                ds.resize((self.rows,))
+        return self
+
+    def detach(self) -> None:
+        """Flush and close, leaving the file ``running`` for :meth:`reopen` in another process."""
+        if self._f.id.valid:
+            self.flush()
+            self._f.close()
+
     @property
     def group_names(self) -> list[str]:
         return [g for g, _ in self._groups]
@@ -122,6 +152,15 @@ class TrialWriter:
         self._events.resize((n0 + len(rows),))
         self._events[n0:] = rows
 
+    def event_rows(self) -> list[tuple[float, int, str, str]]:
+        """The events written so far, as :meth:`add_events` takes them (truncated as stored)."""
+        if not self._events.shape[0]:
+            return []
+        return [
+            (float(t), int(k), bytes(kind).decode(errors="replace"), bytes(msg).decode(errors="replace"))
+            for t, k, kind, msg in self._events[()]
+        ]
+
     def set_group_attrs(self, group: str, attrs: Mapping[str, Any]) -> None:
         grp = self._f.require_group(group)
         for key, value in attrs.items():
@@ -155,29 +194,83 @@ class TrialWriter:
             self._f.close()
 
 
-@dataclass
 class SampleBuffer:
     """Preallocated rows for a batch of trials, filled by the control loop.
 
     ``data[group]`` is one float64 array ``(batch, capacity, channels)`` in the channel order of
     :mod:`exo_cli.trial.schema` (integer channels are stored exactly as floats and cast when
     written). The loop writes row ``k`` and then sets ``count = k + 1``; rows below ``count``
-    are final and may be read by the writer thread. ``end[b]`` is where trial ``b`` ends
-    (a trial stopped early ends before the others).
+    are final and may be read by the writer. ``end[b]`` is where trial ``b`` ends (a trial
+    stopped early ends before the others). With ``shared=True`` every array, the count
+    included, lives in memory that a writer process started with :meth:`shared_parts` sees.
     """
 
-    data: dict[str, np.ndarray]
-    channels: dict[str, tuple[Channel, ...]]
-    capacity: int
-    end: np.ndarray
-    count: int = 0
+    def __init__(
+        self,
+        data: dict[str, np.ndarray],
+        channels: dict[str, tuple[Channel, ...]],
+        capacity: int,
+        end: np.ndarray,
+        counter: np.ndarray | None = None,
+        raw: dict[str, Any] | None = None,
+    ) -> None:
+        self.data = data
+        self.channels = channels
+        self.capacity = capacity
+        self.end = end
+        self.counter = np.zeros(1, dtype=np.int64) if counter is None else counter
+        self._raw = raw
+
+    @property
+    def count(self) -> int:
+        return int(self.counter[0])
+
+    @count.setter
+    def count(self, value: int) -> None:
+        # the rows below it are written before it (x86-64 keeps stores in order, so a writer
+        # process that reads the count first sees them)
+        self.counter[0] = value
+
+    @property
+    def shared(self) -> bool:
+        return self._raw is not None
 
     @classmethod
-    def allocate(cls, batch: int, capacity: int, groups: Sequence[str]) -> SampleBuffer:
+    def allocate(cls, batch: int, capacity: int, groups: Sequence[str], *, shared: bool = False) -> SampleBuffer:
         tables = {"signals": SIGNALS, "truth": TRUTH, "timing": TIMING}
         channels = {g: tables[g] for g in groups}
-        data = {g: np.zeros((batch, capacity, len(tables[g]))) for g in groups}
-        return cls(data=data, channels=channels, capacity=capacity, end=np.full(batch, capacity))
+        shapes = {g: (batch, capacity, len(tables[g])) for g in groups}
+        if not shared:
+            data = {g: np.zeros(shape) for g, shape in shapes.items()}
+            return cls(data=data, channels=channels, capacity=capacity, end=np.full(batch, capacity))
+        ctx = mp.get_context("spawn")
+        raw: dict[str, Any] = {g: ctx.RawArray("d", int(np.prod(shape))) for g, shape in shapes.items()}
+        raw["end"] = ctx.RawArray("q", batch)
+        raw["counter"] = ctx.RawArray("q", 1)
+        return cls._from_raw(raw, groups, batch, capacity, fill_end=True)
+
+    @classmethod
+    def _from_raw(cls, raw: dict[str, Any], groups: Sequence[str], batch: int, capacity: int,
+                  fill_end: bool = False) -> SampleBuffer:
+        tables = {"signals": SIGNALS, "truth": TRUTH, "timing": TIMING}
+        data = {g: np.frombuffer(raw[g], dtype=np.float64).reshape(batch, capacity, len(tables[g])) for g in groups}
+        end = np.frombuffer(raw["end"], dtype=np.int64)
+        if fill_end:
+            end[:] = capacity
+        counter = np.frombuffer(raw["counter"], dtype=np.int64)
+        return cls(data=data, channels={g: tables[g] for g in groups}, capacity=capacity, end=end,
+                   counter=counter, raw=raw)
+
+    def shared_parts(self) -> tuple[dict[str, Any], list[str], int, int]:
+        """What a spawned process needs to map this buffer (:meth:`from_shared_parts`)."""
+        if self._raw is None:
+            raise ValueError("this buffer is not in shared memory (allocate it with shared=True)")
+        return self._raw, list(self.data), int(self.end.shape[0]), self.capacity
+
+    @classmethod
+    def from_shared_parts(cls, parts: tuple[dict[str, Any], list[str], int, int]) -> SampleBuffer:
+        raw, groups, batch, capacity = parts
+        return cls._from_raw(raw, groups, batch, capacity)
 
     def stop_at(self, b: int) -> int:
         """Rows of trial ``b`` that are final now."""
@@ -253,6 +346,11 @@ class BackgroundWriter:
 
     def due(self) -> bool:
         return time.monotonic() - self.last_flush_wall >= self.interval_s
+
+    def set_group_attrs(self, b: int, group: str, attrs: Mapping[str, Any]) -> None:
+        """Attributes of a group of trial ``b`` (after the loop: the tare, the timing summary)."""
+        with self._drain_lock:
+            self.writers[b].set_group_attrs(group, attrs)
 
     def drain_if_due(self) -> None:
         """Write and flush now if a flush is due (the caller's thread, between two ticks)."""
