@@ -250,7 +250,10 @@ def summarise(
     """The figures of one run, and which late ticks a machine stall explains."""
     n = late.size
     explained = 0
+    longest = probe.longest(t0, deadlines[-1] + late[-1])
     for k in np.flatnonzero(late > 1e-3):
+        if late[k] > 2 * longest:  # no stall was half that long (the naive loop's drift)
+            continue
         start = deadlines[k] + late[k]
         if probe.longest(start - 10 * late[k] - 0.005, start) >= 0.5 * late[k]:
             explained += 1

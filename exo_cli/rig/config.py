@@ -20,6 +20,7 @@ from typing import Any
 from exo_cli.config import from_mapping, param, read_toml, to_dict
 from exo_cli.errors import ConfigError
 from exo_cli.protocol.schema import SafetyConfig
+from exo_cli.rig.daq import LoadCellConfig
 
 NOMINAL_MOTOR_SPEED_RAD_S = 1500 * 2 * math.pi / 60  #: [P] 1500 rpm (design/plant.md)
 
@@ -94,6 +95,7 @@ class RigConfig:
     can: CanConfig
     imu: ImuConfig
     limits: LimitsConfig = field(default_factory=LimitsConfig)
+    load_cell: LoadCellConfig = field(default_factory=LoadCellConfig)
 
 
 @dataclass(frozen=True)

@@ -69,6 +69,7 @@ from exo_cli.plant.base import (
 )
 from exo_cli.protocol.schema import SafetyConfig, TimingConfig
 from exo_cli.rig.config import RigFile, merged_safety
+from exo_cli.rig.daq import DaqLoadCell
 from exo_cli.rig.dbc import load_database
 from exo_cli.rig.drive import DriveLink, open_bus
 from exo_cli.rig.imu import ImuReader, open_serial
@@ -146,6 +147,8 @@ class RigPlant(Plant):
         self._serial_given = serial_port
         self.link: DriveLink | None = None
         self.imu: ImuReader | None = None
+        #: the load cell on an NI DAQ ([load_cell] source = "nidaqmx"); None: the drive's ADC
+        self.daq: DaqLoadCell | None = None
         self._vmax = float(self.limits.max_motor_velocity_rad_s)
         self._imax = float(self.limits.max_motor_current_a)
         self._t0 = time.perf_counter()
@@ -193,6 +196,9 @@ class RigPlant(Plant):
                     raise ExoError(f"{self.source}: cannot open the IMU port {cfg.imu.port} ({err}).") from None
             self.imu = ImuReader(ser)
             self.imu.start()
+            if cfg.load_cell.source == "nidaqmx":
+                self.daq = DaqLoadCell(cfg.load_cell, source=self.source)
+                self.daq.open()
             self._switch_interval = sys.getswitchinterval()
             sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
             self._opened = True
@@ -291,12 +297,18 @@ class RigPlant(Plant):
         deadline = t_call + self.limits.startup_timeout_s
         while True:
             st, se, im = link.status, link.sensors, imu.parser.latest
+            lc = self.daq.latest if self.daq is not None else (t_call + 1.0, 0.0)
             drive_ok = st is not None and se is not None and min(st[0], se[0]) > t_call
             imu_ok = im is not None and im[0] > t_call
-            if drive_ok and imu_ok:
+            daq_ok = lc is not None and lc[0] > t_call
+            if drive_ok and imu_ok and daq_ok:
                 break
             if time.perf_counter() > deadline:
-                what = "the drive stopped answering" if not drive_ok else "the IMU stopped streaming"
+                what = (
+                    "the drive stopped answering" if not drive_ok
+                    else "the IMU stopped streaming" if not imu_ok
+                    else "the load cell's DAQ delivers no samples"
+                )
                 raise ExoError(f"{self.source}: {what} before the trial started.")
             time.sleep(0.0005)
         assert st is not None
@@ -343,6 +355,16 @@ class RigPlant(Plant):
             row[S_DRIVE_AGE] = now - (st[0] if st[0] < se[0] else se[0])
         else:
             row[S_DRIVE_AGE] = now - self._t0 + 1e3
+        daq = self.daq
+        if daq is not None:  # the load cell on a DAQ: its force, and its age counts as the drive's
+            lc = daq.latest
+            if lc is None:
+                row[S_FORCE] = math.nan
+                row[S_DRIVE_AGE] = now - self._t0 + 1e3
+            else:
+                row[S_FORCE] = lc[1]
+                if now - lc[0] > row[S_DRIVE_AGE]:
+                    row[S_DRIVE_AGE] = now - lc[0]
 
     def command(self, commands: np.ndarray) -> None:
         link = self.link
@@ -472,6 +494,8 @@ class RigPlant(Plant):
                     self.link.close()
             if self.imu is not None:
                 self.imu.close()
+            if self.daq is not None:
+                self.daq.close()
             if self._switch_interval is not None:
                 sys.setswitchinterval(self._switch_interval)
 
@@ -483,6 +507,8 @@ class RigPlant(Plant):
             out["can"] = self.link.stats()
         if self.imu is not None:
             out["imu"] = {**self.imu.parser.stats(), "read_errors": self.imu.read_errors}
+        if self.daq is not None:
+            out["load_cell"] = self.daq.stats()
         return out
 
     def describe(self) -> dict[str, Any]:

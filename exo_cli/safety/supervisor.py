@@ -239,7 +239,7 @@ def describe(code: int, value: float) -> str:
     if code == IMU_TIMEOUT:
         return f"no valid IMU frame for {value * 1e3:.1f} ms"
     if code == DRIVE_TIMEOUT:
-        return f"no DriveStatus for {value * 1e3:.1f} ms"
+        return f"no DriveStatus for {value * 1e3:.1f} ms (or no DriveSensors or load-cell sample, whichever is older)"
     if code == DRIVE_FAULT:
         return f"drive fault flags 0x{int(value):02x}"
     if code == WATCHDOG:
