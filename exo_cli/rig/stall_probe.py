@@ -19,8 +19,9 @@ import contextlib
 import os
 import subprocess
 import sys
-import threading
+import tempfile
 import time
+from pathlib import Path
 
 _CHILD = r"""
 import os, sys, time
@@ -57,19 +58,49 @@ def _intersect(x: list[tuple[float, float]], y: list[tuple[float, float]]) -> li
 
 class StallProbe:
     """Runs the probe processes and keeps the stalls they report: ``(start_s, end_s)``
-    intervals on the ``time.perf_counter`` clock, per CPU."""
+    intervals on the ``time.perf_counter`` clock, per CPU.
+
+    The children write to files, read only when a caller asks (:attr:`by_cpu`): no thread of
+    this process wakes up to collect them, so the probe takes nothing from a control loop
+    running beside it."""
 
     def __init__(self, threshold_s: float = 0.002, period_s: float = 0.0005) -> None:
         self.threshold_s = threshold_s
         self.period_s = period_s
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [-1]
         self.cpus: list[int] = cpus
-        self.by_cpu: dict[int, list[tuple[float, float]]] = {c: [] for c in cpus}
+        self._by_cpu: dict[int, list[tuple[float, float]]] = {c: [] for c in cpus}
         self.clock_ok = False
-        self._procs: list[subprocess.Popen[str]] = []
-        self._readers: list[threading.Thread] = []
-        self._ready = threading.Barrier(len(cpus) + 1)
+        self._procs: list[subprocess.Popen[bytes]] = []
+        self._dir: tempfile.TemporaryDirectory[str] | None = None
+        self._files: dict[int, Path] = {}
+        self._offsets: dict[int, int] = {c: 0 for c in cpus}
         self._cache: tuple[int, list[tuple[float, float]], list[float], float] | None = None
+
+    @property
+    def by_cpu(self) -> dict[int, list[tuple[float, float]]]:
+        """The stalls of each CPU reported so far."""
+        self._collect()
+        return self._by_cpu
+
+    @by_cpu.setter
+    def by_cpu(self, value: dict[int, list[tuple[float, float]]]) -> None:
+        self._by_cpu = value
+        self._files = {}
+
+    def _collect(self) -> None:
+        """Read the complete lines the children wrote since the last call."""
+        for cpu, path in self._files.items():
+            with contextlib.suppress(OSError), path.open("rb") as f:
+                f.seek(self._offsets[cpu])
+                chunk = f.read()
+                end = chunk.rfind(b"\n") + 1
+                self._offsets[cpu] += end
+                out = self._by_cpu[cpu]
+                for line in chunk[:end].split(b"\n"):
+                    parts = line.split()
+                    if len(parts) == 2 and parts[0] != b"clock":
+                        out.append((float(parts[0]), float(parts[1])))
 
     @property
     def stalls(self) -> list[tuple[float, float]]:
@@ -80,38 +111,40 @@ class StallProbe:
         """(stalls by start, their starts, the longest duration), rebuilt only when new stalls came."""
         n = sum(len(v) for v in self.by_cpu.values())
         if self._cache is None or self._cache[0] != n:
-            every = sorted(x for v in self.by_cpu.values() for x in list(v))
+            every = sorted(x for v in self._by_cpu.values() for x in list(v))
             longest = max((b - a for a, b in every), default=0.0)
             self._cache = (len(every), every, [a for a, _ in every], longest)
         _, every, starts, longest = self._cache
         return every, starts, longest
 
     def start(self, timeout_s: float = 5.0) -> StallProbe:
+        self._dir = tempfile.TemporaryDirectory(prefix="exo-stall-probe-")
         for cpu in self.cpus:
-            proc = subprocess.Popen(
-                [sys.executable, "-c", _CHILD, repr(self.threshold_s), repr(self.period_s), str(cpu)],
-                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, bufsize=1,
-            )
+            path = Path(self._dir.name) / f"cpu{cpu}.txt"
+            with path.open("wb") as out:
+                proc = subprocess.Popen(
+                    [sys.executable, "-c", _CHILD, repr(self.threshold_s), repr(self.period_s), str(cpu)],
+                    stdout=out, stderr=subprocess.DEVNULL,
+                )
             self._procs.append(proc)
-            t = threading.Thread(target=self._read, args=(proc, cpu), name=f"stall-probe-{cpu}", daemon=True)
-            self._readers.append(t)
-            t.start()
-        with contextlib.suppress(threading.BrokenBarrierError):
-            self._ready.wait(timeout_s)
+            self._files[cpu] = path
+        # every child has started when its first line (its clock) is there
+        deadline = time.perf_counter() + timeout_s
+        first: dict[int, bytes] = {}
+        while len(first) < len(self._files) and time.perf_counter() < deadline:
+            for cpu, path in self._files.items():
+                with contextlib.suppress(OSError):
+                    line = path.read_bytes().split(b"\n", 1)
+                    if len(line) == 2:
+                        first[cpu] = line[0]
+            time.sleep(0.01)
+        clocks = [line.split() for line in first.values()]
+        # the same clock as perf_counter here? (it is on Linux)
+        self.clock_ok = len(clocks) == len(self._files) and all(
+            len(c) == 2 and c[0] == b"clock" and abs(float(c[1]) - time.perf_counter()) < timeout_s + 0.5
+            for c in clocks
+        )
         return self
-
-    def _read(self, proc: subprocess.Popen[str], cpu: int) -> None:
-        assert proc.stdout is not None
-        out = self.by_cpu[cpu]
-        for line in proc.stdout:
-            parts = line.split()
-            if parts and parts[0] == "clock":
-                # the same clock as perf_counter here? (it is on Linux)
-                self.clock_ok = abs(float(parts[1]) - time.perf_counter()) < 0.5
-                with contextlib.suppress(threading.BrokenBarrierError):
-                    self._ready.wait(0.0 if self._ready.broken else 5.0)
-            elif len(parts) == 2:
-                out.append((float(parts[0]), float(parts[1])))
 
     def overlapping(self, t0: float, t1: float) -> list[tuple[float, float]]:
         """Stalls of any CPU that overlap the interval [t0, t1] (perf_counter seconds)."""
@@ -142,8 +175,11 @@ class StallProbe:
             except subprocess.TimeoutExpired:
                 proc.kill()
         self._procs = []
-        for t in self._readers:
-            t.join(timeout=1.0)
+        self._collect()
+        self._files = {}
+        if self._dir is not None:
+            self._dir.cleanup()
+            self._dir = None
 
     def __enter__(self) -> StallProbe:
         return self.start()
