@@ -29,7 +29,8 @@ stop is the right answer to one, and the fault tests show it), the host's drive 
 timeouts are 1 s here and the counter_echo lag check is out of reach (255: after a long freeze
 the loop runs its missed ticks back to back, and an emulator in this process answers them late),
 set in code because the rig file and the protocol refuse such values; the emulator's watchdog
-is 1 s. Everything else is the production path. Not a test; prints figures.
+is 1 s, and the drive-not-following check needs 5 s of error (a freeze longer than its 0.1 s
+stopped a run).  Everything else is the production path. Not a test; prints figures.
 
 Usage: ``python benchmarks/bench_rig_loop.py [--seconds 60] [--emulator process|thread] [--quick]``
 (``--quick``: the production loop and the floor only).
@@ -59,6 +60,7 @@ CLEAR_S = 0.05  #: a tick this long after the end of a machine stall counts as c
 BENCH_SAFETY = {
     "safety.drive_timeout_s": 1.0, "safety.imu_timeout_s": 1.0,
     "safety.max_angle_step_rad": 3.0, "safety.max_force_rate_n_s": 1e7,
+    "safety.follow_time_s": 5.0,
 }
 
 
