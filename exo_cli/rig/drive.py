@@ -83,7 +83,11 @@ class DriveLink:
         # reused: encode() takes the same dict every tick instead of a new one
         self._fields: dict[str, float | int] = {"velocity_ref": 0.0, "current_ref": 0.0, "mode": 0, "counter": 0}
         self._encode = self.db.command.encode
+        self._dec_status, self._dec_sensors = self.db.status.decode, self.db.sensors.decode
         self._stop = threading.Event()
+        self._threaded = threading.Event()  #: set: the thread receives; clear: the loop polls
+        self._threaded.set()
+        self._idle = threading.Event()  #: set by the thread once it stands by
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         # an interface without filters: the thread filters by identifier anyway
         with contextlib.suppress(Exception):
@@ -148,50 +152,84 @@ class DriveLink:
         return self.send(MODE_DISABLED, 0.0, 0.0)
 
     # --- drive -> host ----------------------------------------------------------------------
+    # the receive side runs in a thread until the control loop takes it over (take_over): the
+    # loop then drains the bus itself at the start of every tick (poll), so that no other thread
+    # of this process wakes up, and takes the interpreter lock, between two ticks
     def _run(self) -> None:
         bus = self.bus
-        perf = time.perf_counter
-        wall = time.time
-        cmax = MAX_STAMP_CORRECTION_S
-        status_id, sensors_id = self.status_id, self.sensors_id
-        dec_status, dec_sensors = self.db.status.decode, self.db.sensors.decode
-        received = self.received
         while not self._stop.is_set():
+            if not self._threaded.is_set():
+                self._idle.set()
+                self._threaded.wait(0.1)
+                continue
+            self._idle.clear()
+            if not self._threaded.is_set():
+                continue
             try:
-                msg = bus.recv(0.01)
+                msg = bus.recv(0.002)
             except Exception:
-                received["bad"] += 1
+                self.received["bad"] += 1
                 if self._stop.wait(0.01):
                     break
                 continue
-            if msg is None:
-                continue
-            arrival = perf()
-            waited = wall() - msg.timestamp
-            if 0.0 < waited <= cmax:  # older stamps, or none: an interface with its own clock
-                arrival -= waited
-            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-                received["other"] += 1
-                continue
-            aid = msg.arbitration_id
+            if msg is not None:
+                self._handle(msg)
+
+    def take_over(self, timeout_s: float = 0.1) -> bool:
+        """From now on the caller receives, with :meth:`poll`; the thread stands by. True once
+        the thread is out of its last ``recv``."""
+        self._threaded.clear()
+        return self._idle.wait(timeout_s)
+
+    def hand_back(self) -> None:
+        """The thread receives again."""
+        self._threaded.set()
+
+    def poll(self) -> int:
+        """Handle every frame waiting on the bus now (never blocks); how many there were."""
+        bus = self.bus
+        n = 0
+        while n < 64:
             try:
-                if aid == status_id:
-                    d = dec_status(msg.data, decode_choices=False)
-                    self.status = (
-                        arrival, float(d["velocity"]), float(d["current"]), int(d["flags"]), int(d["counter_echo"])
-                    )
-                    received["status"] += 1
-                elif aid == sensors_id:
-                    d = dec_sensors(msg.data, decode_choices=False)
-                    self.sensors = (arrival, float(d["cable_force"]), float(d["position"]))
-                    received["sensors"] += 1
-                else:
-                    received["other"] += 1  # our own commands echoed back (udp_multicast), others
-            except Exception:  # a short or malformed frame: counted, never fatal to the thread
-                received["bad"] += 1
+                msg = bus.recv(0.0)
+            except Exception:
+                self.received["bad"] += 1
+                break
+            if msg is None:
+                break
+            self._handle(msg)
+            n += 1
+        return n
+
+    def _handle(self, msg: Any) -> None:
+        arrival = time.perf_counter()
+        waited = time.time() - msg.timestamp
+        if 0.0 < waited <= MAX_STAMP_CORRECTION_S:  # older stamps, or none: an interface with its own clock
+            arrival -= waited
+        received = self.received
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            received["other"] += 1
+            return
+        aid = msg.arbitration_id
+        try:
+            if aid == self.status_id:
+                d = self._dec_status(msg.data, decode_choices=False)
+                self.status = (
+                    arrival, float(d["velocity"]), float(d["current"]), int(d["flags"]), int(d["counter_echo"])
+                )
+                received["status"] += 1
+            elif aid == self.sensors_id:
+                d = self._dec_sensors(msg.data, decode_choices=False)
+                self.sensors = (arrival, float(d["cable_force"]), float(d["position"]))
+                received["sensors"] += 1
+            else:
+                received["other"] += 1  # our own commands echoed back (udp_multicast), others
+        except Exception:  # a short or malformed frame: counted, never fatal to the thread
+            received["bad"] += 1
 
     def close(self) -> None:
         self._stop.set()
+        self._threaded.set()
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
         with contextlib.suppress(Exception):

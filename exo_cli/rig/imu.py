@@ -196,6 +196,10 @@ class ImuReader:
         self.read_errors = 0
         self.error: str | None = None
         self._stop = threading.Event()
+        self._threaded = threading.Event()  #: set: the thread reads; clear: the loop polls
+        self._threaded.set()
+        self._idle = threading.Event()
+        self._last_poll = time.perf_counter()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def start(self) -> None:
@@ -206,6 +210,13 @@ class ImuReader:
         parser = self.parser
         perf = time.perf_counter
         while not self._stop.is_set():
+            if not self._threaded.is_set():
+                self._idle.set()
+                self._threaded.wait(0.1)
+                continue
+            self._idle.clear()
+            if not self._threaded.is_set():
+                continue
             try:
                 data = ser.read(1)
                 if not data:
@@ -214,15 +225,49 @@ class ImuReader:
                 if waiting:
                     data += ser.read(waiting)
             except Exception as err:  # a port that went away: stop reading, the age grows
-                self.read_errors += 1
-                self.error = f"{type(err).__name__}: {err}"
+                self._read_failed(err)
                 if self._stop.wait(0.05):
                     break
                 continue
             parser.feed(data, perf())
 
+    def _read_failed(self, err: Exception) -> None:
+        self.read_errors += 1
+        self.error = f"{type(err).__name__}: {err}"
+
+    def take_over(self, timeout_s: float = 0.1) -> bool:
+        """From now on the caller reads, with :meth:`poll`; the thread stands by. True once the
+        thread is out of its last read (which waits ``timeout_s`` of the port at most)."""
+        self._threaded.clear()
+        self._last_poll = time.perf_counter()
+        return self._idle.wait(timeout_s)
+
+    def hand_back(self) -> None:
+        """The thread reads again."""
+        self._threaded.set()
+
+    def poll(self) -> int:
+        """Parse every byte waiting on the port now (never blocks); how many there were.
+
+        A frame read here arrived at some time since the previous poll: it is dated at that
+        previous poll, so its age is overestimated by up to one tick, never underestimated (the
+        IMU timeout then fires up to a tick early, not late)."""
+        now = time.perf_counter()
+        stamp, self._last_poll = self._last_poll, now
+        try:
+            waiting = self.ser.in_waiting
+            if not waiting:
+                return 0
+            data = self.ser.read(waiting)
+        except Exception as err:
+            self._read_failed(err)
+            return 0
+        self.parser.feed(data, stamp)
+        return len(data)
+
     def close(self) -> None:
         self._stop.set()
+        self._threaded.set()
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
         with contextlib.suppress(Exception):

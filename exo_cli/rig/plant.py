@@ -86,6 +86,10 @@ FAULT_FLAGS = FLAG_FAULT | FLAG_OVERCURRENT | FLAG_OVERTEMP
 #: commands sit unread, and the counter_echo lag looks like lost commands. 0.5 ms is longer
 #: than the loop's 0.3 ms final spin, so it does not cut into the spin.
 SWITCH_INTERVAL_S = 0.0005
+#: the loop drains the CAN bus and the IMU port at the start of each tick instead of leaving
+#: them to receive threads (measured: the threads alone took an empty 1 kHz tick's p99 lateness
+#: from about 0.1 ms to 0.4 ms on the 2-core VM, benchmarks/bench_rig_loop.py)
+POLLED_IO = True
 #: counter_echo lag: the commands sent at least this long before a DriveStatus arrived that its
 #: counter_echo does not cover (round trip p99 about 0.3 ms on a quiet machine,
 #: engineering-notes.md; a drive working through a backlog, or an emulator waiting for the
@@ -170,6 +174,7 @@ class RigPlant(Plant):
         self._cue_event = threading.Event()
         self._cue_thread = threading.Thread(target=self._cue_run, name="rig-cues", daemon=True)
         self._tick = 0
+        self._polling = False  #: the loop receives (DriveLink.poll, ImuReader.poll), not the threads
         self._loop_started = False
         self._switch_interval: float | None = None
         self._auto_close: threading.Timer | None = None
@@ -317,7 +322,22 @@ class RigPlant(Plant):
                 f"{self.source}: the drive reports flags 0x{st[3]:02x} while commanded mode 0 "
                 "just before the trial; not starting."
             )
+        # from the first tick on, the loop drains the bus and the IMU port itself (read): no
+        # receive thread then takes the interpreter lock between ticks
+        if POLLED_IO:
+            self._polling = link.take_over() and imu.take_over()
+            if not self._polling:
+                self._hand_back()
         self._t0 = time.perf_counter()
+
+    def _hand_back(self) -> None:
+        """The receive threads take over again (the loop has ended)."""
+        if self._polling:
+            self._polling = False
+            if self.link is not None:
+                self.link.hand_back()
+            if self.imu is not None:
+                self.imu.hand_back()
 
     def safety_limits(self, safety: SafetyConfig) -> SafetyConfig:
         """The limits the supervisor enforces: the protocol's made stricter by ``[limits]``."""
@@ -329,6 +349,9 @@ class RigPlant(Plant):
         link, imu = self.link, self.imu
         if link is None or imu is None:
             raise ExoError(f"{self.source}: the rig is not open.")
+        if self._polling:
+            link.poll()
+            imu.poll()
         now = time.perf_counter()
         st = link.status
         se = link.sensors
@@ -419,6 +442,8 @@ class RigPlant(Plant):
                 self.link.send_disable()
         except Exception as err:  # the keep-alive retries; the drive's watchdog is the backstop
             sys.stderr.write(f"rig: sending mode 0 failed ({err})\n")
+        if b is None:
+            self._hand_back()
         if b is None and self._opened and not self._closed and self._auto_close is None:
             self._auto_close = threading.Timer(STOP_HOLD_S, self.close)
             self._auto_close.daemon = True

@@ -33,6 +33,9 @@ from exo_cli.rig.daq import DaqLoadCell, LoadCellConfig
 from exo_cli.trial.reader import load_trial
 
 DRIVE_TIMEOUT_S = 0.010  # rig-interface.md
+#: one read of the DAQ: 2 samples at 2 kHz. The newest sample before the DAQ went silent is up
+#: to two reads old: the stand-in paces its reads with time.sleep, which oversleeps up to a read
+DAQ_READ_S = 0.001
 DAQ_SECTION = '\n[load_cell]\nsource = "nidaqmx"\nchannel = "Dev1/ai0"\nnewton_per_volt = 100.0\nzero_v = 0.5\n'
 
 
@@ -92,44 +95,65 @@ def test_a_daq_that_stops_delivering_stops_the_trial(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, stall_probe: Any
 ) -> None:
     """The cable force from the DAQ (the emulated load cell's value, in volts); the DAQ goes
-    silent 50 ms after the drive is enabled; mode 0 within the drive timeout + a tick + one
-    DAQ read (1 ms) + the scheduling margin, net of machine stalls."""
+    silent 50 ms after the drive is enabled; mode 0 within the drive timeout + a tick + two
+    DAQ reads + the scheduling margin, net of machine stalls."""
     dev = install(monkeypatch)
     tested = {"drive_timeout_s": DRIVE_TIMEOUT_S}
-    proto_path = write_protocol(tmp_path / "protocol.toml", timing=FAULT_TIMING, safety={**RELAXED_SAFETY, **tested})
-    proto = load_protocol(proto_path)
-    with emulated_rig(tmp_path, proto, proto.subject("S1"), limits={**RELAXED_LIMITS, **tested},
-                      watchdog_s=RELAXED_WATCHDOG_S) as rig:
-        emu = rig.emulator
-        dev.volts = staticmethod(lambda: 0.5 + emu._snapshot()[2] / 100.0)  # type: ignore[assignment]
-        with rig.rig_path.open("a", encoding="utf-8") as f:
-            f.write(DAQ_SECTION)
-        killed: list[float] = []
-
-        def kill_after_enable() -> None:
-            t_end = time.perf_counter() + 20.0
-            while rig.listener.first_enable() is None and time.perf_counter() < t_end:
-                time.sleep(0.001)
-            time.sleep(0.05)
-            dev.dead = True
-            killed.append(time.perf_counter())
-
-        threading.Thread(target=kill_after_enable, daemon=True).start()
-        result, plant = run_on_emulated_rig(rig, proto_path, "S1", tmp_path / "out")
-        assert killed, "the drive was never enabled"
-        stop = rig.listener.first_mode0_frame_after(killed[0])
-        assert stop is not None
-        span, count = rig.listener.hold_after(stop.t, plant)
-    o = result.outcomes[0]
+    notes: list[str] = []
+    for attempt in range(1, 4):  # an attempt that stopped before the DAQ went silent is repeated
+        d = tmp_path / f"attempt{attempt}"
+        d.mkdir()
+        run = daq_silent_run(d, dev, tested, stall_probe)
+        if run is not None:
+            break
+        notes.append(f"attempt {attempt}: stopped for another reason before the DAQ went silent")
+    else:
+        pytest.fail("; ".join(notes))
+    o, plant, latency, net, span, count = run
     assert o.status == "aborted" and o.reason.startswith("no DriveStatus for"), o.reason
-    latency = stop.t - killed[0]
-    net = latency - machine_stall_s(stall_probe, killed[0] - 0.001, stop.t)
-    bound = DRIVE_TIMEOUT_S + TICK_S + 0.001 + MARGIN_S
-    print(f"LATENCY daq_silent: {latency * 1e3:.2f} ms, net {net * 1e3:.2f} ms, bound {bound * 1e3:.1f} ms")
+    bound = DRIVE_TIMEOUT_S + TICK_S + 2 * DAQ_READ_S + MARGIN_S
+    print(f"LATENCY daq_silent: {latency * 1e3:.2f} ms, net {net * 1e3:.2f} ms, bound {bound * 1e3:.1f} ms {notes}")
     assert net <= bound
     assert span >= 0.1 and count >= 90  # mode 0 kept up for 100 ms
     trial = load_trial(o.path)
     assert trial.status == "aborted" and any(e.message.startswith("no DriveStatus") for e in trial.events)
     assert plant.stats()["load_cell"]["reads"] > 100
-    # before the DAQ died the force in the file was the DAQ's, and the config names the source
-    assert '"source": "nidaqmx"' in trial.attrs["config_json"]
+    assert '"source": "nidaqmx"' in trial.attrs["config_json"]  # the file names the load cell's source
+
+
+def daq_silent_run(d: Path, dev: Any, tested: dict[str, float], probe: Any) -> tuple[Any, ...] | None:
+    """One trial whose DAQ goes silent 50 ms after the drive is enabled; None if the trial had
+    stopped before that (a machine freeze trips the plausibility checks of a short trial)."""
+    proto_path = write_protocol(d / "protocol.toml", timing=FAULT_TIMING, safety={**RELAXED_SAFETY, **tested})
+    proto = load_protocol(proto_path)
+    with emulated_rig(d, proto, proto.subject("S1"), limits={**RELAXED_LIMITS, **tested},
+                      watchdog_s=RELAXED_WATCHDOG_S) as rig:
+        emu = rig.emulator
+        dev.dead = False
+        dev.volts = staticmethod(lambda: 0.5 + emu._snapshot()[2] / 100.0)
+        with rig.rig_path.open("a", encoding="utf-8") as f:
+            f.write(DAQ_SECTION)
+        killed: list[float] = []
+        done = threading.Event()
+
+        def kill_after_enable() -> None:
+            while rig.listener.first_enable() is None and not done.wait(0.001):
+                pass
+            if not done.wait(0.05):
+                dev.dead = True
+                killed.append(time.perf_counter())
+
+        threading.Thread(target=kill_after_enable, daemon=True).start()
+        try:
+            result, plant = run_on_emulated_rig(rig, proto_path, "S1", d / "out")
+        finally:
+            done.set()
+        o = result.outcomes[0]
+        stop = rig.listener.first_mode0_frame_after(killed[0]) if killed else None
+        if stop is None or not o.reason.startswith("no DriveStatus for"):
+            print(f"daq attempt stopped: {o.reason}")
+            return None  # with every other limit relaxed, only a machine freeze stops it otherwise
+        span, count = rig.listener.hold_after(stop.t, plant)
+    latency = stop.t - killed[0]
+    net = latency - machine_stall_s(probe, killed[0] - 0.001, stop.t)
+    return o, plant, latency, net, span, count

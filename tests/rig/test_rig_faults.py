@@ -124,6 +124,16 @@ def run_fault(
             mode0_frames=count, mode0_span_s=span, extra={"plant": plant.stats(), "notes": notes},
         )
         if bound_s is None:
+            # no latency to check (the caller checks its own); a stop for another reason while
+            # a CPU stood still, or the loop ran late, is a disturbed attempt like any other
+            if reason in o.reason:
+                return run
+            cpu = probe.longest(t_inj - 0.001, t_stop)
+            late = loop_lateness_before_stop(run)
+            if max(cpu, late) > MARGIN_S:
+                notes.append(f"attempt {attempt}: {o.reason!r}; a CPU stalled {cpu * 1e3:.1f} ms, the loop "
+                             f"was {late * 1e3:.1f} ms late")
+                continue
             return run
         ok = o.status == "aborted" and reason in o.reason and run.net_latency_s <= bound_s + MARGIN_S
         if ok:
@@ -206,7 +216,9 @@ def test_drive_that_answers_but_does_not_follow(tmp_path: Path, stall_probe: Any
     above follow_error_rad_s for follow_time_s) stops it; the clock starts when the error
     crosses the threshold (read from the trial file), not at the injection."""
     follow = {"follow_error_rad_s": 2.0, "follow_time_s": 0.05}
-    run = run_fault(tmp_path, stall_probe, "ignore_commands", {"echo": True}, {}, extra_safety=follow)
+    run = run_fault(
+        tmp_path, stall_probe, "ignore_commands", {"echo": True}, {}, extra_safety=follow, reason="does not follow"
+    )
     trial = load_trial(run.path)
     s = trial.signals
     t_rel = s["time"]
