@@ -2,8 +2,10 @@
 
 :class:`DriveLink` opens a python-can bus from the rig file's ``[can]`` table (any python-can
 interface: socketcan, pcan, kvaser, slcan, virtual, udp_multicast, ...), receives
-``DriveStatus`` (0x281) and ``DriveSensors`` (0x282) in its own thread, and keeps the latest of
-each with its arrival time (``time.perf_counter``). :meth:`DriveLink.send` encodes one
+``DriveStatus`` (0x281) and ``DriveSensors`` (0x282) in its own thread, or, once the control
+loop has taken over (:meth:`DriveLink.take_over`), whenever the loop calls
+:meth:`DriveLink.poll` at the start of a tick, and keeps the latest of each with its arrival
+time (``time.perf_counter``). :meth:`DriveLink.send` encodes one
 ``DriveCommand`` (0x200) with cantools and sends it at once, stepping the command counter
 (+1 mod 256, rig-interface.md byte 7).
 

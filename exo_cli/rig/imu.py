@@ -183,7 +183,8 @@ def open_serial(port: str, baudrate: int, timeout_s: float = 0.01) -> Any:
 
 
 class ImuReader:
-    """Reads the IMU in its own thread; :attr:`parser.latest` is the latest valid sample.
+    """Reads the IMU in its own thread, or in the control loop's ticks after :meth:`take_over`
+    (:meth:`poll`); :attr:`parser.latest` is the latest valid sample.
 
     Each read blocks for the first byte (at most ``timeout_s``, so that :meth:`close` is
     prompt) and then takes whatever else is waiting, so a frame is parsed as soon as it has

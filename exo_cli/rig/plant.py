@@ -22,8 +22,12 @@ Safety, in the order things happen:
   for at least 100 ms (rig-interface.md, "A safety stop sends mode 0 at once, keeps sending it
   for at least 100 ms") before it releases the bus and the port.
 
-The per-tick methods (:meth:`read`, :meth:`command`) allocate nothing but the CAN frame and
-import nothing; the receive threads have done the decoding.
+Receiving: the CAN bus and the IMU port have receive threads for the set-up and the stop. From
+the first tick on, :meth:`read` drains both itself (``DriveLink.poll``, ``ImuReader.poll``,
+never blocking) and the threads stand by, so that no other thread of this process takes the
+interpreter lock between two ticks (measured with ``benchmarks/bench_rig_loop.py``: the
+receive threads alone raised an empty tick's p99 lateness from about 0.1 to 0.4 ms on the
+2-core VM). The per-tick methods allocate nothing but the CAN frame and import nothing.
 """
 
 from __future__ import annotations
