@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
@@ -99,10 +100,11 @@ def run_trial_command(
         status = o.status if not o.reason else f"{o.status}: {o.reason}"
         typer.echo(f"wrote {o.path} ({status}, {o.rows} samples)")
     rmse, peak, pct = tracking_rmse(result)
-    typer.echo(
-        f"{result.mode}, {len(subjects)} subject(s) x {n_cycles} cycles: RMS tracking error "
-        f"{rmse:.2f} N ({pct:.2f} % of the {peak:.0f} N peak reference)"
-    )
+    head = f"{result.mode}, {len(subjects)} subject(s) x {n_cycles} cycles: "
+    if math.isfinite(pct):
+        typer.echo(f"{head}RMS tracking error {rmse:.2f} N ({pct:.2f} % of the {peak:.0f} N peak reference)")
+    else:  # stopped before any cycle had a force reference
+        typer.echo(f"{head}no tracking error: the trial stopped before any cycle with a force reference")
     tm = result.loop.timing
     if tm:
         typer.echo(

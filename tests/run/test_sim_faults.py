@@ -76,3 +76,18 @@ def test_nominal_run_has_no_stop(protocol_path: Path, tmp_path: Path) -> None:
     for mode in ("closed-loop",):
         res = run_session(proto, proto.subjects, SessionOptions(cycles=2, out=tmp_path, mode=mode))
         assert [o.status for o in res.outcomes] == ["complete"] * 3
+
+
+def test_a_stop_before_any_cycle_prints_no_tracking_error(protocol_path: Path, tmp_path: Path) -> None:
+    """The result line of a trial stopped during the lead-in says so instead of 'nan N'."""
+    from typer.testing import CliRunner
+
+    from exo_cli.cli.main import app
+
+    res = CliRunner().invoke(
+        app, ["run-trial", str(protocol_path), "-s", "S1", "--cycles", "1", "--fault", "drive-dropout@0.5",
+              "-o", str(tmp_path), "-q"],
+    )
+    assert res.exit_code == 3, res.output
+    assert "no tracking error: the trial stopped before any cycle" in res.output
+    assert "nan" not in res.output
