@@ -24,6 +24,7 @@ from typing import Any
 from exo_cli.errors import ConfigError, ExoError
 from exo_cli.rig.config import CanConfig
 from exo_cli.rig.dbc import RigDatabase, load_database
+from exo_cli.rig.handover import Handover
 
 MODE_DISABLED = 0  #: rig-interface.md 0x200 byte 6: 0 disabled (no torque)
 #: python-can stamps a received frame on the time.time() clock (socketcan: the kernel's
@@ -87,9 +88,7 @@ class DriveLink:
         self._encode = self.db.command.encode
         self._dec_status, self._dec_sensors = self.db.status.decode, self.db.sensors.decode
         self._stop = threading.Event()
-        self._threaded = threading.Event()  #: set: the thread receives; clear: the loop polls
-        self._threaded.set()
-        self._idle = threading.Event()  #: set by the thread once it stands by
+        self._handover = Handover()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         # an interface without filters: the thread filters by identifier anyway
         with contextlib.suppress(Exception):
@@ -160,12 +159,7 @@ class DriveLink:
     def _run(self) -> None:
         bus = self.bus
         while not self._stop.is_set():
-            if not self._threaded.is_set():
-                self._idle.set()
-                self._threaded.wait(0.1)
-                continue
-            self._idle.clear()
-            if not self._threaded.is_set():
+            if not self._handover.thread_may_receive():
                 continue
             try:
                 msg = bus.recv(0.002)
@@ -180,12 +174,11 @@ class DriveLink:
     def take_over(self, timeout_s: float = 0.1) -> bool:
         """From now on the caller receives, with :meth:`poll`; the thread stands by. True once
         the thread is out of its last ``recv``."""
-        self._threaded.clear()
-        return self._idle.wait(timeout_s)
+        return self._handover.take_over(timeout_s)
 
     def hand_back(self) -> None:
         """The thread receives again."""
-        self._threaded.set()
+        self._handover.hand_back()
 
     def poll(self) -> int:
         """Handle every frame waiting on the bus now (never blocks); how many there were."""
@@ -231,7 +224,7 @@ class DriveLink:
 
     def close(self) -> None:
         self._stop.set()
-        self._threaded.set()
+        self._handover.hand_back()
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
         with contextlib.suppress(Exception):

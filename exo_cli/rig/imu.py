@@ -23,6 +23,8 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from exo_cli.rig.handover import Handover
+
 SYNC = b"\xa5\x5a"  #: rig-interface.md: bytes 0-1
 FRAME_BYTES = 22  #: rig-interface.md: "Frame, 22 bytes"
 _BODY = struct.Struct("<HIfff")  #: bytes 2-19: sequence, timestamp_us, pitch, rate, acceleration
@@ -197,9 +199,7 @@ class ImuReader:
         self.read_errors = 0
         self.error: str | None = None
         self._stop = threading.Event()
-        self._threaded = threading.Event()  #: set: the thread reads; clear: the loop polls
-        self._threaded.set()
-        self._idle = threading.Event()
+        self._handover = Handover()
         self._last_poll = time.perf_counter()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
@@ -211,12 +211,7 @@ class ImuReader:
         parser = self.parser
         perf = time.perf_counter
         while not self._stop.is_set():
-            if not self._threaded.is_set():
-                self._idle.set()
-                self._threaded.wait(0.1)
-                continue
-            self._idle.clear()
-            if not self._threaded.is_set():
+            if not self._handover.thread_may_receive():
                 continue
             try:
                 data = ser.read(1)
@@ -239,13 +234,12 @@ class ImuReader:
     def take_over(self, timeout_s: float = 0.1) -> bool:
         """From now on the caller reads, with :meth:`poll`; the thread stands by. True once the
         thread is out of its last read (which waits ``timeout_s`` of the port at most)."""
-        self._threaded.clear()
         self._last_poll = time.perf_counter()
-        return self._idle.wait(timeout_s)
+        return self._handover.take_over(timeout_s)
 
     def hand_back(self) -> None:
         """The thread reads again."""
-        self._threaded.set()
+        self._handover.hand_back()
 
     def poll(self) -> int:
         """Parse every byte waiting on the port now (never blocks); how many there were.
@@ -268,7 +262,7 @@ class ImuReader:
 
     def close(self) -> None:
         self._stop.set()
-        self._threaded.set()
+        self._handover.hand_back()
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
         with contextlib.suppress(Exception):
