@@ -306,10 +306,10 @@ class RigPlant(Plant):
         deadline = t_call + self.limits.startup_timeout_s
         while True:
             st, se, im = link.status, link.sensors, imu.parser.latest
-            lc = self.daq.latest if self.daq is not None else (t_call + 1.0, 0.0)
+            lc = self.daq.latest if self.daq is not None else None
             drive_ok = st is not None and se is not None and min(st[0], se[0]) > t_call
             imu_ok = im is not None and im[0] > t_call
-            daq_ok = lc is not None and lc[0] > t_call
+            daq_ok = self.daq is None or (lc is not None and lc[0] > t_call)
             if drive_ok and imu_ok and daq_ok:
                 break
             if time.perf_counter() > deadline:

@@ -195,9 +195,9 @@ def run_session(
         [safety] * len(subjects), timing.rate_hz, [body.controller.transmission] * len(subjects)
     )
     groups = ["signals"] + (["truth"] if plant.kind == "sim" else []) + (["timing"] if plant.kind == "rig" else [])
-    in_process = opts.writer == "process" or (opts.writer == "auto" and plant.kind == "rig")
     if opts.writer not in ("auto", "thread", "process"):
         raise ValueError(f"unknown writer {opts.writer!r}")
+    in_process = opts.writer == "process" or (opts.writer == "auto" and plant.kind == "rig")
     buffer = SampleBuffer.allocate(len(subjects), timing.n_ticks, groups, shared=in_process)
     created = now_utc()
     writers: list[TrialWriter] = []

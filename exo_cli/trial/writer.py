@@ -38,6 +38,16 @@ from exo_cli.trial.schema import (
 )
 
 CHUNK_ROWS = 4096
+_KIND_BYTES = EVENT_DTYPE["kind"].itemsize
+_MESSAGE_BYTES = EVENT_DTYPE["message"].itemsize
+
+
+def stored_event(event: tuple[float, int, str, str]) -> tuple[float, int, str, str]:
+    """``event`` as the event table keeps it (its texts cut to the field widths), as
+    :meth:`TrialWriter.event_rows` reads it back."""
+    t, k, kind, msg = event
+    cut = (kind.encode()[:_KIND_BYTES], msg.encode()[:_MESSAGE_BYTES])
+    return float(t), int(k), cut[0].decode(errors="replace"), cut[1].decode(errors="replace")
 LIBVER = ("earliest", "v110")
 
 
@@ -145,7 +155,7 @@ class TrialWriter:
         if not events:
             return
         rows = np.array(
-            [(t, k, kind.encode()[:24], msg.encode()[:200]) for t, k, kind, msg in events],
+            [(t, k, kind.encode()[:_KIND_BYTES], msg.encode()[:_MESSAGE_BYTES]) for t, k, kind, msg in events],
             dtype=EVENT_DTYPE,
         )
         n0 = self._events.shape[0]

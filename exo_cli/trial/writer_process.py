@@ -40,7 +40,7 @@ import numpy as np
 
 from exo_cli.errors import ExoError
 from exo_cli.trial.schema import STATUS_ABORTED
-from exo_cli.trial.writer import BackgroundWriter, SampleBuffer, TrialWriter
+from exo_cli.trial.writer import BackgroundWriter, SampleBuffer, TrialWriter, stored_event
 
 #: slots of the shared state array
 _ERROR, _FLUSHES, _LAST_FLUSH_NS = 0, 1, 2
@@ -94,10 +94,12 @@ def _serve(
             return
         try:
             if msg is None:
-                if not failed and bg.due():
-                    bg._drain()
-                    state[_FLUSHES] += 1
-                    state[_LAST_FLUSH_NS] = time.monotonic_ns()
+                if not failed:
+                    bg.drain_if_due()
+                    if bg.error is not None:
+                        raise bg.error
+                    state[_FLUSHES] = bg.flushes
+                    state[_LAST_FLUSH_NS] = int(bg.last_flush_wall * 1e9)  # time.monotonic, in ns
             elif msg[0] == "event":
                 bg.event(*msg[1:])
             elif msg[0] == "group_attrs":
@@ -116,11 +118,6 @@ def _serve(
                 return
         except Exception as err:
             fail(err)
-
-
-def _cut(text: str, n: int) -> str:
-    """``text`` as the event table stores it (``n`` bytes at most)."""
-    return text.encode()[:n].decode(errors="replace")
 
 
 def _row_time(buffer: SampleBuffer, rows: int, b: int = 0) -> float:
@@ -313,7 +310,7 @@ class ProcessWriter:
             written = set(w.event_rows())
             events = [
                 (t, k, kind, msg) for (eb, t, k, kind, msg) in self._events
-                if (eb is None or eb == b) and (t, k, _cut(kind, 24), _cut(msg, 200)) not in written
+                if (eb is None or eb == b) and stored_event((t, k, kind, msg)) not in written
             ]
             w.add_events([*events, (_row_time(self.buffer, stop, b), stop, "error", note[:200])])
             for ab, group, attrs in self._pending_attrs:
