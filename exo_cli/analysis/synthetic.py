@@ -84,6 +84,7 @@ def synthetic_signals(spec: SyntheticSpec = SyntheticSpec()) -> dict[str, np.nda
         "motor_current": current,
         "motor_velocity": dforce * 0.01,
         "velocity_ref": dforce * 0.01,
+        "motor_position": np.cumsum(dforce * 0.01) * dt,
         "current_ref": np.zeros(n) if spec.control_mode == "closed-loop" else current,
         "cycle": cycle,
         "phase": phase,

@@ -26,6 +26,7 @@ from exo_cli.plant.base import (
     MODE_VELOCITY,
     S_FORCE,
     S_MOTOR_CURRENT,
+    S_MOTOR_POSITION,
     S_MOTOR_VELOCITY,
     S_TRUNK_ACCELERATION,
     S_TRUNK_ANGLE,
@@ -38,6 +39,7 @@ from exo_cli.protocol.schema import TimingConfig
 from exo_cli.run.clock import RealTimeClock, SimClock
 from exo_cli.run.tare import Tare
 from exo_cli.safety import supervisor as sup
+from exo_cli.trial.schema import SIGNALS
 from exo_cli.trial.writer import BackgroundWriter, SampleBuffer
 from exo_cli.trial.writer_process import ProcessWriter
 
@@ -85,6 +87,7 @@ def record(
         row[10] = cycle
         row[11] = phase
         row[12] = mode
+        row[13] = sensors[b, S_MOTOR_POSITION]
 
 
 @dataclass
@@ -303,7 +306,7 @@ def warm_up() -> None:
     timing = TimingConfig(cycles=1)
     plant = SimPlant([SimElement(SimParams(), MotionConfig(), seed=0, subject_index=0)], timing)
     sensors, commands = new_sensors(1), new_commands(1)
-    sig = np.zeros((1, 2, 13))
+    sig = np.zeros((1, 2, len(SIGNALS)))
     truth = np.zeros((1, 2, 7))
     plant.read(sensors)
     tare = Tare(1)

@@ -23,8 +23,8 @@ from exo_cli.protocol.schema import TimingConfig
 from exo_cli.sweep.sampling import count_points, grid_levels, level_bounds, point_values
 from exo_cli.sweep.spec import DEFAULT_BATCH_SIZE, LoadedSpec, ResolvedParameter, load_spec
 
-#: run_batch's sample buffer: (batch, ticks, 13) float64
-BYTES_PER_TICK = 13 * 8
+#: run_batch's sample buffer: (batch, ticks, len(SIGNALS)) float64
+BYTES_PER_TICK = 14 * 8
 #: at most this much sample buffer per batch (each worker holds one batch at a time)
 MAX_BATCH_BYTES = 1 << 30
 #: a larger sweep is almost surely a typo (at ~15 ms of one core per 11 s run: days)

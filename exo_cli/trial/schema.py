@@ -39,6 +39,12 @@ SIGNALS: tuple[Channel, ...] = (
     Channel("cycle", np.int32, "1", "stoop cycle index from 0; -1 outside the cycles"),
     Channel("phase", np.int8, "1", "0 flexion, 1 extension, -1 outside a cycle"),
     Channel("drive_mode", np.int8, "1", "drive mode sent: 0 disabled, 1 velocity, 2 current; -1 unknown"),
+    Channel(
+        "motor_position",
+        np.float64,
+        "rad",
+        "measured motor shaft position (rig: DriveSensors.position; positive winds cable in)",
+    ),
 )
 
 TRUTH: tuple[Channel, ...] = (
@@ -88,6 +94,9 @@ EVENT_DTYPE = np.dtype(
 )
 
 SIGNAL_NAMES = tuple(c.name for c in SIGNALS)
-#: what design/trial-format.md fixes; later additions (``drive_mode``) are optional for readers
+#: what every reader can rely on; ``drive_mode`` and ``motor_position`` (trial-format.md: files
+#: written before it was added lack it) are optional for readers
 REQUIRED_SIGNALS = SIGNAL_NAMES[:12]
+#: written by every trial since it was added; absent from older files
+OPTIONAL_SIGNALS = ("drive_mode", "motor_position")
 TRUTH_NAMES = tuple(c.name for c in TRUTH)

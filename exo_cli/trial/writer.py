@@ -411,9 +411,12 @@ def write_trial_file(
     """Write a whole trial at once (tests, converters, synthetic data). Same layout as the loop's."""
     w = TrialWriter(path, attrs, truth=truth is not None, timing=timing is not None, overwrite=overwrite)
     n = len(signals["time"])
-    # channels added after design/trial-format.md's minimum may be missing: -1 is "unknown"
+    # channels added after design/trial-format.md's minimum may be missing: -1 (integers) or
+    # NaN (floats) is "unknown"
     full = {
-        ch.name: signals[ch.name] if ch.name in signals else np.full(n, -1, dtype=ch.dtype)
+        ch.name: signals[ch.name]
+        if ch.name in signals
+        else np.full(n, -1 if np.issubdtype(ch.dtype, np.integer) else np.nan, dtype=ch.dtype)
         for ch in SIGNALS
         if ch.name in signals or ch.name not in REQUIRED_SIGNALS
     }
