@@ -110,7 +110,7 @@ def stderr_cue(text: str) -> None:
 
 def cue_list(timing: TimingConfig) -> list[tuple[int, str]]:
     """(tick, what the subject hears) at every phase change of the protocol clock, the same
-    clock the loop records (``exo_cli.run.loop.cue_schedule``)."""
+    clock the loop records (``exo_cli.run.cues``)."""
     rate = timing.rate_hz
     n = timing.cycles
     tare = int(round(timing.tare_s * rate))

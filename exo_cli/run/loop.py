@@ -37,6 +37,7 @@ from exo_cli.plant.base import (
 )
 from exo_cli.protocol.schema import TimingConfig
 from exo_cli.run.clock import RealTimeClock, SimClock
+from exo_cli.run.cues import clock_params, cue_at
 from exo_cli.run.tare import Tare
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.schema import SIGNALS
@@ -44,19 +45,6 @@ from exo_cli.trial.writer import BackgroundWriter, SampleBuffer
 from exo_cli.trial.writer_process import ProcessWriter
 
 ProgressFn = Callable[[int, int, int], None]  # (tick, cycle, phase)
-
-
-def cue_schedule(timing: TimingConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The protocol clock: cycle index and phase of every tick (-1 outside the cycles)."""
-    n = timing.n_ticks
-    t = np.arange(n) / timing.rate_hz - timing.lead_in_s
-    cycle = np.floor(t / timing.cycle_s).astype(np.int64)
-    inside = (t >= 0) & (cycle < timing.cycles)
-    within = t - cycle * timing.cycle_s
-    phase = np.where(within < timing.flexion_s, 0, 1)
-    cycle = np.where(inside, cycle, -1)
-    phase = np.where(inside, phase, -1)
-    return cycle.astype(np.int32), phase.astype(np.int8)
 
 
 @nb.njit(cache=True)
@@ -155,7 +143,7 @@ class ControlLoop:
         dt = 1.0 / timing.rate_hz
         tare_ticks = int(round(timing.tare_s * timing.rate_hz))
         ramp_ticks = max(1, int(round(timing.ramp_s * timing.rate_hz)))
-        cycles, phases = cue_schedule(timing)
+        cue_clock = clock_params(timing)
         batch = self.batch
         sensors = new_sensors(batch)
         commands = new_commands(batch)
@@ -185,6 +173,7 @@ class ControlLoop:
             clock.start()
             for k in range(n_ticks):
                 late = clock.wait(k)
+                cycle_k, phase_k = cue_at(k, cue_clock)
                 t_start = clock.now_s() if realtime else k * dt
                 plant.read(sensors)
                 if tare.done:
@@ -220,7 +209,7 @@ class ControlLoop:
                     commands[stopped] = 0.0
                 plant.command(commands)
                 supervisor.note(commands)
-                record(sig, k, t_start, sensors, commands, controller.force_ref, int(cycles[k]), int(phases[k]))
+                record(sig, k, t_start, sensors, commands, controller.force_ref, cycle_k, phase_k)
                 if truth is not None:
                     plant.read_truth(truth[:, k, :])
                 if tim is not None and realtime:
@@ -239,7 +228,7 @@ class ControlLoop:
                 if n_stopped == batch and k + 1 >= end_tick.max():
                     break
                 if progress is not None and k % 250 == 0:
-                    progress(k, int(cycles[k]), int(phases[k]))
+                    progress(k, cycle_k, phase_k)
                 plant.advance()
         finally:
             wall = time.perf_counter() - wall0
@@ -318,6 +307,7 @@ def warm_up() -> None:
     controller.step(sensors, 0.0, commands)
     plant.command(commands)
     sup.Supervisor([SafetyConfig()], timing.rate_hz).note(commands)
+    cue_at(0, clock_params(timing))
     record(sig, 0, 0.0, sensors, commands, controller.force_ref, 0, 0)
     plant.read_truth(truth[:, 0, :])
     plant.advance()
