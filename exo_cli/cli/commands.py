@@ -15,6 +15,8 @@ _MODULES = (
     "inspect_cmd",
     "emulate_cmd",
     "sweep_cmd",
+    "import_cmd",
+    "export_cmd",
 )
 
 
