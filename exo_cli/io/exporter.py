@@ -3,13 +3,14 @@
 - **MAT** (one file): a struct per group (``signals``, ``truth``, ``timing``), one field per
   dataset (a column vector, its HDF5 dtype), plus ``units`` and ``description`` structs with one
   text field per dataset (``signals.units.force`` is ``'N'``); ``attrs`` (the root attributes),
-  ``events`` (``time``, ``tick``, ``kind``, ``message``) and ``exo_export`` (where it came from).
+  ``events`` (``time``, ``tick``, ``kind``, ``message``), the attribute groups (``tare``,
+  ``summary``) and ``exo_export`` (where it came from).
   MAT v5 (``scipy.io.savemat``) is what scipy and every MATLAB read; its size fields are 32-bit,
   and MATLAB refuses v5/v7 variables of 2 GB or more, i.e. a ``signals`` struct of about 5 h at
   1 kHz. ``--mat-version auto`` (the default) therefore writes v5 when every struct is under
   2 GB and v7.3 (HDF5 with MATLAB's header and class attributes, written with h5py) otherwise.
 - **CSV** (a folder): one file per group (``signals.csv``, ...) with a header of dataset names
-  and a row of units, ``events.csv``, and ``attrs.csv`` (name, value). Numbers are written with
+  and a row of units, ``events.csv``, and ``attrs.csv`` (name, value; ``tare.NAME`` for the attribute groups). Numbers are written with
   17 significant digits, so re-importing gives the same float64 values.
 - **NWB** (one file; ``pip install ".[nwb]"``): pynwb TimeSeries with units (``/signals`` in
   acquisition, ``/truth`` and ``/timing`` in processing modules), the subject (its code only),
@@ -52,6 +53,8 @@ class TrialTables:
     units: dict[str, dict[str, str]]
     descriptions: dict[str, dict[str, str]]
     events: list[tuple[float, int, str, str]]
+    #: attribute-only groups (``/tare``, ``/summary``): name -> attributes
+    meta: dict[str, dict[str, Any]]
 
 
 def read_tables(path: Path) -> TrialTables:
@@ -76,7 +79,8 @@ def read_tables(path: Path) -> TrialTables:
                 units[g][name] = _text(ds.attrs.get("unit", ""))
                 descriptions[g][name] = _text(ds.attrs.get("description", ""))
     events = [(e.time_s, e.tick, e.kind, e.message) for e in trial.events]
-    return TrialTables(path, dict(trial.attrs), groups, units, descriptions, events)
+    meta = {g: {k: _plain_attr(v) for k, v in a.items()} for g, a in trial.groups.items()}
+    return TrialTables(path, dict(trial.attrs), groups, units, descriptions, events, meta)
 
 
 def _text(value: Any) -> str:
@@ -145,6 +149,8 @@ def _mat_dict(t: TrialTables) -> dict[str, Any]:
         struct["description"] = dict(t.descriptions[g])
         out[g] = struct
     out["attrs"] = {k: _plain_attr(v) for k, v in t.attrs.items()}
+    for g, attrs in t.meta.items():
+        out.setdefault(g, dict(attrs))
     ev = t.events
     out["events"] = {
         "time": np.array([e[0] for e in ev], dtype=np.float64),
@@ -224,6 +230,9 @@ def write_csv(t: TrialTables, folder: Path) -> list[Path]:
         w.writerow(["name", "value"])
         for k, v in t.attrs.items():
             w.writerow([k, _csv_cell(_plain_attr(v))])
+        for g, attrs in t.meta.items():
+            for k, v in attrs.items():
+                w.writerow([f"{g}.{k}", _csv_cell(v)])
         for k, v in _export_info(t, "csv").items():
             w.writerow([f"exo_export.{k}", v])
     written.append(p)
