@@ -247,7 +247,7 @@ NWB_INSTALL = 'pip install "exo-cli[nwb]" (or, in a checkout, pip install ".[nwb
 def _pynwb() -> Any:
     try:
         import pynwb
-    except ModuleNotFoundError:
+    except ImportError:
         raise ExoError(f"NWB export needs pynwb, which is not installed: {NWB_INSTALL}.", exit_code=2) from None
     return pynwb
 
