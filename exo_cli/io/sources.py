@@ -82,8 +82,6 @@ def read_csv_columns(
             path,
             usecols=lambda c: str(c).strip() in names,
             skiprows=[1] if units_row else None,
-            dtype=str,
-            keep_default_na=False,
             engine="c",
             **opts,
         )
@@ -95,11 +93,14 @@ def read_csv_columns(
     for ref in refs:
         if column_key(ref) in out:
             continue
-        text = frame[ref.name].str.strip()
+        col = frame[ref.name]
+        if col.dtype.kind in "biuf":  # parsed as numbers by the C reader (empty cells: NaN)
+            out[column_key(ref)] = col.to_numpy(dtype=np.float64)
+            continue
+        text = col.astype(str).str.strip()
         values = pd.to_numeric(text, errors="coerce").to_numpy(dtype=np.float64)
-        bad = np.flatnonzero(
-            np.isnan(values) & (text != "").to_numpy() & ~text.str.lower().isin(["nan", "na"]).to_numpy()
-        )
+        blank = col.isna().to_numpy() | text.str.lower().isin(["", "nan", "na"]).to_numpy()
+        bad = np.flatnonzero(np.isnan(values) & ~blank)
         if bad.size:
             i = int(bad[0])
             raise ImportInputError(
