@@ -10,8 +10,9 @@
   1 kHz. ``--mat-version auto`` (the default) therefore writes v5 when every struct is under
   2 GB and v7.3 (HDF5 with MATLAB's header and class attributes, written with h5py) otherwise.
 - **CSV** (a folder): one file per group (``signals.csv``, ...) with a header of dataset names
-  and a row of units, ``events.csv``, and ``attrs.csv`` (name, value; ``tare.NAME`` for the attribute groups). Numbers are written with
-  17 significant digits, so re-importing gives the same float64 values.
+  and a row of units, ``events.csv``, and ``attrs.csv`` (name, value; ``tare.NAME`` for the
+  attribute groups). Numbers are written with 17 significant digits, so re-importing gives the
+  same float64 values.
 - **NWB** (one file; ``pip install ".[nwb]"``): pynwb TimeSeries with units (``/signals`` in
   acquisition, ``/truth`` and ``/timing`` in processing modules), the subject (its code only),
   the session start time (``created_utc``), the cycles as the trials table and the events as a
@@ -449,8 +450,11 @@ def reimport_map(t: TrialTables, fmt: str) -> str:
     stiffness, note = design_stiffness(a.get("config_json"))
     if note is None:
         lines += ["", "[controller]", f"stiffness_n = {stiffness!r}"]
-    for name in t.groups["signals"]:
+    for name, values in t.groups["signals"].items():
         if name == "time" or name not in TARGET_UNIT:
+            continue
+        if values.dtype.kind == "f" and values.size and np.isnan(values).all():
+            lines += ["", f"# {name}: not recorded (all NaN); exo import writes it as NaN again"]
             continue
         unit = t.units["signals"].get(name) or "1"
         lines += ["", f"[signals.{name}]", f'column = "{prefix}{name}"', f'unit = "{unit}"']

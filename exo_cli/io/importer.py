@@ -210,7 +210,8 @@ def import_recording(source: str | Path, map_path: str | Path, out: str | Path, 
             if bad.size:
                 i = int(bad[0])
                 raise ImportInputError(
-                    f"{source}: column {what(ref)} must hold whole numbers; data row {i + 1} holds {float(values[i])!r}."
+                    f"{source}: column {what(ref)} must hold whole numbers; "
+                    f"data row {i + 1} holds {float(values[i])!r}."
                 )
             dtype = next(c.dtype for c in SIGNALS if c.name == name)
             signals[name] = (values[hold] if resampled else values).astype(dtype)

@@ -21,9 +21,12 @@ def flatten(node: Any, prefix: str = "") -> dict[str, Any]:
 
 def metric_values(doc: dict[str, Any]) -> dict[str, Any]:
     """Pooled, per-file and per-cycle tracking, linearity and hysteresis (paths left out)."""
-    keep: dict[str, Any] = {"pooled": doc["pooled"], "cycles": [
-        {k: c[k] for k in ("cycle", "samples", "duration_s", "tracking", "hysteresis")} for c in doc["cycles"]
-    ]}
+    keep: dict[str, Any] = {
+        "pooled": doc["pooled"],
+        "cycles": [
+            {k: c[k] for k in ("cycle", "samples", "duration_s", "tracking", "hysteresis")} for c in doc["cycles"]
+        ],
+    }
     keep["files"] = [
         {k: f[k] for k in ("tracking", "linearity", "hysteresis", "complete_cycles")} for f in doc["files"]
     ]

@@ -67,8 +67,9 @@ def test_example_analyses_and_plots(imported: Path, tmp_path: Path) -> None:
     doc = json.loads(res.stdout)
     assert doc["pooled"]["cycles"] == 3
     assert 150.0 < doc["pooled"]["linearity"]["force"]["slope_n"] < 250.0  # about the 200 N of eq. (14)
-    res = CliRunner().invoke(app, ["plot-figures", str(imported), "--out", str(tmp_path), "--only", "fig12,fig13",
-                                   "--format", "png"])
+    res = CliRunner().invoke(
+        app, ["plot-figures", str(imported), "--out", str(tmp_path), "--only", "fig12,fig13", "--format", "png"]
+    )
     assert res.exit_code == 0, res.output
     assert (tmp_path / "fig12.png").stat().st_size > 0 and (tmp_path / "fig13.png").stat().st_size > 0
 

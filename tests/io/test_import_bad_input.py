@@ -130,8 +130,15 @@ def as_struct(f: pd.DataFrame) -> dict[str, object]:
 
 
 def as_matrix(f: pd.DataFrame) -> dict[str, object]:
-    return {"rec": {"t_ms": f["t_ms"].to_numpy(), "angle_deg": f[["angle_deg", "fref_N"]].to_numpy(),
-                    "cell_V": f["cell_V"].to_numpy(), "fref_N": f["fref_N"].to_numpy(), "i_mA": f["i_mA"].to_numpy()}}
+    return {
+        "rec": {
+            "t_ms": f["t_ms"].to_numpy(),
+            "angle_deg": f[["angle_deg", "fref_N"]].to_numpy(),
+            "cell_V": f["cell_V"].to_numpy(),
+            "fref_N": f["fref_N"].to_numpy(),
+            "i_mA": f["i_mA"].to_numpy(),
+        }
+    }
 
 
 def shorter_force(f: pd.DataFrame) -> dict[str, object]:
@@ -147,76 +154,152 @@ def existing_output(d: Path) -> list[str]:
 
 
 CASES = [
-    Case("missing-column", csv_case(change_map=lambda m: m.replace('"i_mA"', '"motor_I"')),
-         ("rec.csv", "no column 'motor_I'", "signals.motor_current")),
-    Case("unknown-unit", csv_case(change_map=lambda m: m.replace('unit = "mA"', 'unit = "furlong"')),
-         ("map.toml", "signals.motor_current.unit", "unknown unit 'furlong'")),
-    Case("volts-without-gain", csv_case(change_map=lambda m: m.replace("gain = 100.0\n", "")),
-         ("map.toml", "signals.force.unit", "needs a calibration gain")),
-    Case("unknown-time-unit", csv_case(change_map=lambda m: m.replace('unit = "ms"', 'unit = "ticks"')),
-         ("map.toml", "time.unit", "unknown unit 'ticks'")),
+    Case(
+        "missing-column",
+        csv_case(change_map=lambda m: m.replace('"i_mA"', '"motor_I"')),
+        ("rec.csv", "no column 'motor_I'", "signals.motor_current"),
+    ),
+    Case(
+        "unknown-unit",
+        csv_case(change_map=lambda m: m.replace('unit = "mA"', 'unit = "furlong"')),
+        ("map.toml", "signals.motor_current.unit", "unknown unit 'furlong'"),
+    ),
+    Case(
+        "volts-without-gain",
+        csv_case(change_map=lambda m: m.replace("gain = 100.0\n", "")),
+        ("map.toml", "signals.force.unit", "needs a calibration gain"),
+    ),
+    Case(
+        "unknown-time-unit",
+        csv_case(change_map=lambda m: m.replace('unit = "ms"', 'unit = "ticks"')),
+        ("map.toml", "time.unit", "unknown unit 'ticks'"),
+    ),
     Case("time-backwards", csv_case(backwards), ("rec.csv", "'t_ms'", "time goes backwards", "data row 502")),
     Case("time-repeats", csv_case(repeated), ("rec.csv", "'t_ms'", "time repeats")),
-    Case("gap-longer-than-a-tick", csv_case(lambda f: f.drop(index=range(3000, 3004))),
-         ("rec.csv", "'t_ms'", "a gap of 5.000 ms", "max_step_ticks")),
-    Case("nan-run", csv_case(lambda f: _set(f, slice(4000, 4010), "cell_V", np.nan)),
-         ("rec.csv", "'cell_V'", "run of 10 NaN samples", "max_nan_run")),
-    Case("nan-run-longer-than-allowed",
-         csv_case(lambda f: _set(f, slice(4000, 4010), "cell_V", np.nan),
-                  change_map=lambda m: m.replace("rate_hz = 1000.0", "rate_hz = 1000.0\nmax_nan_run = 5")),
-         ("rec.csv", "'cell_V'", "run of 10 NaN samples", "allows 5")),
+    Case(
+        "gap-longer-than-a-tick",
+        csv_case(lambda f: f.drop(index=range(3000, 3004))),
+        ("rec.csv", "'t_ms'", "a gap of 5.000 ms", "max_step_ticks"),
+    ),
+    Case(
+        "nan-run",
+        csv_case(lambda f: _set(f, slice(4000, 4010), "cell_V", np.nan)),
+        ("rec.csv", "'cell_V'", "run of 10 NaN samples", "max_nan_run"),
+    ),
+    Case(
+        "nan-run-longer-than-allowed",
+        csv_case(
+            lambda f: _set(f, slice(4000, 4010), "cell_V", np.nan),
+            change_map=lambda m: m.replace("rate_hz = 1000.0", "rate_hz = 1000.0\nmax_nan_run = 5"),
+        ),
+        ("rec.csv", "'cell_V'", "run of 10 NaN samples", "allows 5"),
+    ),
     Case("nan-time", csv_case(lambda f: _set(f, [100], "t_ms", np.nan)), ("rec.csv", "'t_ms'", "no time stamp")),
-    Case("too-short-for-a-cycle", csv_case(lambda f: f.iloc[:4000]),
-         ("rec.csv", "'angle_deg'", "too short for a cycle")),
-    Case("not-a-number", csv_case(lambda f: _set(f, [50], "fref_N", "12,5 N")),
-         ("rec.csv", "'fref_N'", "not a number", "data row 51")),
-    Case("units-row-disagrees",
-         csv_case(text=lambda t: t.replace("\n", "\nms,deg,V,N,A\n", 1),
-                  change_map=lambda m: m.replace('format = "csv"', 'format = "csv"\nunits_row = true')),
-         ("rec.csv", "'i_mA'", "units row says 'A'", "map says 'mA'")),
-    Case("map-unknown-key", csv_case(change_map=lambda m: m.replace("rate_hz = 1000.0", "rate = 1000.0")),
-         ("map.toml", "time.rate is not a known key")),
-    Case("map-unknown-dataset", csv_case(change_map=lambda m: m + '\n[signals.torque]\ncolumn = "x"\nunit = "N"\n'),
-         ("map.toml", "signals.torque is not a /signals dataset")),
-    Case("map-missing-needed", csv_case(change_map=lambda m: m.replace("[signals.motor_current]", "[signals.current_ref]")),
-         ("map.toml", "[signals.motor_current] is missing")),
-    Case("map-subject-is-a-name", csv_case(change_map=lambda m: m.replace('"P01"', '"Jane Doe"')),
-         ("map.toml", "attrs.subject must be a subject code")),
+    Case(
+        "too-short-for-a-cycle", csv_case(lambda f: f.iloc[:4000]), ("rec.csv", "'angle_deg'", "too short for a cycle")
+    ),
+    Case(
+        "not-a-number",
+        csv_case(lambda f: _set(f, [50], "fref_N", "12,5 N")),
+        ("rec.csv", "'fref_N'", "not a number", "data row 51"),
+    ),
+    Case(
+        "units-row-disagrees",
+        csv_case(
+            text=lambda t: t.replace("\n", "\nms,deg,V,N,A\n", 1),
+            change_map=lambda m: m.replace('format = "csv"', 'format = "csv"\nunits_row = true'),
+        ),
+        ("rec.csv", "'i_mA'", "units row says 'A'", "map says 'mA'"),
+    ),
+    Case(
+        "map-unknown-key",
+        csv_case(change_map=lambda m: m.replace("rate_hz = 1000.0", "rate = 1000.0")),
+        ("map.toml", "time.rate is not a known key"),
+    ),
+    Case(
+        "map-unknown-dataset",
+        csv_case(change_map=lambda m: m + '\n[signals.torque]\ncolumn = "x"\nunit = "N"\n'),
+        ("map.toml", "signals.torque is not a /signals dataset"),
+    ),
+    Case(
+        "map-missing-needed",
+        csv_case(change_map=lambda m: m.replace("[signals.motor_current]", "[signals.current_ref]")),
+        ("map.toml", "[signals.motor_current] is missing"),
+    ),
+    Case(
+        "map-subject-is-a-name",
+        csv_case(change_map=lambda m: m.replace('"P01"', '"Jane Doe"')),
+        ("map.toml", "attrs.subject must be a subject code"),
+    ),
     Case("map-no-cycles", csv_case(change_map=lambda m: m.split("[cycles]")[0]), ("map.toml", "[cycles]")),
-    Case("map-thresholds-crossed", csv_case(change_map=lambda m: m.replace("low_rad = 0.1", "low_rad = 0.6")),
-         ("map.toml", "cycles.low_rad")),
+    Case(
+        "map-thresholds-crossed",
+        csv_case(change_map=lambda m: m.replace("low_rad = 0.1", "low_rad = 0.6")),
+        ("map.toml", "cycles.low_rad"),
+    ),
     Case("map-not-toml", csv_case(change_map=lambda m: m + "\n[time\n"), ("map.toml", "not valid TOML")),
-    Case("map-bad-range", csv_case(change_map=lambda m: m.replace("load_kg = 15.0", "load_kg = -3.0")),
-         ("map.toml", "attrs.load_kg must be at least 0")),
-    Case("integer-column-with-fractions",
-         csv_case(lambda f: f.assign(cyc=np.full(len(f), 0.5)),
-                  change_map=lambda m: m.split("[cycles]")[0] + '[signals.cycle]\ncolumn = "cyc"\nunit = "1"\n'),
-         ("rec.csv", "'cyc'", "whole numbers")),
-    Case("cycle-column-marks-none",
-         csv_case(lambda f: f.assign(cyc=np.full(len(f), -1)),
-                  change_map=lambda m: m.split("[cycles]")[0] + '[signals.cycle]\ncolumn = "cyc"\nunit = "1"\n'),
-         ("rec.csv", "'cyc'", "too short for a cycle")),
-    Case("source-missing", lambda d: csv_case()(d)[:1] + [str(d / "none.csv")] + csv_case()(d)[2:],
-         ("none.csv", "no such source file")),
+    Case(
+        "map-bad-range",
+        csv_case(change_map=lambda m: m.replace("load_kg = 15.0", "load_kg = -3.0")),
+        ("map.toml", "attrs.load_kg must be at least 0"),
+    ),
+    Case(
+        "integer-column-with-fractions",
+        csv_case(
+            lambda f: f.assign(cyc=np.full(len(f), 0.5)),
+            change_map=lambda m: m.split("[cycles]")[0] + '[signals.cycle]\ncolumn = "cyc"\nunit = "1"\n',
+        ),
+        ("rec.csv", "'cyc'", "whole numbers"),
+    ),
+    Case(
+        "cycle-column-marks-none",
+        csv_case(
+            lambda f: f.assign(cyc=np.full(len(f), -1)),
+            change_map=lambda m: m.split("[cycles]")[0] + '[signals.cycle]\ncolumn = "cyc"\nunit = "1"\n',
+        ),
+        ("rec.csv", "'cyc'", "too short for a cycle"),
+    ),
+    Case(
+        "source-missing",
+        lambda d: [*csv_case()(d)[:1], str(d / "none.csv"), *csv_case()(d)[2:]],
+        ("none.csv", "no such source file"),
+    ),
     Case("source-empty", csv_case(text=lambda t: ""), ("rec.csv", "empty")),
     Case("existing-output", existing_output, ("out.h5", "exists; use --force"), code=1),
-    Case("mat-not-a-mat-file", lambda d: ((d / "rec.mat").write_bytes(b"not a mat file at all" * 20),
-                                          (d / "map.toml").write_text(MAT_MAP),
-                                          ["import", str(d / "rec.mat"), "--map", str(d / "map.toml"),
-                                           "--out", str(d / "out.h5")])[2],
-         ("rec.mat", "not a MAT file")),
-    Case("mat-missing-variable", mat_case(as_struct, MAT_MAP.replace('"rec.i_mA"', '"rec.current"')),
-         ("rec.mat", "'rec.current'", "signals.motor_current")),
-    Case("mat-matrix-without-index", mat_case(as_matrix, MAT_MAP),
-         ("rec.mat", "'rec.angle_deg'", "give index")),
-    Case("mat-unequal-lengths", mat_case(shorter_force, MAT_MAP),
-         ("rec.mat", "'rec.cell_V'", "samples but the time column")),
+    Case(
+        "mat-not-a-mat-file",
+        lambda d: (
+            (d / "rec.mat").write_bytes(b"not a mat file at all" * 20),
+            (d / "map.toml").write_text(MAT_MAP),
+            ["import", str(d / "rec.mat"), "--map", str(d / "map.toml"), "--out", str(d / "out.h5")],
+        )[2],
+        ("rec.mat", "not a MAT file"),
+    ),
+    Case(
+        "mat-missing-variable",
+        mat_case(as_struct, MAT_MAP.replace('"rec.i_mA"', '"rec.current"')),
+        ("rec.mat", "'rec.current'", "signals.motor_current"),
+    ),
+    Case("mat-matrix-without-index", mat_case(as_matrix, MAT_MAP), ("rec.mat", "'rec.angle_deg'", "give index")),
+    Case(
+        "mat-unequal-lengths",
+        mat_case(shorter_force, MAT_MAP),
+        ("rec.mat", "'rec.cell_V'", "samples but the time column"),
+    ),
     # --- exo export
-    Case("export-unknown-format", lambda d: ["export", str(d / "x.h5"), "-f", "xlsx", "--out", str(d / "x")],
-         ("--format", "xlsx")),
-    Case("export-not-a-trial", lambda d: ((d / "x.h5").write_bytes(b"nope"),
-                                           ["export", str(d / "x.h5"), "-f", "csv", "--out", str(d / "o")])[1],
-         ("x.h5", "not an HDF5 file"), code=1),
+    Case(
+        "export-unknown-format",
+        lambda d: ["export", str(d / "x.h5"), "-f", "xlsx", "--out", str(d / "x")],
+        ("--format", "xlsx"),
+    ),
+    Case(
+        "export-not-a-trial",
+        lambda d: ((d / "x.h5").write_bytes(b"nope"), ["export", str(d / "x.h5"), "-f", "csv", "--out", str(d / "o")])[
+            1
+        ],
+        ("x.h5", "not an HDF5 file"),
+        code=1,
+    ),
 ]
 
 
@@ -227,8 +310,14 @@ def snapshot(d: Path) -> dict[str, str]:
 def test_the_table_covers_the_issue() -> None:
     ids = {c.id for c in CASES}
     assert len(ids) == len(CASES)
-    for needed in ("missing-column", "unknown-unit", "time-backwards", "gap-longer-than-a-tick", "nan-run",
-                   "too-short-for-a-cycle"):
+    for needed in (
+        "missing-column",
+        "unknown-unit",
+        "time-backwards",
+        "gap-longer-than-a-tick",
+        "nan-run",
+        "too-short-for-a-cycle",
+    ):
         assert needed in ids
 
 

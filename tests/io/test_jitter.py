@@ -49,8 +49,9 @@ def test_jittery_csv_analyses_like_the_uniform_original(sim_trial: Path, tmp_pat
         fh.writelines(lines[:2])
         frame.to_csv(fh, header=False, index=False)
     out = tmp_path / "jittery.h5"
-    res = CliRunner().invoke(app, ["import", str(jittery), "--map", str(tmp_path / "csv" / "import_map.toml"),
-                                   "--out", str(out)])
+    res = CliRunner().invoke(
+        app, ["import", str(jittery), "--map", str(tmp_path / "csv" / "import_map.toml"), "--out", str(out)]
+    )
     assert res.exit_code == 0, res.output
     assert "resampled" in res.output
     with h5py.File(out, "r") as f:

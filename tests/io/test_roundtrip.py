@@ -10,10 +10,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from io_metrics import metric_values
 from typer.testing import CliRunner
 
 from exo_cli.cli.main import app
-from io_metrics import metric_values
 
 
 def analyze_json(path: Path) -> dict[str, object]:
@@ -129,8 +129,9 @@ def test_mat_v5_size_limit_is_checked(sim_trial: Path, tmp_path: Path, monkeypat
     import exo_cli.io.exporter as exporter
 
     monkeypatch.setattr(exporter, "MAT_V5_LIMIT_BYTES", 1000)
-    res = CliRunner().invoke(app, ["export", str(sim_trial), "-f", "mat", "--mat-version", "5", "--out",
-                                   str(tmp_path / "a.mat")])
+    res = CliRunner().invoke(
+        app, ["export", str(sim_trial), "-f", "mat", "--mat-version", "5", "--out", str(tmp_path / "a.mat")]
+    )
     assert res.exit_code == 2 and "2 GB" in res.output and not (tmp_path / "a.mat").exists()
     res = CliRunner().invoke(app, ["export", str(sim_trial), "-f", "mat", "--out", str(tmp_path / "b.mat")])
     assert res.exit_code == 0 and "MAT v7.3" in res.output
