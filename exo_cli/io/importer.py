@@ -101,6 +101,11 @@ def _time_base(t_raw: np.ndarray, imap: ImportMap, path: Path, what: str) -> tup
     median = float(np.median(step))
     rate = tm.rate_hz if tm.rate_hz is not None else 1.0 / median
     tick = 1.0 / rate
+    if tm.rate_hz is not None and not 0.5 < median / tick < 1.5:
+        raise ImportInputError(
+            f"{path}: column {what}: the time stamps step by {median * 1e3:.4g} ms (median), not the "
+            f"{tick * 1e3:.4g} ms of time.rate_hz = {tm.rate_hz:g} Hz in the map."
+        )
     gaps = np.flatnonzero(step > tm.max_step_ticks * tick)
     if gaps.size:
         i = int(gaps[0])

@@ -115,7 +115,12 @@ def _pick(value: Any, ref: ColumnRef, path: Path, transposed: bool) -> np.ndarra
     """A 1-D float array from a MAT value (``transposed``: an HDF5 v7.3 array, stored column-major)."""
     arr = np.asarray(value)
     if arr.dtype.kind not in "biuf":
-        raise ImportInputError(f"{path}: variable {_what(ref)} is not a numeric array (it is {arr.dtype}).")
+        hint = (
+            "; MATLAB objects (timeseries, table) cannot be read outside MATLAB: save their .Time and .Data as arrays"
+            if arr.dtype.kind in "OV"
+            else ""
+        )
+        raise ImportInputError(f"{path}: variable {_what(ref)} is not a numeric array (it is {arr.dtype}){hint}.")
     arr = np.squeeze(arr)
     if arr.ndim == 0:
         raise ImportInputError(f"{path}: variable {_what(ref)} is a single number, not a signal.")

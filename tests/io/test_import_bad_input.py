@@ -175,6 +175,11 @@ CASES = [
         ("map.toml", "time.unit", "unknown unit 'ticks'"),
     ),
     Case("time-backwards", csv_case(backwards), ("rec.csv", "'t_ms'", "time goes backwards", "data row 502")),
+    Case(
+        "rate-does-not-match",
+        csv_case(change_map=lambda m: m.replace("rate_hz = 1000.0", "rate_hz = 250.0")),
+        ("rec.csv", "'t_ms'", "step by 1 ms (median)", "time.rate_hz = 250 Hz"),
+    ),
     Case("time-repeats", csv_case(repeated), ("rec.csv", "'t_ms'", "time repeats")),
     Case(
         "gap-longer-than-a-tick",
