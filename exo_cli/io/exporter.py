@@ -184,7 +184,7 @@ def write_mat(t: TrialTables, path: Path, version: str = "auto") -> str:
     if chosen == "5":
         import scipy.io
 
-        scipy.io.savemat(path, data, do_compression=True, oned_as="column", long_field_names=True)
+        scipy.io.savemat(path, data, appendmat=False, do_compression=True, oned_as="column", long_field_names=True)
     else:
         from exo_cli.io.mat73 import write_mat73
 
@@ -447,6 +447,8 @@ def reimport_map(t: TrialTables, fmt: str) -> str:
         f"plant = {_toml_str(str(a.get('plant', 'rig')))}",
         f"created_utc = {_toml_str(str(a.get('created_utc', '')))}",
     ]
+    if str(a.get("status", "")) == "aborted":
+        lines += ['status = "aborted"', f"abort_reason = {_toml_str(str(a.get('abort_reason', '')))}"]
     stiffness, note = design_stiffness(a.get("config_json"))
     if note is None:
         lines += ["", "[controller]", f"stiffness_n = {stiffness!r}"]

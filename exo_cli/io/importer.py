@@ -248,11 +248,14 @@ def import_recording(source: str | Path, map_path: str | Path, out: str | Path, 
         if "phase" not in signals:
             signals["phase"] = phase_from_peak(signals["trunk_angle"], signals["cycle"])
             ds_attrs["phase"] = {"estimated": "by exo import: flexion up to each cycle's peak trunk angle"}
-        n_cycles = int(np.unique(signals["cycle"][signals["cycle"] >= 0]).size)
+        marked = signals["cycle"]
+        ids = np.unique(marked[marked >= 0])
+        if imap.attrs.status == "aborted":  # a cycle still running at the last sample was cut
+            ids = ids[ids != marked[-1]]
+        n_cycles = int(ids.size)
         if n_cycles == 0:
             raise ImportInputError(
-                f"{source}: column {what(cyc_ref)} marks no cycle (every value is -1): the recording is too short "
-                "for a cycle."
+                f"{source}: column {what(cyc_ref)} marks no whole cycle: the recording is too short for a cycle."
             )
     else:
         assert imap.cycles is not None  # parse_map insists on one or the other
@@ -320,7 +323,8 @@ def import_recording(source: str | Path, map_path: str | Path, out: str | Path, 
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        write_trial_file(tmp, attrs, signals, overwrite=True)
+        status = imap.attrs.status
+        write_trial_file(tmp, attrs, signals, overwrite=True, status=status, reason=imap.attrs.abort_reason)
         import h5py
 
         with h5py.File(tmp, "r+") as f:

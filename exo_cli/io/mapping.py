@@ -86,6 +86,10 @@ class AttrsMap:
     plant: Literal["rig", "sim"] = param("rig")
     created_utc: str = param("", doc="ISO 8601 start time; default the source file's modification time")
     description: str = param("", doc="free text kept in the file (no names of people)")
+    status: Literal["complete", "aborted"] = param(
+        "complete", doc="aborted: the recording stopped early; a cycle counts only if the recording moved past it"
+    )
+    abort_reason: str = param("", doc="why it stopped (with status = aborted)")
 
 
 @dataclass(frozen=True)

@@ -136,3 +136,47 @@ def test_mat_v5_size_limit_is_checked(sim_trial: Path, tmp_path: Path, monkeypat
     res = CliRunner().invoke(app, ["export", str(sim_trial), "-f", "mat", "--out", str(tmp_path / "b.mat")])
     assert res.exit_code == 0 and "MAT v7.3" in res.output
     assert (tmp_path / "b.mat").read_bytes().startswith(b"MATLAB 7.3")
+
+
+def test_an_aborted_trial_comes_back_aborted(tmp_path: Path) -> None:
+    """Status and reason travel in the map; the cut cycle stays out of the analysis."""
+    from exo_cli.analysis.synthetic import SyntheticSpec, synthetic_attrs, synthetic_signals
+    from exo_cli.trial.writer import write_trial_file
+
+    spec = SyntheticSpec(cycles=3)
+    keep = 20_000  # inside the third cycle (1 s lead + 8 s cycles)
+    sig = {k: v[:keep] for k, v in synthetic_signals(spec).items()}
+    original = write_trial_file(
+        tmp_path / "ab.h5",
+        synthetic_attrs(spec),
+        sig,
+        events=[(19.999, keep - 1, "safety-stop", "force limit")],
+        status="aborted",
+        reason="force limit",
+    )
+    res = CliRunner().invoke(app, ["export", str(original), "-f", "csv", "--out", str(tmp_path / "c"), "--with-map"])
+    assert res.exit_code == 0, res.output
+    back = tmp_path / "back.h5"
+    res = CliRunner().invoke(
+        app,
+        [
+            "import",
+            str(tmp_path / "c" / "signals.csv"),
+            "--map",
+            str(tmp_path / "c" / "import_map.toml"),
+            "--out",
+            str(back),
+        ],
+    )
+    assert res.exit_code == 0 and "2 cycles" in res.output, res.output
+    with h5py.File(back, "r") as f:
+        assert f.attrs["status"] == "aborted" and f.attrs["abort_reason"] == "force limit"
+    a, b = analyze_json(original), analyze_json(back)
+    assert a["files"][0]["complete_cycles"] == b["files"][0]["complete_cycles"] == 2  # type: ignore[index]
+    before, after = metric_values(a), metric_values(b)
+    for key, va in before.items():
+        vb = after[key]
+        if isinstance(va, float) and isinstance(vb, float):
+            assert math.isclose(va, vb, rel_tol=1e-9), key
+        else:
+            assert va == vb, key
