@@ -62,3 +62,53 @@ def test_missing_pynwb_is_one_sentence(sim_trial: Path, tmp_path: Path, monkeypa
     assert res.exit_code == 2
     assert 'pip install ".[nwb]"' in res.output and "Traceback" not in res.output
     assert not list(tmp_path.iterdir())
+
+
+def test_rig_like_trial_with_jittery_time(tmp_path: Path) -> None:
+    """Time stamps that are not uniform go in as timestamps (shared); /timing as a module."""
+    import numpy as np
+    from nwbinspector import Importance, inspect_nwbfile
+
+    from exo_cli.analysis.synthetic import SyntheticSpec, synthetic_attrs, synthetic_signals
+    from exo_cli.trial.writer import write_trial_file
+
+    spec = SyntheticSpec(cycles=2)
+    sig = synthetic_signals(spec)
+    n = sig["time"].size
+    sig["time"] = sig["time"] + np.random.default_rng(0).uniform(0.0, 2e-4, n)
+    sig["time"][0] = 0.0
+    timing = {"period": np.r_[np.nan, np.diff(sig["time"])], "compute": np.full(n, 1e-4), "lateness": np.zeros(n)}
+    trial = write_trial_file(
+        tmp_path / "rig.h5",
+        synthetic_attrs(spec, plant="rig", seed=-1),
+        sig,
+        timing=timing,
+        events=[(3.0, 3000, "dropout", "IMU frame late"), (5.0, 5000, "interrupt", "Ctrl-C")],
+    )
+    out = tmp_path / "rig.nwb"
+    res = CliRunner().invoke(
+        app, ["export", str(trial), "-f", "nwb", "--out", str(out), "--subject-age", "P34Y", "--subject-sex", "F"]
+    )
+    assert res.exit_code == 0, res.output
+    bad = [
+        m
+        for m in inspect_nwbfile(nwbfile_path=str(out))
+        if m.importance in (Importance.CRITICAL, Importance.BEST_PRACTICE_VIOLATION)
+    ]
+    assert not bad, [m.message for m in bad]
+    with pynwb.NWBHDF5IO(str(out), "r") as io:
+        nwb = io.read()
+        force = nwb.acquisition["force"]
+        assert force.rate is None
+        np.testing.assert_array_equal(force.timestamps[:], sig["time"])
+        assert nwb.processing["timing"]["timing_period"].unit == "s"
+        assert nwb.subject.age == "P34Y" and nwb.subject.sex == "F"
+        assert len(nwb.intervals["events"]) == 2
+
+
+def test_bad_subject_age_is_refused(sim_trial: Path, tmp_path: Path) -> None:
+    res = CliRunner().invoke(
+        app, ["export", str(sim_trial), "-f", "nwb", "--out", str(tmp_path / "x.nwb"), "--subject-age", "34"]
+    )
+    assert res.exit_code == 2 and "--subject-age must be an ISO 8601 duration" in res.output
+    assert not list(tmp_path.iterdir())
