@@ -55,10 +55,19 @@ def detect_cycles(
 
 def phase_from_peak(angle_rad: ArrayLike, cycle: ArrayLike) -> NDArray[np.int8]:
     """The phase column of given cycles: flexion up to each cycle's peak angle, extension after."""
+    from exo_cli.analysis.cycles import cycle_spans
+
     a = np.asarray(angle_rad, dtype=np.float64).ravel()
     c = np.asarray(cycle)
     phase = np.full(a.size, -1, dtype=np.int8)
-    for cid in np.unique(c[c >= 0]):
+    spans = cycle_spans(c)
+    if spans.contiguous:  # each cycle one run: slices, O(n)
+        for first, last in zip(spans.first, spans.last, strict=True):
+            peak = int(first) + int(np.argmax(a[first : last + 1]))
+            phase[first : peak + 1] = 0
+            phase[peak + 1 : last + 1] = 1
+        return phase
+    for cid in spans.ids:
         idx = np.flatnonzero(c == cid)
         peak = idx[int(np.argmax(a[idx]))]
         phase[idx[idx <= peak]] = 0

@@ -69,3 +69,11 @@ def test_phase_from_peak_matches_detection() -> None:
     angle = stoops([1.5, 1.7])
     cycle, phase = detect_cycles(angle, 0.5, 0.05)
     np.testing.assert_array_equal(phase_from_peak(angle, cycle), phase)
+
+
+def test_phase_from_peak_of_split_cycles() -> None:
+    """A cycle in two runs (not contiguous) takes the general path and gives the same split."""
+    angle = np.array([0.0, 1.0, 2.0, 0.5, 9.0, 1.0, 3.0, 0.5])
+    cycle = np.array([0, 0, 0, 1, -1, 0, 1, 1])
+    phase = phase_from_peak(angle, cycle)
+    np.testing.assert_array_equal(phase, [0, 0, 0, 0, -1, 1, 0, 1])
