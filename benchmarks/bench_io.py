@@ -19,6 +19,8 @@ Prints figures; it is not a test. Usage: ``python benchmarks/bench_io.py [--repe
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -44,10 +46,14 @@ def make_trial(folder: Path, cycles: int) -> Path:
     return res.outcomes[0].path
 
 
-def timed(fn: Callable[[], object]) -> float:
+def timed(fn: Callable[[], object]) -> tuple[float, float]:
+    """Wall time, and CPU time (user + system) of any child processes it ran."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     fn()
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def main() -> None:
@@ -103,19 +109,30 @@ def main() -> None:
         for fn in runs.values():  # warm-up: page cache, imports, numba cache
             fn()
         times: dict[str, list[float]] = {k: [] for k in runs}
+        cpu: dict[str, list[float]] = {k: [] for k in runs}
         for _ in range(args.repeats):
             for name, fn in runs.items():
-                times[name].append(timed(fn))
+                wall, child_cpu = timed(fn)
+                times[name].append(wall)
+                cpu[name].append(child_cpu)
 
     med = {k: statistics.median(v) for k, v in times.items()}
+    med_cpu = {k: statistics.median(v) for k, v in cpu.items()}
     base = med["scipy.io.loadmat, whole file (baseline)"]
     print(f"{args.cycles}-cycle simulated trial; files: " + ", ".join(f"{k} {v:.1f} MB" for k, v in sizes.items()))
-    print(f"median of {args.repeats} interleaved runs (machine shared: noisy); ratio to the loadmat baseline")
+    load = os.getloadavg()[0]
+    print(f"median of {args.repeats} interleaved runs; load average {load:.1f} on {os.cpu_count()} cores (noisy)")
+    print("ratio to the loadmat baseline; for subprocesses also their CPU time (less sensitive to a busy machine)")
     for name, value in med.items():
-        print(f"  {name:48s} {value * 1e3:8.1f} ms  {value / base:6.2f} x")
-    target = med["exo import, MAT v5 (subprocess, wall)"]
+        extra = f"   child CPU {med_cpu[name] * 1e3:7.1f} ms" if "subprocess" in name else ""
+        print(f"  {name:48s} {value * 1e3:8.1f} ms  {value / base:6.2f} x{extra}")
+    key = "exo import, MAT v5 (subprocess, wall)"
+    target = med[key]
     verdict = "met" if target <= 2.0 else "NOT met"
-    print(f"target: exo import of a {args.cycles}-cycle MAT file in at most 2 s: {target:.2f} s ({verdict})")
+    print(
+        f"target: exo import of a {args.cycles}-cycle MAT file in at most 2 s: {target:.2f} s wall "
+        f"({verdict}), {med_cpu[key]:.2f} s CPU"
+    )
 
 
 if __name__ == "__main__":

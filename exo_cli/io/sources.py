@@ -155,17 +155,13 @@ def read_mat_columns(path: Path, refs: Sequence[ColumnRef]) -> tuple[dict[str, n
 
     tops = sorted({ref.name.split(".")[0] for ref in refs})
     try:
-        who = {name for name, _shape, _cls in scipy.io.whosmat(path)}
+        data = scipy.io.loadmat(path, variable_names=tops, simplify_cells=True)
     except Exception as err:  # scipy raises many kinds for a file that is not MAT
         raise ImportInputError(f"{path}: not a MAT file scipy.io can read ({str(err).splitlines()[0]}).") from None
     for ref in refs:
-        if ref.name.split(".")[0] not in who:
-            shown = ", ".join(sorted(who)[:20])
+        if ref.name.split(".")[0] not in data:
+            shown = ", ".join(sorted(name for name, _shape, _cls in scipy.io.whosmat(path))[:20])
             raise ImportInputError(f"{path}: has no variable '{ref.name}' ({ref.key}); its variables are {shown}.")
-    try:
-        data = scipy.io.loadmat(path, variable_names=tops, simplify_cells=True)
-    except Exception as err:
-        raise ImportInputError(f"{path}: not a MAT file scipy.io can read ({str(err).splitlines()[0]}).") from None
     out: dict[str, np.ndarray] = {}
     for ref in refs:
         node: Any = data
