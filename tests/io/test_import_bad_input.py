@@ -285,6 +285,11 @@ CASES = [
         mat_case(as_struct, MAT_MAP.replace('"rec.i_mA"', '"rec.current"')),
         ("rec.mat", "'rec.current'", "signals.motor_current"),
     ),
+    Case(
+        "mat-missing-top-variable",
+        mat_case(as_struct, MAT_MAP.replace('"rec.t_ms"', '"log.t_ms"')),
+        ("rec.mat", "no variable 'log.t_ms' (time)", "its variables are rec"),
+    ),
     Case("mat-matrix-without-index", mat_case(as_matrix, MAT_MAP), ("rec.mat", "'rec.angle_deg'", "give index")),
     Case(
         "mat-unequal-lengths",
