@@ -34,9 +34,10 @@ def export_command(
 ) -> None:
     """Export a trial file to MAT, CSV or NWB.
 
-    MAT: a struct per group with units; CSV: a header of names and a
-    row of units per group) or NWB (TimeSeries with units, subject code, start time, cycles as
-    trials, events). Exit status 2 for bad input; nothing is left half-written."""
+    MAT: a struct per group with a units field; CSV: one file per group, a header of names and
+    a row of units; NWB: TimeSeries with units, the subject code, the start time, the cycles as
+    trials and the events. Exit status 2 for bad input; nothing is left half-written.
+    """
     from exo_cli.io.exporter import export_trial
 
     path, what = export_trial(

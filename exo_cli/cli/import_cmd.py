@@ -21,11 +21,11 @@ def import_command(
 ) -> None:
     """Import a MATLAB/Simulink (MAT) or DAQ (CSV) recording as a trial file.
 
-    As the map says:
-    columns and units to SI, a uniform time base (resampled when the time stamps jitter),
-    subject, load and mode, and the cycles from the trunk angle when the source has none.
-    The file records the source's name and sha256 and the map. Exit status 2 for bad input
-    (nothing is written)."""
+    The map gives the columns and their units (converted to SI), the time base (resampled when
+    the time stamps jitter), the subject code, load and mode, and how to find the cycles from
+    the trunk angle when the source has none. The file records the source's name and sha256 and
+    the map. Exit status 2 for bad input; nothing is written then.
+    """
     from exo_cli.io.importer import import_recording
 
     res = import_recording(source, map_path, out, force=force)
