@@ -142,3 +142,57 @@ def test_per_tick_filter_leads_the_continuous_one_by_half_a_tick() -> None:
     assert np.max(np.abs(np.degrees(np.angle(discrete / model)))) < 0.3
     lagging = 1 / (1 + 1j * w / w_lp)
     assert np.max(np.abs(np.degrees(np.angle(discrete / lagging)))) > 8.0
+
+
+def _simulate_multisine(params: SimParams, pid: PidConfig, freqs_hz: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """The simulated plant (standing still, a 60 s lead-in) under a PI written as
+    exo_cli.control.kernel's (u = kp e + I, then I += ki e dt), the reference 80 N plus a
+    multisine of 8 N per line; the measured/reference ratio at ``freqs_hz`` over 3-8 s."""
+    from exo_cli.plant import base as B
+    from exo_cli.plant.sim.plant import SimElement, SimPlant
+    from exo_cli.protocol.schema import MotionConfig, TimingConfig
+
+    rate, dur = 1000.0, 8.0
+    plant = SimPlant([SimElement(params, MotionConfig(), 0, 0)], TimingConfig(lead_in_s=60.0, cycles=1))
+    n = int(dur * rate)
+    t = np.arange(n) / rate
+    ref = 80.0 * np.clip(t, 0, 1) + (t > 2.0) * 8.0 * sum(
+        np.sin(2 * math.pi * f * t + 1.3 * i * i) for i, f in enumerate(freqs_hz)
+    )
+    meas = np.zeros(n)
+    sens = np.zeros((1, B.N_SENSORS))
+    cmd = np.zeros((1, B.N_COMMANDS))
+    integral = 0.0
+    for k in range(n):
+        plant.read(sens)
+        e = ref[k] - sens[0, B.S_FORCE]
+        cmd[0, B.C_MODE] = 1.0
+        cmd[0, B.C_VELOCITY_REF] = pid.kp_rad_s_per_n * e + integral
+        integral += pid.ki_rad_s2_per_n * e / rate
+        plant.command(cmd)
+        plant.advance()
+        meas[k] = sens[0, B.S_FORCE]
+    sel = t >= 3.0  # 5 s: lines every 0.2 Hz
+    fr = np.fft.rfftfreq(int(sel.sum()), 1 / rate)
+    idx = [int(np.argmin(np.abs(fr - f))) for f in freqs_hz]
+    return np.fft.rfft(meas[sel])[idx] / np.fft.rfft(ref[sel])[idx], fr[idx]
+
+
+@pytest.mark.parametrize("gain", [1.0, 2.5])
+def test_plant_loop_predicts_the_simulated_plant(gain: float) -> None:
+    """loop_from_plant against the simulated plant itself, measured with a multisine around
+    80 N: within 0.5 dB and 3 deg from 1 to 15 Hz. The sheath's capstan friction is off here
+    (mu = 0): it is what the linear model leaves out (with mu = 0.1 the simulated loop is up to
+    1.6 dB lower above 4 Hz), as are the load cell's noise and drift."""
+    p = SimParams()
+    p = replace(p, cable=replace(p.cable, mu=0.0), load_cell=replace(p.load_cell, noise_rms_n=0.0, drift_n=0.0))
+    r = design_pid()
+    pid = PidConfig(kp_rad_s_per_n=gain * r.kp_rad_s_per_n, ki_rad_s2_per_n=gain * r.ki_rad_s2_per_n)
+    freqs = [1.0, 2.0, 4.0, 7.0, 10.0, 15.0]
+    measured, at = _simulate_multisine(p, pid, freqs)
+    assert np.allclose(at, freqs)
+    predicted = lm.frequency_response(lm.loop_from_plant(p, pid, 1000.0, 80.0), at)
+    db = 20 * np.log10(np.abs(measured / predicted))
+    deg = np.degrees(np.angle(measured / predicted))
+    assert np.max(np.abs(db)) < 0.5, db
+    assert np.max(np.abs(deg)) < 3.0, deg
