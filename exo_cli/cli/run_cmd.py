@@ -35,6 +35,13 @@ def run_trial(
     fault: list[str] = typer.Option(
         [], "--fault", help=r"Simulated plant: inject KIND@TIME\[:VALUE] (repeatable); see `exo faults`."
     ),
+    plant_params: list[str] = typer.Option(
+        [],
+        "--plant-params",
+        help="Simulated plant: a plant file (exo-plant/1) over the protocol's [plant]: PATH for every subject, "
+        "or ID=PATH for one (repeatable; a subject's own file wins over a bare PATH).",
+        metavar="[ID=]PLANT.toml",
+    ),
 ) -> None:
     """Run PROTOCOL and write one exo-trial/1 HDF5 file per subject."""
     from exo_cli.cli.run_view import run_trial_command
@@ -52,27 +59,45 @@ def run_trial(
         rig=rig,
         fsync=fsync,
         faults=fault,
+        plant_params=plant_params,
     )
     if code:
         raise typer.Exit(code)
 
 
-def tune() -> None:
-    """Print the PID force-loop gains of the design rule, with crossover and margins."""
-    from exo_cli.control.tuning import PidDesignInputs, design_pid
+def tune(
+    plant_params: Path | None = typer.Option(
+        None, "--plant-params", help="Plant file (exo-plant/1, e.g. from `exo identify`): tune on its plant."
+    ),
+    protocol: Path | None = typer.Option(
+        None, "--protocol", help="With --plant-params: show this protocol's gains on the same plant."
+    ),
+    out: Path | None = typer.Option(
+        None, "--out", "-o", help="With --protocol: write a copy of it with the tuned [controller.pid] gains."
+    ),
+    force: bool = typer.Option(False, "--force", help="Overwrite --out and the figures if they exist."),
+    operating_force: float = typer.Option(
+        200.0, "--operating-force", min=1.0, max=1500.0, help="Peak force (N) the loop is designed at."
+    ),
+    figures: Path | None = typer.Option(None, "--figures", help="Draw the Bode plot (loop-bode.png/.pdf) here."),
+) -> None:
+    """Print the PID force-loop gains of the design rule, with crossover and margins.
 
-    d = PidDesignInputs()
-    r = design_pid(d)
-    typer.echo(
-        "PID design rule (exo_cli/control/tuning.py): PI, zero at "
-        f"{d.integral_ratio:g} x crossover, {d.phase_margin_deg:g} deg phase margin at the stiffest point"
+    With --plant-params the rule runs on that plant (its stiffness at the operating force, its
+    delays, filter and velocity loop) and the margins are also computed on the plant's own loop
+    (python-control, exo_cli/control/loop_model.py); --protocol adds its gains on the same plant
+    and --out writes a copy of it with only the gains changed (never over a file without --force).
+    """
+    from exo_cli.cli.tune_view import tune_command
+
+    tune_command(
+        plant_params=plant_params,
+        protocol_path=protocol,
+        out=out,
+        force=force,
+        operating_force_n=operating_force,
+        figures=figures,
     )
-    typer.echo(f"  series stiffness      {r.series_stiffness_n_per_m / 1000:.2f} N/mm")
-    typer.echo(f"  crossover             {r.crossover_rad_s:.1f} rad/s ({r.crossover_rad_s / 6.2832:.2f} Hz)")
-    typer.echo(f"  gain margin           {r.gain_margin_db:.1f} dB")
-    typer.echo(f"  kp_rad_s_per_n        {r.kp_rad_s_per_n:.4g}")
-    typer.echo(f"  ki_rad_s2_per_n       {r.ki_rad_s2_per_n:.4g}")
-    typer.echo(f"  kd_rad_per_n          {r.kd_rad_per_n:.4g}")
 
 
 def faults() -> None:

@@ -26,11 +26,14 @@ def run_trial_command(
     rig: Path | None,
     fsync: bool,
     faults: list[str] | None = None,
+    plant_params: list[str] | None = None,
 ) -> int:
-    from exo_cli.protocol import load_protocol
+    from exo_cli.protocol.plant_files import protocol_with_plant_files
     from exo_cli.run.session import SessionOptions, run_session
 
-    proto = load_protocol(protocol)
+    if plant_params and plant != "sim":
+        raise ConfigError("--plant-params sets the simulated plant's parameters; the rig is its own plant.")
+    proto = protocol_with_plant_files(protocol, plant_params or [])
     subjects = list(proto.subjects) if subject == "all" else [proto.subject(subject)]
     from exo_cli.plant.sim.faults import parse_fault
 
@@ -45,7 +48,15 @@ def run_trial_command(
         force=force,
         fsync=fsync,
         faults=injected,
-        cli={"subject": subject, "mode": mode, "cycles": cycles, "seed": seed, "plant": plant, "faults": faults or []},
+        cli={
+            "subject": subject,
+            "mode": mode,
+            "cycles": cycles,
+            "seed": seed,
+            "plant": plant,
+            "faults": faults or [],
+            **({"plant_params": list(plant_params)} if plant_params else {}),
+        },
     )
     plant_obj = None
     if plant == "rig":

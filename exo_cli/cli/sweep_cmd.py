@@ -60,6 +60,13 @@ def sweep(
     ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar; only the result line."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Validate the file and print the plan; run nothing."),
+    plant_params: list[str] = typer.Option(
+        [],
+        "--plant-params",
+        help="A plant file (exo-plant/1) over the protocol's [plant]: PATH for every subject, or ID=PATH for one "
+        "(repeatable); swept plant values still win.",
+        metavar="[ID=]PLANT.toml",
+    ),
 ) -> None:
     """Simulate every run of the sweep file SPEC and write one Parquet table, a row per run.
 
@@ -80,7 +87,7 @@ def sweep(
     if scheduler is not None and workers is not None:
         raise ExoError("--scheduler and --workers exclude each other (the cluster has its own workers).", exit_code=2)
 
-    plan = load_plan(spec)
+    plan = load_plan(spec, plant_params)
     loaded = plan.loaded
     target = out or Path(loaded.spec.output or f"{loaded.name}.parquet")
     if target.suffix != ".parquet":

@@ -252,6 +252,28 @@ def plant_forward(params: SimParams, operating_force_n: float) -> tuple[Any, flo
     return forward, series_stiffness(kb, ki_n_per_m)
 
 
+def design_inputs_for_plant(
+    params: SimParams, rate_hz: float, operating_force_n: float, base: PidDesignInputs | None = None
+) -> PidDesignInputs:
+    """The design rule's inputs (``tuning.py``) read from a plant instead of assumed: its cable,
+    its interface's tangent stiffness at ``operating_force_n`` (the stiffest point it will
+    meet: the peak force), its transmission, velocity loop, load-cell filter (none: infinite)
+    and both CAN delays; the phase-margin target and PI zero of ``base``."""
+    base = base or PidDesignInputs()
+    lp = params.load_cell.lowpass_hz
+    return replace(
+        base,
+        cable_stiffness_n_per_m=params.cable.stiffness_n_per_m,
+        interface_stiffness_n_per_m=interface_tangent_stiffness(params, operating_force_n),
+        gear_ratio=params.motor.gear_ratio,
+        pulley_radius_m=params.motor.pulley_radius_m,
+        velocity_bandwidth_hz=params.drive.velocity_bandwidth_hz,
+        load_cell_filter_hz=lp if lp > 0 else math.inf,
+        delay_s=params.drive.can_delay_s + params.drive.sensor_delay_s,
+        rate_hz=rate_hz,
+    )
+
+
 def loop_from_plant(params: SimParams, pid: PidConfig, rate_hz: float, operating_force_n: float) -> LoopModel:
     """The loop of ``pid`` on the plant ``params`` at ``operating_force_n`` (see the module
     docstring for what is modelled). The command waits ``can_delay_s`` and half a tick (hold);

@@ -285,6 +285,8 @@ class Protocol:
     text: str
     body: ProtocolBody
     sim_params: dict[str, SimParams]
+    #: subject id -> the plant file (``--plant-params``) merged over its plant: path and sha256
+    plant_files: dict[str, dict[str, str]] = field(default_factory=dict)
 
     @property
     def name(self) -> str:

@@ -107,6 +107,8 @@ def config_json(
     elements = plant_desc.get("elements")
     plant = {**elements[b], "faults": plant_desc.get("faults", [])} if elements else plant_desc
     cfg = {"protocol": body, "subject": to_dict(subject), "plant": plant, "seed": seed, **extra}
+    if subject.id in protocol.plant_files:  # --plant-params: the file its plant came from
+        cfg["plant_file"] = protocol.plant_files[subject.id]
     return json.dumps(cfg, sort_keys=True, default=str)
 
 

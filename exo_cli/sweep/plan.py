@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -97,7 +98,9 @@ def spec_hash(loaded: LoadedSpec) -> str:
     its output path), the protocol's text and the software version."""
     spec = to_dict(loaded.spec)
     spec.pop("output", None)
-    doc = {"spec": spec, "protocol_toml": loaded.protocol_text, "software_version": __version__}
+    doc: dict[str, Any] = {"spec": spec, "protocol_toml": loaded.protocol_text, "software_version": __version__}
+    if loaded.plant_files:  # --plant-params: other files, other results (absent: the hash of before)
+        doc["plant_files"] = {sid: f["sha256"] for sid, f in sorted(loaded.plant_files.items())}
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -156,6 +159,6 @@ def build_plan(loaded: LoadedSpec) -> SweepPlan:
     return SweepPlan(loaded, tuple(points), tuple(runs), tuple(batches), size, spec_hash(loaded))
 
 
-def load_plan(path: str | Path) -> SweepPlan:
+def load_plan(path: str | Path, plant_params: Sequence[str] = ()) -> SweepPlan:
     """:func:`~exo_cli.sweep.spec.load_spec` then :func:`build_plan`."""
-    return build_plan(load_spec(path))
+    return build_plan(load_spec(path, plant_params))

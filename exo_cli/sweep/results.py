@@ -114,6 +114,7 @@ def sweep_metadata(plan: SweepPlan, extra: dict[str, Any] | None = None) -> dict
         "seeds": list(loaded.seeds),
         "parameters": [p.metadata() for p in loaded.parameters],
         "metrics": list(loaded.metrics),
+        **({"plant_files": loaded.plant_files} if loaded.plant_files else {}),
         "points": len(plan.points),
         "runs": len(plan.runs),
         "batches": len(plan.batches),

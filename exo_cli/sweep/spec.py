@@ -53,7 +53,8 @@ import dataclasses
 import math
 import types
 import typing
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from statistics import NormalDist
 from typing import Any, Literal, get_args, get_origin, get_type_hints
@@ -575,6 +576,8 @@ class LoadedSpec:
     seeds: tuple[int, ...]
     metrics: tuple[str, ...]
     parameters: tuple[ResolvedParameter, ...]
+    #: ``--plant-params``: subject id -> path and sha256 of the plant file merged over its plant
+    plant_files: dict[str, dict[str, str]] = dataclasses.field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -582,14 +585,19 @@ class LoadedSpec:
 
     def build_protocol(self, overrides: dict[str, Any]) -> Protocol:
         """The protocol of one point: the sweep's overrides, then the point's."""
-        return protocol_from_table(
+        proto = protocol_from_table(
             self.protocol_data, self.protocol_text, self.protocol_path, {**self.base_overrides, **overrides}
         )
+        return replace(proto, plant_files=self.plant_files) if self.plant_files else proto
 
 
-def load_spec(path: str | Path) -> LoadedSpec:
+def load_spec(path: str | Path, plant_params: Sequence[str] = ()) -> LoadedSpec:
     """Read and validate a sweep file and its protocol; every problem is one sentence naming
-    the file and the key (:class:`~exo_cli.errors.ConfigError`, exit status 2)."""
+    the file and the key (:class:`~exo_cli.errors.ConfigError`, exit status 2).
+    ``plant_params``: ``exo sweep --plant-params`` (:mod:`exo_cli.protocol.plant_files`),
+    merged into the protocol's table before anything else."""
+    from exo_cli.protocol.plant_files import load_plant_params, with_plant_files
+
     path = Path(path)
     data, text = read_toml(path, "sweep")
     spec = from_mapping(SweepSpec, data, source=str(path))
@@ -600,12 +608,25 @@ def load_spec(path: str | Path) -> LoadedSpec:
     if not protocol_path.is_file():
         raise ConfigError(f"{source}: protocol: no such protocol file {protocol_path}.")
     protocol_data, protocol_text = read_toml(protocol_path, "protocol")
+    plant_files: dict[str, dict[str, str]] = {}
+    if plant_params:
+        ids = [str(s.get("id")) for s in protocol_data.get("subjects", []) if isinstance(s, dict)]
+        applied = load_plant_params(plant_params, ids)
+        protocol_data = with_plant_files(protocol_data, applied)
+        plant_files = {sid: f.record() for sid, f in applied.items()}
     base: dict[str, Any] = {}
     if spec.mode is not None:
         base["controller.mode"] = spec.mode
     if spec.cycles is not None:
         base["timing.cycles"] = spec.cycles
-    protocol = protocol_from_table(protocol_data, protocol_text, protocol_path, base)
+    try:
+        protocol = protocol_from_table(protocol_data, protocol_text, protocol_path, base)
+    except ConfigError as err:
+        if not plant_files:
+            raise
+        names = ", ".join(sorted({f["path"] for f in plant_files.values()}))
+        raise ConfigError(f"{str(err).rstrip('.')} (with the plant file {names}).") from None
+    protocol = replace(protocol, plant_files=plant_files)
     ids = [s.id for s in protocol.subjects]
     if spec.subjects == "all":
         subjects = tuple(ids)
@@ -646,6 +667,7 @@ def load_spec(path: str | Path) -> LoadedSpec:
         seeds=spec.seed_list,
         metrics=spec.metric_list,
         parameters=tuple(resolved),
+        plant_files=plant_files,
     )
 
 

@@ -1,0 +1,101 @@
+"""A copy of a protocol's text with new PID gains: only the ``[controller.pid]`` values change.
+
+``exo tune --out`` writes it. The text is edited line by line (comments, order and every other
+value kept as written), then parsed back and compared with the original table: anything but the
+gains differing, or a gain not found where it can be edited (an inline table, dotted keys
+elsewhere), is one sentence naming the file (:class:`~exo_cli.errors.ConfigError`).
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from collections.abc import Mapping
+from typing import Any
+
+from exo_cli.errors import ConfigError
+
+GAIN_KEYS = ("kp_rad_s_per_n", "ki_rad_s2_per_n", "kd_rad_per_n")
+
+_HEADER = re.compile(r"^\s*\[\s*([^\[\]]+?)\s*\]\s*(#.*)?$")
+_ARRAY_HEADER = re.compile(r"^\s*\[\[")
+
+
+def _assignment(key: str) -> re.Pattern[str]:
+    """``key = value  # comment`` (bare key, a number as the value)."""
+    return re.compile(rf"^(\s*{re.escape(key)}\s*=\s*)([-+0-9.eE_]+|inf|nan)(\s*(#.*)?)$")
+
+
+def _fmt(value: float) -> str:
+    return f"{value:.4g}" if value != 0 else "0.0"
+
+
+def set_pid_gains(text: str, gains: Mapping[str, float], *, source: str, note: str = "") -> str:
+    """``text`` with each of ``gains`` (keys of :data:`GAIN_KEYS`) set in its ``[controller.pid]``
+    table: replaced where the key is written, added under the table's header where it is not, the
+    table appended at the end where there is none; ``note`` (one line) as a comment under the
+    header. Checked by parsing the result back."""
+    unknown = [k for k in gains if k not in GAIN_KEYS]
+    if unknown:
+        raise ValueError(f"not a PID gain: {unknown[0]}")
+    lines = text.splitlines(keepends=True)
+    table: str | None = None
+    header_line: int | None = None
+    done: set[str] = set()
+    for i, line in enumerate(lines):
+        body = line.rstrip("\r\n")
+        if _ARRAY_HEADER.match(body):
+            table = "[[array]]"
+            continue
+        head = _HEADER.match(body)
+        if head:
+            table = re.sub(r"\s*\.\s*", ".", head.group(1))
+            if table == "controller.pid":
+                header_line = i
+            continue
+        if table != "controller.pid":
+            continue
+        for key, value in gains.items():
+            m = _assignment(key).match(body)
+            if m:
+                end = line[len(body) :]
+                lines[i] = f"{m.group(1)}{_fmt(value)}{m.group(3)}{end}"
+                done.add(key)
+    missing = [k for k in gains if k not in done]
+    comment = f"# {' '.join(note.split())}\n" if note else ""
+    added = comment + "".join(f"{k} = {_fmt(gains[k])}\n" for k in missing)
+    if header_line is not None:
+        lines.insert(header_line + 1, added)
+    elif added:
+        tail = "" if not lines or lines[-1].endswith("\n") else "\n"
+        lines.append(f"{tail}\n[controller.pid]\n{added}")
+    out = "".join(lines)
+    _check(text, out, gains, source)
+    return out
+
+
+def _check(before: str, after: str, gains: Mapping[str, float], source: str) -> None:
+    try:
+        old = tomllib.loads(before)
+        new = tomllib.loads(after)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{source}: the protocol with the new gains is not valid TOML ({err}).") from None
+    expected: dict[str, Any] = _copy(old)
+    pid = expected.setdefault("controller", {}).setdefault("pid", {})
+    if not isinstance(pid, dict):
+        raise ConfigError(f"{source}: controller.pid is not a table; set the gains by hand.")
+    for k, v in gains.items():
+        pid[k] = float(f"{_fmt(v)}")
+    if new != expected:
+        raise ConfigError(
+            f"{source}: the gains could not be changed alone (is [controller.pid] written as an inline table or "
+            "with dotted keys?); set them by hand."
+        )
+
+
+def _copy(table: Any) -> Any:
+    if isinstance(table, dict):
+        return {k: _copy(v) for k, v in table.items()}
+    if isinstance(table, list):
+        return [_copy(v) for v in table]
+    return table
