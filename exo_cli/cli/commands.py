@@ -15,6 +15,8 @@ _MODULES = (
     "inspect_cmd",
     "emulate_cmd",
     "sweep_cmd",
+    "identify_cmd",
+    "replay_cmd",
 )
 
 

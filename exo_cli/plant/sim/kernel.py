@@ -61,6 +61,10 @@ from exo_cli.plant.sim.noise import normal
 ) = range(26)
 # fmt: on
 
+#: recorded-motion table (``SimPlant(recorded=...)``, the replay of a recorded trial): one row per
+#: tick; an empty table (0 rows) means the prescribed motion of :func:`trajectory`
+R_TRUE, R_ANGLE, R_RATE, R_ACC, R_CYCLE, N_REC = range(6)
+
 QUEUE = 32  # pending drive commands in flight on the CAN link (delay <= 20 ms at 1 kHz)
 # drive-side sensor history (one row per tick), for the drive-to-host transport delay
 H_FORCE, H_CURRENT, H_VELOCITY, H_POSITION, N_HIST = range(5)
@@ -189,6 +193,7 @@ def advance(
     bends: np.ndarray,
     keys: np.ndarray,
     hist: np.ndarray,
+    rec: np.ndarray,
 ) -> None:
     """Integrate every plant of the batch over one control tick.
 
@@ -197,7 +202,7 @@ def advance(
     integrated semi-implicitly, the friction state exactly for the substep's sliding velocity.
     """
     for b in range(p.shape[0]):
-        _advance_one(p[b], x[b], queue[b], starts[b], peaks[b], bends[b], keys[b], hist[b])
+        _advance_one(p[b], x[b], queue[b], starts[b], peaks[b], bends[b], keys[b], hist[b], rec[b])
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -210,6 +215,7 @@ def _advance_one(
     bends: np.ndarray,
     key: np.uint64,
     hist: np.ndarray,
+    rec: np.ndarray,
 ) -> None:
     tick_dt = p[P_TICK_DT]
     drive_dt = p[P_DRIVE_DT]
@@ -235,8 +241,15 @@ def _advance_one(
     # the trunk moves slowly against the substep: evaluate the prescribed motion at both ends of
     # the tick and interpolate linearly (error below 1e-8 m of cable at 1 kHz)
     ptr = int(x[X_CYCLE_PTR])
-    th0, _, _, ptr = trajectory(t, starts, peaks, p, ptr)
-    th1, _, _, _ = trajectory(t + tick_dt, starts, peaks, p, ptr)
+    if rec.shape[0] > 0:
+        # recorded motion: the tabled angle at both ends of the tick (the cycle from its column)
+        th0 = recorded_angle(rec, tick)
+        th1 = recorded_angle(rec, tick + 1)
+        c = int(rec[min(tick, rec.shape[0] - 1), R_CYCLE])
+        ptr = c if c >= 0 else ptr
+    else:
+        th0, _, _, ptr = trajectory(t, starts, peaks, p, ptr)
+        th1, _, _, _ = trajectory(t + tick_dt, starts, peaks, p, ptr)
     x[X_CYCLE_PTR] = ptr
     bend = bends[min(max(ptr, 0), n_cycles - 1)] if n_cycles > 0 else 0.0
     mu_theta = p[P_MU] * bend
@@ -385,6 +398,13 @@ def _advance_one(
     record_drive_sensors(p, x, key, hist)
 
 
+@nb.njit(cache=True, inline="always")
+def recorded_angle(rec: np.ndarray, tick: int) -> float:
+    """The true trunk angle of a recorded-motion table at the start of ``tick`` (held after
+    its end)."""
+    return rec[min(max(tick, 0), rec.shape[0] - 1), R_TRUE]
+
+
 @nb.njit(cache=True)
 def record_drive_sensors(p: np.ndarray, x: np.ndarray, key: np.uint64, hist: np.ndarray) -> None:
     """What the drive measures at this tick (load cell through its ADC, current, encoder),
@@ -417,6 +437,7 @@ def read_sensors(
     keys: np.ndarray,
     hist: np.ndarray,
     sensors: np.ndarray,
+    rec: np.ndarray,
 ) -> None:
     """The sensor sample every plant would report now: the IMU's latest frame, and the drive's
     measurements as they were ``P_SENSOR_DELAY`` ago (they come back over CAN)."""
@@ -430,19 +451,27 @@ def read_sensors(
         j = int(math.floor(t * rate + 1e-9))
         tj = j / rate
         ts = tj - p[b, P_IMU_LAT]
-        th, thd, thdd, _ = trajectory(ts, starts[b], peaks[b], p[b], 0)
-        dyn = (
-            p[b, P_DYN_A1] * math.sin(p[b, P_DYN_F1] * tj + p[b, P_DYN_P1])
-            + p[b, P_DYN_A2] * math.sin(p[b, P_DYN_F2] * tj + p[b, P_DYN_P2])
-            + p[b, P_DYN_A3] * math.sin(p[b, P_DYN_F3] * tj + p[b, P_DYN_P3])
-        )
-        # the fusion error grows with the bend (it is a dynamic error: none standing still)
-        progress = min(abs(th) / max(peaks[b, 0], 0.1), 1.5) if peaks.shape[1] > 0 else 0.0
         sensors[b, S_TIME] = t
-        sensors[b, S_TRUNK_ANGLE] = th + p[b, P_IMU_OFFSET] + dyn * progress + p[b, P_IMU_NOISE] * normal(key, 1, j)
-        sensors[b, S_TRUNK_VELOCITY] = thd + p[b, P_GYRO_NOISE] * normal(key, 2, j)
-        sensors[b, S_TRUNK_ACCELERATION] = thdd + p[b, P_ACC_NOISE] * normal(key, 3, j)
-        sensors[b, S_IMU_AGE] = t - tj
+        if rec.shape[1] > 0:
+            # recorded motion: the IMU reports what was recorded at this tick, as it was
+            row = rec[b, min(tick, rec.shape[1] - 1)]
+            sensors[b, S_TRUNK_ANGLE] = row[R_ANGLE]
+            sensors[b, S_TRUNK_VELOCITY] = row[R_RATE]
+            sensors[b, S_TRUNK_ACCELERATION] = row[R_ACC]
+            sensors[b, S_IMU_AGE] = 0.0
+        else:
+            th, thd, thdd, _ = trajectory(ts, starts[b], peaks[b], p[b], 0)
+            dyn = (
+                p[b, P_DYN_A1] * math.sin(p[b, P_DYN_F1] * tj + p[b, P_DYN_P1])
+                + p[b, P_DYN_A2] * math.sin(p[b, P_DYN_F2] * tj + p[b, P_DYN_P2])
+                + p[b, P_DYN_A3] * math.sin(p[b, P_DYN_F3] * tj + p[b, P_DYN_P3])
+            )
+            # the fusion error grows with the bend (it is a dynamic error: none standing still)
+            progress = min(abs(th) / max(peaks[b, 0], 0.1), 1.5) if peaks.shape[1] > 0 else 0.0
+            sensors[b, S_TRUNK_ANGLE] = th + p[b, P_IMU_OFFSET] + dyn * progress + p[b, P_IMU_NOISE] * normal(key, 1, j)
+            sensors[b, S_TRUNK_VELOCITY] = thd + p[b, P_GYRO_NOISE] * normal(key, 2, j)
+            sensors[b, S_TRUNK_ACCELERATION] = thdd + p[b, P_ACC_NOISE] * normal(key, 3, j)
+            sensors[b, S_IMU_AGE] = t - tj
         # drive-side measurements, delayed by the return transport (linear between ticks)
         age = p[b, P_SENSOR_DELAY] / p[b, P_TICK_DT]
         back = int(math.floor(age))
@@ -464,10 +493,15 @@ def read_sensors(
 
 
 @nb.njit(cache=True)
-def read_truth(p: np.ndarray, x: np.ndarray, starts: np.ndarray, peaks: np.ndarray, truth: np.ndarray) -> None:
+def read_truth(
+    p: np.ndarray, x: np.ndarray, starts: np.ndarray, peaks: np.ndarray, truth: np.ndarray, rec: np.ndarray
+) -> None:
     """The true state, in the order of ``exo_cli.trial.schema.TRUTH``."""
     for b in range(p.shape[0]):
-        th, _, _, _ = trajectory(x[b, X_T], starts[b], peaks[b], p[b], 0)
+        if rec.shape[1] > 0:
+            th = recorded_angle(rec[b], int(x[b, X_TICK]))
+        else:
+            th, _, _, _ = trajectory(x[b, X_T], starts[b], peaks[b], p[b], 0)
         truth[b, 0] = th
         truth[b, 1] = x[b, X_TE]
         truth[b, 2] = x[b, X_TM]

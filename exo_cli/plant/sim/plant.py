@@ -161,7 +161,18 @@ class SimPlant(Plant):
 
     kind = "sim"
 
-    def __init__(self, elements: Sequence[SimElement], timing: TimingConfig, faults: Sequence[SimFault] = ()) -> None:
+    def __init__(
+        self,
+        elements: Sequence[SimElement],
+        timing: TimingConfig,
+        faults: Sequence[SimFault] = (),
+        *,
+        recorded: np.ndarray | None = None,
+    ) -> None:
+        """``recorded`` (batch x ticks x ``kernel.N_REC``, see ``kernel.R_*``) switches to the
+        recorded-motion mode of a replay: the true trunk angle comes from its table (linear
+        within a tick, like the prescribed motion), the IMU reports its recorded columns, and the
+        sheath bend follows its cycle column. None: the prescribed motion (the default)."""
         if not elements:
             raise ValueError("a batch needs at least one element")
         self.faults = list(faults)
@@ -188,6 +199,12 @@ class SimPlant(Plant):
             var = el.params.cable.sheath_bend_cycle_variation
             self.bends[b] = el.params.cable.sheath_bend_rad * rng.uniform(1.0 - var, 1.0 + var, n)
             self.p[b] = pack_params(el.params, el.motion, timing.rate_hz, rng)
+        if recorded is None:
+            self.rec = np.zeros((self.batch, 0, K.N_REC))
+        else:
+            self.rec = np.ascontiguousarray(recorded, dtype=np.float64)
+            if self.rec.ndim != 3 or self.rec.shape[0] != self.batch or self.rec.shape[2] != K.N_REC:
+                raise ValueError("recorded motion must be batch x ticks x kernel.N_REC")
         self.x = np.zeros((self.batch, K.N_STATE))
         self.queue = np.zeros((self.batch, K.QUEUE, 3))
         K.initial_state(self.p, self.x, self.bends)
@@ -198,7 +215,7 @@ class SimPlant(Plant):
 
     # --- Plant interface ------------------------------------------------------------------
     def read(self, sensors: np.ndarray) -> None:
-        K.read_sensors(self.p, self.x, self.starts, self.peaks, self.keys, self.hist, sensors)
+        K.read_sensors(self.p, self.x, self.starts, self.peaks, self.keys, self.hist, sensors, self.rec)
         if self.faults:
             self._sensor_faults(sensors)
 
@@ -208,7 +225,7 @@ class SimPlant(Plant):
     def advance(self) -> None:
         if self.faults:
             self._physical_faults()
-        K.advance(self.p, self.x, self.queue, self.starts, self.peaks, self.bends, self.keys, self.hist)
+        K.advance(self.p, self.x, self.queue, self.starts, self.peaks, self.bends, self.keys, self.hist, self.rec)
 
     def safe_stop(self, b: int | None = None) -> None:
         # a mode-0 frame sent now, ahead of any command still in flight: the drive applies it
@@ -218,7 +235,7 @@ class SimPlant(Plant):
         self.queue[rows, :, 1:] = 0.0
 
     def read_truth(self, truth: np.ndarray) -> bool:
-        K.read_truth(self.p, self.x, self.starts, self.peaks, truth)
+        K.read_truth(self.p, self.x, self.starts, self.peaks, truth, self.rec)
         return True
 
     # --- injected faults (exo_cli.plant.sim.faults) --------------------------------------------

@@ -1,0 +1,50 @@
+"""``exo identify TRIAL.h5 [...] --out PLANT.toml``: a subject's digital twin from its trials."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from exo_cli.cli.common import user_errors
+
+
+def identify(
+    trials: list[Path] = typer.Argument(..., help="One subject's exo-trial/1 files (closed or open loop)."),
+    out: Path = typer.Option(..., "--out", "-o", help="The exo-plant/1 file to write."),
+    force: bool = typer.Option(False, "--force", help="Replace --out if it exists."),
+    refine: int = typer.Option(
+        6, "--refine", min=0, max=50, help="Simulation least-squares steps (0: the direct regressions only)."
+    ),
+) -> None:
+    """Estimate the plant from recorded trials alone (signals, tare, protocol; never /truth),
+    fit on most cycles, check on the held-out ones, and write the plant file."""
+    from exo_cli.errors import OutputExistsError
+    from exo_cli.twin.identify import identify as run
+    from exo_cli.twin.plantfile import write_plant_file
+
+    if out.exists() and not force:
+        raise OutputExistsError(f"{out}: exists; not overwritten (pass --force to replace it).")
+    result = run(trials, refine_nfev=refine, progress=lambda m: typer.echo(f"  {m}", err=True))
+    pf = result.plant_file
+    write_plant_file(out, pf, overwrite=force)
+    typer.echo(f"{out}: plant identified from {len(trials)} file(s), {result.evaluations} batched simulations")
+    typer.echo("  lumped quantities (what the recordings tell), 95 % interval:")
+    for name, v in pf.lumped.items():
+        ci = f"[{v.ci95_low:.4g}, {v.ci95_high:.4g}]" if v.ci95_low is not None else "(no interval)"
+        typer.echo(f"    {name:26s} {v.estimate:11.4g} {ci:26s} {v.unit}")
+    typer.echo("  parameters with an interval:")
+    for key, e in pf.identifiable().items():
+        typer.echo(f"    {key:34s} {e.estimate:11.4g} [{e.ci95_low:.4g}, {e.ci95_high:.4g}]")
+    _print_fit(pf.fit.cycles, pf.fit.twin, pf.fit.nominal)
+
+
+def _print_fit(cycles: tuple[int, ...] | list[int], twin: dict[str, float], nominal: dict[str, float]) -> None:
+    typer.echo(f"  fit % on the held-out cycles {list(cycles)} (100 = perfect, 0 = the mean):")
+    typer.echo(f"    {'signal':18s} {'twin':>8s} {'nominal':>8s}")
+    for k in twin:
+        typer.echo(f"    {k:18s} {twin[k]:8.1f} {nominal.get(k, float('nan')):8.1f}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("identify")(user_errors(identify))

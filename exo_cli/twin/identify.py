@@ -1,0 +1,784 @@
+"""Identify the plant from recorded trials alone (``design/digital-twin.md``).
+
+Uses only ``/signals``, ``/tare``, the protocol and the controller settings (never ``/truth``,
+never the plant values of ``config_json``). Two stages, both on the training cycles (the last
+30 % of each file's complete cycles are held out):
+
+1. direct regressions on what the signals show nearly directly, each repeated per cycle so that
+   the spread over cycles gives the 95 % interval (t interval over the cycles):
+   the load-cell filter and noise from the upright tare (drive disabled, cable slack: the
+   reading is the filtered noise, an AR(1) process); the drive's velocity loop and the
+   round-trip delay from velocity_ref -> motor_velocity (a delayed first-order lag); the
+   transmission in each direction from current against force split by the sign of the motor
+   velocity (capstan friction and gear losses act together: only the two branch slopes are
+   told, the split assumes the driving efficiency nominal); and the series stiffness, the cable
+   paid out per radian and the zero-stretch offset from motor position against force and trunk
+   angle (pulley cable = offset + interface compression(F) + F / k_b - pay-out x theta).
+2. a simulation-based refinement (``scipy.optimize.least_squares``) of the parameters the
+   replay is most sensitive to, every Jacobian evaluated as one batch of the simulated plant
+   replaying the recorded motion (:func:`exo_cli.twin.replay.simulate`); its interval is the
+   cluster-robust (cycles as clusters) covariance of the fit.
+
+Then the held-out cycles are replayed on the twin and on the nominal plant and the fit % of both
+is reported (``design/digital-twin.md``, "Fit").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from exo_cli.errors import TrialFileError
+from exo_cli.plant.sim.params import SimParams
+from exo_cli.twin.plantfile import Estimate, Fit, Lumped, PlantFile, Source, nest
+from exo_cli.twin.replay import (
+    Recording,
+    _zero_phase_lowpass,
+    cycle_mask,
+    fits,
+    load_recording,
+    mean_plant,
+    simulate,
+)
+
+MIN_CYCLES = 3  #: complete cycles a file needs: at least 2 to fit on, 1 to hold out
+HOLD_OUT_FRACTION = 0.3
+NOMINAL = SimParams()
+
+
+def _t95(n: int) -> float:
+    from scipy.stats import t
+
+    return float(t.ppf(0.975, max(n - 1, 1)))
+
+
+def _interval(pooled: float, per_cycle: Sequence[float]) -> tuple[float, float]:
+    """95 % t interval around the pooled estimate from the spread of the per-cycle estimates."""
+    v = np.asarray([x for x in per_cycle if np.isfinite(x)])
+    if v.size < 2:
+        return float("nan"), float("nan")
+    half = _t95(v.size) * float(np.std(v, ddof=1)) / math.sqrt(v.size)
+    return pooled - half, pooled + half
+
+
+@dataclass
+class Split:
+    train: list[int]
+    hold: list[int]
+
+
+def split_cycles(rec: Recording) -> Split:
+    """The training and held-out cycles of a file: the last 30 % of its complete cycles (at
+    least one) are held out. Refuses, in one sentence, a trial too short to identify."""
+    complete = rec.complete_cycles()
+    # the first cycle carries the force ramp-in: it is a cycle like the others for the fit
+    if len(complete) < MIN_CYCLES:
+        if rec.status != "complete":
+            raise TrialFileError(
+                f"{rec.path}: the trial was aborted ({rec.abort_reason or 'safety stop'}) after "
+                f"{len(complete)} complete cycle(s); at least {MIN_CYCLES} are needed to identify "
+                "(fit on some, check on the rest): record a longer trial, or add this one to others "
+                "of the same subject.",
+                exit_code=2,
+            )
+        raise TrialFileError(
+            f"{rec.path}: {len(complete)} complete cycle(s), too short to identify (at least "
+            f"{MIN_CYCLES}: fit on some, check on the rest); record at least {MIN_CYCLES} cycles "
+            "(`exo run-trial --cycles 10`).",
+            exit_code=2,
+        )
+    n_hold = max(1, int(round(HOLD_OUT_FRACTION * len(complete))))
+    return Split(train=complete[:-n_hold], hold=complete[-n_hold:])
+
+
+# --- stage 1: direct regressions -----------------------------------------------------------------
+@dataclass
+class Direct:
+    values: dict[str, float] = field(default_factory=dict)
+    ci: dict[str, tuple[float, float]] = field(default_factory=dict)
+    methods: dict[str, str] = field(default_factory=dict)
+
+
+def _ar_noise(f: np.ndarray, frac: float) -> tuple[float, float]:
+    """(phi, RMS of the white noise before the filter) of x[k] = phi x[k-1] + (1 - phi) e[k] read
+    through the drive's return transport, which interpolates two ticks: y = (1-f) x[k] + f x[k-1]
+    (an ARMA(1,1): phi is the ratio of the lag-2 and lag-1 autocovariances)."""
+    f = f - np.mean(f)
+    c1 = float(np.dot(f[:-1], f[1:])) / f.size
+    c2 = float(np.dot(f[:-2], f[2:])) / f.size
+    phi = c2 / c1 if c1 > 0 else float("nan")
+    if not np.isfinite(phi):
+        return float("nan"), float("nan")
+    phi = min(max(phi, 1e-3), 0.999)
+    var_x = float(np.var(f)) / ((1 - frac) ** 2 + frac**2 + 2 * frac * (1 - frac) * phi)
+    a = 1.0 - phi
+    return phi, math.sqrt(var_x * (2.0 - a) / a)
+
+
+def load_cell_from_tare(rec: Recording, sensor_delay_s: float) -> tuple[float, float, float, float, float, float]:
+    """Load-cell low-pass (Hz) and noise (N RMS before the filter) from the upright tare: the
+    drive is disabled and the cable slack, so the reading is white noise through the drive's
+    first-order filter. Interval: moving-block bootstrap over the tare's samples.
+    Returns (lowpass, lo, hi, noise, lo, hi)."""
+    f = np.asarray(rec.signals["force"][: rec.tare_ticks], dtype=np.float64)[10:]
+    n = f.size
+    if n < 100 or float(np.std(f)) == 0.0:
+        return (float("nan"),) * 6
+    rate = rec.rate_hz
+    ticks = sensor_delay_s * rate
+    frac = ticks - math.floor(ticks)
+
+    def hz(ph: float) -> float:
+        return -math.log(min(max(ph, 1e-6), 0.999999)) * rate / (2.0 * math.pi)
+
+    phi, nz = _ar_noise(f, frac)
+    rng = np.random.default_rng(0)
+    block = 50
+    starts = np.arange(0, n - block)
+    boots = []
+    for _ in range(200):
+        idx = np.concatenate([np.arange(s0, s0 + block) for s0 in rng.choice(starts, n // block)])
+        boots.append(_ar_noise(f[idx], frac))
+    b = np.array([x for x in boots if np.isfinite(x[0])])
+    hz_b = np.array([hz(x) for x in b[:, 0]])
+    # basic bootstrap interval (the blocks' joints bias the resampled filter: reflect it)
+    h0 = hz(phi)
+    return (
+        max(2 * h0 - float(np.percentile(hz_b, 97.5)), 0.0),
+        2 * h0 - float(np.percentile(hz_b, 2.5)),
+        nz,
+        max(2 * nz - float(np.percentile(b[:, 1], 97.5)), 0.0),
+        2 * nz - float(np.percentile(b[:, 1], 2.5)),
+    ) and (
+        h0,
+        max(2 * h0 - float(np.percentile(hz_b, 97.5)), 0.0),
+        2 * h0 - float(np.percentile(hz_b, 2.5)),
+        nz,
+        max(2 * nz - float(np.percentile(b[:, 1], 97.5)), 0.0),
+        2 * nz - float(np.percentile(b[:, 1], 2.5)),
+    )
+
+
+def velocity_loop(rec: Recording, cycles: Sequence[int]) -> tuple[float, float, list[float], list[float]]:
+    """Round-trip delay (s) and velocity-loop bandwidth (Hz) from velocity_ref -> motor_velocity:
+    w = delay_D( lag_tau( w_ref ) ), fitted by least squares; also per cycle."""
+    from scipy.optimize import least_squares
+    from scipy.signal import cont2discrete, lfilter
+
+    s = rec.signals
+    vref = np.asarray(s["velocity_ref"], dtype=np.float64)
+    w = np.asarray(s["motor_velocity"], dtype=np.float64)
+    rate = rec.rate_hz
+    k = np.arange(vref.size, dtype=np.float64)
+
+    ratio_i = NOMINAL.drive.velocity_integral_ratio
+
+    def model(x: np.ndarray) -> np.ndarray:
+        # the drive's PI on the rotor inertia (``plant.pack_params``: kp = J w_v / K_t, zero at
+        # ratio x w_v): w / w_ref = (w_v s + r w_v^2) / (s^2 + w_v s + r w_v^2), then the delay
+        delay_ticks, tau_ticks = x
+        wv = 1.0 / max(tau_ticks, 1e-3)  # rad per tick
+        num, den, _ = cont2discrete(([wv, ratio_i * wv * wv], [1.0, wv, ratio_i * wv * wv]), 1.0, method="zoh")
+        y = lfilter(np.ravel(num), den, vref)
+        return np.interp(k - delay_ticks, k, y)
+
+    def fit(mask: np.ndarray) -> tuple[float, float]:
+        r = least_squares(
+            lambda x: (model(x) - w)[mask], x0=[3.0, 1.6], bounds=([0.0, 0.05], [20.0, 20.0]), x_scale=[1.0, 1.0]
+        )
+        return float(r.x[0]) / rate, rate / (2.0 * math.pi * float(r.x[1]))
+
+    cyc = np.asarray(s["cycle"])
+    d, bw = fit(cycle_mask(cyc, cycles))
+    per_d, per_bw = [], []
+    for c in cycles:
+        dc, bc = fit(cycle_mask(cyc, [c]))
+        per_d.append(dc)
+        per_bw.append(bc)
+    return d, bw, per_d, per_bw
+
+
+def _since_reversal(q: np.ndarray) -> np.ndarray:
+    """Motor travel (rad) since its last reversal, sample by sample."""
+    out = np.zeros_like(q)
+    dq = np.diff(q, prepend=q[0])
+    sign = 0.0
+    acc = 0.0
+    for i in range(q.size):
+        s_i = math.copysign(1.0, dq[i]) if dq[i] != 0.0 else sign
+        if s_i != sign:
+            acc = 0.0
+            sign = s_i
+        acc += abs(dq[i])
+        out[i] = acc
+    return out
+
+
+def transmission(
+    rec: Recording, cycles: Sequence[int], lowpass_hz: float
+) -> tuple[dict[str, float], dict[str, list[float]]]:
+    """Current against force, per direction of motion: K_t i - J dw/dt = a F + c + b w on the
+    samples where the motor turns steadily one way (well past its last reversal, so that the
+    sheath friction state has settled). The slopes are the branch transmissions (motor torque
+    per N at the exo end); the intercepts the Coulomb friction."""
+    s = rec.signals
+    tr = rec.protocol.body.controller.transmission
+    kt, ratio = tr.torque_constant_nm_per_a, tr.pulley_radius_m / tr.gear_ratio
+    rate = rec.rate_hz
+    f = np.asarray(s["force"], dtype=np.float64)
+    i = np.asarray(s["motor_current"], dtype=np.float64)
+    w = np.asarray(s["motor_velocity"], dtype=np.float64)
+    q = np.asarray(s["motor_position"], dtype=np.float64)
+    lp = lambda x: _zero_phase_lowpass(x, 20.0 / rate)  # noqa: E731
+    f_s, i_s, w_s = lp(f), lp(i), lp(w)
+    tau = 1.0 / (2.0 * math.pi * lowpass_hz) if lowpass_hz > 0 else 0.0
+    f_true = f_s + tau * np.gradient(f_s) * rate  # undo the load cell's first-order filter
+    wdot = np.gradient(w_s) * rate
+    y = kt * i_s - NOMINAL.motor.inertia_kg_m2 * wdot
+    travel = _since_reversal(lp(q)) * ratio  # cable metres since the last reversal
+    settled = travel > 3.0 * NOMINAL.cable.slip_distance_m
+    cyc = np.asarray(s["cycle"])
+
+    def fit(mask: np.ndarray) -> tuple[float, float]:
+        if mask.sum() < 50:
+            return float("nan"), float("nan")
+        X = np.column_stack([f_true[mask], np.ones(mask.sum()), w_s[mask]])
+        coef, *_ = np.linalg.lstsq(X, y[mask], rcond=None)
+        return float(coef[0]) / ratio, float(coef[1])
+
+    out: dict[str, float] = {}
+    per: dict[str, list[float]] = {"s_in": [], "s_out": [], "coulomb": []}
+    for which, sel in (("in", w_s > 3.0), ("out", w_s < -3.0)):
+        base = sel & settled & (f_true > 10.0)
+        slope, icpt = fit(base & cycle_mask(cyc, cycles))
+        out[f"s_{which}"] = slope
+        out[f"c_{which}"] = icpt
+        for c in cycles:
+            per[f"s_{which}"].append(fit(base & cycle_mask(cyc, [c]))[0])
+    out["coulomb"] = 0.5 * (out["c_in"] - out["c_out"])
+    return out, per
+
+
+def stiffness(
+    rec: Recording, cycles: Sequence[int], lowpass_hz: float, imu_latency_s: float, mu_theta: float
+) -> tuple[dict[str, float], dict[str, list[float]]]:
+    """Series stiffness, pay-out and zero-stretch offset from the chain's geometry:
+    x_pulley + P theta = c0 + ln(1 + A F / B) / A + F / k_b on the taut samples (x_pulley the cable
+    at the pulley from motor_position, theta the true trunk angle as the replay takes it,
+    F the load-cell force with its filter undone): the interface spring of ``kernel.interface_force``
+    inverted (B = k_low x scale, A = stiffening x scale), the cable in series."""
+    from scipy.optimize import least_squares
+
+    s = rec.signals
+    tr = rec.protocol.body.controller.transmission
+    ratio = tr.pulley_radius_m / tr.gear_ratio
+    rate = rec.rate_hz
+    f = _zero_phase_lowpass(np.asarray(s["force"], dtype=np.float64), 20.0 / rate)
+    tau = 1.0 / (2.0 * math.pi * lowpass_hz) if lowpass_hz > 0 else 0.0
+    f_true = f + tau * np.gradient(f) * rate
+    xp = np.asarray(s["motor_position"], dtype=np.float64) * ratio
+    from exo_cli.plant.sim import kernel as K
+    from exo_cli.twin.replay import motion_table
+
+    theta = motion_table(rec, imu_latency_s)[:-1, K.R_TRUE]
+    cyc = np.asarray(s["cycle"])
+    # T ~ F: the sheath's friction factor on the mean tension (exp(+-mu Theta / 2)) is left to
+    # the simulation (taking it as the motor's direction biased the offset on these recordings)
+    del mu_theta
+    tension = f_true
+    taut = f_true > 8.0
+
+    kb = NOMINAL.cable.stiffness_n_per_m
+
+    def model(x: np.ndarray, m: np.ndarray) -> np.ndarray:
+        p, c0, la, lb = x
+        a, b = math.exp(la), math.exp(lb)
+        ff = f_true[m]
+        return c0 + np.log1p(a * ff / b) / a + tension[m] / kb - p * theta[m] - xp[m]
+
+    x0 = np.array(
+        [
+            NOMINAL.interface.cable_per_bend_m_per_rad * NOMINAL.interface.bending_ratio,
+            0.0,
+            math.log(NOMINAL.interface.stiffening_per_m),
+            math.log(NOMINAL.interface.stiffness_low_n_per_m),
+        ]
+    )
+    lo = np.array([0.001, -0.2, math.log(1.0), math.log(200.0)])
+    hi = np.array([0.1, 0.2, math.log(1000.0), math.log(50000.0)])
+
+    def fit(m: np.ndarray) -> np.ndarray:
+        if m.sum() < 200:
+            return np.full(4, np.nan)
+        mm = np.flatnonzero(m)[::5]
+        sel = np.zeros_like(m)
+        sel[mm] = True
+        r = least_squares(lambda x: model(x, sel), x0=x0, bounds=(lo, hi), x_scale=[0.01, 1e-3, 0.3, 0.3])
+        return np.asarray(r.x)
+
+    def named(x: np.ndarray) -> dict[str, float]:
+        return {
+            "payout_m_per_rad": float(x[0]),
+            "c0_m": float(x[1]),
+            "stiffening_scaled_per_m": math.exp(x[2]),
+            "k_low_scaled_n_per_m": math.exp(x[3]),
+            **{
+                f"series_stiffness_{int(f_)}n": series_stiffness(math.exp(x[3]), math.exp(x[2]), kb, f_)
+                for f_ in SERIES_AT_N
+            },
+        }
+
+    pooled = named(fit(taut & cycle_mask(cyc, cycles)))
+    per: dict[str, list[float]] = {k: [] for k in pooled}
+    for c in cycles:
+        xc = fit(taut & cycle_mask(cyc, [c]))
+        if np.all(np.isfinite(xc)):
+            for k, v in named(xc).items():
+                per[k].append(v)
+    # slack when donned: the pulley's first recorded position against the zero-stretch offset
+    pooled["slack_m"] = pooled["c0_m"] - float(xp[0])
+    per["slack_m"] = [c - float(xp[0]) for c in per["c0_m"]]
+    return pooled, per
+
+
+SERIES_AT_N = (50.0, 150.0)  #: forces at which the series stiffness is reported
+
+
+def series_stiffness(k_low_scaled: float, stiffening_scaled: float, kb: float, force_n: float) -> float:
+    """Tangent stiffness pulley-to-back at ``force_n``: the interface's (k_low + a F) x scale in
+    series with the cable's k_b (``kernel.interface_force``, ``cable_tension``)."""
+    return 1.0 / (1.0 / (k_low_scaled + stiffening_scaled * force_n) + 1.0 / kb)
+
+
+# --- the plant table from the estimates ----------------------------------------------------------
+def split_transmission(s_in: float, s_out: float) -> tuple[float, float, float]:
+    """(mu Theta, eta_driving, eta_backdriven) from the two branch slopes
+    s_in = exp(mu Theta) / eta_d and s_out = exp(-mu Theta) eta_b (``design/plant.md``'s capstan
+    with the gear losses): only the two are told; the split assumes eta_d nominal, unless that
+    would make eta_b exceed 1 (then eta_b = 1)."""
+    eta_d = NOMINAL.motor.gear_efficiency_driving
+    mu_theta = math.log(max(s_in * eta_d, 1e-6))
+    eta_b = s_out * math.exp(mu_theta)
+    if eta_b > 1.0:
+        eta_b = 1.0
+        mu_theta = math.log(max(1.0 / s_out, 1.0))
+        eta_d = min(1.0, math.exp(mu_theta) / s_in)
+    return max(mu_theta, 0.0), eta_d, min(max(eta_b, 0.05), 1.0)
+
+
+@dataclass
+class Vector:
+    """The refined parameters as a vector (log scale) and back to dotted [plant] keys."""
+
+    names: tuple[str, ...]
+    to_flat: Callable[[np.ndarray], dict[str, float]]
+
+
+def plant_flat(d: dict[str, float]) -> dict[str, float]:
+    """Dotted [plant] keys from the named estimates (see :func:`identify` for the splits)."""
+    bend = NOMINAL.cable.sheath_bend_rad
+    mu_theta, eta_d, eta_b = split_transmission(d["s_in"], d["s_out"])
+    gamma = NOMINAL.interface.bending_ratio
+    bl_half = 0.5 * NOMINAL.motor.backlash_rad * NOMINAL.motor.pulley_radius_m
+    kb = d.get("cable_stiffness_n_per_m", NOMINAL.cable.stiffness_n_per_m)
+    t0 = kb * (bl_half - d["c0_m"])
+    backlash = NOMINAL.motor.backlash_rad
+    if t0 < 0.0:  # the offset says more play than nominal: no pretension, the play from the offset
+        t0 = 0.0
+        backlash = 2.0 * d["c0_m"] / NOMINAL.motor.pulley_radius_m
+    flat = {
+        "cable.mu": min(mu_theta / bend, 1.0),
+        "motor.gear_efficiency_driving": eta_d,
+        "motor.gear_efficiency_backdriven": min(eta_b, 1.0 / eta_d),
+        "motor.coulomb_nm": max(d.get("coulomb", NOMINAL.motor.coulomb_nm), 0.0),
+        "cable.stiffness_n_per_m": kb,
+        "cable.pretension_n": t0,
+        "motor.backlash_rad": backlash,
+        "cable.initial_slack_m": max(d["slack_m"], 0.0),
+        "cable.sheath_bend_cycle_variation": 0.0,
+        "interface.stiffness_low_n_per_m": d["k_low_scaled_n_per_m"],
+        "interface.stiffening_per_m": d["stiffening_scaled_per_m"],
+        "interface.stiffness_scale": 1.0,
+        "interface.cable_per_bend_m_per_rad": d["payout_m_per_rad"] / gamma,
+        "interface.bending_ratio": gamma,
+        "drive.velocity_bandwidth_hz": d["velocity_bandwidth_hz"],
+        "drive.can_delay_s": 0.5 * d["round_trip_delay_s"],
+        "drive.sensor_delay_s": 0.5 * d["round_trip_delay_s"],
+        "load_cell.lowpass_hz": d["lowpass_hz"],
+        "load_cell.noise_rms_n": d["noise_rms_n"],
+    }
+    if "damping_n_s_per_m" in d:
+        flat["interface.damping_n_s_per_m"] = d["damping_n_s_per_m"]
+    return flat
+
+
+def params_of(d: dict[str, float]) -> SimParams:
+    from exo_cli.twin.replay import params_from_flat
+
+    return params_from_flat(plant_flat(d))
+
+
+# --- stage 2: simulation-based refinement --------------------------------------------------------
+#: refined in the simulation (log scale): what the replay is most sensitive to and the
+#: regressions see least directly
+REFINE = ("s_in", "s_out", "damping_n_s_per_m", "k_low_scaled_n_per_m")
+_REF_SIGNALS = ("motor_current", "motor_velocity", "force")
+_DECIMATE = 10
+
+
+def _residual_parts(
+    rec: Recording, sim_signals: dict[str, np.ndarray], mask: np.ndarray, scales: dict[str, float]
+) -> np.ndarray:
+    parts = []
+    n = mask.size
+    for name in _REF_SIGNALS:
+        y = _lp(rec.signals[name], rec.rate_hz)
+        yh = np.zeros(n)
+        r = sim_signals[name]
+        yh[: min(n, r.size)] = r[:n]
+        yh = _lp(yh, rec.rate_hz)
+        parts.append(((yh - y) / scales[name])[mask])
+    return np.concatenate(parts)
+
+
+def _lp(x: np.ndarray, rate: float) -> np.ndarray:
+    """The refinement compares the signals below 10 Hz: above, the recording holds the loop's
+    noise, which no replay can reproduce sample for sample."""
+    return _zero_phase_lowpass(np.asarray(x, dtype=np.float64), 10.0 / rate)
+
+
+def refine(
+    recs: Sequence[Recording], splits: Sequence[Split], start: dict[str, float], *, max_nfev: int = 6
+) -> tuple[dict[str, float], dict[str, tuple[float, float]], int]:
+    """Least squares on the training cycles of every file, each evaluation of the Jacobian one
+    batch of ``len(REFINE) + 1`` replays. Returns the refined values, their 95 % intervals
+    (cluster-robust over cycles) and the number of batch evaluations."""
+    from scipy.optimize import least_squares
+
+    names = REFINE
+    x0 = np.log(np.array([start[k] for k in names]))
+    step = 0.03
+    horizon = []
+    masks = []
+    scales = []
+    clusters = []
+    for rec, sp in zip(recs, splits, strict=True):
+        cyc = np.asarray(rec.signals["cycle"])
+        last = max(sp.train)
+        end = int(np.flatnonzero(cyc == last)[-1]) + 1
+        horizon.append(end)
+        m = cycle_mask(cyc, sp.train)
+        m[end:] = False
+        keep = np.zeros_like(m)
+        keep[np.flatnonzero(m)[::_DECIMATE]] = True
+        masks.append(keep)
+        scales.append({k: float(np.std(rec.signals[k][m])) or 1.0 for k in _REF_SIGNALS})
+        clusters.append(np.tile(cyc[keep], len(_REF_SIGNALS)))
+    cache: dict[bytes, np.ndarray] = {}
+    evals = [0]
+
+    def run(xs: list[np.ndarray]) -> list[np.ndarray]:
+        todo = [x for x in xs if x.tobytes() not in cache]
+        if todo:
+            evals[0] += 1
+            cands = [params_of({**start, **dict(zip(names, np.exp(x), strict=True))}) for x in todo]
+            per_file = []
+            for rec, end, mask, sc in zip(recs, horizon, masks, scales, strict=True):
+                sims = simulate(rec, [mean_plant(c) for c in cands], n_ticks=end)
+                per_file.append([_residual_parts(rec, sm.signals, mask, sc) for sm in sims])
+            for j, x in enumerate(todo):
+                cache[x.tobytes()] = np.concatenate([pf[j] for pf in per_file])
+        return [cache[x.tobytes()] for x in xs]
+
+    def jac_points(x: np.ndarray) -> list[np.ndarray]:
+        return [x] + [x + step * np.eye(len(x))[i] for i in range(len(x))]
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        return run(jac_points(x))[0]  # the perturbed points come with it, in the same batch
+
+    def jac(x: np.ndarray) -> np.ndarray:
+        pts = run(jac_points(x))
+        return np.column_stack([(p - pts[0]) / step for p in pts[1:]])
+
+    lo = x0 - np.log(3.0)
+    hi = x0 + np.log(3.0)
+    r = least_squares(fun, x0, jac=jac, bounds=(lo, hi), max_nfev=max_nfev, x_scale=1.0, diff_step=step)
+    x = r.x
+    J = jac(x)
+    res = fun(x)
+    cl = np.concatenate(clusters)
+    # cluster-robust covariance: the residuals of a cycle are strongly correlated, its cycles not
+    jtj_inv = np.linalg.pinv(J.T @ J)
+    meat = np.zeros((len(x), len(x)))
+    ids = np.unique(cl)
+    for c in ids:
+        sel = cl == c
+        g = J[sel].T @ res[sel]
+        meat += np.outer(g, g)
+    g_n = len(ids)
+    cov = jtj_inv @ meat @ jtj_inv * (g_n / max(g_n - 1, 1))
+    half = _t95(g_n) * np.sqrt(np.maximum(np.diag(cov), 0.0))
+    values = dict(zip(names, np.exp(x).tolist(), strict=True))
+    ci = {k: (math.exp(x[i] - half[i]), math.exp(x[i] + half[i])) for i, k in enumerate(names)}
+    return values, ci, evals[0]
+
+
+# --- the whole identification --------------------------------------------------------------------
+@dataclass
+class Identified:
+    plant_file: PlantFile
+    per_file_fit: list[tuple[str, dict[str, float], dict[str, float]]]
+    evaluations: int
+    lumped_values: dict[str, float]
+
+
+def _check_same_subject(recs: Sequence[Recording]) -> None:
+    ids = {r.subject.id for r in recs}
+    if len(ids) > 1:
+        raise TrialFileError(
+            f"{recs[0].path}: the files are of different subjects ({', '.join(sorted(ids))}); a twin is "
+            "one subject's: identify each subject's files separately.",
+            exit_code=2,
+        )
+
+
+def identify(
+    paths: Sequence[str | Path], *, refine_nfev: int = 6, progress: Callable[[str], None] | None = None
+) -> Identified:
+    """Identify one subject's plant from its trial files (see the module docstring)."""
+    from exo_cli import __version__
+    from exo_cli.run.session import now_utc
+
+    say = progress or (lambda _m: None)
+    recs = [load_recording(p) for p in paths]
+    _check_same_subject(recs)
+    splits = [split_cycles(r) for r in recs]
+    closed = [r for r in recs if r.protocol.body.controller.mode == "closed-loop"]
+    imu_latency = NOMINAL.imu.latency_s
+    est: dict[str, float] = {}
+    ci: dict[str, tuple[float, float]] = {}
+    method: dict[str, str] = {}
+
+    # velocity loop and delay (closed loop only: open loop sends no velocity reference)
+    say("drive: velocity loop and round-trip delay")
+    if closed:
+        vals = [velocity_loop(r, splits[recs.index(r)].train) for r in closed]
+        est["round_trip_delay_s"] = float(np.mean([v[0] for v in vals]))
+        est["velocity_bandwidth_hz"] = float(np.mean([v[1] for v in vals]))
+        ci["round_trip_delay_s"] = _interval(est["round_trip_delay_s"], [x for v in vals for x in v[2]])
+        ci["velocity_bandwidth_hz"] = _interval(est["velocity_bandwidth_hz"], [x for v in vals for x in v[3]])
+        method["round_trip_delay_s"] = method["velocity_bandwidth_hz"] = (
+            "velocity_ref -> motor_velocity: the drive's PI loop on the rotor inertia, delayed (least squares)"
+        )
+    else:
+        est["round_trip_delay_s"] = NOMINAL.drive.can_delay_s + NOMINAL.drive.sensor_delay_s
+        est["velocity_bandwidth_hz"] = NOMINAL.drive.velocity_bandwidth_hz
+
+    # load cell from the tares (pooled over files: mean of the estimates)
+    say("load cell: filter and noise from the upright tare")
+    lc = [load_cell_from_tare(r, 0.5 * est["round_trip_delay_s"]) for r in recs]
+    lc = [x for x in lc if np.isfinite(x[0])]
+    if lc:
+        arr = np.array(lc)
+        est["lowpass_hz"], est["noise_rms_n"] = float(arr[:, 0].mean()), float(arr[:, 3].mean())
+        ci["lowpass_hz"] = (float(arr[:, 1].min()), float(arr[:, 2].max()))
+        ci["noise_rms_n"] = (float(arr[:, 4].min()), float(arr[:, 5].max()))
+        method["lowpass_hz"] = method["noise_rms_n"] = (
+            "AR(1) fit of the load cell during the upright tare (cable slack)"
+        )
+    else:
+        est["lowpass_hz"], est["noise_rms_n"] = NOMINAL.load_cell.lowpass_hz, NOMINAL.load_cell.noise_rms_n
+
+    say("transmission per direction: current against force")
+    tx = [transmission(r, sp.train, est["lowpass_hz"]) for r, sp in zip(recs, splits, strict=True)]
+    for k in ("s_in", "s_out", "coulomb"):
+        est[k] = float(np.nanmean([t[0][k] for t in tx]))
+    for k in ("s_in", "s_out"):
+        ci[k] = _interval(est[k], [x for t in tx for x in t[1][k]])
+        method[k] = "current against force per direction of motion (regression), refined in simulation"
+
+    say("series stiffness, pay-out and slack: motor position against force and trunk angle")
+    mu_theta = split_transmission(est["s_in"], est["s_out"])[0]
+    st = [stiffness(r, sp.train, est["lowpass_hz"], imu_latency, mu_theta) for r, sp in zip(recs, splits, strict=True)]
+    for k in st[0][0]:
+        est[k] = float(np.mean([s[0][k] for s in st]))
+        ci[k] = _interval(est[k], [x for s in st for x in s[1][k]])
+        method[k] = "motor position against force and trunk angle (nonlinear regression)"
+    est["damping_n_s_per_m"] = NOMINAL.interface.damping_n_s_per_m
+
+    evaluations = 0
+    if closed and refine_nfev > 0:
+        say("refining in simulation (batched replays, scipy least_squares)")
+        use = [(r, splits[recs.index(r)]) for r in closed]
+        values, rci, evaluations = refine([u[0] for u in use], [u[1] for u in use], est, max_nfev=refine_nfev)
+        for k in REFINE:
+            est[k] = values[k]
+            ci[k] = rci[k]
+            method[k] = (method.get(k, "") + "; " if k in method else "") + "simulation least squares (cluster-robust)"
+            if k == "damping_n_s_per_m":
+                method[k] = "simulation least squares on the training cycles (cluster-robust interval)"
+
+    twin = params_of(est)
+    say("replaying the held-out cycles on the twin and on the nominal plant")
+    per_file_fit = []
+    for r, sp in zip(recs, splits, strict=True):
+        sims = simulate(r, [mean_plant(twin), mean_plant(NOMINAL)])
+        per_file_fit.append(
+            (str(r.path), fits(r.signals, sims[0].signals, sp.hold), fits(r.signals, sims[1].signals, sp.hold))
+        )
+    twin_fit = {k: float(np.mean([f[1][k] for f in per_file_fit])) for k in per_file_fit[0][1]}
+    nominal_fit = {k: float(np.mean([f[2][k] for f in per_file_fit])) for k in per_file_fit[0][2]}
+
+    flat = plant_flat(est)
+    parameters, lumped = _report(est, ci, method, flat)
+    pf = PlantFile(
+        plant=nest(flat),
+        parameters=parameters,
+        lumped=lumped,
+        fit=Fit(cycles=tuple(splits[0].hold), twin=twin_fit, nominal=nominal_fit),
+        sources=tuple(Source(r.path.name, r.sha256, tuple(sp.train)) for r, sp in zip(recs, splits, strict=True)),
+        software_version=__version__,
+        created_utc=now_utc(),
+        notes=(
+            "Identified by exo identify from /signals, /tare and the protocol only. Fit % on the held-out "
+            "cycles (fit.cycles of each source: the cycles not in cycles_used). A replay is the twin's mean "
+            "prediction (the per-cycle spread of the sheath bend set to zero)."
+        ),
+    )
+    return Identified(pf, per_file_fit, evaluations, est)
+
+
+def _ci(ci: dict[str, tuple[float, float]], k: str) -> tuple[float | None, float | None]:
+    lo, hi = ci.get(k, (float("nan"), float("nan")))
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return None, None
+    return float(lo), float(hi)
+
+
+def _report(
+    est: dict[str, float], ci: dict[str, tuple[float, float]], method: dict[str, str], flat: dict[str, float]
+) -> tuple[dict[str, Estimate], dict[str, Lumped]]:
+    """What each [plant] value is: an identified estimate, a split of a lumped one, or nominal."""
+    params: dict[str, Estimate] = {}
+    lumped: dict[str, Lumped] = {}
+
+    def direct(key: str, name: str, scale: float = 1.0) -> None:
+        lo, hi = _ci(ci, name)
+        if lo is None or name not in method:
+            params[key] = Estimate(flat[key], method="nominal" if name not in method else method[name])
+            return
+        params[key] = Estimate(flat[key], lo * scale, hi * scale, method[name])
+
+    direct("load_cell.lowpass_hz", "lowpass_hz")
+    direct("load_cell.noise_rms_n", "noise_rms_n")
+    direct("drive.velocity_bandwidth_hz", "velocity_bandwidth_hz")
+    params["cable.stiffness_n_per_m"] = Estimate(
+        flat["cable.stiffness_n_per_m"],
+        method="nominal",
+        assumed="not separable from the interface's stiffness in these recordings: see the lumped series_stiffness_*",
+    )
+    direct("interface.damping_n_s_per_m", "damping_n_s_per_m")
+    direct("cable.initial_slack_m", "slack_m")
+    half = "split equally between can_delay_s and sensor_delay_s (only their sum, the round trip, is told)"
+    for key in ("drive.can_delay_s", "drive.sensor_delay_s"):
+        params[key] = Estimate(flat[key], method="split of the lumped round_trip_delay_s", assumed=half)
+    tx_assumed = (
+        "only the two branch slopes are told (mu Theta and the gear efficiencies act together); split with "
+        "motor.gear_efficiency_driving nominal and cable.sheath_bend_rad nominal"
+    )
+    for key in ("cable.mu", "motor.gear_efficiency_driving", "motor.gear_efficiency_backdriven"):
+        params[key] = Estimate(
+            flat[key], method="split of the lumped transmission_in / transmission_out", assumed=tx_assumed
+        )
+    k_assumed = "interface.stiffness_scale = 1: only k_low x scale and stiffening x scale are told"
+    params["interface.stiffness_low_n_per_m"] = Estimate(
+        flat["interface.stiffness_low_n_per_m"], method="lumped k_low_scaled", assumed=k_assumed
+    )
+    params["interface.stiffening_per_m"] = Estimate(
+        flat["interface.stiffening_per_m"], method="lumped stiffening_scaled", assumed=k_assumed
+    )
+    params["interface.stiffness_scale"] = Estimate(1.0, method="assumed", assumed=k_assumed)
+    g_assumed = (
+        "interface.bending_ratio nominal: only the pay-out per radian of trunk flexion (gamma x cable per bend) is told"
+    )
+    params["interface.cable_per_bend_m_per_rad"] = Estimate(
+        flat["interface.cable_per_bend_m_per_rad"], method="split of lumped payout_m_per_rad", assumed=g_assumed
+    )
+    t_assumed = "motor.backlash_rad nominal: only the zero-stretch offset c0 = backlash/2 - T0/k_b is told"
+    params["cable.pretension_n"] = Estimate(
+        flat["cable.pretension_n"], method="split of lumped zero_stretch_offset_m", assumed=t_assumed
+    )
+    params["motor.coulomb_nm"] = Estimate(
+        flat["motor.coulomb_nm"], method="intercepts of current against force (no interval)"
+    )
+    params["cable.sheath_bend_cycle_variation"] = Estimate(0.0, method="assumed", assumed="a replay is the mean plant")
+
+    def lump(name: str, key: str, unit: str, meaning: str, m: str | None = None) -> None:
+        lo, hi = _ci(ci, key)
+        lumped[name] = Lumped(est[key], lo, hi, m or method.get(key, "nominal"), unit=unit, meaning=meaning)
+
+    lump(
+        "transmission_in",
+        "s_in",
+        "1",
+        "motor-end torque per N at the exo end x G/r, reeling in: exp(mu Theta) / eta_driving",
+    )
+    lump("transmission_out", "s_out", "1", "the same paying out: exp(-mu Theta) x eta_backdriven")
+    lump("round_trip_delay_s", "round_trip_delay_s", "s", "drive.can_delay_s + drive.sensor_delay_s")
+    lump(
+        "payout_m_per_rad",
+        "payout_m_per_rad",
+        "m/rad",
+        "cable paid out per radian of trunk flexion: bending_ratio x cable_per_bend",
+    )
+    lump(
+        "k_low_scaled_n_per_m",
+        "k_low_scaled_n_per_m",
+        "N/m",
+        "interface stiffness at zero force: stiffness_low x stiffness_scale",
+    )
+    lump(
+        "stiffening_scaled_per_m",
+        "stiffening_scaled_per_m",
+        "1/m",
+        "interface stiffening: stiffening_per_m x stiffness_scale",
+    )
+    for f_ in SERIES_AT_N:
+        name = f"series_stiffness_{int(f_)}n"
+        lump(name, name, "N/m", f"tangent stiffness pulley-to-back at {f_:g} N: interface in series with the cable")
+    lump("zero_stretch_offset_m", "c0_m", "m", "backlash/2 x pulley radius - pretension / cable stiffness")
+    return params, lumped
+
+
+def true_lumped(p: SimParams) -> dict[str, float]:
+    """The lumped quantities of a known plant (for tests: what identification should find)."""
+    theta = p.cable.mu * p.cable.sheath_bend_rad
+    return {
+        "transmission_in": math.exp(theta) / p.motor.gear_efficiency_driving,
+        "transmission_out": math.exp(-theta) * p.motor.gear_efficiency_backdriven,
+        "round_trip_delay_s": p.drive.can_delay_s + p.drive.sensor_delay_s,
+        "payout_m_per_rad": p.interface.bending_ratio * p.interface.cable_per_bend_m_per_rad,
+        "k_low_scaled_n_per_m": p.interface.stiffness_low_n_per_m * p.interface.stiffness_scale,
+        "stiffening_scaled_per_m": p.interface.stiffening_per_m * p.interface.stiffness_scale,
+        **{
+            f"series_stiffness_{int(f_)}n": series_stiffness(
+                p.interface.stiffness_low_n_per_m * p.interface.stiffness_scale,
+                p.interface.stiffening_per_m * p.interface.stiffness_scale,
+                p.cable.stiffness_n_per_m,
+                f_,
+            )
+            for f_ in SERIES_AT_N
+        },
+        "zero_stretch_offset_m": 0.5 * p.motor.backlash_rad * p.motor.pulley_radius_m
+        - p.cable.pretension_n / p.cable.stiffness_n_per_m,
+        "cable.stiffness_n_per_m": p.cable.stiffness_n_per_m,
+        "cable.initial_slack_m": p.cable.initial_slack_m,
+        "drive.velocity_bandwidth_hz": p.drive.velocity_bandwidth_hz,
+        "interface.damping_n_s_per_m": p.interface.damping_n_s_per_m,
+        "load_cell.lowpass_hz": p.load_cell.lowpass_hz,
+        "load_cell.noise_rms_n": p.load_cell.noise_rms_n,
+    }

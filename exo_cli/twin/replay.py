@@ -1,0 +1,427 @@
+"""Replay a recorded trial on a plant (``design/digital-twin.md``, "Replay" and "Fit").
+
+The recorded trunk angle drives the simulated wearer (the measured angle, advanced by the IMU
+latency, stands in for the true one), the IMU reports exactly what was recorded, and the file's
+own protocol and controller run as recorded (or another protocol's controller). Many candidate
+plants replay the same recording as one batch (:func:`simulate`): identification uses it to
+evaluate a whole population at once.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from exo_cli.config import from_mapping, to_dict
+from exo_cli.errors import ConfigError, ExoError, TrialFileError
+from exo_cli.plant.sim import kernel as K
+from exo_cli.plant.sim.params import SimParams
+from exo_cli.protocol.schema import ControllerConfig, Protocol, Subject, protocol_from_table
+from exo_cli.trial.reader import Trial
+
+#: the signals the fit is reported for, and how each is computed from ``/signals``
+FIT_SIGNALS = ("motor_current", "motor_velocity", "tracking_error", "force")
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class Recording:
+    """What a replay and identification may use of a trial file (never ``/truth``, never the plant
+    values of ``config_json``): its signals, tare, protocol and controller settings."""
+
+    path: Path
+    sha256: str
+    protocol: Protocol  #: the trial's protocol as it ran, its [plant] tables emptied
+    subject: Subject
+    signals: dict[str, np.ndarray]
+    tare_angle_rad: float
+    tare_ticks: int
+    status: str
+    abort_reason: str
+    attrs: dict[str, Any]
+
+    @property
+    def n(self) -> int:
+        return int(self.signals["time"].shape[0])
+
+    @property
+    def rate_hz(self) -> float:
+        return float(self.protocol.body.timing.rate_hz)
+
+    def complete_cycles(self) -> list[int]:
+        """Cycles recorded whole (the last one of an aborted trial is not)."""
+        cyc = self.signals["cycle"]
+        present = sorted(int(c) for c in np.unique(cyc) if c >= 0)
+        if self.status == "complete":
+            return present
+        # aborted: a cycle counts only if the recording went on past its end
+        last = int(cyc[-1])
+        return [c for c in present if c < last or (last < 0 and c < present[-1])] if present else []
+
+
+def _strip_plant(body: dict[str, Any]) -> dict[str, Any]:
+    """The protocol body without any plant value (on a simulated file they are the answer)."""
+    body = json.loads(json.dumps(body))
+    body["plant"] = {}
+    for s in body.get("subjects", []):
+        s["plant"] = {}
+    imp = body.get("controller", {}).get("impedance", {})
+    # config_json holds the impedance in its force form (eq. 14) beside the torque form it came
+    # from: keep the force form only
+    for k in ("stiffness_nm", "damping_nm_s_per_rad", "inertia_nm_s2_per_rad"):
+        imp[k] = None
+    return body
+
+
+def recording_from_trial(trial: Trial, sha256: str = "") -> Recording:
+    """The usable part of a loaded trial; one sentence for what is missing."""
+    path = trial.path
+    sig = trial.signals
+    if "motor_position" not in sig or not np.isfinite(sig["motor_position"]).any():
+        raise TrialFileError(
+            f"{path}: /signals/motor_position is missing (the file was written before it was added); "
+            "it cannot be identified or replayed, but `exo analyze` still reads it.",
+            exit_code=2,
+        )
+    try:
+        cfg = trial.config
+    except (ValueError, KeyError):
+        raise TrialFileError(f"{path}: root attribute config_json is not valid JSON.", exit_code=2) from None
+    if "protocol" in cfg and "subject" in cfg:
+        body = _strip_plant(cfg["protocol"])
+        subject_table = dict(cfg["subject"])
+    else:
+        try:
+            body = tomllib.loads(str(trial.attrs["protocol_toml"]))
+        except tomllib.TOMLDecodeError:
+            raise TrialFileError(f"{path}: root attribute protocol_toml is not valid TOML.", exit_code=2) from None
+        body = _strip_plant(body)
+        sid = str(trial.attrs["subject"])
+        subject_table = next((s for s in body.get("subjects", []) if s.get("id") == sid), {"id": sid})
+    subject_table["plant"] = {}
+    body["subjects"] = [subject_table]
+    body.setdefault("timing", {})["cycles"] = int(trial.attrs.get("cycles", body["timing"].get("cycles", 10)))
+    body.setdefault("controller", {})["mode"] = str(trial.attrs["control_mode"])
+    try:
+        protocol = protocol_from_table(body, str(trial.attrs["protocol_toml"]), Path(str(trial.attrs["protocol_path"])))
+    except ConfigError as err:
+        raise TrialFileError(f"{path}: its recorded protocol cannot be used ({err})", exit_code=2) from None
+    subject = protocol.subjects[0]
+    rate = float(trial.attrs["rate_hz"])
+    tare = trial.groups.get("tare", {})
+    return Recording(
+        path=path,
+        sha256=sha256,
+        protocol=protocol,
+        subject=subject,
+        signals={k: np.asarray(v) for k, v in sig.items()},
+        tare_angle_rad=float(tare.get("trunk_angle_zero_rad", 0.0)),
+        tare_ticks=int(round(float(protocol.body.timing.tare_s) * rate)),
+        status=str(trial.attrs["status"]),
+        abort_reason=str(trial.attrs.get("abort_reason", "")),
+        attrs=dict(trial.attrs),
+    )
+
+
+def load_recording(path: str | Path) -> Recording:
+    """Load a trial file for identification or replay (its ``/truth`` is not read)."""
+    from exo_cli.trial.reader import load_trial
+
+    trial = load_trial(path, truth=False)
+    return recording_from_trial(trial, file_sha256(path))
+
+
+SMOOTH_HZ = 15.0  #: low-pass of the recorded angle before it drives the simulated wearer
+
+
+def _zero_phase_lowpass(x: np.ndarray, cutoff_per_sample: float) -> np.ndarray:
+    from scipy.signal import butter, sosfiltfilt
+
+    if x.size < 30:
+        return x.copy()
+    sos = butter(2, 2.0 * cutoff_per_sample, output="sos")
+    return np.asarray(sosfiltfilt(sos, x))
+
+
+def motion_table(rec: Recording, imu_latency_s: float, imu_rate_hz: float = 500.0) -> np.ndarray:
+    """The recorded-motion table of the simulated plant (``kernel.R_*``): the true angle is the
+    tare-corrected measured angle ``imu_latency_s`` later; the IMU columns are as recorded
+    (raw, i.e. with the tare zero, so that the replay's own tare finds the same zero)."""
+    s = rec.signals
+    n = rec.n
+    angle = np.asarray(s["trunk_angle"], dtype=np.float64)
+    k = np.arange(n)
+    corrected = angle.copy()
+    corrected[: rec.tare_ticks] -= rec.tare_angle_rad  # during the tare the file holds the raw angle
+    raw = angle.copy()
+    raw[rec.tare_ticks :] += rec.tare_angle_rad
+    table = np.zeros((n + 1, K.N_REC))
+    # the IMU holds each frame (half a frame period of lag on average) and adds noise: a zero-phase
+    # low-pass well above the motion's band (a stoop moves below 3 Hz) turns its staircase back
+    # into a smooth motion, so that the simulated cable does not slide in 2 ms jerks
+    smooth = _zero_phase_lowpass(corrected, SMOOTH_HZ / rec.rate_hz)
+    shift = (imu_latency_s + 0.5 / imu_rate_hz) * rec.rate_hz
+    ks = np.minimum(np.arange(n + 1) + shift, n - 1)
+    table[:, K.R_TRUE] = np.interp(ks, k, smooth)
+    table[:n, K.R_ANGLE] = raw
+    table[:n, K.R_RATE] = s["trunk_velocity"]
+    table[:n, K.R_ACC] = s["trunk_acceleration"]
+    table[n, 1:4] = table[n - 1, 1:4]
+    cyc = np.asarray(s["cycle"], dtype=np.float64)
+    table[:n, K.R_CYCLE] = cyc
+    table[n, K.R_CYCLE] = cyc[-1]
+    return table
+
+
+@dataclass
+class Simulated:
+    """One candidate's replay: its ``/signals`` rows and where the supervisor stopped it."""
+
+    signals: dict[str, np.ndarray]
+    truth: dict[str, np.ndarray] | None
+    stop_reason: str
+    tare_angle_rad: float
+    tare_force_n: float
+
+
+def replay_protocol(rec: Recording, other: Protocol | None) -> Protocol:
+    """The recording's protocol, with ``other``'s controller (gains, mode) when given."""
+    if other is None:
+        return rec.protocol
+    body = replace(rec.protocol.body, controller=other.body.controller)
+    return replace(rec.protocol, body=body)
+
+
+def simulate(
+    rec: Recording,
+    params: Sequence[SimParams],
+    *,
+    controller: ControllerConfig | None = None,
+    n_ticks: int | None = None,
+    seed: int = 0,
+    truth: bool = False,
+) -> list[Simulated]:
+    """Replay ``rec`` on every plant of ``params`` as one batch (each its own element, the same
+    recorded motion), for ``n_ticks`` ticks (default: as many as were recorded)."""
+    from exo_cli.control.controller import Controller
+    from exo_cli.plant.sim.plant import SimElement, SimPlant
+    from exo_cli.run.loop import ControlLoop, warm_up
+    from exo_cli.safety import supervisor as sup
+    from exo_cli.trial.schema import SIGNAL_NAMES, TRUTH_NAMES
+    from exo_cli.trial.writer import SampleBuffer
+
+    body = rec.protocol.body
+    ctrl = controller or body.controller
+    timing = body.timing
+    n = min(rec.n, timing.n_ticks) if n_ticks is None else min(n_ticks, rec.n, timing.n_ticks)
+    warm_up()
+    elements = [SimElement(p, rec.subject.motion, seed, 0) for p in params]
+    tables = np.stack([motion_table(rec, p.imu.latency_s, p.imu.rate_hz) for p in params])
+    plant = SimPlant(elements, timing, recorded=tables)
+    batch = len(params)
+    controller_ = Controller([ctrl] * batch, [body.safety] * batch, timing.rate_hz)
+    supervisor = sup.Supervisor([body.safety] * batch, timing.rate_hz, [ctrl.transmission] * batch)
+    groups = ["signals", "truth"] if truth else ["signals"]
+    buffer = SampleBuffer.allocate(batch, n, groups)
+    loop = ControlLoop(plant, controller_, supervisor, timing, buffer, stop_hold_s=body.safety.stop_hold_s)
+    result = loop.run()
+    out = []
+    for b in range(batch):
+        rows = buffer.rows(b, 0, int(result.rows[b]))
+        sig = {name: rows["signals"][name] for name in SIGNAL_NAMES}
+        tr = {name: rows["truth"][name] for name in TRUTH_NAMES} if truth else None
+        stop = result.stops[b]
+        out.append(
+            Simulated(
+                signals=sig,
+                truth=tr,
+                stop_reason="" if stop is None else stop.reason,
+                tare_angle_rad=float(result.tare_angle_rad[b]),
+                tare_force_n=float(result.tare_force_n[b]),
+            )
+        )
+    return out
+
+
+# --- fit -----------------------------------------------------------------------------------------
+def signal_of(signals: Mapping[str, np.ndarray], name: str) -> np.ndarray:
+    if name == "tracking_error":
+        return np.asarray(signals["force"]) - np.asarray(signals["force_ref"])
+    return np.asarray(signals[name])
+
+
+def fit_percent(y: np.ndarray, y_hat: np.ndarray) -> float:
+    """100 (1 - ||y - y_hat|| / ||y - mean y||): MATLAB ``compare``'s normalised fit."""
+    den = float(np.linalg.norm(y - np.mean(y)))
+    if den == 0.0 or y.size == 0:
+        return float("nan")
+    return 100.0 * (1.0 - float(np.linalg.norm(y - y_hat)) / den)
+
+
+def cycle_mask(cycle: np.ndarray, cycles: Sequence[int]) -> np.ndarray:
+    return np.isin(cycle, np.asarray(list(cycles), dtype=np.int64)) & (cycle >= 0)
+
+
+def fits(
+    recorded: Mapping[str, np.ndarray], replayed: Mapping[str, np.ndarray], cycles: Sequence[int]
+) -> dict[str, float]:
+    """Fit % per signal over the in-cycle samples of ``cycles`` (a replay shorter than the
+    recording, stopped by the supervisor, counts its missing samples as zero)."""
+    n = len(recorded["time"])
+    mask = cycle_mask(np.asarray(recorded["cycle"]), cycles)
+    out = {}
+    for name in FIT_SIGNALS:
+        y = signal_of(recorded, name)
+        y_hat = np.zeros(n)
+        r = signal_of(replayed, name)
+        y_hat[: min(n, r.size)] = r[:n]
+        out[name] = fit_percent(y[mask], y_hat[mask])
+    return out
+
+
+def rmse_tracking(signals: Mapping[str, np.ndarray], cycles: Sequence[int]) -> float:
+    mask = cycle_mask(np.asarray(signals["cycle"]), cycles)
+    e = signal_of(signals, "tracking_error")[mask]
+    return float(math.sqrt(np.mean(e**2))) if e.size else float("nan")
+
+
+# --- the replay command --------------------------------------------------------------------------
+@dataclass
+class ReplayResult:
+    path: Path
+    cycles: list[int]
+    twin: dict[str, float]
+    nominal: dict[str, float]
+    rmse_recorded_n: float
+    rmse_twin_n: float
+    rmse_nominal_n: float
+    stop_reason: str
+    recorded: dict[str, np.ndarray]
+    replayed: dict[str, np.ndarray]
+    replayed_nominal: dict[str, np.ndarray]
+
+
+def replay_filename(rec: Recording) -> str:
+    return f"{rec.path.stem}_replay.h5"
+
+
+def replay_trial(
+    trial_path: str | Path,
+    plant_path: str | Path,
+    out_dir: str | Path,
+    *,
+    protocol_path: str | Path | None = None,
+    force: bool = False,
+    seed: int = 0,
+) -> ReplayResult:
+    """``exo replay``: simulate the recorded trial on the plant file (and on the nominal plant,
+    for comparison), write the replay as an ``exo-trial/1`` file, and report the fit on the
+    cycles the plant file did not use (all complete cycles when it used none of this file's)."""
+    from exo_cli import __version__
+    from exo_cli.errors import OutputExistsError
+    from exo_cli.protocol.schema import load_protocol
+    from exo_cli.run.session import now_utc
+    from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
+    from exo_cli.trial.writer import TrialWriter
+    from exo_cli.twin.plantfile import load_plant_file
+
+    pf = load_plant_file(plant_path)
+    rec = load_recording(trial_path)
+    params = pf.sim_params(str(plant_path))
+    other = load_protocol(protocol_path) if protocol_path is not None else None
+    out = Path(out_dir) / replay_filename(rec)
+    if out.exists() and not force:
+        raise OutputExistsError(f"{out}: exists; not overwritten (pass --force to replace it).")
+    try:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ExoError(f"{out_dir}: cannot create the output folder ({err.strerror}).") from None
+    ctrl = other.body.controller if other is not None else None
+    twin_run, nominal_run = simulate(
+        rec, [mean_plant(params), mean_plant(SimParams())], controller=ctrl, seed=seed, truth=True
+    )
+    used = next((list(s.cycles_used) for s in pf.sources if s.sha256 == rec.sha256), [])
+    cycles = [c for c in rec.complete_cycles() if c not in used] or rec.complete_cycles()
+    attrs = dict(rec.attrs)
+    protocol = replay_protocol(rec, other)
+    body = to_dict(protocol.body)
+    attrs.update(
+        plant="sim",
+        created_utc=now_utc(),
+        software_version=__version__,
+        control_mode=protocol.body.controller.mode,
+        config_json=json.dumps(
+            {
+                "protocol": body,
+                "subject": to_dict(rec.subject),
+                "plant": {"params": to_dict(params), "plant_file": str(plant_path)},
+                "seed": seed,
+                "replay_of": {"path": rec.path.name, "sha256": rec.sha256},
+            },
+            sort_keys=True,
+            default=str,
+        ),
+        replay_of=f"{rec.path.name} sha256:{rec.sha256}",
+        seed=seed,
+    )
+    attrs.pop("status", None)
+    attrs.pop("abort_reason", None)
+    status = STATUS_COMPLETE if not twin_run.stop_reason else STATUS_ABORTED
+    w = TrialWriter(out, attrs, truth=True, timing=False, overwrite=force)
+    try:
+        w.append({"signals": twin_run.signals, "truth": twin_run.truth or {}})
+        w.set_group_attrs(
+            "tare",
+            {
+                "trunk_angle_zero_rad": twin_run.tare_angle_rad,
+                "force_offset_n": twin_run.tare_force_n,
+                "duration_s": float(protocol.body.timing.tare_s),
+                "description": "upright tare of the replay",
+            },
+        )
+    except BaseException:
+        w.abandon()
+        raise
+    w.close(status, twin_run.stop_reason)
+    return ReplayResult(
+        path=out,
+        cycles=cycles,
+        twin=fits(rec.signals, twin_run.signals, cycles),
+        nominal=fits(rec.signals, nominal_run.signals, cycles),
+        rmse_recorded_n=rmse_tracking(rec.signals, cycles),
+        rmse_twin_n=rmse_tracking(twin_run.signals, cycles) if not twin_run.stop_reason else float("nan"),
+        rmse_nominal_n=rmse_tracking(nominal_run.signals, cycles) if not nominal_run.stop_reason else float("nan"),
+        stop_reason=twin_run.stop_reason,
+        recorded=rec.signals,
+        replayed=twin_run.signals,
+        replayed_nominal=nominal_run.signals,
+    )
+
+
+def mean_plant(params: SimParams) -> SimParams:
+    """The plant replayed: the per-cycle spread of the sheath bend (random, not recorded) is
+    set to zero, so that a replay is the twin's mean prediction."""
+    return replace(params, cable=replace(params.cable, sheath_bend_cycle_variation=0.0))
+
+
+def params_from_flat(flat: Mapping[str, Any], base: Mapping[str, Any] | None = None, source: str = "twin") -> SimParams:
+    """SimParams from dotted keys over ``base`` (a nested [plant] table)."""
+    from exo_cli.config import merge
+    from exo_cli.twin.plantfile import nest
+
+    return from_mapping(SimParams, merge(dict(base or {}), nest(flat)), source=source, where="plant")
