@@ -16,7 +16,7 @@ import numpy as np
 
 from exo_cli.errors import ExoError
 from exo_cli.figures.registry import FigureContext, register
-from exo_cli.figures.style import annotate_box, axis_label, new_figure, publication_style, save_figure
+from exo_cli.figures.style import axis_label, new_figure, publication_style, save_figure
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -75,16 +75,13 @@ def replay_cycle(ctx: FigureContext) -> Figure:
                 label="replayed on the twin",
             )
             ax.set_ylabel(axis_label(what, unit))
-        axes[0, 0].legend(loc="upper right")
-        axes[0, 0].set_title(f"cycle {cycle}: recording against its replay")
-        axes[-1, 0].set_xlabel(axis_label("time in the cycle", "s"))
+        axes[0, 0].legend(loc="lower center", fontsize="x-small")
+        title = f"cycle {cycle}: recording against its replay"
         if "fit" in ctx.extra:
             fit = ctx.extra["fit"]
-            annotate_box(
-                axes[1, 0],
-                "fit % held out: " + ", ".join(f"{k.replace('_', ' ')} {v:.0f}" for k, v in fit.items()),
-                loc="upper left",
-            )
+            title += "\nfit % (held out): " + ", ".join(f"{k.split('_')[-1]} {v:.0f}" for k, v in fit.items())
+        axes[0, 0].set_title(title, fontsize="small")
+        axes[-1, 0].set_xlabel(axis_label("time in the cycle", "s"))
     return fig
 
 

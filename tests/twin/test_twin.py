@@ -1,0 +1,170 @@
+"""exo identify and exo replay: bad input (one sentence, exit 2, what can still be done), the
+replay file, and a fast recovery check (the heavy one is tests/twin/test_recovery.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from exo_cli.cli.main import app
+from exo_cli.plant.sim.faults import SimFault
+from exo_cli.protocol import load_protocol
+from exo_cli.run.session import SessionOptions, run_session
+from exo_cli.twin.identify import identify, true_lumped
+from exo_cli.twin.plantfile import load_plant_file
+from exo_cli.twin.replay import load_recording, mean_plant, simulate
+
+ROOT = Path(__file__).resolve().parents[2]
+PROTOCOL = ROOT / "protocols" / "stoop-8s.toml"
+runner = CliRunner()
+
+
+def _trial(out: Path, cycles: int, faults: tuple[SimFault, ...] = ()) -> Path:
+    proto = load_protocol(PROTOCOL)
+    res = run_session(proto, [proto.subject("S1")], SessionOptions(cycles=cycles, out=out, seed=2, faults=faults))
+    return res.outcomes[0].path
+
+
+@pytest.fixture(scope="module")
+def trial4(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _trial(tmp_path_factory.mktemp("t4"), 4)
+
+
+@pytest.fixture(scope="module")
+def plant_file(trial4: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("pf") / "S1.toml"
+    r = runner.invoke(app, ["identify", str(trial4), "--out", str(out), "--refine", "0"])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def _run(args: list[str]) -> tuple[int, str]:
+    r = runner.invoke(app, args)
+    return r.exit_code, r.output
+
+
+def test_identify_writes_a_valid_plant_file(plant_file: Path, trial4: Path) -> None:
+    pf = load_plant_file(plant_file)
+    assert pf.sources[0].path == trial4.name
+    assert pf.sources[0].cycles_used == (0, 1, 2)  # the last 30 % (one of four) held out
+    assert pf.fit.cycles == (3,)
+    assert set(pf.fit.twin) == {"motor_current", "motor_velocity", "tracking_error", "force"}
+    # what the recordings cannot separate is reported as a split, never with an interval
+    assert pf.parameters["cable.mu"].ci95_low is None and pf.parameters["cable.mu"].assumed
+    assert pf.lumped["transmission_in"].ci95_low is not None
+    pf.sim_params()  # usable as a [plant] table
+
+
+def test_identify_never_reads_truth_or_plant_values(trial4: Path, tmp_path: Path) -> None:
+    """The same file stripped of /truth and of the plant values gives the same plant."""
+    stripped = tmp_path / "stripped.h5"
+    stripped.write_bytes(trial4.read_bytes())
+    import json
+
+    with h5py.File(stripped, "r+") as f:
+        del f["truth"]
+        cfg = json.loads(f.attrs["config_json"])
+        cfg["plant"] = {}
+        cfg["protocol"]["plant"] = {}
+        cfg["protocol"]["subjects"] = [dict(s, plant={}) for s in cfg["protocol"]["subjects"]]
+        cfg["subject"]["plant"] = {}
+        f.attrs["config_json"] = json.dumps(cfg)
+    a = identify([trial4], refine_nfev=0).lumped_values
+    b = identify([stripped], refine_nfev=0).lumped_values
+    assert a == pytest.approx(b)
+
+
+def test_replay_file_aligned_with_replay_of(plant_file: Path, trial4: Path, tmp_path: Path) -> None:
+    code, out = _run(["replay", str(trial4), "--plant-params", str(plant_file), "--out", str(tmp_path)])
+    assert code == 0, out
+    assert "motor_current" in out and "nominal" in out
+    rep = tmp_path / f"{trial4.stem}_replay.h5"
+    with h5py.File(rep, "r") as f, h5py.File(trial4, "r") as g:
+        assert str(f.attrs["replay_of"]).startswith(trial4.name + " sha256:")
+        assert f["signals/time"].shape == g["signals/time"].shape
+        np.testing.assert_allclose(f["signals/trunk_angle"][()], g["signals/trunk_angle"][()], atol=1e-12)
+        np.testing.assert_array_equal(f["signals/cycle"][()], g["signals/cycle"][()])
+    # never overwritten without --force
+    code, out = _run(["replay", str(trial4), "--plant-params", str(plant_file), "--out", str(tmp_path)])
+    assert code != 0 and "exists" in out
+
+
+def test_recorded_motion_replays_the_true_plant_closely(trial4: Path) -> None:
+    """The true plant, replayed on its own recording, tracks it far better than a wrong one: the
+    recorded-motion mode drives the wearer from the recording."""
+    proto = load_protocol(PROTOCOL)
+    rec = load_recording(trial4)
+    true = proto.sim_params["S1"]
+    from dataclasses import replace
+
+    wrong = replace(true, interface=replace(true.interface, stiffness_scale=2.0))
+    sims = simulate(rec, [mean_plant(true), mean_plant(wrong)])
+    from exo_cli.twin.replay import fits
+
+    good, bad = (fits(rec.signals, s.signals, rec.complete_cycles()) for s in sims)
+    assert good["force"] > 98 and good["motor_velocity"] > 85
+    assert good["motor_velocity"] > bad["motor_velocity"] + 10
+
+
+def test_fast_recovery(trial4: Path) -> None:
+    """Direct regressions alone: the lumped transmission and the velocity loop's delay come out
+    inside their intervals or close, and the twin predicts velocity better than the defaults."""
+    res = identify([trial4], refine_nfev=0)
+    proto = load_protocol(PROTOCOL)
+    truth = true_lumped(proto.sim_params["S1"])
+    pf = res.plant_file
+    for name in ("transmission_in", "transmission_out", "payout_m_per_rad"):
+        assert pf.lumped[name].estimate == pytest.approx(truth[name], rel=0.08), name
+    assert pf.lumped["round_trip_delay_s"].estimate == pytest.approx(truth["round_trip_delay_s"], abs=5e-4)
+    assert 100 - pf.fit.twin["motor_velocity"] < 100 - pf.fit.nominal["motor_velocity"]
+
+
+# --- bad input: one sentence, exit 2, what can still be done ----------------------------------
+def _short(d: Path) -> list[str]:
+    return ["identify", str(_trial(d, 2)), "--out", str(d / "p.toml")]
+
+
+def _no_motor_position(d: Path) -> list[str]:
+    src = _trial(d, 3)
+    old = d / "old.h5"
+    old.write_bytes(src.read_bytes())
+    with h5py.File(old, "r+") as f:
+        del f["signals/motor_position"]
+    return ["identify", str(old), "--out", str(d / "p.toml")]
+
+
+def _aborted(d: Path) -> list[str]:
+    # a load-cell spike trips the supervisor in the second cycle: one complete cycle only
+    path = _trial(d, 6, (SimFault("force-spike", at_s=13.0, value=400.0),))
+    return ["identify", str(path), "--out", str(d / "p.toml")]
+
+
+def _bad_plant(d: Path, text: str) -> list[str]:
+    p = d / "bad.toml"
+    p.write_text('schema = "exo-plant/1"\n[plant.cable]\n' + text + "\n")
+    return ["replay", str(_trial(d, 1)), "--plant-params", str(p), "--out", str(d / "r")]
+
+
+CASES = [
+    ("too-short", _short, ["2 complete cycle(s), too short to identify", "--cycles"]),
+    ("no-motor-position", _no_motor_position, ["motor_position is missing", "written before it was added", "exo analyze"]),
+    ("aborted", _aborted, ["aborted", "complete cycle(s)", "at least 3"]),
+    ("plant-unknown-key", lambda d: _bad_plant(d, "muu = 0.1"), ["bad.toml", "plant.cable.muu is not a known key"]),
+    ("plant-out-of-range", lambda d: _bad_plant(d, "mu = 3.0"), ["bad.toml", "plant.cable.mu must be at most 1"]),
+]
+
+
+@pytest.mark.parametrize(("setup", "words"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input(tmp_path: Path, setup: object, words: list[str]) -> None:
+    args = setup(tmp_path)  # type: ignore[operator]
+    code, out = _run(args)
+    assert code == 2, out
+    assert "Traceback" not in out
+    line = out.strip().splitlines()[-1]
+    for w in words:
+        assert w in line, (w, line)
+    assert not (tmp_path / "p.toml").exists()
