@@ -49,6 +49,7 @@ FIGURE_MODULES = (
     "exo_cli.figures.model_figs",
     "exo_cli.figures.sweep_figs",
     "exo_cli.figures.loop_figs",
+    "exo_cli.figures.twin_figs",
 )
 
 
