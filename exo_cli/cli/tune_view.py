@@ -108,15 +108,15 @@ def format_table(columns: list[Column]) -> list[str]:
 def plant_lines(t: PlantTuning) -> list[str]:
     """The report of ``exo tune --plant-params``."""
     d, p = t.inputs, t.params
-    lp = "none" if not math.isfinite(d.load_cell_filter_hz) else f"{d.load_cell_filter_hz:g} Hz"
+    lp = "none" if not math.isfinite(d.load_cell_filter_hz) else f"{d.load_cell_filter_hz:.1f} Hz"
     out = [
         f"PID design rule (exo_cli/control/tuning.py) on the plant of {t.plant_path} at {t.operating_force_n:g} N: "
         f"PI, zero at {d.integral_ratio:g} x crossover, {d.phase_margin_deg:g} deg phase margin",
         f"  plant: cable {d.cable_stiffness_n_per_m / 1000:.2f} N/mm in series with the interface's "
         f"{d.interface_stiffness_n_per_m / 1000:.2f} N/mm (tangent at {t.operating_force_n:g} N) = "
-        f"{t.design.series_stiffness_n_per_m / 1000:.2f} N/mm; delays {p.drive.can_delay_s * 1e3:g} ms out + "
-        f"{p.drive.sensor_delay_s * 1e3:g} ms back; load-cell filter {lp}; "
-        f"velocity loop {d.velocity_bandwidth_hz:g} Hz",
+        f"{t.design.series_stiffness_n_per_m / 1000:.2f} N/mm; delays {p.drive.can_delay_s * 1e3:.2f} ms out + "
+        f"{p.drive.sensor_delay_s * 1e3:.2f} ms back; load-cell filter {lp}; "
+        f"velocity loop {d.velocity_bandwidth_hz:.1f} Hz",
     ]
     g = t.tuned_pid
     cols = [

@@ -61,6 +61,11 @@ def set_pid_gains(text: str, gains: Mapping[str, float], *, source: str, note: s
                 end = line[len(body) :]
                 lines[i] = f"{m.group(1)}{_fmt(value)}{m.group(3)}{end}"
                 done.add(key)
+    if header_line is None and _has_pid(text):
+        raise ConfigError(
+            f"{source}: controller.pid is not written as its own [controller.pid] table (an inline table or "
+            "dotted keys); set the gains by hand."
+        )
     missing = [k for k in gains if k not in done]
     comment = f"# {' '.join(note.split())}\n" if note else ""
     added = comment + "".join(f"{k} = {_fmt(gains[k])}\n" for k in missing)
@@ -74,12 +79,22 @@ def set_pid_gains(text: str, gains: Mapping[str, float], *, source: str, note: s
     return out
 
 
+def _has_pid(text: str) -> bool:
+    try:
+        controller = tomllib.loads(text).get("controller", {})
+    except tomllib.TOMLDecodeError:
+        return False  # the check after the edit reports it
+    return isinstance(controller, dict) and "pid" in controller
+
+
 def _check(before: str, after: str, gains: Mapping[str, float], source: str) -> None:
     try:
         old = tomllib.loads(before)
         new = tomllib.loads(after)
     except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{source}: the protocol with the new gains is not valid TOML ({err}).") from None
+        raise ConfigError(
+            f"{source}: the protocol with the new gains is not valid TOML ({err}); set them by hand."
+        ) from None
     expected: dict[str, Any] = _copy(old)
     pid = expected.setdefault("controller", {}).setdefault("pid", {})
     if not isinstance(pid, dict):

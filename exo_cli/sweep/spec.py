@@ -518,8 +518,10 @@ def _resolve_parameter(
             for s in protocol.subjects:
                 if s.id in subjects and _subject_sets(leaf, s):
                     tail = ".".join(leaf.rest)
+                    pf = protocol.plant_files.get(s.id)
+                    there = f"its plant file {pf['path']} (or {protocol.path.name})" if pf else protocol.path.name
                     raise ConfigError(
-                        f"{where}: subject {s.id} sets {tail} again in {protocol.path.name}, so sweeping '{path}' "
+                        f"{where}: subject {s.id} sets {tail} again in {there}, so sweeping '{path}' "
                         f"would not change it; sweep 'subjects.*.{tail}' (or scale it) instead."
                     )
         if (p.kind == "random" or p.start is not None or p.scale is not None) and not leaf.numeric:
