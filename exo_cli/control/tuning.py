@@ -14,6 +14,11 @@ the highest frequency that leaves the required phase margin at the *stiffest* op
 the device will meet: the peak force (where the stiffening interface gives the largest loop
 gain) on the stiffest wearer expected (interface stiffness x2, ``design/plant.md``). Softer
 wearers and lower forces give a slower loop with more margin, never less.
+
+:mod:`exo_cli.control.loop_model` builds this loop in python-control (its crossover and margins
+agree with these, tests/control/test_loop_model.py) and the plant's own loop, where the
+interface's damper (left out here) stiffens the interface above a few hertz; ``exo tune
+--plant-params`` applies the rule to a plant file (its stiffness at the operating force).
 """
 
 from __future__ import annotations
