@@ -5,7 +5,7 @@ protocol with the new gains, the Bode figure."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -15,9 +15,8 @@ from exo_cli.errors import ConfigError, OutputExistsError
 
 if TYPE_CHECKING:
     from exo_cli.control.loop_model import LoopModel
-    from exo_cli.control.tuning import PidDesign, PidDesignInputs
-    from exo_cli.plant.sim.params import SimParams
-    from exo_cli.protocol.schema import PidConfig, Protocol
+    from exo_cli.control.plant_tuning import PlantTuning
+    from exo_cli.protocol.schema import Protocol
 
 TWO_PI = 2 * math.pi
 
@@ -31,54 +30,6 @@ class Column:
     ki: float
     kd: float
     loop: LoopModel
-
-
-@dataclass(frozen=True)
-class PlantTuning:
-    """The rule applied to a plant file's plant (what ``exo tune --plant-params`` computes)."""
-
-    plant_path: Path
-    params: SimParams
-    operating_force_n: float
-    inputs: PidDesignInputs
-    design: PidDesign
-    rule_loop: LoopModel  #: the tuned gains on the rule's own model
-    plant_loop: LoopModel  #: the tuned gains on the plant's loop (python-control)
-    protocol_loop: LoopModel | None  #: the protocol's gains on the same plant
-    protocol_pid: PidConfig | None
-    tuned_pid: PidConfig
-
-
-def tune_on_plant(
-    plant_path: Path, protocol: Protocol | None, operating_force_n: float, base: PidDesignInputs | None = None
-) -> PlantTuning:
-    """The design rule on the plant of ``plant_path`` at ``operating_force_n`` (and the
-    protocol's own gains on it, where a protocol is given)."""
-    from exo_cli.control.loop_model import design_inputs_for_plant, loop_from_design_inputs, loop_from_plant
-    from exo_cli.control.tuning import design_pid
-    from exo_cli.protocol.schema import PidConfig
-    from exo_cli.twin.plantfile import load_plant_file
-
-    params = load_plant_file(plant_path).sim_params(source=str(plant_path))
-    rate = protocol.body.timing.rate_hz if protocol else (base.rate_hz if base else 1000.0)
-    d = design_inputs_for_plant(params, rate, operating_force_n, base)
-    r = design_pid(d)
-    pid0 = protocol.body.controller.pid if protocol else PidConfig()
-    tuned = replace(
-        pid0, kp_rad_s_per_n=r.kp_rad_s_per_n, ki_rad_s2_per_n=r.ki_rad_s2_per_n, kd_rad_per_n=r.kd_rad_per_n
-    )
-    return PlantTuning(
-        plant_path=plant_path,
-        params=params,
-        operating_force_n=operating_force_n,
-        inputs=d,
-        design=r,
-        rule_loop=loop_from_design_inputs(d, r.kp_rad_s_per_n, r.ki_rad_s2_per_n, r.kd_rad_per_n),
-        plant_loop=loop_from_plant(params, tuned, rate, operating_force_n),
-        protocol_loop=loop_from_plant(params, pid0, rate, operating_force_n) if protocol else None,
-        protocol_pid=pid0 if protocol else None,
-        tuned_pid=tuned,
-    )
 
 
 def _hz(w: float) -> str:
@@ -155,19 +106,11 @@ def nominal_lines() -> list[str]:
 
 
 def write_tuned_protocol(protocol: Protocol, t: PlantTuning, out: Path, *, force: bool) -> Path:
-    """``protocol``'s text with the tuned gains (nothing else changed), validated by loading it
-    back; never over an existing file without ``force``, never over the protocol itself."""
+    """``protocol``'s text with the tuned gains and a comment line saying where they come from."""
     import hashlib
-    import os
-    import tempfile
 
-    from exo_cli.protocol import load_protocol
-    from exo_cli.protocol.gains import set_pid_gains
+    from exo_cli.protocol.gains import write_protocol_with_gains
 
-    if out.exists() and out.resolve() == protocol.path.resolve():
-        raise ConfigError(f"{out}: --out names the protocol itself; write the tuned copy to another file.")
-    if out.exists() and not force:
-        raise OutputExistsError(f"{out}: the file exists; use --force to overwrite it.")
     sha = hashlib.sha256(t.plant_path.read_bytes()).hexdigest()[:12]
     g = t.design
     note = (
@@ -178,22 +121,7 @@ def write_tuned_protocol(protocol: Protocol, t: PlantTuning, out: Path, *, force
     gains = {"kp_rad_s_per_n": g.kp_rad_s_per_n, "ki_rad_s2_per_n": g.ki_rad_s2_per_n}
     if g.kd_rad_per_n or "kd_rad_per_n" in protocol.text:
         gains["kd_rad_per_n"] = g.kd_rad_per_n
-    text = set_pid_gains(protocol.text, gains, source=str(protocol.path), note=note)
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
-    except OSError as err:
-        raise ConfigError(f"{out}: cannot write there ({err.strerror}).") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        load_protocol(tmp)  # the copy must load as a protocol
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return out
+    return write_protocol_with_gains(protocol, gains, out, force=force, note=note)
 
 
 def tune_command(
@@ -217,8 +145,14 @@ def tune_command(
         return
     if out is not None and protocol_path is None:
         raise ConfigError("--out writes a copy of a protocol with the new gains: give --protocol P.toml too.")
+    from exo_cli.control.plant_tuning import tune_on_plant
+    from exo_cli.twin.plantfile import load_plant_file
+
     protocol = load_protocol(protocol_path) if protocol_path is not None else None
-    t = tune_on_plant(plant_params, protocol, operating_force_n)
+    params = load_plant_file(plant_params).sim_params(source=str(plant_params))
+    rate = protocol.body.timing.rate_hz if protocol else 1000.0
+    pid = protocol.body.controller.pid if protocol else None
+    t = tune_on_plant(params, plant_params, rate, operating_force_n, pid)
     for line in plant_lines(t):
         typer.echo(line)
     if out is not None and protocol is not None:

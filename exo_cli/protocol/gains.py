@@ -8,12 +8,18 @@ elsewhere), is one sentence naming the file (:class:`~exo_cli.errors.ConfigError
 
 from __future__ import annotations
 
+import os
 import re
+import tempfile
 import tomllib
 from collections.abc import Mapping
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from exo_cli.errors import ConfigError
+from exo_cli.errors import ConfigError, OutputExistsError
+
+if TYPE_CHECKING:
+    from exo_cli.protocol.schema import Protocol
 
 GAIN_KEYS = ("kp_rad_s_per_n", "ki_rad_s2_per_n", "kd_rad_per_n")
 
@@ -114,3 +120,33 @@ def _copy(table: Any) -> Any:
     if isinstance(table, list):
         return [_copy(v) for v in table]
     return table
+
+
+def write_protocol_with_gains(
+    protocol: Protocol, gains: Mapping[str, float], out: Path, *, force: bool, note: str = ""
+) -> Path:
+    """Write :func:`set_pid_gains` of ``protocol``'s text to ``out`` (through a temporary file,
+    loaded back as a protocol before it takes the name); never over an existing file without
+    ``force``, never over the protocol itself."""
+    from exo_cli.protocol.schema import load_protocol
+
+    if out.exists() and out.resolve() == protocol.path.resolve():
+        raise ConfigError(f"{out}: --out names the protocol itself; write the tuned copy to another file.")
+    if out.exists() and not force:
+        raise OutputExistsError(f"{out}: the file exists; use --force to overwrite it.")
+    text = set_pid_gains(protocol.text, gains, source=str(protocol.path), note=note)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".toml", dir=out.parent)
+    except OSError as err:
+        raise ConfigError(f"{out}: cannot write there ({err.strerror}).") from None
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        load_protocol(tmp)  # the copy must load as a protocol
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return out

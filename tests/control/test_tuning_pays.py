@@ -59,11 +59,13 @@ def test_on_a_stiffer_wearer_the_margins_stay_at_the_rules(protocol_path: Path, 
     """x2 is the stiffest wearer the protocol's gains were designed for: the tuned gains are the
     protocol's (to its 4 digits), the rule's margins hold, and the protocol's gains' margins on
     the same plant are printed beside the tuned ones."""
-    from exo_cli.cli.tune_view import tune_on_plant
+    from exo_cli.control.plant_tuning import tune_on_plant
+    from exo_cli.twin.plantfile import load_plant_file
 
     hidden = _hidden(tmp_path, 2.0)
     out = _tune(protocol_path, hidden, tmp_path / "tuned.toml")
-    t = tune_on_plant(hidden, load_protocol(protocol_path), 200.0)
+    base = load_protocol(protocol_path).body.controller.pid
+    t = tune_on_plant(load_plant_file(hidden).sim_params(), hidden, 1000.0, 200.0, base)
     assert t.rule_loop.phase_margin_deg == pytest.approx(t.inputs.phase_margin_deg, abs=1e-3)
     assert t.rule_loop.gain_margin_db == pytest.approx(t.design.gain_margin_db, abs=1e-3)
     assert t.protocol_loop is not None
