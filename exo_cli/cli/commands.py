@@ -17,6 +17,8 @@ _MODULES = (
     "sweep_cmd",
     "import_cmd",
     "export_cmd",
+    "identify_cmd",
+    "replay_cmd",
 )
 
 
