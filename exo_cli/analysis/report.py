@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from exo_cli.analysis._common import ANALYSIS_CHANNELS, FloatArray, num
+from exo_cli.analysis.bench import BenchFile, analyze_bench, bench_kind, excited_band, pool_bench
 from exo_cli.analysis.cycles import complete_cycles, cycle_spans, select_cycles
 from exo_cli.analysis.dataframe import stop_tick
 from exo_cli.analysis.health import trial_health
@@ -141,6 +142,8 @@ class FileResult:
     ref_moments: Moments
     cycle_hysteresis: list[dict[str, Any]]
     health: dict[str, Any] = field(default_factory=dict)
+    #: a bench trial's spectra or steps (design/metrics.md "Bench experiments"), else None
+    bench: BenchFile | None = None
 
 
 #: from this many files on, ``analyze_files`` computes the hysteresis with the compiled numba
@@ -168,6 +171,12 @@ def analyze_prepared(p: PreparedTrial, engine: str = "numpy") -> FileResult:
         force_m, ref_m = Moments.from_shared_x(x, p.force, p.force_ref)
     counts = stops - p.starts
     dt = 1.0 / p.rate_hz
+    kind = bench_kind(p.trial.attrs.get("config_json"))
+    bench = None
+    if kind != "impedance":
+        inside = np.isin(np.asarray(p.trial.signals["cycle"]), p.cycle_ids)
+        band = excited_band(p.trial.attrs.get("config_json"))
+        bench = analyze_bench(kind, p.trial.signals, inside, p.rate_hz, band)
     durations: Any = (p.time[stops - 1] - p.time[p.starts] + dt) if p.starts.size else []
     return FileResult(
         path=p.path,
@@ -185,6 +194,7 @@ def analyze_prepared(p: PreparedTrial, engine: str = "numpy") -> FileResult:
         cycle_hysteresis=segment_hysteresis(p.force, p.motor_current, p.starts, p.rate_hz,
                                             engine=engine),
         health=trial_health(p.trial, [int(i) for i in p.cycle_ids], p.incomplete_ids),
+        bench=bench,
     )
 
 
@@ -272,6 +282,7 @@ class _Collector:
                     "linearity": block["linearity"],
                     "hysteresis": block["hysteresis"],
                     "health": r.health,
+                    **({"bench": r.bench.summary()} if r.bench is not None else {}),
                 }
             )
             for k, cid in enumerate(r.cycle_ids):
@@ -291,6 +302,17 @@ class _Collector:
         for r in self.results:
             modes.setdefault(r.control_mode, []).append(r)
         notes = list(self.notes)
+        benches = [r.bench for r in self.results if r.bench is not None]
+        bench = pool_bench(benches)
+        for r in self.results:
+            if r.bench is not None and r.bench.problem:
+                notes.append({"path": r.path, "note": f"bench: {r.bench.problem}."})
+        if bench is not None:
+            notes.extend({"path": "", "note": f"bench: {n}."} for n in bench.pop("notes"))
+            notes.append(
+                {"path": "", "note": f"{len(benches)} bench trial(s) (wearer still, prescribed reference): "
+                 "their linearity and hysteresis say little; see the bench block."}
+            )
         if len({r.design_stiffness_n for r in self.results}) > 1:
             notes.append(
                 {"path": "", "note": "the files have different stiffness gains; no pooled "
@@ -303,6 +325,7 @@ class _Collector:
             "by_mode": {mode: _block(rs) for mode, rs in sorted(modes.items())},
             "files": files,
             "cycles": cycles,
+            "bench": bench,
             "problems": self.problems,
             "warnings": self.warnings,
             "notes": notes,

@@ -119,6 +119,8 @@ def _print_tables(doc: dict[str, Any], show_cycles: bool) -> None:
                 _fmt(hy["higher_branch"]),
             )
         console.print(cyc)
+    if doc.get("bench"):
+        _print_bench(console, doc, names)
     grouped: dict[str, list[str]] = {}
     for note in doc["notes"]:
         grouped.setdefault(note["note"], []).append(note["path"])
@@ -126,6 +128,47 @@ def _print_tables(doc: dict[str, Any], show_cycles: bool) -> None:
         files = [w for w in where if w]
         who = f" ({len(files)} file{'s' if len(files) != 1 else ''})" if files else ""
         console.print(f"note{who}: {text}")
+
+
+#: the bench rows of the table: (block, key as in design/metrics.md and the JSON, digits, unit)
+BENCH_ROWS: tuple[tuple[str, str, int, str], ...] = (
+    ("frequency_response", "bandwidth_hz", 2, "Hz"),
+    ("frequency_response", "phase_at_bandwidth_deg", 1, "deg"),
+    ("frequency_response", "peak_db", 2, "dB"),
+    ("frequency_response", "low_level_db", 2, "dB"),
+    ("frequency_response", "counted_frequencies", 0, "1"),
+    ("steps", "count", 0, "1"),
+    ("steps", "rise_time_s_mean", 3, "s"),
+    ("steps", "rise_time_s_sd", 3, "s"),
+    ("steps", "overshoot_pct_mean", 1, "%"),
+    ("steps", "overshoot_pct_sd", 1, "%"),
+    ("steps", "settling_time_s_mean", 3, "s"),
+    ("steps", "settling_time_s_sd", 3, "s"),
+    ("steps", "steady_state_error_n_mean", 2, "N"),
+    ("steps", "steady_state_error_n_sd", 2, "N"),
+)
+
+
+def _print_bench(console: Any, doc: dict[str, Any], names: dict[str, str]) -> None:
+    """The bench block (design/metrics.md "Bench experiments"): pooled, then per bench file."""
+    from rich.table import Table
+
+    files = [f for f in doc["files"] if "bench" in f]
+    blocks: list[tuple[str, dict[str, Any]]] = [(f"pooled\n{doc['bench']['files']} files", doc["bench"])]
+    if len(files) > 1:
+        blocks += [(names[f["path"]], f["bench"]) for f in files]
+    table = Table(title="Bench experiments (design/metrics.md)", title_justify="left")
+    table.add_column("section")
+    table.add_column("metric")
+    for title, _ in blocks:
+        table.add_column(title, justify="right")
+    table.add_column("unit")
+    for section, key, digits, unit in BENCH_ROWS:
+        if not any(b.get(section) for _, b in blocks):
+            continue
+        cells = [_fmt((b.get(section) or {}).get(key), digits) for _, b in blocks]
+        table.add_row(section, key, *cells, unit)
+    console.print(table)
 
 
 def write_cycle_csv(doc: dict[str, Any], path: Path) -> None:

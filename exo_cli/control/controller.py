@@ -8,7 +8,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from exo_cli.control import kernel as K
-from exo_cli.protocol.schema import ControllerConfig, SafetyConfig
+from exo_cli.control import reference as R
+from exo_cli.protocol.schema import ControllerConfig, SafetyConfig, TimingConfig
 
 
 def pack_controller(cfg: ControllerConfig, safety: SafetyConfig, rate_hz: float) -> np.ndarray:
@@ -37,17 +38,39 @@ def pack_controller(cfg: ControllerConfig, safety: SafetyConfig, rate_hz: float)
 
 
 class Controller:
-    """Virtual impedance + PID force loop for a batch of plants. Allocation-free per tick."""
+    """Virtual impedance (or a prescribed bench reference) + PID force loop for a batch of
+    plants. Allocation-free per tick."""
 
-    def __init__(self, configs: Sequence[ControllerConfig], safety: Sequence[SafetyConfig], rate_hz: float) -> None:
+    def __init__(
+        self,
+        configs: Sequence[ControllerConfig],
+        safety: Sequence[SafetyConfig],
+        rate_hz: float,
+        timing: TimingConfig | None = None,
+    ) -> None:
         self.batch = len(configs)
+        self.configs = list(configs)
         self.q = np.stack([pack_controller(c, s, rate_hz) for c, s in zip(configs, safety, strict=True)])
         self.r = np.zeros((self.batch, K.N_RSTATE))
         self.force_ref = np.zeros(self.batch)
+        #: the prescribed references, one row per plant (impedance rows: kind 0, unused)
+        self.ref = np.zeros((self.batch, R.N_REF))
+        self._needs_clock = any(c.reference.kind != "impedance" for c in configs)
+        if timing is not None:
+            self.use_timing(timing)
+
+    def use_timing(self, timing: TimingConfig) -> None:
+        """Lay the prescribed references on the protocol clock of ``timing`` (the control loop
+        does this before its first tick)."""
+        self.ref = np.stack([R.pack_reference(c.reference, timing) for c in self.configs])
+        self._needs_clock = False
 
     def reset(self) -> None:
         K.reset(self.r)
 
-    def step(self, sensors: np.ndarray, ramp: float, commands: np.ndarray) -> None:
-        """Compute this tick's force reference and drive commands from the sensor sample."""
-        K.step(self.q, self.r, sensors, ramp, commands, self.force_ref)
+    def step(self, sensors: np.ndarray, ramp: float, commands: np.ndarray, t_s: float = 0.0) -> None:
+        """Compute this tick's force reference and drive commands from the sensor sample
+        (``t_s``: protocol time of the tick, for a prescribed reference)."""
+        if self._needs_clock:
+            raise RuntimeError("a prescribed reference needs the protocol clock: call use_timing first")
+        K.step(self.q, self.r, sensors, ramp, commands, self.force_ref, t_s, self.ref)

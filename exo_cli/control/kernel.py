@@ -11,6 +11,7 @@ import math
 import numba as nb
 import numpy as np
 
+from exo_cli.control.reference import F_KIND, KIND_IMPEDANCE, reference_at
 from exo_cli.plant.base import (
     C_CURRENT_REF,
     C_MODE,
@@ -61,10 +62,14 @@ def step(
     ramp: float,
     commands: np.ndarray,
     force_ref: np.ndarray,
+    t: float,
+    ref: np.ndarray,
 ) -> None:
     """One control tick for every plant of the batch.
 
-    ``ramp`` in [0, 1] scales the clamped reference in at the start. Closed loop: a discrete PID
+    The reference is the virtual impedance, or, on a bench trial (``ref[b]`` of
+    :mod:`exo_cli.control.reference` not of the impedance kind), the prescribed reference at
+    protocol time ``t``. ``ramp`` in [0, 1] scales the clamped reference in at the start. Closed loop: a discrete PID
     on the load-cell force error outputs the motor velocity reference (mode 1), with a
     first-order filtered derivative and conditional-integration anti-windup. Open loop: the
     current reference from the force reference through the ideal transmission
@@ -72,9 +77,12 @@ def step(
     """
     for b in range(q.shape[0]):
         qb = q[b]
-        f = impedance_force(
-            sensors[b, S_TRUNK_ANGLE], sensors[b, S_TRUNK_VELOCITY], sensors[b, S_TRUNK_ACCELERATION], qb
-        )
+        if ref[b, F_KIND] == KIND_IMPEDANCE:
+            f = impedance_force(
+                sensors[b, S_TRUNK_ANGLE], sensors[b, S_TRUNK_VELOCITY], sensors[b, S_TRUNK_ACCELERATION], qb
+            )
+        else:
+            f = reference_at(t, ref[b])
         # clamp to [0, limit] (a cable only pulls), then ramp in; NaN maps to 0
         if not (f > 0.0):
             f = 0.0

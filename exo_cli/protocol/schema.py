@@ -18,6 +18,9 @@ from exo_cli.errors import ConfigError
 from exo_cli.plant.sim.params import DEG, SimParams
 
 Mode = Literal["closed-loop", "open-loop"]
+ReferenceKind = Literal["impedance", "chirp", "multisine", "steps"]
+#: reference kinds that prescribe the force (bench experiments): the impedance law is off
+BENCH_KINDS: tuple[str, ...] = ("chirp", "multisine", "steps")
 
 
 @dataclass(frozen=True)
@@ -145,9 +148,40 @@ class TransmissionConfig:
 
 
 @dataclass(frozen=True)
+class ReferenceConfig:
+    """Where the force reference comes from (design/metrics.md "Bench experiments").
+
+    ``impedance`` (the default): the virtual impedance of ``[controller.impedance]``, eq. 12-14.
+    The bench kinds prescribe the reference as a function of time instead (the wearer stands
+    still or the device is on a fixture; :mod:`exo_cli.control.reference`), around
+    ``bias_n`` with peak deviation ``amplitude_n``, one excitation per protocol cycle of
+    ``timing.flexion_s + timing.extension_s``: ``chirp`` a logarithmic sweep from
+    ``f_start_hz`` to ``f_stop_hz``; ``multisine`` ``tones`` log-spaced harmonics of the cycle
+    between the same frequencies (Schroeder phases); ``steps`` ``bias_n + amplitude_n`` during
+    phase 0 (``flexion_s``) and ``bias_n - amplitude_n`` during phase 1 (``extension_s``) and
+    before and after the cycles.
+    """
+
+    kind: ReferenceKind = param("impedance", "impedance: eq. 14; else a prescribed bench excitation")
+    bias_n: float = param(80.0, "[E] mid-range operating force of the stoop (peak reference 200 N)", unit="N", ge=0)
+    amplitude_n: float = param(40.0, "[E] +-50 % of the bias: large signal, the cable never slack", unit="N", ge=0)
+    f_start_hz: float = param(0.1, "[E] below the slowest stoop content (1/8 s)", unit="Hz", gt=0, le=100)
+    f_stop_hz: float = param(
+        30.0, "[E] well above the expected force bandwidth, below the 30 Hz load-cell filter's stop band",
+        unit="Hz", gt=0, le=200,
+    )
+    tones: int = param(24, "[E] multisine: log-spaced harmonics of the cycle", unit="1", ge=1, le=64)
+
+    def __post_init__(self) -> None:
+        if self.kind in ("chirp", "multisine") and self.f_stop_hz <= self.f_start_hz:
+            raise ConfigError("controller.reference.f_stop_hz must be above controller.reference.f_start_hz")
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     mode: Mode = param("closed-loop", "closed-loop: PID on the load cell; open-loop: current only")
     impedance: ImpedanceConfig = param(ImpedanceConfig(stiffness_n=200.0, damping_n_s_per_rad=20.0))
+    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     pid: PidConfig = field(default_factory=PidConfig)
     transmission: TransmissionConfig = field(default_factory=TransmissionConfig)
 
@@ -220,8 +254,11 @@ class SafetyConfig:
 @dataclass(frozen=True)
 class MotionConfig:
     """A subject's stoop motion (``design/plant.md``: subject means 90-110 deg, cycle-to-cycle
-    SD 3-5 deg, cycle duration SD 0.1-0.3 s; the paper's mean peaks near 107 deg at 43 %)."""
+    SD 3-5 deg, cycle duration SD 0.1-0.3 s; the paper's mean peaks near 107 deg at 43 %).
+    ``kind = "stand"``: the simulated wearer stands still the whole trial (bench experiments;
+    a protocol with a bench reference sets it for every subject)."""
 
+    kind: Literal["stoop", "stand"] = param("stoop", "stoop cycles on the cues, or standing still")
     peak_angle_rad: float = param(107 * DEG, "[P] Fig. 13: mean peak near 107 deg", unit="rad", gt=0, le=2.6)
     peak_angle_sd_rad: float = param(4 * DEG, "[E] 3 to 5 deg cycle to cycle", unit="rad", ge=0, le=0.5)
     bottom_fraction: float = param(0.43, "[P] Fig. 13: the peak at about 43 % of the cycle", unit="1", gt=0.1, lt=0.9)
@@ -274,6 +311,47 @@ class ProtocolBody:
         dup = {i for i in ids if ids.count(i) > 1}
         if dup:
             raise ConfigError(f"subjects has duplicate id {sorted(dup)[0]!r}")
+        check_reference_limits(self)
+
+
+def check_reference_limits(body: ProtocolBody) -> None:
+    """A prescribed reference must stay inside the limits it will meet: at most
+    ``safety.force_ref_limit_n`` (the clamp would distort it), at least the cable-slack guards
+    (a cable cannot push: below them the loop stops paying cable out), and reached before the
+    excitation starts (tare and ramp inside the lead-in)."""
+    ref = body.controller.reference
+    if ref.kind not in BENCH_KINDS:
+        return
+    high, low = ref.bias_n + ref.amplitude_n, ref.bias_n - ref.amplitude_n
+    limit = body.safety.force_ref_limit_n
+    if high > limit:
+        raise ConfigError(
+            f"controller.reference.amplitude_n: bias_n + amplitude_n = {high:g} N exceeds "
+            f"safety.force_ref_limit_n = {limit:g} N"
+        )
+    guard = max(body.controller.pid.slack_force_n, body.safety.slack_force_n)
+    if low < guard:
+        raise ConfigError(
+            f"controller.reference.amplitude_n: bias_n - amplitude_n = {low:g} N is below the cable-slack "
+            f"guard of {guard:g} N (controller.pid.slack_force_n, safety.slack_force_n)"
+        )
+    t = body.timing
+    if t.tare_s + t.ramp_s > t.lead_in_s:
+        raise ConfigError(
+            "timing.ramp_s: a bench reference needs the tare and the ramp inside the lead-in "
+            f"(tare_s + ramp_s = {t.tare_s + t.ramp_s:g} s > lead_in_s = {t.lead_in_s:g} s)"
+        )
+    if ref.kind in ("chirp", "multisine"):
+        nyquist = 0.5 * t.rate_hz
+        if ref.f_stop_hz >= 0.5 * nyquist:
+            raise ConfigError(
+                f"controller.reference.f_stop_hz must be below a quarter of timing.rate_hz ({0.5 * nyquist:g} Hz)"
+            )
+        if ref.f_start_hz < 1.0 / t.cycle_s:
+            raise ConfigError(
+                f"controller.reference.f_start_hz must be at least 1 / (timing.flexion_s + timing.extension_s) "
+                f"= {1.0 / t.cycle_s:.3g} Hz: one excitation lasts one cycle"
+            )
 
 
 @dataclass(frozen=True)
@@ -312,6 +390,23 @@ def resolve_sim_params(plant: dict[str, Any], subject: dict[str, Any], *, source
         raise ConfigError(str(err).replace(f"{source}: plant.", f"{source}: {where}.plant.", 1)) from None
 
 
+def _standing_subjects(body: ProtocolBody, data: dict[str, Any], source: str) -> ProtocolBody:
+    """A bench reference is prescribed with the wearer standing still: every subject's motion
+    becomes ``kind = "stand"``; one that asks for stoop cycles is refused."""
+    from dataclasses import replace
+
+    tables = data.get("subjects") or []
+    for i, table in enumerate(tables):
+        motion = table.get("motion") if isinstance(table, dict) else None
+        if isinstance(motion, dict) and motion.get("kind", "stand") != "stand":
+            raise ConfigError(
+                f"{source}: subjects[{i}].motion.kind must be \"stand\" with a bench reference "
+                f"(controller.reference.kind = \"{body.controller.reference.kind}\"): the wearer stands still."
+            )
+    subjects = tuple(replace(s, motion=replace(s.motion, kind="stand")) for s in body.subjects)
+    return replace(body, subjects=subjects)
+
+
 def load_protocol(path: str | Path, overrides: dict[str, Any] | None = None) -> Protocol:
     """Read and validate a protocol file. ``overrides`` (dotted key paths, see
     :mod:`exo_cli.protocol.overrides`) win over it."""
@@ -329,6 +424,8 @@ def protocol_from_table(
 
         data = apply_overrides(data, overrides, source=str(path))
     body = from_mapping(ProtocolBody, data, source=str(path))
+    if body.controller.reference.kind in BENCH_KINDS:
+        body = _standing_subjects(body, data, str(path))
     sim = {
         s.id: resolve_sim_params(body.plant, s.plant, source=str(path), where=f"subjects[{i}]")
         for i, s in enumerate(body.subjects)

@@ -144,6 +144,7 @@ class ControlLoop:
         tare_ticks = int(round(timing.tare_s * timing.rate_hz))
         ramp_ticks = max(1, int(round(timing.ramp_s * timing.rate_hz)))
         cue_clock = clock_params(timing)
+        self.controller.use_timing(timing)  # a prescribed (bench) reference runs on the protocol clock
         batch = self.batch
         sensors = new_sensors(batch)
         commands = new_commands(batch)
@@ -204,7 +205,7 @@ class ControlLoop:
                         tare.apply(sensors)
                         controller.reset()
                         self._event(None, k * dt, k, "tare", "upright tare done; drive enabled")
-                    controller.step(sensors, (k - tare_ticks) / ramp_ticks, commands)
+                    controller.step(sensors, (k - tare_ticks) / ramp_ticks, commands, k * dt)
                 if n_stopped:
                     commands[stopped] = 0.0
                 plant.command(commands)

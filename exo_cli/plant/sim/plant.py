@@ -61,9 +61,13 @@ def motion_tables(
 
     The subject starts each bend at its cue plus a reaction lag and a random jitter (SD
     ``cycle_time_sd_s / sqrt 2``, so that a cycle's duration has SD ``cycle_time_sd_s``); the
-    peak angle varies from cycle to cycle (``design/plant.md``).
+    peak angle varies from cycle to cycle (``design/plant.md``). A standing subject
+    (``motion.kind = "stand"``, bench experiments) makes no bend: every start lies after the
+    trial's end, so the trunk stays upright (the sensors still carry their noise).
     """
     n = timing.cycles
+    if motion.kind == "stand":
+        return np.full(n + 1, timing.duration_s + 1.0), np.zeros(n)
     cues = timing.lead_in_s + timing.cycle_s * np.arange(n + 1)
     sd = motion.cycle_time_sd_s / math.sqrt(2.0)
     jitter = np.clip(rng.normal(0.0, sd, n + 1), -2.0 * sd, 2.0 * sd) if sd > 0 else np.zeros(n + 1)
