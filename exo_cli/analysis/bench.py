@@ -370,31 +370,41 @@ def analyze_bench(
     return BenchFile(kind, spectra, [], band_hz=band_hz)
 
 
-def pool_bench(files: Sequence[BenchFile]) -> dict[str, Any] | None:
-    """The pooled ``bench`` block: spectra averaged over every segment of every file (files of
-    the most common segment length; the others are named in ``notes``), steps pooled over all
-    steps. None when no file is a bench trial."""
-    if not files:
-        return None
+def pooled_response(files: Sequence[BenchFile]) -> tuple[FrequencyResponse | None, list[str]]:
+    """The frequency response pooled over every segment of every file with spectra (those of
+    the most common segment length; a note says how many others were left out), and notes."""
     notes: list[str] = []
     spectra = [b.spectra for b in files if b.spectra is not None]
-    fr_block = None
-    if spectra:
-        lengths = [s.nperseg for s in spectra]
-        common = max(set(lengths), key=lengths.count)
-        pooled = None
-        for s in spectra:
-            if s.nperseg == common:
-                pooled = s if pooled is None else pooled + s
-        if len(set(lengths)) > 1:
-            notes.append(
-                f"{lengths.count(common)} of {len(spectra)} frequency-response files pooled (the others have "
-                "another record length)"
-            )
-        assert pooled is not None
-        bands = [b.band_hz for b in files if b.spectra is not None and b.band_hz is not None]
-        band = (min(b[0] for b in bands), max(b[1] for b in bands)) if bands else None
-        fr_block = bandwidth_metrics(response_from_spectra(pooled, band))
+    if not spectra:
+        return None, notes
+    lengths = [s.nperseg for s in spectra]
+    common = max(set(lengths), key=lengths.count)
+    pooled: Spectra | None = None
+    for s in spectra:
+        if s.nperseg == common:
+            pooled = s if pooled is None else pooled + s
+    if len(set(lengths)) > 1:
+        notes.append(
+            f"{lengths.count(common)} of {len(spectra)} frequency-response files pooled (the others have "
+            "another record length)"
+        )
+    assert pooled is not None
+    bands = [b.band_hz for b in files if b.spectra is not None and b.band_hz is not None]
+    band = (min(b[0] for b in bands), max(b[1] for b in bands)) if bands else None
+    return response_from_spectra(pooled, band), notes
+
+
+def pool_bench(files: Sequence[BenchFile]) -> dict[str, Any] | None:
+    """The pooled ``bench`` block: the frequency response of :func:`pooled_response`, steps
+    pooled over all steps of all files. None when no file is a bench trial."""
+    if not files:
+        return None
+    fr, notes = pooled_response(files)
     steps = [s for b in files for s in b.steps]
     step_block = pooled_steps(steps) if any(b.kind == "steps" for b in files) else None
-    return {"frequency_response": fr_block, "steps": step_block, "files": len(files), "notes": notes}
+    return {
+        "frequency_response": bandwidth_metrics(fr) if fr is not None else None,
+        "steps": step_block,
+        "files": len(files),
+        "notes": notes,
+    }

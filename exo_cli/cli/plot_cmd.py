@@ -59,6 +59,7 @@ def plot_figures(
     force: bool = False,
     echo: Any = print,
     echo_err: Any = None,
+    plant_params: Path | None = None,
 ) -> tuple[list[Path], list[dict[str, str]]]:
     """Draw the selected figures for ``files`` into ``out``; returns ``(written, problems)``.
 
@@ -90,6 +91,11 @@ def plot_figures(
     for problem in problems:
         echo_err(f"error: {problem['reason']}")
     extra: dict[str, Any] = {"width": width} if width else {}
+    if plant_params is not None:  # bench figures: predict from an identified plant file (exo-plant/1)
+        from exo_cli.analysis.bench_predict import load_plant_params
+
+        load_plant_params(plant_params)  # a bad file: one sentence, exit 2, before anything is drawn
+        extra["plant_params"] = plant_params
     if sweeps:
         from exo_cli.sweep.results import figure_inputs
 
@@ -156,6 +162,10 @@ def register(app: typer.Typer) -> None:
             "(7.16 in) column width (default: each figure's own).",
         ),
         force: bool = typer.Option(False, "--force", help="Overwrite existing figure files."),
+        plant_params: Path | None = typer.Option(
+            None, "--plant-params", help="Bench figures: predict the loop from this identified plant file "
+            "(exo-plant/1) instead of the simulated plant's own parameters.", metavar="PLANT.toml",
+        ),
         list_only: bool = typer.Option(False, "--list", help="List the figures and exit."),
     ) -> None:
         """Draw the paper's figures (Fig. 11-13 and a closed- vs open-loop comparison from trial
@@ -186,6 +196,7 @@ def register(app: typer.Typer) -> None:
         _, problems = plot_figures(
             list(files or []), out, formats=formats, only=_split(only) or None, width=width,
             force=force, echo=typer.echo, echo_err=lambda m: typer.echo(m, err=True),
+            plant_params=plant_params,
         )
         if problems:
             raise typer.Exit(1)

@@ -48,6 +48,7 @@ FIGURE_MODULES = (
     "exo_cli.figures.trial_figs",
     "exo_cli.figures.model_figs",
     "exo_cli.figures.sweep_figs",
+    "exo_cli.figures.bench_figs",
 )
 
 
