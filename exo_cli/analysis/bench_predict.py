@@ -37,17 +37,10 @@ class Prediction:
     step: NDArray[np.float64]
 
 
-def _loop_model() -> Any:
-    """:mod:`exo_cli.control.loop_model` (python-control), imported by name: it is optional."""
-    import importlib
-
-    return importlib.import_module("exo_cli.control.loop_model")
-
-
 def loop_model_available() -> bool:
-    """True when :mod:`exo_cli.control.loop_model` (python-control) can be imported."""
+    """True when python-control (behind :mod:`exo_cli.control.loop_model`) can be imported."""
     try:
-        _loop_model()
+        import control  # noqa: F401
     except ImportError:
         return False
     return True
@@ -56,15 +49,9 @@ def loop_model_available() -> bool:
 def load_plant_params(path: str | Path) -> Any:
     """The simulated-plant parameters of an identified plant file (``exo-plant/1``,
     :mod:`exo_cli.twin.plantfile`); ConfigError (one sentence, exit 2) for a bad file."""
-    import importlib
+    from exo_cli.twin.plantfile import load_plant_file
 
-    from exo_cli.errors import ConfigError
-
-    try:
-        plantfile = importlib.import_module("exo_cli.twin.plantfile")
-    except ImportError:
-        raise ConfigError(f"{path}: plant files need exo_cli.twin.plantfile, which this installation lacks.") from None
-    return plantfile.load_plant_file(path).sim_params(str(path))
+    return load_plant_file(path).sim_params(str(path))
 
 
 def _config(trial: Trial) -> dict[str, Any]:
@@ -107,9 +94,9 @@ def predict(
     plant_params: str | Path | None = None,
 ) -> list[Prediction]:
     """The design and plant predictions for ``trial`` (see the module docstring)."""
+    from exo_cli.control import loop_model as lm
     from exo_cli.control.tuning import PidDesignInputs
 
-    lm = _loop_model()
     rate_hz = float(trial.attrs.get("rate_hz", 1000.0) or 1000.0)
     pid = trial_pid(trial)
     ref = bench_reference(trial.attrs.get("config_json"))

@@ -131,7 +131,7 @@ def bench_bode(ctx: FigureContext) -> Figure:
             ax_p.plot([bw], [ph], marker="o", color=COLORS["force_ref"], markersize=3)
         text = (f"bandwidth {_fmt(bw, 2)} Hz\nphase there {_fmt(block.get('phase_at_bandwidth_deg'), 1)}°\n"
                 f"peak {_fmt(block.get('peak_db'), 2)} dB")
-        annotate_box(ax_m, text, loc="lower left")
+        annotate_box(ax_p, text, loc="lower left")  # the phase plot's lower left is empty
         ax_c.plot(fc, fr.coherence[pos], color=COLORS["force"], linewidth=0.8)
         ax_c.axhline(MIN_COHERENCE, color=COLORS["grey"], linewidth=0.6, linestyle="--")
         ax_c.set_ylim(0.0, 1.05)
@@ -143,11 +143,10 @@ def bench_bode(ctx: FigureContext) -> Figure:
         ax_c.set_xlabel(axis_label("frequency", "Hz"))
         if counted.any():
             ymin = min(float(np.nanmin(mag[counted])), -20.0)
-            ax_m.set_ylim(max(ymin, -40.0) - 2.0, max(float(np.nanmax(mag[counted])), 0.0) + 4.0)
+            ax_m.set_ylim(max(ymin, -40.0) - 12.0, max(float(np.nanmax(mag[counted])), 0.0) + 4.0)
             pmin = float(np.nanmin(phase[counted]))
             ax_p.set_ylim(max(pmin, -360.0) - 15.0, 20.0)
-        handles, labels = ax_m.get_legend_handles_labels()
-        ax_p.legend(handles, labels, loc="lower left", fontsize=6)  # the phase plot's lower left is empty
+        ax_m.legend(loc="lower left", fontsize=6)
         ax_m.set_title("Force loop, closed loop: reference to force" + (f"\n({why})" if why else ""))
     return fig
 
