@@ -50,8 +50,14 @@ def measure(protocol: Path, scale: float, seed: int, out: Path) -> dict[str, Any
     for p in predict(trial, freq, np.linspace(0, 1, 2)):
         fr = FrequencyResponse(freq, p.h, np.ones(freq.size), np.ones(freq.size, dtype=bool), 0, 0)
         predicted[p.source] = bandwidth_metrics(fr)
-    return {"scale": scale, "status": trial.status, "measured": measured, "predicted": predicted,
-            "kp": pid.kp_rad_s_per_n * scale, "ki": pid.ki_rad_s2_per_n * scale}
+    return {
+        "scale": scale,
+        "status": trial.status,
+        "measured": measured,
+        "predicted": predicted,
+        "kp": pid.kp_rad_s_per_n * scale,
+        "ki": pid.ki_rad_s2_per_n * scale,
+    }
 
 
 def main() -> None:
@@ -68,15 +74,20 @@ def main() -> None:
         return "-" if v is None else f"{v:.{d}f}"
 
     print(f"{args.protocol.name}, simulated plant (seed {args.seed}); bandwidth as design/metrics.md defines it")
-    print(f"{'gains':>6} {'kp':>6} {'ki':>7} {'status':>9} | {'measured':>9} {'phase':>7} {'peak':>6} | "
-          f"{'plant model':>11} {'phase':>7} {'peak':>6} | {'designed':>9}")
-    print(f"{'':>6} {'':>6} {'':>7} {'':>9} | {'Hz':>9} {'deg':>7} {'dB':>6} | {'Hz':>11} {'deg':>7} {'dB':>6} | {'Hz':>9}")
+    print(
+        f"{'gains':>6} {'kp':>6} {'ki':>7} {'status':>9} | {'measured':>9} {'phase':>7} {'peak':>6} | "
+        f"{'plant model':>11} {'phase':>7} {'peak':>6} | {'designed':>9}"
+    )
+    units = f"{'Hz':>9} {'deg':>7} {'dB':>6} | {'Hz':>11} {'deg':>7} {'dB':>6} | {'Hz':>9}"
+    print(f"{'':>6} {'':>6} {'':>7} {'':>9} | {units}")
     for r in rows:
         m, pl, de = r["measured"], r["predicted"].get("plant", {}), r["predicted"].get("design", {})
-        print(f"{'x' + format(r['scale'], 'g'):>6} {r['kp']:6.3f} {r['ki']:7.3f} {r['status']:>9} | "
-              f"{f(m['bandwidth_hz'], 2):>9} {f(m['phase_at_bandwidth_deg'], 1):>7} {f(m['peak_db'], 2):>6} | "
-              f"{f(pl.get('bandwidth_hz'), 2):>11} {f(pl.get('phase_at_bandwidth_deg'), 1):>7} "
-              f"{f(pl.get('peak_db'), 2):>6} | {f(de.get('bandwidth_hz'), 2):>9}")
+        print(
+            f"{'x' + format(r['scale'], 'g'):>6} {r['kp']:6.3f} {r['ki']:7.3f} {r['status']:>9} | "
+            f"{f(m['bandwidth_hz'], 2):>9} {f(m['phase_at_bandwidth_deg'], 1):>7} {f(m['peak_db'], 2):>6} | "
+            f"{f(pl.get('bandwidth_hz'), 2):>11} {f(pl.get('phase_at_bandwidth_deg'), 1):>7} "
+            f"{f(pl.get('peak_db'), 2):>6} | {f(de.get('bandwidth_hz'), 2):>9}"
+        )
 
 
 if __name__ == "__main__":

@@ -221,14 +221,14 @@ def find_steps(r: Any, inside: Any | None = None, min_step_n: float = 1.0) -> li
     jump[1:] = np.abs(np.diff(r)) >= threshold
     starts = np.flatnonzero(jump & ins)
     steps = []
-    for n, s in enumerate(starts):
-        s = int(s)
+    for n in range(starts.size):
+        first = int(starts[n])
         # the hold runs while inside, up to the next jump
-        stop = int(starts[n + 1]) if n + 1 < starts.size else r.size
-        out = np.flatnonzero(~ins[s:stop])
-        end = s + int(out[0]) if out.size else stop
-        if end - s >= 3:
-            steps.append(Step(s, end, float(r[s - 1]), float(r[s])))
+        stop = int(starts[n + 1]) if n + 1 < starts.size else int(r.size)
+        out = np.flatnonzero(~ins[first:stop])
+        end = first + int(out[0]) if out.size else stop
+        if end - first >= 3:
+            steps.append(Step(first, end, float(r[first - 1]), float(r[first])))
     return steps
 
 

@@ -107,7 +107,11 @@ def predict(
     )
     out.append(
         Prediction(
-            "design", "designed loop (exo tune)", freq_hz, lm.frequency_response(design, freq_hz), t_s,
+            "design",
+            "designed loop (exo tune)",
+            freq_hz,
+            lm.frequency_response(design, freq_hz),
+            t_s,
             lm.step_response(design, t_s),
         )
     )
@@ -121,7 +125,11 @@ def predict(
         model = lm.loop_from_plant(params, pid, rate_hz, bias)
         out.append(
             Prediction(
-                "plant", f"{label}, at {bias:g} N", freq_hz, lm.frequency_response(model, freq_hz), t_s,
+                "plant",
+                f"{label}, at {bias:g} N",
+                freq_hz,
+                lm.frequency_response(model, freq_hz),
+                t_s,
                 lm.step_response(model, t_s),
             )
         )

@@ -309,9 +309,24 @@ class _Collector:
                 notes.append({"path": r.path, "note": f"bench: {r.bench.problem}."})
         if bench is not None:
             notes.extend({"path": "", "note": f"bench: {n}."} for n in bench.pop("notes"))
+            fr = bench.get("frequency_response") or {}
+            decade, bw = fr.get("low_decade_hz"), fr.get("bandwidth_hz")
+            if decade and bw and decade[1] > 0.5 * bw:
+                low = f"{decade[0]:.3g}-{decade[1]:.3g} Hz"
+                notes.append(
+                    {
+                        "path": "",
+                        "note": f"bench: the lowest decade analysed ({low}) reaches above half the bandwidth "
+                        f"({bw:.3g} Hz): the low-frequency level includes part of the loop's rise; a lower start "
+                        "frequency and a longer record give a cleaner level.",
+                    }
+                )
             notes.append(
-                {"path": "", "note": f"{len(benches)} bench trial(s) (wearer still, prescribed reference): "
-                 "their linearity and hysteresis say little; see the bench block."}
+                {
+                    "path": "",
+                    "note": f"{len(benches)} bench trial(s) (wearer still, prescribed reference): their linearity "
+                    "and hysteresis say little; see the bench block.",
+                }
             )
         if len({r.design_stiffness_n for r in self.results}) > 1:
             notes.append(

@@ -69,7 +69,9 @@ def multisine_tones(cfg: ReferenceConfig, cycle_s: float) -> tuple[NDArray[np.fl
     return harmonics / cycle_s, -np.pi * k * (k - 1) / n
 
 
-def _multisine_raw(freq_hz: NDArray[np.float64], phase: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
+def _multisine_raw(
+    freq_hz: NDArray[np.float64], phase: NDArray[np.float64], t: NDArray[np.float64]
+) -> NDArray[np.float64]:
     out = np.zeros_like(t)
     for f, ph in zip(freq_hz, phase, strict=True):
         out += np.sin(2 * np.pi * f * t + ph)
@@ -121,25 +123,25 @@ def reference_at(t: float, ref: np.ndarray) -> float:
     kind = ref[F_KIND]
     if kind == KIND_IMPEDANCE:
         return math.nan
-    bias, amp = ref[F_BIAS], ref[F_AMP]
+    bias, amp = float(ref[F_BIAS]), float(ref[F_AMP])
     start = bias - amp if kind == KIND_STEPS else bias
     tau = t - ref[F_LEAD_IN]
     if tau < 0.0:
-        return start
-    cycle_s = ref[F_CYCLE_S]
+        return float(start)
+    cycle_s = float(ref[F_CYCLE_S])
     c = math.floor(tau / cycle_s)
     if c >= ref[F_CYCLES]:
         u = tau - ref[F_CYCLES] * cycle_s
-        ramp = ref[F_RAMP_OUT_S]
+        ramp = float(ref[F_RAMP_OUT_S])
         if ramp <= 0.0:
             return 0.0
-        return start * max(0.0, 1.0 - u / ramp)
-    w = tau - c * cycle_s
+        return float(start * max(0.0, 1.0 - u / ramp))
+    w = float(tau - c * cycle_s)
     if kind == KIND_STEPS:
         return bias + amp if w < ref[F_FLEXION_S] else bias - amp
     if kind == KIND_CHIRP:
-        k = ref[F_K]
-        phase = 2.0 * math.pi * ref[F_F0] * (math.exp(k * w) - 1.0) / k
+        k = float(ref[F_K])
+        phase = 2.0 * math.pi * float(ref[F_F0]) * (math.exp(k * w) - 1.0) / k
         return bias + amp * math.sin(phase)
     total = 0.0
     ws = w + ref[F_SHIFT_S]

@@ -47,7 +47,9 @@ def _bench_trials(ctx: FigureContext, kinds: tuple[str, ...]) -> list[tuple[Tria
             if not p.cycle_ids.size:
                 continue
             inside = np.isin(np.asarray(t.signals["cycle"]), p.cycle_ids)
-            cache.append((t, analyze_bench(kind, t.signals, inside, p.rate_hz, excited_band(t.attrs.get("config_json")))))
+            cache.append(
+                (t, analyze_bench(kind, t.signals, inside, p.rate_hz, excited_band(t.attrs.get("config_json"))))
+            )
         ctx.extra["_bench"] = cache
     return [(t, b) for t, b in cache if b.kind in kinds]
 
@@ -107,14 +109,24 @@ def bench_bode(ctx: FigureContext) -> Figure:
     level = block.get("low_level_db")
     bw = block.get("bandwidth_hz")
     with publication_style():
-        fig, axes = new_figure(ctx.extra.get("width") or "single", aspect=1.25, nrows=3, sharex=True,
-                               gridspec_kw={"height_ratios": [3, 2, 1.2]})
+        fig, axes = new_figure(
+            ctx.extra.get("width") or "single",
+            aspect=1.25,
+            nrows=3,
+            sharex=True,
+            gridspec_kw={"height_ratios": [3, 2, 1.2]},
+        )
         ax_m, ax_p, ax_c = axes
         faint = np.where(counted, np.nan, mag)
         n_files = len(files)
         ax_m.plot(fc, faint, color=COLORS["grey"], linewidth=0.5, alpha=0.6, label="coherence < 0.8 (not counted)")
-        ax_m.plot(fc, np.where(counted, mag, np.nan), color=COLORS["force"], linewidth=1.0,
-                  label=f"measured ({n_files} trial{'s' if n_files != 1 else ''}, {fr.segments} segments)")
+        ax_m.plot(
+            fc,
+            np.where(counted, mag, np.nan),
+            color=COLORS["force"],
+            linewidth=1.0,
+            label=f"measured ({n_files} trial{'s' if n_files != 1 else ''}, {fr.segments} segments)",
+        )
         ax_p.plot(fc, np.where(counted, np.nan, phase), color=COLORS["grey"], linewidth=0.5, alpha=0.6)
         ax_p.plot(fc, np.where(counted, phase, np.nan), color=COLORS["force"], linewidth=1.0)
         for pr in preds:
@@ -122,15 +134,22 @@ def bench_bode(ctx: FigureContext) -> Figure:
             ax_m.plot(pr.freq_hz, 20 * np.log10(np.abs(pr.h)), linewidth=1.0, label=pr.label, **style)
             ax_p.plot(pr.freq_hz, np.degrees(np.unwrap(np.angle(pr.h))), linewidth=1.0, **style)
         if level is not None:
-            ax_m.axhline(level - 3.0, color=COLORS["force_ref"], linewidth=0.5, linestyle="-.",
-                         label="-3 dB below the low-frequency level")
+            ax_m.axhline(
+                level - 3.0,
+                color=COLORS["force_ref"],
+                linewidth=0.5,
+                linestyle="-.",
+                label="-3 dB below the low-frequency level",
+            )
         if bw is not None:
             for ax in axes:
                 ax.axvline(bw, color=COLORS["force_ref"], linewidth=0.6, linestyle="-.")
             ph = block.get("phase_at_bandwidth_deg")
             ax_p.plot([bw], [ph], marker="o", color=COLORS["force_ref"], markersize=3)
-        text = (f"bandwidth {_fmt(bw, 2)} Hz\nphase there {_fmt(block.get('phase_at_bandwidth_deg'), 1)}°\n"
-                f"peak {_fmt(block.get('peak_db'), 2)} dB")
+        text = (
+            f"bandwidth {_fmt(bw, 2)} Hz\nphase there {_fmt(block.get('phase_at_bandwidth_deg'), 1)}°\n"
+            f"peak {_fmt(block.get('peak_db'), 2)} dB"
+        )
         annotate_box(ax_p, text, loc="lower left")  # the phase plot's lower left is empty
         ax_c.plot(fc, fr.coherence[pos], color=COLORS["force"], linewidth=0.8)
         ax_c.axhline(MIN_COHERENCE, color=COLORS["grey"], linewidth=0.6, linestyle="--")
@@ -176,7 +195,7 @@ def bench_steps(ctx: FigureContext) -> Figure:
     with publication_style():
         fig, ax = new_figure(ctx.extra.get("width") or "single", aspect=0.8)
         seen: set[str] = set()
-        for t, b in files:
+        for t, _b in files:
             from exo_cli.analysis.report import prepare_trial
 
             p = prepare_trial(t)
@@ -187,12 +206,23 @@ def bench_steps(ctx: FigureContext) -> Figure:
                 z = (force[st.start - 1 : st.start + n] - st.before_n) / st.size_n
                 tt = (np.arange(-1, n)) / rate
                 up = st.size_n > 0
-                label = ("steps up" if up else "steps down")
-                ax.plot(tt, z, color=COLORS["force"] if up else COLORS["angle"], linewidth=0.6, alpha=0.7,
-                        label=None if label in seen else f"measured, {label}")
+                label = "steps up" if up else "steps down"
+                ax.plot(
+                    tt,
+                    z,
+                    color=COLORS["force"] if up else COLORS["angle"],
+                    linewidth=0.6,
+                    alpha=0.7,
+                    label=None if label in seen else f"measured, {label}",
+                )
                 seen.add(label)
-        ax.plot([-0.05, 0.0, 0.0, STEP_WINDOW_S], [0.0, 0.0, 1.0, 1.0], color=COLORS["force_ref"],
-                linewidth=0.8, label="reference")
+        ax.plot(
+            [-0.05, 0.0, 0.0, STEP_WINDOW_S],
+            [0.0, 0.0, 1.0, 1.0],
+            color=COLORS["force_ref"],
+            linewidth=0.8,
+            label="reference",
+        )
         ax.axhspan(0.98, 1.02, color=COLORS["grey"], alpha=0.25, linewidth=0, label="±2 % band")
         for pr in preds:
             ax.plot(pr.t_s, pr.step, linewidth=1.0, label=pr.label, **PRED_STYLE.get(pr.source, {}))

@@ -167,8 +167,11 @@ class ReferenceConfig:
     amplitude_n: float = param(40.0, "[E] +-50 % of the bias: large signal, the cable never slack", unit="N", ge=0)
     f_start_hz: float = param(0.1, "[E] below the slowest stoop content (1/8 s)", unit="Hz", gt=0, le=100)
     f_stop_hz: float = param(
-        30.0, "[E] well above the expected force bandwidth, below the 30 Hz load-cell filter's stop band",
-        unit="Hz", gt=0, le=200,
+        30.0,
+        "[E] well above the expected force bandwidth, below the 30 Hz load-cell filter's stop band",
+        unit="Hz",
+        gt=0,
+        le=200,
     )
     tones: int = param(24, "[E] multisine: log-spaced harmonics of the cycle", unit="1", ge=1, le=64)
 
@@ -400,8 +403,8 @@ def _standing_subjects(body: ProtocolBody, data: dict[str, Any], source: str) ->
         motion = table.get("motion") if isinstance(table, dict) else None
         if isinstance(motion, dict) and motion.get("kind", "stand") != "stand":
             raise ConfigError(
-                f"{source}: subjects[{i}].motion.kind must be \"stand\" with a bench reference "
-                f"(controller.reference.kind = \"{body.controller.reference.kind}\"): the wearer stands still."
+                f'{source}: subjects[{i}].motion.kind must be "stand" with a bench reference '
+                f'(controller.reference.kind = "{body.controller.reference.kind}"): the wearer stands still.'
             )
     subjects = tuple(replace(s, motion=replace(s.motion, kind="stand")) for s in body.subjects)
     return replace(body, subjects=subjects)

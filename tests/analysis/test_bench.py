@@ -47,7 +47,7 @@ def test_first_order_minus_3db_point_and_phase() -> None:
     assert fr.segments >= MIN_SEGMENTS
     m = bandwidth_metrics(fr)
     # |H| = 1 / sqrt(1 + (f/fc)^2): 3.01 dB down at fc (the 3 dB point is 0.2 % above it)
-    f3 = fc * math.sqrt(10 ** 0.3 - 1)
+    f3 = fc * math.sqrt(10**0.3 - 1)
     assert m["bandwidth_hz"] == pytest.approx(f3, rel=0.02)
     assert m["phase_at_bandwidth_deg"] == pytest.approx(-math.degrees(math.atan(f3 / fc)), abs=1.5)
     assert m["peak_db"] == pytest.approx(0.0, abs=0.05)  # no resonance

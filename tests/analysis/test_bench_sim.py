@@ -84,8 +84,10 @@ def test_measured_response_matches_the_loop_model_up_to_the_bandwidth(chirps: di
     ratio = h[up_to] / plant.h[up_to]
     d_db = np.abs(20 * np.log10(np.abs(ratio)))
     d_deg = np.abs(np.degrees(np.angle(ratio)))
-    print(f"bandwidth {bw:.2f} Hz; up to it, max |dB| {d_db.max():.2f}, max |deg| {d_deg.max():.1f} "
-          f"over {up_to.sum()} frequencies")
+    print(
+        f"bandwidth {bw:.2f} Hz; up to it, max |dB| {d_db.max():.2f}, max |deg| {d_deg.max():.1f} "
+        f"over {up_to.sum()} frequencies"
+    )
     assert up_to.sum() >= 10
     assert d_db.max() <= 1.0
     assert d_deg.max() <= 10.0
@@ -121,9 +123,11 @@ def test_steps_on_the_sim_against_the_model_step(steps_trial: Trial) -> None:
     overshoot = 100 * (y.max() - 1.0)
     t10 = t[np.argmax(y >= 0.1)]
     t90 = t[np.argmax(y >= 0.9)]
-    print(f"steps: overshoot {st['overshoot_pct_mean']:.1f} % (model {overshoot:.1f} %), rise "
-          f"{st['rise_time_s_mean'] * 1e3:.0f} ms (model {(t90 - t10) * 1e3:.0f} ms), settling "
-          f"{st['settling_time_s_mean']:.2f} s, steady-state error {st['steady_state_error_n_mean']:.2f} N")
+    print(
+        f"steps: overshoot {st['overshoot_pct_mean']:.1f} % (model {overshoot:.1f} %), rise "
+        f"{st['rise_time_s_mean'] * 1e3:.0f} ms (model {(t90 - t10) * 1e3:.0f} ms), settling "
+        f"{st['settling_time_s_mean']:.2f} s, steady-state error {st['steady_state_error_n_mean']:.2f} N"
+    )
     assert st["overshoot_pct_mean"] == pytest.approx(overshoot, abs=6.0)
     assert st["rise_time_s_mean"] == pytest.approx(t90 - t10, rel=0.25)
     assert abs(st["steady_state_error_n_mean"]) < 0.5  # the integrator removes it
@@ -137,7 +141,8 @@ def test_analyze_prints_and_writes_the_bench_block(chirps: dict[float, Trial], s
     fr = doc["bench"]["frequency_response"]
     assert set(fr) >= {"bandwidth_hz", "phase_at_bandwidth_deg", "peak_db"}
     assert set(doc["bench"]["steps"]) >= {
-        f"{k}_{s}" for k in ("rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_n")
+        f"{k}_{s}"
+        for k in ("rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_n")
         for s in ("mean", "sd")
     }
     kinds = {f["path"]: f["bench"]["kind"] for f in doc["files"]}

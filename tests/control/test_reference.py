@@ -122,8 +122,14 @@ def test_shipped_bench_protocols_load_with_the_wearer_standing() -> None:
 @pytest.mark.parametrize(
     ("change", "words"),
     [
-        ({"bias_n": 200.0, "amplitude_n": 60.0}, "controller.reference.amplitude_n: bias_n + amplitude_n = 260 N exceeds safety.force_ref_limit_n"),
-        ({"bias_n": 30.0, "amplitude_n": 40.0}, "controller.reference.amplitude_n: bias_n - amplitude_n = -10 N is below the cable-slack guard"),
+        (
+            {"bias_n": 200.0, "amplitude_n": 60.0},
+            "controller.reference.amplitude_n: bias_n + amplitude_n = 260 N exceeds safety.force_ref_limit_n",
+        ),
+        (
+            {"bias_n": 30.0, "amplitude_n": 40.0},
+            "controller.reference.amplitude_n: bias_n - amplitude_n = -10 N is below the cable-slack guard",
+        ),
         ({"bias_n": 42.0, "amplitude_n": 40.0}, "below the cable-slack guard of 5 N"),
         ({"f_start_hz": 40.0, "f_stop_hz": 30.0}, "controller.reference.f_stop_hz must be above"),
         ({"f_stop_hz": 300.0}, "controller.reference.f_stop_hz must be at most 200"),
@@ -148,14 +154,14 @@ def test_bad_reference_is_refused_on_load(tmp_path: Path, change: dict[str, Any]
 def test_a_lower_force_limit_refuses_the_reference(tmp_path: Path) -> None:
     data = bench_table()
     data["safety"]["force_ref_limit_n"] = 100.0
-    with pytest.raises(ConfigError, match="exceeds safety.force_ref_limit_n = 100 N"):
+    with pytest.raises(ConfigError, match=r"exceeds safety\.force_ref_limit_n = 100 N"):
         load_protocol(write(tmp_path, data))
 
 
 def test_ramp_outside_the_lead_in_is_refused(tmp_path: Path) -> None:
     data = bench_table()
     data["timing"].update(lead_in_s=1.2, tare_s=0.5, ramp_s=1.0)
-    with pytest.raises(ConfigError, match="timing.ramp_s: a bench reference needs the tare and the ramp"):
+    with pytest.raises(ConfigError, match=r"timing\.ramp_s: a bench reference needs the tare and the ramp"):
         load_protocol(write(tmp_path, data))
 
 
@@ -221,7 +227,7 @@ def test_a_bench_trial_on_the_sim_is_stopped_by_the_supervisor(
     assert out.status == "aborted" and words in out.reason, out.reason
     trial = load_trial(out.path)
     sig = trial.signals
-    stop_t = [e for e in trial.events if e.kind != "tare"][0].time_s
+    stop_t = next(e for e in trial.events if e.kind != "tare").time_s
     assert 4.0 <= stop_t <= 4.0 + latest_s + 1e-9, stop_t
     after = sig["time"] >= stop_t - 1e-9
     assert np.all(sig["drive_mode"][after] == 0) and sig["time"][after][-1] - stop_t >= 0.1 - 1e-9

@@ -20,7 +20,10 @@ def bench_files(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     out = tmp_path_factory.mktemp("bench")
     files = []
     for name, overrides in (
-        ("bench-chirp.toml", {"timing.flexion_s": 10.0, "timing.extension_s": 10.0, "controller.reference.f_start_hz": 0.3}),
+        (
+            "bench-chirp.toml",
+            {"timing.flexion_s": 10.0, "timing.extension_s": 10.0, "controller.reference.f_start_hz": 0.3},
+        ),
         ("bench-steps.toml", {"timing.cycles": 2}),
     ):
         proto = load_protocol(ROOT / "protocols" / name, overrides)
@@ -31,7 +34,17 @@ def bench_files(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
 
 def test_bench_figures_are_drawn(bench_files: list[Path], tmp_path: Path) -> None:
     res = CliRunner().invoke(
-        app, ["plot-figures", *map(str, bench_files), "--only", "bench_bode,bench_steps", "-f", "png,svg", "-o", str(tmp_path)]
+        app,
+        [
+            "plot-figures",
+            *map(str, bench_files),
+            "--only",
+            "bench_bode,bench_steps",
+            "-f",
+            "png,svg",
+            "-o",
+            str(tmp_path),
+        ],
     )
     assert res.exit_code == 0, res.output
     for name in ("bench_bode", "bench_steps"):
@@ -50,8 +63,9 @@ def test_bench_figures_are_drawn(bench_files: list[Path], tmp_path: Path) -> Non
 def test_bench_figures_skip_stoop_trials(tmp_path: Path) -> None:
     proto = load_protocol(ROOT / "protocols" / "stoop-8s.toml")
     res = run_session(proto, [proto.subject("S1")], SessionOptions(out=tmp_path / "t", cycles=1))
-    out = CliRunner().invoke(app, ["plot-figures", str(res.outcomes[0].path), "--only", "bench_bode", "-f", "png",
-                                   "-o", str(tmp_path / "f")])
+    out = CliRunner().invoke(
+        app, ["plot-figures", str(res.outcomes[0].path), "--only", "bench_bode", "-f", "png", "-o", str(tmp_path / "f")]
+    )
     assert out.exit_code == 0 and "skipped bench_bode" in out.output
     assert not (tmp_path / "f" / "bench_bode.png").exists()
 
@@ -59,8 +73,21 @@ def test_bench_figures_skip_stoop_trials(tmp_path: Path) -> None:
 def test_bad_plant_params_file_is_refused(bench_files: list[Path], tmp_path: Path) -> None:
     bad = tmp_path / "plant.toml"
     bad.write_text("schema = 'nope'\n", encoding="utf-8")
-    res = CliRunner().invoke(app, ["plot-figures", str(bench_files[0]), "--only", "bench_bode", "-f", "png",
-                                   "-o", str(tmp_path / "f"), "--plant-params", str(bad)])
+    res = CliRunner().invoke(
+        app,
+        [
+            "plot-figures",
+            str(bench_files[0]),
+            "--only",
+            "bench_bode",
+            "-f",
+            "png",
+            "-o",
+            str(tmp_path / "f"),
+            "--plant-params",
+            str(bad),
+        ],
+    )
     assert res.exit_code == 2 and str(bad) in res.output and "Traceback" not in res.output
 
 
@@ -74,12 +101,25 @@ def test_plant_params_file_predicts_from_it(bench_files: list[Path], tmp_path: P
     from exo_cli.twin.plantfile import PlantFile, write_plant_file
 
     path = write_plant_file(tmp_path / "identified.toml", PlantFile(plant={"interface": {"stiffness_scale": 2.0}}))
-    res = CliRunner().invoke(app, ["plot-figures", str(bench_files[0]), "--only", "bench_bode", "-f", "svg",
-                                   "-o", str(tmp_path / "f"), "--plant-params", str(path)])
+    res = CliRunner().invoke(
+        app,
+        [
+            "plot-figures",
+            str(bench_files[0]),
+            "--only",
+            "bench_bode",
+            "-f",
+            "svg",
+            "-o",
+            str(tmp_path / "f"),
+            "--plant-params",
+            str(path),
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert "identified plant (identified.toml)" in (tmp_path / "f" / "bench_bode.svg").read_text(encoding="utf-8")
     trial = load_trial(bench_files[0])
     f = np.array([0.5, 2.0, 5.0])
-    own = [p for p in predict(trial, f, np.zeros(2)) if p.source == "plant"][0]
-    ident = [p for p in predict(trial, f, np.zeros(2), path) if p.source == "plant"][0]
+    own = next(p for p in predict(trial, f, np.zeros(2)) if p.source == "plant")
+    ident = next(p for p in predict(trial, f, np.zeros(2), path) if p.source == "plant")
     assert np.abs(ident.h[2]) > np.abs(own.h[2]) * 1.2  # a stiffer wearer: a faster loop
