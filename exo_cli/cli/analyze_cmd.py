@@ -159,7 +159,7 @@ def _print_bench(console: Any, doc: dict[str, Any], names: dict[str, str]) -> No
         blocks += [(names[f["path"]], f["bench"]) for f in files]
     table = Table(title="Bench experiments (design/metrics.md)", title_justify="left")
     table.add_column("section")
-    table.add_column("metric")
+    table.add_column("metric", no_wrap=True)
     for title, _ in blocks:
         table.add_column(title, justify="right")
     table.add_column("unit")
