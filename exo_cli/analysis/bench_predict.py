@@ -108,7 +108,7 @@ def predict(
     out.append(
         Prediction(
             "design",
-            "designed loop (exo tune)",
+            "designed loop (exo tune's model, stiffest wearer)",
             freq_hz,
             lm.frequency_response(design, freq_hz),
             t_s,
@@ -117,10 +117,10 @@ def predict(
     )
     if plant_params is not None:
         params = load_plant_params(plant_params)
-        label = f"identified plant ({Path(plant_params).name})"
+        label = f"loop model, identified plant ({Path(plant_params).name})"
     else:
         params = trial_sim_params(trial)
-        label = "simulated plant's parameters"
+        label = "loop model, simulated plant"
     if params is not None:
         model = lm.loop_from_plant(params, pid, rate_hz, bias)
         out.append(

@@ -55,7 +55,7 @@ def test_bench_figures_are_drawn(bench_files: list[Path], tmp_path: Path) -> Non
 
     bw = json.loads(analysis.output)["bench"]["frequency_response"]["bandwidth_hz"]
     assert f"bandwidth {bw:.2f} Hz" in svg  # the number on the figure is the analysis's
-    assert "designed loop (exo tune)" in svg and "simulated plant" in svg  # the predictions overlaid
+    assert "designed loop (exo tune" in svg and "simulated plant" in svg  # the predictions overlaid
     steps_svg = tmp_path / "bench_steps.png"
     assert steps_svg.exists()
 
