@@ -71,9 +71,9 @@ def step(
     :mod:`exo_cli.control.reference` not of the impedance kind), the prescribed reference at
     protocol time ``t``. ``ramp`` in [0, 1] scales the clamped reference in at the start.
     Closed loop: a discrete PID on the load-cell force error outputs the motor velocity
-    reference (mode 1), with a first-order filtered derivative and conditional-integration anti-windup. Open loop: the
-    current reference from the force reference through the ideal transmission
-    i = F r_p / (N K_t) (mode 2), no load-cell feedback.
+    reference (mode 1), with a first-order filtered derivative and conditional-integration
+    anti-windup. Open loop: the current reference from the force reference through the ideal
+    transmission i = F r_p / (N K_t) (mode 2), no load-cell feedback.
     """
     for b in range(q.shape[0]):
         qb = q[b]
