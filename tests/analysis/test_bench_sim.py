@@ -163,3 +163,14 @@ def test_stoop_trials_have_no_bench_block(tmp_path: Path) -> None:
     res = run_session(proto, [proto.subject("S1")], SessionOptions(out=tmp_path, cycles=1))
     doc = analyze_trials([load_trial(res.outcomes[0].path)])
     assert doc["bench"] is None and "bench" not in doc["files"][0]
+
+
+def test_multisine_gives_the_chirps_bandwidth(chirps: dict[float, Trial], tmp_path: Path) -> None:
+    """The same loop excited by a multisine (24 log-spaced harmonics, Schroeder phases) instead
+    of the chirp: the same bandwidth within the two estimates' resolution."""
+    proto = load_protocol(CHIRP, {"controller.reference.kind": "multisine"})
+    res = run_session(proto, [proto.subjects[0]], SessionOptions(out=tmp_path, seed=0))
+    ms = analyze_trials([load_trial(res.outcomes[0].path)])["bench"]["frequency_response"]
+    chirp = analyze_trials([chirps[1.0]])["bench"]["frequency_response"]
+    print(f"bandwidth multisine {ms['bandwidth_hz']:.2f} Hz, chirp {chirp['bandwidth_hz']:.2f} Hz")
+    assert ms["bandwidth_hz"] == pytest.approx(chirp["bandwidth_hz"], rel=0.15)
