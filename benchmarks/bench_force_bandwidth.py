@@ -3,7 +3,8 @@ gains x0.5 and x2 (issue 15): ``protocols/bench-chirp.toml`` run on the simulate
 ``controller.pid.kp_rad_s_per_n`` and ``ki_rad_s2_per_n`` both scaled (the PI zero stays where
 it is), analysed with ``exo analyze``'s functions, beside the prediction of the loop model on
 the same plant's parameters (:mod:`exo_cli.control.loop_model` at the bias force) and of the
-designed loop (``exo tune``'s design inputs: the stiffest wearer expected).
+designed loop (``exo tune``'s design inputs: the stiffest wearer expected), both by the same
+definition on the frequencies that counted in the measurement.
 
 Not a timing benchmark: the figures are control-loop figures, the same on a busy machine.
 Prints one table; it is not a test. Usage:
@@ -24,7 +25,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def measure(protocol: Path, scale: float, seed: int, out: Path) -> dict[str, Any]:
     """One chirp trial with the PI gains scaled; its bench block and the predictions' metrics."""
-    from exo_cli.analysis.bench import FrequencyResponse, bandwidth_metrics
+    from exo_cli.analysis.bench import (
+        FrequencyResponse,
+        analyze_bench,
+        bandwidth_metrics,
+        excited_band,
+        response_from_spectra,
+    )
     from exo_cli.analysis.bench_predict import predict
     from exo_cli.analysis.report import analyze_trials
     from exo_cli.protocol import load_protocol
@@ -42,14 +49,18 @@ def measure(protocol: Path, scale: float, seed: int, out: Path) -> dict[str, Any
     )
     res = run_session(proto, [proto.subjects[0]], SessionOptions(out=out / f"x{scale:g}", seed=seed))
     trial = load_trial(res.outcomes[0].path)
-    doc = analyze_trials([trial])
-    measured = doc["bench"]["frequency_response"]
-    ref = proto.body.controller.reference
-    freq = np.geomspace(ref.f_start_hz, ref.f_stop_hz, 2000)
+    measured = analyze_trials([trial])["bench"]["frequency_response"]
+    # the predictions by the same definition, on the frequencies that counted in the measurement
+    sig = trial.signals
+    rate = proto.body.timing.rate_hz
+    bench = analyze_bench("chirp", sig, sig["cycle"] >= 0, rate, excited_band(trial.attrs["config_json"]))
+    assert bench.spectra is not None
+    counted = response_from_spectra(bench.spectra, bench.band_hz)
+    freq = counted.freq_hz[counted.counted]
+    ones = np.ones(freq.size)
     predicted = {}
     for p in predict(trial, freq, np.linspace(0, 1, 2)):
-        fr = FrequencyResponse(freq, p.h, np.ones(freq.size), np.ones(freq.size, dtype=bool), 0, 0)
-        predicted[p.source] = bandwidth_metrics(fr)
+        predicted[p.source] = bandwidth_metrics(FrequencyResponse(freq, p.h, ones, ones.astype(bool), 0, 0))
     return {
         "scale": scale,
         "status": trial.status,
