@@ -165,7 +165,7 @@ def bandwidth_metrics(fr: FrequencyResponse) -> dict[str, Any]:
     level_db = 20 * math.log10(level)
     rel = mag_db - level_db
     out["segment_s"] = float(1.0 / fr.freq_hz[1]) if fr.freq_hz.size > 1 else None
-    out["low_level_db"] = level_db
+    out["low_level_db"] = num(level_db)
     out["low_decade_hz"] = [float(f[0]), float(min(10 * f[0], f[decade][-1]))]
     below = np.flatnonzero(rel <= -3.0)
     if below.size:
@@ -176,14 +176,14 @@ def bandwidth_metrics(fr: FrequencyResponse) -> dict[str, Any]:
             bw = _interp_log(float(f[i - 1]), float(f[i]), float(rel[i - 1]), float(rel[i]), -3.0)
             a = (math.log(bw) - math.log(f[i - 1])) / (math.log(f[i]) - math.log(f[i - 1]))
             ph = float(phase[i - 1] + a * (phase[i] - phase[i - 1]))
-        out["bandwidth_hz"] = bw
-        out["phase_at_bandwidth_deg"] = math.degrees(ph)
+        out["bandwidth_hz"] = num(bw)
+        out["phase_at_bandwidth_deg"] = num(math.degrees(ph))
         window = f < bw
     else:
         window = np.ones(f.size, dtype=bool)
     if window.any():
         k = int(np.argmax(np.where(window, rel, -np.inf)))
-        out["peak_db"] = max(0.0, float(rel[k]))
+        out["peak_db"] = num(max(0.0, float(rel[k])))
         out["peak_hz"] = float(f[k]) if rel[k] > 0 else None
     else:
         out["peak_db"] = 0.0
@@ -270,9 +270,9 @@ def step_metrics(f: Any, step: Step, rate_hz: float) -> dict[str, Any]:
         "size_n": size,
         "hold_s": y.size / rate_hz,
         "rise_time_s": num(rise),
-        "overshoot_pct": overshoot,
+        "overshoot_pct": num(overshoot),
         "settling_time_s": num(settling),
-        "steady_state_error_n": float(np.mean(tail - step.after_n)),
+        "steady_state_error_n": num(np.mean(tail - step.after_n)),
     }
 
 
