@@ -11,8 +11,10 @@ Fig. 11): the closed curve of ``motor_current`` (y, A) against ``force`` (x, N),
 - :data:`N_BINS` equal force bins between 10 % and 90 % of the cycle's force range; per bin the
   mean current of each branch (bins where either branch has no sample are left out);
   ``max_branch_gap_a`` = the largest |loading - unloading| bin difference; ``higher_branch`` =
-  the branch with the larger mean over the bins; ``branch_ratio`` = mean over bins of the higher
-  branch's current / the lower branch's (bins where the lower current is <= 0 are left out).
+  the branch with the larger mean over the bins; ``branch_ratio`` = the higher branch's mean
+  current over the lower branch's, both averaged over the same bins (a ratio of means: a lower
+  branch near zero in a few bins cannot blow it up; None when the lower mean is <= 0). Pooled
+  over cycles it is the ratio of the branch means over all cycles' bins.
 """
 
 from __future__ import annotations
@@ -330,9 +332,11 @@ def _blocks(area: FloatArray, bins: BranchBins) -> list[dict[str, Any]]:
     gap = np.where(used, np.abs(diff), -np.inf).max(axis=1)
     high = np.where(loading_higher[:, None], load, unload)
     low = np.where(loading_higher[:, None], unload, load)
-    pos = used & (low > 0)
-    ratio_sum = np.where(pos, high / np.where(pos, low, 1.0), 0.0).sum(axis=1)
-    n_pos = pos.sum(axis=1)
+    # metrics.md: a ratio of the branch means over the same bins (not a mean of bin ratios)
+    high_mean = high.sum(axis=1) / denom
+    low_mean = low.sum(axis=1) / denom
+    load_mean = load.sum(axis=1) / denom
+    unload_mean = unload.sum(axis=1) / denom
     mean_diff = diff.sum(axis=1) / denom
     out = []
     for k in range(area.size):
@@ -341,9 +345,11 @@ def _blocks(area: FloatArray, bins: BranchBins) -> list[dict[str, Any]]:
             {
                 "loop_area_an": num(area[k]),
                 "max_branch_gap_a": num(gap[k]) if has else None,
-                "branch_ratio": num(ratio_sum[k] / n_pos[k]) if n_pos[k] else None,
+                "branch_ratio": num(high_mean[k] / low_mean[k]) if has and low_mean[k] > 0 else None,
                 "higher_branch": (LOADING if loading_higher[k] else UNLOADING) if has else None,
                 "loading_minus_unloading_a": num(mean_diff[k]) if has else None,
+                "loading_mean_a": num(load_mean[k]) if has else None,
+                "unloading_mean_a": num(unload_mean[k]) if has else None,
                 "bins_used": int(n_used[k]),
             }
         )
@@ -367,17 +373,23 @@ def _mean_sd(values: list[float]) -> tuple[float | None, float | None]:
 
 def aggregate_hysteresis(cycles: list[dict[str, Any]]) -> dict[str, Any]:
     """Per-file or pooled hysteresis from per-cycle blocks (metrics.md "Output"): mean and sample
-    SD (ddof = 1) of the loop areas and of the per-cycle max gaps, mean of the per-cycle ratios,
-    and the branch that is higher in most cycles (a tie goes to the larger mean difference)."""
+    SD (ddof = 1) of the loop areas and of the per-cycle max gaps, the branch ratio of the pooled
+    branch means over all cycles' bins (each cycle's bin means weighted by its bins used), and
+    the branch that is higher in most cycles (a tie goes to the larger mean difference)."""
     areas = [c["loop_area_an"] for c in cycles if c.get("loop_area_an") is not None]
     gaps = [c["max_branch_gap_a"] for c in cycles if c.get("max_branch_gap_a") is not None]
-    ratios = [c["branch_ratio"] for c in cycles if c.get("branch_ratio") is not None]
+    binned = [c for c in cycles if c.get("bins_used") and c.get("loading_mean_a") is not None]
+    n_bins = sum(int(c["bins_used"]) for c in binned)
+    load_pool = sum(c["loading_mean_a"] * c["bins_used"] for c in binned) / n_bins if n_bins else None
+    unload_pool = sum(c["unloading_mean_a"] * c["bins_used"] for c in binned) / n_bins if n_bins else None
     diffs = [c["loading_minus_unloading_a"] for c in cycles
              if c.get("loading_minus_unloading_a") is not None]
     votes = Counter(c["higher_branch"] for c in cycles if c.get("higher_branch"))
     area_mean, area_sd = _mean_sd(areas)
     gap_mean, gap_sd = _mean_sd(gaps)
-    ratio_mean, _ = _mean_sd(ratios)
+    ratio_pool: float | None = None
+    if load_pool is not None and unload_pool is not None and min(load_pool, unload_pool) > 0:
+        ratio_pool = num(max(load_pool, unload_pool) / min(load_pool, unload_pool))
     higher: str | None = None
     if votes:
         if votes[LOADING] != votes[UNLOADING]:
@@ -388,7 +400,7 @@ def aggregate_hysteresis(cycles: list[dict[str, Any]]) -> dict[str, Any]:
         "loop_area_an_mean": area_mean,
         "loop_area_an_sd": area_sd,
         "max_branch_gap_a": gap_mean,
-        "branch_ratio": ratio_mean,
+        "branch_ratio": ratio_pool,
         "higher_branch": higher,
         "max_branch_gap_a_sd": gap_sd,
         "max_branch_gap_a_max": num(max(gaps)) if gaps else None,

@@ -173,8 +173,7 @@ def model_results() -> list[dict[str, Any]]:
             "compression_without",
             f"{common} No trajectory of this static model can exceed "
             f"sqrt((M/D_e)^2 + W^2) = {bound:.0f} N (at {math.degrees(bound_angle):.0f} deg); "
-            f"design/models.md quotes 3478 N for the same replay, above that bound, so that "
-            f"figure is not reproducible from its own parameter set. Peak at "
+            f"this replay reaches it (design/models.md quotes 3429 N). Peak at "
             f"{comp.time_peak_without_s:.2f} s.",
         )
     )
@@ -184,7 +183,7 @@ def model_results() -> list[dict[str, Any]]:
             comp.peak_with,
             "N",
             "compression_with",
-            f"Same replay; peak at {comp.time_peak_with_s:.2f} s (models.md quotes 2292 N).",
+            f"Same replay; peak at {comp.time_peak_with_s:.2f} s (models.md quotes 2211 N).",
         )
     )
     rows.append(

@@ -79,8 +79,16 @@ def hysteresis_of_cycle(f: np.ndarray, i: np.ndarray, rate: float) -> dict[str, 
     loading_higher = load_a.mean() >= unload_a.mean()
     high, low = (load_a, unload_a) if loading_higher else (unload_a, load_a)
     return {"loop_area_an": area, "max_branch_gap_a": float(np.max(np.abs(load_a - unload_a))),
-            "branch_ratio": float(np.mean(high[low > 0] / low[low > 0])),
-            "higher_branch": "loading" if loading_higher else "unloading"}
+            "branch_ratio": float(high.mean() / low.mean()),  # metrics.md: a ratio of means
+            "higher_branch": "loading" if loading_higher else "unloading",
+            "load": load_a, "unload": unload_a}
+
+
+def pooled_ratio(hyst: list[dict[str, Any]]) -> float:
+    """The ratio of the branch means over all cycles' bins (metrics.md, "Output")."""
+    load = np.concatenate([h["load"] for h in hyst]).mean()
+    unload = np.concatenate([h["unload"] for h in hyst]).mean()
+    return float(max(load, unload) / min(load, unload))
 
 
 def independent(paths: list[Path]) -> dict[str, Any]:
@@ -115,7 +123,7 @@ def independent(paths: list[Path]) -> dict[str, Any]:
             "loop_area_an_mean": float(np.mean(areas)),
             "loop_area_an_sd": float(np.std(areas, ddof=1)),
             "max_branch_gap_a": float(np.mean([h["max_branch_gap_a"] for h in pooled["hyst"]])),
-            "branch_ratio": float(np.mean([h["branch_ratio"] for h in pooled["hyst"]])),
+            "branch_ratio": pooled_ratio(pooled["hyst"]),
             "files": files, "cycles": cycles}
 
 

@@ -195,14 +195,51 @@ def test_known_branch_gap(loading_higher: bool) -> None:
     assert h["max_branch_gap_a"] == pytest.approx(gap, rel=1e-9)
     assert h["higher_branch"] == ("loading" if loading_higher else "unloading")
     assert h["bins_used"] == xa.N_BINS
-    # ratio: mean over the bins of (base + gap) / base, base at each bin's mean force
+    # ratio of means (metrics.md): mean over the bins of (base + gap) over the mean of base,
+    # base at each bin's mean force
     edges = np.linspace(20.0, 180.0, xa.N_BINS + 1)  # 10 % .. 90 % of 0 .. 200 N
     centers = 0.5 * (edges[1:] + edges[:-1])
-    expected = np.mean((0.5 + 0.02 * centers + gap) / (0.5 + 0.02 * centers))
+    expected = np.mean(0.5 + 0.02 * centers + gap) / np.mean(0.5 + 0.02 * centers)
     assert h["branch_ratio"] == pytest.approx(expected, rel=1e-4)
     assert h["branch_ratio"] > 1.0
     # the loop area of this parallelogram-like loop: gap x force span
     assert h["loop_area_an"] == pytest.approx(gap * 200.0, rel=2e-3)
+
+
+def test_branch_ratio_is_a_ratio_of_means_not_exploded_by_a_lower_branch_near_zero() -> None:
+    """metrics.md: the higher branch's mean over the lower branch's mean over the same bins. A
+    lower branch that nears zero in a few bins (here 1e-4 A in the lowest two) made the old mean
+    of per-bin ratios explode (about 1000 from those two bins alone); the ratio of means stays
+    at the closed-form value."""
+    gap = 0.35
+    force, current = branch_cycle(gap, True)
+    edges = np.linspace(20.0, 180.0, xa.N_BINS + 1)
+    low_branch = np.arange(force.size) >= force.size // 2
+    near_zero = low_branch & (force >= edges[0]) & (force < edges[2])
+    current = np.where(low_branch, 0.5 + 0.02 * force, current)
+    current[near_zero] = 1e-4
+    h = xa.cycle_hysteresis(force, current)
+    centers = 0.5 * (edges[1:] + edges[:-1])
+    low = 0.5 + 0.02 * centers
+    low[:2] = 1e-4
+    high = 0.5 + 0.02 * centers + gap
+    assert h["bins_used"] == xa.N_BINS
+    assert h["branch_ratio"] == pytest.approx(high.mean() / low.mean(), rel=1e-3)
+    assert h["branch_ratio"] < 2.0  # the mean of bin ratios would be above 200
+    assert np.mean(high / low) > 200.0
+
+
+def test_pooled_branch_ratio_is_the_ratio_of_pooled_branch_means() -> None:
+    """Pooled over cycles: the branch means over all cycles' bins, then their ratio (not the
+    mean of the per-cycle ratios)."""
+    (f1, i1), (f2, i2) = branch_cycle(0.1, True), branch_cycle(1.0, True)
+    blocks = [xa.cycle_hysteresis(f1, i1), xa.cycle_hysteresis(f2, 4.0 * i2)]  # the second 4x the current
+    pooled = xa.aggregate_hysteresis(blocks)
+    edges = np.linspace(20.0, 180.0, xa.N_BINS + 1)
+    base = np.mean(0.5 + 0.02 * 0.5 * (edges[1:] + edges[:-1]))
+    expected = (base + 0.1 + 4.0 * (base + 1.0)) / (base + 4.0 * base)
+    assert pooled["branch_ratio"] == pytest.approx(expected, rel=1e-3)
+    assert pooled["branch_ratio"] != pytest.approx(np.mean([b["branch_ratio"] for b in blocks]), rel=1e-3)
 
 
 def test_branch_bins_skip_the_range_outside_10_90_percent() -> None:

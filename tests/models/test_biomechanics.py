@@ -189,11 +189,11 @@ def test_paper_lift_replay_against_models_md() -> None:
     # the static model cannot exceed its closed-form bound: 3429 N with these parameters
     bound, _ = peak_compression_static(BodyParams(erector_arm_m=0.06))
     assert comp.peak_without == pytest.approx(bound, abs=0.5)
-    # models.md quotes 3478 -> 2292 N: above that bound, so agree only to a few percent
-    assert comp.peak_without == pytest.approx(3478, rel=0.02)
-    assert comp.peak_with == pytest.approx(2292, rel=0.04)
-    assert 1.2 < comp.time_peak_without_s < 1.7  # "compression peak near 1.5 s"
-    assert comp.peak_to_peak_pct == pytest.approx(34, abs=2)
+    # models.md quotes 3429 -> 2211 N (-36 %), to its 1 N tolerance
+    assert comp.peak_without == pytest.approx(3429, abs=1)
+    assert comp.peak_with == pytest.approx(2211, abs=1)
+    assert 1.2 < comp.time_peak_without_s < 1.7  # "compression peak near 1.4 s"
+    assert comp.peak_to_peak_pct == pytest.approx(36, abs=1)
     assert shear.peak_to_peak_pct == pytest.approx(39, abs=1)
     # the same-instant reduction can only be larger: the assisted peak is the assisted maximum
     for red in rep.reductions.values():
