@@ -116,9 +116,7 @@ def savgol_derivative(y: ArrayLike, window: int) -> FloatArray:
     return out
 
 
-def segment_savgol_derivative(
-    y: ArrayLike, starts: ArrayLike, window: int, *, scaled: bool = True
-) -> FloatArray:
+def segment_savgol_derivative(y: ArrayLike, starts: ArrayLike, window: int, *, scaled: bool = True) -> FloatArray:
     """:func:`savgol_derivative` of each segment (cycle) of ``y`` cut at ``starts``, for all
     segments at once. Inside, with C = cumsum(y) and D = cumsum(C) (Abel summation),
     sum_{k=-h..h} k y[i+k] = h (C[i+h] + C[i-h-1]) - (D[i+h-1] - D[i-h-1]); the segment edges
@@ -170,9 +168,7 @@ def segment_savgol_derivative(
     return out
 
 
-def segment_branch_labels(
-    force: ArrayLike, starts: ArrayLike, rate_hz: float = 1000.0
-) -> NDArray[np.int8]:
+def segment_branch_labels(force: ArrayLike, starts: ArrayLike, rate_hz: float = 1000.0) -> NDArray[np.int8]:
     """+1 where the smoothed force rises (loading), -1 where it falls (unloading), 0 where it is
     flat or the cycle is too short to smooth; cycle by cycle (cut at ``starts``)."""
     d = segment_savgol_derivative(force, starts, smoothing_window(rate_hz))
@@ -249,16 +245,18 @@ def segment_branch_bins(
     return BranchBins(edges, means[:, :, 0], means[:, :, 1])
 
 
-def branch_bins(
-    force: ArrayLike, current: ArrayLike, labels: ArrayLike, n_bins: int = N_BINS
-) -> BranchBins:
+def branch_bins(force: ArrayLike, current: ArrayLike, labels: ArrayLike, n_bins: int = N_BINS) -> BranchBins:
     """:func:`segment_branch_bins` of one cycle (1-D arrays)."""
     b = segment_branch_bins(force, current, labels, [0], n_bins)
     return BranchBins(b.edges[0], b.loading_a[0], b.unloading_a[0])
 
 
 def _numba_bins(
-    f: FloatArray, i: FloatArray, st: NDArray[np.intp], stops: NDArray[np.intp], rate_hz: float,
+    f: FloatArray,
+    i: FloatArray,
+    st: NDArray[np.intp],
+    stops: NDArray[np.intp],
+    rate_hz: float,
     n_bins: int,
 ) -> tuple[FloatArray, BranchBins]:
     """Loop areas and branch bins from the compiled kernel (:mod:`._kernels`); cycles shorter
@@ -267,8 +265,7 @@ def _numba_bins(
 
     window = smoothing_window(rate_hz)
     left, right = _edge_operators(window)
-    area, lohi, sums, nb = hysteresis_sums(f, i, st, stops, window, left, right, n_bins,
-                                           BIN_LO, BIN_HI)
+    area, lohi, sums, nb = hysteresis_sums(f, i, st, stops, window, left, right, n_bins, BIN_LO, BIN_HI)
     counts = stops - st
     area[counts < 3] = np.nan
     means = np.full(nb.shape, np.nan)
@@ -286,8 +283,13 @@ def _numba_bins(
 
 
 def segment_hysteresis(
-    force: ArrayLike, current: ArrayLike, starts: ArrayLike, rate_hz: float = 1000.0,
-    n_bins: int = N_BINS, *, engine: str = "numpy",
+    force: ArrayLike,
+    current: ArrayLike,
+    starts: ArrayLike,
+    rate_hz: float = 1000.0,
+    n_bins: int = N_BINS,
+    *,
+    engine: str = "numpy",
 ) -> list[dict[str, Any]]:
     """The per-cycle hysteresis blocks of metrics.md for consecutive cycles cut at ``starts``,
     vectorised over samples and cycles. ``engine="numba"``: the same numbers from a compiled
@@ -382,8 +384,7 @@ def aggregate_hysteresis(cycles: list[dict[str, Any]]) -> dict[str, Any]:
     n_bins = sum(int(c["bins_used"]) for c in binned)
     load_pool = sum(c["loading_mean_a"] * c["bins_used"] for c in binned) / n_bins if n_bins else None
     unload_pool = sum(c["unloading_mean_a"] * c["bins_used"] for c in binned) / n_bins if n_bins else None
-    diffs = [c["loading_minus_unloading_a"] for c in cycles
-             if c.get("loading_minus_unloading_a") is not None]
+    diffs = [c["loading_minus_unloading_a"] for c in cycles if c.get("loading_minus_unloading_a") is not None]
     votes = Counter(c["higher_branch"] for c in cycles if c.get("higher_branch"))
     area_mean, area_sd = _mean_sd(areas)
     gap_mean, gap_sd = _mean_sd(gaps)

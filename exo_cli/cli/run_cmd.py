@@ -35,6 +35,9 @@ def run_trial(
     fault: list[str] = typer.Option(
         [], "--fault", help=r"Simulated plant: inject KIND@TIME\[:VALUE] (repeatable); see `exo faults`."
     ),
+    set_: list[str] = typer.Option(
+        [], "--set", help="Override a protocol key, KEY=VALUE (repeatable), e.g. timing.rest_s=10."
+    ),
 ) -> None:
     """Run PROTOCOL and write one exo-trial/1 HDF5 file per subject."""
     from exo_cli.cli.run_view import run_trial_command
@@ -52,6 +55,7 @@ def run_trial(
         rig=rig,
         fsync=fsync,
         faults=fault,
+        sets=set_,
     )
     if code:
         raise typer.Exit(code)

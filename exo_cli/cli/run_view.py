@@ -26,11 +26,14 @@ def run_trial_command(
     rig: Path | None,
     fsync: bool,
     faults: list[str] | None = None,
+    sets: list[str] | None = None,
 ) -> int:
     from exo_cli.protocol import load_protocol
+    from exo_cli.protocol.overrides import parse_assignments
     from exo_cli.run.session import SessionOptions, run_session
 
-    proto = load_protocol(protocol)
+    overrides = parse_assignments(sets or [])
+    proto = load_protocol(protocol, overrides or None)
     subjects = list(proto.subjects) if subject == "all" else [proto.subject(subject)]
     from exo_cli.plant.sim.faults import parse_fault
 
@@ -45,7 +48,8 @@ def run_trial_command(
         force=force,
         fsync=fsync,
         faults=injected,
-        cli={"subject": subject, "mode": mode, "cycles": cycles, "seed": seed, "plant": plant, "faults": faults or []},
+        cli={"subject": subject, "mode": mode, "cycles": cycles, "seed": seed, "plant": plant, "faults": faults or [],
+             "set": sets or []},
     )
     plant_obj = None
     if plant == "rig":

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from exo_cli.control import kernel as K
+from exo_cli.plant.base import C_CURRENT_REF, C_MODE, C_VELOCITY_REF, MODE_VELOCITY
 from exo_cli.protocol.schema import ControllerConfig, SafetyConfig
 
 
@@ -27,6 +28,7 @@ def pack_controller(cfg: ControllerConfig, safety: SafetyConfig, rate_hz: float)
     q[K.Q_D_TAU] = 1.0 / (2.0 * math.pi * pid.derivative_filter_hz)
     q[K.Q_U_LIMIT] = pid.output_limit_rad_s
     q[K.Q_SLACK_N] = pid.slack_force_n
+    q[K.Q_MIN_TENSION_N] = min(pid.min_tension_n, safety.force_ref_limit_n)
     q[K.Q_DT] = 1.0 / rate_hz
     tr = cfg.transmission
     q[K.Q_GEAR] = tr.gear_ratio
@@ -47,6 +49,14 @@ class Controller:
 
     def reset(self) -> None:
         K.reset(self.r)
+
+    def pay_out(self, cable_speed_m_s: float, commands: np.ndarray) -> None:
+        """Velocity-mode commands that pay cable out at ``cable_speed_m_s`` through the nameplate
+        transmission (the rest's unloading before a re-zero; the force reference is 0)."""
+        commands[:, C_MODE] = MODE_VELOCITY
+        commands[:, C_VELOCITY_REF] = -abs(cable_speed_m_s) * self.q[:, K.Q_GEAR] / self.q[:, K.Q_RP]
+        commands[:, C_CURRENT_REF] = 0.0
+        self.force_ref[:] = 0.0
 
     def step(self, sensors: np.ndarray, ramp: float, commands: np.ndarray) -> None:
         """Compute this tick's force reference and drive commands from the sensor sample."""

@@ -26,9 +26,9 @@ from exo_cli.plant.base import (
 (
     Q_MODE, Q_J, Q_B, Q_K, Q_PROFILE, Q_THETA_REF, Q_F_LIMIT,
     Q_KP, Q_KI, Q_KD, Q_D_TAU, Q_U_LIMIT, Q_DT,
-    Q_GEAR, Q_RP, Q_KT, Q_I_LIMIT, Q_SLACK_N,
+    Q_GEAR, Q_RP, Q_KT, Q_I_LIMIT, Q_SLACK_N, Q_MIN_TENSION_N,
     N_QPARAMS,
-) = range(19)
+) = range(20)
 # fmt: on
 
 # --- state columns --------------------------------------------------------------------------
@@ -64,8 +64,11 @@ def step(
 ) -> None:
     """One control tick for every plant of the batch.
 
-    ``ramp`` in [0, 1] scales the clamped reference in at the start. Closed loop: a discrete PID
-    on the load-cell force error outputs the motor velocity reference (mode 1), with a
+    ``ramp`` in [0, 1] scales the clamped reference in at the start. Closed loop: the reference
+    is held at least at ``Q_MIN_TENSION_N`` (a cable cannot push, and with a load-cell zero
+    offset of e N a reference of 0 would make the loop hold a true tension of -e: slack for a
+    positive offset; a floor above the worst offset keeps the cable taut either way); a discrete
+    PID on the load-cell force error outputs the motor velocity reference (mode 1), with a
     first-order filtered derivative and conditional-integration anti-windup. Open loop: the
     current reference from the force reference through the ideal transmission
     i = F r_p / (N K_t) (mode 2), no load-cell feedback.
@@ -80,6 +83,8 @@ def step(
             f = 0.0
         elif f > qb[Q_F_LIMIT]:
             f = qb[Q_F_LIMIT]
+        if qb[Q_MODE] != MODE_OPEN_LOOP and f < qb[Q_MIN_TENSION_N]:
+            f = qb[Q_MIN_TENSION_N]  # the minimum cable tension (taut whatever the zero offset)
         f *= min(max(ramp, 0.0), 1.0)
         force_ref[b] = f
         if qb[Q_MODE] == MODE_OPEN_LOOP:

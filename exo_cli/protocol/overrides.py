@@ -46,3 +46,22 @@ def apply_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any], sourc
         else:
             _set(out, keys, value, f"{source}: {path}")
     return out
+
+
+def parse_assignments(items: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` strings (``run-trial --set timing.rest_s=10``) as overrides; VALUE is read
+    as a TOML value (``10``, ``0.5``, ``true``, ``"sine"``), else kept as a plain string."""
+    import tomllib
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise ConfigError(f"--set {item!r}: write KEY=VALUE, e.g. timing.rest_s=10")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        out[key] = value
+    return out

@@ -19,6 +19,10 @@ from exo_cli.plant.sim.params import DEG, SimParams
 
 Mode = Literal["closed-loop", "open-loop"]
 
+#: a rest spends this long between its ramp-down and its re-zero: 0.5 s paying out a few mm of
+#: cable (exo_cli.run.loop.RestPlan), the rest with the drive disabled while the cable settles
+REST_SETTLE_S = 4.0
+
 
 @dataclass(frozen=True)
 class TimingConfig:
@@ -34,10 +38,61 @@ class TimingConfig:
     lead_out_s: float = param(1.0, "standing after the last cycle", unit="s", ge=0.2, le=60)
     tare_s: float = param(0.5, "upright tare: IMU zero and load-cell offset, drive disabled", unit="s", gt=0, le=10)
     ramp_s: float = param(1.0, "force reference ramps in over this time after the tare", unit="s", ge=0, le=10)
+    block_cycles: int = param(
+        0,
+        "cycles per block: after each block but the last the subject rests standing (rest_s) and the "
+        "load cell is re-zeroed with the drive disabled; 0 = one block, no rests (the paper's protocol)",
+        unit="1",
+        ge=0,
+        le=10_000,
+    )
+    rest_s: float = param(
+        0.0,
+        "standing rest between blocks: the force ramps down (ramp_s), the drive is disabled, the load "
+        "cell is re-zeroed over the last tare_s of the pause, the force ramps back in (ramp_s)",
+        unit="s",
+        ge=0,
+        le=600,
+    )
 
     def __post_init__(self) -> None:
         if self.tare_s >= self.lead_in_s:
             raise ConfigError("timing.tare_s must be shorter than timing.lead_in_s")
+        if (self.block_cycles > 0) != (self.rest_s > 0):
+            raise ConfigError("timing.block_cycles and timing.rest_s go together: give both (or neither)")
+        if self.rest_s > 0 and self.rest_s < self.min_rest_s:
+            raise ConfigError(
+                f"timing.rest_s must be at least {self.min_rest_s:g} s: a ramp down and a ramp in "
+                f"(ramp_s each), {REST_SETTLE_S:g} s for the cable to settle with the drive disabled, and "
+                "the re-zero (tare_s)"
+            )
+
+    @property
+    def min_rest_s(self) -> float:
+        return 2.0 * self.ramp_s + REST_SETTLE_S + self.tare_s
+
+    @property
+    def has_rests(self) -> bool:
+        return self.block_cycles > 0 and self.rest_s > 0 and self.cycles > self.block_cycles
+
+    @property
+    def n_rests(self) -> int:
+        """Rests between blocks (none after the last block)."""
+        return (self.cycles - 1) // self.block_cycles if self.has_rests else 0
+
+    def cycle_start_s(self, c: int) -> float:
+        """Cue of cycle ``c`` (from 0); ``c = cycles``: the end of the last cycle."""
+        rests = min(c // self.block_cycles, self.n_rests) if self.has_rests else 0
+        return self.lead_in_s + c * self.cycle_s + rests * self.rest_s
+
+    def cue_times_s(self) -> list[float]:
+        """The cues of every cycle and the end of the last (``cycles + 1`` values)."""
+        return [self.cycle_start_s(c) for c in range(self.cycles + 1)]
+
+    def rest_start_s(self, j: int) -> float:
+        """Start of rest ``j`` (from 0): the end of cycle ``(j + 1) block_cycles - 1``."""
+        c = (j + 1) * self.block_cycles
+        return self.lead_in_s + c * self.cycle_s + j * self.rest_s
 
     @property
     def cycle_s(self) -> float:
@@ -45,7 +100,7 @@ class TimingConfig:
 
     @property
     def duration_s(self) -> float:
-        return self.lead_in_s + self.cycles * self.cycle_s + self.lead_out_s
+        return self.lead_in_s + self.cycles * self.cycle_s + self.n_rests * self.rest_s + self.lead_out_s
 
     @property
     def n_ticks(self) -> int:
@@ -129,6 +184,15 @@ class PidConfig:
         ge=0,
         le=50,
     )
+    min_tension_n: float = param(
+        8.0,
+        "[E] closed loop: the force reference is held at least here, above the largest load-cell "
+        "zero offset expected (+-5 N: thermal drift design/plant.md +-0.5 to 2 N, and margin), so "
+        "an offset never lets the loop pay the cable out into slack; 0 = no floor",
+        unit="N",
+        ge=0,
+        le=50,
+    )
 
 
 @dataclass(frozen=True)
@@ -208,6 +272,14 @@ class SafetyConfig:
         gt=0,
     )
     slack_force_n: float = param(5.0, "below this measured force the cable counts as slack ...", unit="N", ge=0, le=100)
+    taut_force_n: float = param(
+        10.0,
+        "... until the measured force rises above this (hysteresis: a load-cell offset that holds a "
+        "broken cable's reading near slack_force_n cannot reset the take-up count) ...",
+        unit="N",
+        ge=0,
+        le=200,
+    )
     max_takeup_m: float = param(
         0.05, "... and reeling in more cable than this without force: broken or unhooked cable", unit="m", gt=0, le=1
     )
@@ -215,6 +287,8 @@ class SafetyConfig:
     def __post_init__(self) -> None:
         if self.force_ref_limit_n > self.max_force_n:
             raise ConfigError("safety.force_ref_limit_n must not exceed safety.max_force_n")
+        if self.taut_force_n < self.slack_force_n:
+            raise ConfigError("safety.taut_force_n must not be below safety.slack_force_n")
 
 
 @dataclass(frozen=True)
@@ -274,6 +348,12 @@ class ProtocolBody:
         dup = {i for i in ids if ids.count(i) > 1}
         if dup:
             raise ConfigError(f"subjects has duplicate id {sorted(dup)[0]!r}")
+        floor = self.controller.pid.min_tension_n
+        if 0 < floor <= self.safety.slack_force_n:
+            raise ConfigError(
+                "controller.pid.min_tension_n must be above safety.slack_force_n (or 0): else the "
+                "supervisor cannot tell a cable held at the minimum tension from a slack one"
+            )
 
 
 @dataclass(frozen=True)

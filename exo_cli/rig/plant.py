@@ -77,6 +77,7 @@ from exo_cli.rig.daq import DaqLoadCell
 from exo_cli.rig.dbc import load_database
 from exo_cli.rig.drive import DriveLink, open_bus
 from exo_cli.rig.imu import ImuReader, open_serial
+from exo_cli.run.cues import cue_list  # the run layer owns the protocol's cue list
 
 CueFn = Callable[[str], None]
 
@@ -106,25 +107,6 @@ def stderr_cue(text: str) -> None:
     """Default cue: one line on standard error (a progress bar prints it above itself)."""
     sys.stderr.write(f"cue: {text}\n")
     sys.stderr.flush()
-
-
-def cue_list(timing: TimingConfig) -> list[tuple[int, str]]:
-    """(tick, what the subject hears) at every phase change of the protocol clock, the same
-    clock the loop records (``exo_cli.run.cues``)."""
-    rate = timing.rate_hz
-    n = timing.cycles
-    tare = int(round(timing.tare_s * rate))
-    cues = [
-        (0, "stand upright and still: taring, the drive is disabled"),
-        (tare, "tare done: the drive is enabled and the assistance ramps in; stay upright"),
-    ]
-    for c in range(n):
-        t0 = timing.lead_in_s + c * timing.cycle_s
-        cues.append((int(math.ceil(t0 * rate - 1e-9)), f"cycle {c + 1}/{n}: bend forward"))
-        cues.append((int(math.ceil((t0 + timing.flexion_s) * rate - 1e-9)), f"cycle {c + 1}/{n}: straighten up"))
-    end = timing.lead_in_s + n * timing.cycle_s
-    cues.append((int(math.ceil(end * rate - 1e-9)), "last cycle done: stand upright and still"))
-    return sorted(cues, key=lambda c: c[0])
 
 
 class RigPlant(Plant):

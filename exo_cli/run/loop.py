@@ -37,8 +37,8 @@ from exo_cli.plant.base import (
 )
 from exo_cli.protocol.schema import TimingConfig
 from exo_cli.run.clock import RealTimeClock, SimClock
-from exo_cli.run.cues import clock_params, cue_at
-from exo_cli.run.tare import Tare
+from exo_cli.run.cues import clock_params, cue_at, rest_at
+from exo_cli.run.tare import Rezero, Tare
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.schema import SIGNALS
 from exo_cli.trial.writer import BackgroundWriter, SampleBuffer
@@ -94,6 +94,9 @@ class LoopResult:
     tare_force_n: np.ndarray
     wall_s: float
     timing: dict[str, float] = field(default_factory=dict)
+    #: the load-cell re-zeros of the rests: (time s, tick, new offset N, change N, upright angle
+    #: rad), the arrays one value per plant
+    rezeros: list[tuple[float, int, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
 
 
 class ControlLoop:
@@ -144,6 +147,11 @@ class ControlLoop:
         tare_ticks = int(round(timing.tare_s * timing.rate_hz))
         ramp_ticks = max(1, int(round(timing.ramp_s * timing.rate_hz)))
         cue_clock = clock_params(timing)
+        rests = timing.has_rests
+        rest_plan = RestPlan(timing)
+        rezero = Rezero(self.batch)
+        rezeros: list[tuple[float, int, np.ndarray, np.ndarray, np.ndarray]] = []
+        rest_stage = 0
         batch = self.batch
         sensors = new_sensors(batch)
         commands = new_commands(batch)
@@ -194,11 +202,30 @@ class ControlLoop:
                             reason = sup.describe(code, float(supervisor.detail[b]))
                             self._stop(b, k, k * dt, code, reason, stops, stopped, end_tick)
                     n_stopped = int(stopped.sum())
+                rest_j, rest_w = rest_at(k, cue_clock) if rests else (-1, 0.0)
                 if k < tare_ticks:
                     tare.add(sensors)
                     commands[:] = 0.0
                     controller.force_ref[:] = 0.0
+                elif rest_j >= 0:
+                    # a standing rest between blocks: ramp down, drive disabled, re-zero, ramp in
+                    stage, ramp = rest_plan.stage(rest_w)
+                    if stage != rest_stage:
+                        self._rest_event(rest_plan, stage, rest_j, k, k * dt, tare, rezero, rezeros)
+                        if stage == RestPlan.RAMP_IN:
+                            controller.reset()
+                        rest_stage = stage
+                    if stage == RestPlan.PAYOUT:
+                        controller.pay_out(RestPlan.PAYOUT_M_S, commands)
+                    elif stage in (RestPlan.DISABLED, RestPlan.REZERO):
+                        if stage == RestPlan.REZERO:
+                            rezero.add(sensors)
+                        commands[:] = 0.0
+                        controller.force_ref[:] = 0.0
+                    else:
+                        controller.step(sensors, ramp, commands)
                 else:
+                    rest_stage = 0
                     if not tare.done:
                         tare.finish()
                         tare.apply(sensors)
@@ -245,10 +272,44 @@ class ControlLoop:
             tare_angle_rad=tare.angle_zero_rad.copy(),
             tare_force_n=tare.force_offset_n.copy(),
             wall_s=wall,
+            rezeros=rezeros,
         )
         if lateness is not None and k > 0:
             result.timing = timing_summary(lateness[: k + 1], 1.0 / timing.rate_hz)
         return result
+
+    def _rest_event(
+        self,
+        plan: RestPlan,
+        stage: int,
+        j: int,
+        k: int,
+        t: float,
+        tare: Tare,
+        rezero: Rezero,
+        rezeros: list[tuple[float, int, np.ndarray, np.ndarray, np.ndarray]],
+    ) -> None:
+        """Announce a rest's stages in /events; at the end of its window, re-zero the load cell."""
+        n = plan.n_rests
+        if stage == RestPlan.RAMP_DOWN:
+            self._event(None, t, k, "rest", f"rest {j + 1}/{n}: the force ramps down for the load-cell re-zero")
+        elif stage == RestPlan.PAYOUT:
+            mm = 1e3 * RestPlan.PAYOUT_M
+            self._event(None, t, k, "rest", f"rest {j + 1}/{n}: paying out {mm:g} mm of cable to unload it")
+        elif stage == RestPlan.DISABLED:
+            self._event(None, t, k, "rest", f"rest {j + 1}/{n}: drive disabled, standing")
+        elif stage == RestPlan.RAMP_IN:
+            change, angle = rezero.finish(tare)
+            rezeros.append((t, k, tare.force_offset_n.copy(), change, angle))
+            for b in range(self.batch):
+                self._event(
+                    b,
+                    t,
+                    k,
+                    "tare",
+                    f"rest {j + 1}/{n}: load cell re-zeroed, offset {tare.force_offset_n[b]:.2f} N "
+                    f"({change[b]:+.2f} N); drive enabled",
+                )
 
     def _stop(
         self,
@@ -268,6 +329,43 @@ class ControlLoop:
         end_tick[b] = min(end_tick[b], k + self.hold_ticks + 1)
         self.buffer.end[b] = end_tick[b]
         self._event(b, t, k, sup.KINDS.get(code, "safety-stop"), reason)
+
+
+class RestPlan:
+    """The stages of a standing rest (``timing.rest_s``) by the time since it began: the force
+    reference ramps down over ``ramp_s``; the motor pays out :data:`PAYOUT_M` of cable at
+    :data:`PAYOUT_M_S` (velocity mode, bounded by time), so that the cable is truly unloaded
+    (with the drive merely disabled, the motor's friction holds a newton or two in the cable for
+    many seconds, and the re-zero would take that tension for zero drift); the drive is disabled
+    (mode 0) and the cable left to settle; the load cell is re-zeroed over the last ``tare_s``
+    before the ramp-in; the reference ramps back in over ``ramp_s`` (the loop takes the slack
+    up again as after the first tare), ending as the next block's first cue comes. The
+    supervisor checks every tick throughout."""
+
+    RAMP_DOWN, PAYOUT, DISABLED, REZERO, RAMP_IN = 1, 2, 3, 4, 5
+    #: cable paid out before the re-zero (m) and its speed (m/s): a few mm of slack, more than
+    #: the interface compresses at the slack guard's force, at a twentieth of the cable speed limit
+    PAYOUT_M = 0.005
+    PAYOUT_M_S = 0.01
+
+    def __init__(self, timing: TimingConfig) -> None:
+        self.n_rests = timing.n_rests
+        self.ramp_s = max(timing.ramp_s, 1.0 / timing.rate_hz)
+        self.payout_to_s = self.ramp_s + self.PAYOUT_M / self.PAYOUT_M_S
+        self.rezero_from_s = timing.rest_s - timing.ramp_s - timing.tare_s
+        self.ramp_in_from_s = timing.rest_s - timing.ramp_s
+
+    def stage(self, w: float) -> tuple[int, float]:
+        """(stage, force ramp in [0, 1]) at ``w`` s into the rest."""
+        if w < self.ramp_s:
+            return self.RAMP_DOWN, 1.0 - w / self.ramp_s
+        if w < self.payout_to_s:
+            return self.PAYOUT, 0.0
+        if w < self.rezero_from_s:
+            return self.DISABLED, 0.0
+        if w < self.ramp_in_from_s:
+            return self.REZERO, 0.0
+        return self.RAMP_IN, min((w - self.ramp_in_from_s) / self.ramp_s, 1.0)
 
 
 def timing_summary(lateness_s: np.ndarray, period_s: float) -> dict[str, float]:
@@ -308,6 +406,7 @@ def warm_up() -> None:
     plant.command(commands)
     sup.Supervisor([SafetyConfig()], timing.rate_hz).note(commands)
     cue_at(0, clock_params(timing))
+    rest_at(0, clock_params(timing))
     record(sig, 0, 0.0, sensors, commands, controller.force_ref, 0, 0)
     plant.read_truth(truth[:, 0, :])
     plant.advance()

@@ -259,6 +259,7 @@ def run_session(
                 "force_offset_n": float(result.tare_force_n[b]),
                 "duration_s": float(timing.tare_s),
                 "description": "upright tare, drive disabled: subtracted from trunk_angle and force after it",
+                **rezero_attrs(result, b),
             },
         )
         if result.timing:
@@ -281,6 +282,25 @@ def run_session(
         for b, (s, p, (st, r)) in enumerate(zip(subjects, paths, statuses, strict=True))
     ]
     return SessionResult(outcomes=outcomes, loop=result, buffer=buffer, mode=mode)
+
+
+def rezero_attrs(result: LoopResult, b: int) -> dict[str, Any]:
+    """The load-cell re-zeros of the rests between blocks (``timing.block_cycles``), as /tare
+    attributes: one value per re-zero, in time order (none without rests)."""
+    if not result.rezeros:
+        return {}
+    return {
+        "rezero_time_s": np.array([r[0] for r in result.rezeros]),
+        "rezero_tick": np.array([r[1] for r in result.rezeros], dtype=np.int64),
+        "rezero_force_offset_n": np.array([r[2][b] for r in result.rezeros]),
+        "rezero_change_n": np.array([r[3][b] for r in result.rezeros]),
+        "rezero_upright_angle_rad": np.array([r[4][b] for r in result.rezeros]),
+        "rezero_description": (
+            "load-cell re-zero at the end of each standing rest, drive disabled: the force offset "
+            "subtracted from then on, its change, and the mean upright trunk angle (IMU zero not "
+            "re-applied: a check only)"
+        ),
+    }
 
 
 def tracking_rmse(buffer: SessionResult | SampleBuffer) -> tuple[float, float, float]:

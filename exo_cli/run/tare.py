@@ -1,6 +1,14 @@
 """Upright tare: with the subject standing and the drive disabled, the mean IMU pitch is the
 zero of the trunk angle and the mean load-cell reading its offset (``design/peers.md``:
-calibration and zeroing are what users ask for). Both are recorded in the trial file."""
+calibration and zeroing are what users ask for). Both are recorded in the trial file.
+
+Re-zero (:class:`Rezero`, during the standing rests between blocks, ``timing.block_cycles``):
+the load cell only. Its zero drifts with temperature (a strain-gauge bridge and its amplifier
+warm up over minutes), so re-reading it with the drive disabled and the cable unloaded removes
+the drift accrued since. The IMU zero is kept: the fused pitch is referenced to gravity and does
+not drift, and a subject who stands a little differently after a block of lifts would move the
+zero of the assistance law (F = K sin(theta)) with their posture; the rest's mean upright angle
+is recorded as a check instead."""
 
 from __future__ import annotations
 
@@ -42,3 +50,31 @@ def _apply(sensors: np.ndarray, angle_zero: np.ndarray, force_offset: np.ndarray
     for b in range(sensors.shape[0]):
         sensors[b, S_TRUNK_ANGLE] -= angle_zero[b]
         sensors[b, S_FORCE] -= force_offset[b]
+
+
+class Rezero:
+    """The load-cell re-zero of one rest: accumulates the *corrected* samples of its window, then
+    moves the tare's force offset by their mean (what the cell reads above the current zero with
+    the drive disabled)."""
+
+    def __init__(self, batch: int) -> None:
+        self.sum_angle = np.zeros(batch)
+        self.sum_force = np.zeros(batch)
+        self.n = 0
+
+    def add(self, corrected: np.ndarray) -> None:
+        self.sum_angle += corrected[:, S_TRUNK_ANGLE]
+        self.sum_force += corrected[:, S_FORCE]
+        self.n += 1
+
+    def finish(self, tare: Tare) -> tuple[np.ndarray, np.ndarray]:
+        """Apply to ``tare``; return (change of the force offset N, mean upright angle rad)."""
+        n = max(self.n, 1)
+        change = self.sum_force / n
+        angle = self.sum_angle / n
+        if self.n:
+            tare.force_offset_n = tare.force_offset_n + change
+        self.sum_angle[:] = 0.0
+        self.sum_force[:] = 0.0
+        self.n = 0
+        return change, angle

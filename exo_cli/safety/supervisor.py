@@ -83,7 +83,7 @@ KINDS = {
 (L_MAX_FORCE, L_ANGLE_MIN, L_ANGLE_MAX, L_IMU_TIMEOUT, L_DRIVE_TIMEOUT, L_COUNTER_LAG,
  L_FOLLOW_ERR, L_FOLLOW_TIME, L_DT, L_MAX_RATE, L_MAX_STEP, L_CHECK_MIN_N, L_RATIO_MIN,
  L_RATIO_MAX, L_CHECK_TIME, L_SLACK_N, L_MAX_TAKEUP, L_N_PER_A, L_M_PER_RAD, L_MAX_DF,
- N_LIMITS) = range(21)
+ L_TAUT_N, N_LIMITS) = range(22)
 # fmt: on
 # state columns: how long conditions have lasted, what was sent last, the previous angle
 # fmt: off
@@ -171,16 +171,21 @@ def check(lim: np.ndarray, v: np.ndarray, sensors: np.ndarray, detail: np.ndarra
                         v[b, V_RATIO_S] = 0.0
                 else:
                     v[b, V_RATIO_S] = 0.0
-                # a broken or unhooked cable: the motor reels in and no force comes
+                # a broken or unhooked cable: the motor reels in and no force comes. Slack from
+                # below L_SLACK_N until the force rises above L_TAUT_N (hysteresis: with a
+                # load-cell offset near L_SLACK_N a broken cable's reading hovers about it, and
+                # each crossing must not restart the count)
                 pos = sensors[b, S_MOTOR_POSITION]
                 if force < lim[b, L_SLACK_N]:
                     if v[b, V_SLACK] == 0.0:
                         v[b, V_SLACK] = 1.0
                         v[b, V_SLACK_POS] = pos
+                elif force > lim[b, L_TAUT_N]:
+                    v[b, V_SLACK] = 0.0
+                if v[b, V_SLACK] != 0.0:
                     v[b, V_SLACK_POS] = min(v[b, V_SLACK_POS], pos)
                     takeup = (pos - v[b, V_SLACK_POS]) * lim[b, L_M_PER_RAD]
                 else:
-                    v[b, V_SLACK] = 0.0
                     takeup = 0.0
                 if code == OK and v[b, V_RATIO_S] > lim[b, L_CHECK_TIME]:
                     code = LOAD_CELL_DISAGREES
@@ -296,6 +301,7 @@ class Supervisor:
         row[L_RATIO_MAX] = s.force_current_ratio_max
         row[L_CHECK_TIME] = s.force_check_time_s
         row[L_SLACK_N] = s.slack_force_n
+        row[L_TAUT_N] = s.taut_force_n
         row[L_MAX_TAKEUP] = s.max_takeup_m
         row[L_MAX_DF] = s.max_force_rate_n_s / rate_hz
         # nameplate transmission: N of cable force per A, m of cable per motor rad

@@ -43,12 +43,13 @@ from exo_cli.plant.sim.noise import normal
     P_K_LOW, P_STIFFEN, P_C_INT, P_GAMMA, P_CPB,
     P_IMU_RATE, P_IMU_LAT, P_IMU_NOISE, P_GYRO_NOISE, P_ACC_NOISE, P_IMU_OFFSET,
     P_DYN_A1, P_DYN_A2, P_DYN_A3, P_DYN_F1, P_DYN_F2, P_DYN_F3, P_DYN_P1, P_DYN_P2, P_DYN_P3,
-    P_LC_FS, P_LC_NOISE, P_LC_OFFSET, P_LC_DRIFT_RATE, P_LC_LSB, P_LC_ALPHA, P_CURRENT_NOISE,
+    P_LC_FS, P_LC_NOISE, P_LC_OFFSET, P_LC_DRIFT, P_LC_LSB, P_LC_ALPHA, P_CURRENT_NOISE,
     P_TICK_DT, P_BOTTOM_FRACTION, P_PAUSE,
     P_IRR_A1, P_IRR_A2, P_IRR_A3, P_IRR_A4, P_IRR_F1, P_IRR_F2, P_IRR_F3, P_IRR_F4,
     P_IRR_P1, P_IRR_P2, P_IRR_P3, P_IRR_P4, P_K_SCALE, P_SENSOR_DELAY,
+    P_LC_WARM_TAU, P_REST_GAP, P_CYCLE_S,
     N_PARAMS,
-) = range(68)
+) = range(71)
 # fmt: on
 
 # --- state columns --------------------------------------------------------------------------
@@ -88,6 +89,10 @@ def trajectory(
     while k < n - 1 and t >= starts[k + 1]:
         k += 1
     d = starts[k + 1] - starts[k]
+    if d > p[P_REST_GAP]:
+        # a standing rest follows this cycle (protocol timing.rest_s): the cycle keeps its
+        # nominal duration and the subject stands still until the next cue
+        d = p[P_CYCLE_S]
     pause = p[P_PAUSE]
     moving = d - pause
     tf = p[P_BOTTOM_FRACTION] * moving
@@ -380,7 +385,9 @@ def _advance_one(
     x[X_TE] = tension / ez
     x[X_TM] = tension * ez
     # load cell sampled by the drive's ADC once per tick, through its first-order low-pass
-    raw = x[X_TE] + p[P_LC_OFFSET] + p[P_LC_DRIFT_RATE] * t + p[P_LC_NOISE] * normal(key, 0, tick)
+    # thermal zero drift, first order towards its settled value as the cell warms up (params.py)
+    drift = p[P_LC_DRIFT] * (1.0 - math.exp(-t / p[P_LC_WARM_TAU]))
+    raw = x[X_TE] + p[P_LC_OFFSET] + drift + p[P_LC_NOISE] * normal(key, 0, tick)
     x[X_LCF] += p[P_LC_ALPHA] * (raw - x[X_LCF])
     record_drive_sensors(p, x, key, hist)
 

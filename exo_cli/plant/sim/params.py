@@ -130,10 +130,38 @@ class LoadCellParams:
     full_scale_n: float = param(890.0, "[E] 445 to 890 N full scale", unit="N", gt=0)
     noise_rms_n: float = param(0.3, "[E] 0.1 to 0.5 N RMS", unit="N", ge=0)
     offset_n: float = param(1.5, "[E] amplifier zero offset, removed by the tare", unit="N")
-    drift_n: float = param(1.0, "[E] zero drift +-0.5 to 2 N over a session", unit="N")
+    # thermal zero drift: the zero moves with the temperature of the bridge and its amplifier,
+    # which warm up towards a steady rise after the device is switched on (first order):
+    # drift(t) = drift_n (1 - exp(-t / warm_up_tau_s)), |drift_n| <= zero_tempco x FS x rise
+    zero_tempco_fs_per_k: float = param(
+        1.5e-4,
+        "[L] HBM, 'Temperature coefficient of the zero point' (TK0): modern force transducers below "
+        "0.05 %/10 K of the rated force; [E] a miniature cell with its amplifier 0.005 to 0.03 % FS/K",
+        unit="1/K",
+        ge=0,
+        le=1e-3,
+    )
+    warm_up_rise_k: float = param(
+        5.0, "[E] 2 to 10 K: the cell and amplifier warm up next to the motor, drive and the back", unit="K", ge=0, le=40
+    )
+    warm_up_tau_s: float = param(
+        600.0, "[E] 5 to 20 min thermal time constant of a small cell and its housing", unit="s", gt=0, le=7200
+    )
+    drift_n: float | None = param(
+        None,
+        "[D] settled zero drift; unset: drawn per subject, uniform within +-zero_tempco x full_scale x "
+        "rise (0.67 N at the defaults, at most 2.7 N over the ranges: design/plant.md's +-0.5 to 2 N)",
+        unit="N",
+        ge=-100,
+        le=100,
+    )
     resolution_bits: int = param(16, "[E] 16-bit ADC over +-full scale", unit="bit", ge=8, le=32)
     lowpass_hz: float = param(30.0, "[E] 20 to 50 Hz first-order filter in the drive; 0 = none", unit="Hz", ge=0)
-    session_s: float = param(240.0, "[E] duration over which drift_n accrues", unit="s", gt=0)
+
+    @property
+    def drift_bound_n(self) -> float:
+        """The largest settled drift the temperature coefficient allows."""
+        return self.zero_tempco_fs_per_k * self.full_scale_n * self.warm_up_rise_k
 
 
 @dataclass(frozen=True)

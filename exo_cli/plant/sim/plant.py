@@ -64,7 +64,7 @@ def motion_tables(
     peak angle varies from cycle to cycle (``design/plant.md``).
     """
     n = timing.cycles
-    cues = timing.lead_in_s + timing.cycle_s * np.arange(n + 1)
+    cues = np.asarray(timing.cue_times_s())
     sd = motion.cycle_time_sd_s / math.sqrt(2.0)
     jitter = np.clip(rng.normal(0.0, sd, n + 1), -2.0 * sd, 2.0 * sd) if sd > 0 else np.zeros(n + 1)
     starts = cues + motion.reaction_s + jitter
@@ -76,7 +76,9 @@ def motion_tables(
     return starts, peaks
 
 
-def pack_params(params: SimParams, motion: MotionConfig, rate_hz: float, rng: np.random.Generator) -> np.ndarray:
+def pack_params(
+    params: SimParams, motion: MotionConfig, timing: TimingConfig, rng: np.random.Generator
+) -> np.ndarray:
     """One row of the kernel's parameter matrix (see ``kernel.P_*``)."""
     m, d, c, i, imu, lc = (
         params.motor,
@@ -137,9 +139,9 @@ def pack_params(params: SimParams, motion: MotionConfig, rate_hz: float, rng: np
     p[K.P_LC_FS] = lc.full_scale_n
     p[K.P_LC_NOISE] = lc.noise_rms_n
     p[K.P_LC_OFFSET] = lc.offset_n
-    p[K.P_LC_DRIFT_RATE] = lc.drift_n / lc.session_s
+    p[K.P_LC_WARM_TAU] = lc.warm_up_tau_s
     p[K.P_LC_LSB] = 2.0 * lc.full_scale_n / 2.0**lc.resolution_bits
-    tick_dt = 1.0 / rate_hz
+    tick_dt = 1.0 / timing.rate_hz
     p[K.P_LC_ALPHA] = 1.0 - math.exp(-2.0 * math.pi * lc.lowpass_hz * tick_dt) if lc.lowpass_hz > 0 else 1.0
     p[K.P_CURRENT_NOISE] = 0.01  # [E] drive current measurement noise, A RMS
     p[K.P_TICK_DT] = tick_dt
@@ -153,6 +155,13 @@ def pack_params(params: SimParams, motion: MotionConfig, rate_hz: float, rng: np
     p[K.P_IRR_A1 : K.P_IRR_A4 + 1] = w_irr
     p[K.P_IRR_F1 : K.P_IRR_F4 + 1] = f_irr
     p[K.P_IRR_P1 : K.P_IRR_P4 + 1] = rng.uniform(0.0, 2.0 * math.pi, 4)
+    # settled thermal zero drift of this subject's load cell (drawn last: the draws above keep
+    # their values whatever the drift model)
+    drawn = lc.drift_bound_n * rng.uniform(-1.0, 1.0)
+    p[K.P_LC_DRIFT] = drawn if lc.drift_n is None else lc.drift_n
+    p[K.P_CYCLE_S] = timing.cycle_s
+    # a gap between two cues longer than this is a cycle followed by a rest
+    p[K.P_REST_GAP] = timing.cycle_s + 0.5 * timing.rest_s if timing.has_rests else math.inf
     return p
 
 
@@ -187,7 +196,7 @@ class SimPlant(Plant):
             self.starts[b], self.peaks[b] = motion_tables(el.motion, timing, rng)
             var = el.params.cable.sheath_bend_cycle_variation
             self.bends[b] = el.params.cable.sheath_bend_rad * rng.uniform(1.0 - var, 1.0 + var, n)
-            self.p[b] = pack_params(el.params, el.motion, timing.rate_hz, rng)
+            self.p[b] = pack_params(el.params, el.motion, timing, rng)
         self.x = np.zeros((self.batch, K.N_STATE))
         self.queue = np.zeros((self.batch, K.QUEUE, 3))
         K.initial_state(self.p, self.x, self.bends)
