@@ -105,11 +105,17 @@ def step(
         rb[R_PREV_ERROR] = err
         rb[R_HAS_PREV] = 1.0
         lim = qb[Q_U_LIMIT]
-        # a cable cannot push: with the cable (nearly) slack and the force above the reference,
-        # paying out more cable or integrating the error only winds out slack
-        slack = sensors[b, S_FORCE] < qb[Q_SLACK_N] and err < 0.0
+        # a cable cannot push: below the guard force (the slack guard, or the minimum tension as
+        # ramped in) the loop never pays cable out, so a load-cell offset smaller than the minimum
+        # tension can never make it pay the cable out into slack; with the force also above the
+        # reference (a ramp), integrating the error would only wind out slack
+        guard = max(qb[Q_SLACK_N], qb[Q_MIN_TENSION_N] * min(max(ramp, 0.0), 1.0))
+        below = sensors[b, S_FORCE] < guard
+        slack = below and err < 0.0
+        low = 0.0 if below else -lim
+        if rb[R_INTEGRAL] < low:
+            rb[R_INTEGRAL] = low  # anti-windup against the guard's limit: no stored pay-out
         u = qb[Q_KP] * err + rb[R_INTEGRAL] + rb[R_DERIV]
-        low = 0.0 if slack else -lim
         if u > lim:
             u = lim
             saturated = 1.0
@@ -121,7 +127,7 @@ def step(
         # anti-windup: integrate unless saturated and the error pushes further into the limit
         if not slack and (saturated == 0.0 or saturated * err < 0.0):
             rb[R_INTEGRAL] += qb[Q_KI] * err * dt
-            rb[R_INTEGRAL] = min(max(rb[R_INTEGRAL], -lim), lim)
+            rb[R_INTEGRAL] = min(max(rb[R_INTEGRAL], low), lim)
         if not (math.isfinite(u) and math.isfinite(rb[R_INTEGRAL]) and math.isfinite(rb[R_DERIV])):
             # absurd inputs (the supervisor stops the trial on them): never send a non-finite
             # command, and do not carry the poisoned state into the next tick

@@ -270,7 +270,7 @@ class ControlLoop:
             rows=rows,
             stops=stops,
             tare_angle_rad=tare.angle_zero_rad.copy(),
-            tare_force_n=tare.force_offset_n.copy(),
+            tare_force_n=tare.first_force_offset_n.copy(),
             wall_s=wall,
             rezeros=rezeros,
         )

@@ -27,6 +27,7 @@ class Tare:
         self.n = 0
         self.angle_zero_rad = np.zeros(batch)
         self.force_offset_n = np.zeros(batch)
+        self.first_force_offset_n = np.zeros(batch)
         self.done = False
 
     def add(self, sensors: np.ndarray) -> None:
@@ -38,6 +39,8 @@ class Tare:
         if self.n:
             self.angle_zero_rad = self.sum_angle / self.n
             self.force_offset_n = self.sum_force / self.n
+        #: the upright tare's own offset (re-zeros move force_offset_n on from it)
+        self.first_force_offset_n = self.force_offset_n.copy()
         self.done = True
 
     def apply(self, sensors: np.ndarray) -> None:

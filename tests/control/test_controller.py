@@ -68,9 +68,48 @@ def test_linear_profile_and_reference_angle() -> None:
     [(-0.3, 0.0, 0.0), (0.1, -5.0, 0.0), (math.pi / 2, 10.0, 250.0), (float("nan"), 0.0, 0.0)],
 )
 def test_reference_clamped_to_zero_and_limit(theta: float, thd: float, expected: float) -> None:
-    ctl = make(safety=SafetyConfig(force_ref_limit_n=250.0))
+    ctl = make(ControllerConfig(pid=PidConfig(min_tension_n=0.0)), safety=SafetyConfig(force_ref_limit_n=250.0))
     ctl.step(sample(theta=theta, thd=thd), 1.0, new_commands(1))
     assert ctl.force_ref[0] == expected
+
+
+@pytest.mark.parametrize(("theta", "thd"), [(-0.3, 0.0), (0.0, 0.0), (0.02, 0.0), (float("nan"), 0.0)])
+def test_closed_loop_holds_the_minimum_tension(theta: float, thd: float) -> None:
+    """Closed loop: the reference never falls below min_tension_n (a cable held taut above the
+    worst load-cell offset); above it the impedance law is untouched; the ramp scales both."""
+    ctl = make(ControllerConfig(pid=PidConfig(min_tension_n=8.0)))
+    ctl.step(sample(theta=theta, thd=thd), 1.0, new_commands(1))
+    assert ctl.force_ref[0] == 8.0
+    ctl.step(sample(theta=theta, thd=thd), 0.25, new_commands(1))
+    assert ctl.force_ref[0] == 2.0
+    ctl.step(sample(theta=math.radians(30)), 1.0, new_commands(1))
+    assert ctl.force_ref[0] == pytest.approx(100.0)
+
+
+def test_open_loop_has_no_tension_floor() -> None:
+    ctl = make(ControllerConfig(mode="open-loop", pid=PidConfig(min_tension_n=8.0)))
+    cmd = new_commands(1)
+    ctl.step(sample(theta=-0.1), 1.0, cmd)
+    assert ctl.force_ref[0] == 0.0 and cmd[0, C_CURRENT_REF] == 0.0
+
+
+@pytest.mark.parametrize("offset_n", [-5.0, 5.0])
+def test_an_offset_never_pays_the_cable_out_into_slack(offset_n: float) -> None:
+    """Upright, true tension T, the load cell reading T + offset: the loop settles where the
+    reading meets the 8 N floor, T = 8 - offset, taut for any offset below 8 N either way.
+    A first-order cable (force rate = stiffness x cable speed) closes the loop by hand."""
+    ctl = make(ControllerConfig(pid=PidConfig(kp_rad_s_per_n=1.1, ki_rad_s2_per_n=7.4, min_tension_n=8.0)))
+    cmd = new_commands(1)
+    true_n = 0.0
+    k_n_per_rad = 3000.0 * 0.05 / 36  # 3 N/mm of series stiffness through the nameplate pulley and gear
+    lowest = math.inf
+    for k in range(20_000):
+        ctl.step(sample(theta=0.0, force=true_n + offset_n), 1.0, cmd)
+        true_n = max(true_n + k_n_per_rad * cmd[0, C_VELOCITY_REF] * DT, 0.0)
+        if k > 5000:
+            lowest = min(lowest, true_n)
+    assert true_n == pytest.approx(8.0 - offset_n, abs=0.05)
+    assert lowest > 2.5
 
 
 def test_ramp_scales_reference() -> None:
@@ -126,7 +165,7 @@ def test_anti_windup_stops_integration_at_the_limit() -> None:
 
 
 def test_slack_guard_never_pays_out_a_slack_cable() -> None:
-    pid = PidConfig(kp_rad_s_per_n=2.0, ki_rad_s2_per_n=10.0, slack_force_n=2.0)
+    pid = PidConfig(kp_rad_s_per_n=2.0, ki_rad_s2_per_n=10.0, slack_force_n=2.0, min_tension_n=0.0)
     ctl = make(ControllerConfig(pid=pid))
     cmd = new_commands(1)
     for _ in range(500):  # reference 0 (upright), load cell reads +1 N: error -1 N
