@@ -48,8 +48,15 @@ def run_trial_command(
         force=force,
         fsync=fsync,
         faults=injected,
-        cli={"subject": subject, "mode": mode, "cycles": cycles, "seed": seed, "plant": plant, "faults": faults or [],
-             "set": sets or []},
+        cli={
+            "subject": subject,
+            "mode": mode,
+            "cycles": cycles,
+            "seed": seed,
+            "plant": plant,
+            "faults": faults or [],
+            "set": sets or [],
+        },
     )
     plant_obj = None
     if plant == "rig":

@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from exo_cli.plant.base import new_commands, new_sensors, S_FORCE
+from exo_cli.plant.base import S_FORCE, new_commands, new_sensors
 from exo_cli.plant.sim import kernel as K
 from exo_cli.plant.sim.params import LoadCellParams, SimParams
 from exo_cli.plant.sim.plant import SimElement, SimPlant

@@ -31,7 +31,9 @@ def offset_overrides(offset: float, **more: Any) -> dict[str, Any]:
     }
 
 
-def run(protocol_path: Path, out: Path, overrides: dict[str, Any], cycles: int = 2, faults: list[SimFault] | None = None) -> Trial:
+def run(
+    protocol_path: Path, out: Path, overrides: dict[str, Any], cycles: int = 2, faults: list[SimFault] | None = None
+) -> Trial:
     proto = load_protocol(protocol_path, overrides)
     res = run_session(proto, [proto.subject("S1")], SessionOptions(cycles=cycles, out=out, faults=faults or []))
     return load_trial(res.outcomes[0].path)

@@ -67,3 +67,44 @@ def test_rate_checks_allow_for_the_time_between_samples() -> None:
     s.check(row(t=1.0, S_TRUNK_ANGLE=0.5))
     # the same change after a 5 ms stall of the host: plausible (0.04 rad per tick)
     assert s.check(row(t=1.005, S_TRUNK_ANGLE=0.7)) == 0
+
+
+def reel_in(s: sup.Supervisor, forces: np.ndarray, rad_per_tick: float = 0.05) -> int:
+    """Feed rows of a motor reeling in (position rising) at the given measured forces; return the
+    tick of the first stop or -1. The supervisor was told the drive is in velocity mode."""
+    cmd = np.zeros((1, 3))
+    cmd[0, 0], cmd[0, 1] = 1.0, rad_per_tick * 1000.0
+    for k, force in enumerate(forces):
+        r = row(
+            t=1.0 + k * 1e-3,
+            S_FORCE=float(force),
+            S_MOTOR_POSITION=k * rad_per_tick,
+            S_MOTOR_VELOCITY=rad_per_tick * 1000.0,
+        )
+        if s.check(r):
+            return k
+        s.note(cmd)
+    return -1
+
+
+def test_takeup_check_survives_an_offset_near_the_slack_threshold() -> None:
+    """A broken cable read through a +5 N load-cell offset hovers about slack_force_n (5 N): with
+    the hysteresis up to taut_force_n the count of cable reeled in without force is not
+    restarted at each crossing, and the stop comes after max_takeup_m (50 mm = 36 rad here)."""
+    hovering = 5.0 + 0.2 * np.sin(np.arange(2000) * 0.7)
+    s = sup.Supervisor([SafetyConfig()], 1000.0)
+    k = reel_in(s, hovering)
+    assert s.codes[0] == sup.CABLE_TAKEUP
+    per_rad = 0.05 / 36.0  # nameplate: pulley radius / gear ratio
+    first_low = int(np.argmax(hovering < 5.0))
+    assert (k - first_low) * 0.05 * per_rad == pytest.approx(0.05, abs=0.002)
+    # the same crossings without the hysteresis (taut at slack): the count restarts, no stop
+    s = sup.Supervisor([SafetyConfig(taut_force_n=5.0)], 1000.0)
+    assert reel_in(s, hovering) == -1
+
+
+def test_a_taut_cable_resets_the_takeup_count() -> None:
+    """Reeling in while the force rises above taut_force_n is a taut cable: no stop."""
+    forces = np.concatenate([np.full(500, 3.0), np.linspace(3.0, 60.0, 1500)])
+    s = sup.Supervisor([SafetyConfig()], 1000.0)
+    assert reel_in(s, forces, rad_per_tick=0.02) == -1

@@ -142,7 +142,11 @@ class LoadCellParams:
         le=1e-3,
     )
     warm_up_rise_k: float = param(
-        5.0, "[E] 2 to 10 K: the cell and amplifier warm up next to the motor, drive and the back", unit="K", ge=0, le=40
+        5.0,
+        "[E] 2 to 10 K: the cell and amplifier warm up next to the motor, drive and the back",
+        unit="K",
+        ge=0,
+        le=40,
     )
     warm_up_tau_s: float = param(
         600.0, "[E] 5 to 20 min thermal time constant of a small cell and its housing", unit="s", gt=0, le=7200

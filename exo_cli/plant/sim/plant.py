@@ -76,9 +76,7 @@ def motion_tables(
     return starts, peaks
 
 
-def pack_params(
-    params: SimParams, motion: MotionConfig, timing: TimingConfig, rng: np.random.Generator
-) -> np.ndarray:
+def pack_params(params: SimParams, motion: MotionConfig, timing: TimingConfig, rng: np.random.Generator) -> np.ndarray:
     """One row of the kernel's parameter matrix (see ``kernel.P_*``)."""
     m, d, c, i, imu, lc = (
         params.motor,
