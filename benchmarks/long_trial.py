@@ -16,7 +16,8 @@ pooled over the subjects (in-cycle samples only, as ``exo analyze`` does):
 
 It is not a test (an hour of simulated time takes minutes). Usage:
 ``python benchmarks/long_trial.py [--cycles 450] [--block 50] [--rest-s 10] [--out DIR]
-[--analyse-only]``.
+[--analyse-only] [--set KEY=VALUE ...]`` (``--set plant.load_cell.drift_n=2.5``: every
+subject's load cell at the drift model's worst case instead of its per-subject draw).
 """
 
 from __future__ import annotations
@@ -107,12 +108,15 @@ def main() -> None:
     ap.add_argument("--rest-s", type=float, default=10.0)
     ap.add_argument("--out", type=Path, default=Path("/tmp/exo-long-trial"))
     ap.add_argument("--analyse-only", action="store_true", help="only read the files of an earlier run")
+    ap.add_argument(
+        "--set", dest="sets", action="append", default=[], help="extra protocol override for both runs, KEY=VALUE"
+    )
     args = ap.parse_args()
     configs = {
-        "no rests (protocol as written)": (args.out / "plain", []),
+        "no rests (protocol as written)": (args.out / "plain", list(args.sets)),
         f"rests of {args.rest_s:g} s after every {args.block} cycles, load cell re-zeroed": (
             args.out / "rests",
-            [f"timing.block_cycles={args.block}", f"timing.rest_s={args.rest_s:g}"],
+            [*args.sets, f"timing.block_cycles={args.block}", f"timing.rest_s={args.rest_s:g}"],
         ),
     }
     tables = {}
