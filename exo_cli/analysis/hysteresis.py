@@ -11,8 +11,10 @@ Fig. 11): the closed curve of ``motor_current`` (y, A) against ``force`` (x, N),
 - :data:`N_BINS` equal force bins between 10 % and 90 % of the cycle's force range; per bin the
   mean current of each branch (bins where either branch has no sample are left out);
   ``max_branch_gap_a`` = the largest |loading - unloading| bin difference; ``higher_branch`` =
-  the branch with the larger mean over the bins; ``branch_ratio`` = mean over bins of the higher
-  branch's current / the lower branch's (bins where the lower current is <= 0 are left out).
+  the branch with the larger mean over the bins; ``branch_ratio`` = the higher branch's mean
+  current over the lower branch's, both averaged over the same bins (a ratio of means: a lower
+  branch near zero in a few bins cannot blow it up; None when the lower mean is <= 0). Pooled
+  over cycles it is the ratio of the branch means over all cycles' bins.
 """
 
 from __future__ import annotations
@@ -114,9 +116,7 @@ def savgol_derivative(y: ArrayLike, window: int) -> FloatArray:
     return out
 
 
-def segment_savgol_derivative(
-    y: ArrayLike, starts: ArrayLike, window: int, *, scaled: bool = True
-) -> FloatArray:
+def segment_savgol_derivative(y: ArrayLike, starts: ArrayLike, window: int, *, scaled: bool = True) -> FloatArray:
     """:func:`savgol_derivative` of each segment (cycle) of ``y`` cut at ``starts``, for all
     segments at once. Inside, with C = cumsum(y) and D = cumsum(C) (Abel summation),
     sum_{k=-h..h} k y[i+k] = h (C[i+h] + C[i-h-1]) - (D[i+h-1] - D[i-h-1]); the segment edges
@@ -168,9 +168,7 @@ def segment_savgol_derivative(
     return out
 
 
-def segment_branch_labels(
-    force: ArrayLike, starts: ArrayLike, rate_hz: float = 1000.0
-) -> NDArray[np.int8]:
+def segment_branch_labels(force: ArrayLike, starts: ArrayLike, rate_hz: float = 1000.0) -> NDArray[np.int8]:
     """+1 where the smoothed force rises (loading), -1 where it falls (unloading), 0 where it is
     flat or the cycle is too short to smooth; cycle by cycle (cut at ``starts``)."""
     d = segment_savgol_derivative(force, starts, smoothing_window(rate_hz))
@@ -247,16 +245,18 @@ def segment_branch_bins(
     return BranchBins(edges, means[:, :, 0], means[:, :, 1])
 
 
-def branch_bins(
-    force: ArrayLike, current: ArrayLike, labels: ArrayLike, n_bins: int = N_BINS
-) -> BranchBins:
+def branch_bins(force: ArrayLike, current: ArrayLike, labels: ArrayLike, n_bins: int = N_BINS) -> BranchBins:
     """:func:`segment_branch_bins` of one cycle (1-D arrays)."""
     b = segment_branch_bins(force, current, labels, [0], n_bins)
     return BranchBins(b.edges[0], b.loading_a[0], b.unloading_a[0])
 
 
 def _numba_bins(
-    f: FloatArray, i: FloatArray, st: NDArray[np.intp], stops: NDArray[np.intp], rate_hz: float,
+    f: FloatArray,
+    i: FloatArray,
+    st: NDArray[np.intp],
+    stops: NDArray[np.intp],
+    rate_hz: float,
     n_bins: int,
 ) -> tuple[FloatArray, BranchBins]:
     """Loop areas and branch bins from the compiled kernel (:mod:`._kernels`); cycles shorter
@@ -265,8 +265,7 @@ def _numba_bins(
 
     window = smoothing_window(rate_hz)
     left, right = _edge_operators(window)
-    area, lohi, sums, nb = hysteresis_sums(f, i, st, stops, window, left, right, n_bins,
-                                           BIN_LO, BIN_HI)
+    area, lohi, sums, nb = hysteresis_sums(f, i, st, stops, window, left, right, n_bins, BIN_LO, BIN_HI)
     counts = stops - st
     area[counts < 3] = np.nan
     means = np.full(nb.shape, np.nan)
@@ -284,8 +283,13 @@ def _numba_bins(
 
 
 def segment_hysteresis(
-    force: ArrayLike, current: ArrayLike, starts: ArrayLike, rate_hz: float = 1000.0,
-    n_bins: int = N_BINS, *, engine: str = "numpy",
+    force: ArrayLike,
+    current: ArrayLike,
+    starts: ArrayLike,
+    rate_hz: float = 1000.0,
+    n_bins: int = N_BINS,
+    *,
+    engine: str = "numpy",
 ) -> list[dict[str, Any]]:
     """The per-cycle hysteresis blocks of metrics.md for consecutive cycles cut at ``starts``,
     vectorised over samples and cycles. ``engine="numba"``: the same numbers from a compiled
@@ -330,9 +334,11 @@ def _blocks(area: FloatArray, bins: BranchBins) -> list[dict[str, Any]]:
     gap = np.where(used, np.abs(diff), -np.inf).max(axis=1)
     high = np.where(loading_higher[:, None], load, unload)
     low = np.where(loading_higher[:, None], unload, load)
-    pos = used & (low > 0)
-    ratio_sum = np.where(pos, high / np.where(pos, low, 1.0), 0.0).sum(axis=1)
-    n_pos = pos.sum(axis=1)
+    # metrics.md: a ratio of the branch means over the same bins (not a mean of bin ratios)
+    high_mean = high.sum(axis=1) / denom
+    low_mean = low.sum(axis=1) / denom
+    load_mean = load.sum(axis=1) / denom
+    unload_mean = unload.sum(axis=1) / denom
     mean_diff = diff.sum(axis=1) / denom
     out = []
     for k in range(area.size):
@@ -341,9 +347,11 @@ def _blocks(area: FloatArray, bins: BranchBins) -> list[dict[str, Any]]:
             {
                 "loop_area_an": num(area[k]),
                 "max_branch_gap_a": num(gap[k]) if has else None,
-                "branch_ratio": num(ratio_sum[k] / n_pos[k]) if n_pos[k] else None,
+                "branch_ratio": num(high_mean[k] / low_mean[k]) if has and low_mean[k] > 0 else None,
                 "higher_branch": (LOADING if loading_higher[k] else UNLOADING) if has else None,
                 "loading_minus_unloading_a": num(mean_diff[k]) if has else None,
+                "loading_mean_a": num(load_mean[k]) if has else None,
+                "unloading_mean_a": num(unload_mean[k]) if has else None,
                 "bins_used": int(n_used[k]),
             }
         )
@@ -367,17 +375,22 @@ def _mean_sd(values: list[float]) -> tuple[float | None, float | None]:
 
 def aggregate_hysteresis(cycles: list[dict[str, Any]]) -> dict[str, Any]:
     """Per-file or pooled hysteresis from per-cycle blocks (metrics.md "Output"): mean and sample
-    SD (ddof = 1) of the loop areas and of the per-cycle max gaps, mean of the per-cycle ratios,
-    and the branch that is higher in most cycles (a tie goes to the larger mean difference)."""
+    SD (ddof = 1) of the loop areas and of the per-cycle max gaps, the branch ratio of the pooled
+    branch means over all cycles' bins (each cycle's bin means weighted by its bins used), and
+    the branch that is higher in most cycles (a tie goes to the larger mean difference)."""
     areas = [c["loop_area_an"] for c in cycles if c.get("loop_area_an") is not None]
     gaps = [c["max_branch_gap_a"] for c in cycles if c.get("max_branch_gap_a") is not None]
-    ratios = [c["branch_ratio"] for c in cycles if c.get("branch_ratio") is not None]
-    diffs = [c["loading_minus_unloading_a"] for c in cycles
-             if c.get("loading_minus_unloading_a") is not None]
+    binned = [c for c in cycles if c.get("bins_used") and c.get("loading_mean_a") is not None]
+    n_bins = sum(int(c["bins_used"]) for c in binned)
+    load_pool = sum(c["loading_mean_a"] * c["bins_used"] for c in binned) / n_bins if n_bins else None
+    unload_pool = sum(c["unloading_mean_a"] * c["bins_used"] for c in binned) / n_bins if n_bins else None
+    diffs = [c["loading_minus_unloading_a"] for c in cycles if c.get("loading_minus_unloading_a") is not None]
     votes = Counter(c["higher_branch"] for c in cycles if c.get("higher_branch"))
     area_mean, area_sd = _mean_sd(areas)
     gap_mean, gap_sd = _mean_sd(gaps)
-    ratio_mean, _ = _mean_sd(ratios)
+    ratio_pool: float | None = None
+    if load_pool is not None and unload_pool is not None and min(load_pool, unload_pool) > 0:
+        ratio_pool = num(max(load_pool, unload_pool) / min(load_pool, unload_pool))
     higher: str | None = None
     if votes:
         if votes[LOADING] != votes[UNLOADING]:
@@ -388,7 +401,7 @@ def aggregate_hysteresis(cycles: list[dict[str, Any]]) -> dict[str, Any]:
         "loop_area_an_mean": area_mean,
         "loop_area_an_sd": area_sd,
         "max_branch_gap_a": gap_mean,
-        "branch_ratio": ratio_mean,
+        "branch_ratio": ratio_pool,
         "higher_branch": higher,
         "max_branch_gap_a_sd": gap_sd,
         "max_branch_gap_a_max": num(max(gaps)) if gaps else None,

@@ -42,6 +42,9 @@ def run_trial(
         "or ID=PATH for one (repeatable; a subject's own file wins over a bare PATH).",
         metavar="[ID=]PLANT.toml",
     ),
+    set_: list[str] = typer.Option(
+        [], "--set", help="Override a protocol key, KEY=VALUE (repeatable), e.g. timing.rest_s=10."
+    ),
 ) -> None:
     """Run PROTOCOL and write one exo-trial/1 HDF5 file per subject."""
     from exo_cli.cli.run_view import run_trial_command
@@ -60,6 +63,7 @@ def run_trial(
         fsync=fsync,
         faults=fault,
         plant_params=plant_params,
+        sets=set_,
     )
     if code:
         raise typer.Exit(code)

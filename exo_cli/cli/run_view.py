@@ -27,13 +27,16 @@ def run_trial_command(
     fsync: bool,
     faults: list[str] | None = None,
     plant_params: list[str] | None = None,
+    sets: list[str] | None = None,
 ) -> int:
+    from exo_cli.protocol.overrides import parse_assignments
     from exo_cli.protocol.plant_files import protocol_with_plant_files
     from exo_cli.run.session import SessionOptions, run_session
 
     if plant_params and plant != "sim":
         raise ConfigError("--plant-params sets the simulated plant's parameters; the rig is its own plant.")
-    proto = protocol_with_plant_files(protocol, plant_params or [])
+    overrides = parse_assignments(sets or [])
+    proto = protocol_with_plant_files(protocol, plant_params or [], overrides or None)
     subjects = list(proto.subjects) if subject == "all" else [proto.subject(subject)]
     from exo_cli.plant.sim.faults import parse_fault
 
@@ -56,6 +59,7 @@ def run_trial_command(
             "plant": plant,
             "faults": faults or [],
             **({"plant_params": list(plant_params)} if plant_params else {}),
+            "set": sets or [],
         },
     )
     plant_obj = None

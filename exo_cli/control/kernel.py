@@ -27,9 +27,9 @@ from exo_cli.plant.base import (
 (
     Q_MODE, Q_J, Q_B, Q_K, Q_PROFILE, Q_THETA_REF, Q_F_LIMIT,
     Q_KP, Q_KI, Q_KD, Q_D_TAU, Q_U_LIMIT, Q_DT,
-    Q_GEAR, Q_RP, Q_KT, Q_I_LIMIT, Q_SLACK_N,
+    Q_GEAR, Q_RP, Q_KT, Q_I_LIMIT, Q_SLACK_N, Q_MIN_TENSION_N,
     N_QPARAMS,
-) = range(19)
+) = range(20)
 # fmt: on
 
 # --- state columns --------------------------------------------------------------------------
@@ -70,7 +70,10 @@ def step(
     The reference is the virtual impedance, or, on a bench trial (``ref[b]`` of
     :mod:`exo_cli.control.reference` not of the impedance kind), the prescribed reference at
     protocol time ``t``. ``ramp`` in [0, 1] scales the clamped reference in at the start.
-    Closed loop: a discrete PID on the load-cell force error outputs the motor velocity
+    Closed loop: the reference is held at least at ``Q_MIN_TENSION_N`` (a cable cannot push,
+    and with a load-cell zero offset of e N a reference of 0 would make the loop hold a true
+    tension of -e: slack for a positive offset; a floor above the worst offset keeps the cable
+    taut either way); a discrete PID on the load-cell force error outputs the motor velocity
     reference (mode 1), with a first-order filtered derivative and conditional-integration
     anti-windup. Open loop: the current reference from the force reference through the ideal
     transmission i = F r_p / (N K_t) (mode 2), no load-cell feedback.
@@ -88,6 +91,8 @@ def step(
             f = 0.0
         elif f > qb[Q_F_LIMIT]:
             f = qb[Q_F_LIMIT]
+        if qb[Q_MODE] != MODE_OPEN_LOOP and f < qb[Q_MIN_TENSION_N]:
+            f = qb[Q_MIN_TENSION_N]  # the minimum cable tension (taut whatever the zero offset)
         f *= min(max(ramp, 0.0), 1.0)
         force_ref[b] = f
         if qb[Q_MODE] == MODE_OPEN_LOOP:
@@ -108,11 +113,17 @@ def step(
         rb[R_PREV_ERROR] = err
         rb[R_HAS_PREV] = 1.0
         lim = qb[Q_U_LIMIT]
-        # a cable cannot push: with the cable (nearly) slack and the force above the reference,
-        # paying out more cable or integrating the error only winds out slack
-        slack = sensors[b, S_FORCE] < qb[Q_SLACK_N] and err < 0.0
+        # a cable cannot push: below the guard force (the slack guard, or the minimum tension as
+        # ramped in) the loop never pays cable out, so a load-cell offset smaller than the minimum
+        # tension can never make it pay the cable out into slack; with the force also above the
+        # reference (a ramp), integrating the error would only wind out slack
+        guard = max(qb[Q_SLACK_N], qb[Q_MIN_TENSION_N] * min(max(ramp, 0.0), 1.0))
+        below = sensors[b, S_FORCE] < guard
+        slack = below and err < 0.0
+        low = 0.0 if below else -lim
+        if rb[R_INTEGRAL] < low:
+            rb[R_INTEGRAL] = low  # anti-windup against the guard's limit: no stored pay-out
         u = qb[Q_KP] * err + rb[R_INTEGRAL] + rb[R_DERIV]
-        low = 0.0 if slack else -lim
         if u > lim:
             u = lim
             saturated = 1.0
@@ -124,7 +135,7 @@ def step(
         # anti-windup: integrate unless saturated and the error pushes further into the limit
         if not slack and (saturated == 0.0 or saturated * err < 0.0):
             rb[R_INTEGRAL] += qb[Q_KI] * err * dt
-            rb[R_INTEGRAL] = min(max(rb[R_INTEGRAL], -lim), lim)
+            rb[R_INTEGRAL] = min(max(rb[R_INTEGRAL], low), lim)
         if not (math.isfinite(u) and math.isfinite(rb[R_INTEGRAL]) and math.isfinite(rb[R_DERIV])):
             # absurd inputs (the supervisor stops the trial on them): never send a non-finite
             # command, and do not carry the poisoned state into the next tick

@@ -130,7 +130,7 @@ def test_shipped_bench_protocols_load_with_the_wearer_standing() -> None:
             {"bias_n": 30.0, "amplitude_n": 40.0},
             "controller.reference.amplitude_n: bias_n - amplitude_n = -10 N is below the cable-slack guard",
         ),
-        ({"bias_n": 42.0, "amplitude_n": 40.0}, "below the cable-slack guard of 5 N"),
+        ({"bias_n": 46.0, "amplitude_n": 40.0}, "below the cable-slack guard of 8 N"),  # the minimum tension
         ({"f_start_hz": 40.0, "f_stop_hz": 30.0}, "controller.reference.f_stop_hz must be above"),
         ({"f_stop_hz": 300.0}, "controller.reference.f_stop_hz must be at most 200"),
         ({"kind": "square"}, "controller.reference.kind must be one of"),
