@@ -65,8 +65,7 @@ def _print_tables(doc: dict[str, Any], show_cycles: bool) -> None:
     table.add_column("section")
     table.add_column("metric")
     for name, block in blocks.items():
-        table.add_column(f"{name}\n{block['files']} files, {block['cycles']} cycles",
-                         justify="right")
+        table.add_column(f"{name}\n{block['files']} files, {block['cycles']} cycles", justify="right")
     table.add_column("unit")
     for section, key, digits, unit in rows:
         cells = []
@@ -80,42 +79,67 @@ def _print_tables(doc: dict[str, Any], show_cycles: bool) -> None:
 
     names = _short_names([f["path"] for f in doc["files"]])
     health = Table(title="Files: health", title_justify="left")
-    for col in ("file", "mode", "status", "cycles", "samples", "duration s", "events",
-                "late ticks"):
+    for col in ("file", "mode", "status", "cycles", "samples", "duration s", "events", "late ticks"):
         health.add_column(col, justify="left" if col in ("file", "mode", "status") else "right")
     res = Table(title="Files: results", title_justify="left")
-    for col in ("file", "RMSE N", "% peak", "bias N", "slope N", "R^2", "dev %", "loop A N",
-                "gap A", "ratio", "higher"):
+    for col in (
+        "file",
+        "RMSE N",
+        "% peak",
+        "bias N",
+        "slope N",
+        "R^2",
+        "dev %",
+        "loop A N",
+        "gap A",
+        "ratio",
+        "higher",
+    ):
         res.add_column(col, justify="left" if col in ("file", "higher") else "right")
     for f in doc["files"]:
         h = f["health"]
         timing = h.get("timing") or {}
         health.add_row(
-            names[f["path"]], f["control_mode"], f["status"], str(f["complete_cycles"]),
-            str(h["samples"]), _fmt(h["duration_s"], 1), str(len(h["events"])),
+            names[f["path"]],
+            f["control_mode"],
+            f["status"],
+            str(f["complete_cycles"]),
+            str(h["samples"]),
+            _fmt(h["duration_s"], 1),
+            str(len(h["events"])),
             _fmt(timing.get("late_ticks")) if timing else "-",
         )
         t, lin, hy = f["tracking"], f["linearity"], f["hysteresis"]
         res.add_row(
-            names[f["path"]], _fmt(t["rmse_n"]), _fmt(t["rmse_pct_peak"]), _fmt(t["bias_n"]),
-            _fmt(lin["force"]["slope_n"], 1), _fmt(lin["force"]["r2"], 4),
-            _fmt(lin["slope_deviation_pct"]), _fmt(hy["loop_area_an_mean"], 1),
-            _fmt(hy["max_branch_gap_a"], 3), _fmt(hy["branch_ratio"], 3),
+            names[f["path"]],
+            _fmt(t["rmse_n"]),
+            _fmt(t["rmse_pct_peak"]),
+            _fmt(t["bias_n"]),
+            _fmt(lin["force"]["slope_n"], 1),
+            _fmt(lin["force"]["r2"], 4),
+            _fmt(lin["slope_deviation_pct"]),
+            _fmt(hy["loop_area_an_mean"], 1),
+            _fmt(hy["max_branch_gap_a"], 3),
+            _fmt(hy["branch_ratio"], 3),
             _fmt(hy["higher_branch"]),
         )
     console.print(health)
     console.print(res)
     if show_cycles and doc["cycles"]:
         cyc = Table(title="Cycles", title_justify="left")
-        for col in ("file", "cycle", "RMSE N", "% peak", "max|e| N", "loop A N", "gap A",
-                    "ratio", "higher"):
+        for col in ("file", "cycle", "RMSE N", "% peak", "max|e| N", "loop A N", "gap A", "ratio", "higher"):
             cyc.add_column(col, justify="left" if col in ("file", "higher") else "right")
         for c in doc["cycles"]:
             t, hy = c["tracking"], c["hysteresis"]
             cyc.add_row(
-                names[c["path"]], str(c["cycle"]), _fmt(t["rmse_n"]), _fmt(t["rmse_pct_peak"]),
-                _fmt(t["max_abs_error_n"]), _fmt(hy["loop_area_an"], 1),
-                _fmt(hy["max_branch_gap_a"], 3), _fmt(hy["branch_ratio"], 3),
+                names[c["path"]],
+                str(c["cycle"]),
+                _fmt(t["rmse_n"]),
+                _fmt(t["rmse_pct_peak"]),
+                _fmt(t["max_abs_error_n"]),
+                _fmt(hy["loop_area_an"], 1),
+                _fmt(hy["max_branch_gap_a"], 3),
+                _fmt(hy["branch_ratio"], 3),
                 _fmt(hy["higher_branch"]),
             )
         console.print(cyc)
@@ -159,8 +183,8 @@ def register(app: typer.Typer) -> None:
     @user_errors
     def analyze(
         paths: list[Path] = typer.Argument(
-            ..., help="Trial files (.h5), or folders: every *.h5 inside, sorted; or one sweep "
-            "table (.parquet).",
+            ...,
+            help="Trial files (.h5), or folders: every *.h5 inside, sorted; or one sweep table (.parquet).",
             show_default=False,
         ),
         json_out: bool = typer.Option(
@@ -170,9 +194,7 @@ def register(app: typer.Typer) -> None:
             None, "--csv", help="Write the per-cycle table to this CSV file.", metavar="PATH"
         ),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing --csv file."),
-        cycles: bool = typer.Option(
-            True, "--cycles/--no-cycles", help="Show the per-cycle table (terminal output)."
-        ),
+        cycles: bool = typer.Option(True, "--cycles/--no-cycles", help="Show the per-cycle table (terminal output)."),
     ) -> None:
         """Tracking error, virtual-spring linearity, cable hysteresis and trial health of trial
         files (design/metrics.md), pooled, per file and per cycle.

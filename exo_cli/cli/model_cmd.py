@@ -175,9 +175,7 @@ def rom_command(
 @user_errors
 def steer_command(
     discs: int = typer.Option(20, "--discs", "-n", help="Number of discs (joints) n."),
-    offset_m: float = typer.Option(
-        0.030, "--offset", help="Cable offset from the backbone \\[m] (chord model)."
-    ),
+    offset_m: float = typer.Option(0.030, "--offset", help="Cable offset from the backbone \\[m] (chord model)."),
     max_bend_deg: float = typer.Option(100.0, "--max-bend", help="Largest bending \\[deg]."),
     step_deg: float = typer.Option(10.0, "--step", help="Bending step \\[deg]."),
     as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
@@ -235,8 +233,7 @@ def steer_command(
     _print(
         table,
         [
-            "chord model: rigid joints, uniform bending, n x 2 a sin(bend / 2n); linear within "
-            "0.5 mm.",
+            "chord model: rigid joints, uniform bending, n x 2 a sin(bend / 2n); linear within 0.5 mm.",
             "calibrated: quadratic through (0, 0) and the paper's points; the paper's data are "
             "not linear, so the curvature is not geometric (compliance or backlash through the "
             "Bowden cable).",
@@ -251,13 +248,9 @@ def steer_command(
 @user_errors
 def forces_command(
     discs: int = typer.Option(20, "--discs", "-n", help="Number of discs n (odd or even)."),
-    cable_force_n: float = typer.Option(
-        200.0, "--cable-force", help="Cable force F_c on the distal disc \\[N]."
-    ),
+    cable_force_n: float = typer.Option(200.0, "--cable-force", help="Cable force F_c on the distal disc \\[N]."),
     r1_m: float = typer.Option(0.030, "--r1", help="Moment arm r1 of the cable \\[m]."),
-    r2_m: float = typer.Option(
-        0.015, "--r2", help="Moment arm r2 of the backbone reaction \\[m] (not published)."
-    ),
+    r2_m: float = typer.Option(0.015, "--r2", help="Moment arm r2 of the backbone reaction \\[m] (not published)."),
     as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
 ) -> None:
     """Per-disc force balance of the continuum mechanism, eq. 4-8 as published (flags shown)."""
@@ -326,9 +319,7 @@ def _transmission(spec: str, r1_m: float, exo_arm_m: float) -> Any:
     try:
         ratio = float(spec)
     except ValueError:
-        raise ConfigError(
-            f"--transmission must be 'paper', 'cable-lever' or a number, got '{spec}'."
-        ) from None
+        raise ConfigError(f"--transmission must be 'paper', 'cable-lever' or a number, got '{spec}'.") from None
     return Transmission(exo_force_per_tension=ratio, reading="given")
 
 
@@ -360,9 +351,7 @@ def spine_command(
     load_kg: float | None = typer.Option(
         None, "--load", help="Load lifted \\[kg]; default 15, or the trial's load_kg."
     ),
-    erector_arm_m: float = typer.Option(
-        0.06, "--erector-arm", help="Erector spinae moment arm D_e \\[m] (0.05-0.06)."
-    ),
+    erector_arm_m: float = typer.Option(0.06, "--erector-arm", help="Erector spinae moment arm D_e \\[m] (0.05-0.06)."),
     exo_arm_m: float | None = typer.Option(
         None, "--exo-arm", help="Lever D_exo of the force on the back \\[m]; default 0.35 scaled."
     ),
@@ -372,9 +361,7 @@ def spine_command(
     peak_force_n: float = typer.Option(
         250.0, "--peak-force", help="Prescribed assistance at full flexion \\[N] (no --trial)."
     ),
-    start_deg: float = typer.Option(
-        110.0, "--start", help="Trunk angle at the start of the prescribed lift \\[deg]."
-    ),
+    start_deg: float = typer.Option(110.0, "--start", help="Trunk angle at the start of the prescribed lift \\[deg]."),
     duration_s: float = typer.Option(4.0, "--duration", help="Prescribed lift duration \\[s]."),
     transmission: str = typer.Option(
         "paper",
@@ -420,8 +407,7 @@ def spine_command(
         "eq. 9-11 corrected (models.md): horizontal levers = length x sin(trunk angle); disc "
         f"angle alpha = {disc_angle_scale:g} x trunk angle; F_exo projected on the disc axes; "
         "F_e clipped at 0.",
-        "erector F_e = lumped muscle force of eq. 9; never compare it with the paper's 33.5 N mean "
-        "per-fascicle force.",
+        "erector F_e = lumped muscle force of eq. 9; never compare it with the paper's 33.5 N mean per-fascicle force.",
         "peak-to-peak compares maxima at different instants (the paper's reading); "
         "same-instant is the assisted value at the time of the unassisted peak.",
     ]
@@ -512,8 +498,7 @@ def spine_command(
         )
         return
     forces = _table(
-        f"Recorded assistance: {trial} ({len(rel.cycles)} cycles, status "
-        f"{trial_obj.attrs.get('status')})",
+        f"Recorded assistance: {trial} ({len(rel.cycles)} cycles, status {trial_obj.attrs.get('status')})",
         ["cycle", "peak tension T [N]", "peak F_exo [N]", "peak exo moment [N m]"],
     )
     relief = _table(

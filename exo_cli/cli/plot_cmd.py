@@ -76,8 +76,7 @@ def plot_figures(
         unknown = [n for n in only if n not in specs]
         if unknown:
             raise ExoError(
-                f"unknown figure {', '.join(repr(u) for u in unknown)}; the figures are: "
-                f"{', '.join(sorted(specs))}.",
+                f"unknown figure {', '.join(repr(u) for u in unknown)}; the figures are: {', '.join(sorted(specs))}.",
                 exit_code=2,
             )
         selected = [specs[n] for n in dict.fromkeys(only)]
@@ -111,12 +110,9 @@ def plot_figures(
     existing = [t for t in targets if t.exists()]
     if existing and not force:
         more = f" (and {len(existing) - 1} more)" if len(existing) > 1 else ""
-        raise OutputExistsError(
-            f"{existing[0]}: the figure exists{more}; use --force to overwrite."
-        )
+        raise OutputExistsError(f"{existing[0]}: the figure exists{more}; use --force to overwrite.")
     out.mkdir(parents=True, exist_ok=True)
-    ctx = FigureContext(trials=trials, analysis=analyze_trials(trials) if trials else None,
-                        extra=extra)
+    ctx = FigureContext(trials=trials, analysis=analyze_trials(trials) if trials else None, extra=extra)
     for problem in (ctx.analysis or {}).get("problems", []):
         echo_err(f"warning: {problem['reason']} It is not drawn.")
     written: list[Path] = []
@@ -139,20 +135,22 @@ def register(app: typer.Typer) -> None:
     @user_errors
     def plot_figures_cmd(
         files: list[Path] | None = typer.Argument(
-            None, help="Trial files (.h5) or folders of them, or a sweep table (.parquet); "
-            "none: model figures only.",
+            None,
+            help="Trial files (.h5) or folders of them, or a sweep table (.parquet); none: model figures only.",
             show_default=False,
         ),
         out: Path = typer.Option(Path("figures"), "--out", "-o", help="Output folder."),
-        fmt: str = typer.Option(
-            "png,pdf,svg", "--format", "-f", help="Comma-separated: png, pdf, svg."
-        ),
+        fmt: str = typer.Option("png,pdf,svg", "--format", "-f", help="Comma-separated: png, pdf, svg."),
         only: list[str] | None = typer.Option(
-            None, "--only", help="Only these figures (NAME[,NAME]; repeatable).",
+            None,
+            "--only",
+            help="Only these figures (NAME[,NAME]; repeatable).",
             metavar="NAMES",
         ),
         width: str | None = typer.Option(
-            None, "--width", help="Force every figure to IEEE 'single' (3.5 in) or 'double' "
+            None,
+            "--width",
+            help="Force every figure to IEEE 'single' (3.5 in) or 'double' "
             "(7.16 in) column width (default: each figure's own).",
         ),
         force: bool = typer.Option(False, "--force", help="Overwrite existing figure files."),
@@ -172,8 +170,7 @@ def register(app: typer.Typer) -> None:
                 kind = "trials" if spec.needs_trials else "models"
                 typer.echo(f"{name:22s} [{kind}] {spec.description}")
             return
-        formats = tuple(dict.fromkeys(f.strip().lower().lstrip(".") for f in fmt.split(",")
-                                      if f.strip()))
+        formats = tuple(dict.fromkeys(f.strip().lower().lstrip(".") for f in fmt.split(",") if f.strip()))
         bad = [f for f in formats if f not in FORMATS]
         if bad or not formats:
             raise ExoError(
@@ -184,8 +181,14 @@ def register(app: typer.Typer) -> None:
         if width is not None and width not in ("single", "double"):
             raise ExoError(f"--width must be 'single' or 'double', not '{width}'.", exit_code=2)
         _, problems = plot_figures(
-            list(files or []), out, formats=formats, only=_split(only) or None, width=width,
-            force=force, echo=typer.echo, echo_err=lambda m: typer.echo(m, err=True),
+            list(files or []),
+            out,
+            formats=formats,
+            only=_split(only) or None,
+            width=width,
+            force=force,
+            echo=typer.echo,
+            echo_err=lambda m: typer.echo(m, err=True),
         )
         if problems:
             raise typer.Exit(1)

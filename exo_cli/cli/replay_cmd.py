@@ -31,7 +31,8 @@ def replay(
     )
     _print_fit(r.cycles, r.twin, r.nominal)
     typer.echo(
-        f"  tracking RMSE: recorded {r.rmse_recorded_n:.2f} N, twin {r.rmse_twin_n:.2f} N, nominal {r.rmse_nominal_n:.2f} N"
+        f"  tracking RMSE: recorded {r.rmse_recorded_n:.2f} N, twin {r.rmse_twin_n:.2f} N, "
+        f"nominal {r.rmse_nominal_n:.2f} N"
     )
     if figures:
         from exo_cli.figures.twin_figs import draw_replay_figures

@@ -59,10 +59,21 @@ def replay_cycle(ctx: FigureContext) -> Figure:
     idx_r = idx[idx < n_rep]
     with publication_style():
         fig, axes = new_figure("single", aspect=1.25, nrows=3, sharex=True, squeeze=False)
+        from exo_cli.twin.replay import signal_of
+
+        def get_force(s: Signals, i: np.ndarray) -> np.ndarray:
+            return np.asarray(signal_of(s, "force")[i])
+
+        def get_current(s: Signals, i: np.ndarray) -> np.ndarray:
+            return np.asarray(signal_of(s, "motor_current")[i])
+
+        def get_error(s: Signals, i: np.ndarray) -> np.ndarray:
+            return np.asarray(signal_of(s, "tracking_error")[i])
+
         rows = (
-            ("cable force", "N", lambda s, i: np.asarray(s["force"])[i]),
-            ("motor current", "A", lambda s, i: np.asarray(s["motor_current"])[i]),
-            ("tracking error F - F_r", "N", lambda s, i: (np.asarray(s["force"]) - np.asarray(s["force_ref"]))[i]),
+            ("cable force", "N", get_force),
+            ("motor current", "A", get_current),
+            ("tracking error F - F_r", "N", get_error),
         )
         for ax, (what, unit, get) in zip(axes[:, 0], rows, strict=True):
             ax.plot(t, get(rec, idx), color=REC_COLOR, linewidth=0.6, label="recorded")

@@ -184,7 +184,7 @@ def velocity_loop(rec: Recording, cycles: Sequence[int]) -> tuple[float, float, 
         wv = 1.0 / max(tau_ticks, 1e-3)  # rad per tick
         num, den, _ = cont2discrete(([wv, ratio_i * wv * wv], [1.0, wv, ratio_i * wv * wv]), 1.0, method="zoh")
         y = lfilter(np.ravel(num), den, vref)
-        return np.interp(k - delay_ticks, k, y)
+        return np.asarray(np.interp(k - delay_ticks, k, y), dtype=np.float64)
 
     def fit(mask: np.ndarray) -> tuple[float, float]:
         r = least_squares(
@@ -233,7 +233,10 @@ def transmission(
     i = np.asarray(s["motor_current"], dtype=np.float64)
     w = np.asarray(s["motor_velocity"], dtype=np.float64)
     q = np.asarray(s["motor_position"], dtype=np.float64)
-    lp = lambda x: _zero_phase_lowpass(x, 20.0 / rate)  # noqa: E731
+
+    def lp(x: np.ndarray) -> np.ndarray:
+        return _zero_phase_lowpass(x, 20.0 / rate)
+
     f_s, i_s, w_s = lp(f), lp(i), lp(w)
     tau = 1.0 / (2.0 * math.pi * lowpass_hz) if lowpass_hz > 0 else 0.0
     f_true = f_s + tau * np.gradient(f_s) * rate  # undo the load cell's first-order filter
@@ -298,7 +301,7 @@ def stiffness(
         p, c0, la, lb = x
         a, b = math.exp(la), math.exp(lb)
         ff = f_true[m]
-        return c0 + np.log1p(a * ff / b) / a + tension[m] / kb - p * theta[m] - xp[m]
+        return np.asarray(c0 + np.log1p(a * ff / b) / a + tension[m] / kb - p * theta[m] - xp[m], dtype=np.float64)
 
     x0 = np.array(
         [
@@ -668,8 +671,8 @@ def _report(
 
     def direct(key: str, name: str, scale: float = 1.0) -> None:
         lo, hi = _ci(ci, name)
-        if lo is None or name not in method:
-            params[key] = Estimate(flat[key], method="nominal" if name not in method else method[name])
+        if lo is None or hi is None or name not in method:
+            params[key] = Estimate(flat[key], method=method.get(name, "nominal"))
             return
         params[key] = Estimate(flat[key], lo * scale, hi * scale, method[name])
 

@@ -261,8 +261,8 @@ def simulate(
 # --- fit -----------------------------------------------------------------------------------------
 def signal_of(signals: Mapping[str, np.ndarray], name: str) -> np.ndarray:
     if name == "tracking_error":
-        return np.asarray(signals["force"]) - np.asarray(signals["force_ref"])
-    return np.asarray(signals[name])
+        return np.asarray(signals["force"], dtype=np.float64) - np.asarray(signals["force_ref"], dtype=np.float64)
+    return np.asarray(signals[name], dtype=np.float64)
 
 
 def fit_percent(y: np.ndarray, y_hat: np.ndarray) -> float:

@@ -151,7 +151,11 @@ def _bad_plant(d: Path, text: str) -> list[str]:
 
 CASES = [
     ("too-short", _short, ["2 complete cycle(s), too short to identify", "--cycles"]),
-    ("no-motor-position", _no_motor_position, ["motor_position is missing", "written before it was added", "exo analyze"]),
+    (
+        "no-motor-position",
+        _no_motor_position,
+        ["motor_position is missing", "written before it was added", "exo analyze"],
+    ),
     ("aborted", _aborted, ["aborted", "complete cycle(s)", "at least 3"]),
     ("plant-unknown-key", lambda d: _bad_plant(d, "muu = 0.1"), ["bad.toml", "plant.cable.muu is not a known key"]),
     ("plant-out-of-range", lambda d: _bad_plant(d, "mu = 3.0"), ["bad.toml", "plant.cable.mu must be at most 1"]),

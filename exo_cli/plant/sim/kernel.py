@@ -402,7 +402,7 @@ def _advance_one(
 def recorded_angle(rec: np.ndarray, tick: int) -> float:
     """The true trunk angle of a recorded-motion table at the start of ``tick`` (held after
     its end)."""
-    return rec[min(max(tick, 0), rec.shape[0] - 1), R_TRUE]
+    return float(rec[min(max(tick, 0), rec.shape[0] - 1), R_TRUE])
 
 
 @nb.njit(cache=True)

@@ -1,0 +1,115 @@
+"""The recovery check of issue 12: plants drawn at random across ``design/plant.md``'s ranges,
+each run closed loop, its files stripped of ``/truth`` and of the plant values, identified, and
+the identified intervals and replay fits compared with the truth. Used by the heavy test and by
+``benchmarks/bench_twin.py``; not part of the command line."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from exo_cli.plant.sim.params import DEG
+
+#: design/plant.md's ranges ([E]) for what the draw varies
+RANGES: dict[str, tuple[float, float]] = {
+    "cable.mu": (0.05, 0.2),
+    "cable.stiffness_n_per_m": (20_000.0, 60_000.0),
+    "cable.pretension_n": (5.0, 20.0),
+    "interface.stiffness_low_n_per_m": (2000.0, 5000.0),
+    "interface.stiffness_scale": (0.5, 2.0),
+    "interface.damping_n_s_per_m": (100.0, 500.0),
+    "interface.bending_ratio": (0.4, 0.8),
+    "drive.velocity_bandwidth_hz": (50.0, 200.0),
+    "drive.can_delay_s": (0.001, 0.002),
+    "drive.sensor_delay_s": (0.001, 0.002),
+    "load_cell.lowpass_hz": (20.0, 50.0),
+    "load_cell.noise_rms_n": (0.1, 0.5),
+    "motor.coulomb_nm": (0.01, 0.05),
+    "motor.backlash_rad": (0.2 * DEG, 1.5 * DEG),
+}
+
+
+def draw_plant(rng: np.random.Generator) -> dict[str, float]:
+    flat = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in RANGES.items()}
+    # tangent stiffness 10-20 N/mm near 200 N: the stiffening from the drawn k_low
+    k200 = float(rng.uniform(10_000.0, 20_000.0))
+    flat["interface.stiffening_per_m"] = (k200 - flat["interface.stiffness_low_n_per_m"]) / 200.0
+    return flat
+
+
+def strip(path: Path) -> None:
+    """Remove /truth and every plant value from a trial file, in place."""
+    import h5py
+
+    with h5py.File(path, "r+") as f:
+        if "truth" in f:
+            del f["truth"]
+        cfg = json.loads(f.attrs["config_json"])
+        cfg["plant"] = {}
+        cfg["protocol"]["plant"] = {}
+        cfg["protocol"]["subjects"] = [dict(s, plant={}) for s in cfg["protocol"]["subjects"]]
+        cfg["subject"]["plant"] = {}
+        f.attrs["config_json"] = json.dumps(cfg)
+
+
+@dataclass
+class Case:
+    truth: dict[str, float]
+    identified: dict[str, tuple[float, float | None, float | None]]
+    inside: dict[str, bool]
+    twin_fit: dict[str, float]
+    nominal_fit: dict[str, float]
+    rmse_recorded_n: float
+    rmse_twin_n: float
+    wall_s: float
+
+
+def run_case(protocol_path: Path, out: Path, seed: int, *, cycles: int = 10, refine_nfev: int = 6) -> Case:
+    import time
+
+    from exo_cli.protocol import load_protocol
+    from exo_cli.run.session import SessionOptions, run_session
+    from exo_cli.twin.identify import identify, true_lumped
+    from exo_cli.twin.replay import load_recording, mean_plant, rmse_tracking, simulate
+
+    rng = np.random.default_rng(seed)
+    flat = draw_plant(rng)
+    overrides: dict[str, Any] = {f"plant.{k}": v for k, v in flat.items()}
+    overrides["timing.cycles"] = cycles
+    proto = load_protocol(protocol_path, overrides)
+    subject = proto.subjects[0]
+    true = proto.sim_params[subject.id]
+    res = run_session(proto, [subject], SessionOptions(out=out, seed=seed, force=True))
+    path = res.outcomes[0].path
+    strip(path)
+    t0 = time.perf_counter()
+    ident = identify([path], refine_nfev=refine_nfev)
+    wall = time.perf_counter() - t0
+    pf = ident.plant_file
+    tl = true_lumped(true)
+    found: dict[str, tuple[float, float | None, float | None]] = {}
+    for name, v in pf.lumped.items():
+        if v.ci95_low is not None:
+            found[name] = (v.estimate, v.ci95_low, v.ci95_high)
+    for key, e in pf.identifiable().items():
+        found[key] = (e.estimate, e.ci95_low, e.ci95_high)
+    inside = {
+        k: bool(lo is not None and hi is not None and lo <= tl[k] <= hi) for k, (_, lo, hi) in found.items() if k in tl
+    }
+    rec = load_recording(path)
+    hold = list(pf.fit.cycles)
+    twin_sim = simulate(rec, [mean_plant(pf.sim_params())])[0]
+    return Case(
+        truth={k: tl[k] for k in found if k in tl},
+        identified=found,
+        inside=inside,
+        twin_fit=pf.fit.twin,
+        nominal_fit=pf.fit.nominal,
+        rmse_recorded_n=rmse_tracking(rec.signals, hold),
+        rmse_twin_n=rmse_tracking(twin_sim.signals, hold),
+        wall_s=wall,
+    )
