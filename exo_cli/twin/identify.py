@@ -108,13 +108,20 @@ def _ar_noise(f: np.ndarray, frac: float) -> tuple[float, float]:
     through the drive's return transport, which interpolates two ticks: y = (1-f) x[k] + f x[k-1]
     (an ARMA(1,1): phi is the ratio of the lag-2 and lag-1 autocovariances)."""
     f = f - np.mean(f)
+    c0 = float(np.dot(f, f)) / f.size
     c1 = float(np.dot(f[:-1], f[1:])) / f.size
     c2 = float(np.dot(f[:-2], f[2:])) / f.size
     phi = c2 / c1 if c1 > 0 else float("nan")
     if not np.isfinite(phi):
         return float("nan"), float("nan")
     phi = min(max(phi, 1e-3), 0.999)
-    var_x = float(np.var(f)) / ((1 - frac) ** 2 + frac**2 + 2 * frac * (1 - frac) * phi)
+    # B = f (1 - f) from c1 / c0 = (phi (1 - 2B) + B (1 + phi^2)) / (1 - 2B + 2B phi); the
+    # transport's interpolation fraction is then told by the data (``frac`` is the fallback)
+    r = c1 / c0
+    den = (1.0 - phi) * (1.0 - phi + 2.0 * r)
+    b = (r - phi) / den if den > 0 else frac * (1.0 - frac)
+    b = min(max(b, 0.0), 0.25)
+    var_x = c0 / (1.0 - 2.0 * b + 2.0 * b * phi)
     a = 1.0 - phi
     return phi, math.sqrt(var_x * (2.0 - a) / a)
 
@@ -163,43 +170,58 @@ def load_cell_from_tare(rec: Recording, sensor_delay_s: float) -> tuple[float, f
     )
 
 
-def velocity_loop(rec: Recording, cycles: Sequence[int]) -> tuple[float, float, list[float], list[float]]:
-    """Round-trip delay (s) and velocity-loop bandwidth (Hz) from velocity_ref -> motor_velocity:
-    w = delay_D( lag_tau( w_ref ) ), fitted by least squares; also per cycle."""
-    from scipy.optimize import least_squares
-    from scipy.signal import cont2discrete, lfilter
-
+def velocity_loop(
+    rec: Recording, cycles: Sequence[int]
+) -> tuple[float, float, float, list[float], list[float], list[float]]:
+    """Round-trip delay (s), velocity-loop bandwidth (Hz) and PI ratio from the drive's own law:
+    its velocity PI sets the current reference from the velocity error, i_ref = kp e + ki int e,
+    e = w_ref (sent D = can + sensor delay earlier than the current it causes is measured) - w.
+    Differenced, Delta i = kp Delta e + ki e dt is linear in (kp, ki) for each D: a grid over D,
+    least squares for the gains. With kp = J w_v / K_t and ki = kp w_v r (``plant.pack_params``;
+    J and K_t the nameplate values) the bandwidth w_v / 2 pi and the ratio r follow.
+    Returns the pooled values and the per-cycle ones."""
     s = rec.signals
     vref = np.asarray(s["velocity_ref"], dtype=np.float64)
     w = np.asarray(s["motor_velocity"], dtype=np.float64)
+    i = np.asarray(s["motor_current"], dtype=np.float64)
+    mode = np.asarray(s.get("drive_mode", np.ones_like(vref)), dtype=np.float64)
     rate = rec.rate_hz
+    dt = 1.0 / rate
     k = np.arange(vref.size, dtype=np.float64)
-
-    ratio_i = NOMINAL.drive.velocity_integral_ratio
-
-    def model(x: np.ndarray) -> np.ndarray:
-        # the drive's PI on the rotor inertia (``plant.pack_params``: kp = J w_v / K_t, zero at
-        # ratio x w_v): w / w_ref = (w_v s + r w_v^2) / (s^2 + w_v s + r w_v^2), then the delay
-        delay_ticks, tau_ticks = x
-        wv = 1.0 / max(tau_ticks, 1e-3)  # rad per tick
-        num, den, _ = cont2discrete(([wv, ratio_i * wv * wv], [1.0, wv, ratio_i * wv * wv]), 1.0, method="zoh")
-        y = lfilter(np.ravel(num), den, vref)
-        return np.asarray(np.interp(k - delay_ticks, k, y), dtype=np.float64)
-
-    def fit(mask: np.ndarray) -> tuple[float, float]:
-        r = least_squares(
-            lambda x: (model(x) - w)[mask], x0=[3.0, 1.6], bounds=([0.0, 0.05], [20.0, 20.0]), x_scale=[1.0, 1.0]
-        )
-        return float(r.x[0]) / rate, rate / (2.0 * math.pi * float(r.x[1]))
-
+    tau_i = rate / (2.0 * math.pi * NOMINAL.drive.current_bandwidth_hz)  # current loop lag, ticks
+    w_lag = np.interp(k - tau_i, k, w)
+    kt = rec.protocol.body.controller.transmission.torque_constant_nm_per_a
+    inertia = NOMINAL.motor.inertia_kg_m2
     cyc = np.asarray(s["cycle"])
-    d, bw = fit(cycle_mask(cyc, cycles))
-    per_d, per_bw = [], []
-    for c in cycles:
-        dc, bc = fit(cycle_mask(cyc, [c]))
-        per_d.append(dc)
-        per_bw.append(bc)
-    return d, bw, per_d, per_bw
+    enabled = (mode == 1) & np.isfinite(i) & np.isfinite(w)
+    enabled[1:] &= enabled[:-1]
+    di = np.diff(i, prepend=i[0])
+
+    def gains(d: float, mask: np.ndarray) -> tuple[float, float, float]:
+        e = np.interp(k[mask] - d - tau_i, k, vref) - w_lag[mask]
+        e_prev = np.interp(k[mask] - 1.0 - d - tau_i, k, vref) - np.interp(k[mask] - 1.0 - tau_i, k, w)
+        X = np.column_stack([e - e_prev, e * dt])
+        coef, *_ = np.linalg.lstsq(X, di[mask], rcond=None)
+        return float(np.sum((X @ coef - di[mask]) ** 2)), float(coef[0]), float(coef[1])
+
+    def fit(mask: np.ndarray, around: float | None = None) -> tuple[float, float, float]:
+        if mask.sum() < 200:
+            return float("nan"), float("nan"), float("nan")
+        # coarse grid, then a fine one around its best (ticks)
+        coarse = np.arange(0.0, 10.0, 0.25) if around is None else np.arange(around - 0.5, around + 0.5, 0.125)
+        d0 = min(coarse, key=lambda d: gains(float(d), mask)[0])
+        fine = np.arange(d0 - 0.25, d0 + 0.25, 0.025)
+        d = float(min(fine, key=lambda dd: gains(float(dd), mask)[0]))
+        _, kp, ki = gains(d, mask)
+        wv = kp * kt / inertia
+        # the drive holds each command for a tick (zero-order hold): half a tick of it is delay
+        # the interpolated reference above does not see
+        return (d - 0.5) / rate, wv / (2.0 * math.pi), ki / (kp * wv) if kp > 0 and wv > 0 else float("nan")
+
+    base = enabled & (cyc >= 0)
+    d, bw, ratio = fit(base & cycle_mask(cyc, cycles))
+    per = [fit(base & cycle_mask(cyc, [c]), around=d * rate + 0.5) for c in cycles]
+    return d, bw, ratio, [p[0] for p in per], [p[1] for p in per], [p[2] for p in per]
 
 
 def _since_reversal(q: np.ndarray) -> np.ndarray:
@@ -409,6 +431,7 @@ def plant_flat(d: dict[str, float]) -> dict[str, float]:
         "interface.cable_per_bend_m_per_rad": d["payout_m_per_rad"] / gamma,
         "interface.bending_ratio": gamma,
         "drive.velocity_bandwidth_hz": d["velocity_bandwidth_hz"],
+        "drive.velocity_integral_ratio": min(max(d.get("velocity_integral_ratio", 0.2), 0.0), 1.0),
         "drive.can_delay_s": 0.5 * d["round_trip_delay_s"],
         "drive.sensor_delay_s": 0.5 * d["round_trip_delay_s"],
         "load_cell.lowpass_hz": d["lowpass_hz"],
@@ -570,16 +593,22 @@ def identify(
     say("drive: velocity loop and round-trip delay")
     if closed:
         vals = [velocity_loop(r, splits[recs.index(r)].train) for r in closed]
-        est["round_trip_delay_s"] = float(np.mean([v[0] for v in vals]))
-        est["velocity_bandwidth_hz"] = float(np.mean([v[1] for v in vals]))
-        ci["round_trip_delay_s"] = _interval(est["round_trip_delay_s"], [x for v in vals for x in v[2]])
-        ci["velocity_bandwidth_hz"] = _interval(est["velocity_bandwidth_hz"], [x for v in vals for x in v[3]])
-        method["round_trip_delay_s"] = method["velocity_bandwidth_hz"] = (
-            "velocity_ref -> motor_velocity: the drive's PI loop on the rotor inertia, delayed (least squares)"
-        )
+        for j, key in enumerate(("round_trip_delay_s", "velocity_bandwidth_hz", "velocity_integral_ratio")):
+            est[key] = float(np.mean([v[j] for v in vals]))
+            lo_, hi_ = _interval(est[key], [x for v in vals for x in v[3 + j]])
+            # resolution of the regression's model (the delay grid and the tick-level hold of
+            # the reference; the drive's 20 kHz PI read at 1 kHz): the interval is never narrower
+            floor = {"round_trip_delay_s": 0.25 / recs[0].rate_hz, "velocity_bandwidth_hz": 0.03 * est[key]}.get(
+                key, 0.0
+            )
+            ci[key] = (min(lo_, est[key] - floor), max(hi_, est[key] + floor))
+            method[key] = (
+                "the drive's velocity PI: current against the delayed velocity error (regression over a delay grid)"
+            )
     else:
         est["round_trip_delay_s"] = NOMINAL.drive.can_delay_s + NOMINAL.drive.sensor_delay_s
         est["velocity_bandwidth_hz"] = NOMINAL.drive.velocity_bandwidth_hz
+        est["velocity_integral_ratio"] = NOMINAL.drive.velocity_integral_ratio
 
     # load cell from the tares (pooled over files: mean of the estimates)
     say("load cell: filter and noise from the upright tare")
@@ -679,6 +708,10 @@ def _report(
     direct("load_cell.lowpass_hz", "lowpass_hz")
     direct("load_cell.noise_rms_n", "noise_rms_n")
     direct("drive.velocity_bandwidth_hz", "velocity_bandwidth_hz")
+    params["drive.velocity_integral_ratio"] = Estimate(
+        flat["drive.velocity_integral_ratio"],
+        method="the drive's velocity PI regression (no interval: about 15 % low on simulated recordings)",
+    )
     params["cable.stiffness_n_per_m"] = Estimate(
         flat["cable.stiffness_n_per_m"],
         method="nominal",
@@ -781,6 +814,7 @@ def true_lumped(p: SimParams) -> dict[str, float]:
         "cable.stiffness_n_per_m": p.cable.stiffness_n_per_m,
         "cable.initial_slack_m": p.cable.initial_slack_m,
         "drive.velocity_bandwidth_hz": p.drive.velocity_bandwidth_hz,
+        "drive.velocity_integral_ratio": p.drive.velocity_integral_ratio,
         "interface.damping_n_s_per_m": p.interface.damping_n_s_per_m,
         "load_cell.lowpass_hz": p.load_cell.lowpass_hz,
         "load_cell.noise_rms_n": p.load_cell.noise_rms_n,

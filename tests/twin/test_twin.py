@@ -172,3 +172,35 @@ def test_bad_input(tmp_path: Path, setup: object, words: list[str]) -> None:
     for w in words:
         assert w in line, (w, line)
     assert not (tmp_path / "p.toml").exists()
+
+
+def test_recorded_motion_mode_reproduces_the_prescribed_run(trial4: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Fed the true angle (from /truth) and the IMU samples the prescribed run recorded, the
+    recorded-motion mode gives back the same trial sample for sample: the mode changes where the
+    motion comes from, nothing else."""
+    from exo_cli.plant.sim import kernel as K
+    from exo_cli.trial.reader import load_trial
+    from exo_cli.twin import replay as R
+
+    trial = load_trial(trial4)
+    assert trial.truth is not None
+    rec = load_recording(trial4)
+    n = rec.n
+    table = np.zeros((n + 1, K.N_REC))
+    table[:n, K.R_TRUE] = trial.truth["trunk_angle"]
+    table[n, K.R_TRUE] = table[n - 1, K.R_TRUE]
+    raw = rec.signals["trunk_angle"].copy()
+    raw[rec.tare_ticks :] += rec.tare_angle_rad
+    table[:n, K.R_ANGLE] = raw
+    table[:n, K.R_RATE] = rec.signals["trunk_velocity"]
+    table[:n, K.R_ACC] = rec.signals["trunk_acceleration"]
+    # the prescribed motion's cycle (its sheath bend), from the plant's description
+    starts = np.asarray(trial.config["plant"]["motion_starts_s"])
+    cyc = np.clip(np.searchsorted(starts, trial.signals["time"], side="right") - 1, 0, starts.size - 2)
+    table[:n, K.R_CYCLE] = cyc
+    table[n, K.R_CYCLE] = cyc[-1]
+    monkeypatch.setattr(R, "motion_table", lambda *_a, **_k: table)
+    params = load_protocol(PROTOCOL).sim_params["S1"]
+    sim = simulate(rec, [params], seed=2)[0]
+    np.testing.assert_allclose(sim.signals["force"], rec.signals["force"], atol=1e-6)
+    np.testing.assert_allclose(sim.signals["motor_current"], rec.signals["motor_current"], atol=1e-6)
