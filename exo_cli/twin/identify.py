@@ -170,58 +170,153 @@ def load_cell_from_tare(rec: Recording, sensor_delay_s: float) -> tuple[float, f
     )
 
 
-def velocity_loop(
-    rec: Recording, cycles: Sequence[int]
-) -> tuple[float, float, float, list[float], list[float], list[float]]:
-    """Round-trip delay (s), velocity-loop bandwidth (Hz) and PI ratio from the drive's own law:
-    its velocity PI sets the current reference from the velocity error, i_ref = kp e + ki int e,
-    e = w_ref (sent D = can + sensor delay earlier than the current it causes is measured) - w.
-    Differenced, Delta i = kp Delta e + ki e dt is linear in (kp, ki) for each D: a grid over D,
-    least squares for the gains. With kp = J w_v / K_t and ki = kp w_v r (``plant.pack_params``;
-    J and K_t the nameplate values) the bandwidth w_v / 2 pi and the ratio r follow.
-    Returns the pooled values and the per-cycle ones."""
+def velocity_loop(rec: Recording, cycles: Sequence[int]) -> tuple[float, float, list[float], list[float]]:
+    """Round-trip delay (s) and velocity-loop bandwidth (Hz) from velocity_ref -> motor_velocity:
+    the drive's PI on the rotor inertia, then the delay, fitted by least squares; also per cycle.
+    (A regression of the current on the delayed velocity error, the drive's own law, was tried:
+    the transport's interpolation of the measured signals biases its gains by up to 15 % on
+    simulated recordings, this one by up to 10 % and gives the better replays.)"""
+    from scipy.optimize import least_squares
+    from scipy.signal import cont2discrete, lfilter
+
     s = rec.signals
     vref = np.asarray(s["velocity_ref"], dtype=np.float64)
     w = np.asarray(s["motor_velocity"], dtype=np.float64)
-    i = np.asarray(s["motor_current"], dtype=np.float64)
-    mode = np.asarray(s.get("drive_mode", np.ones_like(vref)), dtype=np.float64)
     rate = rec.rate_hz
-    dt = 1.0 / rate
     k = np.arange(vref.size, dtype=np.float64)
-    tau_i = rate / (2.0 * math.pi * NOMINAL.drive.current_bandwidth_hz)  # current loop lag, ticks
-    w_lag = np.interp(k - tau_i, k, w)
-    kt = rec.protocol.body.controller.transmission.torque_constant_nm_per_a
-    inertia = NOMINAL.motor.inertia_kg_m2
+
+    ratio_i = NOMINAL.drive.velocity_integral_ratio
+    tau_i = rate / (2.0 * math.pi * NOMINAL.drive.current_bandwidth_hz)  # ticks
+
+    def model(x: np.ndarray) -> np.ndarray:
+        # the drive's PI on the rotor inertia (``plant.pack_params``: kp = J w_v / K_t, zero at
+        # ratio x w_v): w / w_ref = (w_v s + r w_v^2) / (s^2 + w_v s + r w_v^2), then the delay
+        delay_ticks, tau_ticks = x
+        wv = 1.0 / max(tau_ticks, 1e-3)  # rad per tick
+        # with the current loop's first-order lag tau_i (nominal): L = w_v (s + r w_v) / (s^2 (1 + tau_i s))
+        den_c = [tau_i, 1.0, wv, ratio_i * wv * wv]
+        num, den, _ = cont2discrete(([wv, ratio_i * wv * wv], den_c), 1.0, method="zoh")
+        y = lfilter(np.ravel(num), den, vref)
+        return np.asarray(np.interp(k - delay_ticks, k, y), dtype=np.float64)
+
+    def fit(mask: np.ndarray) -> tuple[float, float]:
+        r = least_squares(
+            lambda x: (model(x) - w)[mask], x0=[3.0, 1.6], bounds=([0.0, 0.05], [20.0, 20.0]), x_scale=[1.0, 1.0]
+        )
+        return float(r.x[0]) / rate, rate / (2.0 * math.pi * float(r.x[1]))
+
     cyc = np.asarray(s["cycle"])
-    enabled = (mode == 1) & np.isfinite(i) & np.isfinite(w)
-    enabled[1:] &= enabled[:-1]
-    di = np.diff(i, prepend=i[0])
+    d, bw = fit(cycle_mask(cyc, cycles))
+    per_d, per_bw = [], []
+    for c in cycles:
+        dc, bc = fit(cycle_mask(cyc, [c]))
+        per_d.append(dc)
+        per_bw.append(bc)
+    return d, bw, per_d, per_bw
 
-    def gains(d: float, mask: np.ndarray) -> tuple[float, float, float]:
-        e = np.interp(k[mask] - d - tau_i, k, vref) - w_lag[mask]
-        e_prev = np.interp(k[mask] - 1.0 - d - tau_i, k, vref) - np.interp(k[mask] - 1.0 - tau_i, k, w)
-        X = np.column_stack([e - e_prev, e * dt])
-        coef, *_ = np.linalg.lstsq(X, di[mask], rcond=None)
-        return float(np.sum((X @ coef - di[mask]) ** 2)), float(coef[0]), float(coef[1])
 
-    def fit(mask: np.ndarray, around: float | None = None) -> tuple[float, float, float]:
-        if mask.sum() < 200:
-            return float("nan"), float("nan"), float("nan")
-        # coarse grid, then a fine one around its best (ticks)
-        coarse = np.arange(0.0, 10.0, 0.25) if around is None else np.arange(around - 0.5, around + 0.5, 0.125)
-        d0 = min(coarse, key=lambda d: gains(float(d), mask)[0])
-        fine = np.arange(d0 - 0.25, d0 + 0.25, 0.025)
-        d = float(min(fine, key=lambda dd: gains(float(dd), mask)[0]))
-        _, kp, ki = gains(d, mask)
-        wv = kp * kt / inertia
-        # the drive holds each command for a tick (zero-order hold): half a tick of it is delay
-        # the interpolated reference above does not see
-        return (d - 0.5) / rate, wv / (2.0 * math.pi), ki / (kp * wv) if kp > 0 and wv > 0 else float("nan")
+def drive_replay(rec: Recording, params: Sequence[SimParams], n_ticks: int) -> np.ndarray:
+    """The recorded commands (mode, velocity and current references) sent to a batch of simulated
+    drives, the recorded motion driving the wearer: the motor velocity each would measure
+    (batch x ticks). The controller is left out, so the velocity's fast part is the drive's
+    response to the recorded reference, sample for sample, and not the loop's noise."""
+    from exo_cli.plant.base import C_CURRENT_REF, C_MODE, C_VELOCITY_REF, S_MOTOR_VELOCITY, new_commands, new_sensors
+    from exo_cli.plant.sim.plant import SimElement, SimPlant
+    from exo_cli.twin.replay import motion_table
 
-    base = enabled & (cyc >= 0)
-    d, bw, ratio = fit(base & cycle_mask(cyc, cycles))
-    per = [fit(base & cycle_mask(cyc, [c]), around=d * rate + 0.5) for c in cycles]
-    return d, bw, ratio, [p[0] for p in per], [p[1] for p in per], [p[2] for p in per]
+    timing = rec.protocol.body.timing
+    n = min(n_ticks, rec.n)
+    plant = SimPlant(
+        [SimElement(p, rec.subject.motion, 0, 0) for p in params],
+        timing,
+        recorded=np.stack([motion_table(rec, p.imu.latency_s, p.imu.rate_hz) for p in params]),
+    )
+    s = rec.signals
+    mode = np.asarray(s.get("drive_mode", np.ones(rec.n)), dtype=np.float64)
+    mode = np.where(mode < 0, 0.0, mode)
+    vref = np.asarray(s["velocity_ref"], dtype=np.float64)
+    cref = np.asarray(s["current_ref"], dtype=np.float64)
+    sensors, commands = new_sensors(len(params)), new_commands(len(params))
+    out = np.zeros((len(params), n))
+    for k in range(n):
+        plant.read(sensors)
+        out[:, k] = sensors[:, S_MOTOR_VELOCITY]
+        commands[:, C_MODE] = mode[k]
+        commands[:, C_VELOCITY_REF] = vref[k]
+        commands[:, C_CURRENT_REF] = cref[k]
+        plant.command(commands)
+        plant.advance()
+    return out
+
+
+#: the values the drive replay holds fixed (the drive's parameters are refined over them)
+_drive_base: dict[str, float] = {}
+
+
+def refine_drive(
+    rec: Recording, cycles: Sequence[int], delay_s: float, bandwidth_hz: float, *, max_nfev: int = 8
+) -> tuple[float, float, tuple[float, float], tuple[float, float], int]:
+    """The velocity loop's bandwidth and the round-trip delay by least squares on batched drive
+    replays (:func:`drive_replay`) of the training cycles, the residual the high-passed motor
+    velocity (what the drive's loop shapes; the slow part is the motion's); cluster-robust
+    95 % interval over the cycles. Returns (delay, bandwidth, their intervals, evaluations)."""
+    from scipy.optimize import least_squares
+    from scipy.signal import butter, sosfiltfilt
+
+    cyc = np.asarray(rec.signals["cycle"])
+    end = int(np.flatnonzero(cyc == max(cycles))[-1]) + 1
+    mask = cycle_mask(cyc, cycles)[:end]
+    sos = butter(2, 2.0 * 2.0 / rec.rate_hz, btype="highpass", output="sos")
+    w_rec = sosfiltfilt(sos, np.asarray(rec.signals["motor_velocity"][:end], dtype=np.float64))[mask]
+    scale = float(np.std(w_rec)) or 1.0
+    cache: dict[bytes, np.ndarray] = {}
+    evals = [0]
+    step = 0.02
+
+    def cand(x: np.ndarray) -> SimParams:
+        return params_of({**_drive_base, "round_trip_delay_s": math.exp(x[0]), "velocity_bandwidth_hz": math.exp(x[1])})
+
+    def points(x: np.ndarray) -> list[np.ndarray]:
+        return [x, x + np.array([step, 0.0]), x + np.array([0.0, step])]
+
+    def run(xs: list[np.ndarray]) -> list[np.ndarray]:
+        todo = [x for x in xs if x.tobytes() not in cache]
+        if todo:
+            evals[0] += 1
+            w = drive_replay(rec, [cand(x) for x in todo], end)
+            for j, x in enumerate(todo):
+                cache[x.tobytes()] = (np.asarray(sosfiltfilt(sos, w[j]))[mask] - w_rec) / scale
+        return [cache[x.tobytes()] for x in xs]
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        return run(points(x))[0]
+
+    def jac(x: np.ndarray) -> np.ndarray:
+        p = run(points(x))
+        return np.column_stack([(p[1] - p[0]) / step, (p[2] - p[0]) / step])
+
+    x0 = np.log([max(delay_s, 1e-4), bandwidth_hz])
+    r = least_squares(fun, x0, jac=jac, bounds=(x0 - math.log(2.0), x0 + math.log(2.0)), max_nfev=max_nfev)
+    x = r.x
+    J = jac(x)
+    res = fun(x)
+    cl = cyc[:end][mask]
+    jtj_inv = np.linalg.pinv(J.T @ J)
+    meat = np.zeros((2, 2))
+    ids = np.unique(cl)
+    for c in ids:
+        sel = cl == c
+        g = J[sel].T @ res[sel]
+        meat += np.outer(g, g)
+    cov = jtj_inv @ meat @ jtj_inv * (ids.size / max(ids.size - 1, 1))
+    half = _t95(int(ids.size)) * np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return (
+        math.exp(x[0]),
+        math.exp(x[1]),
+        (math.exp(x[0] - half[0]), math.exp(x[0] + half[0])),
+        (math.exp(x[1] - half[1]), math.exp(x[1] + half[1])),
+        evals[0],
+    )
 
 
 def _since_reversal(q: np.ndarray) -> np.ndarray:
@@ -431,7 +526,6 @@ def plant_flat(d: dict[str, float]) -> dict[str, float]:
         "interface.cable_per_bend_m_per_rad": d["payout_m_per_rad"] / gamma,
         "interface.bending_ratio": gamma,
         "drive.velocity_bandwidth_hz": d["velocity_bandwidth_hz"],
-        "drive.velocity_integral_ratio": min(max(d.get("velocity_integral_ratio", 0.2), 0.0), 1.0),
         "drive.can_delay_s": 0.5 * d["round_trip_delay_s"],
         "drive.sensor_delay_s": 0.5 * d["round_trip_delay_s"],
         "load_cell.lowpass_hz": d["lowpass_hz"],
@@ -440,6 +534,26 @@ def plant_flat(d: dict[str, float]) -> dict[str, float]:
     if "damping_n_s_per_m" in d:
         flat["interface.damping_n_s_per_m"] = d["damping_n_s_per_m"]
     return flat
+
+
+def _drive_defaults() -> dict[str, float]:
+    """Nominal values of every named estimate (for a drive replay before the rest is known)."""
+    n = NOMINAL
+    return {
+        "s_in": math.exp(n.cable.mu * n.cable.sheath_bend_rad) / n.motor.gear_efficiency_driving,
+        "s_out": math.exp(-n.cable.mu * n.cable.sheath_bend_rad) * n.motor.gear_efficiency_backdriven,
+        "coulomb": n.motor.coulomb_nm,
+        "cable_stiffness_n_per_m": n.cable.stiffness_n_per_m,
+        "c0_m": 0.5 * n.motor.backlash_rad * n.motor.pulley_radius_m - n.cable.pretension_n / n.cable.stiffness_n_per_m,
+        "slack_m": n.cable.initial_slack_m,
+        "k_low_scaled_n_per_m": n.interface.stiffness_low_n_per_m,
+        "stiffening_scaled_per_m": n.interface.stiffening_per_m,
+        "payout_m_per_rad": n.interface.cable_per_bend_m_per_rad * n.interface.bending_ratio,
+        "velocity_bandwidth_hz": n.drive.velocity_bandwidth_hz,
+        "round_trip_delay_s": n.drive.can_delay_s + n.drive.sensor_delay_s,
+        "lowpass_hz": n.load_cell.lowpass_hz,
+        "noise_rms_n": n.load_cell.noise_rms_n,
+    }
 
 
 def params_of(d: dict[str, float]) -> SimParams:
@@ -451,8 +565,18 @@ def params_of(d: dict[str, float]) -> SimParams:
 # --- stage 2: simulation-based refinement --------------------------------------------------------
 #: refined in the simulation (log scale): what the replay is most sensitive to and the
 #: regressions see least directly
-REFINE = ("s_in", "s_out", "damping_n_s_per_m", "k_low_scaled_n_per_m")
-_REF_SIGNALS = ("motor_current", "motor_velocity", "force")
+REFINE = (
+    "s_in",
+    "s_out",
+    "damping_n_s_per_m",
+    "k_low_scaled_n_per_m",
+    "stiffening_scaled_per_m",
+    "payout_m_per_rad",
+    "c0_m",
+)
+#: refined on a linear scale (x = value / scale; the others on a log scale): they may be negative
+_LINEAR = {"c0_m": 1e-3}
+_REF_SIGNALS = ("motor_current", "motor_velocity", "force", "motor_position")
 _DECIMATE = 10
 
 
@@ -486,7 +610,14 @@ def refine(
     from scipy.optimize import least_squares
 
     names = REFINE
-    x0 = np.log(np.array([start[k] for k in names]))
+
+    def to_x(k: str, v: float) -> float:
+        return v / _LINEAR[k] if k in _LINEAR else math.log(v)
+
+    def from_x(k: str, x: float) -> float:
+        return x * _LINEAR[k] if k in _LINEAR else math.exp(x)
+
+    x0 = np.array([to_x(k, start[k]) for k in names])
     step = 0.03
     horizon = []
     masks = []
@@ -511,7 +642,9 @@ def refine(
         todo = [x for x in xs if x.tobytes() not in cache]
         if todo:
             evals[0] += 1
-            cands = [params_of({**start, **dict(zip(names, np.exp(x), strict=True))}) for x in todo]
+            cands = [
+                params_of({**start, **{k: from_x(k, float(v)) for k, v in zip(names, x, strict=True)}}) for x in todo
+            ]
             per_file = []
             for rec, end, mask, sc in zip(recs, horizon, masks, scales, strict=True):
                 sims = simulate(rec, [mean_plant(c) for c in cands], n_ticks=end)
@@ -530,8 +663,9 @@ def refine(
         pts = run(jac_points(x))
         return np.column_stack([(p - pts[0]) / step for p in pts[1:]])
 
-    lo = x0 - np.log(3.0)
-    hi = x0 + np.log(3.0)
+    width = np.array([2.0 if k in _LINEAR else math.log(3.0) for k in names])  # +-2 mm, or x/3 to x3
+    lo = x0 - width
+    hi = x0 + width
     r = least_squares(fun, x0, jac=jac, bounds=(lo, hi), max_nfev=max_nfev, x_scale=1.0, diff_step=step)
     x = r.x
     J = jac(x)
@@ -548,8 +682,8 @@ def refine(
     g_n = len(ids)
     cov = jtj_inv @ meat @ jtj_inv * (g_n / max(g_n - 1, 1))
     half = _t95(g_n) * np.sqrt(np.maximum(np.diag(cov), 0.0))
-    values = dict(zip(names, np.exp(x).tolist(), strict=True))
-    ci = {k: (math.exp(x[i] - half[i]), math.exp(x[i] + half[i])) for i, k in enumerate(names)}
+    values = {k: from_x(k, float(x[i])) for i, k in enumerate(names)}
+    ci = {k: (from_x(k, float(x[i] - half[i])), from_x(k, float(x[i] + half[i]))) for i, k in enumerate(names)}
     return values, ci, evals[0]
 
 
@@ -585,6 +719,7 @@ def identify(
     splits = [split_cycles(r) for r in recs]
     closed = [r for r in recs if r.protocol.body.controller.mode == "closed-loop"]
     imu_latency = NOMINAL.imu.latency_s
+    drive_evals = 0
     est: dict[str, float] = {}
     ci: dict[str, tuple[float, float]] = {}
     method: dict[str, str] = {}
@@ -593,22 +728,20 @@ def identify(
     say("drive: velocity loop and round-trip delay")
     if closed:
         vals = [velocity_loop(r, splits[recs.index(r)].train) for r in closed]
-        for j, key in enumerate(("round_trip_delay_s", "velocity_bandwidth_hz", "velocity_integral_ratio")):
+        for j, key in enumerate(("round_trip_delay_s", "velocity_bandwidth_hz")):
             est[key] = float(np.mean([v[j] for v in vals]))
-            lo_, hi_ = _interval(est[key], [x for v in vals for x in v[3 + j]])
-            # resolution of the regression's model (the delay grid and the tick-level hold of
-            # the reference; the drive's 20 kHz PI read at 1 kHz): the interval is never narrower
-            floor = {"round_trip_delay_s": 0.25 / recs[0].rate_hz, "velocity_bandwidth_hz": 0.03 * est[key]}.get(
-                key, 0.0
-            )
+            lo_, hi_ = _interval(est[key], [x for v in vals for x in v[2 + j]])
+            # the resolution of the fit's model (the drive's 20 kHz PI and its transport seen
+            # at 1 kHz): on simulated recordings the delay is within a quarter tick, the bandwidth
+            # within 10 %; the interval is never narrower
+            floor = {"round_trip_delay_s": 0.25 / recs[0].rate_hz, "velocity_bandwidth_hz": 0.10 * est[key]}[key]
             ci[key] = (min(lo_, est[key] - floor), max(hi_, est[key] + floor))
             method[key] = (
-                "the drive's velocity PI: current against the delayed velocity error (regression over a delay grid)"
+                "velocity_ref -> motor_velocity: the drive's PI loop on the rotor inertia, delayed (least squares)"
             )
     else:
         est["round_trip_delay_s"] = NOMINAL.drive.can_delay_s + NOMINAL.drive.sensor_delay_s
         est["velocity_bandwidth_hz"] = NOMINAL.drive.velocity_bandwidth_hz
-        est["velocity_integral_ratio"] = NOMINAL.drive.velocity_integral_ratio
 
     # load cell from the tares (pooled over files: mean of the estimates)
     say("load cell: filter and noise from the upright tare")
@@ -642,17 +775,54 @@ def identify(
         method[k] = "motor position against force and trunk angle (nonlinear regression)"
     est["damping_n_s_per_m"] = NOMINAL.interface.damping_n_s_per_m
 
-    evaluations = 0
+    if closed and refine_nfev > 0:
+        say("drive: refining the velocity loop on batched replays of the recorded commands")
+        r0 = closed[0]
+        _drive_base.clear()
+        _drive_base.update({**_drive_defaults(), **est})  # the regressions' plant around the drive
+        d, bw, dci, bci, drive_evals = refine_drive(
+            r0, splits[recs.index(r0)].train, est["round_trip_delay_s"], est["velocity_bandwidth_hz"]
+        )
+        est["round_trip_delay_s"], est["velocity_bandwidth_hz"] = d, bw
+        ci["round_trip_delay_s"], ci["velocity_bandwidth_hz"] = dci, bci
+        for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
+            method[key] = (
+                "least squares on batched simulated drives fed the recorded commands (high-passed motor "
+                "velocity; started from the velocity_ref -> motor_velocity regression); cluster-robust interval"
+            )
+    evaluations = drive_evals
     if closed and refine_nfev > 0:
         say("refining in simulation (batched replays, scipy least_squares)")
         use = [(r, splits[recs.index(r)]) for r in closed]
-        values, rci, evaluations = refine([u[0] for u in use], [u[1] for u in use], est, max_nfev=refine_nfev)
+        c0_before = est["c0_m"]
+        values, rci, n_ev = refine([u[0] for u in use], [u[1] for u in use], est, max_nfev=refine_nfev)
+        evaluations += n_ev
+        # slack = c0 - the pulley's first position: it moves with the refined offset
+        est["slack_m"] += values["c0_m"] - c0_before
+        ci["slack_m"] = (
+            est["slack_m"] - (values["c0_m"] - rci["c0_m"][0]),
+            est["slack_m"] + (rci["c0_m"][1] - values["c0_m"]),
+        )
+        method["slack_m"] = "the refined zero-stretch offset against the pulley's first recorded position"
         for k in REFINE:
             est[k] = values[k]
             ci[k] = rci[k]
             method[k] = (method.get(k, "") + "; " if k in method else "") + "simulation least squares (cluster-robust)"
             if k == "damping_n_s_per_m":
                 method[k] = "simulation least squares on the training cycles (cluster-robust interval)"
+
+        # the series stiffness from the refined interface (interval: the corners of theirs)
+        kb = NOMINAL.cable.stiffness_n_per_m
+        for f_ in SERIES_AT_N:
+            name = f"series_stiffness_{int(f_)}n"
+            est[name] = series_stiffness(est["k_low_scaled_n_per_m"], est["stiffening_scaled_per_m"], kb, f_)
+            corners = [
+                series_stiffness(a_, b_, kb, f_)
+                for a_ in ci["k_low_scaled_n_per_m"]
+                for b_ in ci["stiffening_scaled_per_m"]
+            ]
+            ci[name] = (min(corners), max(corners))
+            method[name] = "from the refined interface stiffness (interval: the corners of its intervals)"
 
     twin = params_of(est)
     say("replaying the held-out cycles on the twin and on the nominal plant")
@@ -708,10 +878,6 @@ def _report(
     direct("load_cell.lowpass_hz", "lowpass_hz")
     direct("load_cell.noise_rms_n", "noise_rms_n")
     direct("drive.velocity_bandwidth_hz", "velocity_bandwidth_hz")
-    params["drive.velocity_integral_ratio"] = Estimate(
-        flat["drive.velocity_integral_ratio"],
-        method="the drive's velocity PI regression (no interval: about 15 % low on simulated recordings)",
-    )
     params["cable.stiffness_n_per_m"] = Estimate(
         flat["cable.stiffness_n_per_m"],
         method="nominal",
