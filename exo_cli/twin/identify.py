@@ -530,6 +530,7 @@ def plant_flat(d: dict[str, float]) -> dict[str, float]:
         "drive.sensor_delay_s": 0.5 * d["round_trip_delay_s"],
         "load_cell.lowpass_hz": d["lowpass_hz"],
         "load_cell.noise_rms_n": d["noise_rms_n"],
+        "imu.latency_s": d.get("imu_latency_s", NOMINAL.imu.latency_s),
     }
     if "damping_n_s_per_m" in d:
         flat["interface.damping_n_s_per_m"] = d["damping_n_s_per_m"]
@@ -574,6 +575,12 @@ REFINE = (
     "payout_m_per_rad",
     "c0_m",
 )
+#: held at nominal but not known: their plausible spread (log scale, one SD: design/plant.md's
+#: range taken as +-2 SD) is propagated into the refined values' intervals
+NUISANCE = {
+    "cable_stiffness_n_per_m": math.log(60_000.0 / 20_000.0) / 4.0,  # k_b 20-60 N/mm
+    "imu_latency_s": math.log(0.015 / 0.005) / 4.0,  # 5-15 ms
+}
 #: refined on a linear scale (x = value / scale; the others on a log scale): they may be negative
 _LINEAR = {"c0_m": 1e-3}
 _REF_SIGNALS = ("motor_current", "motor_velocity", "force", "motor_position")
@@ -638,13 +645,21 @@ def refine(
     cache: dict[bytes, np.ndarray] = {}
     evals = [0]
 
+    nuis0 = {"cable_stiffness_n_per_m": NOMINAL.cable.stiffness_n_per_m, "imu_latency_s": NOMINAL.imu.latency_s}
+    nuis_keys = tuple(NUISANCE)
+
     def run(xs: list[np.ndarray]) -> list[np.ndarray]:
+        """Residuals at each x; an x longer than ``names`` carries log-factors of the nuisances."""
         todo = [x for x in xs if x.tobytes() not in cache]
         if todo:
             evals[0] += 1
-            cands = [
-                params_of({**start, **{k: from_x(k, float(v)) for k, v in zip(names, x, strict=True)}}) for x in todo
-            ]
+            cands = []
+            for x in todo:
+                d = {**start, **{k: from_x(k, float(v)) for k, v in zip(names, x[: len(names)], strict=True)}}
+                for j, k in enumerate(nuis_keys):
+                    if len(x) > len(names):
+                        d[k] = nuis0[k] * math.exp(float(x[len(names) + j]))
+                cands.append(params_of(d))
             per_file = []
             for rec, end, mask, sc in zip(recs, horizon, masks, scales, strict=True):
                 sims = simulate(rec, [mean_plant(c) for c in cands], n_ticks=end)
@@ -668,8 +683,13 @@ def refine(
     hi = x0 + width
     r = least_squares(fun, x0, jac=jac, bounds=(lo, hi), max_nfev=max_nfev, x_scale=1.0, diff_step=step)
     x = r.x
-    J = jac(x)
-    res = fun(x)
+    # the Jacobian and the nuisances' columns in one batch
+    xn = np.concatenate([x, np.zeros(len(nuis_keys))])
+    pts = [xn] + [xn + step * np.eye(len(xn))[i] for i in range(len(xn))]
+    vals = run(pts)
+    J = np.column_stack([(p - vals[0]) / step for p in vals[1 : len(x) + 1]])
+    Jn = np.column_stack([(p - vals[0]) / step for p in vals[len(x) + 1 :]])
+    res = vals[0]
     cl = np.concatenate(clusters)
     # cluster-robust covariance: the residuals of a cycle are strongly correlated, its cycles not
     jtj_inv = np.linalg.pinv(J.T @ J)
@@ -681,9 +701,37 @@ def refine(
         meat += np.outer(g, g)
     g_n = len(ids)
     cov = jtj_inv @ meat @ jtj_inv * (g_n / max(g_n - 1, 1))
-    half = _t95(g_n) * np.sqrt(np.maximum(np.diag(cov), 0.0))
+    # what the nuisances, if off by their spread, would move the fit by (linearised)
+    G = jtj_inv @ J.T @ Jn
+    sd = np.array([NUISANCE[k] for k in nuis_keys])
+    cov_n = G @ np.diag(sd**2) @ G.T
+    half = np.sqrt(_t95(g_n) ** 2 * np.maximum(np.diag(cov), 0.0) + 1.96**2 * np.maximum(np.diag(cov_n), 0.0))
     values = {k: from_x(k, float(x[i])) for i, k in enumerate(names)}
     ci = {k: (from_x(k, float(x[i] - half[i])), from_x(k, float(x[i] + half[i]))) for i, k in enumerate(names)}
+    # the series stiffness (what the data tell) by the delta method, k_b a nuisance in it
+    if "k_low_scaled_n_per_m" in names and "stiffening_scaled_per_m" in names:
+        ia, ib = names.index("k_low_scaled_n_per_m"), names.index("stiffening_scaled_per_m")
+        ik = nuis_keys.index("cable_stiffness_n_per_m")
+        kb0 = nuis0["cable_stiffness_n_per_m"]
+
+        def series(xv: np.ndarray, lkb: float, f_: float) -> float:
+            return series_stiffness(math.exp(xv[ia]), math.exp(xv[ib]), kb0 * math.exp(lkb), f_)
+
+        for f_ in SERIES_AT_N:
+            h = 1e-4
+            gx = np.zeros(len(x))
+            for i in (ia, ib):
+                e = np.zeros(len(x))
+                e[i] = h
+                gx[i] = (series(x + e, 0.0, f_) - series(x - e, 0.0, f_)) / (2 * h)
+            gk = (series(x, h, f_) - series(x, -h, f_)) / (2 * h)
+            g_n = gx @ G
+            g_n[ik] += gk
+            var = _t95(len(ids)) ** 2 * float(gx @ cov @ gx) + 1.96**2 * float(g_n @ np.diag(sd**2) @ g_n)
+            v = series(x, 0.0, f_)
+            name = f"series_stiffness_{int(f_)}n"
+            values[name] = v
+            ci[name] = (v - math.sqrt(var), v + math.sqrt(var))
     return values, ci, evals[0]
 
 
@@ -730,7 +778,8 @@ def identify(
         vals = [velocity_loop(r, splits[recs.index(r)].train) for r in closed]
         for j, key in enumerate(("round_trip_delay_s", "velocity_bandwidth_hz")):
             est[key] = float(np.mean([v[j] for v in vals]))
-            lo_, hi_ = _interval(est[key], [x for v in vals for x in v[2 + j]])
+            per_cycle: list[float] = [x for v in vals for x in (v[2] if j == 0 else v[3])]
+            lo_, hi_ = _interval(est[key], per_cycle)
             # the resolution of the fit's model (the drive's 20 kHz PI and its transport seen
             # at 1 kHz): on simulated recordings the delay is within a quarter tick, the bandwidth
             # within 10 %; the interval is never narrower
@@ -784,7 +833,13 @@ def identify(
             r0, splits[recs.index(r0)].train, est["round_trip_delay_s"], est["velocity_bandwidth_hz"]
         )
         est["round_trip_delay_s"], est["velocity_bandwidth_hz"] = d, bw
-        ci["round_trip_delay_s"], ci["velocity_bandwidth_hz"] = dci, bci
+        # the statistical interval of a nearly deterministic fit is far narrower than what the
+        # fixed parts of the drive's replay (its load, the transport seen at 1 kHz) allow: it is
+        # never narrower than a tenth of a tick and 5 % of the bandwidth (the spread of this fit
+        # on simulated recordings of plants drawn across design/plant.md's ranges)
+        floor_d, floor_b = 0.1 / recs[0].rate_hz, 0.05 * bw
+        ci["round_trip_delay_s"] = (min(dci[0], d - floor_d), max(dci[1], d + floor_d))
+        ci["velocity_bandwidth_hz"] = (min(bci[0], bw - floor_b), max(bci[1], bw + floor_b))
         for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
             method[key] = (
                 "least squares on batched simulated drives fed the recorded commands (high-passed motor "
@@ -804,25 +859,17 @@ def identify(
             est["slack_m"] + (rci["c0_m"][1] - values["c0_m"]),
         )
         method["slack_m"] = "the refined zero-stretch offset against the pulley's first recorded position"
-        for k in REFINE:
+        for k in values:
             est[k] = values[k]
             ci[k] = rci[k]
-            method[k] = (method.get(k, "") + "; " if k in method else "") + "simulation least squares (cluster-robust)"
+            method[k] = (method.get(k, "") + "; " if k in method else "") + "simulation least squares (cluster-robust, with k_b and the IMU latency spread)"
             if k == "damping_n_s_per_m":
                 method[k] = "simulation least squares on the training cycles (cluster-robust interval)"
 
-        # the series stiffness from the refined interface (interval: the corners of theirs)
-        kb = NOMINAL.cable.stiffness_n_per_m
         for f_ in SERIES_AT_N:
-            name = f"series_stiffness_{int(f_)}n"
-            est[name] = series_stiffness(est["k_low_scaled_n_per_m"], est["stiffening_scaled_per_m"], kb, f_)
-            corners = [
-                series_stiffness(a_, b_, kb, f_)
-                for a_ in ci["k_low_scaled_n_per_m"]
-                for b_ in ci["stiffening_scaled_per_m"]
-            ]
-            ci[name] = (min(corners), max(corners))
-            method[name] = "from the refined interface stiffness (interval: the corners of its intervals)"
+            method[f"series_stiffness_{int(f_)}n"] = (
+                "from the refined interface with k_b nominal (delta method, k_b's 20-60 N/mm spread included)"
+            )
 
     twin = params_of(est)
     say("replaying the held-out cycles on the twin and on the nominal plant")
@@ -937,17 +984,18 @@ def _report(
         "m/rad",
         "cable paid out per radian of trunk flexion: bending_ratio x cable_per_bend",
     )
-    lump(
-        "k_low_scaled_n_per_m",
-        "k_low_scaled_n_per_m",
-        "N/m",
-        "interface stiffness at zero force: stiffness_low x stiffness_scale",
+    kb_note = " (split from the series stiffness with cable.stiffness_n_per_m nominal: no interval)"
+    lumped["k_low_scaled_n_per_m"] = Lumped(
+        est["k_low_scaled_n_per_m"],
+        method=method.get("k_low_scaled_n_per_m", "nominal") + kb_note,
+        unit="N/m",
+        meaning="interface stiffness at zero force: stiffness_low x stiffness_scale",
     )
-    lump(
-        "stiffening_scaled_per_m",
-        "stiffening_scaled_per_m",
-        "1/m",
-        "interface stiffening: stiffening_per_m x stiffness_scale",
+    lumped["stiffening_scaled_per_m"] = Lumped(
+        est["stiffening_scaled_per_m"],
+        method=method.get("stiffening_scaled_per_m", "nominal") + kb_note,
+        unit="1/m",
+        meaning="interface stiffening: stiffening_per_m x stiffness_scale",
     )
     for f_ in SERIES_AT_N:
         name = f"series_stiffness_{int(f_)}n"
