@@ -103,34 +103,37 @@ class Direct:
     methods: dict[str, str] = field(default_factory=dict)
 
 
-def _ar_noise(f: np.ndarray, frac: float) -> tuple[float, float]:
-    """(phi, RMS of the white noise before the filter) of x[k] = phi x[k-1] + (1 - phi) e[k] read
-    through the drive's return transport, which interpolates two ticks: y = (1-f) x[k] + f x[k-1]
-    (an ARMA(1,1): phi is the ratio of the lag-2 and lag-1 autocovariances)."""
+def _arma_fit(f: np.ndarray, frac: float) -> tuple[float, float, float]:
+    """(phi, B, RMS of the white noise before the filter) of x[k] = phi x[k-1] + (1 - phi) e[k]
+    read through the drive's return transport, which interpolates two ticks:
+    y = (1-f) x[k] + f x[k-1], an ARMA(1,1). phi is the ratio of the lag-2 and lag-1
+    autocovariances; B = f (1 - f) follows from c1 / c0 = (phi (1 - 2B) + B (1 + phi^2)) /
+    (1 - 2B + 2B phi) (``frac`` is the fallback when the data cannot tell it)."""
     f = f - np.mean(f)
     c0 = float(np.dot(f, f)) / f.size
     c1 = float(np.dot(f[:-1], f[1:])) / f.size
     c2 = float(np.dot(f[:-2], f[2:])) / f.size
     phi = c2 / c1 if c1 > 0 else float("nan")
     if not np.isfinite(phi):
-        return float("nan"), float("nan")
+        return float("nan"), float("nan"), float("nan")
     phi = min(max(phi, 1e-3), 0.999)
-    # B = f (1 - f) from c1 / c0 = (phi (1 - 2B) + B (1 + phi^2)) / (1 - 2B + 2B phi); the
-    # transport's interpolation fraction is then told by the data (``frac`` is the fallback)
     r = c1 / c0
     den = (1.0 - phi) * (1.0 - phi + 2.0 * r)
     b = (r - phi) / den if den > 0 else frac * (1.0 - frac)
     b = min(max(b, 0.0), 0.25)
     var_x = c0 / (1.0 - 2.0 * b + 2.0 * b * phi)
     a = 1.0 - phi
-    return phi, math.sqrt(var_x * (2.0 - a) / a)
+    return phi, b, math.sqrt(var_x * (2.0 - a) / a)
 
 
 def load_cell_from_tare(rec: Recording, sensor_delay_s: float) -> tuple[float, float, float, float, float, float]:
     """Load-cell low-pass (Hz) and noise (N RMS before the filter) from the upright tare: the
     drive is disabled and the cable slack, so the reading is white noise through the drive's
-    first-order filter. Interval: moving-block bootstrap over the tare's samples.
+    first-order filter (:func:`_arma_fit`). Interval: parametric bootstrap (tare windows of the
+    same length simulated from the estimate and estimated again; the basic interval).
     Returns (lowpass, lo, hi, noise, lo, hi)."""
+    from scipy.signal import lfilter
+
     f = np.asarray(rec.signals["force"][: rec.tare_ticks], dtype=np.float64)[10:]
     n = f.size
     if n < 100 or float(np.std(f)) == 0.0:
@@ -142,31 +145,27 @@ def load_cell_from_tare(rec: Recording, sensor_delay_s: float) -> tuple[float, f
     def hz(ph: float) -> float:
         return -math.log(min(max(ph, 1e-6), 0.999999)) * rate / (2.0 * math.pi)
 
-    phi, nz = _ar_noise(f, frac)
+    phi, b, nz = _arma_fit(f, frac)
+    if not np.isfinite(phi):
+        return (float("nan"),) * 6
+    a = 1.0 - phi
+    fr = 0.5 * (1.0 - math.sqrt(max(1.0 - 4.0 * b, 0.0)))
     rng = np.random.default_rng(0)
-    block = 50
-    starts = np.arange(0, n - block)
-    boots = []
-    for _ in range(200):
-        idx = np.concatenate([np.arange(s0, s0 + block) for s0 in rng.choice(starts, n // block)])
-        boots.append(_ar_noise(f[idx], frac))
-    b = np.array([x for x in boots if np.isfinite(x[0])])
-    hz_b = np.array([hz(x) for x in b[:, 0]])
-    # basic bootstrap interval (the blocks' joints bias the resampled filter: reflect it)
+    burn = 200
+    e = rng.normal(0.0, nz, (400, n + burn + 1))
+    x = lfilter([a], [1.0, -phi], e, axis=1)[:, burn:]
+    y = (1.0 - fr) * x[:, 1:] + fr * x[:, :-1]
+    boots = np.array([_arma_fit(row, frac) for row in y])
+    boots = boots[np.isfinite(boots[:, 0])]
+    hz_b = np.array([hz(p_) for p_ in boots[:, 0]])
     h0 = hz(phi)
     return (
-        max(2 * h0 - float(np.percentile(hz_b, 97.5)), 0.0),
-        2 * h0 - float(np.percentile(hz_b, 2.5)),
-        nz,
-        max(2 * nz - float(np.percentile(b[:, 1], 97.5)), 0.0),
-        2 * nz - float(np.percentile(b[:, 1], 2.5)),
-    ) and (
         h0,
         max(2 * h0 - float(np.percentile(hz_b, 97.5)), 0.0),
         2 * h0 - float(np.percentile(hz_b, 2.5)),
         nz,
-        max(2 * nz - float(np.percentile(b[:, 1], 97.5)), 0.0),
-        2 * nz - float(np.percentile(b[:, 1], 2.5)),
+        max(2 * nz - float(np.percentile(boots[:, 2], 97.5)), 0.0),
+        2 * nz - float(np.percentile(boots[:, 2], 2.5)),
     )
 
 
@@ -862,7 +861,9 @@ def identify(
         for k in values:
             est[k] = values[k]
             ci[k] = rci[k]
-            method[k] = (method.get(k, "") + "; " if k in method else "") + "simulation least squares (cluster-robust, with k_b and the IMU latency spread)"
+            method[k] = (
+                method.get(k, "") + "; " if k in method else ""
+            ) + "simulation least squares (cluster-robust, with k_b and the IMU latency spread)"
             if k == "damping_n_s_per_m":
                 method[k] = "simulation least squares on the training cycles (cluster-robust interval)"
 
