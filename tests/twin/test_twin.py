@@ -204,3 +204,13 @@ def test_recorded_motion_mode_reproduces_the_prescribed_run(trial4: Path, monkey
     sim = simulate(rec, [params], seed=2)[0]
     np.testing.assert_allclose(sim.signals["force"], rec.signals["force"], atol=1e-6)
     np.testing.assert_allclose(sim.signals["motor_current"], rec.signals["motor_current"], atol=1e-6)
+
+
+def test_aborted_trial_with_enough_complete_cycles_is_identified(tmp_path: Path) -> None:
+    """A safety stop in the fifth cycle: the four complete cycles before it are used."""
+    path = _trial(tmp_path, 6, (SimFault("force-spike", at_s=38.0, value=400.0),))
+    rec = load_recording(path)
+    assert rec.status == "aborted"
+    assert rec.complete_cycles() == [0, 1, 2, 3]
+    pf = identify([path], refine_nfev=0).plant_file
+    assert pf.sources[0].cycles_used == (0, 1, 2) and pf.fit.cycles == (3,)
