@@ -103,27 +103,37 @@ class Direct:
     methods: dict[str, str] = field(default_factory=dict)
 
 
-def _ar_noise(f: np.ndarray, frac: float) -> tuple[float, float]:
-    """(phi, RMS of the white noise before the filter) of x[k] = phi x[k-1] + (1 - phi) e[k] read
-    through the drive's return transport, which interpolates two ticks: y = (1-f) x[k] + f x[k-1]
-    (an ARMA(1,1): phi is the ratio of the lag-2 and lag-1 autocovariances)."""
+def _arma_fit(f: np.ndarray, frac: float) -> tuple[float, float, float]:
+    """(phi, B, RMS of the white noise before the filter) of x[k] = phi x[k-1] + (1 - phi) e[k]
+    read through the drive's return transport, which interpolates two ticks:
+    y = (1-f) x[k] + f x[k-1], an ARMA(1,1). phi is the ratio of the lag-2 and lag-1
+    autocovariances; B = f (1 - f) follows from c1 / c0 = (phi (1 - 2B) + B (1 + phi^2)) /
+    (1 - 2B + 2B phi) (``frac`` is the fallback when the data cannot tell it)."""
     f = f - np.mean(f)
+    c0 = float(np.dot(f, f)) / f.size
     c1 = float(np.dot(f[:-1], f[1:])) / f.size
     c2 = float(np.dot(f[:-2], f[2:])) / f.size
     phi = c2 / c1 if c1 > 0 else float("nan")
     if not np.isfinite(phi):
-        return float("nan"), float("nan")
+        return float("nan"), float("nan"), float("nan")
     phi = min(max(phi, 1e-3), 0.999)
-    var_x = float(np.var(f)) / ((1 - frac) ** 2 + frac**2 + 2 * frac * (1 - frac) * phi)
+    r = c1 / c0
+    den = (1.0 - phi) * (1.0 - phi + 2.0 * r)
+    b = (r - phi) / den if den > 0 else frac * (1.0 - frac)
+    b = min(max(b, 0.0), 0.25)
+    var_x = c0 / (1.0 - 2.0 * b + 2.0 * b * phi)
     a = 1.0 - phi
-    return phi, math.sqrt(var_x * (2.0 - a) / a)
+    return phi, b, math.sqrt(var_x * (2.0 - a) / a)
 
 
 def load_cell_from_tare(rec: Recording, sensor_delay_s: float) -> tuple[float, float, float, float, float, float]:
     """Load-cell low-pass (Hz) and noise (N RMS before the filter) from the upright tare: the
     drive is disabled and the cable slack, so the reading is white noise through the drive's
-    first-order filter. Interval: moving-block bootstrap over the tare's samples.
+    first-order filter (:func:`_arma_fit`). Interval: parametric bootstrap (tare windows of the
+    same length simulated from the estimate and estimated again; the basic interval).
     Returns (lowpass, lo, hi, noise, lo, hi)."""
+    from scipy.signal import lfilter
+
     f = np.asarray(rec.signals["force"][: rec.tare_ticks], dtype=np.float64)[10:]
     n = f.size
     if n < 100 or float(np.std(f)) == 0.0:
@@ -135,37 +145,36 @@ def load_cell_from_tare(rec: Recording, sensor_delay_s: float) -> tuple[float, f
     def hz(ph: float) -> float:
         return -math.log(min(max(ph, 1e-6), 0.999999)) * rate / (2.0 * math.pi)
 
-    phi, nz = _ar_noise(f, frac)
+    phi, b, nz = _arma_fit(f, frac)
+    if not np.isfinite(phi):
+        return (float("nan"),) * 6
+    a = 1.0 - phi
+    fr = 0.5 * (1.0 - math.sqrt(max(1.0 - 4.0 * b, 0.0)))
     rng = np.random.default_rng(0)
-    block = 50
-    starts = np.arange(0, n - block)
-    boots = []
-    for _ in range(200):
-        idx = np.concatenate([np.arange(s0, s0 + block) for s0 in rng.choice(starts, n // block)])
-        boots.append(_ar_noise(f[idx], frac))
-    b = np.array([x for x in boots if np.isfinite(x[0])])
-    hz_b = np.array([hz(x) for x in b[:, 0]])
-    # basic bootstrap interval (the blocks' joints bias the resampled filter: reflect it)
+    burn = 200
+    e = rng.normal(0.0, nz, (400, n + burn + 1))
+    x = lfilter([a], [1.0, -phi], e, axis=1)[:, burn:]
+    y = (1.0 - fr) * x[:, 1:] + fr * x[:, :-1]
+    boots = np.array([_arma_fit(row, frac) for row in y])
+    boots = boots[np.isfinite(boots[:, 0])]
+    hz_b = np.array([hz(p_) for p_ in boots[:, 0]])
     h0 = hz(phi)
     return (
-        max(2 * h0 - float(np.percentile(hz_b, 97.5)), 0.0),
-        2 * h0 - float(np.percentile(hz_b, 2.5)),
-        nz,
-        max(2 * nz - float(np.percentile(b[:, 1], 97.5)), 0.0),
-        2 * nz - float(np.percentile(b[:, 1], 2.5)),
-    ) and (
         h0,
         max(2 * h0 - float(np.percentile(hz_b, 97.5)), 0.0),
         2 * h0 - float(np.percentile(hz_b, 2.5)),
         nz,
-        max(2 * nz - float(np.percentile(b[:, 1], 97.5)), 0.0),
-        2 * nz - float(np.percentile(b[:, 1], 2.5)),
+        max(2 * nz - float(np.percentile(boots[:, 2], 97.5)), 0.0),
+        2 * nz - float(np.percentile(boots[:, 2], 2.5)),
     )
 
 
 def velocity_loop(rec: Recording, cycles: Sequence[int]) -> tuple[float, float, list[float], list[float]]:
     """Round-trip delay (s) and velocity-loop bandwidth (Hz) from velocity_ref -> motor_velocity:
-    w = delay_D( lag_tau( w_ref ) ), fitted by least squares; also per cycle."""
+    the drive's PI on the rotor inertia, then the delay, fitted by least squares; also per cycle.
+    (A regression of the current on the delayed velocity error, the drive's own law, was tried:
+    the transport's interpolation of the measured signals biases its gains by up to 15 % on
+    simulated recordings, this one by up to 10 % and gives the better replays.)"""
     from scipy.optimize import least_squares
     from scipy.signal import cont2discrete, lfilter
 
@@ -176,15 +185,18 @@ def velocity_loop(rec: Recording, cycles: Sequence[int]) -> tuple[float, float, 
     k = np.arange(vref.size, dtype=np.float64)
 
     ratio_i = NOMINAL.drive.velocity_integral_ratio
+    tau_i = rate / (2.0 * math.pi * NOMINAL.drive.current_bandwidth_hz)  # ticks
 
     def model(x: np.ndarray) -> np.ndarray:
         # the drive's PI on the rotor inertia (``plant.pack_params``: kp = J w_v / K_t, zero at
         # ratio x w_v): w / w_ref = (w_v s + r w_v^2) / (s^2 + w_v s + r w_v^2), then the delay
         delay_ticks, tau_ticks = x
         wv = 1.0 / max(tau_ticks, 1e-3)  # rad per tick
-        num, den, _ = cont2discrete(([wv, ratio_i * wv * wv], [1.0, wv, ratio_i * wv * wv]), 1.0, method="zoh")
+        # with the current loop's first-order lag tau_i (nominal): L = w_v (s + r w_v) / (s^2 (1 + tau_i s))
+        den_c = [tau_i, 1.0, wv, ratio_i * wv * wv]
+        num, den, _ = cont2discrete(([wv, ratio_i * wv * wv], den_c), 1.0, method="zoh")
         y = lfilter(np.ravel(num), den, vref)
-        return np.interp(k - delay_ticks, k, y)
+        return np.asarray(np.interp(k - delay_ticks, k, y), dtype=np.float64)
 
     def fit(mask: np.ndarray) -> tuple[float, float]:
         r = least_squares(
@@ -200,6 +212,110 @@ def velocity_loop(rec: Recording, cycles: Sequence[int]) -> tuple[float, float, 
         per_d.append(dc)
         per_bw.append(bc)
     return d, bw, per_d, per_bw
+
+
+def drive_replay(rec: Recording, params: Sequence[SimParams], n_ticks: int) -> np.ndarray:
+    """The recorded commands (mode, velocity and current references) sent to a batch of simulated
+    drives, the recorded motion driving the wearer: the motor velocity each would measure
+    (batch x ticks). The controller is left out, so the velocity's fast part is the drive's
+    response to the recorded reference, sample for sample, and not the loop's noise."""
+    from exo_cli.plant.base import C_CURRENT_REF, C_MODE, C_VELOCITY_REF, S_MOTOR_VELOCITY, new_commands, new_sensors
+    from exo_cli.plant.sim.plant import SimElement, SimPlant
+    from exo_cli.twin.replay import motion_table
+
+    timing = rec.protocol.body.timing
+    n = min(n_ticks, rec.n)
+    plant = SimPlant(
+        [SimElement(p, rec.subject.motion, 0, 0) for p in params],
+        timing,
+        recorded=np.stack([motion_table(rec, p.imu.latency_s, p.imu.rate_hz) for p in params]),
+    )
+    s = rec.signals
+    mode = np.asarray(s.get("drive_mode", np.ones(rec.n)), dtype=np.float64)
+    mode = np.where(mode < 0, 0.0, mode)
+    vref = np.asarray(s["velocity_ref"], dtype=np.float64)
+    cref = np.asarray(s["current_ref"], dtype=np.float64)
+    sensors, commands = new_sensors(len(params)), new_commands(len(params))
+    out = np.zeros((len(params), n))
+    for k in range(n):
+        plant.read(sensors)
+        out[:, k] = sensors[:, S_MOTOR_VELOCITY]
+        commands[:, C_MODE] = mode[k]
+        commands[:, C_VELOCITY_REF] = vref[k]
+        commands[:, C_CURRENT_REF] = cref[k]
+        plant.command(commands)
+        plant.advance()
+    return out
+
+
+#: the values the drive replay holds fixed (the drive's parameters are refined over them)
+_drive_base: dict[str, float] = {}
+
+
+def refine_drive(
+    rec: Recording, cycles: Sequence[int], delay_s: float, bandwidth_hz: float, *, max_nfev: int = 8
+) -> tuple[float, float, tuple[float, float], tuple[float, float], int]:
+    """The velocity loop's bandwidth and the round-trip delay by least squares on batched drive
+    replays (:func:`drive_replay`) of the training cycles, the residual the high-passed motor
+    velocity (what the drive's loop shapes; the slow part is the motion's); cluster-robust
+    95 % interval over the cycles. Returns (delay, bandwidth, their intervals, evaluations)."""
+    from scipy.optimize import least_squares
+    from scipy.signal import butter, sosfiltfilt
+
+    cyc = np.asarray(rec.signals["cycle"])
+    end = int(np.flatnonzero(cyc == max(cycles))[-1]) + 1
+    mask = cycle_mask(cyc, cycles)[:end]
+    sos = butter(2, 2.0 * 2.0 / rec.rate_hz, btype="highpass", output="sos")
+    w_rec = sosfiltfilt(sos, np.asarray(rec.signals["motor_velocity"][:end], dtype=np.float64))[mask]
+    scale = float(np.std(w_rec)) or 1.0
+    cache: dict[bytes, np.ndarray] = {}
+    evals = [0]
+    step = 0.02
+
+    def cand(x: np.ndarray) -> SimParams:
+        return params_of({**_drive_base, "round_trip_delay_s": math.exp(x[0]), "velocity_bandwidth_hz": math.exp(x[1])})
+
+    def points(x: np.ndarray) -> list[np.ndarray]:
+        return [x, x + np.array([step, 0.0]), x + np.array([0.0, step])]
+
+    def run(xs: list[np.ndarray]) -> list[np.ndarray]:
+        todo = [x for x in xs if x.tobytes() not in cache]
+        if todo:
+            evals[0] += 1
+            w = drive_replay(rec, [cand(x) for x in todo], end)
+            for j, x in enumerate(todo):
+                cache[x.tobytes()] = (np.asarray(sosfiltfilt(sos, w[j]))[mask] - w_rec) / scale
+        return [cache[x.tobytes()] for x in xs]
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        return run(points(x))[0]
+
+    def jac(x: np.ndarray) -> np.ndarray:
+        p = run(points(x))
+        return np.column_stack([(p[1] - p[0]) / step, (p[2] - p[0]) / step])
+
+    x0 = np.log([max(delay_s, 1e-4), bandwidth_hz])
+    r = least_squares(fun, x0, jac=jac, bounds=(x0 - math.log(2.0), x0 + math.log(2.0)), max_nfev=max_nfev)
+    x = r.x
+    J = jac(x)
+    res = fun(x)
+    cl = cyc[:end][mask]
+    jtj_inv = np.linalg.pinv(J.T @ J)
+    meat = np.zeros((2, 2))
+    ids = np.unique(cl)
+    for c in ids:
+        sel = cl == c
+        g = J[sel].T @ res[sel]
+        meat += np.outer(g, g)
+    cov = jtj_inv @ meat @ jtj_inv * (ids.size / max(ids.size - 1, 1))
+    half = _t95(int(ids.size)) * np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return (
+        math.exp(x[0]),
+        math.exp(x[1]),
+        (math.exp(x[0] - half[0]), math.exp(x[0] + half[0])),
+        (math.exp(x[1] - half[1]), math.exp(x[1] + half[1])),
+        evals[0],
+    )
 
 
 def _since_reversal(q: np.ndarray) -> np.ndarray:
@@ -233,7 +349,10 @@ def transmission(
     i = np.asarray(s["motor_current"], dtype=np.float64)
     w = np.asarray(s["motor_velocity"], dtype=np.float64)
     q = np.asarray(s["motor_position"], dtype=np.float64)
-    lp = lambda x: _zero_phase_lowpass(x, 20.0 / rate)  # noqa: E731
+
+    def lp(x: np.ndarray) -> np.ndarray:
+        return _zero_phase_lowpass(x, 20.0 / rate)
+
     f_s, i_s, w_s = lp(f), lp(i), lp(w)
     tau = 1.0 / (2.0 * math.pi * lowpass_hz) if lowpass_hz > 0 else 0.0
     f_true = f_s + tau * np.gradient(f_s) * rate  # undo the load cell's first-order filter
@@ -298,7 +417,7 @@ def stiffness(
         p, c0, la, lb = x
         a, b = math.exp(la), math.exp(lb)
         ff = f_true[m]
-        return c0 + np.log1p(a * ff / b) / a + tension[m] / kb - p * theta[m] - xp[m]
+        return np.asarray(c0 + np.log1p(a * ff / b) / a + tension[m] / kb - p * theta[m] - xp[m], dtype=np.float64)
 
     x0 = np.array(
         [
@@ -410,10 +529,31 @@ def plant_flat(d: dict[str, float]) -> dict[str, float]:
         "drive.sensor_delay_s": 0.5 * d["round_trip_delay_s"],
         "load_cell.lowpass_hz": d["lowpass_hz"],
         "load_cell.noise_rms_n": d["noise_rms_n"],
+        "imu.latency_s": d.get("imu_latency_s", NOMINAL.imu.latency_s),
     }
     if "damping_n_s_per_m" in d:
         flat["interface.damping_n_s_per_m"] = d["damping_n_s_per_m"]
     return flat
+
+
+def _drive_defaults() -> dict[str, float]:
+    """Nominal values of every named estimate (for a drive replay before the rest is known)."""
+    n = NOMINAL
+    return {
+        "s_in": math.exp(n.cable.mu * n.cable.sheath_bend_rad) / n.motor.gear_efficiency_driving,
+        "s_out": math.exp(-n.cable.mu * n.cable.sheath_bend_rad) * n.motor.gear_efficiency_backdriven,
+        "coulomb": n.motor.coulomb_nm,
+        "cable_stiffness_n_per_m": n.cable.stiffness_n_per_m,
+        "c0_m": 0.5 * n.motor.backlash_rad * n.motor.pulley_radius_m - n.cable.pretension_n / n.cable.stiffness_n_per_m,
+        "slack_m": n.cable.initial_slack_m,
+        "k_low_scaled_n_per_m": n.interface.stiffness_low_n_per_m,
+        "stiffening_scaled_per_m": n.interface.stiffening_per_m,
+        "payout_m_per_rad": n.interface.cable_per_bend_m_per_rad * n.interface.bending_ratio,
+        "velocity_bandwidth_hz": n.drive.velocity_bandwidth_hz,
+        "round_trip_delay_s": n.drive.can_delay_s + n.drive.sensor_delay_s,
+        "lowpass_hz": n.load_cell.lowpass_hz,
+        "noise_rms_n": n.load_cell.noise_rms_n,
+    }
 
 
 def params_of(d: dict[str, float]) -> SimParams:
@@ -425,8 +565,24 @@ def params_of(d: dict[str, float]) -> SimParams:
 # --- stage 2: simulation-based refinement --------------------------------------------------------
 #: refined in the simulation (log scale): what the replay is most sensitive to and the
 #: regressions see least directly
-REFINE = ("s_in", "s_out", "damping_n_s_per_m", "k_low_scaled_n_per_m")
-_REF_SIGNALS = ("motor_current", "motor_velocity", "force")
+REFINE = (
+    "s_in",
+    "s_out",
+    "damping_n_s_per_m",
+    "k_low_scaled_n_per_m",
+    "stiffening_scaled_per_m",
+    "payout_m_per_rad",
+    "c0_m",
+)
+#: held at nominal but not known: their plausible spread (log scale, one SD: design/plant.md's
+#: range taken as +-2 SD) is propagated into the refined values' intervals
+NUISANCE = {
+    "cable_stiffness_n_per_m": math.log(60_000.0 / 20_000.0) / 4.0,  # k_b 20-60 N/mm
+    "imu_latency_s": math.log(0.015 / 0.005) / 4.0,  # 5-15 ms
+}
+#: refined on a linear scale (x = value / scale; the others on a log scale): they may be negative
+_LINEAR = {"c0_m": 1e-3}
+_REF_SIGNALS = ("motor_current", "motor_velocity", "force", "motor_position")
 _DECIMATE = 10
 
 
@@ -460,7 +616,14 @@ def refine(
     from scipy.optimize import least_squares
 
     names = REFINE
-    x0 = np.log(np.array([start[k] for k in names]))
+
+    def to_x(k: str, v: float) -> float:
+        return v / _LINEAR[k] if k in _LINEAR else math.log(v)
+
+    def from_x(k: str, x: float) -> float:
+        return x * _LINEAR[k] if k in _LINEAR else math.exp(x)
+
+    x0 = np.array([to_x(k, start[k]) for k in names])
     step = 0.03
     horizon = []
     masks = []
@@ -481,11 +644,21 @@ def refine(
     cache: dict[bytes, np.ndarray] = {}
     evals = [0]
 
+    nuis0 = {"cable_stiffness_n_per_m": NOMINAL.cable.stiffness_n_per_m, "imu_latency_s": NOMINAL.imu.latency_s}
+    nuis_keys = tuple(NUISANCE)
+
     def run(xs: list[np.ndarray]) -> list[np.ndarray]:
+        """Residuals at each x; an x longer than ``names`` carries log-factors of the nuisances."""
         todo = [x for x in xs if x.tobytes() not in cache]
         if todo:
             evals[0] += 1
-            cands = [params_of({**start, **dict(zip(names, np.exp(x), strict=True))}) for x in todo]
+            cands = []
+            for x in todo:
+                d = {**start, **{k: from_x(k, float(v)) for k, v in zip(names, x[: len(names)], strict=True)}}
+                for j, k in enumerate(nuis_keys):
+                    if len(x) > len(names):
+                        d[k] = nuis0[k] * math.exp(float(x[len(names) + j]))
+                cands.append(params_of(d))
             per_file = []
             for rec, end, mask, sc in zip(recs, horizon, masks, scales, strict=True):
                 sims = simulate(rec, [mean_plant(c) for c in cands], n_ticks=end)
@@ -504,12 +677,18 @@ def refine(
         pts = run(jac_points(x))
         return np.column_stack([(p - pts[0]) / step for p in pts[1:]])
 
-    lo = x0 - np.log(3.0)
-    hi = x0 + np.log(3.0)
+    width = np.array([2.0 if k in _LINEAR else math.log(3.0) for k in names])  # +-2 mm, or x/3 to x3
+    lo = x0 - width
+    hi = x0 + width
     r = least_squares(fun, x0, jac=jac, bounds=(lo, hi), max_nfev=max_nfev, x_scale=1.0, diff_step=step)
     x = r.x
-    J = jac(x)
-    res = fun(x)
+    # the Jacobian and the nuisances' columns in one batch
+    xn = np.concatenate([x, np.zeros(len(nuis_keys))])
+    pts = [xn] + [xn + step * np.eye(len(xn))[i] for i in range(len(xn))]
+    vals = run(pts)
+    J = np.column_stack([(p - vals[0]) / step for p in vals[1 : len(x) + 1]])
+    Jn = np.column_stack([(p - vals[0]) / step for p in vals[len(x) + 1 :]])
+    res = vals[0]
     cl = np.concatenate(clusters)
     # cluster-robust covariance: the residuals of a cycle are strongly correlated, its cycles not
     jtj_inv = np.linalg.pinv(J.T @ J)
@@ -521,9 +700,37 @@ def refine(
         meat += np.outer(g, g)
     g_n = len(ids)
     cov = jtj_inv @ meat @ jtj_inv * (g_n / max(g_n - 1, 1))
-    half = _t95(g_n) * np.sqrt(np.maximum(np.diag(cov), 0.0))
-    values = dict(zip(names, np.exp(x).tolist(), strict=True))
-    ci = {k: (math.exp(x[i] - half[i]), math.exp(x[i] + half[i])) for i, k in enumerate(names)}
+    # what the nuisances, if off by their spread, would move the fit by (linearised)
+    G = jtj_inv @ J.T @ Jn
+    sd = np.array([NUISANCE[k] for k in nuis_keys])
+    cov_n = G @ np.diag(sd**2) @ G.T
+    half = np.sqrt(_t95(g_n) ** 2 * np.maximum(np.diag(cov), 0.0) + 1.96**2 * np.maximum(np.diag(cov_n), 0.0))
+    values = {k: from_x(k, float(x[i])) for i, k in enumerate(names)}
+    ci = {k: (from_x(k, float(x[i] - half[i])), from_x(k, float(x[i] + half[i]))) for i, k in enumerate(names)}
+    # the series stiffness (what the data tell) by the delta method, k_b a nuisance in it
+    if "k_low_scaled_n_per_m" in names and "stiffening_scaled_per_m" in names:
+        ia, ib = names.index("k_low_scaled_n_per_m"), names.index("stiffening_scaled_per_m")
+        ik = nuis_keys.index("cable_stiffness_n_per_m")
+        kb0 = nuis0["cable_stiffness_n_per_m"]
+
+        def series(xv: np.ndarray, lkb: float, f_: float) -> float:
+            return series_stiffness(math.exp(xv[ia]), math.exp(xv[ib]), kb0 * math.exp(lkb), f_)
+
+        for f_ in SERIES_AT_N:
+            h = 1e-4
+            gx = np.zeros(len(x))
+            for i in (ia, ib):
+                e = np.zeros(len(x))
+                e[i] = h
+                gx[i] = (series(x + e, 0.0, f_) - series(x - e, 0.0, f_)) / (2 * h)
+            gk = (series(x, h, f_) - series(x, -h, f_)) / (2 * h)
+            g_n = gx @ G
+            g_n[ik] += gk
+            var = _t95(len(ids)) ** 2 * float(gx @ cov @ gx) + 1.96**2 * float(g_n @ np.diag(sd**2) @ g_n)
+            v = series(x, 0.0, f_)
+            name = f"series_stiffness_{int(f_)}n"
+            values[name] = v
+            ci[name] = (v - math.sqrt(var), v + math.sqrt(var))
     return values, ci, evals[0]
 
 
@@ -559,6 +766,7 @@ def identify(
     splits = [split_cycles(r) for r in recs]
     closed = [r for r in recs if r.protocol.body.controller.mode == "closed-loop"]
     imu_latency = NOMINAL.imu.latency_s
+    drive_evals = 0
     est: dict[str, float] = {}
     ci: dict[str, tuple[float, float]] = {}
     method: dict[str, str] = {}
@@ -567,13 +775,18 @@ def identify(
     say("drive: velocity loop and round-trip delay")
     if closed:
         vals = [velocity_loop(r, splits[recs.index(r)].train) for r in closed]
-        est["round_trip_delay_s"] = float(np.mean([v[0] for v in vals]))
-        est["velocity_bandwidth_hz"] = float(np.mean([v[1] for v in vals]))
-        ci["round_trip_delay_s"] = _interval(est["round_trip_delay_s"], [x for v in vals for x in v[2]])
-        ci["velocity_bandwidth_hz"] = _interval(est["velocity_bandwidth_hz"], [x for v in vals for x in v[3]])
-        method["round_trip_delay_s"] = method["velocity_bandwidth_hz"] = (
-            "velocity_ref -> motor_velocity: the drive's PI loop on the rotor inertia, delayed (least squares)"
-        )
+        for j, key in enumerate(("round_trip_delay_s", "velocity_bandwidth_hz")):
+            est[key] = float(np.mean([v[j] for v in vals]))
+            per_cycle: list[float] = [x for v in vals for x in (v[2] if j == 0 else v[3])]
+            lo_, hi_ = _interval(est[key], per_cycle)
+            # the resolution of the fit's model (the drive's 20 kHz PI and its transport seen
+            # at 1 kHz): on simulated recordings the delay is within a quarter tick, the bandwidth
+            # within 10 %; the interval is never narrower
+            floor = {"round_trip_delay_s": 0.25 / recs[0].rate_hz, "velocity_bandwidth_hz": 0.10 * est[key]}[key]
+            ci[key] = (min(lo_, est[key] - floor), max(hi_, est[key] + floor))
+            method[key] = (
+                "velocity_ref -> motor_velocity: the drive's PI loop on the rotor inertia, delayed (least squares)"
+            )
     else:
         est["round_trip_delay_s"] = NOMINAL.drive.can_delay_s + NOMINAL.drive.sensor_delay_s
         est["velocity_bandwidth_hz"] = NOMINAL.drive.velocity_bandwidth_hz
@@ -610,17 +823,54 @@ def identify(
         method[k] = "motor position against force and trunk angle (nonlinear regression)"
     est["damping_n_s_per_m"] = NOMINAL.interface.damping_n_s_per_m
 
-    evaluations = 0
+    if closed and refine_nfev > 0:
+        say("drive: refining the velocity loop on batched replays of the recorded commands")
+        r0 = closed[0]
+        _drive_base.clear()
+        _drive_base.update({**_drive_defaults(), **est})  # the regressions' plant around the drive
+        d, bw, dci, bci, drive_evals = refine_drive(
+            r0, splits[recs.index(r0)].train, est["round_trip_delay_s"], est["velocity_bandwidth_hz"]
+        )
+        est["round_trip_delay_s"], est["velocity_bandwidth_hz"] = d, bw
+        # the statistical interval of a nearly deterministic fit is far narrower than what the
+        # fixed parts of the drive's replay (its load, the transport seen at 1 kHz) allow: it is
+        # never narrower than a tenth of a tick and 5 % of the bandwidth (the spread of this fit
+        # on simulated recordings of plants drawn across design/plant.md's ranges)
+        floor_d, floor_b = 0.1 / recs[0].rate_hz, 0.05 * bw
+        ci["round_trip_delay_s"] = (min(dci[0], d - floor_d), max(dci[1], d + floor_d))
+        ci["velocity_bandwidth_hz"] = (min(bci[0], bw - floor_b), max(bci[1], bw + floor_b))
+        for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
+            method[key] = (
+                "least squares on batched simulated drives fed the recorded commands (high-passed motor "
+                "velocity; started from the velocity_ref -> motor_velocity regression); cluster-robust interval"
+            )
+    evaluations = drive_evals
     if closed and refine_nfev > 0:
         say("refining in simulation (batched replays, scipy least_squares)")
         use = [(r, splits[recs.index(r)]) for r in closed]
-        values, rci, evaluations = refine([u[0] for u in use], [u[1] for u in use], est, max_nfev=refine_nfev)
-        for k in REFINE:
+        c0_before = est["c0_m"]
+        values, rci, n_ev = refine([u[0] for u in use], [u[1] for u in use], est, max_nfev=refine_nfev)
+        evaluations += n_ev
+        # slack = c0 - the pulley's first position: it moves with the refined offset
+        est["slack_m"] += values["c0_m"] - c0_before
+        ci["slack_m"] = (
+            est["slack_m"] - (values["c0_m"] - rci["c0_m"][0]),
+            est["slack_m"] + (rci["c0_m"][1] - values["c0_m"]),
+        )
+        method["slack_m"] = "the refined zero-stretch offset against the pulley's first recorded position"
+        for k in values:
             est[k] = values[k]
             ci[k] = rci[k]
-            method[k] = (method.get(k, "") + "; " if k in method else "") + "simulation least squares (cluster-robust)"
+            method[k] = (
+                method.get(k, "") + "; " if k in method else ""
+            ) + "simulation least squares (cluster-robust, with k_b and the IMU latency spread)"
             if k == "damping_n_s_per_m":
                 method[k] = "simulation least squares on the training cycles (cluster-robust interval)"
+
+        for f_ in SERIES_AT_N:
+            method[f"series_stiffness_{int(f_)}n"] = (
+                "from the refined interface with k_b nominal (delta method, k_b's 20-60 N/mm spread included)"
+            )
 
     twin = params_of(est)
     say("replaying the held-out cycles on the twin and on the nominal plant")
@@ -668,8 +918,8 @@ def _report(
 
     def direct(key: str, name: str, scale: float = 1.0) -> None:
         lo, hi = _ci(ci, name)
-        if lo is None or name not in method:
-            params[key] = Estimate(flat[key], method="nominal" if name not in method else method[name])
+        if lo is None or hi is None or name not in method:
+            params[key] = Estimate(flat[key], method=method.get(name, "nominal"))
             return
         params[key] = Estimate(flat[key], lo * scale, hi * scale, method[name])
 
@@ -735,17 +985,18 @@ def _report(
         "m/rad",
         "cable paid out per radian of trunk flexion: bending_ratio x cable_per_bend",
     )
-    lump(
-        "k_low_scaled_n_per_m",
-        "k_low_scaled_n_per_m",
-        "N/m",
-        "interface stiffness at zero force: stiffness_low x stiffness_scale",
+    kb_note = " (split from the series stiffness with cable.stiffness_n_per_m nominal: no interval)"
+    lumped["k_low_scaled_n_per_m"] = Lumped(
+        est["k_low_scaled_n_per_m"],
+        method=method.get("k_low_scaled_n_per_m", "nominal") + kb_note,
+        unit="N/m",
+        meaning="interface stiffness at zero force: stiffness_low x stiffness_scale",
     )
-    lump(
-        "stiffening_scaled_per_m",
-        "stiffening_scaled_per_m",
-        "1/m",
-        "interface stiffening: stiffening_per_m x stiffness_scale",
+    lumped["stiffening_scaled_per_m"] = Lumped(
+        est["stiffening_scaled_per_m"],
+        method=method.get("stiffening_scaled_per_m", "nominal") + kb_note,
+        unit="1/m",
+        meaning="interface stiffening: stiffening_per_m x stiffness_scale",
     )
     for f_ in SERIES_AT_N:
         name = f"series_stiffness_{int(f_)}n"
@@ -778,6 +1029,7 @@ def true_lumped(p: SimParams) -> dict[str, float]:
         "cable.stiffness_n_per_m": p.cable.stiffness_n_per_m,
         "cable.initial_slack_m": p.cable.initial_slack_m,
         "drive.velocity_bandwidth_hz": p.drive.velocity_bandwidth_hz,
+        "drive.velocity_integral_ratio": p.drive.velocity_integral_ratio,
         "interface.damping_n_s_per_m": p.interface.damping_n_s_per_m,
         "load_cell.lowpass_hz": p.load_cell.lowpass_hz,
         "load_cell.noise_rms_n": p.load_cell.noise_rms_n,
