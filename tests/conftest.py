@@ -11,6 +11,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PROTOCOL = ROOT / "protocols" / "stoop-8s.toml"
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# LSL streams of the tests (every run-trial opens an outlet) are found from this machine only
+os.environ.setdefault("LSLAPICFG", str(ROOT / "tests" / "stream" / "lsl_api_local.cfg"))
 
 
 @pytest.fixture(scope="session")

@@ -35,6 +35,14 @@ def run_trial(
     fault: list[str] = typer.Option(
         [], "--fault", help=r"Simulated plant: inject KIND@TIME\[:VALUE] (repeatable); see `exo faults`."
     ),
+    no_stream: bool = typer.Option(False, "--no-stream", help="No LSL outlet (the signals and markers of the trial)."),
+    stream_decimate: int | None = typer.Option(
+        None, "--stream-decimate", min=1, max=1000, help="Stream every N-th tick (default: the protocol's stream.decimate)."
+    ),
+    stream_wait: float = typer.Option(
+        0.0, "--stream-wait", min=0.0, max=20.0, help="Wait up to this long (s) for an LSL receiver before starting."
+    ),
+    realtime: bool = typer.Option(False, "--realtime", help="Simulated plant: run at 1x (for exo watch and LSL)."),
 ) -> None:
     """Run PROTOCOL and write one exo-trial/1 HDF5 file per subject."""
     from exo_cli.cli.run_view import run_trial_command
@@ -52,6 +60,10 @@ def run_trial(
         rig=rig,
         fsync=fsync,
         faults=fault,
+        stream=not no_stream,
+        stream_decimate=stream_decimate,
+        stream_wait_s=stream_wait,
+        realtime=realtime,
     )
     if code:
         raise typer.Exit(code)

@@ -26,6 +26,10 @@ def run_trial_command(
     rig: Path | None,
     fsync: bool,
     faults: list[str] | None = None,
+    stream: bool = False,
+    stream_decimate: int | None = None,
+    stream_wait_s: float = 0.0,
+    realtime: bool = False,
 ) -> int:
     from exo_cli.protocol import load_protocol
     from exo_cli.run.session import SessionOptions, run_session
@@ -37,6 +41,10 @@ def run_trial_command(
     injected = [parse_fault(f) for f in faults or []]
     if injected and plant != "sim":
         raise ConfigError("--fault injects faults into the simulated plant only; use the rig emulator's switches.")
+    if realtime and plant != "sim":
+        raise ConfigError("--realtime paces the simulated plant; the rig always runs in real time.")
+    if not stream and stream_decimate is not None:
+        raise ConfigError("--stream-decimate needs the stream: drop --no-stream.")
     opts = SessionOptions(
         mode=mode,
         cycles=cycles,
@@ -45,7 +53,13 @@ def run_trial_command(
         force=force,
         fsync=fsync,
         faults=injected,
-        cli={"subject": subject, "mode": mode, "cycles": cycles, "seed": seed, "plant": plant, "faults": faults or []},
+        stream=stream,
+        stream_decimate=stream_decimate,
+        stream_wait_s=stream_wait_s,
+        record_clock=True,
+        realtime=realtime,
+        cli={"subject": subject, "mode": mode, "cycles": cycles, "seed": seed, "plant": plant, "faults": faults or [],
+             "stream": stream, "stream_decimate": stream_decimate, "realtime": realtime},
     )
     plant_obj = None
     if plant == "rig":
@@ -62,6 +76,15 @@ def run_trial_command(
         raise ConfigError("--rig is only used with --plant rig.")
     n_cycles = cycles or proto.body.timing.cycles
     ids = ",".join(s.id for s in subjects)
+    from exo_cli.stream.lsl import unavailable_reason
+
+    why = unavailable_reason()
+    if why is not None:  # one line; the trial runs without the stream
+        typer.echo(f"note: no LSL stream and no /clock table: {why}.", err=True)
+        opts.stream = opts.record_clock = False
+    elif stream:
+        names = ", ".join(f"exo-{proto.name}-{s.id}" for s in subjects)
+        typer.echo(f"LSL stream: {names} (and -markers); exo watch to view it", err=True)
 
     def events(b: int | None, t: float, k: int, kind: str, msg: str) -> None:
         if kind != "tare":

@@ -218,6 +218,15 @@ class SafetyConfig:
 
 
 @dataclass(frozen=True)
+class StreamConfig:
+    """The trial's LSL outlet (exo_cli.stream.lsl; ``exo run-trial --stream-decimate`` overrides)."""
+
+    decimate: int = param(
+        1, "stream every n-th control tick (1: the control rate; 10 at 1 kHz: 100 Hz)", unit="1", ge=1, le=1000
+    )
+
+
+@dataclass(frozen=True)
 class MotionConfig:
     """A subject's stoop motion (``design/plant.md``: subject means 90-110 deg, cycle-to-cycle
     SD 3-5 deg, cycle duration SD 0.1-0.3 s; the paper's mean peaks near 107 deg at 43 %)."""
@@ -262,6 +271,7 @@ class ProtocolBody:
     timing: TimingConfig = field(default_factory=TimingConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    stream: StreamConfig = field(default_factory=StreamConfig)
     plant: dict[str, Any] = param({}, "simulated plant parameters (exo_cli.plant.sim.params)")
     subjects: tuple[Subject, ...] = param((), "the subjects")
 

@@ -1,24 +1,41 @@
 """Clocks for the control loop.
 
-The simulated plant needs none (:class:`SimClock` returns at once). On the rig,
+The simulated plant needs none (:class:`SimClock` returns at once); with ``--realtime``
+:class:`PacedSimClock` holds it to 1x (sleeping only: a simulation has no deadline to spin
+for), so that the live view and the LSL stream can be tried without hardware. On the rig,
 :class:`RealTimeClock` paces ticks against absolute deadlines t0 + k dt (never relative to the
 previous tick, which drifts), sleeping until shortly before the deadline and spinning only for
 the rest (``design/engineering-notes.md``: a short spin leaves the interpreter lock to the IMU
 and CAN threads).
+
+Every clock tells the functions in :attr:`on_start` when the trial's time 0 was, on
+``time.perf_counter_ns`` (CLOCK_MONOTONIC on Linux, the same in every process): the writer's side
+maps trial time onto the LSL clock from it (:mod:`exo_cli.stream.clock`). ``wall_time`` says
+whether trial time then follows the wall clock (the simulated plant unpaced runs faster).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+
+StartFn = Callable[[int], None]  #: called with the trial's time 0 on time.perf_counter_ns
 
 
 class SimClock:
     """Simulated time: every tick is due at once."""
 
     realtime = False
+    wall_time = False
+
+    def __init__(self) -> None:
+        self.on_start: list[StartFn] = []
+        self.t0_ns = 0
 
     def start(self) -> None:
-        pass
+        self.t0_ns = time.perf_counter_ns()
+        for fn in self.on_start:
+            fn(self.t0_ns)
 
     def wait(self, k: int) -> float:
         """Return the lateness of tick ``k`` (always 0)."""
@@ -28,18 +45,41 @@ class SimClock:
         return 0.0
 
 
+class PacedSimClock(SimClock):
+    """The simulated plant at 1x: tick ``k`` waits for t0 + k dt by sleeping (no spin: a late
+    simulated tick harms nobody, and the loop catches up). The loop still treats it as
+    simulated time (``realtime`` False): the rows are stamped k dt and the file is the same as
+    an unpaced run's with the same seed."""
+
+    wall_time = True
+
+    def __init__(self, rate_hz: float) -> None:
+        super().__init__()
+        self.period_ns = int(round(1e9 / rate_hz))
+
+    def wait(self, k: int) -> float:
+        remaining = self.t0_ns + k * self.period_ns - time.perf_counter_ns()
+        if remaining > 0:
+            time.sleep(remaining * 1e-9)
+        return -remaining * 1e-9 if remaining < 0 else 0.0
+
+
 class RealTimeClock:
     """Absolute deadlines, sleep then spin."""
 
     realtime = True
+    wall_time = True
 
     def __init__(self, rate_hz: float, spin_s: float = 0.0003) -> None:
         self.period_ns = int(round(1e9 / rate_hz))
         self.spin_ns = int(spin_s * 1e9)
         self.t0_ns = 0
+        self.on_start: list[StartFn] = []
 
     def start(self) -> None:
         self.t0_ns = time.perf_counter_ns()
+        for fn in self.on_start:
+            fn(self.t0_ns)
 
     def now_s(self) -> float:
         return (time.perf_counter_ns() - self.t0_ns) * 1e-9

@@ -27,7 +27,7 @@ from exo_cli.plant.base import Plant
 from exo_cli.plant.sim.faults import SimFault
 from exo_cli.plant.sim.plant import SimElement, SimPlant
 from exo_cli.protocol.schema import Protocol, Subject
-from exo_cli.run.clock import RealTimeClock, SimClock
+from exo_cli.run.clock import PacedSimClock, RealTimeClock, SimClock
 from exo_cli.run.loop import ControlLoop, LoopResult, ProgressFn, warm_up
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
@@ -50,6 +50,15 @@ class SessionOptions:
     #: "auto": a process for a real-time plant (h5py holds the interpreter lock 1.5 ms per
     #: flush), the loop's own thread between ticks for the simulated plant
     writer: str = "auto"
+    #: an LSL outlet per trial (exo_cli.stream.lsl; run-trial unless --no-stream), every
+    #: ``stream_decimate``-th tick (None: the protocol's ``stream.decimate``)
+    stream: bool = False
+    stream_decimate: int | None = None
+    stream_wait_s: float = 0.0  #: wait this long for a receiver (LabRecorder) before the trial starts
+    #: the /clock table (trial time against the LSL clock), when pylsl is there
+    record_clock: bool = False
+    #: pace the simulated plant at 1x (exo_cli.run.clock.PacedSimClock)
+    realtime: bool = False
 
 
 @dataclass
@@ -67,6 +76,7 @@ class SessionResult:
     loop: LoopResult
     buffer: SampleBuffer
     mode: str
+    notes: list[str] = field(default_factory=list)  #: what the user should know (no LSL stream)
 
 
 def trial_filename(protocol: Protocol, subject: Subject, mode: str, seed: int, plant: str) -> str:
@@ -217,12 +227,31 @@ def run_session(
         for w in writers:
             w.abandon()
         raise
+    from exo_cli.stream.lsl import live_setup, open_sinks
+
+    live = live_setup(
+        stream=opts.stream, record_clock=opts.record_clock or opts.stream, protocol=protocol, subjects=subjects,
+        paths=paths, created_utc=created, plant_kind=plant.kind, safety=safety,
+        decimate=opts.stream_decimate or body.stream.decimate, wait_s=opts.stream_wait_s,
+    )
+    specs = [live.spec] if live.spec is not None else []
+    tb = live.timebase
     bg: BackgroundWriter | ProcessWriter
     if in_process:
-        bg = ProcessWriter(writers, buffer, interval_s=opts.flush_interval_s)
+        bg = ProcessWriter(writers, buffer, interval_s=opts.flush_interval_s, sink_specs=specs, timebase=tb)
     else:
-        bg = BackgroundWriter(writers, buffer, interval_s=opts.flush_interval_s)
-    clock = RealTimeClock(timing.rate_hz) if plant.kind == "rig" else SimClock()
+        sinks, notes = open_sinks(specs)
+        live.notes += notes
+        bg = BackgroundWriter(
+            writers, buffer, interval_s=opts.flush_interval_s, sinks=sinks, clock_pair=tb.pair if tb else None
+        )
+    clock: SimClock | RealTimeClock
+    if plant.kind == "rig":
+        clock = RealTimeClock(timing.rate_hz)
+    else:
+        clock = PacedSimClock(timing.rate_hz) if opts.realtime else SimClock()
+    if tb is not None and hasattr(clock, "on_start"):
+        clock.on_start.append(tb.listener(getattr(clock, "wall_time", True)))
     loop = ControlLoop(
         plant,
         controller,
@@ -240,6 +269,10 @@ def run_session(
     except BaseException:
         bg.abandon()
         raise
+    if tb is not None:
+        for b in range(len(paths)):
+            ids = {"signals_source_id": live.spec.trials[b].source_id} if live.spec is not None else {}
+            bg.set_group_attrs(b, "clock", {**tb.clock_attrs(getattr(clock, "wall_time", True)), **ids})
     try:
         with _Signals(loop):
             result = loop.run()
@@ -280,7 +313,7 @@ def run_session(
         TrialOutcome(subject=s.id, path=p, status=st, reason=r, rows=int(result.rows[b]))
         for b, (s, p, (st, r)) in enumerate(zip(subjects, paths, statuses, strict=True))
     ]
-    return SessionResult(outcomes=outcomes, loop=result, buffer=buffer, mode=mode)
+    return SessionResult(outcomes=outcomes, loop=result, buffer=buffer, mode=mode, notes=live.notes)
 
 
 def tracking_rmse(buffer: SessionResult | SampleBuffer) -> tuple[float, float, float]:

@@ -16,9 +16,9 @@ import multiprocessing as mp
 import os
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import h5py
 import numpy as np
@@ -162,6 +162,21 @@ class TrialWriter:
         self._events.resize((n0 + len(rows),))
         self._events[n0:] = rows
 
+    def add_clock(self, trial_time_s: float, lsl_time_s: float) -> None:
+        """Append one pair to ``/clock``: the LSL clock (``pylsl.local_clock()``, s) at trial time
+        ``trial_time_s``, so that an XDF recording can be put on the trial's time base."""
+        grp = self._f.require_group("clock")
+        if "trial_time" not in grp:
+            grp.attrs["description"] = "the LSL clock (pylsl.local_clock) against trial time: at the start, every flush"
+            for name, text in (("trial_time", "trial time, as /signals/time"), ("lsl_time", "the LSL clock then")):
+                ds = grp.create_dataset(name, shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(256,))
+                ds.attrs["unit"] = "s"
+                ds.attrs["description"] = text
+        n0 = grp["trial_time"].shape[0]
+        for name, value in (("trial_time", trial_time_s), ("lsl_time", lsl_time_s)):
+            grp[name].resize((n0 + 1,))
+            grp[name][n0] = value
+
     def event_rows(self) -> list[tuple[float, int, str, str]]:
         """The events written so far, as :meth:`add_events` takes them (truncated as stored)."""
         if not self._events.shape[0]:
@@ -298,6 +313,25 @@ class SampleBuffer:
         return self.data[group][:, : self.count, names.index(name)]
 
 
+class Sink(Protocol):
+    """Something fed from the writer's side of the buffer (the LSL outlet): never from the loop.
+
+    :meth:`rows` is called in each drain after trial ``b``'s new rows reached its file, with those
+    ``/signals`` rows and the events written with them; :meth:`flushed` after every flush;
+    :meth:`close` once, after the last drain, with each trial's (status, reason).
+    """
+
+    def rows(self, b: int, signals: Mapping[str, np.ndarray], events: Sequence[tuple[float, int, str, str]]) -> None: ...
+
+    def flushed(self) -> None: ...
+
+    def close(self, statuses: Sequence[tuple[str, str]]) -> None: ...
+
+
+#: (trial time s, LSL clock s) now, or None when there is nothing to record (see exo_cli.stream.clock)
+ClockPair = Callable[[], "tuple[float, float] | None"]
+
+
 class BackgroundWriter:
     """A thread that appends new buffer rows to each trial file and flushes every ``interval_s``.
 
@@ -311,11 +345,24 @@ class BackgroundWriter:
     between ticks instead, and the thread only stands by.
     """
 
-    def __init__(self, writers: Sequence[TrialWriter], buffer: SampleBuffer, interval_s: float = 0.1) -> None:
+    def __init__(
+        self,
+        writers: Sequence[TrialWriter],
+        buffer: SampleBuffer,
+        interval_s: float = 0.1,
+        *,
+        sinks: Sequence[Sink] = (),
+        clock_pair: ClockPair | None = None,
+    ) -> None:
         if not 0 < interval_s <= 0.5:
             raise ValueError("the flush interval must be in (0, 0.5] s")
         self.writers = list(writers)
         self.buffer = buffer
+        #: fed after each file's rows are appended (a failing sink is dropped, never the file)
+        self.sinks: list[Sink] = list(sinks)
+        #: the /clock pair to record at every flush
+        self.clock_pair = clock_pair
+        self.sink_errors: list[str] = []
         self.interval_s = interval_s
         self.error: BaseException | None = None
         self.flushes = 0
@@ -344,15 +391,36 @@ class BackgroundWriter:
             with self._lock:
                 events = self._events
                 self._events = [[] for _ in self.writers]
+            pair = self.clock_pair() if self.clock_pair is not None else None
             for b, w in enumerate(self.writers):
                 stop = self.buffer.stop_at(b)
+                block = None
                 if stop > self._written[b]:
-                    w.append(self.buffer.rows(b, self._written[b], stop))
+                    block = self.buffer.rows(b, self._written[b], stop)
+                    w.append(block)
                     self._written[b] = stop
                 w.add_events(events[b])
+                if pair is not None:
+                    w.add_clock(*pair)
                 w.flush()
+                if block is not None or events[b]:
+                    self._feed(lambda s, b=b, block=block: s.rows(b, block["signals"] if block else {}, events[b]))
+            self._feed(lambda s: s.flushed())
             self.flushes += 1
             self.last_flush_wall = time.monotonic()
+
+    def _feed(self, call: Callable[[Sink], None]) -> None:
+        """Call every sink; one that fails is dropped with a note (the files go on)."""
+        for sink in list(self.sinks):
+            try:
+                call(sink)
+            except Exception as err:
+                self.sinks.remove(sink)
+                note = f"{type(sink).__name__} stopped: {err}"
+                self.sink_errors.append(note)
+                n = self.buffer.count
+                t = float(self.buffer.data["signals"][0, n - 1, 0]) if n else 0.0
+                self.event(None, t, n, "stream", note[:200])  # written with the next flush
 
     def due(self) -> bool:
         return time.monotonic() - self.last_flush_wall >= self.interval_s
@@ -385,6 +453,7 @@ class BackgroundWriter:
             self._thread.join()
         if self.error is None:
             self._drain()
+        self._feed(lambda s: s.close(statuses))
         for w, (status, reason) in zip(self.writers, statuses, strict=True):
             w.close(status, reason)
 
@@ -392,6 +461,7 @@ class BackgroundWriter:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join()
+        self._feed(lambda s: s.close([(STATUS_ABORTED, "the files were abandoned")] * len(self.writers)))
         for w in self.writers:
             w.abandon()
 

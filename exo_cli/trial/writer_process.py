@@ -58,18 +58,29 @@ def _serve(
     parts: tuple[dict[str, Any], list[str], int, int],
     interval_s: float,
     state_raw: Any,
+    sink_specs: Sequence[Any] = (),
+    timebase: Any = None,
 ) -> None:
-    """The child: append and flush until told to finish, or until the parent is gone."""
+    """The child: append and flush until told to finish, or until the parent is gone. The
+    sinks (the LSL outlets, :mod:`exo_cli.stream.lsl`) are opened here, beside h5py."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     state = np.frombuffer(state_raw, dtype=np.int64)
     try:
         buffer = SampleBuffer.from_shared_parts(parts)
         writers = [TrialWriter.reopen(p, fsync=fsync) for p in paths]
-        bg = BackgroundWriter(writers, buffer, interval_s=interval_s)
+        bg = BackgroundWriter(
+            writers, buffer, interval_s=interval_s, clock_pair=timebase.pair if timebase is not None else None
+        )
     except Exception as err:
         conn.send(("error", f"the writer process could not open the files: {err}"))
         return
+    if sink_specs:
+        from exo_cli.stream.lsl import open_sinks
+
+        bg.sinks, notes = open_sinks(sink_specs)
+        for note in notes:
+            bg.event(None, 0.0, 0, "stream", note[:200])
     conn.send(("ready",))
     failed = False
 
@@ -133,7 +144,15 @@ class ProcessWriter:
     child reopens them. ``buffer`` must be shared (``SampleBuffer.allocate(..., shared=True)``).
     """
 
-    def __init__(self, writers: Sequence[TrialWriter], buffer: SampleBuffer, interval_s: float = 0.1) -> None:
+    def __init__(
+        self,
+        writers: Sequence[TrialWriter],
+        buffer: SampleBuffer,
+        interval_s: float = 0.1,
+        *,
+        sink_specs: Sequence[Any] = (),
+        timebase: Any = None,
+    ) -> None:
         if not 0 < interval_s <= 0.5:
             raise ValueError("the flush interval must be in (0, 0.5] s")
         self.buffer = buffer
@@ -154,7 +173,10 @@ class ProcessWriter:
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
             target=_serve,
-            args=(child, [str(p) for p in self.paths], self.fsync, parts, interval_s, self._state_raw),
+            args=(
+                child, [str(p) for p in self.paths], self.fsync, parts, interval_s, self._state_raw,
+                list(sink_specs), timebase,
+            ),
             name="exo-trial-writer",
             daemon=False,  # a daemon would be sent SIGTERM at exit, which the child ignores
         )
