@@ -10,6 +10,7 @@ Pure functions on numpy arrays, each also callable on a trial DataFrame from
     xa.linearity_metrics(df)            # Fig. 12: slope, intercept, R^2 of force on sin(theta)
     xa.hysteresis_metrics(df)           # Fig. 11: loop area, branch gap, higher branch
     doc = xa.analyze_files(["trials/"])  # the exo-analysis/1 document of `exo analyze --json`
+    xa.xdf_on_trial_time("lab.xdf", "S1.h5")  # an LSL recording's streams on the trial's time
 """
 
 from exo_cli.analysis._common import ANALYSIS_CHANNELS
@@ -59,6 +60,7 @@ from exo_cli.analysis.report import (
     load_trials,
     prepare_trial,
 )
+from exo_cli.analysis.xdf import xdf_on_trial_time
 from exo_cli.analysis.tracking import (
     bias_n,
     mae_n,
@@ -120,4 +122,5 @@ __all__ = [
     "tracking_metrics",
     "trial_health",
     "trial_to_dataframe",
+    "xdf_on_trial_time",
 ]

@@ -15,6 +15,7 @@ _MODULES = (
     "inspect_cmd",
     "emulate_cmd",
     "sweep_cmd",
+    "watch_cmd",
 )
 
 
