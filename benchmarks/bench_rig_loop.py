@@ -6,6 +6,9 @@ the IMU over a pseudo-terminal), so the loop is ``ControlLoop`` with its ``RealT
 by the writer thread). For every tick its lateness against its deadline t0 + k dt (the loop's
 own /timing record). Then, in the same run, three baselines:
 
+- the same session with the trial's LSL outlet (``stream=True``: the outlet lives in the writer
+  process and pushes each drain's rows there), with a receiver in another process pulling
+  every sample (``--serve-inlet``): the loop must not notice;
 - the same session with the trial writer in a thread of the loop's process (``writer="thread"``,
   the design before the writer process: h5py keeps the interpreter lock about 1.5 ms per flush);
 - the same session with the clock swapped for a naive ``time.sleep(dt)`` after each tick (what
@@ -33,7 +36,8 @@ is 1 s, and the drive-not-following check needs 5 s of error (a freeze longer th
 stopped a run).  Everything else is the production path. Not a test; prints figures.
 
 Usage: ``python benchmarks/bench_rig_loop.py [--seconds 60] [--emulator process|thread] [--quick]``
-(``--quick``: the production loop and the floor only).
+(``--quick``: the production loop, with and without the LSL outlet, and the floor only). LSL is
+kept to this machine (``LSLAPICFG``: tests/stream/lsl_api_local.cfg unless set).
 """
 
 from __future__ import annotations
@@ -173,8 +177,31 @@ class NaiveSleepClock:
 
 
 # --- one run ---------------------------------------------------------------------------------
+def serve_inlet(name: str) -> int:
+    """A receiver in its own process: every sample of ``name`` until the stream ends."""
+    from exo_cli.stream.clock import import_pylsl
+
+    pylsl = import_pylsl()
+    found = pylsl.resolve_byprop("name", name, timeout=60)
+    if not found:
+        print("inlet: no stream", flush=True)
+        return 1
+    inlet = pylsl.StreamInlet(found[0], max_buflen=60, recover=False)
+    inlet.open_stream(timeout=10)
+    n = 0
+    try:
+        while True:
+            _, ts = inlet.pull_chunk(timeout=1.0, max_samples=4096)
+            n += len(ts)
+    except pylsl.util.LostError:
+        pass
+    print(f"inlet: {n} samples received", flush=True)
+    return 0
+
+
 def run_once(
-    emu: Emulator, ov: dict[str, Any], clock_cls: Any, out: Path, probe: Any, writer: str = "auto"
+    emu: Emulator, ov: dict[str, Any], clock_cls: Any, out: Path, probe: Any, writer: str = "auto",
+    stream: bool = False,
 ) -> dict[str, Any]:
     import exo_cli.run.session as session
     from exo_cli.protocol import load_protocol
@@ -197,12 +224,23 @@ def run_once(
     plant.open()
     saved = session.RealTimeClock  # type: ignore[attr-defined]
     session.RealTimeClock = clock_cls  # type: ignore[attr-defined]
+    receiver = None
+    if stream:
+        receiver = subprocess.Popen(
+            [sys.executable, __file__, "--serve-inlet", f"exo-{proto.name}-{subj.id}"],
+            stdout=subprocess.PIPE, text=True,
+        )
+    opts = SessionOptions(out=out, force=True, writer=writer, stream=stream, stream_wait_s=15.0 if stream else 0.0)
     ru0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
-        res = run_session(proto, [subj], SessionOptions(out=out, force=True, writer=writer), plant=plant)
+        res = run_session(proto, [subj], opts, plant=plant)
     finally:
         session.RealTimeClock = saved  # type: ignore[attr-defined]
         plant.close()
+        if receiver is not None:
+            assert receiver.stdout is not None
+            receiver.wait(timeout=30)
+            print("  " + receiver.stdout.read().strip())
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
     o = res.outcomes[0]
     n = int(o.rows)
@@ -309,7 +347,7 @@ def fmt_us(x: float) -> str:
 
 
 COLUMNS = {
-    "loop": "loop (production)", "thread": "writer in a thread", "naive": "naive sleep(dt)",
+    "loop": "loop (production)", "stream": "with the LSL outlet", "thread": "writer in a thread", "naive": "naive sleep(dt)",
     "floor": "empty tick (floor)",
 }
 
@@ -357,6 +395,12 @@ def report(results: dict[str, dict[str, Any]]) -> None:
     for n, r in results.items():
         if r["status"] != "complete":
             print(f"note: the {COLUMNS[n]} run ended {r['status']}: {r['reason']}")
+    if "stream" in results:
+        st = results["stream"]
+        d_late = per["stream"] - per["loop"]
+        d_p99 = (st["compute_p99"] - loop["compute_p99"]) * 1e6
+        print(f"\nLSL outlet against the loop without it: later than 1 ms per 10 000 {d_late:+.1f} (target within 1), "
+              f"tick compute p99 {d_p99:+.1f} us (target within 10 us)")
     floor = results.get("floor")
     if floor is not None and (floor["p99"] > 200e-6 or floor["late_1ms"] / floor["ticks"] * 1e4 > 1):
         print("note: an empty tick already misses the targets on this machine: it cannot host them.")
@@ -371,16 +415,20 @@ def main() -> int:
     ap.add_argument("--serve-emulator", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--channel", default="", help=argparse.SUPPRESS)
     ap.add_argument("--overrides", default="{}", help=argparse.SUPPRESS)
+    ap.add_argument("--serve-inlet", default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    os.environ.setdefault("LSLAPICFG", str(ROOT / "tests" / "stream" / "lsl_api_local.cfg"))
     if args.serve_emulator:
         return serve_emulator(args)
+    if args.serve_inlet:
+        return serve_inlet(args.serve_inlet)
 
     from exo_cli.rig.stall_probe import StallProbe
 
     ov = overrides(args.seconds)
     print(f"bench_rig_loop: {args.seconds:g} s per run, emulator in a {args.emulator}, "
           f"{os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
-    runs = [("loop", recording_clock(), "auto")]
+    runs = [("loop", recording_clock(), "auto"), ("stream", recording_clock(), "auto")]
     if not args.quick:
         runs += [("thread", recording_clock(), "thread"), ("naive", NaiveSleepClock, "auto")]
     results: dict[str, dict[str, Any]] = {}
@@ -390,7 +438,9 @@ def main() -> int:
             emu = Emulator(args.emulator, ov)
             try:
                 print(f"- {COLUMNS[name]} ...", flush=True)
-                results[name] = run_once(emu, ov, clock, Path(tmp) / name, probe, writer=writer)
+                results[name] = run_once(
+                    emu, ov, clock, Path(tmp) / name, probe, writer=writer, stream=name == "stream"
+                )
             finally:
                 emu.close()
         print(f"- {COLUMNS['floor']} ...", flush=True)

@@ -46,9 +46,12 @@ def watch(
         st = w.snapshot(pylsl, info, str(snapshot), after, window)
         typer.echo(f"wrote {snapshot} ({st.samples} samples received, {len(st.markers)} recent markers)")
         return
-    frames, seconds = w.live(pylsl, info, window, duration, fps)
-    if seconds > 0:
-        typer.echo(f"{frames} frames in {seconds:.1f} s: {frames / seconds:.1f} frames per second")
+    frames, seconds, cpu_s = w.live(pylsl, info, window, duration, fps)
+    if seconds > 0 and frames:
+        typer.echo(
+            f"{frames} frames in {seconds:.1f} s: {frames / seconds:.1f} frames per second "
+            f"({1e3 * cpu_s / frames:.1f} ms of CPU per frame in this process)"
+        )
 
 
 def register(app: typer.Typer) -> None:

@@ -24,8 +24,10 @@ from exo_cli.stream.lsl import MARKERS_TYPE, PHASE_NAMES, SIGNALS_TYPE
 from exo_cli.trial.schema import SIGNAL_NAMES
 
 DEG = 180.0 / math.pi
-MAX_POINTS = 2500  #: points drawn per trace (the window at 1 kHz holds 10 000: every 4th is drawn)
+MAX_POINTS = 1500  #: points drawn per trace (10 s at 1 kHz: every 6th; still 2 per pixel of the axes)
 _IDX = {n: i for i, n in enumerate(SIGNAL_NAMES)}
+#: marker kinds shown in red (exo_cli.safety.supervisor.KINDS: what stopped the motor)
+ALARMS = {"safety-stop", "dropout", "drive-fault", "sensor-fault", "write-failure", "interrupt", "error"}
 
 
 # --- the source: an inlet on the signals and one on the markers ----------------------------
@@ -196,7 +198,9 @@ class Scope:
         self.t_status = p.text(0.03, 0.99, "", fontsize=12, family="monospace", **txt)
         p.text(0.03, 0.50, "markers (trial time s; cycles from 0)", fontsize=10.5, weight="bold",
                transform=p.transAxes, va="top")
-        self.t_marks = [p.text(0.03, 0.455 - 0.05 * i, "", fontsize=9.5, **txt) for i in range(9)]
+        # two texts, one line per marker: the ordinary ones, and the stops (red) on the same lines
+        mk = {"fontsize": 9.5, "linespacing": 1.45, **txt}
+        self.t_marks = [p.text(0.03, 0.455, "", color="0.1", **mk), p.text(0.03, 0.455, "", color="C3", **mk)]
         self.animated = [self.l_ref, self.l_f, self.l_a, self.l_i, self.t_status, *self.t_marks]
         self.background: Any = None
 
@@ -243,15 +247,14 @@ class Scope:
         if ended:
             status.append("stream ended: " + (st.last_marker or "trial over"))
         self.t_status.set_text("\n".join(status))
-        marks = list(st.markers)
-        for i, artist in enumerate(self.t_marks):
-            if i < len(marks):
-                t, text = marks[i]
-                artist.set_text(f"{t:7.2f}  {text[:44]}")
-                bad = text.split(":")[0] in {"safety-stop", "dropout", "drive-fault", "sensor-fault", "write-failure"}
-                artist.set_color("C3" if bad or "aborted" in text else "0.1")
-            else:
-                artist.set_text("")
+        plain, red = [], []
+        for t, text in st.markers:
+            line = f"{t:7.2f}  {text[:44]}"
+            bad = text.split(":")[0] in ALARMS or "aborted" in text
+            plain.append("" if bad else line)
+            red.append(line if bad else "")
+        self.t_marks[0].set_text("\n".join(plain))
+        self.t_marks[1].set_text("\n".join(red))
         return stale
 
     def draw_full(self) -> None:
@@ -262,19 +265,39 @@ class Scope:
         for a in self.animated:
             a.set_animated(True)
 
-    def capture_background(self) -> None:
-        canvas = self.fig.canvas
-        canvas.draw()  # the animated artists are left out
-        self.background = canvas.copy_from_bbox(self.fig.bbox)
+    @property
+    def _traces(self) -> list[tuple[Any, list[Any]]]:
+        return [(self.ax_f, [self.l_ref, self.l_f]), (self.ax_a, [self.l_a]), (self.ax_i, [self.l_i])]
 
-    def blit(self) -> None:
+    def capture_background(self) -> None:
+        """Draw the static parts once and keep each axes' pixels (the animated artists left out)."""
+        canvas = self.fig.canvas
+        canvas.draw()
+        self.background = {id(ax): canvas.copy_from_bbox(ax.bbox) for ax, _ in self._traces}
+        self.background[id(self.ax_p)] = canvas.copy_from_bbox(self.ax_p.bbox)
+        self._panel_text: tuple[str, ...] | None = None
+        self._panel_at = 0.0
+
+    def blit(self, panel_every_s: float = 0.25) -> None:
+        """Redraw the traces, and the panel's texts when they changed (at most every
+        ``panel_every_s``: a text costs milliseconds to render, a trace less)."""
         canvas = self.fig.canvas
         if self.background is None:
             self.capture_background()
-        canvas.restore_region(self.background)
-        for a in self.animated:
-            a.axes.draw_artist(a)
-        canvas.blit(self.fig.bbox)
+        for ax, lines in self._traces:
+            canvas.restore_region(self.background[id(ax)])
+            for line in lines:
+                ax.draw_artist(line)
+            canvas.blit(ax.bbox)
+        texts = (self.t_status.get_text(), *(t.get_text() for t in self.t_marks))
+        now = time.perf_counter()
+        marks_changed = self._panel_text is None or texts[1:] != self._panel_text[1:]
+        if texts != self._panel_text and (marks_changed or now - self._panel_at >= panel_every_s):
+            canvas.restore_region(self.background[id(self.ax_p)])
+            for t in (self.t_status, *self.t_marks):
+                self.ax_p.draw_artist(t)
+            canvas.blit(self.ax_p.bbox)
+            self._panel_text, self._panel_at = texts, now
 
 
 def limits_of(info: Any) -> dict[str, float]:
@@ -328,8 +351,11 @@ def snapshot(pylsl: Any, info: Any, png: str, after_s: float, window_s: float) -
     return st
 
 
-def live(pylsl: Any, info: Any, window_s: float, duration_s: float | None, fps: float = 30.0) -> tuple[int, float]:
-    """The live window until it is closed (or ``duration_s``); returns (frames, seconds)."""
+def live(
+    pylsl: Any, info: Any, window_s: float, duration_s: float | None, fps: float = 30.0
+) -> tuple[int, float, float]:
+    """The live window until it is closed (or ``duration_s``); returns (frames, seconds, CPU
+    seconds of this process: the X server's drawing is not in it)."""
     import matplotlib.pyplot as plt
 
     src = LiveSource(info, pylsl)
@@ -340,7 +366,7 @@ def live(pylsl: Any, info: Any, window_s: float, duration_s: float | None, fps: 
     plt.pause(0.1)
     scope.capture_background()
     fig.canvas.mpl_connect("resize_event", lambda _e: setattr(scope, "background", None))
-    frames, t0 = 0, time.perf_counter()
+    frames, t0, cpu0 = 0, time.perf_counter(), time.process_time()
     period = 1.0 / fps if fps > 0 else 0.0
     while plt.fignum_exists(fig.number):
         start = time.perf_counter()
@@ -355,4 +381,4 @@ def live(pylsl: Any, info: Any, window_s: float, duration_s: float | None, fps: 
         rest = period - (time.perf_counter() - start)
         if rest > 0:
             time.sleep(rest)
-    return frames, time.perf_counter() - t0
+    return frames, time.perf_counter() - t0, time.process_time() - cpu0
