@@ -347,7 +347,8 @@ def fmt_us(x: float) -> str:
 
 
 COLUMNS = {
-    "loop": "loop (production)", "stream": "with the LSL outlet", "thread": "writer in a thread", "naive": "naive sleep(dt)",
+    "loop": "loop (production)", "stream": "with the LSL outlet", "thread": "writer in a thread",
+    "naive": "naive sleep(dt)",
     "floor": "empty tick (floor)",
 }
 

@@ -60,7 +60,6 @@ from exo_cli.analysis.report import (
     load_trials,
     prepare_trial,
 )
-from exo_cli.analysis.xdf import xdf_on_trial_time
 from exo_cli.analysis.tracking import (
     bias_n,
     mae_n,
@@ -71,6 +70,7 @@ from exo_cli.analysis.tracking import (
     tracking_error,
     tracking_metrics,
 )
+from exo_cli.analysis.xdf import xdf_on_trial_time
 
 __all__ = [
     "ANALYSIS_CHANNELS",

@@ -103,15 +103,14 @@ def xdf_on_trial_time(xdf_path: str | Path, trial_path: str | Path) -> dict[str,
     out: dict[str, pd.DataFrame] = {}
     for s in streams:
         name = str(s["info"]["name"][0])
-        key = name if name not in out else f"{name}#{s['info']['stream_id']}"
+        key = name if name not in out else f"{name}#{s['info'].get('stream_id', len(out))}"
         stamps = np.asarray(s["time_stamps"], dtype=np.float64)
         series = s["time_series"]
         frame: dict[str, Any] = {"time": a + b * stamps, "recorder_time": stamps}
         if isinstance(series, list):  # strings (markers)
-            labels = _labels(s)
-            for j, label in enumerate(labels):
-                col = "marker" if len(labels) == 1 else label
-                frame[col] = [row[j] if j < len(row) else "" for row in series]
+            names = _labels(s)
+            for j, label in enumerate(names):
+                frame["marker" if len(names) == 1 else label] = [row[j] if j < len(row) else "" for row in series]
         else:
             data = np.asarray(series)
             for j, label in enumerate(_labels(s)):

@@ -37,7 +37,7 @@ def run_trial(
     ),
     no_stream: bool = typer.Option(False, "--no-stream", help="No LSL outlet (the signals and markers of the trial)."),
     stream_decimate: int | None = typer.Option(
-        None, "--stream-decimate", min=1, max=1000, help="Stream every N-th tick (default: the protocol's stream.decimate)."
+        None, "--stream-decimate", min=1, max=1000, help="Stream every N-th tick (default: protocol stream.decimate)."
     ),
     stream_wait: float = typer.Option(
         0.0, "--stream-wait", min=0.0, max=20.0, help="Wait up to this long (s) for an LSL receiver before starting."

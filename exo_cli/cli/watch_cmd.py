@@ -14,7 +14,9 @@ def watch(
         None, help="The trial's stream: its name (exo-PROTOCOL-SUBJECT), source id, or part of it. Default: the newest."
     ),
     snapshot: Path | None = typer.Option(None, "--snapshot", help="Draw one frame into this PNG, without a window."),
-    after: float = typer.Option(3.0, "--after", min=0.0, max=3600.0, help="With --snapshot: collect this long first (s)."),
+    after: float = typer.Option(
+        3.0, "--after", min=0.0, max=3600.0, help="With --snapshot: collect this long first (s)."
+    ),
     window: float = typer.Option(10.0, "--window", min=1.0, max=120.0, help="Seconds of signal shown."),
     timeout: float = typer.Option(10.0, "--timeout", min=0.1, max=600.0, help="Wait this long for the stream (s)."),
     duration: float | None = typer.Option(

@@ -10,6 +10,7 @@ assumed equal (on Linux both are CLOCK_MONOTONIC, and the offset comes out near 
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import time
@@ -33,10 +34,8 @@ def import_pylsl() -> Any:
         _state["configured"] = True
         own = [os.environ.get("LSLAPICFG", ""), "lsl_api.cfg", "~/lsl_api/lsl_api.cfg", "/etc/lsl_api/lsl_api.cfg"]
         if not any(p and Path(p).expanduser().is_file() for p in own):
-            try:
+            with contextlib.suppress(NotImplementedError, AttributeError):  # liblsl older than 1.17.7
                 pylsl.set_config_content(_QUIET)
-            except (NotImplementedError, AttributeError):
-                pass
     return pylsl
 
 
@@ -124,6 +123,6 @@ class TimeBase:
             "note": (
                 "LSL time = lsl_time at the start + trial time; the pairs after the first are measured at each flush"
                 if wall_time
-                else "simulated time (not paced): only the start pair; the stream stamped trial time t as lsl_time[0] + t"
+                else "simulated time, not paced: the start pair only (the stream stamps trial time t lsl_time[0] + t)"
             ),
         }

@@ -129,8 +129,8 @@ def signals_info(pylsl: Any, trial: TrialStream) -> Any:
     ):
         meta.append_child_value(key, value)
     lim = desc.append_child("limits")
-    for key, value in trial.limits.items():
-        lim.append_child_value(key, repr(float(value)))
+    for lkey, lvalue in trial.limits.items():
+        lim.append_child_value(lkey, repr(float(lvalue)))
     acq = desc.append_child("acquisition")
     acq.append_child_value("manufacturer", "exo-cli")
     acq.append_child_value("model", "cable-driven soft back exoskeleton")
@@ -207,10 +207,12 @@ class LslSink:
         if n:
             block = np.empty((n, len(SIGNALS)))
             for i, ch in enumerate(SIGNALS):
-                block[:, i] = signals[ch.name] if ch.name in signals else np.nan
+                block[:, i] = signals.get(ch.name, np.nan)
             t = block[:, _I_TIME]
             if self._seen[b] == 0:
-                marks.append((float(t[0]), f"trial-start: {trial.subject} {trial.protocol} ({trial.plant}, {trial.file})"))
+                marks.append(
+                    (float(t[0]), f"trial-start: {trial.subject} {trial.protocol} ({trial.plant}, {trial.file})")
+                )
             phases, self._prev[b] = phase_markers(t, block[:, _I_CYCLE], block[:, _I_PHASE], self._prev[b])
             marks += phases
             keep = (self._seen[b] + np.arange(n)) % trial.decimate == 0
@@ -240,8 +242,15 @@ class LslSink:
 
 
 def stream_spec(
-    protocol: Any, subjects: Sequence[Any], paths: Sequence[Path], created_utc: str, plant_kind: str,
-    safety: Any, decimate: int, timebase: TimeBase, wait_s: float = 0.0,
+    protocol: Any,
+    subjects: Sequence[Any],
+    paths: Sequence[Path],
+    created_utc: str,
+    plant_kind: str,
+    safety: Any,
+    decimate: int,
+    timebase: TimeBase,
+    wait_s: float = 0.0,
 ) -> StreamSpec:
     """The streams of a session's trials (one per subject)."""
     rate = float(protocol.body.timing.rate_hz)
@@ -254,8 +263,14 @@ def stream_spec(
     }
     trials = tuple(
         TrialStream(
-            protocol=protocol.name, subject=s.id, created_utc=created_utc, plant=plant_kind, rate_hz=rate,
-            file=p.name, decimate=decimate, limits=limits,
+            protocol=protocol.name,
+            subject=s.id,
+            created_utc=created_utc,
+            plant=plant_kind,
+            rate_hz=rate,
+            file=p.name,
+            decimate=decimate,
+            limits=limits,
         )
         for s, p in zip(subjects, paths, strict=True)
     )
@@ -272,8 +287,17 @@ class LiveSetup:
 
 
 def live_setup(
-    *, stream: bool, record_clock: bool, protocol: Any, subjects: Sequence[Any], paths: Sequence[Path],
-    created_utc: str, plant_kind: str, safety: Any, decimate: int, wait_s: float = 0.0,
+    *,
+    stream: bool,
+    record_clock: bool,
+    protocol: Any,
+    subjects: Sequence[Any],
+    paths: Sequence[Path],
+    created_utc: str,
+    plant_kind: str,
+    safety: Any,
+    decimate: int,
+    wait_s: float = 0.0,
 ) -> LiveSetup:
     """What a session streams and records. Without pylsl (or liblsl) the trial runs without
     either, and :attr:`LiveSetup.notes` says so in one line."""
@@ -284,7 +308,9 @@ def live_setup(
         return LiveSetup(notes=[f"no LSL stream and no /clock table: {why}; the trial runs without them"])
     tb = TimeBase()
     spec = (
-        stream_spec(protocol, subjects, paths, created_utc, plant_kind, safety, decimate, tb, wait_s) if stream else None
+        stream_spec(protocol, subjects, paths, created_utc, plant_kind, safety, decimate, tb, wait_s)
+        if stream
+        else None
     )
     return LiveSetup(timebase=tb, spec=spec)
 

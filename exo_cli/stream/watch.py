@@ -10,6 +10,7 @@ draws only the lines and texts (the x axis is time before the newest sample, so 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections import deque
@@ -20,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from exo_cli.errors import ExoError
-from exo_cli.stream.lsl import MARKERS_TYPE, PHASE_NAMES, SIGNALS_TYPE
+from exo_cli.stream.lsl import PHASE_NAMES, SIGNALS_TYPE
 from exo_cli.trial.schema import SIGNAL_NAMES
 
 DEG = 180.0 / math.pi
@@ -165,8 +166,9 @@ class Scope:
     def __init__(self, fig: Any, title: str, limits: dict[str, float], window_s: float = 10.0) -> None:
         self.fig = fig
         self.window_s = window_s
-        gs = fig.add_gridspec(3, 2, width_ratios=(3.0, 1.25), hspace=0.12, wspace=0.05,
-                              left=0.075, right=0.985, top=0.93, bottom=0.08)
+        gs = fig.add_gridspec(
+            3, 2, width_ratios=(3.0, 1.25), hspace=0.12, wspace=0.05, left=0.075, right=0.985, top=0.93, bottom=0.08
+        )
         self.ax_f = fig.add_subplot(gs[0, 0])
         self.ax_a = fig.add_subplot(gs[1, 0], sharex=self.ax_f)
         self.ax_i = fig.add_subplot(gs[2, 0], sharex=self.ax_f)
@@ -185,7 +187,9 @@ class Scope:
         self.ax_i.set_xlabel(f"time before the newest sample (s), last {window_s:g} s", fontsize=11)
         self.ax_f.set_xlim(-window_s, 0.0)
         self.ax_f.set_ylim(-10.0, limits.get("force_max_n", 300.0) * 1.05)
-        self.ax_a.set_ylim(limits.get("trunk_angle_min_rad", -0.52) * DEG, limits.get("trunk_angle_max_rad", 2.44) * DEG)
+        self.ax_a.set_ylim(
+            limits.get("trunk_angle_min_rad", -0.52) * DEG, limits.get("trunk_angle_max_rad", 2.44) * DEG
+        )
         cur = limits.get("current_limit_a", 15.0)
         self.ax_i.set_ylim(-cur, cur)
         for ax in (self.ax_f, self.ax_a, self.ax_i):
@@ -196,8 +200,15 @@ class Scope:
         p = self.ax_p
         txt = {"transform": p.transAxes, "animated": True, "va": "top", "ha": "left"}
         self.t_status = p.text(0.03, 0.99, "", fontsize=12, family="monospace", **txt)
-        p.text(0.03, 0.50, "markers (trial time s; cycles from 0)", fontsize=10.5, weight="bold",
-               transform=p.transAxes, va="top")
+        p.text(
+            0.03,
+            0.50,
+            "markers (trial time s; cycles from 0)",
+            fontsize=10.5,
+            weight="bold",
+            transform=p.transAxes,
+            va="top",
+        )
         # two texts, one line per marker: the ordinary ones, and the stops (red) on the same lines
         mk = {"fontsize": 9.5, "linespacing": 1.45, **txt}
         self.t_marks = [p.text(0.03, 0.455, "", color="0.1", **mk), p.text(0.03, 0.455, "", color="C3", **mk)]
@@ -304,10 +315,8 @@ def limits_of(info: Any) -> dict[str, float]:
     out: dict[str, float] = {}
     el = info.desc().child("limits").first_child()
     while not el.empty():
-        try:
+        with contextlib.suppress(ValueError):
             out[el.name()] = float(el.child_value())
-        except ValueError:
-            pass
         el = el.next_sibling()
     return out
 

@@ -167,7 +167,7 @@ class TrialWriter:
         ``trial_time_s``, so that an XDF recording can be put on the trial's time base."""
         grp = self._f.require_group("clock")
         if "trial_time" not in grp:
-            grp.attrs["description"] = "the LSL clock (pylsl.local_clock) against trial time: at the start, every flush"
+            grp.attrs["description"] = "LSL clock (pylsl.local_clock) against trial time, at the start and every flush"
             for name, text in (("trial_time", "trial time, as /signals/time"), ("lsl_time", "the LSL clock then")):
                 ds = grp.create_dataset(name, shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(256,))
                 ds.attrs["unit"] = "s"
@@ -321,7 +321,9 @@ class Sink(Protocol):
     :meth:`close` once, after the last drain, with each trial's (status, reason).
     """
 
-    def rows(self, b: int, signals: Mapping[str, np.ndarray], events: Sequence[tuple[float, int, str, str]]) -> None: ...
+    def rows(
+        self, b: int, signals: Mapping[str, np.ndarray], events: Sequence[tuple[float, int, str, str]]
+    ) -> None: ...
 
     def flushed(self) -> None: ...
 
@@ -404,16 +406,16 @@ class BackgroundWriter:
                     w.add_clock(*pair)
                 w.flush()
                 if block is not None or events[b]:
-                    self._feed(lambda s, b=b, block=block: s.rows(b, block["signals"] if block else {}, events[b]))
-            self._feed(lambda s: s.flushed())
+                    self._feed("rows", b, block["signals"] if block is not None else {}, events[b])
+            self._feed("flushed")
             self.flushes += 1
             self.last_flush_wall = time.monotonic()
 
-    def _feed(self, call: Callable[[Sink], None]) -> None:
-        """Call every sink; one that fails is dropped with a note (the files go on)."""
+    def _feed(self, method: str, *args: Any) -> None:
+        """Call ``method`` of every sink; one that fails is dropped with a note (the files go on)."""
         for sink in list(self.sinks):
             try:
-                call(sink)
+                getattr(sink, method)(*args)
             except Exception as err:
                 self.sinks.remove(sink)
                 note = f"{type(sink).__name__} stopped: {err}"
@@ -453,7 +455,7 @@ class BackgroundWriter:
             self._thread.join()
         if self.error is None:
             self._drain()
-        self._feed(lambda s: s.close(statuses))
+        self._feed("close", statuses)
         for w, (status, reason) in zip(self.writers, statuses, strict=True):
             w.close(status, reason)
 
@@ -461,7 +463,7 @@ class BackgroundWriter:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join()
-        self._feed(lambda s: s.close([(STATUS_ABORTED, "the files were abandoned")] * len(self.writers)))
+        self._feed("close", [(STATUS_ABORTED, "the files were abandoned")] * len(self.writers))
         for w in self.writers:
             w.abandon()
 

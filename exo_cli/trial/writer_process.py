@@ -78,7 +78,8 @@ def _serve(
     if sink_specs:
         from exo_cli.stream.lsl import open_sinks
 
-        bg.sinks, notes = open_sinks(sink_specs)
+        opened, notes = open_sinks(sink_specs)
+        bg.sinks = list(opened)
         for note in notes:
             bg.event(None, 0.0, 0, "stream", note[:200])
     conn.send(("ready",))

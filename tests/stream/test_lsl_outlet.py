@@ -21,8 +21,12 @@ from exo_cli.trial.schema import SIGNAL_NAMES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 SHORT = {
-    "timing.cycles": 2, "timing.flexion_s": 2.0, "timing.extension_s": 2.0, "timing.lead_in_s": 1.0,
-    "timing.lead_out_s": 0.2, "timing.ramp_s": 0.4,
+    "timing.cycles": 2,
+    "timing.flexion_s": 2.0,
+    "timing.extension_s": 2.0,
+    "timing.lead_in_s": 1.0,
+    "timing.lead_out_s": 0.2,
+    "timing.ramp_s": 0.4,
 }
 
 

@@ -10,12 +10,12 @@ import pytest
 
 pytest.importorskip("pyxdf")
 
-from exo_cli.analysis import xdf_on_trial_time  # noqa: E402
-from exo_cli.errors import ExoError, TrialFileError  # noqa: E402
-from exo_cli.trial.schema import SIGNAL_NAMES  # noqa: E402
-from exo_cli.trial.writer import TrialWriter, write_trial_file  # noqa: E402
+from xdf_fixture import XdfStream, write_xdf
 
-from xdf_fixture import XdfStream, write_xdf  # noqa: E402
+from exo_cli.analysis import xdf_on_trial_time
+from exo_cli.errors import ExoError, TrialFileError
+from exo_cli.trial.schema import SIGNAL_NAMES
+from exo_cli.trial.writer import TrialWriter, write_trial_file
 
 LSL_T0 = 51234.5678  #: the trial machine's LSL clock at trial time 0
 RATE = 1000.0
@@ -46,8 +46,18 @@ def emg(trial_times: np.ndarray, sender_minus_trial_lsl: float, recorder_offset:
     clock reads ``recorder_offset`` more than the sender's (what LabRecorder's ClockOffset says)."""
     stamps = LSL_T0 + trial_times + sender_minus_trial_lsl
     offs = [(float(LSL_T0 + k + sender_minus_trial_lsl + recorder_offset), recorder_offset) for k in range(0, 8)]
-    return XdfStream(sid, "EMG-erector", "EMG", ["true_trial_time", "emg_uv"], 2000.0, "double64", stamps,
-                     np.column_stack([trial_times, np.sin(trial_times)]), source_id="emg-amp-1", offsets=offs)
+    return XdfStream(
+        sid,
+        "EMG-erector",
+        "EMG",
+        ["true_trial_time", "emg_uv"],
+        2000.0,
+        "double64",
+        stamps,
+        np.column_stack([trial_times, np.sin(trial_times)]),
+        source_id="emg-amp-1",
+        offsets=offs,
+    )
 
 
 def test_clock_table_aligns_a_stream_with_a_known_offset_within_1ms(tmp_path: Path) -> None:
@@ -57,8 +67,15 @@ def test_clock_table_aligns_a_stream_with_a_known_offset_within_1ms(tmp_path: Pa
     true_t = np.arange(-0.5, 6.5, 1 / 2000.0)
     marks_t = np.array([1.0, 2.5, 4.75])
     markers = XdfStream(
-        2, "EMG-markers", "Markers", ["marker"], 0.0, "string", LSL_T0 + marks_t - 0.25,
-        [["on"], ["mvc"], ["off"]], offsets=[(LSL_T0 + k, 0.25) for k in range(3)],
+        2,
+        "EMG-markers",
+        "Markers",
+        ["marker"],
+        0.0,
+        "string",
+        LSL_T0 + marks_t - 0.25,
+        [["on"], ["mvc"], ["off"]],
+        offsets=[(LSL_T0 + k, 0.25) for k in range(3)],
     )
     xdf = write_xdf(tmp_path / "lab.xdf", [emg(true_t, -0.25, 0.25), markers])
     out = xdf_on_trial_time(xdf, trial)
@@ -92,8 +109,18 @@ def test_the_trials_own_stream_aligns_a_recording_made_elsewhere(tmp_path: Path)
     t = np.arange(0.0, 6.0, 1 / RATE)
     rows = np.zeros((t.size, len(SIGNAL_NAMES)))
     rows[:, 0] = t
-    exo = XdfStream(3, "exo-stoop-8s-S1", "ExoTrial", list(SIGNAL_NAMES), RATE, "double64", LSL_T0 + t, rows,
-                    source_id=SOURCE, offsets=[(LSL_T0 + 3.7 + k, 3.7) for k in range(8)])
+    exo = XdfStream(
+        3,
+        "exo-stoop-8s-S1",
+        "ExoTrial",
+        list(SIGNAL_NAMES),
+        RATE,
+        "double64",
+        LSL_T0 + t,
+        rows,
+        source_id=SOURCE,
+        offsets=[(LSL_T0 + 3.7 + k, 3.7) for k in range(8)],
+    )
     true_t = np.arange(0.2, 5.8, 1 / 2000.0)
     other = emg(true_t, 3.7, 0.0, sid=4)  # the EMG amplifier is on the recorder's clock
     out = xdf_on_trial_time(write_xdf(tmp_path / "lab.xdf", [exo, other]), trial)
@@ -107,7 +134,7 @@ def test_bad_files_are_one_sentence(tmp_path: Path) -> None:
     trial = make_trial(tmp_path / "t.h5")
     bad = tmp_path / "bad.xdf"
     bad.write_bytes(b"XDF:\x01\x05\x02\x00garbage")
-    with pytest.raises(ExoError, match="bad.xdf"):
+    with pytest.raises(ExoError, match=r"bad\.xdf"):
         xdf_on_trial_time(bad, trial)
     plain = tmp_path / "plain.h5"
     n = 10

@@ -77,8 +77,9 @@ def write_xdf(path: Path, streams: list[XdfStream]) -> Path:
         out += _chunk(2, struct.pack("<I", s.stream_id) + s.header_xml().encode())
     for s in streams:
         for lo in range(0, len(s.stamps), 100):
-            part = XdfStream(s.stream_id, s.name, s.type, s.labels, s.srate, s.fmt, s.stamps[lo : lo + 100],
-                             s.values[lo : lo + 100])
+            part = XdfStream(
+                s.stream_id, s.name, s.type, s.labels, s.srate, s.fmt, s.stamps[lo : lo + 100], s.values[lo : lo + 100]
+            )
             out += _chunk(3, part.samples())
         for t, v in s.offsets:
             out += _chunk(4, struct.pack("<Idd", s.stream_id, t, v))
