@@ -126,7 +126,7 @@ class ScopeState:
     window_s: float = 10.0
     t: np.ndarray = field(default_factory=lambda: np.empty(0))
     rows: np.ndarray = field(default_factory=lambda: np.empty((0, len(SIGNAL_NAMES))))
-    markers: deque[tuple[float, str]] = field(default_factory=lambda: deque(maxlen=9))
+    markers: deque[tuple[float, str]] = field(default_factory=lambda: deque(maxlen=11))
     lsl_t0: float | None = None  #: LSL stamp of trial time 0 (stamp - time of any sample)
     sq_err_n2: float = 0.0
     n_err: int = 0
@@ -167,7 +167,7 @@ class Scope:
         self.fig = fig
         self.window_s = window_s
         gs = fig.add_gridspec(
-            3, 2, width_ratios=(3.0, 1.25), hspace=0.12, wspace=0.05, left=0.075, right=0.985, top=0.93, bottom=0.08
+            3, 2, width_ratios=(3.0, 1.6), hspace=0.12, wspace=0.05, left=0.075, right=0.985, top=0.93, bottom=0.08
         )
         self.ax_f = fig.add_subplot(gs[0, 0])
         self.ax_a = fig.add_subplot(gs[1, 0], sharex=self.ax_f)
@@ -203,7 +203,7 @@ class Scope:
         p.text(
             0.03,
             0.50,
-            "markers (trial time s; cycles from 0)",
+            "markers (trial time, s)",
             fontsize=10.5,
             weight="bold",
             transform=p.transAxes,
@@ -238,7 +238,7 @@ class Scope:
                     stale = True
             last = st.rows[-1]
             cyc, ph = int(last[_IDX["cycle"]]), int(last[_IDX["phase"]])
-            where = f"cycle {cyc}, {PHASE_NAMES.get(ph, '?')}" if cyc >= 0 else PHASE_NAMES.get(ph, "?")
+            where = f"cycle {cyc} (from 0), {PHASE_NAMES.get(ph, '?')}" if cyc >= 0 else PHASE_NAMES.get(ph, "?")
             rmse = st.rmse_n
             ok = math.isfinite(rmse) and st.peak_ref_n > 0
             status = [
@@ -256,11 +256,12 @@ class Scope:
         else:
             status = ["waiting for samples ..."]
         if ended:
-            status.append("stream ended: " + (st.last_marker or "trial over"))
+            last_mark = st.last_marker or "trial over"
+            status += ["", "stream ended", "  " + (last_mark if len(last_mark) <= 28 else last_mark[:27] + "…")]
         self.t_status.set_text("\n".join(status))
         plain, red = [], []
         for t, text in st.markers:
-            line = f"{t:7.2f}  {text[:44]}"
+            line = f"{t:7.2f}  {text if len(text) <= 40 else text[:39] + '…'}"
             bad = text.split(":")[0] in ALARMS or "aborted" in text
             plain.append("" if bad else line)
             red.append(line if bad else "")
@@ -333,14 +334,14 @@ def make_figure(backend_agg: bool) -> Any:
     if backend_agg:
         from matplotlib.figure import Figure
 
-        fig = Figure(figsize=(11.0, 7.0), dpi=100)
+        fig = Figure(figsize=(12.0, 7.0), dpi=100)
         from matplotlib.backends.backend_agg import FigureCanvasAgg
 
         FigureCanvasAgg(fig)
         return fig
     import matplotlib.pyplot as plt
 
-    return plt.figure(figsize=(11.0, 7.0), dpi=100)
+    return plt.figure(figsize=(12.0, 7.0), dpi=100)
 
 
 def snapshot(pylsl: Any, info: Any, png: str, after_s: float, window_s: float) -> ScopeState:
