@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 _T0_NS, _STARTED, _WALL = 0, 1, 2
-_QUIET = "[log]\nlevel = -2\n"  #: liblsl's defaults, without its INFO line on stderr
+_QUIET = "[log]\nlevel = -3\n"  #: liblsl's defaults, without its INFO (and end-of-stream ERR) lines on stderr
 _state = {"configured": False}
 
 
