@@ -378,8 +378,8 @@ def live(
     fig.canvas.mpl_connect("resize_event", lambda _e: setattr(scope, "background", None))
     frames, t0, cpu0 = 0, time.perf_counter(), time.process_time()
     period = 1.0 / fps if fps > 0 else 0.0
+    due = time.perf_counter()  # frames due at absolute times (a late frame does not push the next)
     while plt.fignum_exists(fig.number):
-        start = time.perf_counter()
         st.add(*src.pull())
         if scope.update(st, ended=src.ended):
             scope.capture_background()
@@ -388,7 +388,10 @@ def live(
         frames += 1
         if duration_s is not None and time.perf_counter() - t0 >= duration_s:
             break
-        rest = period - (time.perf_counter() - start)
+        due += period
+        rest = due - time.perf_counter()
         if rest > 0:
             time.sleep(rest)
+        else:
+            due = time.perf_counter()  # behind: no debt to catch up
     return frames, time.perf_counter() - t0, time.process_time() - cpu0
