@@ -353,6 +353,12 @@ COLUMNS = {
 }
 
 
+def column(name: str) -> str:
+    """The heading of run ``name`` (``loop 2``: the second loop of ``--pairs``)."""
+    base, _, k = name.partition(" ")
+    return COLUMNS[base] + (f" #{k}" if k else "")
+
+
 def report(results: dict[str, dict[str, Any]]) -> None:
     """One column per run; ratios of every baseline against the production loop."""
     names = list(results)
@@ -367,7 +373,7 @@ def report(results: dict[str, dict[str, Any]]) -> None:
         row("  against the loop", cells)
 
     print()
-    row("", [COLUMNS[n] for n in names], "target")
+    row("", [column(n) for n in names], "target")
     for key, label, target in (
         ("median", "lateness median", ""), ("p99", "lateness p99", "<= 200 us"),
         ("p999", "lateness p99.9", "<= 500 us"), ("max", "lateness max", ""),
@@ -395,13 +401,15 @@ def report(results: dict[str, dict[str, Any]]) -> None:
         [f"{r['clear_late_1ms'] / max(r['clear_ticks'], 1) * 1e4:.1f}" for r in results.values()], "<= 1")
     for n, r in results.items():
         if r["status"] != "complete":
-            print(f"note: the {COLUMNS[n]} run ended {r['status']}: {r['reason']}")
-    if "stream" in results:
-        st = results["stream"]
-        d_late = per["stream"] - per["loop"]
-        d_p99 = (st["compute_p99"] - loop["compute_p99"]) * 1e6
-        print(f"\nLSL outlet against the loop without it: later than 1 ms per 10 000 {d_late:+.1f} (target within 1), "
-              f"tick compute p99 {d_p99:+.1f} us (target within 10 us)")
+            print(f"note: the {column(n)} run ended {r['status']}: {r['reason']}")
+    for n in names:
+        if n.startswith("stream"):
+            base = "loop" + n[len("stream"):]
+            st, lp = results[n], results[base]
+            d_late = per[n] - per[base]
+            d_p99 = (st["compute_p99"] - lp["compute_p99"]) * 1e6
+            print(f"\n{column(n)} against {column(base)}: later than 1 ms per 10 000 {d_late:+.1f} "
+                  f"(target within 1), tick compute p99 {d_p99:+.1f} us (target within 10 us)")
     floor = results.get("floor")
     if floor is not None and (floor["p99"] > 200e-6 or floor["late_1ms"] / floor["ticks"] * 1e4 > 1):
         print("note: an empty tick already misses the targets on this machine: it cannot host them.")
@@ -412,6 +420,7 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--emulator", choices=("process", "thread"), default="process")
     ap.add_argument("--quick", action="store_true", help="the production loop and the floor only")
+    ap.add_argument("--pairs", type=int, default=1, help="runs of the loop without and with the LSL outlet, alternated")
     ap.add_argument("--no-probe", action="store_true", help="no stall probe (it wakes each CPU 2000 times a second)")
     ap.add_argument("--serve-emulator", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--channel", default="", help=argparse.SUPPRESS)
@@ -430,6 +439,8 @@ def main() -> int:
     print(f"bench_rig_loop: {args.seconds:g} s per run, emulator in a {args.emulator}, "
           f"{os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
     runs = [("loop", recording_clock(), "auto"), ("stream", recording_clock(), "auto")]
+    for k in range(2, args.pairs + 1):  # alternate, so that each pair meets about the same machine
+        runs += [(f"loop {k}", recording_clock(), "auto"), (f"stream {k}", recording_clock(), "auto")]
     if not args.quick:
         runs += [("thread", recording_clock(), "thread"), ("naive", NaiveSleepClock, "auto")]
     results: dict[str, dict[str, Any]] = {}
@@ -438,9 +449,10 @@ def main() -> int:
         for name, clock, writer in runs:
             emu = Emulator(args.emulator, ov)
             try:
-                print(f"- {COLUMNS[name]} ...", flush=True)
+                print(f"- {column(name)} ...", flush=True)
                 results[name] = run_once(
-                    emu, ov, clock, Path(tmp) / name, probe, writer=writer, stream=name == "stream"
+                    emu, ov, clock, Path(tmp) / name.replace(" ", "_"), probe, writer=writer,
+                    stream=name.startswith("stream"),
                 )
             finally:
                 emu.close()
