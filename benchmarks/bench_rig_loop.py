@@ -230,8 +230,12 @@ def run_once(
             [sys.executable, __file__, "--serve-inlet", f"exo-{proto.name}-{subj.id}"],
             stdout=subprocess.PIPE, text=True,
         )
-    opts = SessionOptions(out=out, force=True, writer=writer, stream=stream, stream_wait_s=15.0 if stream else 0.0)
+    # no --stream-wait: the loop starts as promptly as without the outlet (a delay between opening
+    # the rig and the first enable changes what the emulator does); the receiver joins a moment
+    # after the start and misses the first samples
+    opts = SessionOptions(out=out, force=True, writer=writer, stream=stream)
     ru0 = resource.getrusage(resource.RUSAGE_SELF)
+    res = None
     try:
         res = run_session(proto, [subj], opts, plant=plant)
     finally:
@@ -240,8 +244,9 @@ def run_once(
         if receiver is not None:
             assert receiver.stdout is not None
             receiver.wait(timeout=30)
-            print("  " + receiver.stdout.read().strip())
+            print("  " + receiver.stdout.read().strip() + f" (of {res.outcomes[0].rows if res else '?'} rows in the file)")
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
+    assert res is not None
     o = res.outcomes[0]
     n = int(o.rows)
     tim = res.buffer.data["timing"][0, :n]
