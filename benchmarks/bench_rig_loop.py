@@ -189,10 +189,12 @@ def serve_inlet(name: str) -> int:
     inlet = pylsl.StreamInlet(found[0], max_buflen=60, recover=False)
     inlet.open_stream(timeout=10)
     n = 0
-    try:
+    try:  # pulls that do not wait: pylsl drops what a pull had gathered when the outlet goes away
         while True:
-            _, ts = inlet.pull_chunk(timeout=1.0, max_samples=4096)
+            _, ts = inlet.pull_chunk(timeout=0.0, max_samples=100_000)
             n += len(ts)
+            if not ts:
+                time.sleep(0.02)
     except pylsl.util.LostError:
         pass
     print(f"inlet: {n} samples received", flush=True)
@@ -244,7 +246,8 @@ def run_once(
         if receiver is not None:
             assert receiver.stdout is not None
             receiver.wait(timeout=30)
-            print("  " + receiver.stdout.read().strip() + f" (of {res.outcomes[0].rows if res else '?'} rows in the file)")
+            rows = res.outcomes[0].rows if res else "?"
+            print("  " + receiver.stdout.read().strip() + f" (of {rows} rows in the file)")
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
     assert res is not None
     o = res.outcomes[0]

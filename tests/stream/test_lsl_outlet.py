@@ -4,6 +4,7 @@ suite's liblsl configuration, tests/stream/lsl_api_local.cfg)."""
 from __future__ import annotations
 
 import threading
+import time
 import uuid
 from pathlib import Path
 from typing import Any
@@ -40,17 +41,18 @@ def pull_all(inlet: Any, done: threading.Event, strings: bool = False) -> tuple[
     samples: list[Any] = []
     stamps: list[float] = []
     idle = 0
-    while idle < 10:
-        try:
-            s, ts = inlet.pull_chunk(timeout=0.2, max_samples=4096)
+    while idle < 40:
+        try:  # a pull that does not wait: pylsl drops what a waiting pull gathered if the outlet goes
+            s, ts = inlet.pull_chunk(timeout=0.0, max_samples=100_000)
         except pylsl.util.LostError:  # the outlet is gone and everything it sent was taken
             break
         if ts:
             samples.extend(s)
             stamps.extend(ts)
             idle = 0
-        elif done.is_set():
-            idle += 1
+        else:
+            time.sleep(0.05)
+            idle += done.is_set()
     return samples, stamps
 
 
