@@ -78,9 +78,8 @@ def main() -> int:
             f"  {name:22s} median {np.median(x) * 1e6:8.0f} us  p99 {np.percentile(x, 99) * 1e6:8.0f} us  "
             f"total {x.sum():.3f} s"
         )
-    print(
-        f"  outlet / file: median {np.median(sink_s) / np.median(file_s):.2f}x, total {sink_s.sum() / file_s.sum():.2f}x"
-    )
+    ratio_median = np.median(sink_s) / np.median(file_s)
+    print(f"  outlet / file: median {ratio_median:.2f}x, total {sink_s.sum() / file_s.sum():.2f}x")
     print(f"  {got} (of {n} pushed)")
     return 0
 
