@@ -6,6 +6,9 @@ the IMU over a pseudo-terminal), so the loop is ``ControlLoop`` with its ``RealT
 by the writer thread). For every tick its lateness against its deadline t0 + k dt (the loop's
 own /timing record). Then, in the same run, three baselines:
 
+- the same session with the trial's LSL outlet (``stream=True``: the outlet lives in the writer
+  process and pushes each drain's rows there), with a receiver in another process pulling
+  every sample (``--serve-inlet``): the loop must not notice;
 - the same session with the trial writer in a thread of the loop's process (``writer="thread"``,
   the design before the writer process: h5py keeps the interpreter lock about 1.5 ms per flush);
 - the same session with the clock swapped for a naive ``time.sleep(dt)`` after each tick (what
@@ -33,7 +36,8 @@ is 1 s, and the drive-not-following check needs 5 s of error (a freeze longer th
 stopped a run).  Everything else is the production path. Not a test; prints figures.
 
 Usage: ``python benchmarks/bench_rig_loop.py [--seconds 60] [--emulator process|thread] [--quick]``
-(``--quick``: the production loop and the floor only).
+(``--quick``: the production loop, with and without the LSL outlet, and the floor only). LSL is
+kept to this machine (``LSLAPICFG``: tests/stream/lsl_api_local.cfg unless set).
 """
 
 from __future__ import annotations
@@ -173,8 +177,33 @@ class NaiveSleepClock:
 
 
 # --- one run ---------------------------------------------------------------------------------
+def serve_inlet(name: str) -> int:
+    """A receiver in its own process: every sample of ``name`` until the stream ends."""
+    from exo_cli.stream.clock import import_pylsl
+
+    pylsl = import_pylsl()
+    found = pylsl.resolve_byprop("name", name, timeout=60)
+    if not found:
+        print("inlet: no stream", flush=True)
+        return 1
+    inlet = pylsl.StreamInlet(found[0], max_buflen=60, recover=False)
+    inlet.open_stream(timeout=10)
+    n = 0
+    try:  # pulls that do not wait: pylsl drops what a pull had gathered when the outlet goes away
+        while True:
+            _, ts = inlet.pull_chunk(timeout=0.0, max_samples=100_000)
+            n += len(ts)
+            if not ts:
+                time.sleep(0.02)
+    except pylsl.util.LostError:
+        pass
+    print(f"inlet: {n} samples received", flush=True)
+    return 0
+
+
 def run_once(
-    emu: Emulator, ov: dict[str, Any], clock_cls: Any, out: Path, probe: Any, writer: str = "auto"
+    emu: Emulator, ov: dict[str, Any], clock_cls: Any, out: Path, probe: Any, writer: str = "auto",
+    stream: bool = False,
 ) -> dict[str, Any]:
     import exo_cli.run.session as session
     from exo_cli.protocol import load_protocol
@@ -197,13 +226,30 @@ def run_once(
     plant.open()
     saved = session.RealTimeClock  # type: ignore[attr-defined]
     session.RealTimeClock = clock_cls  # type: ignore[attr-defined]
+    receiver = None
+    if stream:
+        receiver = subprocess.Popen(
+            [sys.executable, __file__, "--serve-inlet", f"exo-{proto.name}-{subj.id}"],
+            stdout=subprocess.PIPE, text=True,
+        )
+    # no --stream-wait: the loop starts as promptly as without the outlet (a delay between opening
+    # the rig and the first enable changes what the emulator does); the receiver joins a moment
+    # after the start and misses the first samples
+    opts = SessionOptions(out=out, force=True, writer=writer, stream=stream)
     ru0 = resource.getrusage(resource.RUSAGE_SELF)
+    res = None
     try:
-        res = run_session(proto, [subj], SessionOptions(out=out, force=True, writer=writer), plant=plant)
+        res = run_session(proto, [subj], opts, plant=plant)
     finally:
         session.RealTimeClock = saved  # type: ignore[attr-defined]
         plant.close()
+        if receiver is not None:
+            assert receiver.stdout is not None
+            receiver.wait(timeout=30)
+            rows = res.outcomes[0].rows if res else "?"
+            print("  " + receiver.stdout.read().strip() + f" (of {rows} rows in the file)")
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
+    assert res is not None
     o = res.outcomes[0]
     n = int(o.rows)
     tim = res.buffer.data["timing"][0, :n]
@@ -309,9 +355,16 @@ def fmt_us(x: float) -> str:
 
 
 COLUMNS = {
-    "loop": "loop (production)", "thread": "writer in a thread", "naive": "naive sleep(dt)",
+    "loop": "loop (production)", "stream": "with the LSL outlet", "thread": "writer in a thread",
+    "naive": "naive sleep(dt)",
     "floor": "empty tick (floor)",
 }
+
+
+def column(name: str) -> str:
+    """The heading of run ``name`` (``loop 2``: the second loop of ``--pairs``)."""
+    base, _, k = name.partition(" ")
+    return COLUMNS[base] + (f" #{k}" if k else "")
 
 
 def report(results: dict[str, dict[str, Any]]) -> None:
@@ -328,7 +381,7 @@ def report(results: dict[str, dict[str, Any]]) -> None:
         row("  against the loop", cells)
 
     print()
-    row("", [COLUMNS[n] for n in names], "target")
+    row("", [column(n) for n in names], "target")
     for key, label, target in (
         ("median", "lateness median", ""), ("p99", "lateness p99", "<= 200 us"),
         ("p999", "lateness p99.9", "<= 500 us"), ("max", "lateness max", ""),
@@ -356,7 +409,15 @@ def report(results: dict[str, dict[str, Any]]) -> None:
         [f"{r['clear_late_1ms'] / max(r['clear_ticks'], 1) * 1e4:.1f}" for r in results.values()], "<= 1")
     for n, r in results.items():
         if r["status"] != "complete":
-            print(f"note: the {COLUMNS[n]} run ended {r['status']}: {r['reason']}")
+            print(f"note: the {column(n)} run ended {r['status']}: {r['reason']}")
+    for n in names:
+        if n.startswith("stream"):
+            base = "loop" + n[len("stream"):]
+            st, lp = results[n], results[base]
+            d_late = per[n] - per[base]
+            d_p99 = (st["compute_p99"] - lp["compute_p99"]) * 1e6
+            print(f"\n{column(n)} against {column(base)}: later than 1 ms per 10 000 {d_late:+.1f} "
+                  f"(target within 1), tick compute p99 {d_p99:+.1f} us (target within 10 us)")
     floor = results.get("floor")
     if floor is not None and (floor["p99"] > 200e-6 or floor["late_1ms"] / floor["ticks"] * 1e4 > 1):
         print("note: an empty tick already misses the targets on this machine: it cannot host them.")
@@ -367,20 +428,27 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--emulator", choices=("process", "thread"), default="process")
     ap.add_argument("--quick", action="store_true", help="the production loop and the floor only")
+    ap.add_argument("--pairs", type=int, default=1, help="runs of the loop without and with the LSL outlet, alternated")
     ap.add_argument("--no-probe", action="store_true", help="no stall probe (it wakes each CPU 2000 times a second)")
     ap.add_argument("--serve-emulator", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--channel", default="", help=argparse.SUPPRESS)
     ap.add_argument("--overrides", default="{}", help=argparse.SUPPRESS)
+    ap.add_argument("--serve-inlet", default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    os.environ.setdefault("LSLAPICFG", str(ROOT / "tests" / "stream" / "lsl_api_local.cfg"))
     if args.serve_emulator:
         return serve_emulator(args)
+    if args.serve_inlet:
+        return serve_inlet(args.serve_inlet)
 
     from exo_cli.rig.stall_probe import StallProbe
 
     ov = overrides(args.seconds)
     print(f"bench_rig_loop: {args.seconds:g} s per run, emulator in a {args.emulator}, "
           f"{os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
-    runs = [("loop", recording_clock(), "auto")]
+    runs = [("loop", recording_clock(), "auto"), ("stream", recording_clock(), "auto")]
+    for k in range(2, args.pairs + 1):  # alternate, so that each pair meets about the same machine
+        runs += [(f"loop {k}", recording_clock(), "auto"), (f"stream {k}", recording_clock(), "auto")]
     if not args.quick:
         runs += [("thread", recording_clock(), "thread"), ("naive", NaiveSleepClock, "auto")]
     results: dict[str, dict[str, Any]] = {}
@@ -389,8 +457,11 @@ def main() -> int:
         for name, clock, writer in runs:
             emu = Emulator(args.emulator, ov)
             try:
-                print(f"- {COLUMNS[name]} ...", flush=True)
-                results[name] = run_once(emu, ov, clock, Path(tmp) / name, probe, writer=writer)
+                print(f"- {column(name)} ...", flush=True)
+                results[name] = run_once(
+                    emu, ov, clock, Path(tmp) / name.replace(" ", "_"), probe, writer=writer,
+                    stream=name.startswith("stream"),
+                )
             finally:
                 emu.close()
         print(f"- {COLUMNS['floor']} ...", flush=True)

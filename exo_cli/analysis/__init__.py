@@ -10,6 +10,7 @@ Pure functions on numpy arrays, each also callable on a trial DataFrame from
     xa.linearity_metrics(df)            # Fig. 12: slope, intercept, R^2 of force on sin(theta)
     xa.hysteresis_metrics(df)           # Fig. 11: loop area, branch gap, higher branch
     doc = xa.analyze_files(["trials/"])  # the exo-analysis/1 document of `exo analyze --json`
+    xa.xdf_on_trial_time("lab.xdf", "S1.h5")  # an LSL recording's streams on the trial's time
 """
 
 from exo_cli.analysis._common import ANALYSIS_CHANNELS
@@ -69,6 +70,7 @@ from exo_cli.analysis.tracking import (
     tracking_error,
     tracking_metrics,
 )
+from exo_cli.analysis.xdf import xdf_on_trial_time
 
 __all__ = [
     "ANALYSIS_CHANNELS",
@@ -120,4 +122,5 @@ __all__ = [
     "tracking_metrics",
     "trial_health",
     "trial_to_dataframe",
+    "xdf_on_trial_time",
 ]

@@ -19,6 +19,7 @@ _MODULES = (
     "export_cmd",
     "identify_cmd",
     "replay_cmd",
+    "watch_cmd",
 )
 
 

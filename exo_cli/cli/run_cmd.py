@@ -45,6 +45,14 @@ def run_trial(
     set_: list[str] = typer.Option(
         [], "--set", help="Override a protocol key, KEY=VALUE (repeatable), e.g. timing.rest_s=10."
     ),
+    no_stream: bool = typer.Option(False, "--no-stream", help="No LSL outlet (the signals and markers of the trial)."),
+    stream_decimate: int | None = typer.Option(
+        None, "--stream-decimate", min=1, max=1000, help="Stream every N-th tick (default: protocol stream.decimate)."
+    ),
+    stream_wait: float = typer.Option(
+        0.0, "--stream-wait", min=0.0, max=20.0, help="Wait up to this long (s) for an LSL receiver before starting."
+    ),
+    realtime: bool = typer.Option(False, "--realtime", help="Simulated plant: run at 1x (for exo watch and LSL)."),
 ) -> None:
     """Run PROTOCOL and write one exo-trial/1 HDF5 file per subject."""
     from exo_cli.cli.run_view import run_trial_command
@@ -64,6 +72,10 @@ def run_trial(
         faults=fault,
         plant_params=plant_params,
         sets=set_,
+        stream=not no_stream,
+        stream_decimate=stream_decimate,
+        stream_wait_s=stream_wait,
+        realtime=realtime,
     )
     if code:
         raise typer.Exit(code)

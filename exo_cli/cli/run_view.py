@@ -28,6 +28,10 @@ def run_trial_command(
     faults: list[str] | None = None,
     plant_params: list[str] | None = None,
     sets: list[str] | None = None,
+    stream: bool = False,
+    stream_decimate: int | None = None,
+    stream_wait_s: float = 0.0,
+    realtime: bool = False,
 ) -> int:
     from exo_cli.protocol.overrides import parse_assignments
     from exo_cli.protocol.plant_files import protocol_with_plant_files
@@ -43,6 +47,10 @@ def run_trial_command(
     injected = [parse_fault(f) for f in faults or []]
     if injected and plant != "sim":
         raise ConfigError("--fault injects faults into the simulated plant only; use the rig emulator's switches.")
+    if realtime and plant != "sim":
+        raise ConfigError("--realtime paces the simulated plant; the rig always runs in real time.")
+    if not stream and stream_decimate is not None:
+        raise ConfigError("--stream-decimate needs the stream: drop --no-stream.")
     opts = SessionOptions(
         mode=mode,
         cycles=cycles,
@@ -51,6 +59,11 @@ def run_trial_command(
         force=force,
         fsync=fsync,
         faults=injected,
+        stream=stream,
+        stream_decimate=stream_decimate,
+        stream_wait_s=stream_wait_s,
+        record_clock=True,
+        realtime=realtime,
         cli={
             "subject": subject,
             "mode": mode,
@@ -60,6 +73,9 @@ def run_trial_command(
             "faults": faults or [],
             **({"plant_params": list(plant_params)} if plant_params else {}),
             "set": sets or [],
+            "stream": stream,
+            "stream_decimate": stream_decimate,
+            "realtime": realtime,
         },
     )
     plant_obj = None
@@ -77,6 +93,15 @@ def run_trial_command(
         raise ConfigError("--rig is only used with --plant rig.")
     n_cycles = cycles or proto.body.timing.cycles
     ids = ",".join(s.id for s in subjects)
+    from exo_cli.stream.lsl import unavailable_reason
+
+    why = unavailable_reason()
+    if why is not None:  # one line; the trial runs without the stream
+        typer.echo(f"note: no LSL stream and no /clock table: {why}.", err=True)
+        opts.stream = opts.record_clock = False
+    elif stream:
+        names = ", ".join(f"exo-{proto.name}-{s.id}" for s in subjects)
+        typer.echo(f"LSL stream: {names} (and -markers); exo watch to view it", err=True)
 
     def events(b: int | None, t: float, k: int, kind: str, msg: str) -> None:
         if kind != "tare":
