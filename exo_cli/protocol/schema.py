@@ -25,7 +25,7 @@ class TimingConfig:
     """The stoop cycle and the standing periods around it (paper Sec. VI)."""
 
     rate_hz: float = param(1000.0, "[P] Sec. V-B: 1000 Hz high-level control", unit="Hz", ge=100, le=5000)
-    cycles: int = param(10, "[P] Sec. VI: 10 repetitions", unit="1", ge=1, le=10_000)
+    cycles: int = param(10, "[P] Sec. VI: 10 repetitions", unit="1", ge=1, le=10_000_000)
     flexion_s: float = param(4.0, "[P] Sec. VI: 4 s bending forward", unit="s", gt=0, le=60)
     extension_s: float = param(4.0, "[P] Sec. VI: 4 s extending", unit="s", gt=0, le=60)
     lead_in_s: float = param(

@@ -4,8 +4,9 @@ Each variant is a validated protocol (with its overrides), one of its subjects a
 variants of a batch share the protocol's timing. They run as one batch through the same
 controller, plant, supervisor and control loop as ``exo run-trial`` (a single trial is a batch
 of one of this code), and come back as in-memory :class:`~exo_cli.trial.reader.Trial` objects
-whose signals are exactly what ``run-trial`` would have written, so ``exo analyze``'s functions
-give the same numbers.
+whose signals are exactly what ``run-trial`` would have written (rounded to each channel's
+storage precision, as the file stores them), so ``exo analyze``'s functions give the same numbers.
+The sample buffer is as long as the trials (sweeps run short trials, whole in memory).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from exo_cli.run.session import config_json, now_utc, trial_attrs
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.reader import Event, Trial
 from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
-from exo_cli.trial.writer import SampleBuffer
+from exo_cli.trial.writer import SampleBuffer, as_stored
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,7 @@ def run_batch(variants: Sequence[Variant], *, truth: bool = False, progress: Pro
     created = now_utc()
     trials = []
     for b, v in enumerate(variants):
-        rows = buffer.rows(b, 0, int(result.rows[b]))
+        rows = as_stored(buffer.rows(b, 0, int(result.rows[b])))  # rounded as the file stores them
         stop = result.stops[b]
         config = config_json(v.protocol, v.subject, desc, b, v.seed, {"label": v.label})
         attrs = trial_attrs(v.protocol, v.subject, plant, b, v.seed, created, config)

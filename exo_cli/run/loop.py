@@ -4,6 +4,12 @@ Per tick: wait for the tick (rig: absolute deadline), read the latest sensor sam
 tare, let the supervisor check it, step the controller (or hold mode 0 during the tare and
 after a stop), send the command, record the row into the preallocated buffer, and let the plant
 advance. No h5py, no allocation, no imports in the tick; the writer thread does the file.
+
+The buffer is a ring shared with the writer (:class:`~exo_cli.trial.writer.SampleBuffer`): row
+``k`` goes to slot ``k % capacity``, and the loop never records a row whose slot still holds
+one the writer has not flushed. A real-time loop that would (the writer has stopped writing)
+stops the motor as for any other writer failure, early enough that the stop's own rows still
+fit; the simulated plant's loop, which runs faster than real time, waits for the writer instead.
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ from exo_cli.plant.base import (
 from exo_cli.protocol.schema import TimingConfig
 from exo_cli.run.clock import RealTimeClock, SimClock
 from exo_cli.run.cues import clock_params, cue_at
+from exo_cli.run.lateness import LatenessStats
 from exo_cli.run.tare import Tare
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.schema import SIGNALS
@@ -125,6 +132,7 @@ class ControlLoop:
         self.on_event = on_event
         self.batch = plant.batch
         self._external_stop: tuple[int, str] | None = None
+        self._ring_failed = False
 
     def request_stop(self, code: int, reason: str) -> None:
         """Stop every plant at the next tick (signal handlers, a failing writer)."""
@@ -139,7 +147,8 @@ class ControlLoop:
 
     def run(self) -> LoopResult:
         timing = self.timing
-        n_ticks = min(timing.n_ticks, self.buffer.capacity)
+        # without a writer nothing frees the ring: a buffer as long as the trial (sweeps)
+        n_ticks = timing.n_ticks if self.writer is not None else min(timing.n_ticks, self.buffer.capacity)
         dt = 1.0 / timing.rate_hz
         tare_ticks = int(round(timing.tare_s * timing.rate_hz))
         ramp_ticks = max(1, int(round(timing.ramp_s * timing.rate_hz)))
@@ -159,7 +168,11 @@ class ControlLoop:
         writer = self.writer
         progress = self.progress
         last_start = 0.0
-        lateness = np.zeros(n_ticks) if realtime else None
+        lateness = LatenessStats(1.0 / timing.rate_hz) if realtime else None
+        cap = self.buffer.capacity
+        # the rows of a stop (hold_ticks of mode 0) must fit in the ring after the writer fails
+        reserve = self.hold_ticks + 2
+        room = self.buffer.room() - reserve if writer is not None else n_ticks
         if writer is not None:
             writer.inline = not realtime
         gc.collect()
@@ -172,6 +185,11 @@ class ControlLoop:
             plant.start()
             clock.start()
             for k in range(n_ticks):
+                if k >= room:
+                    room = self._room(k, reserve, realtime)
+                    if k >= room:  # the writer is stuck and the stop's rows are recorded
+                        break
+                slot = k % cap
                 late = clock.wait(k)
                 cycle_k, phase_k = cue_at(k, cue_clock)
                 t_start = clock.now_s() if realtime else k * dt
@@ -209,17 +227,17 @@ class ControlLoop:
                     commands[stopped] = 0.0
                 plant.command(commands)
                 supervisor.note(commands)
-                record(sig, k, t_start, sensors, commands, controller.force_ref, cycle_k, phase_k)
+                record(sig, slot, t_start, sensors, commands, controller.force_ref, cycle_k, phase_k)
                 if truth is not None:
-                    plant.read_truth(truth[:, k, :])
+                    plant.read_truth(truth[:, slot, :])
                 if tim is not None and realtime:
                     now = clock.now_s()
-                    tim[:, k, 0] = t_start - last_start if k else 1.0 / timing.rate_hz
-                    tim[:, k, 1] = now - t_start
-                    tim[:, k, 2] = late
+                    tim[:, slot, 0] = t_start - last_start if k else 1.0 / timing.rate_hz
+                    tim[:, slot, 1] = now - t_start
+                    tim[:, slot, 2] = late
                     last_start = t_start
                 if lateness is not None:
-                    lateness[k] = late
+                    lateness.add(late)
                 self.buffer.count = k + 1
                 if writer is not None and not realtime:
                     writer.drain_if_due()
@@ -246,9 +264,30 @@ class ControlLoop:
             tare_force_n=tare.force_offset_n.copy(),
             wall_s=wall,
         )
-        if lateness is not None and k > 0:
-            result.timing = timing_summary(lateness[: k + 1], 1.0 / timing.rate_hz)
+        if lateness is not None and lateness.ticks > 1:
+            result.timing = lateness.summary()
         return result
+
+    def _room(self, k: int, reserve: int, realtime: bool) -> int:
+        """Row ``k`` reached the ring's limit: the new limit (rows below it may be recorded).
+
+        Normally ``reserve`` rows short of the ring's end. The simulated plant's loop lets the
+        writer catch up; a real-time loop, or a writer that cannot, stops the motor
+        (WRITER_FAILED) and may then use the reserve for the stop's rows, never more."""
+        writer = self.writer
+        assert writer is not None
+        room = self.buffer.room() - reserve
+        if k < room:
+            return room
+        if self._ring_failed:
+            return self.buffer.room()
+        if not realtime and writer.error is None and writer.make_room(k + reserve, timeout_s=30.0):
+            return self.buffer.room() - reserve
+        self._ring_failed = True
+        behind_s = (k - self.buffer.consumed) / self.timing.rate_hz
+        why = writer.error or f"the writer is {behind_s:.1f} s behind and the sample buffer is full"
+        self.request_stop(sup.WRITER_FAILED, f"the trial file could not be written ({why})")
+        return self.buffer.room()
 
     def _stop(
         self,

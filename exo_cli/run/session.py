@@ -3,11 +3,19 @@
 Builds the plant, controller and supervisor from a validated protocol, opens one
 ``exo-trial/1`` file per subject, runs the control loop with the writer thread beside it, and
 closes each file as ``complete`` or ``aborted`` with its reason.
+
+Memory does not grow with the trial: the loop and the writer share a ring of
+:data:`~exo_cli.trial.writer.RING_ROWS` rows, and what is printed afterwards is read back from
+the files. Before anything is written, the files' size is estimated (:func:`estimate_bytes`) and
+a trial that cannot fit on the output disk is refused. A small reserve file (the ballast) sits
+beside the trial files while they are written; if the disk fills anyway, it is deleted so that
+each file can be closed whole with the samples of its last good flush.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import threading
 from collections.abc import Callable, Sequence
@@ -31,8 +39,28 @@ from exo_cli.run.clock import RealTimeClock, SimClock
 from exo_cli.run.loop import ControlLoop, LoopResult, ProgressFn, warm_up
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
-from exo_cli.trial.writer import BackgroundWriter, SampleBuffer, TrialWriter
+from exo_cli.trial.writer import (
+    RING_ROWS,
+    BackgroundWriter,
+    Ballast,
+    SampleBuffer,
+    TrialWriter,
+    is_disk_full,
+)
 from exo_cli.trial.writer_process import ProcessWriter
+
+#: exit status of a trial whose files could not be written (a full disk, a failed writer): the
+#: motor was stopped first and each file closed ``aborted`` (README, ``exo run-trial --help``)
+EXIT_WRITE_FAILED = 4
+
+#: bytes per tick of one trial file as written (compressed, design/trial-format.md "Storage"),
+#: measured on 10-cycle trials of protocols/stoop-8s.toml (benchmarks/bench_storage.py): the
+#: simulated plant's /signals + /truth, the rig's /signals + /timing
+BYTES_PER_TICK = {"sim": 39.0, "rig": 40.0}
+#: the estimate's margin over that: other subjects, seeds and faults compress differently
+SIZE_MARGIN = 1.5
+#: per file: attributes (the protocol's text, the configuration), groups, dataset headers
+BYTES_PER_FILE = 256 * 1024
 
 
 @dataclass
@@ -183,10 +211,40 @@ def run_session(
         for p in paths:
             if p.exists():
                 raise OutputExistsError(f"{p}: the file exists; use --force to overwrite it.")
+    timing = body.timing
+    check_disk_space(out, paths, timing.n_ticks, plant.kind)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise ExoError(f"{out}: cannot create the output folder ({err.strerror}).") from None
+    try:
+        ballast = Ballast(out, len(paths))
+    except OSError as err:
+        if is_disk_full(err):
+            raise ExoError(
+                f"{out}: no room for the trial files ({shutil.disk_usage(out).free / 1e6:.1f} MB free).",
+                exit_code=2,
+            ) from None
+        raise ExoError(f"{out}: cannot write in the output folder ({err.strerror}).") from None
+    try:
+        return _run(protocol, subjects, opts, plant, paths, ballast, progress, on_event, extra_config)
+    finally:
+        ballast.release()
+
+
+def _run(
+    protocol: Protocol,
+    subjects: Sequence[Subject],
+    opts: SessionOptions,
+    plant: Plant,
+    paths: list[Path],
+    ballast: Ballast,
+    progress: ProgressFn | None,
+    on_event: Callable[[int | None, float, int, str, str], None] | None,
+    extra_config: dict[str, Any] | None,
+) -> SessionResult:
+    body = protocol.body
+    mode = body.controller.mode
     timing = body.timing
     warm_up()
     safety = plant.safety_limits(body.safety)  # the rig: the stricter of protocol and rig file
@@ -198,7 +256,7 @@ def run_session(
     if opts.writer not in ("auto", "thread", "process"):
         raise ValueError(f"unknown writer {opts.writer!r}")
     in_process = opts.writer == "process" or (opts.writer == "auto" and plant.kind == "rig")
-    buffer = SampleBuffer.allocate(len(subjects), timing.n_ticks, groups, shared=in_process)
+    buffer = SampleBuffer.allocate(len(subjects), min(timing.n_ticks, RING_ROWS), groups, shared=in_process)
     created = now_utc()
     writers: list[TrialWriter] = []
     desc = plant.describe()
@@ -265,16 +323,35 @@ def run_session(
             bg.set_group_attrs(b, "timing", result.timing)
         stop = result.stops[b]
         statuses.append((STATUS_COMPLETE, "") if stop is None else (STATUS_ABORTED, stop.reason))
+    folder = paths[0].parent
+    if bg.error is not None and is_disk_full(bg.error):
+        reason = "the disk is full: the trial stopped; the file keeps the samples of its last flush"
+        ballast.release()  # the room to close each file whole
+        broken = bg.salvage(reason)
+        kept = "" if broken else "; each file keeps the samples of its last flush, marked aborted"
+        lost = f"; these files could not be closed: {'; '.join(broken)}" if broken else ""
+        raise ExoError(
+            f"{folder}: the disk is full ({shutil.disk_usage(folder).free / 1e6:.1f} MB free); "
+            f"the motor was stopped first{kept}{lost}.",
+            exit_code=EXIT_WRITE_FAILED,
+        )
     if bg.error is not None and isinstance(bg, ProcessWriter):
         cause = bg.error
         bg.finish(statuses)  # the rows the writer missed, from the shared memory; raises if it cannot
         raise ExoError(
-            f"{paths[0].parent}: the trial writer process failed ({cause}); the motor was stopped first "
-            "and every recorded row was written to the files, marked aborted."
+            f"{folder}: the trial writer process failed ({cause}); the motor was stopped first "
+            "and every recorded row was written to the files, marked aborted.",
+            exit_code=EXIT_WRITE_FAILED,
         )
     if bg.error is not None:
-        bg.abandon()
-        raise ExoError(f"{paths[0].parent}: writing the trial files failed ({bg.error}); the motor was stopped first.")
+        cause = str(bg.error)
+        ballast.release()
+        broken = bg.salvage(f"the trial file could not be written ({cause})"[:200])
+        lost = f"; these files could not be closed: {'; '.join(broken)}" if broken else ""
+        raise ExoError(
+            f"{folder}: writing the trial files failed ({cause}); the motor was stopped first{lost}.",
+            exit_code=EXIT_WRITE_FAILED,
+        )
     bg.finish(statuses)
     outcomes = [
         TrialOutcome(subject=s.id, path=p, status=st, reason=r, rows=int(result.rows[b]))
@@ -283,22 +360,54 @@ def run_session(
     return SessionResult(outcomes=outcomes, loop=result, buffer=buffer, mode=mode)
 
 
-def tracking_rmse(buffer: SessionResult | SampleBuffer) -> tuple[float, float, float]:
-    """Pooled RMSE (N), peak reference (N) and RMSE in % of it over the in-cycle samples, with
-    ``exo analyze``'s functions (exo_cli.analysis.tracking)."""
-    from exo_cli.analysis.tracking import peak_ref_n, rmse_n
+def check_disk_space(out: Path, paths: Sequence[Path], n_ticks: int, plant_kind: str) -> None:
+    """Refuse a trial whose files cannot fit on ``out``'s disk, before anything is written."""
+    need = estimate_bytes(n_ticks, len(paths), plant_kind)
+    existing = out
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    try:
+        free = shutil.disk_usage(existing).free
+    except OSError:
+        return  # the folder cannot be created either: said when it is made
+    # files that --force replaces give their room back
+    free += sum(p.stat().st_size for p in paths if p.is_file())
+    if need > free:
+        raise ExoError(
+            f"{out}: the trial files need about {need / 1e6:.1f} MB ({len(paths)} file(s) of {n_ticks} samples) "
+            f"but the disk has {free / 1e6:.1f} MB free; free some space or use --out on another disk.",
+            exit_code=2,
+        )
 
-    buf = buffer.buffer if isinstance(buffer, SessionResult) else buffer
-    cycle = buf.column("signals", "cycle")
-    force = buf.column("signals", "force")
-    force_ref = buf.column("signals", "force_ref")
-    parts = [
-        (force[b, : int(buf.end[b])], force_ref[b, : int(buf.end[b])], cycle[b, : int(buf.end[b])] >= 0)
-        for b in range(cycle.shape[0])
-    ]
-    f = np.concatenate([p[0][p[2]] for p in parts])
-    r = np.concatenate([p[1][p[2]] for p in parts])
-    if not f.size:
+
+def estimate_bytes(n_ticks: int, files: int, plant_kind: str) -> int:
+    """Bytes the trial files of ``n_ticks`` samples will take, with :data:`SIZE_MARGIN`, and the
+    reserve beside them (:class:`~exo_cli.trial.writer.Ballast`)."""
+    per_file = BYTES_PER_FILE + n_ticks * BYTES_PER_TICK.get(plant_kind, max(BYTES_PER_TICK.values())) * SIZE_MARGIN
+    return int(files * (per_file + Ballast.BYTES_PER_FILE))
+
+
+def tracking_rmse(result: SessionResult, block_rows: int = 1 << 18) -> tuple[float, float, float]:
+    """Pooled RMSE (N), peak reference (N) and RMSE in % of it over the in-cycle samples of the
+    session's files, as ``exo analyze`` computes them (exo_cli.analysis.tracking: sqrt(mean(e^2))
+    and max(force_ref)), read back in blocks of ``block_rows`` so that memory stays bounded."""
+    import h5py
+
+    sq, n, peak = 0.0, 0, -np.inf
+    for o in result.outcomes:
+        with h5py.File(o.path, "r", locking=False) as f:
+            sig = f["signals"]
+            rows = int(sig["time"].shape[0])
+            for i in range(0, rows, block_rows):
+                j = min(rows, i + block_rows)
+                inside = sig["cycle"][i:j] >= 0
+                force, ref = sig["force"][i:j][inside], sig["force_ref"][i:j][inside]
+                e = force - ref
+                sq += float(np.dot(e, e))
+                n += int(e.size)
+                if ref.size:
+                    peak = max(peak, float(ref.max()))
+    if not n:
         return float("nan"), 0.0, float("nan")
-    rmse, peak = rmse_n(f, r), peak_ref_n(r)
+    rmse = float(np.sqrt(sq / n))
     return rmse, peak, 100.0 * rmse / peak if peak > 0 else float("nan")

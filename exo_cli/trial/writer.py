@@ -4,19 +4,36 @@ Design (``design/engineering-notes.md``): h5py is never called from the control 
 fills preallocated numpy arrays (:class:`SampleBuffer`) and bumps a row count; a writer thread
 (:class:`BackgroundWriter`) appends the new rows to every file and flushes at a fixed wall-time
 interval (0.1 s by default, at most 0.5 s), so a killed process loses at most one interval. Files
-are uncompressed while written (a compressed flush costs milliseconds) and use HDF5's earliest
-file format: every tool reads it (Debian's HDF5 1.10 ``h5dump`` included), and unlike the 1.10
-format's superblock it has no "open for writing" flag that would lock a crashed file against
-readers until ``h5clear``.
+use HDF5's earliest file format: every tool reads it (Debian's HDF5 1.10 ``h5dump`` included),
+and unlike the 1.10 format's superblock it has no "open for writing" flag that would lock a
+crashed file against readers until ``h5clear``.
+
+The buffer is a ring (:class:`SampleBuffer`): row ``k`` lives in slot ``k % capacity``, so an
+hour or a day takes the memory of ``capacity`` rows. The writer publishes how many rows it has
+flushed (``consumed``); the loop never writes a slot whose row is not yet in the file.
+
+Storage (design/trial-format.md "Storage", :data:`STORAGE`): chunks of :data:`CHUNK_ROWS` rows,
+shuffle and deflate (filters every HDF5 build ships). The channels with a ``precision`` are
+rounded to multiples of it first (:func:`as_stored`: a power of two, so the float64 keeps only
+its significant bits; HDF5's scale-offset filter would do the same rounding, but it turns a NaN
+into a number, and a NaN from a failed sensor is what the file must show); ``time``, the
+integer channels and ``/timing`` exactly. Small chunks keep the cost of a
+flush low: a flush rewrites (and recompresses) each dataset's last, partly filled chunk. The
+chunk cache is a few chunks per dataset and evicts written chunks first (HDF5 2.0's default, up
+to 8 MiB per dataset, grew with the trial: 550 MB for an hour).
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import math
 import multiprocessing as mp
 import os
 import threading
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +54,11 @@ from exo_cli.trial.schema import (
     Channel,
 )
 
-CHUNK_ROWS = 4096
+CHUNK_ROWS = 1024
+#: rows of the ring buffer of ``exo run-trial``: 32.8 s at 1 kHz, far more than the writer's
+#: flush interval (0.1 s) and its liveness timeout (1 s), so only a writer that has stopped
+#: writing for half a minute fills it (the loop then stops the motor)
+RING_ROWS = 32768
 _KIND_BYTES = EVENT_DTYPE["kind"].itemsize
 _MESSAGE_BYTES = EVENT_DTYPE["message"].itemsize
 
@@ -49,6 +70,72 @@ def stored_event(event: tuple[float, int, str, str]) -> tuple[float, int, str, s
     cut = (kind.encode()[:_KIND_BYTES], msg.encode()[:_MESSAGE_BYTES])
     return float(t), int(k), cut[0].decode(errors="replace"), cut[1].decode(errors="replace")
 LIBVER = ("earliest", "v110")
+
+
+@dataclass(frozen=True)
+class Storage:
+    """How the datasets are laid out: chunk rows, filters, chunk cache."""
+
+    chunk_rows: int = CHUNK_ROWS
+    compress: bool = True  #: round where a channel has a precision, then shuffle + deflate
+    deflate_level: int = 4
+    #: chunk cache per dataset, in chunks (HDF5's default: 8 MiB whatever the chunk)
+    cache_chunks: int | None = 4
+
+    def filters(self, ch: Channel) -> dict[str, Any]:
+        """h5py ``create_dataset`` keywords for channel ``ch``."""
+        if not self.compress:
+            return {}
+        return {"shuffle": True, "compression": "gzip", "compression_opts": self.deflate_level}
+
+    def describe(self, ch: Channel) -> str:
+        """The dataset's ``filters`` attribute: what a reader needs to know about its values."""
+        if not self.compress:
+            return "none; exact"
+        kept = (
+            f"rounded to multiples of precision = 2^{int(math.log2(ch.precision))} {ch.unit} before storing"
+            if ch.precision is not None
+            else "exact"
+        )
+        return f"shuffle, deflate {self.deflate_level}; {kept}"
+
+
+#: the storage of every trial file written since issue 11 (``exo run-trial``, write_trial_file)
+STORAGE = Storage()
+#: the storage before it: uncompressed 4096-row chunks, HDF5's default chunk cache (benchmarks)
+UNCOMPRESSED = Storage(chunk_rows=4096, compress=False, cache_chunks=None)
+
+
+def quantize(values: np.ndarray, precision: float) -> np.ndarray:
+    """``values`` rounded to the nearest multiple of ``precision`` (a power of two: both steps are
+    exact in float64); NaN and infinities unchanged."""
+    return np.round(np.asarray(values, dtype=np.float64) / precision) * precision
+
+
+def as_stored(
+    blocks: Mapping[str, Mapping[str, np.ndarray]], storage: Storage | None = None
+) -> dict[str, dict[str, np.ndarray]]:
+    """``blocks`` (``{group: {channel: samples}}``) as a trial file stores them: the channels with
+    a precision rounded to it (groups other than /signals and /truth, and unknown channels,
+    unchanged). Sweeps use it so that their in-memory trials equal what ``run-trial`` writes."""
+    storage = STORAGE if storage is None else storage
+    tables = {"signals": SIGNALS, "truth": TRUTH}
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for g, block in blocks.items():
+        prec = {ch.name: ch.precision for ch in tables.get(g, ())} if storage.compress else {}
+        out[g] = {
+            name: quantize(arr, p) if (p := prec.get(name)) is not None else arr for name, arr in block.items()
+        }
+    return out
+
+
+def is_disk_full(err: BaseException | str) -> bool:
+    """Whether ``err`` (an OSError, h5py's RuntimeError quoting the errno, or its text from the
+    writer process) is a full disk."""
+    if isinstance(err, OSError) and err.errno == errno.ENOSPC:
+        return True
+    text = str(err)
+    return "No space left on device" in text or "errno = 28" in text or "[Errno 28]" in text
 
 
 class TrialWriter:
@@ -63,6 +150,7 @@ class TrialWriter:
         timing: bool,
         overwrite: bool = False,
         fsync: bool = False,
+        storage: Storage = STORAGE,
     ) -> None:
         self.path = Path(path)
         if self.path.exists() and not overwrite:
@@ -70,7 +158,7 @@ class TrialWriter:
         if overwrite and self.path.exists():
             self.path.unlink()
         self.fsync = fsync
-        self._f = h5py.File(self.path, "x", libver=LIBVER)
+        self._f = h5py.File(self.path, "x", libver=LIBVER, **_cache(storage))
         for key, value in attrs.items():
             self._f.attrs[key] = value
         self._f.attrs["schema"] = SCHEMA
@@ -85,15 +173,29 @@ class TrialWriter:
         for gname, channels in self._groups:
             grp = self._f.create_group(gname)
             for ch in channels:
-                ds = grp.create_dataset(ch.name, shape=(0,), maxshape=(None,), dtype=ch.dtype, chunks=(CHUNK_ROWS,))
+                exact = ch if gname != "timing" else Channel(ch.name, ch.dtype, ch.unit, ch.description)
+                ds = grp.create_dataset(
+                    ch.name,
+                    shape=(0,),
+                    maxshape=(None,),
+                    dtype=ch.dtype,
+                    chunks=(storage.chunk_rows,),
+                    **storage.filters(exact),
+                )
                 ds.attrs["unit"] = ch.unit
                 ds.attrs["description"] = ch.description
+                if storage.compress and exact.precision is not None:
+                    ds.attrs["precision"] = float(exact.precision)
+                ds.attrs["filters"] = storage.describe(exact)
                 self._ds[f"{gname}/{ch.name}"] = ds
         ev = self._f.create_dataset("events", shape=(0,), maxshape=(None,), dtype=EVENT_DTYPE, chunks=(64,))
         ev.attrs["description"] = "what the operator should know: stops, dropouts, faults"
         ev.attrs["time_unit"] = "s"
         self._events = ev
+        self.storage = storage
         self.rows = 0
+        #: rows in the file at its last successful flush (what a failed write falls back to)
+        self.flushed_rows = 0
         self.flush()
 
     @classmethod
@@ -103,7 +205,7 @@ class TrialWriter:
         self = cls.__new__(cls)
         self.path = Path(path)
         self.fsync = fsync
-        self._f = h5py.File(self.path, "r+", libver=LIBVER)
+        self._f = h5py.File(self.path, "r+", libver=LIBVER, **_cache(STORAGE))
         if self._f.attrs.get("status") != STATUS_RUNNING:
             self._f.close()
             raise ValueError(f"{self.path}: not a trial being written")
@@ -112,12 +214,15 @@ class TrialWriter:
             (g, chans) for g, chans in tables.items() if g in self._f and all(ch.name in self._f[g] for ch in chans)
         ]
         self._ds = {f"{g}/{ch.name}": self._f[g][ch.name] for g, chans in self._groups for ch in chans}
+        first = self._ds.get("signals/force")
+        self.storage = STORAGE if first is None or "precision" in first.attrs else UNCOMPRESSED
         self._events = self._f["events"]
         # a writer killed inside an append leaves some datasets longer: keep the rows all have
         self.rows = min(int(ds.shape[0]) for ds in self._ds.values())
         for ds in self._ds.values():
             if ds.shape[0] != self.rows:
                 ds.resize((self.rows,))
+        self.flushed_rows = self.rows
         return self
 
     def detach(self) -> None:
@@ -143,8 +248,9 @@ class TrialWriter:
                     raise ValueError(f"block '{gname}/{ch.name}' has {data.shape[0]} rows, not {n}")
         if not n:
             return
+        stored = as_stored({g: blocks[g] for g, _ in self._groups}, self.storage)
         for gname, channels in self._groups:
-            block = blocks[gname]
+            block = stored[gname]
             for ch in channels:
                 ds = self._ds[f"{gname}/{ch.name}"]
                 ds.resize((self.rows + n,))
@@ -186,6 +292,26 @@ class TrialWriter:
         self._f.flush()
         if self.fsync:
             os.fsync(self._f.id.get_vfd_handle())
+        self.flushed_rows = self.rows
+
+    def salvage(self, events: Sequence[tuple[float, int, str, str]], reason: str) -> None:
+        """After a failed write (a full disk): cut every dataset back to the rows of the last
+        flush that succeeded, add ``events``, close the file ``aborted`` with ``reason``. What a
+        failed flush left half-written past that point is dropped, so the file is whole. Raises
+        if even that cannot be written; the file is then closed as it is (see :meth:`abandon`)."""
+        if not self._f.id.valid:
+            return
+        try:
+            for ds in self._ds.values():
+                if ds.shape[0] != self.flushed_rows:
+                    ds.resize((self.flushed_rows,))
+            self.rows = self.flushed_rows
+            self.add_events(events)
+            self._f.attrs["status"] = STATUS_ABORTED
+            self._f.attrs["abort_reason"] = reason
+            self.flush()
+        finally:
+            self.abandon()
 
     def close(self, status: str, reason: str = "") -> None:
         """Set the final status (``complete`` or ``aborted``) and close the file."""
@@ -199,20 +325,51 @@ class TrialWriter:
         self._f.close()
 
     def abandon(self) -> None:
-        """Close without changing the status (the file stays ``running``)."""
-        if self._f.id.valid:
+        """Close without changing the status (the file stays ``running``). After a failed write
+        HDF5 may refuse to close (its cache still holds what it could not write): the datasets
+        are then released first and the file closed by force, so that nothing is left for the
+        garbage collector to finalise at exit (which crashed the interpreter)."""
+        if not self._f.id.valid:
+            return
+        try:
             self._f.close()
+        except Exception:
+            _force_close(self._f)
+        finally:
+            self._ds = {}
+
+
+def _force_close(f: h5py.File) -> None:
+    """Close ``f``'s datasets and then the file itself, ignoring HDF5's complaints (it cannot
+    write what its cache still holds)."""
+    fid = f.id
+    for kinds in (h5py.h5f.OBJ_LOCAL | ~h5py.h5f.OBJ_FILE, h5py.h5f.OBJ_LOCAL | h5py.h5f.OBJ_FILE):
+        with contextlib.suppress(Exception):
+            fid._close_open_objects(kinds)
+
+
+def _cache(storage: Storage) -> dict[str, Any]:
+    """``h5py.File`` chunk-cache keywords: ``cache_chunks`` chunks per dataset, written ones
+    evicted first (``rdcc_w0=1``)."""
+    if storage.cache_chunks is None:
+        return {}
+    row_bytes = 8  # the widest channel (float64)
+    return {"rdcc_nbytes": storage.cache_chunks * storage.chunk_rows * row_bytes, "rdcc_nslots": 521, "rdcc_w0": 1.0}
 
 
 class SampleBuffer:
-    """Preallocated rows for a batch of trials, filled by the control loop.
+    """Rows for a batch of trials, filled by the control loop: a ring of ``capacity`` rows.
 
     ``data[group]`` is one float64 array ``(batch, capacity, channels)`` in the channel order of
     :mod:`exo_cli.trial.schema` (integer channels are stored exactly as floats and cast when
-    written). The loop writes row ``k`` and then sets ``count = k + 1``; rows below ``count``
-    are final and may be read by the writer. ``end[b]`` is where trial ``b`` ends (a trial
-    stopped early ends before the others). With ``shared=True`` every array, the count
-    included, lives in memory that a writer process started with :meth:`shared_parts` sees.
+    written). Row ``k`` lives in slot ``k % capacity``. The loop writes row ``k`` and then sets
+    ``count = k + 1``; rows below ``count`` are final and may be read by the writer. The writer
+    sets ``consumed`` to the rows it has flushed to every file: the loop may overwrite the slot
+    of row ``k - capacity`` only when ``consumed`` has passed it (:meth:`room`). ``end[b]`` is
+    where trial ``b`` ends (a trial stopped early ends before the others). With ``shared=True``
+    every array, the counters included, lives in memory that a writer process started with
+    :meth:`shared_parts` sees. A buffer with ``capacity`` at least the trial's rows (sweeps) never
+    wraps and can be read whole (:meth:`column`).
     """
 
     def __init__(
@@ -228,7 +385,8 @@ class SampleBuffer:
         self.channels = channels
         self.capacity = capacity
         self.end = end
-        self.counter = np.zeros(1, dtype=np.int64) if counter is None else counter
+        #: [0] rows recorded (count), [1] rows flushed to every file (consumed)
+        self.counter = np.zeros(2, dtype=np.int64) if counter is None else counter
         self._raw = raw
 
     @property
@@ -242,6 +400,18 @@ class SampleBuffer:
         self.counter[0] = value
 
     @property
+    def consumed(self) -> int:
+        return int(self.counter[1])
+
+    @consumed.setter
+    def consumed(self, value: int) -> None:
+        self.counter[1] = value
+
+    def room(self) -> int:
+        """The first row the loop may not record yet: its slot still holds an unflushed row."""
+        return int(self.counter[1]) + self.capacity
+
+    @property
     def shared(self) -> bool:
         return self._raw is not None
 
@@ -252,11 +422,11 @@ class SampleBuffer:
         shapes = {g: (batch, capacity, len(tables[g])) for g in groups}
         if not shared:
             data = {g: np.zeros(shape) for g, shape in shapes.items()}
-            return cls(data=data, channels=channels, capacity=capacity, end=np.full(batch, capacity))
+            return cls(data=data, channels=channels, capacity=capacity, end=np.full(batch, np.iinfo(np.int64).max))
         ctx = mp.get_context("spawn")
         raw: dict[str, Any] = {g: ctx.RawArray("d", int(np.prod(shape))) for g, shape in shapes.items()}
         raw["end"] = ctx.RawArray("q", batch)
-        raw["counter"] = ctx.RawArray("q", 1)
+        raw["counter"] = ctx.RawArray("q", 2)
         return cls._from_raw(raw, groups, batch, capacity, fill_end=True)
 
     @classmethod
@@ -266,7 +436,7 @@ class SampleBuffer:
         data = {g: np.frombuffer(raw[g], dtype=np.float64).reshape(batch, capacity, len(tables[g])) for g in groups}
         end = np.frombuffer(raw["end"], dtype=np.int64)
         if fill_end:
-            end[:] = capacity
+            end[:] = np.iinfo(np.int64).max
         counter = np.frombuffer(raw["counter"], dtype=np.int64)
         return cls(data=data, channels={g: tables[g] for g in groups}, capacity=capacity, end=end,
                    counter=counter, raw=raw)
@@ -287,13 +457,30 @@ class SampleBuffer:
         return int(min(self.count, self.end[b]))
 
     def rows(self, b: int, start: int, stop: int) -> dict[str, dict[str, np.ndarray]]:
-        return {
-            g: {ch.name: arr[b, start:stop, i].astype(ch.dtype) for i, ch in enumerate(self.channels[g])}
-            for g, arr in self.data.items()
-        }
+        """Copies of rows ``start:stop`` of trial ``b``, by group and channel (they must still be
+        in the ring: the last ``capacity`` rows recorded)."""
+        if stop > start and (start < self.count - self.capacity or stop > self.count):
+            raise ValueError(
+                f"rows {start}:{stop} are not in the ring (it holds rows {max(0, self.count - self.capacity)}"
+                f":{self.count})"
+            )
+        cap = self.capacity
+        i0, i1 = start % cap if stop > start else 0, (stop - 1) % cap + 1 if stop > start else 0
+        out: dict[str, dict[str, np.ndarray]] = {}
+        for g, arr in self.data.items():
+            wraps = stop - start > 0 and i1 <= i0  # round the end of the ring
+            block = np.concatenate((arr[b, i0:], arr[b, :i1])) if wraps else arr[b, i0:i1]
+            out[g] = {ch.name: block[:, i].astype(ch.dtype) for i, ch in enumerate(self.channels[g])}
+        return out
+
+    def time_at(self, b: int, row: int) -> float:
+        """``time`` (s) of row ``row`` of trial ``b`` (0 before the first row)."""
+        return float(self.data["signals"][b, row % self.capacity, 0]) if row >= 0 and self.count else 0.0
 
     def column(self, group: str, name: str) -> np.ndarray:
-        """A ``(batch, count)`` view of one channel."""
+        """A ``(batch, count)`` view of one channel (a buffer that has not wrapped)."""
+        if self.count > self.capacity:
+            raise ValueError("the ring has wrapped: read the trial from its file")
         names = [ch.name for ch in self.channels[group]]
         return self.data[group][:, : self.count, names.index(name)]
 
@@ -344,13 +531,16 @@ class BackgroundWriter:
             with self._lock:
                 events = self._events
                 self._events = [[] for _ in self.writers]
+            recorded = self.buffer.count  # every trial is final up to here (or ended before)
             for b, w in enumerate(self.writers):
-                stop = self.buffer.stop_at(b)
+                stop = min(recorded, int(self.buffer.end[b]))
                 if stop > self._written[b]:
                     w.append(self.buffer.rows(b, self._written[b], stop))
                     self._written[b] = stop
                 w.add_events(events[b])
                 w.flush()
+            # every file holds its rows below `recorded`: the loop may reuse their slots
+            self.buffer.consumed = recorded
             self.flushes += 1
             self.last_flush_wall = time.monotonic()
 
@@ -365,10 +555,26 @@ class BackgroundWriter:
     def drain_if_due(self) -> None:
         """Write and flush now if a flush is due (the caller's thread, between two ticks)."""
         if self.error is None and self.due() and not self._drain_lock.locked():
+            self.drain_now()
+
+    def drain_now(self) -> None:
+        """Write and flush now (the simulated plant's loop, when the ring is full)."""
+        if self.error is None:
             try:
                 self._drain()
             except Exception as err:  # reported to the control loop, which stops the motor
                 self.error = err
+
+    def make_room(self, row: int, timeout_s: float) -> bool:
+        """For a loop that is not real time: write until ``row`` fits in the ring. False if the
+        writer has failed."""
+        if self.inline:
+            self.drain_now()
+        else:
+            deadline = time.monotonic() + timeout_s
+            while self.buffer.room() <= row and self.error is None and time.monotonic() < deadline:
+                time.sleep(0.001)
+        return self.error is None and self.buffer.room() > row
 
     def _run(self) -> None:
         try:
@@ -388,12 +594,63 @@ class BackgroundWriter:
         for w, (status, reason) in zip(self.writers, statuses, strict=True):
             w.close(status, reason)
 
+    def salvage(self, reason: str, ballast: Ballast | None = None) -> list[str]:
+        """After a failed write: free the reserve, and close every file ``aborted`` with the rows
+        of its last good flush and the queued events (:meth:`TrialWriter.salvage`). Returns the
+        files that could not be closed that way (left as the failed write left them)."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+        if ballast is not None:
+            ballast.release()
+        with self._lock:
+            events = self._events
+            self._events = [[] for _ in self.writers]
+        broken = []
+        for b, w in enumerate(self.writers):
+            try:
+                w.salvage(events[b], reason)
+            except Exception as err:
+                broken.append(f"{w.path} ({err})")
+        return broken
+
     def abandon(self) -> None:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join()
         for w in self.writers:
             w.abandon()
+
+
+class Ballast:
+    """A reserve file in the output folder, created before the trial and deleted when the disk
+    fills, so that the writer has room to cut its datasets back to the last good flush, write
+    the events and status, and close each file whole (HDF5 writes metadata when it closes; on a
+    full disk it cannot, and an unclosed file crashed the interpreter at exit)."""
+
+    #: per trial file: a few compressed chunks of every dataset and the metadata HDF5 rewrites
+    BYTES_PER_FILE = 256 * 1024
+
+    def __init__(self, folder: Path, files: int) -> None:
+        self.path = Path(folder) / f".exo-reserve-{os.getpid()}"
+        self.size = self.BYTES_PER_FILE * max(1, files)
+        fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        try:
+            try:
+                os.posix_fallocate(fd, 0, self.size)
+            except OSError as err:
+                if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
+                    raise
+                os.write(fd, bytes(self.size))  # a file system without fallocate
+        except BaseException:
+            os.close(fd)
+            self.release()
+            raise
+        os.close(fd)
+
+    def release(self) -> None:
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()
 
 
 def write_trial_file(

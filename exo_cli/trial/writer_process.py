@@ -8,7 +8,8 @@ flush interval, so 1-2 % of ticks start late whatever the machine (measured:
 process. The control loop fills a :class:`~exo_cli.trial.writer.SampleBuffer` in shared memory
 exactly as before and bumps its row count; a spawned child maps the same memory, appends the
 new rows and flushes every ``interval_s``, as :class:`~exo_cli.trial.writer.BackgroundWriter`
-does in a thread. The loop's only costs are a shared flag read per tick and a pipe message per
+does in a thread, and publishes the rows it has flushed (the buffer is a ring: the loop reuses
+their slots). The loop's only costs are a shared flag read per tick and a pipe message per
 event.
 
 What happens when one side dies:
@@ -19,7 +20,11 @@ What happens when one side dies:
 - the child dies or stops flushing: :attr:`ProcessWriter.error` says so at the next tick (the
   flag), within 100 ticks (the process is gone) or after 1 s without a flush (hung), and the
   loop stops the motor. Afterwards :meth:`ProcessWriter.finish` writes the missing rows from
-  the shared memory itself and closes the files ``aborted`` with the reason.
+  the shared memory itself and closes the files ``aborted`` with the reason (the ring holds
+  them: the loop never overwrites a row the child has not flushed).
+- a write fails in the child (a full disk): the loop stops the motor as above, and
+  :meth:`ProcessWriter.salvage` has the child close each file ``aborted`` with the rows of its
+  last good flush.
 
 The child ignores SIGINT and SIGTERM: Ctrl-C reaches the whole process group, and the control
 process answers it with a safe stop and then tells the child to finish.
@@ -87,7 +92,7 @@ def _serve(
             if not failed:  # the parent is gone: keep everything it recorded
                 try:
                     n = buffer.count
-                    bg.event(None, _row_time(buffer, n), n, "error", PARENT_DIED)
+                    bg.event(None, buffer.time_at(0, n - 1), n, "error", PARENT_DIED)
                     bg.finish([(STATUS_ABORTED, PARENT_DIED)] * len(writers))
                 except Exception:
                     bg.abandon()
@@ -116,13 +121,11 @@ def _serve(
                 bg.abandon()
                 conn.send(("done", None))
                 return
+            elif msg[0] == "salvage":
+                conn.send(("done", bg.salvage(msg[1])))
+                return
         except Exception as err:
             fail(err)
-
-
-def _row_time(buffer: SampleBuffer, rows: int, b: int = 0) -> float:
-    """The time (s) of the last recorded row, for an event written after it."""
-    return float(buffer.data["signals"][b, rows - 1, 0]) if rows > 0 else 0.0
 
 
 class ProcessWriter:
@@ -219,6 +222,30 @@ class ProcessWriter:
     def drain_if_due(self) -> None:
         """Nothing to do: the child writes on its own clock."""
 
+    def make_room(self, row: int, timeout_s: float) -> bool:
+        """For a loop that is not real time: wait until the child has flushed enough rows for
+        ``row`` to fit in the ring. False if it fails or does not within ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while self.buffer.room() <= row and self.error is None and time.monotonic() < deadline:
+            time.sleep(0.001)
+        return self.error is None and self.buffer.room() > row
+
+    def salvage(self, reason: str) -> list[str]:
+        """After a failed write: the child closes each file ``aborted`` with the rows of its last
+        good flush (:meth:`BackgroundWriter.salvage`); returns the files it could not close so.
+        If the child is gone, the rows are written from the shared memory here."""
+        if self._done:
+            return []
+        self._done = True
+        reply = self._request(("salvage", reason))
+        if reply is not None and isinstance(reply[1], list):
+            return [str(x) for x in reply[1]]
+        try:
+            self._recover([(STATUS_ABORTED, reason)] * len(self.paths), self._error or "the writer process ended")
+        except ExoError as err:
+            return [str(err)]
+        return []
+
     def set_group_attrs(self, b: int, group: str, attrs: Mapping[str, Any]) -> None:
         self._pending_attrs.append((b, group, dict(attrs)))
         self._send(("group_attrs", b, group, dict(attrs)))
@@ -312,7 +339,7 @@ class ProcessWriter:
                 (t, k, kind, msg) for (eb, t, k, kind, msg) in self._events
                 if (eb is None or eb == b) and stored_event((t, k, kind, msg)) not in written
             ]
-            w.add_events([*events, (_row_time(self.buffer, stop, b), stop, "error", note[:200])])
+            w.add_events([*events, (self.buffer.time_at(b, stop - 1), stop, "error", note[:200])])
             for ab, group, attrs in self._pending_attrs:
                 if ab == b:
                     w.set_group_attrs(group, attrs)

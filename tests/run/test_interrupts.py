@@ -100,7 +100,7 @@ def test_write_failure_stops_the_motor_first(
     monkeypatch.setattr(writer_mod.TrialWriter, "append", failing_append)
     proto = load_protocol(protocol_path)
     events: list[tuple[str, str]] = []
-    with pytest.raises(ExoError, match="the motor was stopped first"):
+    with pytest.raises(ExoError, match="the motor was stopped first") as err:
         run_session(
             proto,
             [proto.subject("S1")],
@@ -110,8 +110,11 @@ def test_write_failure_stops_the_motor_first(
     assert "write-failure" in [k for k, _ in events]
     f = next(tmp_path.glob("*.h5"))
     trial = load_trial(f)  # what was written before the failure is still readable
-    assert trial.status == "running"
+    # closed whole, with the rows of the one flush that succeeded (the first append)
+    assert trial.status == "aborted" and "disk is full" in trial.attrs["abort_reason"]
     assert trial.n_samples > 0
+    assert "write-failure" in [e.kind for e in trial.events]
+    assert err.value.exit_code == 4 and "disk is full" in str(err.value)
 
 
 def test_output_folder_that_cannot_be_written(protocol_path: Path, tmp_path: Path) -> None:

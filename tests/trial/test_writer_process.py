@@ -55,11 +55,12 @@ def test_a_shared_buffer_is_seen_by_a_spawned_process(tmp_path: Path) -> None:
     buffer = SampleBuffer.allocate(1, 10, ["signals"], shared=True)
     buffer.data["signals"][0, 3, 5] = 42.0
     buffer.count = 7
+    buffer.consumed = 4
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
     p = ctx.Process(target=_peek, args=(buffer.shared_parts(), q))
     p.start()
-    assert q.get(timeout=30) == (42.0, 7, 10)
+    assert q.get(timeout=30) == (42.0, 7, 4, 10)
     p.join(10)
     with pytest.raises(ValueError, match="shared memory"):
         SampleBuffer.allocate(1, 10, ["signals"]).shared_parts()
@@ -67,7 +68,7 @@ def test_a_shared_buffer_is_seen_by_a_spawned_process(tmp_path: Path) -> None:
 
 def _peek(parts: object, q: object) -> None:
     b = SampleBuffer.from_shared_parts(parts)  # type: ignore[arg-type]
-    q.put((float(b.data["signals"][0, 3, 5]), b.count, int(b.end[0])))  # type: ignore[attr-defined]
+    q.put((float(b.data["signals"][0, 3, 5]), b.count, b.consumed, b.capacity))  # type: ignore[attr-defined]
 
 
 def test_rows_events_and_attributes_reach_the_files(tmp_path: Path) -> None:
