@@ -329,7 +329,7 @@ def _run(
         ballast.release()  # the room to close each file whole
         broken = bg.salvage(reason)
         kept = "" if broken else "; each file keeps the samples of its last flush, marked aborted"
-        lost = f"; these files could not be closed: {'; '.join(broken)}" if broken else ""
+        lost = f"; {'; '.join(broken)}" if broken else ""
         raise ExoError(
             f"{folder}: the disk is full ({shutil.disk_usage(folder).free / 1e6:.1f} MB free); "
             f"the motor was stopped first{kept}{lost}.",
@@ -347,7 +347,7 @@ def _run(
         cause = str(bg.error)
         ballast.release()
         broken = bg.salvage(f"the trial file could not be written ({cause})"[:200])
-        lost = f"; these files could not be closed: {'; '.join(broken)}" if broken else ""
+        lost = f"; {'; '.join(broken)}" if broken else ""
         raise ExoError(
             f"{folder}: writing the trial files failed ({cause}); the motor was stopped first{lost}.",
             exit_code=EXIT_WRITE_FAILED,

@@ -79,8 +79,10 @@ class Storage:
     chunk_rows: int = CHUNK_ROWS
     compress: bool = True  #: round where a channel has a precision, then shuffle + deflate
     deflate_level: int = 4
-    #: chunk cache per dataset, in chunks (HDF5's default: 8 MiB whatever the chunk)
-    cache_chunks: int | None = 4
+    #: chunk cache per dataset, in chunks (HDF5's default: 8 MiB whatever the chunk): enough that
+    #: one drain of the simulated plant (a few thousand rows) never evicts the chunk that holds
+    #: the last flush's rows, so no chunk reaches the disk outside a flush
+    cache_chunks: int | None = 16
 
     def filters(self, ch: Channel) -> dict[str, Any]:
         """h5py ``create_dataset`` keywords for channel ``ch``."""
@@ -129,13 +131,30 @@ def as_stored(
     return out
 
 
+class DiskFullError(OSError):
+    """A write failed because the output disk is full (HDF5's own message is a paragraph)."""
+
+    def __init__(self) -> None:
+        super().__init__(errno.ENOSPC, DISK_FULL)
+
+    def __str__(self) -> str:
+        return DISK_FULL
+
+
+DISK_FULL = "the disk is full"
+
+
 def is_disk_full(err: BaseException | str) -> bool:
     """Whether ``err`` (an OSError, h5py's RuntimeError quoting the errno, or its text from the
     writer process) is a full disk."""
     if isinstance(err, OSError) and err.errno == errno.ENOSPC:
         return True
     text = str(err)
-    return "No space left on device" in text or "errno = 28" in text or "[Errno 28]" in text
+    return any(t in text for t in (DISK_FULL, "No space left on device", "errno = 28", "[Errno 28]"))
+
+
+def _writer_error(err: BaseException) -> BaseException:
+    return DiskFullError() if is_disk_full(err) else err
 
 
 class TrialWriter:
@@ -312,6 +331,44 @@ class TrialWriter:
             self.flush()
         finally:
             self.abandon()
+
+    @staticmethod
+    def repair(path: Path, events: Sequence[tuple[float, int, str, str]], reason: str, flushed_rows: int) -> int:
+        """The last resort after a failed write that :meth:`salvage` could not close: reopen the
+        file and cut every dataset back to the longest length all of them hold and read back
+        (a failed flush can leave a chunk allocated but unwritten: then one chunk earlier), add
+        ``events`` and close it ``aborted``, saying so if that is fewer than ``flushed_rows`` (the
+        rows of the last flush that succeeded). Returns the rows kept."""
+        with h5py.File(path, "r+", libver=LIBVER) as f:
+            dsets = [f[g][k] for g in ("signals", "truth", "timing") if g in f for k in f[g]]
+            n = min(int(ds.shape[0]) for ds in dsets)
+            chunk = max(1, min(int(ds.chunks[0]) if ds.chunks else 1 for ds in dsets))
+            while True:
+                try:
+                    for ds in dsets:
+                        if ds.shape[0] != n:
+                            ds.resize((n,))
+                        ds[max(0, n - chunk) : n]  # the tail reads back
+                    break
+                except Exception:
+                    if n == 0:
+                        raise
+                    n = ((n - 1) // chunk) * chunk  # the chunk boundary before
+            rows = np.array(
+                [(t, k, kd.encode()[:_KIND_BYTES], m.encode()[:_MESSAGE_BYTES]) for t, k, kd, m in events],
+                dtype=EVENT_DTYPE,
+            )
+            ev = f["events"]
+            if rows.size:
+                n0 = ev.shape[0]
+                ev.resize((n0 + rows.size,))
+                ev[n0:] = rows
+            if n < flushed_rows:
+                reason = f"{reason} ({flushed_rows - n} samples of it lost: a chunk of it was not written)"
+            f.attrs["status"] = STATUS_ABORTED
+            f.attrs["abort_reason"] = reason
+            f.attrs["last_flush_unix_s"] = time.time()
+        return n
 
     def close(self, status: str, reason: str = "") -> None:
         """Set the final status (``complete`` or ``aborted``) and close the file."""
@@ -563,7 +620,7 @@ class BackgroundWriter:
             try:
                 self._drain()
             except Exception as err:  # reported to the control loop, which stops the motor
-                self.error = err
+                self.error = _writer_error(err)
 
     def make_room(self, row: int, timeout_s: float) -> bool:
         """For a loop that is not real time: write until ``row`` fits in the ring. False if the
@@ -582,7 +639,7 @@ class BackgroundWriter:
                 if self.due() and not self.inline:
                     self._drain()
         except BaseException as err:
-            self.error = err
+            self.error = _writer_error(err)
 
     def finish(self, statuses: Sequence[tuple[str, str]]) -> None:
         """Stop the thread, write what is left, set each file's status and close it."""
@@ -597,7 +654,8 @@ class BackgroundWriter:
     def salvage(self, reason: str, ballast: Ballast | None = None) -> list[str]:
         """After a failed write: free the reserve, and close every file ``aborted`` with the rows
         of its last good flush and the queued events (:meth:`TrialWriter.salvage`). Returns the
-        files that could not be closed that way (left as the failed write left them)."""
+        problems: files that could not be closed (left as the failed write left them), or that
+        lost samples of their last flush (:meth:`TrialWriter.repair`)."""
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join()
@@ -610,8 +668,14 @@ class BackgroundWriter:
         for b, w in enumerate(self.writers):
             try:
                 w.salvage(events[b], reason)
-            except Exception as err:
-                broken.append(f"{w.path} ({err})")
+            except Exception:
+                try:
+                    kept = TrialWriter.repair(w.path, events[b], reason, w.flushed_rows)
+                    if kept < w.flushed_rows:
+                        broken.append(f"{w.path} kept {kept} of the {w.flushed_rows} samples of its last flush")
+                except Exception as err:
+                    why = str(err).splitlines()[0] if str(err) else type(err).__name__
+                    broken.append(f"{w.path} could not be closed ({why})")
         return broken
 
     def abandon(self) -> None:
@@ -628,8 +692,9 @@ class Ballast:
     the events and status, and close each file whole (HDF5 writes metadata when it closes; on a
     full disk it cannot, and an unclosed file crashed the interpreter at exit)."""
 
-    #: per trial file: a few compressed chunks of every dataset and the metadata HDF5 rewrites
-    BYTES_PER_FILE = 256 * 1024
+    #: per trial file: the chunks a drain left in the cache (a few thousand rows of every
+    #: dataset, compressed) and the metadata HDF5 rewrites when it closes
+    BYTES_PER_FILE = 1024 * 1024
 
     def __init__(self, folder: Path, files: int) -> None:
         self.path = Path(folder) / f".exo-reserve-{os.getpid()}"

@@ -45,7 +45,14 @@ import numpy as np
 
 from exo_cli.errors import ExoError
 from exo_cli.trial.schema import STATUS_ABORTED
-from exo_cli.trial.writer import BackgroundWriter, SampleBuffer, TrialWriter, stored_event
+from exo_cli.trial.writer import (
+    DISK_FULL,
+    BackgroundWriter,
+    SampleBuffer,
+    TrialWriter,
+    is_disk_full,
+    stored_event,
+)
 
 #: slots of the shared state array
 _ERROR, _FLUSHES, _LAST_FLUSH_NS = 0, 1, 2
@@ -82,7 +89,7 @@ def _serve(
         nonlocal failed
         failed = True
         state[_ERROR] = 1
-        conn.send(("error", str(err) or type(err).__name__))
+        conn.send(("error", DISK_FULL if is_disk_full(err) else (str(err) or type(err).__name__)))
 
     while True:
         try:
