@@ -25,8 +25,20 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def peak_rss_mb(cycles: int, out: Path) -> tuple[float, float, int, int]:
     """(peak RSS in MB, wall s, exit status, bytes written) of one run of `cycles` cycles."""
-    args = [sys.executable, "-m", "exo_cli", "run-trial", str(ROOT / "protocols/stoop-8s.toml"), "-s", "S1",
-            "--cycles", str(cycles), "--out", str(out), "-q"]
+    args = [
+        sys.executable,
+        "-m",
+        "exo_cli",
+        "run-trial",
+        str(ROOT / "protocols/stoop-8s.toml"),
+        "-s",
+        "S1",
+        "--cycles",
+        str(cycles),
+        "--out",
+        str(out),
+        "-q",
+    ]
     t0 = time.perf_counter()
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=out.parent)
     _, status, usage = os.wait4(proc.pid, 0)
@@ -49,8 +61,10 @@ def main() -> int:
         for n in args.cycles:
             rss, wall, code, size = peak_rss_mb(n, Path(tmp) / f"c{n}")
             rows.append((n, rss, wall, code, size))
-            print(f"{n:6d} cycles: peak RSS {rss:7.1f} MB, wall {wall:6.1f} s, exit {code}, file {size / 1e6:.1f} MB",
-                  flush=True)
+            print(
+                f"{n:6d} cycles: peak RSS {rss:7.1f} MB, wall {wall:6.1f} s, exit {code}, file {size / 1e6:.1f} MB",
+                flush=True,
+            )
     base = rows[0][1]
     print(f"\nbaseline: {rows[0][0]} cycles, {base:.1f} MB (the machine is shared: RSS is steady, wall time is not)")
     for n, rss, *_ in rows[1:]:

@@ -206,8 +206,10 @@ def run_once(
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
     o = res.outcomes[0]
     n = int(o.rows)
-    tim = res.buffer.data["timing"][0, :n]
-    period, compute, late = tim[:, 0], tim[:, 1], tim[:, 2]
+    from exo_cli.trial.reader import load_trial
+
+    tim = load_trial(o.path).timing or {}  # the buffer is a ring: the whole run is in the file
+    period, compute, late = tim["period"][:n], tim["compute"][:n], tim["lateness"][:n]
     t0 = clock_cls.started[-1]
     dt = 1.0 / proto.body.timing.rate_hz
     deadlines = t0 + np.arange(n) * dt

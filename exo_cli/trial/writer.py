@@ -729,9 +729,12 @@ def write_trial_file(
     status: str = STATUS_COMPLETE,
     reason: str = "",
     overwrite: bool = False,
+    storage: Storage = STORAGE,
 ) -> Path:
     """Write a whole trial at once (tests, converters, synthetic data). Same layout as the loop's."""
-    w = TrialWriter(path, attrs, truth=truth is not None, timing=timing is not None, overwrite=overwrite)
+    w = TrialWriter(
+        path, attrs, truth=truth is not None, timing=timing is not None, overwrite=overwrite, storage=storage
+    )
     n = len(signals["time"])
     # channels added after design/trial-format.md's minimum may be missing: -1 (integers) or
     # NaN (floats) is "unknown"

@@ -63,7 +63,7 @@ def test_a_disk_that_fills_during_a_trial(protocol_path: Path, tmp_path: Path) -
         free = shutil.disk_usage(disk).free
         with open(disk / "filler", "wb") as fill:
             fill.write(bytes(max(0, free - 300_000)))
-        out, err = proc.communicate(timeout=300)
+        _, err = proc.communicate(timeout=300)
         text = err.decode()
         assert proc.returncode == 4, (proc.returncode, text)  # not 139 (a segfault), not 1
         assert "Traceback" not in text and "Segmentation" not in text
