@@ -177,7 +177,20 @@ class TrialWriter:
         if overwrite and self.path.exists():
             self.path.unlink()
         self.fsync = fsync
-        self._f = h5py.File(self.path, "x", libver=LIBVER, **_cache(storage))
+        # built under a hidden name and given its own name once flushed: a trial file that
+        # exists always opens (a kill inside the first flush left a 96-byte file)
+        part = self.path.with_name(f".{self.path.name}.{os.getpid()}.part")
+        self._f = h5py.File(part, "w", libver=LIBVER, **_cache(storage))
+        _small_metadata_cache(self._f)
+        try:
+            self._build(attrs, truth, timing, storage)
+            _publish(part, self.path)
+        except BaseException:
+            self.abandon()
+            part.unlink(missing_ok=True)
+            raise
+
+    def _build(self, attrs: Mapping[str, Any], truth: bool, timing: bool, storage: Storage) -> None:
         for key, value in attrs.items():
             self._f.attrs[key] = value
         self._f.attrs["schema"] = SCHEMA
@@ -225,6 +238,7 @@ class TrialWriter:
         self.path = Path(path)
         self.fsync = fsync
         self._f = h5py.File(self.path, "r+", libver=LIBVER, **_cache(STORAGE))
+        _small_metadata_cache(self._f)
         if self._f.attrs.get("status") != STATUS_RUNNING:
             self._f.close()
             raise ValueError(f"{self.path}: not a trial being written")
@@ -394,6 +408,31 @@ class TrialWriter:
             _force_close(self._f)
         finally:
             self._ds = {}
+
+
+def _small_metadata_cache(f: h5py.File) -> None:
+    """At most 2 MiB of HDF5 metadata cache per file (its default grows to 32 MiB): the chunk
+    index of a long trial is written, not read back."""
+    cfg = f.id.get_mdc_config()
+    cfg.set_initial_size = True
+    cfg.initial_size = 1 << 20
+    cfg.min_size = 1 << 19
+    cfg.max_size = 2 << 20
+    f.id.set_mdc_config(cfg)
+
+
+def _publish(part: Path, path: Path) -> None:
+    """Give the flushed file ``part`` its name ``path``, never replacing a file of that name."""
+    try:
+        os.link(part, path)  # fails if ``path`` exists
+    except FileExistsError:
+        raise OutputExistsError(f"{path}: the file exists; use --force to overwrite it.") from None
+    except OSError:  # a file system without hard links
+        if path.exists():
+            raise OutputExistsError(f"{path}: the file exists; use --force to overwrite it.") from None
+        os.rename(part, path)
+        return
+    part.unlink()
 
 
 def _force_close(f: h5py.File) -> None:
