@@ -82,6 +82,7 @@ def interrupted_day(seconds: float, out: Path, protocol: Path) -> int:
         str(out),
         "-q",
     ]
+    out.parent.mkdir(parents=True, exist_ok=True)
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=out.parent)
     time.sleep(seconds)
     if proc.poll() is not None:

@@ -54,9 +54,10 @@ from exo_cli.trial.writer_process import ProcessWriter
 EXIT_WRITE_FAILED = 4
 
 #: bytes per tick of one trial file as written (compressed, design/trial-format.md "Storage"),
-#: measured on 10-cycle trials of protocols/stoop-8s.toml (benchmarks/bench_storage.py): the
-#: simulated plant's /signals + /truth, the rig's /signals + /timing
-BYTES_PER_TICK = {"sim": 39.0, "rig": 40.0}
+#: measured with benchmarks/bench_storage.py: the simulated plant's /signals + /truth 33.9 (the
+#: 10-cycle trial of S1; 36 for the other subjects and faults), the rig's /signals + /timing 41
+#: (its timing channels are nanosecond jitter, which hardly compresses)
+BYTES_PER_TICK = {"sim": 39.0, "rig": 45.0}
 #: the estimate's margin over that: other subjects, seeds and faults compress differently
 SIZE_MARGIN = 1.5
 #: per file: attributes (the protocol's text, the configuration), groups, dataset headers

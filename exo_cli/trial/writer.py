@@ -110,8 +110,12 @@ UNCOMPRESSED = Storage(chunk_rows=4096, compress=False, cache_chunks=None)
 
 def quantize(values: np.ndarray, precision: float) -> np.ndarray:
     """``values`` rounded to the nearest multiple of ``precision`` (a power of two: both steps are
-    exact in float64); NaN and infinities unchanged."""
-    return np.round(np.asarray(values, dtype=np.float64) / precision) * precision
+    exact in float64); NaN, infinities and values too large for the step to matter (from
+    2^52 x ``precision`` on, float64's own spacing is coarser) unchanged."""
+    x = np.asarray(values, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        small = np.abs(x) < 2.0**52 * precision
+    return np.where(small, np.round(np.where(small, x, 0.0) / precision) * precision, x)
 
 
 def as_stored(

@@ -17,7 +17,7 @@ from exo_cli.plant.base import C_CURRENT_REF, C_MODE, C_VELOCITY_REF, N_SENSORS,
 from exo_cli.protocol.schema import ControllerConfig, ImpedanceConfig, PidConfig, SafetyConfig
 from exo_cli.trial.reader import load_trial
 from exo_cli.trial.schema import REQUIRED_SIGNALS, SIGNALS, TRUTH
-from exo_cli.trial.writer import write_trial_file
+from exo_cli.trial.writer import as_stored, write_trial_file
 
 ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
@@ -97,9 +97,20 @@ ATTRS = {
 }
 
 
+def _within_precision(got: np.ndarray, sent: np.ndarray, precision: float | None) -> None:
+    sent = np.asarray(sent, dtype=got.dtype)
+    if precision is None:
+        np.testing.assert_array_equal(got, sent)
+        return
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(sent))
+    fin = np.isfinite(sent)
+    np.testing.assert_array_equal(got[~fin & ~np.isnan(sent)], sent[~fin & ~np.isnan(sent)])
+    assert np.all(np.abs(got[fin] - sent[fin]) <= precision / 2)
+
+
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=trials(), status=st.sampled_from(["complete", "aborted", "running"]))
-def test_signals_round_trip_exactly(
+def test_signals_round_trip_to_their_stored_precision(
     tmp_path: Path, data: tuple[dict[str, np.ndarray], dict[str, np.ndarray]], status: str
 ) -> None:
     signals, truth = data
@@ -109,13 +120,17 @@ def test_signals_round_trip_exactly(
     )
     trial = load_trial(path)
     assert trial.status == status
+    # exactly what the storage keeps: each channel rounded to its stated precision (exact if none)
+    stored = as_stored({"signals": signals, "truth": truth})
     for ch in SIGNALS:
         got = trial.signals[ch.name]
         assert got.dtype == np.dtype(ch.dtype)
-        np.testing.assert_array_equal(got, signals[ch.name])  # NaN == NaN here
+        np.testing.assert_array_equal(got, stored["signals"][ch.name])  # NaN == NaN here
+        _within_precision(got, signals[ch.name], ch.precision)
     assert trial.truth is not None
     for ch in TRUTH:
-        np.testing.assert_array_equal(trial.truth[ch.name], truth[ch.name])
+        np.testing.assert_array_equal(trial.truth[ch.name], stored["truth"][ch.name])
+        _within_precision(trial.truth[ch.name], truth[ch.name], ch.precision)
     assert set(REQUIRED_SIGNALS) <= set(trial.signals)
     assert math.isclose(trial.attrs["load_kg"], 15.0)
 

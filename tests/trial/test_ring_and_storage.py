@@ -144,7 +144,7 @@ def test_stored_values_keep_their_precision_nan_and_infinities(tmp_path: Path) -
     sig: dict[str, np.ndarray] = {ch.name: rng.normal(0, 50, n).astype(ch.dtype) for ch in SIGNALS}
     sig["time"] = np.arange(n) * 1e-3
     sig["cycle"] = (np.arange(n) // 1000).astype(np.int32)
-    sig["force"][[10, 20, 30]] = [np.nan, np.inf, -np.inf]
+    sig["force"][[10, 20, 30, 40]] = [np.nan, np.inf, -np.inf, 1e303]  # the last: too large to round
     truth = {ch.name: rng.normal(0, 1, n) for ch in TRUTH}
     path = write_trial_file(tmp_path / "t.h5", _attrs(), sig, truth=truth)
     t = load_trial(path)
@@ -163,6 +163,7 @@ def test_stored_values_keep_their_precision_nan_and_infinities(tmp_path: Path) -
                 inf = ~fin & ~np.isnan(sent)
                 assert np.all(np.isnan(got) == np.isnan(sent)) and np.all(got[inf] == sent[inf])
     assert np.isnan(t.signals["force"][10]) and t.signals["force"][20] == np.inf and t.signals["force"][30] == -np.inf
+    assert t.signals["force"][40] == 1e303
     # sweeps round their in-memory trials the same way
     again = as_stored({"signals": sig})["signals"]["force"]
     np.testing.assert_array_equal(again, t.signals["force"])
