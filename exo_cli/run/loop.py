@@ -184,6 +184,8 @@ class ControlLoop:
         try:
             plant.start()
             clock.start()
+            if writer is not None and not realtime:
+                writer.drain_now()  # the files say they are fresh as the loop starts
             for k in range(n_ticks):
                 if k >= room:
                     room = self._room(k, reserve, realtime)

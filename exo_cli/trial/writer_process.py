@@ -229,6 +229,9 @@ class ProcessWriter:
     def drain_if_due(self) -> None:
         """Nothing to do: the child writes on its own clock."""
 
+    def drain_now(self) -> None:
+        """Nothing to do: the child writes on its own clock."""
+
     def make_room(self, row: int, timeout_s: float) -> bool:
         """For a loop that is not real time: wait until the child has flushed enough rows for
         ``row`` to fit in the ring. False if it fails or does not within ``timeout_s``."""
