@@ -94,6 +94,8 @@ class TrialOutcome:
 class SessionResult:
     outcomes: list[TrialOutcome]
     loop: LoopResult
+    #: the ring the loop and the writer shared: only its last ``capacity`` rows; the whole trial
+    #: is in the files (:func:`tracking_rmse` reads them back)
     buffer: SampleBuffer
     mode: str
 
@@ -375,10 +377,14 @@ def check_disk_space(out: Path, paths: Sequence[Path], n_ticks: int, plant_kind:
     free += sum(p.stat().st_size for p in paths if p.is_file())
     if need > free:
         raise ExoError(
-            f"{out}: the trial files need about {need / 1e6:.1f} MB ({len(paths)} file(s) of {n_ticks} samples) "
-            f"but the disk has {free / 1e6:.1f} MB free; free some space or use --out on another disk.",
+            f"{out}: the trial files need about {_size(need)} ({len(paths)} file(s) of {n_ticks} samples) "
+            f"but the disk has {_size(free)} free; free some space or use --out on another disk.",
             exit_code=2,
         )
+
+
+def _size(n_bytes: float) -> str:
+    return f"{n_bytes / 1e9:.1f} GB" if n_bytes >= 1e9 else f"{n_bytes / 1e6:.1f} MB"
 
 
 def estimate_bytes(n_ticks: int, files: int, plant_kind: str) -> int:

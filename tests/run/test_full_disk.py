@@ -114,6 +114,6 @@ def test_a_trial_that_cannot_fit_is_refused_before_anything_is_written(protocol_
         assert res.returncode == 2, res.stderr
         assert "Traceback" not in res.stderr
         (line,) = [x for x in res.stderr.splitlines() if x.startswith("error:")]
-        assert str(disk / "t") in line and "MB free" in line and "need about" in line
+        assert str(disk / "t") in line and "MB free" in line and "need about 4" in line and "GB" in line
         assert not (disk / "t").exists()  # not even the folder
         assert not list(disk.iterdir())
