@@ -353,14 +353,17 @@ class TrialWriter:
     @staticmethod
     def repair(path: Path, events: Sequence[tuple[float, int, str, str]], reason: str, flushed_rows: int) -> int:
         """The last resort after a failed write that :meth:`salvage` could not close: reopen the
-        file and cut every dataset back to the longest length all of them hold and read back
-        (a failed flush can leave a chunk allocated but unwritten: then one chunk earlier), add
+        file and cut every dataset back to the complete chunks of the last good flush that all of
+        them hold and read back (a failed flush can leave a chunk allocated but unwritten), add
         ``events`` and close it ``aborted``, saying so if that is fewer than ``flushed_rows`` (the
         rows of the last flush that succeeded). Returns the rows kept."""
         with h5py.File(path, "r+", libver=LIBVER) as f:
             dsets = [f[g][k] for g in ("signals", "truth", "timing") if g in f for k in f[g]]
-            n = min(int(ds.shape[0]) for ds in dsets)
             chunk = max(1, min(int(ds.chunks[0]) if ds.chunks else 1 for ds in dsets))
+            # the chunk that was partly filled at the last good flush was rewritten by the
+            # failed one, and HDF5 may have given its old room to another chunk: what the file
+            # holds there now cannot be trusted; the complete chunks before it were not touched
+            n = min(min(int(ds.shape[0]) for ds in dsets), (flushed_rows // chunk) * chunk)
             while True:
                 try:
                     for ds in dsets:

@@ -129,6 +129,8 @@ def _serve(
                 conn.send(("done", None))
                 return
             elif msg[0] == "salvage":
+                for ev in msg[2]:  # what the loop reported after the failure (the stop)
+                    bg.event(*ev)
                 conn.send(("done", bg.salvage(msg[1])))
                 return
         except Exception as err:
@@ -155,6 +157,7 @@ class ProcessWriter:
         self._checks = 0
         self._pending_attrs: list[tuple[int, str, dict[str, Any]]] = []
         self._events: list[tuple[int | None, float, int, str, str]] = []
+        self._unsent: list[tuple[int | None, float, int, str, str]] = []
         ctx = mp.get_context("spawn")
         self._state_raw = ctx.RawArray("q", 3)
         self._state = np.frombuffer(self._state_raw, dtype=np.int64)
@@ -224,7 +227,8 @@ class ProcessWriter:
 
     def event(self, b: int | None, time_s: float, tick: int, kind: str, message: str) -> None:
         self._events.append((b, time_s, tick, kind, message))  # kept for a recovery
-        self._send(("event", b, time_s, tick, kind, message))
+        if not self._send(("event", b, time_s, tick, kind, message)):
+            self._unsent.append((b, time_s, tick, kind, message))  # for salvage()
 
     def drain_if_due(self) -> None:
         """Nothing to do: the child writes on its own clock."""
@@ -247,7 +251,7 @@ class ProcessWriter:
         if self._done:
             return []
         self._done = True
-        reply = self._request(("salvage", reason))
+        reply = self._request(("salvage", reason, list(self._unsent)))
         if reply is not None and isinstance(reply[1], list):
             return [str(x) for x in reply[1]]
         try:
@@ -260,12 +264,15 @@ class ProcessWriter:
         self._pending_attrs.append((b, group, dict(attrs)))
         self._send(("group_attrs", b, group, dict(attrs)))
 
-    def _send(self, msg: tuple[Any, ...]) -> None:
+    def _send(self, msg: tuple[Any, ...]) -> bool:
+        """Send ``msg`` to the child unless it has failed; whether it was sent."""
         if self._error is None:
             try:
                 self._conn.send(msg)
+                return True
             except (BrokenPipeError, OSError):
                 self._error = "the writer process ended"
+        return False
 
     def _at_exit(self) -> None:
         if not self._done:

@@ -54,7 +54,7 @@ def test_a_disk_that_fills_during_a_trial(protocol_path: Path, tmp_path: Path) -
         trial = None
         while time.monotonic() < deadline and proc.poll() is None:
             files = list(disk.glob("*.h5"))
-            if files and rows_in(files[0]) > 3000:
+            if files and rows_in(files[0]) > 14_000:  # past the first cycle (ticks 2500-10800)
                 trial = files[0]
                 break
             time.sleep(0.02)
@@ -76,7 +76,7 @@ def test_a_disk_that_fills_during_a_trial(protocol_path: Path, tmp_path: Path) -
         assert t.status == "aborted" and "disk is full" in t.attrs["abort_reason"]
         assert [e.kind for e in t.events][-1] == "write-failure"
         n = t.n_samples
-        assert n > 3000
+        assert n > 14_000
         with h5py.File(trial, "r") as f:  # every dataset cut to the same last good flush
             assert {f[f"{g}/{k}"].shape[0] for g in ("signals", "truth") for k in f[g]} == {n}
         if shutil.which("h5dump"):
@@ -117,3 +117,40 @@ def test_a_trial_that_cannot_fit_is_refused_before_anything_is_written(protocol_
         assert str(disk / "t") in line and "MB free" in line and "need about 4" in line and "GB" in line
         assert not (disk / "t").exists()  # not even the folder
         assert not list(disk.iterdir())
+
+
+def test_a_disk_that_fills_under_the_writer_process(protocol_path: Path, tmp_path: Path) -> None:
+    """The rig's writer (its own process, over shared memory): the same outcome."""
+    from exo_cli.errors import ExoError
+    from exo_cli.protocol import load_protocol
+    from exo_cli.run.session import SessionOptions, run_session
+
+    with tmpfs(tmp_path / "disk", "8m") as disk:
+        proto = load_protocol(protocol_path)
+        filled: list[int] = []
+
+        def progress(k: int, cycle: int, phase: int) -> None:
+            if k >= 30_000 and not filled:  # another program takes the disk mid-trial
+                free = shutil.disk_usage(disk).free
+                with open(disk / "filler", "wb") as fill:
+                    fill.write(bytes(max(0, free - 200_000)))
+                filled.append(k)
+
+        events: list[str] = []
+        with pytest.raises(ExoError) as err:
+            run_session(
+                proto,
+                [proto.subject("S1")],
+                SessionOptions(cycles=10, out=disk, writer="process"),
+                progress=progress,
+                on_event=lambda b, t, k, kind, msg: events.append(kind),
+            )
+        assert filled and err.value.exit_code == 4, err.value
+        assert "the disk is full" in str(err.value) and "motor was stopped first" in str(err.value)
+        assert "write-failure" in events
+        (path,) = disk.glob("*.h5")
+        t = load_trial(path)
+        assert t.status == "aborted" and "disk is full" in t.attrs["abort_reason"]
+        assert t.n_samples > 0 and t.events[-1].kind == "write-failure"
+        mode = t.signals["drive_mode"]
+        assert np.any(mode != 0)
