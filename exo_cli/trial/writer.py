@@ -349,6 +349,13 @@ class TrialWriter:
             self.flush()
         finally:
             self.abandon()
+        # a chunk that the failed flush dropped from HDF5's cache never reaches the file, and
+        # reads back as zeros: check that every chunk below the rows kept is there
+        with h5py.File(self.path, "r", libver=LIBVER) as f:
+            dsets = [f[g][k] for g in ("signals", "truth", "timing") if g in f for k in f[g]]
+            whole = min([self.flushed_rows, *(_allocated_rows(ds) for ds in dsets)])
+        if whole < self.flushed_rows:
+            raise OSError(f"{self.path}: chunks below row {self.flushed_rows} are missing")
 
     @staticmethod
     def repair(path: Path, events: Sequence[tuple[float, int, str, str]], reason: str, flushed_rows: int) -> int:
@@ -364,6 +371,7 @@ class TrialWriter:
             # failed one, and HDF5 may have given its old room to another chunk: what the file
             # holds there now cannot be trusted; the complete chunks before it were not touched
             n = min(min(int(ds.shape[0]) for ds in dsets), (flushed_rows // chunk) * chunk)
+            n = min([n, *(_allocated_rows(ds) for ds in dsets)])
             while True:
                 try:
                     for ds in dsets:
@@ -375,11 +383,16 @@ class TrialWriter:
                     if n == 0:
                         raise
                     n = ((n - 1) // chunk) * chunk  # the chunk boundary before
+            ev = f["events"]
+            have = {
+                (float(t), int(k), bytes(kd).decode(errors="replace"), bytes(m).decode(errors="replace"))
+                for t, k, kd, m in (ev[()] if ev.shape[0] else [])
+            }
+            events = [e for e in events if stored_event(e) not in have]  # salvage() may have written them
             rows = np.array(
                 [(t, k, kd.encode()[:_KIND_BYTES], m.encode()[:_MESSAGE_BYTES]) for t, k, kd, m in events],
                 dtype=EVENT_DTYPE,
             )
-            ev = f["events"]
             if rows.size:
                 n0 = ev.shape[0]
                 ev.resize((n0 + rows.size,))
@@ -415,6 +428,20 @@ class TrialWriter:
             _force_close(self._f)
         finally:
             self._ds = {}
+
+
+def _allocated_rows(ds: h5py.Dataset) -> int:
+    """Rows of chunked dataset ``ds`` below its first chunk that is not in the file."""
+    rows, chunk = int(ds.shape[0]), int(ds.chunks[0]) if ds.chunks else 0
+    if not chunk or not rows:
+        return rows
+    need = -(-rows // chunk)
+    have = ds.id.get_num_chunks()
+    if have >= need:
+        return rows
+    starts = {int(ds.id.get_chunk_info(i).chunk_offset[0]) for i in range(have)}
+    first_missing = next(j for j in range(need) if j * chunk not in starts)
+    return first_missing * chunk
 
 
 def _small_metadata_cache(f: h5py.File) -> None:

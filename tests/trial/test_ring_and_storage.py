@@ -195,3 +195,17 @@ def test_the_size_estimate_covers_the_written_file(protocol_path: Path, tmp_path
     est = estimate_bytes(res.outcomes[0].rows, 1, "sim")
     assert size < est < 4 * size + 2**21
     assert STORAGE.compress
+
+
+def test_a_chunk_missing_from_the_file_is_found(tmp_path: Path) -> None:
+    """What the full-disk check relies on: a chunk that never reached the file reads back as
+    zeros, and ``_allocated_rows`` sees it is missing."""
+    from exo_cli.trial.writer import _allocated_rows
+
+    with h5py.File(tmp_path / "c.h5", "w") as f:
+        ds = f.create_dataset("x", shape=(4096,), maxshape=(None,), dtype="f8", chunks=(1024,), compression="gzip")
+        ds[0:1024] = 1.0
+        ds[3072:4096] = 2.0  # chunks 1 and 2 are never written
+        assert _allocated_rows(ds) == 1024
+        ds[1024:3072] = 3.0
+        assert _allocated_rows(ds) == 4096
