@@ -38,10 +38,11 @@ def run_trial(
 ) -> None:
     """Run PROTOCOL and write one exo-trial/1 HDF5 file per subject.
 
-    Exit status: 0 complete; 2 bad input, or files that would not fit on the disk
-    (refused before anything is written); 3 a safety stop; 4 the files could not be
-    written (a full disk: the motor stopped first, each file closed aborted with the
-    samples of its last flush); 130 stopped by Ctrl-C or SIGTERM.
+    Exit status: 0 complete; 2 bad input, or files that would not fit
+    on the disk (refused before anything is written); 3 a safety stop;
+    4 the files could not be written (a full disk: the motor stopped
+    first, each file closed aborted with the samples of its last flush);
+    130 stopped by Ctrl-C or SIGTERM.
     """
     from exo_cli.cli.run_view import run_trial_command
 
