@@ -4,19 +4,36 @@ Design (``design/engineering-notes.md``): h5py is never called from the control 
 fills preallocated numpy arrays (:class:`SampleBuffer`) and bumps a row count; a writer thread
 (:class:`BackgroundWriter`) appends the new rows to every file and flushes at a fixed wall-time
 interval (0.1 s by default, at most 0.5 s), so a killed process loses at most one interval. Files
-are uncompressed while written (a compressed flush costs milliseconds) and use HDF5's earliest
-file format: every tool reads it (Debian's HDF5 1.10 ``h5dump`` included), and unlike the 1.10
-format's superblock it has no "open for writing" flag that would lock a crashed file against
-readers until ``h5clear``.
+use HDF5's earliest file format: every tool reads it (Debian's HDF5 1.10 ``h5dump`` included),
+and unlike the 1.10 format's superblock it has no "open for writing" flag that would lock a
+crashed file against readers until ``h5clear``.
+
+The buffer is a ring (:class:`SampleBuffer`): row ``k`` lives in slot ``k % capacity``, so an
+hour or a day takes the memory of ``capacity`` rows. The writer publishes how many rows it has
+flushed (``consumed``); the loop never writes a slot whose row is not yet in the file.
+
+Storage (design/trial-format.md "Storage", :data:`STORAGE`): chunks of :data:`CHUNK_ROWS` rows,
+shuffle and deflate (filters every HDF5 build ships). The channels with a ``precision`` are
+rounded to multiples of it first (:func:`as_stored`: a power of two, so the float64 keeps only
+its significant bits; HDF5's scale-offset filter would do the same rounding, but it turns a NaN
+into a number, and a NaN from a failed sensor is what the file must show); ``time``, the
+integer channels and ``/timing`` exactly. Small chunks keep the cost of a
+flush low: a flush rewrites (and recompresses) each dataset's last, partly filled chunk. The
+chunk cache is a few chunks per dataset and evicts written chunks first (HDF5 2.0's default, up
+to 8 MiB per dataset, grew with the trial: 550 MB for an hour).
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import math
 import multiprocessing as mp
 import os
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -37,7 +54,11 @@ from exo_cli.trial.schema import (
     Channel,
 )
 
-CHUNK_ROWS = 4096
+CHUNK_ROWS = 1024
+#: rows of the ring buffer of ``exo run-trial``: 32.8 s at 1 kHz, far more than the writer's
+#: flush interval (0.1 s) and its liveness timeout (1 s), so only a writer that has stopped
+#: writing for half a minute fills it (the loop then stops the motor)
+RING_ROWS = 32768
 _KIND_BYTES = EVENT_DTYPE["kind"].itemsize
 _MESSAGE_BYTES = EVENT_DTYPE["message"].itemsize
 
@@ -49,6 +70,95 @@ def stored_event(event: tuple[float, int, str, str]) -> tuple[float, int, str, s
     cut = (kind.encode()[:_KIND_BYTES], msg.encode()[:_MESSAGE_BYTES])
     return float(t), int(k), cut[0].decode(errors="replace"), cut[1].decode(errors="replace")
 LIBVER = ("earliest", "v110")
+
+
+@dataclass(frozen=True)
+class Storage:
+    """How the datasets are laid out: chunk rows, filters, chunk cache."""
+
+    chunk_rows: int = CHUNK_ROWS
+    compress: bool = True  #: round where a channel has a precision, then shuffle + deflate
+    deflate_level: int = 4
+    #: chunk cache per dataset, in chunks (HDF5's default: 8 MiB whatever the chunk): enough that
+    #: one drain of the simulated plant (a few thousand rows) never evicts the chunk that holds
+    #: the last flush's rows, so no chunk reaches the disk outside a flush
+    cache_chunks: int | None = 16
+
+    def filters(self, ch: Channel) -> dict[str, Any]:
+        """h5py ``create_dataset`` keywords for channel ``ch``."""
+        if not self.compress:
+            return {}
+        return {"shuffle": True, "compression": "gzip", "compression_opts": self.deflate_level}
+
+    def describe(self, ch: Channel) -> str:
+        """The dataset's ``filters`` attribute: what a reader needs to know about its values."""
+        if not self.compress:
+            return "none; exact"
+        kept = (
+            f"rounded to multiples of precision = 2^{int(math.log2(ch.precision))} {ch.unit} before storing"
+            if ch.precision is not None
+            else "exact"
+        )
+        return f"shuffle, deflate {self.deflate_level}; {kept}"
+
+
+#: the storage of every trial file written since issue 11 (``exo run-trial``, write_trial_file)
+STORAGE = Storage()
+#: the storage before it: uncompressed 4096-row chunks, HDF5's default chunk cache (benchmarks)
+UNCOMPRESSED = Storage(chunk_rows=4096, compress=False, cache_chunks=None)
+
+
+def quantize(values: np.ndarray, precision: float) -> np.ndarray:
+    """``values`` rounded to the nearest multiple of ``precision`` (a power of two: both steps are
+    exact in float64); NaN, infinities and values too large for the step to matter (from
+    2^52 x ``precision`` on, float64's own spacing is coarser) unchanged."""
+    x = np.asarray(values, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        small = np.abs(x) < 2.0**52 * precision
+    return np.where(small, np.round(np.where(small, x, 0.0) / precision) * precision, x)
+
+
+def as_stored(
+    blocks: Mapping[str, Mapping[str, np.ndarray]], storage: Storage | None = None
+) -> dict[str, dict[str, np.ndarray]]:
+    """``blocks`` (``{group: {channel: samples}}``) as a trial file stores them: the channels with
+    a precision rounded to it (groups other than /signals and /truth, and unknown channels,
+    unchanged). Sweeps use it so that their in-memory trials equal what ``run-trial`` writes."""
+    storage = STORAGE if storage is None else storage
+    tables = {"signals": SIGNALS, "truth": TRUTH}
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for g, block in blocks.items():
+        prec = {ch.name: ch.precision for ch in tables.get(g, ())} if storage.compress else {}
+        out[g] = {
+            name: quantize(arr, p) if (p := prec.get(name)) is not None else arr for name, arr in block.items()
+        }
+    return out
+
+
+class DiskFullError(OSError):
+    """A write failed because the output disk is full (HDF5's own message is a paragraph)."""
+
+    def __init__(self) -> None:
+        super().__init__(errno.ENOSPC, DISK_FULL)
+
+    def __str__(self) -> str:
+        return DISK_FULL
+
+
+DISK_FULL = "the disk is full"
+
+
+def is_disk_full(err: BaseException | str) -> bool:
+    """Whether ``err`` (an OSError, h5py's RuntimeError quoting the errno, or its text from the
+    writer process) is a full disk."""
+    if isinstance(err, OSError) and err.errno == errno.ENOSPC:
+        return True
+    text = str(err)
+    return any(t in text for t in (DISK_FULL, "No space left on device", "errno = 28", "[Errno 28]"))
+
+
+def _writer_error(err: BaseException) -> BaseException:
+    return DiskFullError() if is_disk_full(err) else err
 
 
 class TrialWriter:
@@ -63,6 +173,7 @@ class TrialWriter:
         timing: bool,
         overwrite: bool = False,
         fsync: bool = False,
+        storage: Storage = STORAGE,
     ) -> None:
         self.path = Path(path)
         if self.path.exists() and not overwrite:
@@ -70,7 +181,20 @@ class TrialWriter:
         if overwrite and self.path.exists():
             self.path.unlink()
         self.fsync = fsync
-        self._f = h5py.File(self.path, "x", libver=LIBVER)
+        # built under a hidden name and given its own name once flushed: a trial file that
+        # exists always opens (a kill inside the first flush left a 96-byte file)
+        part = self.path.with_name(f".{self.path.name}.{os.getpid()}.part")
+        self._f = h5py.File(part, "w", libver=LIBVER, **_cache(storage))
+        _small_metadata_cache(self._f)
+        try:
+            self._build(attrs, truth, timing, storage)
+            _publish(part, self.path)
+        except BaseException:
+            self.abandon()
+            part.unlink(missing_ok=True)
+            raise
+
+    def _build(self, attrs: Mapping[str, Any], truth: bool, timing: bool, storage: Storage) -> None:
         for key, value in attrs.items():
             self._f.attrs[key] = value
         self._f.attrs["schema"] = SCHEMA
@@ -85,15 +209,29 @@ class TrialWriter:
         for gname, channels in self._groups:
             grp = self._f.create_group(gname)
             for ch in channels:
-                ds = grp.create_dataset(ch.name, shape=(0,), maxshape=(None,), dtype=ch.dtype, chunks=(CHUNK_ROWS,))
+                exact = ch if gname != "timing" else Channel(ch.name, ch.dtype, ch.unit, ch.description)
+                ds = grp.create_dataset(
+                    ch.name,
+                    shape=(0,),
+                    maxshape=(None,),
+                    dtype=ch.dtype,
+                    chunks=(storage.chunk_rows,),
+                    **storage.filters(exact),
+                )
                 ds.attrs["unit"] = ch.unit
                 ds.attrs["description"] = ch.description
+                if storage.compress and exact.precision is not None:
+                    ds.attrs["precision"] = float(exact.precision)
+                ds.attrs["filters"] = storage.describe(exact)
                 self._ds[f"{gname}/{ch.name}"] = ds
         ev = self._f.create_dataset("events", shape=(0,), maxshape=(None,), dtype=EVENT_DTYPE, chunks=(64,))
         ev.attrs["description"] = "what the operator should know: stops, dropouts, faults"
         ev.attrs["time_unit"] = "s"
         self._events = ev
+        self.storage = storage
         self.rows = 0
+        #: rows in the file at its last successful flush (what a failed write falls back to)
+        self.flushed_rows = 0
         self.flush()
 
     @classmethod
@@ -103,7 +241,8 @@ class TrialWriter:
         self = cls.__new__(cls)
         self.path = Path(path)
         self.fsync = fsync
-        self._f = h5py.File(self.path, "r+", libver=LIBVER)
+        self._f = h5py.File(self.path, "r+", libver=LIBVER, **_cache(STORAGE))
+        _small_metadata_cache(self._f)
         if self._f.attrs.get("status") != STATUS_RUNNING:
             self._f.close()
             raise ValueError(f"{self.path}: not a trial being written")
@@ -112,12 +251,15 @@ class TrialWriter:
             (g, chans) for g, chans in tables.items() if g in self._f and all(ch.name in self._f[g] for ch in chans)
         ]
         self._ds = {f"{g}/{ch.name}": self._f[g][ch.name] for g, chans in self._groups for ch in chans}
+        first = self._ds.get("signals/force")
+        self.storage = STORAGE if first is None or "precision" in first.attrs else UNCOMPRESSED
         self._events = self._f["events"]
         # a writer killed inside an append leaves some datasets longer: keep the rows all have
         self.rows = min(int(ds.shape[0]) for ds in self._ds.values())
         for ds in self._ds.values():
             if ds.shape[0] != self.rows:
                 ds.resize((self.rows,))
+        self.flushed_rows = self.rows
         return self
 
     def detach(self) -> None:
@@ -130,8 +272,9 @@ class TrialWriter:
     def group_names(self) -> list[str]:
         return [g for g, _ in self._groups]
 
-    def append(self, blocks: Mapping[str, Mapping[str, np.ndarray]]) -> None:
-        """Append equal-length blocks: ``{"signals": {"time": arr, ...}, "truth": {...}}``."""
+    def append(self, blocks: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, dict[str, np.ndarray]]:
+        """Append equal-length blocks: ``{"signals": {"time": arr, ...}, "truth": {...}}``.
+        Returns the blocks as stored (rounded to each channel's precision; empty if no rows)."""
         n = None
         for gname, channels in self._groups:
             block = blocks[gname]
@@ -142,14 +285,16 @@ class TrialWriter:
                 elif data.shape[0] != n:
                     raise ValueError(f"block '{gname}/{ch.name}' has {data.shape[0]} rows, not {n}")
         if not n:
-            return
+            return {}
+        stored = as_stored({g: blocks[g] for g, _ in self._groups}, self.storage)
         for gname, channels in self._groups:
-            block = blocks[gname]
+            block = stored[gname]
             for ch in channels:
                 ds = self._ds[f"{gname}/{ch.name}"]
                 ds.resize((self.rows + n,))
                 ds[self.rows :] = block[ch.name]
         self.rows += n
+        return stored
 
     def add_events(self, events: Sequence[tuple[float, int, str, str]]) -> None:
         if not events:
@@ -201,6 +346,80 @@ class TrialWriter:
         self._f.flush()
         if self.fsync:
             os.fsync(self._f.id.get_vfd_handle())
+        self.flushed_rows = self.rows
+
+    def salvage(self, events: Sequence[tuple[float, int, str, str]], reason: str) -> None:
+        """After a failed write (a full disk): cut every dataset back to the rows of the last
+        flush that succeeded, add ``events``, close the file ``aborted`` with ``reason``. What a
+        failed flush left half-written past that point is dropped, so the file is whole. Raises
+        if even that cannot be written; the file is then closed as it is (see :meth:`abandon`)."""
+        if not self._f.id.valid:
+            return
+        try:
+            for ds in self._ds.values():
+                if ds.shape[0] != self.flushed_rows:
+                    ds.resize((self.flushed_rows,))
+            self.rows = self.flushed_rows
+            self.add_events(events)
+            self._f.attrs["status"] = STATUS_ABORTED
+            self._f.attrs["abort_reason"] = reason
+            self.flush()
+        finally:
+            self.abandon()
+        # a chunk that the failed flush dropped from HDF5's cache never reaches the file, and
+        # reads back as zeros: check that every chunk below the rows kept is there
+        with h5py.File(self.path, "r", libver=LIBVER) as f:
+            dsets = [f[g][k] for g in ("signals", "truth", "timing") if g in f for k in f[g]]
+            whole = min([self.flushed_rows, *(_allocated_rows(ds) for ds in dsets)])
+        if whole < self.flushed_rows:
+            raise OSError(f"{self.path}: chunks below row {self.flushed_rows} are missing")
+
+    @staticmethod
+    def repair(path: Path, events: Sequence[tuple[float, int, str, str]], reason: str, flushed_rows: int) -> int:
+        """The last resort after a failed write that :meth:`salvage` could not close: reopen the
+        file and cut every dataset back to the complete chunks of the last good flush that all of
+        them hold and read back (a failed flush can leave a chunk allocated but unwritten), add
+        ``events`` and close it ``aborted``, saying so if that is fewer than ``flushed_rows`` (the
+        rows of the last flush that succeeded). Returns the rows kept."""
+        with h5py.File(path, "r+", libver=LIBVER) as f:
+            dsets = [f[g][k] for g in ("signals", "truth", "timing") if g in f for k in f[g]]
+            chunk = max(1, min(int(ds.chunks[0]) if ds.chunks else 1 for ds in dsets))
+            # the chunk that was partly filled at the last good flush was rewritten by the
+            # failed one, and HDF5 may have given its old room to another chunk: what the file
+            # holds there now cannot be trusted; the complete chunks before it were not touched
+            n = min(min(int(ds.shape[0]) for ds in dsets), (flushed_rows // chunk) * chunk)
+            n = min([n, *(_allocated_rows(ds) for ds in dsets)])
+            while True:
+                try:
+                    for ds in dsets:
+                        if ds.shape[0] != n:
+                            ds.resize((n,))
+                        ds[max(0, n - chunk) : n]  # the tail reads back
+                    break
+                except Exception:
+                    if n == 0:
+                        raise
+                    n = ((n - 1) // chunk) * chunk  # the chunk boundary before
+            ev = f["events"]
+            have = {
+                (float(t), int(k), bytes(kd).decode(errors="replace"), bytes(m).decode(errors="replace"))
+                for t, k, kd, m in (ev[()] if ev.shape[0] else [])
+            }
+            events = [e for e in events if stored_event(e) not in have]  # salvage() may have written them
+            rows = np.array(
+                [(t, k, kd.encode()[:_KIND_BYTES], m.encode()[:_MESSAGE_BYTES]) for t, k, kd, m in events],
+                dtype=EVENT_DTYPE,
+            )
+            if rows.size:
+                n0 = ev.shape[0]
+                ev.resize((n0 + rows.size,))
+                ev[n0:] = rows
+            if n < flushed_rows:
+                reason = f"{reason} ({flushed_rows - n} samples of it lost: a chunk of it was not written)"
+            f.attrs["status"] = STATUS_ABORTED
+            f.attrs["abort_reason"] = reason
+            f.attrs["last_flush_unix_s"] = time.time()
+        return n
 
     def close(self, status: str, reason: str = "") -> None:
         """Set the final status (``complete`` or ``aborted``) and close the file."""
@@ -214,20 +433,90 @@ class TrialWriter:
         self._f.close()
 
     def abandon(self) -> None:
-        """Close without changing the status (the file stays ``running``)."""
-        if self._f.id.valid:
+        """Close without changing the status (the file stays ``running``). After a failed write
+        HDF5 may refuse to close (its cache still holds what it could not write): the datasets
+        are then released first and the file closed by force, so that nothing is left for the
+        garbage collector to finalise at exit (which crashed the interpreter)."""
+        if not self._f.id.valid:
+            return
+        try:
             self._f.close()
+        except Exception:
+            _force_close(self._f)
+        finally:
+            self._ds = {}
+
+
+def _allocated_rows(ds: h5py.Dataset) -> int:
+    """Rows of chunked dataset ``ds`` below its first chunk that is not in the file."""
+    rows, chunk = int(ds.shape[0]), int(ds.chunks[0]) if ds.chunks else 0
+    if not chunk or not rows:
+        return rows
+    need = -(-rows // chunk)
+    have = ds.id.get_num_chunks()
+    if have >= need:
+        return rows
+    starts = {int(ds.id.get_chunk_info(i).chunk_offset[0]) for i in range(have)}
+    first_missing = next(j for j in range(need) if j * chunk not in starts)
+    return first_missing * chunk
+
+
+def _small_metadata_cache(f: h5py.File) -> None:
+    """At most 2 MiB of HDF5 metadata cache per file (its default grows to 32 MiB): the chunk
+    index of a long trial is written, not read back."""
+    cfg = f.id.get_mdc_config()
+    cfg.set_initial_size = True
+    cfg.initial_size = 1 << 20
+    cfg.min_size = 1 << 19
+    cfg.max_size = 2 << 20
+    f.id.set_mdc_config(cfg)
+
+
+def _publish(part: Path, path: Path) -> None:
+    """Give the flushed file ``part`` its name ``path``, never replacing a file of that name."""
+    try:
+        os.link(part, path)  # fails if ``path`` exists
+    except FileExistsError:
+        raise OutputExistsError(f"{path}: the file exists; use --force to overwrite it.") from None
+    except OSError:  # a file system without hard links
+        if path.exists():
+            raise OutputExistsError(f"{path}: the file exists; use --force to overwrite it.") from None
+        os.rename(part, path)
+        return
+    part.unlink()
+
+
+def _force_close(f: h5py.File) -> None:
+    """Close ``f``'s datasets and then the file itself, ignoring HDF5's complaints (it cannot
+    write what its cache still holds)."""
+    fid = f.id
+    for kinds in (h5py.h5f.OBJ_LOCAL | ~h5py.h5f.OBJ_FILE, h5py.h5f.OBJ_LOCAL | h5py.h5f.OBJ_FILE):
+        with contextlib.suppress(Exception):
+            fid._close_open_objects(kinds)
+
+
+def _cache(storage: Storage) -> dict[str, Any]:
+    """``h5py.File`` chunk-cache keywords: ``cache_chunks`` chunks per dataset, written ones
+    evicted first (``rdcc_w0=1``)."""
+    if storage.cache_chunks is None:
+        return {}
+    row_bytes = 8  # the widest channel (float64)
+    return {"rdcc_nbytes": storage.cache_chunks * storage.chunk_rows * row_bytes, "rdcc_nslots": 521, "rdcc_w0": 1.0}
 
 
 class SampleBuffer:
-    """Preallocated rows for a batch of trials, filled by the control loop.
+    """Rows for a batch of trials, filled by the control loop: a ring of ``capacity`` rows.
 
     ``data[group]`` is one float64 array ``(batch, capacity, channels)`` in the channel order of
     :mod:`exo_cli.trial.schema` (integer channels are stored exactly as floats and cast when
-    written). The loop writes row ``k`` and then sets ``count = k + 1``; rows below ``count``
-    are final and may be read by the writer. ``end[b]`` is where trial ``b`` ends (a trial
-    stopped early ends before the others). With ``shared=True`` every array, the count
-    included, lives in memory that a writer process started with :meth:`shared_parts` sees.
+    written). Row ``k`` lives in slot ``k % capacity``. The loop writes row ``k`` and then sets
+    ``count = k + 1``; rows below ``count`` are final and may be read by the writer. The writer
+    sets ``consumed`` to the rows it has flushed to every file: the loop may overwrite the slot
+    of row ``k - capacity`` only when ``consumed`` has passed it (:meth:`room`). ``end[b]`` is
+    where trial ``b`` ends (a trial stopped early ends before the others). With ``shared=True``
+    every array, the counters included, lives in memory that a writer process started with
+    :meth:`shared_parts` sees. A buffer with ``capacity`` at least the trial's rows (sweeps) never
+    wraps and can be read whole (:meth:`column`).
     """
 
     def __init__(
@@ -243,7 +532,8 @@ class SampleBuffer:
         self.channels = channels
         self.capacity = capacity
         self.end = end
-        self.counter = np.zeros(1, dtype=np.int64) if counter is None else counter
+        #: [0] rows recorded (count), [1] rows flushed to every file (consumed)
+        self.counter = np.zeros(2, dtype=np.int64) if counter is None else counter
         self._raw = raw
 
     @property
@@ -257,6 +547,18 @@ class SampleBuffer:
         self.counter[0] = value
 
     @property
+    def consumed(self) -> int:
+        return int(self.counter[1])
+
+    @consumed.setter
+    def consumed(self, value: int) -> None:
+        self.counter[1] = value
+
+    def room(self) -> int:
+        """The first row the loop may not record yet: its slot still holds an unflushed row."""
+        return int(self.counter[1]) + self.capacity
+
+    @property
     def shared(self) -> bool:
         return self._raw is not None
 
@@ -267,11 +569,11 @@ class SampleBuffer:
         shapes = {g: (batch, capacity, len(tables[g])) for g in groups}
         if not shared:
             data = {g: np.zeros(shape) for g, shape in shapes.items()}
-            return cls(data=data, channels=channels, capacity=capacity, end=np.full(batch, capacity))
+            return cls(data=data, channels=channels, capacity=capacity, end=np.full(batch, np.iinfo(np.int64).max))
         ctx = mp.get_context("spawn")
         raw: dict[str, Any] = {g: ctx.RawArray("d", int(np.prod(shape))) for g, shape in shapes.items()}
         raw["end"] = ctx.RawArray("q", batch)
-        raw["counter"] = ctx.RawArray("q", 1)
+        raw["counter"] = ctx.RawArray("q", 2)
         return cls._from_raw(raw, groups, batch, capacity, fill_end=True)
 
     @classmethod
@@ -281,7 +583,7 @@ class SampleBuffer:
         data = {g: np.frombuffer(raw[g], dtype=np.float64).reshape(batch, capacity, len(tables[g])) for g in groups}
         end = np.frombuffer(raw["end"], dtype=np.int64)
         if fill_end:
-            end[:] = capacity
+            end[:] = np.iinfo(np.int64).max
         counter = np.frombuffer(raw["counter"], dtype=np.int64)
         return cls(data=data, channels={g: tables[g] for g in groups}, capacity=capacity, end=end,
                    counter=counter, raw=raw)
@@ -302,13 +604,30 @@ class SampleBuffer:
         return int(min(self.count, self.end[b]))
 
     def rows(self, b: int, start: int, stop: int) -> dict[str, dict[str, np.ndarray]]:
-        return {
-            g: {ch.name: arr[b, start:stop, i].astype(ch.dtype) for i, ch in enumerate(self.channels[g])}
-            for g, arr in self.data.items()
-        }
+        """Copies of rows ``start:stop`` of trial ``b``, by group and channel (they must still be
+        in the ring: the last ``capacity`` rows recorded)."""
+        if stop > start and (start < self.count - self.capacity or stop > self.count):
+            raise ValueError(
+                f"rows {start}:{stop} are not in the ring (it holds rows {max(0, self.count - self.capacity)}"
+                f":{self.count})"
+            )
+        cap = self.capacity
+        i0, i1 = start % cap if stop > start else 0, (stop - 1) % cap + 1 if stop > start else 0
+        out: dict[str, dict[str, np.ndarray]] = {}
+        for g, arr in self.data.items():
+            wraps = stop - start > 0 and i1 <= i0  # round the end of the ring
+            block = np.concatenate((arr[b, i0:], arr[b, :i1])) if wraps else arr[b, i0:i1]
+            out[g] = {ch.name: block[:, i].astype(ch.dtype) for i, ch in enumerate(self.channels[g])}
+        return out
+
+    def time_at(self, b: int, row: int) -> float:
+        """``time`` (s) of row ``row`` of trial ``b`` (0 before the first row)."""
+        return float(self.data["signals"][b, row % self.capacity, 0]) if row >= 0 and self.count else 0.0
 
     def column(self, group: str, name: str) -> np.ndarray:
-        """A ``(batch, count)`` view of one channel."""
+        """A ``(batch, count)`` view of one channel (a buffer that has not wrapped)."""
+        if self.count > self.capacity:
+            raise ValueError("the ring has wrapped: read the trial from its file")
         names = [ch.name for ch in self.channels[group]]
         return self.data[group][:, : self.count, names.index(name)]
 
@@ -394,20 +713,23 @@ class BackgroundWriter:
                 events = self._events
                 self._events = [[] for _ in self.writers]
             pair = self.clock_pair() if self.clock_pair is not None else None
+            recorded = self.buffer.count  # every trial is final up to here (or ended before)
             for b, w in enumerate(self.writers):
-                stop = self.buffer.stop_at(b)
+                stop = min(recorded, int(self.buffer.end[b]))
                 block = None
                 if stop > self._written[b]:
-                    block = self.buffer.rows(b, self._written[b], stop)
-                    w.append(block)
+                    # as stored (rounded to the precision): the sinks see the file's values
+                    block = w.append(self.buffer.rows(b, self._written[b], stop))
                     self._written[b] = stop
                 w.add_events(events[b])
                 if pair is not None:
                     w.add_clock(*pair)
                 w.flush()
-                if block is not None or events[b]:
-                    self._feed("rows", b, block["signals"] if block is not None else {}, events[b])
+                if block or events[b]:
+                    self._feed("rows", b, block["signals"] if block else {}, events[b])
             self._feed("flushed")
+            # every file holds its rows below `recorded`: the loop may reuse their slots
+            self.buffer.consumed = recorded
             self.flushes += 1
             self.last_flush_wall = time.monotonic()
 
@@ -435,10 +757,26 @@ class BackgroundWriter:
     def drain_if_due(self) -> None:
         """Write and flush now if a flush is due (the caller's thread, between two ticks)."""
         if self.error is None and self.due() and not self._drain_lock.locked():
+            self.drain_now()
+
+    def drain_now(self) -> None:
+        """Write and flush now (the simulated plant's loop, when the ring is full)."""
+        if self.error is None:
             try:
                 self._drain()
             except Exception as err:  # reported to the control loop, which stops the motor
-                self.error = err
+                self.error = _writer_error(err)
+
+    def make_room(self, row: int, timeout_s: float) -> bool:
+        """For a loop that is not real time: write until ``row`` fits in the ring. False if the
+        writer has failed."""
+        if self.inline:
+            self.drain_now()
+        else:
+            deadline = time.monotonic() + timeout_s
+            while self.buffer.room() <= row and self.error is None and time.monotonic() < deadline:
+                time.sleep(0.001)
+        return self.error is None and self.buffer.room() > row
 
     def _run(self) -> None:
         try:
@@ -446,7 +784,7 @@ class BackgroundWriter:
                 if self.due() and not self.inline:
                     self._drain()
         except BaseException as err:
-            self.error = err
+            self.error = _writer_error(err)
 
     def finish(self, statuses: Sequence[tuple[str, str]]) -> None:
         """Stop the thread, write what is left, set each file's status and close it."""
@@ -459,6 +797,33 @@ class BackgroundWriter:
         for w, (status, reason) in zip(self.writers, statuses, strict=True):
             w.close(status, reason)
 
+    def salvage(self, reason: str, ballast: Ballast | None = None) -> list[str]:
+        """After a failed write: free the reserve, and close every file ``aborted`` with the rows
+        of its last good flush and the queued events (:meth:`TrialWriter.salvage`). Returns the
+        problems: files that could not be closed (left as the failed write left them), or that
+        lost samples of their last flush (:meth:`TrialWriter.repair`)."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+        if ballast is not None:
+            ballast.release()
+        with self._lock:
+            events = self._events
+            self._events = [[] for _ in self.writers]
+        broken = []
+        for b, w in enumerate(self.writers):
+            try:
+                w.salvage(events[b], reason)
+            except Exception:
+                try:
+                    kept = TrialWriter.repair(w.path, events[b], reason, w.flushed_rows)
+                    if kept < w.flushed_rows:
+                        broken.append(f"{w.path} kept {kept} of the {w.flushed_rows} samples of its last flush")
+                except Exception as err:
+                    why = str(err).splitlines()[0] if str(err) else type(err).__name__
+                    broken.append(f"{w.path} could not be closed ({why})")
+        return broken
+
     def abandon(self) -> None:
         self._stop.set()
         if self._thread.is_alive():
@@ -466,6 +831,38 @@ class BackgroundWriter:
         self._feed("close", [(STATUS_ABORTED, "the files were abandoned")] * len(self.writers))
         for w in self.writers:
             w.abandon()
+
+
+class Ballast:
+    """A reserve file in the output folder, created before the trial and deleted when the disk
+    fills, so that the writer has room to cut its datasets back to the last good flush, write
+    the events and status, and close each file whole (HDF5 writes metadata when it closes; on a
+    full disk it cannot, and an unclosed file crashed the interpreter at exit)."""
+
+    #: per trial file: the chunks a drain left in the cache (a few thousand rows of every
+    #: dataset, compressed) and the metadata HDF5 rewrites when it closes
+    BYTES_PER_FILE = 1024 * 1024
+
+    def __init__(self, folder: Path, files: int) -> None:
+        self.path = Path(folder) / f".exo-reserve-{os.getpid()}"
+        self.size = self.BYTES_PER_FILE * max(1, files)
+        fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        try:
+            try:
+                os.posix_fallocate(fd, 0, self.size)
+            except OSError as err:
+                if err.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
+                    raise
+                os.write(fd, bytes(self.size))  # a file system without fallocate
+        except BaseException:
+            os.close(fd)
+            self.release()
+            raise
+        os.close(fd)
+
+    def release(self) -> None:
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()
 
 
 def write_trial_file(
@@ -479,9 +876,12 @@ def write_trial_file(
     status: str = STATUS_COMPLETE,
     reason: str = "",
     overwrite: bool = False,
+    storage: Storage = STORAGE,
 ) -> Path:
     """Write a whole trial at once (tests, converters, synthetic data). Same layout as the loop's."""
-    w = TrialWriter(path, attrs, truth=truth is not None, timing=timing is not None, overwrite=overwrite)
+    w = TrialWriter(
+        path, attrs, truth=truth is not None, timing=timing is not None, overwrite=overwrite, storage=storage
+    )
     n = len(signals["time"])
     # channels added after design/trial-format.md's minimum may be missing: -1 (integers) or
     # NaN (floats) is "unknown"
