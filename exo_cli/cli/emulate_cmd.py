@@ -53,6 +53,11 @@ def emulate_rig(
         help="The drive's command watchdog (rig-interface.md: 20 ms). Longer only on a computer "
         "that stalls for longer (python -m exo_cli.rig.stall_probe).",
     ),
+    inverted: bool = typer.Option(
+        False, "--inverted",
+        help="Emulate a rig wired the other way round: positive velocity and current pay cable out "
+        "(the rig file then needs \\[drive] direction = -1).",
+    ),
 ) -> None:
     """Emulate the rig (drive on CAN, IMU on a serial line) for `exo run-trial --plant rig`."""
     from exo_cli.protocol import load_protocol
@@ -81,6 +86,7 @@ def emulate_rig(
     emu = RigEmulator(
         bus, proto, subj, seed=seed, imu_rate_hz=cfg.imu.rate_hz, imu_port=imu_port,
         imu_baudrate=cfg.imu.baudrate, own_bus=True, watchdog_s=watchdog_ms / 1e3,
+        direction=-1 if inverted else 1,
     )
     for name, at in faults:
         emu.inject_after_enable(name, at)
@@ -99,7 +105,10 @@ def emulate_rig(
     previous = signal.signal(signal.SIGTERM, _handle)
     emu.start()
     port = str(imu_link) if imu_link is not None and imu_port is None else emu.imu_port
-    typer.echo(f"rig emulator: drive on {cfg.can.interface} channel {cfg.can.channel}, IMU on {port}")
+    typer.echo(
+        f"rig emulator: drive on {cfg.can.interface} channel {cfg.can.channel}, IMU on {port}"
+        + (" (inverted: positive velocity and current pay cable out)" if inverted else "")
+    )
     if port != cfg.imu.port:
         typer.echo(f'set [imu] port = "{port}" in {rig} (it says "{cfg.imu.port}")')
     typer.echo("waiting for exo run-trial --plant rig; Ctrl-C to stop")

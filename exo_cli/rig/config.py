@@ -89,6 +89,49 @@ class LimitsConfig:
 
 
 @dataclass(frozen=True)
+class DriveConfig:
+    """``[drive]``: how this rig's drive is wired. rig-interface.md ("Directions"): positive
+    ``velocity_ref``, ``velocity``, ``current_ref`` and ``current`` wind cable onto the pulley
+    (raise the tension); "a rig wired the other way round is configured in the rig file, never by
+    changing the controller"."""
+
+    direction: int = param(
+        1,
+        "rig-interface.md Directions: +1 the drive's positive shaft direction winds cable in (the "
+        "contract); -1 it pays cable out, and the host negates velocity_ref, current_ref, velocity, "
+        "current and position at the wire (cable_force keeps its sign: positive in tension)",
+        unit="1",
+    )
+
+    def __post_init__(self) -> None:
+        if self.direction not in (1, -1):
+            raise ConfigError(f"drive.direction must be 1 or -1, not {self.direction}")
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    """``[realtime]``: the scheduling of the control loop's thread (issue 13). Applied to that
+    thread alone while the loop runs (``exo_cli.run.realtime``); where the system refuses, the
+    trial runs without it, one line says so, and ``/timing`` records what was applied."""
+
+    priority: int = param(
+        80,
+        "SCHED_FIFO priority of the loop thread, 0 = normal scheduling; 80 is cyclictest's usual "
+        "measuring priority (rt-tests), above the normal tasks and below the kernel's top watchdogs",
+        unit="1", ge=0, le=99,
+    )
+    cpu: int = param(
+        -1,
+        "the CPU the loop thread is pinned to (the writer process and the other threads are moved "
+        "off it); -1 = any. Best an isolated CPU (isolcpus=, nohz_full=) on the lab PC",
+        unit="1", ge=-1, le=4095,
+    )
+    lock_memory: bool = param(
+        True, "mlockall(MCL_CURRENT | MCL_FUTURE) while the loop runs: no page faults to disk in a tick"
+    )
+
+
+@dataclass(frozen=True)
 class RigConfig:
     """A whole rig file."""
 
@@ -96,6 +139,8 @@ class RigConfig:
     imu: ImuConfig
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     load_cell: LoadCellConfig = field(default_factory=LoadCellConfig)
+    drive: DriveConfig = field(default_factory=DriveConfig)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
 
 
 @dataclass(frozen=True)

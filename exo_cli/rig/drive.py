@@ -6,7 +6,7 @@ interface: socketcan, pcan, kvaser, slcan, virtual, udp_multicast, ...), receive
 loop has taken over (:meth:`DriveLink.take_over`), whenever the loop calls
 :meth:`DriveLink.poll` at the start of a tick, and keeps the latest of each with its arrival
 time (``time.perf_counter``). :meth:`DriveLink.send` encodes one
-``DriveCommand`` (0x200) with cantools and sends it at once, stepping the command counter
+``DriveCommand`` (0x200) with the layout derived from the DBC file (``exo_cli.rig.dbc.FrameCodec``) and sends it at once, stepping the command counter
 (+1 mod 256, rig-interface.md byte 7).
 
 A plain receive thread rather than ``can.Notifier``: a Notifier stops delivering after the first
@@ -23,7 +23,7 @@ from typing import Any
 
 from exo_cli.errors import ConfigError, ExoError
 from exo_cli.rig.config import CanConfig
-from exo_cli.rig.dbc import RigDatabase, load_database
+from exo_cli.rig.dbc import RigDatabase, codec_for, load_database
 from exo_cli.rig.handover import Handover
 
 MODE_DISABLED = 0  #: rig-interface.md 0x200 byte 6: 0 disabled (no torque)
@@ -83,10 +83,19 @@ class DriveLink:
         self.send_times = [0.0] * 256
         self.received = {"status": 0, "sensors": 0, "bad": 0, "other": 0}
         self._send_lock = threading.Lock()
-        # reused: encode() takes the same dict every tick instead of a new one
-        self._fields: dict[str, float | int] = {"velocity_ref": 0.0, "current_ref": 0.0, "mode": 0, "counter": 0}
-        self._encode = self.db.command.encode
-        self._dec_status, self._dec_sensors = self.db.status.decode, self.db.sensors.decode
+        # the frame layouts, derived from the DBC once (exo_cli.rig.dbc.FrameCodec: struct, not
+        # cantools, in the tick); values travel in each codec's signal order
+        cmd, status, sensors = codec_for(self.db.command), codec_for(self.db.status), codec_for(self.db.sensors)
+        self.codecs = {"command": cmd, "status": status, "sensors": sensors}
+        try:
+            self._cmd_at = [cmd.names.index(n) for n in ("velocity_ref", "current_ref", "mode", "counter")]
+            self._st_at = [status.names.index(n) for n in ("velocity", "current", "flags", "counter_echo")]
+            self._se_at = [sensors.names.index(n) for n in ("cable_force", "position")]
+        except ValueError as err:
+            raise ConfigError(f"{self.db.path}: a signal of design/rig-interface.md is missing ({err}).") from None
+        self._values: list[float | int] = [0] * len(cmd.names)  # reused by send()
+        self._encode = cmd.encode
+        self._dec_status, self._dec_sensors = status.decode, sensors.decode
         self._stop = threading.Event()
         self._handover = Handover()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
@@ -105,16 +114,16 @@ class DriveLink:
     # --- host -> drive ----------------------------------------------------------------------
     def send(self, mode: int, velocity_ref_rad_s: float, current_ref_a: float) -> int:
         """Encode and send one DriveCommand now; return its counter (-1 if the send failed).
-        The caller bounds the values (cantools' strict range check is the last line)."""
+        The caller bounds the values (the DBC range check, as cantools' strict one, is the last line)."""
         with self._send_lock:
             counter = (self.counter + 1) & 0xFF
-            f = self._fields
-            f["velocity_ref"] = velocity_ref_rad_s
-            f["current_ref"] = current_ref_a
-            f["mode"] = mode
-            f["counter"] = counter
+            f, at = self._values, self._cmd_at
+            f[at[0]] = velocity_ref_rad_s
+            f[at[1]] = current_ref_a
+            f[at[2]] = mode
+            f[at[3]] = counter
             try:
-                data = self._encode(f)
+                data = self._encode(*f)
             except Exception as err:  # out of the DBC ranges: nothing is sent
                 self.send_errors += 1
                 self.last_send_error = f"{type(err).__name__}: {err}"
@@ -208,14 +217,14 @@ class DriveLink:
         aid = msg.arbitration_id
         try:
             if aid == self.status_id:
-                d = self._dec_status(msg.data, decode_choices=False)
-                self.status = (
-                    arrival, float(d["velocity"]), float(d["current"]), int(d["flags"]), int(d["counter_echo"])
-                )
+                d = self._dec_status(msg.data)
+                at = self._st_at
+                self.status = (arrival, float(d[at[0]]), float(d[at[1]]), int(d[at[2]]), int(d[at[3]]))
                 received["status"] += 1
             elif aid == self.sensors_id:
-                d = self._dec_sensors(msg.data, decode_choices=False)
-                self.sensors = (arrival, float(d["cable_force"]), float(d["position"]))
+                d = self._dec_sensors(msg.data)
+                at = self._se_at
+                self.sensors = (arrival, float(d[at[0]]), float(d[at[1]]))
                 received["sensors"] += 1
             else:
                 received["other"] += 1  # our own commands echoed back (udp_multicast), others

@@ -12,7 +12,10 @@ of the wall clock. It behaves like the drive the contract describes:
   (it powers up in that state: nothing has been received yet);
 * a fault (flag bit 1, 2 or 3) disables the motor until the fault is cleared and the same
   re-arm sequence follows;
-* ``counter_echo`` is the counter of the last command applied.
+* ``counter_echo`` is the counter of the last command applied;
+* ``direction=-1`` emulates a rig wired the other way round (rig-interface.md, "Directions"):
+  positive velocity and current pay cable out, so every command and the measured velocity,
+  current and position change sign at its wire.
 
 Fault switches (:data:`FAULTS`) inject what a real rig does wrong: the drive goes silent, the
 load-cell frame stops, the IMU stops, freezes (repeats its last frame), sends garbage, bad
@@ -22,8 +25,9 @@ while the motor does not follow). Each switch records when it took effect
 (``time.perf_counter``), so tests can time the host's reaction.
 
 The subject follows the host's cues: until the host first enables the drive it stands upright
-(the host tares then), and at that first enable, which the protocol places at the end of the
-tare, the simulated plant becomes one that has stood through exactly ``tare_s``, so the
+(the host tares then; a host whose set-up outlasts the lead-in gets a fresh standing subject
+every half lead-in, so that it never starts bending unasked), and at that first enable, which
+the protocol places at the end of the tare, the simulated plant becomes one that has stood through exactly ``tare_s``, so the
 subject's protocol clock is the host's from then on, however long the host took to start. After
 the host has been silent for ``idle_reset_s`` a fresh subject waits for the next dry run.
 
@@ -66,7 +70,7 @@ from exo_cli.plant.base import (
 )
 from exo_cli.plant.sim.plant import SimElement, SimPlant
 from exo_cli.protocol.schema import Protocol, Subject, TimingConfig
-from exo_cli.rig.dbc import RigDatabase, load_database
+from exo_cli.rig.dbc import RigDatabase, codec_for, load_database
 from exo_cli.rig.imu import encode_frame
 
 WATCHDOG_S = 0.020  #: rig-interface.md: "when no DriveCommand arrives for 20 ms, the drive disables"
@@ -200,7 +204,14 @@ class RigEmulator:
         db: RigDatabase | None = None,
         own_bus: bool = False,
         watchdog_s: float = WATCHDOG_S,
+        direction: int = 1,
     ) -> None:
+        if direction not in (1, -1):
+            raise ValueError(f"direction must be 1 or -1, not {direction}")
+        #: rig-interface.md Directions: +1 the drive's positive velocity and current wind cable in;
+        #: -1 a rig wired the other way round: the sign of every command and of the measured
+        #: velocity, current and position flips at this drive's wire (cable_force does not)
+        self.direction = direction
         self.bus = bus
         self.own_bus = own_bus  #: shut the bus down on close
         #: rig-interface.md: 20 ms. Longer only to dry-run on a machine that freezes for longer
@@ -213,6 +224,7 @@ class RigEmulator:
         self.imu_rate_hz = float(imu_rate_hz)
         self.idle_reset_s = idle_reset_s
         self.db = db or load_database()
+        self._status_codec, self._sensors_codec = codec_for(self.db.status), codec_for(self.db.sensors)
         import can
 
         self._message = can.Message
@@ -227,6 +239,10 @@ class RigEmulator:
         self._schedules: list[_Schedule] = []
         self._stop = threading.Event()
         self._rng = random.Random(seed)
+        #: the subject of the standing sim starts its protocol (the lead-in ends, it bends) if the
+        #: host takes longer than that to enable: before half the lead-in it is swapped for a fresh one
+        self._standing_limit_s = 0.5 * self.timing.lead_in_s
+        self._standing: SimPlant | None = None
         self._new_session_state()
         self._threads = [
             threading.Thread(target=self._rx_run, name="emu-rx", daemon=True),
@@ -337,7 +353,9 @@ class RigEmulator:
     def _rx_run(self) -> None:
         bus = self.bus
         cmd_id = self.db.command.frame_id
-        decode = self.db.command.decode
+        codec = codec_for(self.db.command)  # struct from the DBC (exo_cli.rig.dbc.FrameCodec)
+        decode = codec.decode
+        iv, ic, im, ik = (codec.names.index(n) for n in ("velocity_ref", "current_ref", "mode", "counter"))
         perf = time.perf_counter
         while not self._stop.is_set():
             try:
@@ -352,14 +370,13 @@ class RigEmulator:
                 continue
             now = perf()
             try:
-                d = decode(msg.data, decode_choices=False)
+                d = decode(msg.data)
             except Exception:
                 self.stats.bad_commands += 1
                 continue
+            sign = self.direction  # the drive's shaft direction into the plant's (positive winds in)
             with self._lock:
-                self._on_command(
-                    now, int(d["mode"]), float(d["velocity_ref"]), float(d["current_ref"]), int(d["counter"])
-                )
+                self._on_command(now, int(d[im]), sign * float(d[iv]), sign * float(d[ic]), int(d[ik]))
                 self._reply()
 
     def _on_command(self, now: float, mode: int, vel: float, cur: float, counter: int) -> None:
@@ -395,6 +412,8 @@ class RigEmulator:
             self._effect("drive_silent")
             return
         vel, cur, force, pos, enabled = self._snap
+        sign = self.direction  # the plant's direction into the drive's
+        vel, cur, pos = sign * vel, sign * cur, sign * pos
         if self._latched or self._fault_flags:
             enabled = 0  # a fault or a trip disables at once, whatever the last physics tick said
         flags = enabled | self._fault_flags | (FLAG_WATCHDOG if self._wd_flag else 0)
@@ -407,12 +426,11 @@ class RigEmulator:
                 faults.pop("force_spike", None)
         try:
             # clamped into the DBC ranges: an emulator never sends a frame the drive could not
-            status = self.db.status.encode(
-                {
-                    "velocity": _clamp(vel, 2.1e6), "current": _clamp(cur, 32.7),
-                    "flags": flags & 0xFF, "counter_echo": self._echo,
-                }
-            )
+            values = {
+                "velocity": _clamp(vel, 2.1e6), "current": _clamp(cur, 32.7),
+                "flags": flags & 0xFF, "counter_echo": self._echo,
+            }
+            status = self._status_codec.encode(*(values[n] for n in self._status_codec.names))
             message = self._message
             self.bus.send(message(arbitration_id=self.db.status.frame_id, data=status, is_extended_id=False))
             if self._fault_flags and "fault_flag" in faults:
@@ -422,7 +440,8 @@ class RigEmulator:
             if "sensors_silent" in faults:
                 self._effect("sensors_silent")
             else:
-                sensors = self.db.sensors.encode({"cable_force": _clamp(force, 2.1e7), "position": _clamp(pos, 2.1e5)})
+                sv = {"cable_force": _clamp(force, 2.1e7), "position": _clamp(pos, 2.1e5)}
+                sensors = self._sensors_codec.encode(*(sv[n] for n in self._sensors_codec.names))
                 self.bus.send(message(arbitration_id=self.db.sensors.frame_id, data=sensors, is_extended_id=False))
             self.stats.replies += 1
         except Exception:
@@ -443,7 +462,18 @@ class RigEmulator:
                 self.stats.overruns += 1
                 deadline = now
             wall_ticks += 1
+            if self._active and self.enabled_since is None and self._standing is None and (
+                float(self._sens[0, S_TIME]) > self._standing_limit_s
+            ):
+                # the host has not enabled the drive yet (its set-up took longer than the lead-in):
+                # a fresh standing subject, built here outside the lock, replaces this one before
+                # it would start its first bend
+                self._standing = self._build_sim(0)
             with self._lock:
+                if self._standing is not None:
+                    if self.enabled_since is None:
+                        self.sim = self._standing
+                    self._standing = None
                 self._physics_tick(now, wall_ticks)
 
     def _physics_tick(self, now: float, wall_ticks: int) -> None:

@@ -159,6 +159,12 @@ class RigPlant(Plant):
         self.daq: DaqLoadCell | None = None
         self._vmax = float(self.limits.max_motor_velocity_rad_s)
         self._imax = float(self.limits.max_motor_current_a)
+        #: rig-interface.md Directions: +1 the drive's positive winds cable in; -1 (``[drive]
+        #: direction``) the host negates velocity and current both ways, and the position, at the
+        #: wire: the controller and the supervisor always see the contract's convention
+        self.direction = float(rig.config.drive.direction)
+        #: the loop thread's scheduling (``[realtime]``), applied by the control loop
+        self.realtime = rig.config.realtime
         self._t0 = time.perf_counter()
         self._opened = False
         self._closed = False
@@ -370,14 +376,15 @@ class RigPlant(Plant):
         else:
             row[S_IMU_AGE] = now - self._t0 + 1e3
         if st is not None and se is not None:
-            row[S_MOTOR_VELOCITY] = st[1]
-            row[S_MOTOR_CURRENT] = st[2]
+            d = self.direction
+            row[S_MOTOR_VELOCITY] = st[1] * d
+            row[S_MOTOR_CURRENT] = st[2] * d
             row[S_DRIVE_FLAGS] = st[3]
             # against the commands sent before this DriveStatus arrived (by its bus time stamp):
             # a receive thread that fell behind after a stall does not look like lost commands
             row[S_COUNTER_LAG] = link.counter_lag(st[4], st[0], INFLIGHT_S)
-            row[S_FORCE] = se[1]
-            row[S_MOTOR_POSITION] = se[2]
+            row[S_FORCE] = se[1]  # positive in tension whatever the direction
+            row[S_MOTOR_POSITION] = se[2] * d
             # the older of the pair: the load cell is as vital as the status
             row[S_DRIVE_AGE] = now - (st[0] if st[0] < se[0] else se[0])
         else:
@@ -410,12 +417,13 @@ class RigPlant(Plant):
         mode = commands.item(0, C_MODE)
         vel = commands.item(0, C_VELOCITY_REF)
         cur = commands.item(0, C_CURRENT_REF)
+        d = self.direction  # the bounds are symmetric: bound, then turn into the drive's direction
         if mode == MODE_VELOCITY and math.isfinite(vel):
             vmax = self._vmax
-            link.send(MODE_VELOCITY, vmax if vel > vmax else (-vmax if vel < -vmax else vel), 0.0)
+            link.send(MODE_VELOCITY, d * (vmax if vel > vmax else (-vmax if vel < -vmax else vel)), 0.0)
         elif mode == MODE_CURRENT and math.isfinite(cur):
             imax = self._imax
-            link.send(MODE_CURRENT, 0.0, imax if cur > imax else (-imax if cur < -imax else cur))
+            link.send(MODE_CURRENT, 0.0, d * (imax if cur > imax else (-imax if cur < -imax else cur)))
         elif mode == MODE_DISABLED:
             link.send(MODE_DISABLED, 0.0, 0.0)
         else:
@@ -549,4 +557,5 @@ class RigPlant(Plant):
             "dbc": {"file": db.path, "sha256": db.sha256},
             "safety_applied": to_dict(self.safety),
             "command_bounds": {"max_motor_velocity_rad_s": self._vmax, "max_motor_current_a": self._imax},
+            "drive_direction": int(self.direction),
         }

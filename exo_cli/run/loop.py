@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import gc
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -37,6 +38,7 @@ from exo_cli.plant.base import (
 )
 from exo_cli.protocol.schema import TimingConfig
 from exo_cli.run.clock import RealTimeClock, SimClock
+from exo_cli.run import realtime as realtime_mod
 from exo_cli.run.cues import clock_params, cue_at
 from exo_cli.run.tare import Tare
 from exo_cli.safety import supervisor as sup
@@ -168,7 +170,10 @@ class ControlLoop:
         wall0 = time.perf_counter()
         k = 0
         n_stopped = 0
+        rt: realtime_mod.Applied | None = None
         try:
+            if realtime:
+                rt = self._enter_realtime()  # before start(): it checks for fresh frames after itself
             plant.start()
             clock.start()
             for k in range(n_ticks):
@@ -235,6 +240,8 @@ class ControlLoop:
             try:
                 plant.safe_stop()
             finally:
+                if rt is not None:
+                    rt.restore()
                 gc.enable()
                 gc.unfreeze()
         rows = np.minimum(end_tick, self.buffer.count)
@@ -249,6 +256,31 @@ class ControlLoop:
         if lateness is not None and k > 0:
             result.timing = timing_summary(lateness[: k + 1], 1.0 / timing.rate_hz)
         return result
+
+    def _enter_realtime(self) -> realtime_mod.Applied:
+        """The plant's ``[realtime]`` settings (``realtime`` attribute; none: normal scheduling)
+        on this thread; recorded as ``/timing`` attributes before the first tick, and one line
+        for the operator if the system refused any of them."""
+        cfg = getattr(self.plant, "realtime", None)
+        spin_s = getattr(self.clock, "spin_ns", 0) * 1e-9
+        if cfg is None:
+            rt = realtime_mod.apply(0, -1, False)
+        else:
+            rt = realtime_mod.apply(
+                cfg.priority, cfg.cpu, cfg.lock_memory, spin_s=spin_s, period_s=1.0 / self.timing.rate_hz
+            )
+        if self.writer is not None:
+            for b in range(self.batch):
+                self.writer.set_group_attrs(b, "timing", rt.attrs())
+        msg = rt.message
+        if msg is not None:
+            where = getattr(self.plant, "source", "")
+            line = f"{where}: {msg}" if where else msg
+            if self.on_event is not None:
+                self.on_event(None, 0.0, 0, "realtime", line)
+            else:
+                sys.stderr.write(line + "\n")
+        return rt
 
     def _stop(
         self,

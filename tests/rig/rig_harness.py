@@ -108,11 +108,14 @@ E2E_TIMING = {
 }
 
 
-def write_rig_file(path: Path, channel: str, imu_port: str, limits: dict[str, Any] | None = None) -> Path:
+def write_rig_file(
+    path: Path, channel: str, imu_port: str, limits: dict[str, Any] | None = None, extra: str = ""
+) -> Path:
+    """A rig file naming the emulated bus and port; ``extra``: more tables, as TOML text."""
     lim = "".join(f"{k} = {v!r}\n" for k, v in (limits or {}).items())
     path.write_text(
         f'[can]\ninterface = "virtual"\nchannel = "{channel}"\nbitrate = 1000000\n\n'
-        f'[imu]\nport = "{imu_port}"\nbaudrate = 921600\n\n[limits]\n{lim}',
+        f'[imu]\nport = "{imu_port}"\nbaudrate = 921600\n\n[limits]\n{lim}\n{extra}',
         encoding="utf-8",
     )
     return path
@@ -200,10 +203,11 @@ class EmulatedRig:
 @contextmanager
 def emulated_rig(
     tmp_path: Path, protocol: Protocol, subject: Subject, *, limits: dict[str, Any] | None = None,
-    watchdog_s: float = 0.020, seed: int = 0,
+    watchdog_s: float = 0.020, seed: int = 0, direction: int = 1, rig_extra: str = "",
 ) -> Iterator[EmulatedRig]:
     """A rig emulator on a fresh virtual channel and a pseudo-terminal, a listener on the same
-    channel, and a rig file that names both."""
+    channel, and a rig file that names both (``rig_extra``: more tables; ``direction=-1``: the
+    emulated rig is wired the other way round)."""
     import can
 
     from exo_cli.rig.emulator import RigEmulator
@@ -211,11 +215,11 @@ def emulated_rig(
     channel = f"rig-{uuid.uuid4().hex[:8]}"
     emu = RigEmulator(
         can.Bus(interface="virtual", channel=channel), protocol, subject, seed=seed, own_bus=True,
-        watchdog_s=watchdog_s,
+        watchdog_s=watchdog_s, direction=direction,
     )
     emu.start()
     listener = FrameListener(channel)
-    rig = write_rig_file(tmp_path / "rig.toml", channel, emu.imu_port, limits)
+    rig = write_rig_file(tmp_path / "rig.toml", channel, emu.imu_port, limits, rig_extra)
     try:
         yield EmulatedRig(emu, listener, rig, channel)
     finally:
