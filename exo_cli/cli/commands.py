@@ -14,6 +14,7 @@ _MODULES = (
     "model_cmd",
     "inspect_cmd",
     "emulate_cmd",
+    "check_cmd",
     "sweep_cmd",
 )
 

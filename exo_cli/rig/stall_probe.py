@@ -26,8 +26,14 @@ from pathlib import Path
 _CHILD = r"""
 import os, sys, time
 threshold, period, cpu = float(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
+priority = int(sys.argv[4]) if len(sys.argv) > 4 else 0
 if cpu >= 0 and hasattr(os, "sched_setaffinity"):
     os.sched_setaffinity(0, {cpu})
+if priority > 0:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError):
+        print("nofifo", flush=True)
 mono = time.clock_gettime
 M = time.CLOCK_MONOTONIC
 print("clock", repr(mono(M)), flush=True)
@@ -64,9 +70,13 @@ class StallProbe:
     this process wakes up to collect them, so the probe takes nothing from a control loop
     running beside it."""
 
-    def __init__(self, threshold_s: float = 0.002, period_s: float = 0.0005) -> None:
+    def __init__(self, threshold_s: float = 0.002, period_s: float = 0.0005, priority: int = 0) -> None:
         self.threshold_s = threshold_s
         self.period_s = period_s
+        #: SCHED_FIFO priority of the probe processes (0: normal scheduling); ``fifo_refused``
+        #: tells whether the system refused it
+        self.priority = priority
+        self.fifo_refused = False
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [-1]
         self.cpus: list[int] = cpus
         self._by_cpu: dict[int, list[tuple[float, float]]] = {c: [] for c in cpus}
@@ -99,7 +109,9 @@ class StallProbe:
                 out = self._by_cpu[cpu]
                 for line in chunk[:end].split(b"\n"):
                     parts = line.split()
-                    if len(parts) == 2 and parts[0] != b"clock":
+                    if parts == [b"nofifo"]:
+                        self.fifo_refused = True
+                    elif len(parts) == 2 and parts[0] != b"clock":
                         out.append((float(parts[0]), float(parts[1])))
 
     @property
@@ -123,7 +135,8 @@ class StallProbe:
             path = Path(self._dir.name) / f"cpu{cpu}.txt"
             with path.open("wb") as out:
                 proc = subprocess.Popen(
-                    [sys.executable, "-c", _CHILD, repr(self.threshold_s), repr(self.period_s), str(cpu)],
+                    [sys.executable, "-c", _CHILD, repr(self.threshold_s), repr(self.period_s), str(cpu),
+                     str(self.priority)],
                     stdout=out, stderr=subprocess.DEVNULL,
                 )
             self._procs.append(proc)
@@ -134,9 +147,9 @@ class StallProbe:
         while len(first) < len(self._files) and time.perf_counter() < deadline:
             for cpu, path in self._files.items():
                 with contextlib.suppress(OSError):
-                    line = path.read_bytes().split(b"\n", 1)
-                    if len(line) == 2:
-                        first[cpu] = line[0]
+                    lines = [x for x in path.read_bytes().split(b"\n") if x and x != b"nofifo"]
+                    if lines and lines[0].startswith(b"clock"):
+                        first[cpu] = lines[0]
             time.sleep(0.01)
         clocks = [line.split() for line in first.values()]
         # the same clock as perf_counter here? (it is on Linux)
