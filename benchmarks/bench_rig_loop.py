@@ -1,4 +1,21 @@
-"""Benchmark: the rig's 1 kHz control loop against the rig emulator (issue 5 targets).
+"""Benchmark: the rig's 1 kHz control loop against the rig emulator, judged against the machine's
+own floor measured in the same run (issue 13).
+
+The floor is ``cyclictest`` (rt-tests) at the loop's priority (``--priority``, default the rig
+file's 80, SCHED_FIFO; memory locked): one thread waking on absolute 1 ms deadlines, doing
+nothing. Then the production loop, with the same ``[realtime]`` settings applied to it, against
+the emulator in another process. Every figure is printed as the loop's minus the floor's (or
+over it), against issue 13's targets: lateness p99 <= floor + 150 us, p99.9 <= floor + 500 us,
+ticks later than 1 ms per 10 000 <= floor + 2, tick compute p99 <= 150 us, mean rate within
+0.05 % of 1 kHz. cyclictest skips the periods a stall swallowed while the loop runs every missed
+tick, so the late ticks are also given counted its way (runs of late ticks, once each).
+
+As root, the benchmark runs itself in a loopback-only network namespace (``unshare --net``, the
+multicast route on ``lo``; ``--netns no`` to stay): udp_multicast on a machine with a network
+route hands every frame to the network card too, which on a virtual machine costs each send tens
+to hundreds of microseconds (``benchmarks/bench_can_interfaces.py`` measures both).
+
+Older columns, kept (not with ``--quick``):
 
 The real path: ``run_session`` with a :class:`~exo_cli.rig.plant.RigPlant` (CAN over python-can,
 the IMU over a pseudo-terminal), so the loop is ``ControlLoop`` with its ``RealTimeClock``
@@ -53,7 +70,19 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from exo_cli.rig.machine import (
+    LOOP_COMPUTE_P99_S,
+    LOOP_LATE_OVER_FLOOR_PER_10K,
+    LOOP_P99_OVER_FLOOR_S,
+    LOOP_P999_OVER_FLOOR_S,
+    LOOP_RATE_TOLERANCE,
+    Floor,
+    late_episodes_1ms,
+)
+
 ROOT = Path(__file__).resolve().parents[1]
+#: the [realtime] settings of the loop, the Python floor and cyclictest (set from the options)
+REALTIME: dict[str, Any] = {"priority": 80, "cpu": -1, "lock": True}
 PROTOCOL = ROOT / "protocols" / "stoop-8s.toml"
 GROUP = "239.74.163.{}"
 CLEAR_S = 0.05  #: a tick this long after the end of a machine stall counts as clear of it
@@ -178,7 +207,7 @@ def run_once(
 ) -> dict[str, Any]:
     import exo_cli.run.session as session
     from exo_cli.protocol import load_protocol
-    from exo_cli.rig.config import CanConfig, ImuConfig, LimitsConfig, RigConfig, RigFile
+    from exo_cli.rig.config import CanConfig, ImuConfig, LimitsConfig, RealtimeConfig, RigConfig, RigFile
     from exo_cli.rig.plant import RigPlant
     from exo_cli.run.session import SessionOptions, run_session
 
@@ -191,6 +220,7 @@ def run_once(
         can=CanConfig(interface=emu.interface, channel=emu.channel),
         imu=ImuConfig(port=emu.imu_port),
         limits=LimitsConfig(drive_timeout_s=1.0, imu_timeout_s=1.0),  # built in code: see the docstring
+        realtime=RealtimeConfig(priority=REALTIME["priority"], cpu=REALTIME["cpu"], lock_memory=REALTIME["lock"]),
     )
     rig = RigFile(path=out / "bench-rig.toml", text="(built in bench_rig_loop.py)", config=cfg)
     plant = RigPlant(rig, proto.body.safety, proto.body.timing, cue=None)
@@ -211,10 +241,22 @@ def run_once(
     t0 = clock_cls.started[-1]
     dt = 1.0 / proto.body.timing.rate_hz
     deadlines = t0 + np.arange(n) * dt
+    attrs = {k: v for k, v in (res.loop.timing or {}).items()}
+    applied = rt_applied(o.path)
     return summarise(late, period, compute, deadlines, t0, dt, probe) | {
-        "status": o.status, "reason": o.reason,
+        "status": o.status, "reason": o.reason, "realtime": applied or attrs,
         "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
     }
+
+
+def rt_applied(path: Path) -> dict[str, Any]:
+    """The realtime_* attributes the loop recorded in the trial file."""
+    from exo_cli.trial.reader import load_trial
+
+    try:
+        return {k: v for k, v in load_trial(path).timing_attrs.items() if k.startswith("realtime_")}
+    except Exception:
+        return {}
 
 
 def run_floor(seconds: float, probe: Any) -> dict[str, Any]:
@@ -223,6 +265,8 @@ def run_floor(seconds: float, probe: Any) -> dict[str, Any]:
 
     from exo_cli.run.clock import RealTimeClock
 
+    from exo_cli.run import realtime
+
     n = int(seconds * 1000)
     clock = RealTimeClock(1000.0)
     late = np.zeros(n)
@@ -230,12 +274,14 @@ def run_floor(seconds: float, probe: Any) -> dict[str, Any]:
     ru0 = resource.getrusage(resource.RUSAGE_SELF)
     gc.collect()
     gc.disable()
+    rt = realtime.apply(REALTIME["priority"], REALTIME["cpu"], REALTIME["lock"], spin_s=clock.spin_ns * 1e-9)
     try:
         clock.start()
         for k in range(n):
             late[k] = clock.wait(k)
             start[k] = clock.now_s()
     finally:
+        rt.restore()
         gc.enable()
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
     period = np.diff(start, prepend=start[0] - 1e-3)
@@ -243,7 +289,7 @@ def run_floor(seconds: float, probe: Any) -> dict[str, Any]:
     deadlines = t0 + np.arange(n) * 1e-3
     out = summarise(late, period, np.zeros(n), deadlines, t0, 1e-3, probe)
     cpu_s = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
-    return out | {"status": "complete", "reason": "", "cpu_s": cpu_s}
+    return out | {"status": "complete", "reason": "", "cpu_s": cpu_s, "realtime": rt.attrs()}
 
 
 def summarise(
@@ -276,6 +322,7 @@ def summarise(
         "median": float(np.median(late)), "p99": float(np.percentile(late, 99)),
         "p999": float(np.percentile(late, 99.9)), "max": float(late.max()),
         "late_1ms": int(np.count_nonzero(late > 1e-3)), "late_1ms_explained": explained,
+        "late_episodes": late_episodes_1ms(late),
         "rate_hz": (n - 1) / float(np.sum(period[1:])),
         "compute_median": float(np.median(compute)), "compute_p99": float(np.percentile(compute, 99)),
         "wall_s": float(wall),
@@ -362,29 +409,127 @@ def report(results: dict[str, dict[str, Any]]) -> None:
         print("note: an empty tick already misses the targets on this machine: it cannot host them.")
 
 
+def us(x: float) -> str:
+    return f"{x * 1e6:.0f} us"
+
+
+def report_against_floor(loop: dict[str, Any], floor: Floor, py_floor: dict[str, Any] | None) -> bool:
+    """The issue-13 table: the loop's figures minus (or over) cyclictest's of the same run; True
+    when every target is met."""
+    w = 20
+    per = 1e4 * loop["late_1ms"] / loop["ticks"]
+    episodes = 1e4 * loop["late_episodes"] / loop["ticks"]
+    f_per = floor.late_per_10k
+    rate_off = (loop["rate_hz"] - 1000.0) / 1000.0
+    py = py_floor or {}
+    rows = [
+        ("lateness median", us(floor.median_s), us(loop["median"]), f"{(loop['median'] - floor.median_s) * 1e6:+.0f} us",
+         "", None, us(py["median"]) if py else ""),
+        ("lateness p99", us(floor.p99_s), us(loop["p99"]), f"{(loop['p99'] - floor.p99_s) * 1e6:+.0f} us",
+         f"<= +{LOOP_P99_OVER_FLOOR_S * 1e6:.0f} us", loop["p99"] - floor.p99_s <= LOOP_P99_OVER_FLOOR_S,
+         us(py["p99"]) if py else ""),
+        ("lateness p99.9", us(floor.p999_s), us(loop["p999"]), f"{(loop['p999'] - floor.p999_s) * 1e6:+.0f} us",
+         f"<= +{LOOP_P999_OVER_FLOOR_S * 1e6:.0f} us", loop["p999"] - floor.p999_s <= LOOP_P999_OVER_FLOOR_S,
+         us(py["p999"]) if py else ""),
+        ("lateness max", us(floor.max_s), us(loop["max"]), f"{loop['max'] / floor.max_s:.2f}x" if floor.max_s else "-",
+         "", None, us(py["max"]) if py else ""),
+        ("later than 1 ms / 10 000", f"{f_per:.1f}", f"{per:.1f}", f"{per - f_per:+.1f}",
+         f"<= +{LOOP_LATE_OVER_FLOOR_PER_10K:g}", per - f_per <= LOOP_LATE_OVER_FLOOR_PER_10K,
+         f"{1e4 * py['late_1ms'] / py['ticks']:.1f}" if py else ""),
+        ("  counted as cyclictest", f"{f_per:.1f}", f"{episodes:.1f}", f"{episodes - f_per:+.1f}",
+         "(runs of late ticks once)", None, f"{1e4 * py['late_episodes'] / py['ticks']:.1f}" if py else ""),
+        ("tick compute median", "-", us(loop["compute_median"]), "", "", None, ""),
+        ("tick compute p99", "-", us(loop["compute_p99"]), "", f"<= {LOOP_COMPUTE_P99_S * 1e6:.0f} us",
+         loop["compute_p99"] <= LOOP_COMPUTE_P99_S, ""),
+        ("mean rate", "-", f"{loop['rate_hz']:.3f} Hz", f"{rate_off * 100:+.4f} %",
+         f"within {LOOP_RATE_TOLERANCE * 100:g} %", abs(rate_off) <= LOOP_RATE_TOLERANCE,
+         f"{py['rate_hz']:.3f} Hz" if py else ""),
+    ]
+    print()
+    print(f"{'':26s}{'cyclictest (floor)':>{w}s}{'loop (production)':>{w}s}{'loop - floor':>{w}s}"
+          f"   {'target':26s} met   {'empty tick, Python':>18s}")
+    ok = True
+    for label, f, lo, diff, target, met, pyv in rows:
+        mark = "" if met is None else ("yes" if met else "NO")
+        ok = ok and met is not False
+        print(f"{label:26s}{f:>{w}s}{lo:>{w}s}{diff:>{w}s}   {target:26s} {mark:4s}  {pyv:>18s}")
+    print(f"\ncyclictest: {floor.samples} wake-ups, priority {floor.priority or 'normal'}, "
+          f"{'CPU ' + str(floor.cpu) if floor.cpu >= 0 else 'any CPU'}; {floor.note}")
+    rt = loop.get("realtime") or {}
+    if rt:
+        print(f"loop's realtime settings (trial file /timing): {rt.get('realtime_policy')} "
+              f"{rt.get('realtime_priority')}, cpu {rt.get('realtime_cpu')}, memory locked "
+              f"{bool(rt.get('realtime_memory_locked'))}, refused: {rt.get('realtime_refused') or 'nothing'}")
+    print("all of issue 13's targets met" if ok else "not every target met (see the NO rows)")
+    return ok
+
+
+def in_netns() -> bool:
+    """True when this process is in a network namespace with no route but loopback."""
+    try:
+        routes = Path("/proc/net/route").read_text().splitlines()[1:]
+    except OSError:
+        return False
+    return all(line.split()[0] == "lo" for line in routes if line.strip())
+
+
+def reexec_in_netns() -> int | None:
+    """Run this benchmark again in a fresh loopback-only network namespace (root, unshare and ip
+    needed); None if that is not possible here."""
+    import shutil
+
+    if os.geteuid() != 0 or not shutil.which("unshare") or not shutil.which("ip"):
+        return None
+    setup = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
+    args = " ".join(f"'{a}'" for a in [sys.executable, __file__, *sys.argv[1:], "--netns", "no"])
+    return subprocess.call(["unshare", "--net", "sh", "-c", f"{setup} && exec {args}"])
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--emulator", choices=("process", "thread"), default="process")
     ap.add_argument("--quick", action="store_true", help="the production loop and the floor only")
-    ap.add_argument("--no-probe", action="store_true", help="no stall probe (it wakes each CPU 2000 times a second)")
+    ap.add_argument("--probe", action="store_true",
+                    help="run the stall probe (it wakes each CPU 2000 times a second) and split late ticks by it")
+    ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority of the loop and cyclictest (0: normal)")
+    ap.add_argument("--cpu", type=int, default=-1, help="the CPU of the loop and cyclictest (-1: any)")
+    ap.add_argument("--no-lock", action="store_true", help="do not lock memory")
+    ap.add_argument("--netns", choices=("auto", "no"), default="auto",
+                    help="auto: as root, run in a loopback-only network namespace (udp_multicast off the NIC)")
     ap.add_argument("--serve-emulator", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--channel", default="", help=argparse.SUPPRESS)
     ap.add_argument("--overrides", default="{}", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.serve_emulator:
         return serve_emulator(args)
+    if args.netns == "auto" and args.emulator == "process" and not in_netns():
+        rc = reexec_in_netns()
+        if rc is not None:
+            return rc
+        print("note: not root (or no unshare/ip): udp_multicast runs over the machine's network route")
+    REALTIME.update(priority=args.priority, cpu=args.cpu, lock=not args.no_lock)
 
+    from exo_cli.rig.machine import cyclictest_path, probe_floor, run_cyclictest
     from exo_cli.rig.stall_probe import StallProbe
 
     ov = overrides(args.seconds)
-    print(f"bench_rig_loop: {args.seconds:g} s per run, emulator in a {args.emulator}, "
-          f"{os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
+    load = os.getloadavg()
+    print(f"bench_rig_loop: {args.seconds:g} s per run, emulator in a {args.emulator}"
+          f"{' (loopback-only network namespace)' if in_netns() else ''}, {os.cpu_count()} CPUs, "
+          f"load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}, Python {sys.version.split()[0]}")
+    print(f"- floor: {'cyclictest' if cyclictest_path() else 'stall probe (no cyclictest)'} for {args.seconds:g} s ...",
+          flush=True)
+    try:
+        floor = run_cyclictest(args.seconds, args.priority, args.cpu, not args.no_lock)
+    except RuntimeError as err:
+        print(f"  {err}: the stall probe instead")
+        floor = probe_floor(args.seconds, cpu=args.cpu, priority=args.priority)
     runs = [("loop", recording_clock(), "auto")]
     if not args.quick:
         runs += [("thread", recording_clock(), "thread"), ("naive", NaiveSleepClock, "auto")]
     results: dict[str, dict[str, Any]] = {}
-    probe_cm: Any = NoProbe() if args.no_probe else StallProbe(threshold_s=0.001)
+    probe_cm: Any = StallProbe(threshold_s=0.001) if args.probe else NoProbe()
     with tempfile.TemporaryDirectory() as tmp, probe_cm as probe:
         for name, clock, writer in runs:
             emu = Emulator(args.emulator, ov)
@@ -395,7 +540,9 @@ def main() -> int:
                 emu.close()
         print(f"- {COLUMNS['floor']} ...", flush=True)
         results["floor"] = run_floor(args.seconds, probe)
-    report(results)
+    if not args.quick:
+        report(results)
+    report_against_floor(results["loop"], floor, results.get("floor"))
     return 0
 
 
