@@ -105,8 +105,10 @@ def main() -> int:
         print(json.dumps(bus_costs("udp_multicast", "239.74.163.201", args.frames)))
         return 0
     load = os.getloadavg()
-    print(f"bench_can_interfaces: {args.frames} frames each, {os.cpu_count()} CPUs, load average "
-          f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (a shared machine: figures are noisy)")
+    print(
+        f"bench_can_interfaces: {args.frames} frames each, {os.cpu_count()} CPUs, load average "
+        f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (a shared machine: figures are noisy)"
+    )
     results: dict[str, dict[str, Any]] = {"virtual": bus_costs("virtual", "bench-can", args.frames)}
     results["udp_multicast (network route)"] = bus_costs("udp_multicast", "239.74.163.200", args.frames)
     ns = netns_costs(args.frames)
@@ -117,17 +119,23 @@ def main() -> int:
     else:
         print("(socketcan: no vcan0 here: 'ip link add vcan0 type vcan' needs the vcan module)")
     base = results["virtual"]
-    print(f"\n{'interface':32s}{'send median / p99':>22s}{'recv (a frame) median / p99':>32s}"
-          f"{'recv (none) median':>22s}   against virtual (send, recv)")
+    print(
+        f"\n{'interface':32s}{'send median / p99':>22s}{'recv (a frame) median / p99':>32s}"
+        f"{'recv (none) median':>22s}   against virtual (send, recv)"
+    )
     for name, r in results.items():
         ratio = f"{r['send'][0] / base['send'][0]:.2f}x, {r['recv'][0] / base['recv'][0]:.2f}x"
-        print(f"{name:32s}{r['send'][0]:10.1f} / {r['send'][1]:6.1f} us{r['recv'][0]:18.1f} / {r['recv'][1]:6.1f} us"
-              f"{r['recv_empty'][0]:19.1f} us   {ratio}" + (f"  ({r['lost']} not received)" if r["lost"] else ""))
+        print(
+            f"{name:32s}{r['send'][0]:10.1f} / {r['send'][1]:6.1f} us{r['recv'][0]:18.1f} / {r['recv'][1]:6.1f} us"
+            f"{r['recv_empty'][0]:19.1f} us   {ratio}" + (f"  ({r['lost']} not received)" if r["lost"] else "")
+        )
     print(f"\n{'codec (best of 5)':32s}{'cantools':>12s}{'struct from the DBC':>22s}   ratio")
     for name, (ct, fast) in codec_costs().items():
         print(f"{name:32s}{ct:9.2f} us{fast:19.2f} us   {ct / fast:.1f}x faster")
-    print("\nper tick on the rig: one send, and a recv for DriveStatus, DriveSensors (udp_multicast: "
-          "and our own command's copy) plus one that finds nothing")
+    print(
+        "\nper tick on the rig: one send, and a recv for DriveStatus, DriveSensors (udp_multicast: "
+        "and our own command's copy) plus one that finds nothing"
+    )
     return 0
 
 

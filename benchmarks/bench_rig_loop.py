@@ -87,8 +87,10 @@ PROTOCOL = ROOT / "protocols" / "stoop-8s.toml"
 GROUP = "239.74.163.{}"
 CLEAR_S = 0.05  #: a tick this long after the end of a machine stall counts as clear of it
 BENCH_SAFETY = {
-    "safety.drive_timeout_s": 1.0, "safety.imu_timeout_s": 1.0,
-    "safety.max_angle_step_rad": 3.0, "safety.max_force_rate_n_s": 1e7,
+    "safety.drive_timeout_s": 1.0,
+    "safety.imu_timeout_s": 1.0,
+    "safety.max_angle_step_rad": 3.0,
+    "safety.max_force_rate_n_s": 1e7,
     "safety.follow_time_s": 5.0,
 }
 
@@ -130,9 +132,19 @@ class Emulator:
         if mode == "process":
             self.interface, self.channel = "udp_multicast", GROUP.format(100 + os.getpid() % 100)
             self.proc = subprocess.Popen(
-                [sys.executable, __file__, "--serve-emulator", "--channel", self.channel,
-                 "--overrides", json.dumps(ov)],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
+                [
+                    sys.executable,
+                    __file__,
+                    "--serve-emulator",
+                    "--channel",
+                    self.channel,
+                    "--overrides",
+                    json.dumps(ov),
+                ],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                text=True,
+                bufsize=1,
             )
             assert self.proc.stdout is not None
             line = self.proc.stdout.readline()
@@ -244,7 +256,9 @@ def run_once(
     attrs = {k: v for k, v in (res.loop.timing or {}).items()}
     applied = rt_applied(o.path)
     return summarise(late, period, compute, deadlines, t0, dt, probe) | {
-        "status": o.status, "reason": o.reason, "realtime": applied or attrs,
+        "status": o.status,
+        "reason": o.reason,
+        "realtime": applied or attrs,
         "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
     }
 
@@ -263,9 +277,8 @@ def run_floor(seconds: float, probe: Any) -> dict[str, Any]:
     """The machine's floor: the production clock pacing an empty tick, nothing else running."""
     import gc
 
-    from exo_cli.run.clock import RealTimeClock
-
     from exo_cli.run import realtime
+    from exo_cli.run.clock import RealTimeClock
 
     n = int(seconds * 1000)
     clock = RealTimeClock(1000.0)
@@ -316,19 +329,25 @@ def summarise(
             clear[k0:k1] = False
     lc = late[clear] if clear.any() else np.zeros(1)
     return {
-        "clear_ticks": int(clear.sum()), "clear_median": float(np.median(lc)),
-        "clear_p99": float(np.percentile(lc, 99)), "clear_p999": float(np.percentile(lc, 99.9)),
-        "clear_late_1ms": int(np.count_nonzero(lc > 1e-3)), "ticks": n,
-        "median": float(np.median(late)), "p99": float(np.percentile(late, 99)),
-        "p999": float(np.percentile(late, 99.9)), "max": float(late.max()),
-        "late_1ms": int(np.count_nonzero(late > 1e-3)), "late_1ms_explained": explained,
+        "clear_ticks": int(clear.sum()),
+        "clear_median": float(np.median(lc)),
+        "clear_p99": float(np.percentile(lc, 99)),
+        "clear_p999": float(np.percentile(lc, 99.9)),
+        "clear_late_1ms": int(np.count_nonzero(lc > 1e-3)),
+        "ticks": n,
+        "median": float(np.median(late)),
+        "p99": float(np.percentile(late, 99)),
+        "p999": float(np.percentile(late, 99.9)),
+        "max": float(late.max()),
+        "late_1ms": int(np.count_nonzero(late > 1e-3)),
+        "late_1ms_explained": explained,
         "late_episodes": late_episodes_1ms(late),
         "rate_hz": (n - 1) / float(np.sum(period[1:])),
-        "compute_median": float(np.median(compute)), "compute_p99": float(np.percentile(compute, 99)),
+        "compute_median": float(np.median(compute)),
+        "compute_p99": float(np.percentile(compute, 99)),
         "wall_s": float(wall),
-        "frozen_s": probe.frozen_s(t0, t0 + wall), "stalls_5ms": sum(
-            1 for a, b in probe.overlapping(t0, t0 + wall) if b - a > 0.005
-        ),
+        "frozen_s": probe.frozen_s(t0, t0 + wall),
+        "stalls_5ms": sum(1 for a, b in probe.overlapping(t0, t0 + wall) if b - a > 0.005),
     }
 
 
@@ -356,7 +375,9 @@ def fmt_us(x: float) -> str:
 
 
 COLUMNS = {
-    "loop": "loop (production)", "thread": "writer in a thread", "naive": "naive sleep(dt)",
+    "loop": "loop (production)",
+    "thread": "writer in a thread",
+    "naive": "naive sleep(dt)",
     "floor": "empty tick (floor)",
 }
 
@@ -377,8 +398,10 @@ def report(results: dict[str, dict[str, Any]]) -> None:
     print()
     row("", [COLUMNS[n] for n in names], "target")
     for key, label, target in (
-        ("median", "lateness median", ""), ("p99", "lateness p99", "<= 200 us"),
-        ("p999", "lateness p99.9", "<= 500 us"), ("max", "lateness max", ""),
+        ("median", "lateness median", ""),
+        ("p99", "lateness p99", "<= 200 us"),
+        ("p999", "lateness p99.9", "<= 500 us"),
+        ("max", "lateness max", ""),
     ):
         row(label, [fmt_us(results[n][key]) for n in names], target)
         if key in ("p99", "p999"):
@@ -387,20 +410,31 @@ def report(results: dict[str, dict[str, Any]]) -> None:
     row("later than 1 ms per 10 000", [f"{per[n]:.1f}" for n in names], "<= 1")
     row("  of which a machine stall", [f"{r['late_1ms_explained'] / r['ticks'] * 1e4:.1f}" for r in results.values()])
     row("mean rate (Hz)", [f"{r['rate_hz']:.3f}" for r in results.values()])
-    row("  off 1 kHz (%)", [f"{100.0 * (r['rate_hz'] - 1000.0) / 1000.0:+.4f}" for r in results.values()],
-        "within 0.05 %")
-    row("tick compute median / p99",
-        [f"{r['compute_median'] * 1e6:.0f} / {r['compute_p99'] * 1e6:.0f} us" for r in results.values()])
+    row(
+        "  off 1 kHz (%)",
+        [f"{100.0 * (r['rate_hz'] - 1000.0) / 1000.0:+.4f}" for r in results.values()],
+        "within 0.05 %",
+    )
+    row(
+        "tick compute median / p99",
+        [f"{r['compute_median'] * 1e6:.0f} / {r['compute_p99'] * 1e6:.0f} us" for r in results.values()],
+    )
     row("CPU of this process", [f"{100 * r['cpu_s'] / r['wall_s']:.0f} %" for r in results.values()])
     row("machine frozen (all CPUs)", [f"{r['frozen_s'] * 1e3:.0f} ms" for r in results.values()])
     row("machine stalls > 5 ms", [str(r["stalls_5ms"]) for r in results.values()])
     print(f"\nticks clear of machine stalls (none over 2 ms from {CLEAR_S * 1e3:.0f} ms before the deadline on):")
     row("  clear ticks", [f"{r['clear_ticks']} of {r['ticks']}" for r in results.values()])
-    for key, label, target in (("clear_median", "  lateness median", ""), ("clear_p99", "  lateness p99", "<= 200 us"),
-                               ("clear_p999", "  lateness p99.9", "<= 500 us")):
+    for key, label, target in (
+        ("clear_median", "  lateness median", ""),
+        ("clear_p99", "  lateness p99", "<= 200 us"),
+        ("clear_p999", "  lateness p99.9", "<= 500 us"),
+    ):
         row(label, [fmt_us(results[n][key]) for n in names], target)
-    row("  later than 1 ms per 10 000",
-        [f"{r['clear_late_1ms'] / max(r['clear_ticks'], 1) * 1e4:.1f}" for r in results.values()], "<= 1")
+    row(
+        "  later than 1 ms per 10 000",
+        [f"{r['clear_late_1ms'] / max(r['clear_ticks'], 1) * 1e4:.1f}" for r in results.values()],
+        "<= 1",
+    )
     for n, r in results.items():
         if r["status"] != "complete":
             print(f"note: the {COLUMNS[n]} run ended {r['status']}: {r['reason']}")
@@ -423,43 +457,101 @@ def report_against_floor(loop: dict[str, Any], floor: Floor, py_floor: dict[str,
     rate_off = (loop["rate_hz"] - 1000.0) / 1000.0
     py = py_floor or {}
     rows = [
-        ("lateness median", us(floor.median_s), us(loop["median"]), f"{(loop['median'] - floor.median_s) * 1e6:+.0f} us",
-         "", None, us(py["median"]) if py else ""),
-        ("lateness p99", us(floor.p99_s), us(loop["p99"]), f"{(loop['p99'] - floor.p99_s) * 1e6:+.0f} us",
-         f"<= +{LOOP_P99_OVER_FLOOR_S * 1e6:.0f} us", loop["p99"] - floor.p99_s <= LOOP_P99_OVER_FLOOR_S,
-         us(py["p99"]) if py else ""),
-        ("lateness p99.9", us(floor.p999_s), us(loop["p999"]), f"{(loop['p999'] - floor.p999_s) * 1e6:+.0f} us",
-         f"<= +{LOOP_P999_OVER_FLOOR_S * 1e6:.0f} us", loop["p999"] - floor.p999_s <= LOOP_P999_OVER_FLOOR_S,
-         us(py["p999"]) if py else ""),
-        ("lateness max", us(floor.max_s), us(loop["max"]), f"{loop['max'] / floor.max_s:.2f}x" if floor.max_s else "-",
-         "", None, us(py["max"]) if py else ""),
-        ("later than 1 ms / 10 000", f"{f_per:.1f}", f"{per:.1f}", f"{per - f_per:+.1f}",
-         f"<= +{LOOP_LATE_OVER_FLOOR_PER_10K:g}", per - f_per <= LOOP_LATE_OVER_FLOOR_PER_10K,
-         f"{1e4 * py['late_1ms'] / py['ticks']:.1f}" if py else ""),
-        ("  counted as cyclictest", f"{f_per:.1f}", f"{episodes:.1f}", f"{episodes - f_per:+.1f}",
-         "(runs of late ticks once)", None, f"{1e4 * py['late_episodes'] / py['ticks']:.1f}" if py else ""),
+        (
+            "lateness median",
+            us(floor.median_s),
+            us(loop["median"]),
+            f"{(loop['median'] - floor.median_s) * 1e6:+.0f} us",
+            "",
+            None,
+            us(py["median"]) if py else "",
+        ),
+        (
+            "lateness p99",
+            us(floor.p99_s),
+            us(loop["p99"]),
+            f"{(loop['p99'] - floor.p99_s) * 1e6:+.0f} us",
+            f"<= +{LOOP_P99_OVER_FLOOR_S * 1e6:.0f} us",
+            loop["p99"] - floor.p99_s <= LOOP_P99_OVER_FLOOR_S,
+            us(py["p99"]) if py else "",
+        ),
+        (
+            "lateness p99.9",
+            us(floor.p999_s),
+            us(loop["p999"]),
+            f"{(loop['p999'] - floor.p999_s) * 1e6:+.0f} us",
+            f"<= +{LOOP_P999_OVER_FLOOR_S * 1e6:.0f} us",
+            loop["p999"] - floor.p999_s <= LOOP_P999_OVER_FLOOR_S,
+            us(py["p999"]) if py else "",
+        ),
+        (
+            "lateness max",
+            us(floor.max_s),
+            us(loop["max"]),
+            f"{loop['max'] / floor.max_s:.2f}x" if floor.max_s else "-",
+            "",
+            None,
+            us(py["max"]) if py else "",
+        ),
+        (
+            "later than 1 ms / 10 000",
+            f"{f_per:.1f}",
+            f"{per:.1f}",
+            f"{per - f_per:+.1f}",
+            f"<= +{LOOP_LATE_OVER_FLOOR_PER_10K:g}",
+            per - f_per <= LOOP_LATE_OVER_FLOOR_PER_10K,
+            f"{1e4 * py['late_1ms'] / py['ticks']:.1f}" if py else "",
+        ),
+        (
+            "  counted as cyclictest",
+            f"{f_per:.1f}",
+            f"{episodes:.1f}",
+            f"{episodes - f_per:+.1f}",
+            "(runs of late ticks once)",
+            None,
+            f"{1e4 * py['late_episodes'] / py['ticks']:.1f}" if py else "",
+        ),
         ("tick compute median", "-", us(loop["compute_median"]), "", "", None, ""),
-        ("tick compute p99", "-", us(loop["compute_p99"]), "", f"<= {LOOP_COMPUTE_P99_S * 1e6:.0f} us",
-         loop["compute_p99"] <= LOOP_COMPUTE_P99_S, ""),
-        ("mean rate", "-", f"{loop['rate_hz']:.3f} Hz", f"{rate_off * 100:+.4f} %",
-         f"within {LOOP_RATE_TOLERANCE * 100:g} %", abs(rate_off) <= LOOP_RATE_TOLERANCE,
-         f"{py['rate_hz']:.3f} Hz" if py else ""),
+        (
+            "tick compute p99",
+            "-",
+            us(loop["compute_p99"]),
+            "",
+            f"<= {LOOP_COMPUTE_P99_S * 1e6:.0f} us",
+            loop["compute_p99"] <= LOOP_COMPUTE_P99_S,
+            "",
+        ),
+        (
+            "mean rate",
+            "-",
+            f"{loop['rate_hz']:.3f} Hz",
+            f"{rate_off * 100:+.4f} %",
+            f"within {LOOP_RATE_TOLERANCE * 100:g} %",
+            abs(rate_off) <= LOOP_RATE_TOLERANCE,
+            f"{py['rate_hz']:.3f} Hz" if py else "",
+        ),
     ]
     print()
-    print(f"{'':26s}{'cyclictest (floor)':>{w}s}{'loop (production)':>{w}s}{'loop - floor':>{w}s}"
-          f"   {'target':26s} met   {'empty tick, Python':>18s}")
+    print(
+        f"{'':26s}{'cyclictest (floor)':>{w}s}{'loop (production)':>{w}s}{'loop - floor':>{w}s}"
+        f"   {'target':26s} met   {'empty tick, Python':>18s}"
+    )
     ok = True
     for label, f, lo, diff, target, met, pyv in rows:
         mark = "" if met is None else ("yes" if met else "NO")
         ok = ok and met is not False
         print(f"{label:26s}{f:>{w}s}{lo:>{w}s}{diff:>{w}s}   {target:26s} {mark:4s}  {pyv:>18s}")
-    print(f"\ncyclictest: {floor.samples} wake-ups, priority {floor.priority or 'normal'}, "
-          f"{'CPU ' + str(floor.cpu) if floor.cpu >= 0 else 'any CPU'}; {floor.note}")
+    print(
+        f"\ncyclictest: {floor.samples} wake-ups, priority {floor.priority or 'normal'}, "
+        f"{'CPU ' + str(floor.cpu) if floor.cpu >= 0 else 'any CPU'}; {floor.note}"
+    )
     rt = loop.get("realtime") or {}
     if rt:
-        print(f"loop's realtime settings (trial file /timing): {rt.get('realtime_policy')} "
-              f"{rt.get('realtime_priority')}, cpu {rt.get('realtime_cpu')}, memory locked "
-              f"{bool(rt.get('realtime_memory_locked'))}, refused: {rt.get('realtime_refused') or 'nothing'}")
+        print(
+            f"loop's realtime settings (trial file /timing): {rt.get('realtime_policy')} "
+            f"{rt.get('realtime_priority')}, cpu {rt.get('realtime_cpu')}, memory locked "
+            f"{bool(rt.get('realtime_memory_locked'))}, refused: {rt.get('realtime_refused') or 'nothing'}"
+        )
     print("all of issue 13's targets met" if ok else "not every target met (see the NO rows)")
     return ok
 
@@ -490,13 +582,22 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--emulator", choices=("process", "thread"), default="process")
     ap.add_argument("--quick", action="store_true", help="the production loop and the floor only")
-    ap.add_argument("--probe", action="store_true",
-                    help="run the stall probe (it wakes each CPU 2000 times a second) and split late ticks by it")
-    ap.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority of the loop and cyclictest (0: normal)")
+    ap.add_argument(
+        "--probe",
+        action="store_true",
+        help="run the stall probe (it wakes each CPU 2000 times a second) and split late ticks by it",
+    )
+    ap.add_argument(
+        "--priority", type=int, default=80, help="SCHED_FIFO priority of the loop and cyclictest (0: normal)"
+    )
     ap.add_argument("--cpu", type=int, default=-1, help="the CPU of the loop and cyclictest (-1: any)")
     ap.add_argument("--no-lock", action="store_true", help="do not lock memory")
-    ap.add_argument("--netns", choices=("auto", "no"), default="auto",
-                    help="auto: as root, run in a loopback-only network namespace (udp_multicast off the NIC)")
+    ap.add_argument(
+        "--netns",
+        choices=("auto", "no"),
+        default="auto",
+        help="auto: as root, run in a loopback-only network namespace (udp_multicast off the NIC)",
+    )
     ap.add_argument("--serve-emulator", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--channel", default="", help=argparse.SUPPRESS)
     ap.add_argument("--overrides", default="{}", help=argparse.SUPPRESS)
@@ -515,11 +616,15 @@ def main() -> int:
 
     ov = overrides(args.seconds)
     load = os.getloadavg()
-    print(f"bench_rig_loop: {args.seconds:g} s per run, emulator in a {args.emulator}"
-          f"{' (loopback-only network namespace)' if in_netns() else ''}, {os.cpu_count()} CPUs, "
-          f"load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}, Python {sys.version.split()[0]}")
-    print(f"- floor: {'cyclictest' if cyclictest_path() else 'stall probe (no cyclictest)'} for {args.seconds:g} s ...",
-          flush=True)
+    print(
+        f"bench_rig_loop: {args.seconds:g} s per run, emulator in a {args.emulator}"
+        f"{' (loopback-only network namespace)' if in_netns() else ''}, {os.cpu_count()} CPUs, "
+        f"load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}, Python {sys.version.split()[0]}"
+    )
+    print(
+        f"- floor: {'cyclictest' if cyclictest_path() else 'stall probe (no cyclictest)'} for {args.seconds:g} s ...",
+        flush=True,
+    )
     try:
         floor = run_cyclictest(args.seconds, args.priority, args.cpu, not args.no_lock)
     except RuntimeError as err:

@@ -46,9 +46,7 @@ def check_machine(
     )
     if floor.note:
         typer.echo(f"  ({floor.note})")
-    verdict = judge(
-        floor, {"drive timeout": limits.drive_timeout_s, "IMU timeout": limits.imu_timeout_s}
-    )
+    verdict = judge(floor, {"drive timeout": limits.drive_timeout_s, "IMU timeout": limits.imu_timeout_s})
     typer.echo(f"timeouts of {where}:")
     for ok, line in verdict.timeouts:
         typer.echo(f"  {'yes' if ok else 'NO '}  {line}")
@@ -58,8 +56,10 @@ def check_machine(
     typer.echo(f"issue 13's targets for the loop on this machine: {verdict.loop_budget}")
     typer.echo("  (measure them with: python benchmarks/bench_rig_loop.py)")
     if verdict.holds_timeouts:
-        typer.echo(f"verdict: in these {seconds:g} s this machine held the rig file's timeouts (a longer run, "
-                   "while the machine does what it will do during a trial, gives more confidence).")
+        typer.echo(
+            f"verdict: in these {seconds:g} s this machine held the rig file's timeouts (a longer run, "
+            "while the machine does what it will do during a trial, gives more confidence)."
+        )
     else:
         typer.echo(
             f"verdict: this machine CANNOT hold the rig file's timeouts: in {seconds:g} s it stalled longer than "

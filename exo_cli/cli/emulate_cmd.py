@@ -49,12 +49,16 @@ def emulate_rig(
         None, "--duration", min=0.1, help="Stop after this many seconds (default: until Ctrl-C)."
     ),
     watchdog_ms: float = typer.Option(
-        20.0, "--watchdog-ms", min=1.0, max=1000.0,
+        20.0,
+        "--watchdog-ms",
+        min=1.0,
+        max=1000.0,
         help="The drive's command watchdog (rig-interface.md: 20 ms). Longer only on a computer "
         "that stalls for longer (python -m exo_cli.rig.stall_probe).",
     ),
     inverted: bool = typer.Option(
-        False, "--inverted",
+        False,
+        "--inverted",
         help="Emulate a rig wired the other way round: positive velocity and current pay cable out "
         "(the rig file then needs \\[drive] direction = -1).",
     ),
@@ -73,7 +77,7 @@ def emulate_rig(
     cfg = rig_file.config
     if cfg.can.interface == "virtual":
         raise ConfigError(
-            f"{rig}: can.interface \"virtual\" does not cross processes; for a dry run in another "
+            f'{rig}: can.interface "virtual" does not cross processes; for a dry run in another '
             "process use udp_multicast (or the RigEmulator test fixture in the same process)."
         )
     faults = [_parse_fault(f) for f in fault]
@@ -84,8 +88,15 @@ def emulate_rig(
     subj = proto.subject(subject)
     bus = open_bus(cfg.can, source=str(rig))
     emu = RigEmulator(
-        bus, proto, subj, seed=seed, imu_rate_hz=cfg.imu.rate_hz, imu_port=imu_port,
-        imu_baudrate=cfg.imu.baudrate, own_bus=True, watchdog_s=watchdog_ms / 1e3,
+        bus,
+        proto,
+        subj,
+        seed=seed,
+        imu_rate_hz=cfg.imu.rate_hz,
+        imu_port=imu_port,
+        imu_baudrate=cfg.imu.baudrate,
+        own_bus=True,
+        watchdog_s=watchdog_ms / 1e3,
         direction=-1 if inverted else 1,
     )
     for name, at in faults:

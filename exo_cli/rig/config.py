@@ -75,13 +75,17 @@ class LimitsConfig:
     max_motor_velocity_rad_s: float = param(
         NOMINAL_MOTOR_SPEED_RAD_S,
         "host-side clamp of every velocity_ref sent: the motor's nominal 1500 rpm [P], 0.22 m/s of cable",
-        unit="rad/s", gt=0, le=2 * NOMINAL_MOTOR_SPEED_RAD_S,
+        unit="rad/s",
+        gt=0,
+        le=2 * NOMINAL_MOTOR_SPEED_RAD_S,
     )
     max_motor_current_a: float = param(
         5.0,
         "[E] host-side clamp of every current_ref sent: about 3x the 1.5 A that 200 N needs at the "
         "exo end (design/plant.md), far under the 15-22 A peak that could pull past 1500 N",
-        unit="A", gt=0, le=22,
+        unit="A",
+        gt=0,
+        le=22,
     )
     startup_timeout_s: float = param(
         0.5, "the drive must answer and the IMU stream within this at start-up", unit="s", gt=0, le=10
@@ -118,13 +122,17 @@ class RealtimeConfig:
         80,
         "SCHED_FIFO priority of the loop thread, 0 = normal scheduling; 80 is cyclictest's usual "
         "measuring priority (rt-tests), above the normal tasks and below the kernel's top watchdogs",
-        unit="1", ge=0, le=99,
+        unit="1",
+        ge=0,
+        le=99,
     )
     cpu: int = param(
         -1,
         "the CPU the loop thread is pinned to (the writer process and the other threads are moved "
         "off it); -1 = any. Best an isolated CPU (isolcpus=, nohz_full=) on the lab PC",
-        unit="1", ge=-1, le=4095,
+        unit="1",
+        ge=-1,
+        le=4095,
     )
     lock_memory: bool = param(
         True, "mlockall(MCL_CURRENT | MCL_FUTURE) while the loop runs: no page faults to disk in a tick"

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import functools
 import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from collections.abc import Callable
 from typing import Any
 
 DBC_NAME = "exo_rig.dbc"
@@ -97,7 +97,7 @@ class FrameCodec:
         for i, sig in enumerate(signals):
             choices = sig.conversion.choices
             # a signal with a value table (VAL_) converts like the plain one inside it
-            c = getattr(sig.conversion, "_conversion", None) if choices else sig.conversion
+            c: Any = getattr(sig.conversion, "_conversion", None) if choices else sig.conversion
             kind = type(c).__name__
             if kind == "IdentityConversion":
                 dec.append(f"r{i}")
@@ -126,17 +126,21 @@ class FrameCodec:
                     cond = f"({cond}) and r{i} not in {table}"
                 enc.append(f"    if {cond}:\n        raise ValueError(_range_error({i}, v{i}))")
         self.source = (
-            f"def decode(data):\n    if len(data) < {self.length}:\n        raise ValueError(_short_error(len(data)))\n"
-            f"    {raws}{',' if n == 1 else ''} = _unpack(data)\n    return ({', '.join(dec)}{',' if n == 1 else ''})\n\n"
+            f"def decode(data):\n    if len(data) < {self.length}:\n"
+            "        raise ValueError(_short_error(len(data)))\n"
+            f"    {raws}{',' if n == 1 else ''} = _unpack(data)\n"
+            f"    return ({', '.join(dec)}{',' if n == 1 else ''})\n\n"
             f"def encode({args}):\n" + "\n".join(enc) + f"\n    return _pack({raws})\n"
         )
         packer = struct.Struct(fmt)
         scope: dict[str, Any] = {
-            "_unpack": packer.unpack_from, "_pack": packer.pack, "_int_raw": _linear_int_raw,
+            "_unpack": packer.unpack_from,
+            "_pack": packer.pack,
+            "_int_raw": _linear_int_raw,
             "_range_error": lambda i, v: f"{self.name}.{self.names[i]} = {v} is out of its DBC range",
             "_short_error": lambda got: f"{self.name}: {got} bytes instead of {self.length}",
         }
-        exec(compile(self.source, f"<FrameCodec {self.name}>", "exec"), scope)  # noqa: S102 - our own text
+        exec(compile(self.source, f"<FrameCodec {self.name}>", "exec"), scope)
         self.decode: Callable[[bytes | bytearray], tuple[float | int, ...]] = scope["decode"]
         self.encode: Callable[..., bytes] = scope["encode"]
 
@@ -148,8 +152,16 @@ def _linear_int_raw(value: float, scale: int, offset: int) -> int:
     return round(quotient if remainder == 0 else raw / scale)
 
 
-_STRUCT_CODES = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h",
-                 (32, False): "I", (32, True): "i", (64, False): "Q", (64, True): "q"}
+_STRUCT_CODES = {
+    (8, False): "B",
+    (8, True): "b",
+    (16, False): "H",
+    (16, True): "h",
+    (32, False): "I",
+    (32, True): "i",
+    (64, False): "Q",
+    (64, True): "q",
+}
 
 
 def frame_codec(message: Any) -> FrameCodec | None:
@@ -162,10 +174,7 @@ def frame_codec(message: Any) -> FrameCodec | None:
     for s in signals:
         if s.byte_order != "little_endian" or s.start % 8 or s.multiplexer_ids or s.is_multiplexer:
             return None
-        if s.is_float:
-            code = {32: "f", 64: "d"}.get(s.length)
-        else:
-            code = _STRUCT_CODES.get((s.length, bool(s.is_signed)))
+        code = {32: "f", 64: "d"}.get(s.length) if s.is_float else _STRUCT_CODES.get((s.length, bool(s.is_signed)))
         start = s.start // 8
         if code is None or start < pos:
             return None

@@ -5,9 +5,10 @@ interface: socketcan, pcan, kvaser, slcan, virtual, udp_multicast, ...), receive
 ``DriveStatus`` (0x281) and ``DriveSensors`` (0x282) in its own thread, or, once the control
 loop has taken over (:meth:`DriveLink.take_over`), whenever the loop calls
 :meth:`DriveLink.poll` at the start of a tick, and keeps the latest of each with its arrival
-time (``time.perf_counter``). :meth:`DriveLink.send` encodes one
-``DriveCommand`` (0x200) with the layout derived from the DBC file (``exo_cli.rig.dbc.FrameCodec``) and sends it at once, stepping the command counter
-(+1 mod 256, rig-interface.md byte 7).
+time (``time.perf_counter``). :meth:`DriveLink.send` encodes one ``DriveCommand`` (0x200)
+with the layout derived from the DBC file (``exo_cli.rig.dbc.FrameCodec``; frames are decoded
+the same way) and sends it at once, stepping the command counter (+1 mod 256,
+rig-interface.md byte 7).
 
 A plain receive thread rather than ``can.Notifier``: a Notifier stops delivering after the first
 exception in a listener unless ``on_error`` is overridden (``design/engineering-notes.md``);
@@ -48,9 +49,7 @@ def open_bus(can_cfg: CanConfig, *, source: str, receive_own_messages: bool = Fa
     if receive_own_messages:
         kwargs["receive_own_messages"] = True
     try:
-        return can.Bus(
-            interface=can_cfg.interface, channel=can_cfg.channel, bitrate=can_cfg.bitrate, **kwargs
-        )
+        return can.Bus(interface=can_cfg.interface, channel=can_cfg.channel, bitrate=can_cfg.bitrate, **kwargs)
     except (can.CanError, OSError, ValueError, ImportError, TypeError) as err:
         raise ExoError(
             f"{source}: cannot open the CAN bus {can_cfg.interface} channel {can_cfg.channel} ({err})."

@@ -27,9 +27,10 @@ while the motor does not follow). Each switch records when it took effect
 The subject follows the host's cues: until the host first enables the drive it stands upright
 (the host tares then; a host whose set-up outlasts the lead-in gets a fresh standing subject
 every half lead-in, so that it never starts bending unasked), and at that first enable, which
-the protocol places at the end of the tare, the simulated plant becomes one that has stood through exactly ``tare_s``, so the
-subject's protocol clock is the host's from then on, however long the host took to start. After
-the host has been silent for ``idle_reset_s`` a fresh subject waits for the next dry run.
+the protocol places at the end of the tare, the simulated plant becomes one that has stood
+through exactly ``tare_s``, so the subject's protocol clock is the host's from then on, however
+long the host took to start. After the host has been silent for ``idle_reset_s`` a fresh subject
+waits for the next dry run.
 
 Threads, not a busy loop: the physics thread sleeps to absolute deadlines and catches up when
 late, and the receive thread blocks on the bus, so an emulator in the control loop's process
@@ -168,7 +169,11 @@ class SerialLink:
 
 
 def emulated_sim_plant(
-    protocol: Protocol, subject: Subject, seed: int, *, imu_rate_hz: float | None = None,
+    protocol: Protocol,
+    subject: Subject,
+    seed: int,
+    *,
+    imu_rate_hz: float | None = None,
     timing: TimingConfig | None = None,
 ) -> SimPlant:
     """The subject's simulated plant with the simulated CAN transport replaced by the real one
@@ -289,7 +294,10 @@ class RigEmulator:
         on = (int(s[S_DRIVE_FLAGS]) & FLAG_ENABLED) and not self._latched and not self._fault_flags
         enabled = FLAG_ENABLED if on else 0
         return (
-            float(s[S_MOTOR_VELOCITY]), float(s[S_MOTOR_CURRENT]), float(s[S_FORCE]), float(s[S_MOTOR_POSITION]),
+            float(s[S_MOTOR_VELOCITY]),
+            float(s[S_MOTOR_CURRENT]),
+            float(s[S_FORCE]),
+            float(s[S_MOTOR_POSITION]),
             enabled,
         )
 
@@ -427,8 +435,10 @@ class RigEmulator:
         try:
             # clamped into the DBC ranges: an emulator never sends a frame the drive could not
             values = {
-                "velocity": _clamp(vel, 2.1e6), "current": _clamp(cur, 32.7),
-                "flags": flags & 0xFF, "counter_echo": self._echo,
+                "velocity": _clamp(vel, 2.1e6),
+                "current": _clamp(cur, 32.7),
+                "flags": flags & 0xFF,
+                "counter_echo": self._echo,
             }
             status = self._status_codec.encode(*(values[n] for n in self._status_codec.names))
             message = self._message
@@ -462,8 +472,11 @@ class RigEmulator:
                 self.stats.overruns += 1
                 deadline = now
             wall_ticks += 1
-            if self._active and self.enabled_since is None and self._standing is None and (
-                float(self._sens[0, S_TIME]) > self._standing_limit_s
+            if (
+                self._active
+                and self.enabled_since is None
+                and self._standing is None
+                and (float(self._sens[0, S_TIME]) > self._standing_limit_s)
             ):
                 # the host has not enabled the drive yet (its set-up took longer than the lead-in):
                 # a fresh standing subject, built here outside the lock, replaces this one before
@@ -523,8 +536,12 @@ class RigEmulator:
             self._imu_seq = (self._imu_seq + 1) & 0xFFFF
             pitch = math.nan if "imu_nan" in faults else math.degrees(float(s[S_TRUNK_ANGLE]))
             frame = encode_frame(
-                self._imu_seq, int(now * 1e6), pitch, math.degrees(float(s[S_TRUNK_VELOCITY])),
-                math.degrees(float(s[S_TRUNK_ACCELERATION])), corrupt_crc="imu_bad_crc" in faults,
+                self._imu_seq,
+                int(now * 1e6),
+                pitch,
+                math.degrees(float(s[S_TRUNK_VELOCITY])),
+                math.degrees(float(s[S_TRUNK_ACCELERATION])),
+                corrupt_crc="imu_bad_crc" in faults,
             )
             if "imu_bad_crc" not in faults and "imu_nan" not in faults:
                 self._last_frame = frame

@@ -82,12 +82,12 @@ def parse_histogram(text: str, *, source: str = "cyclictest") -> Floor:
         if not line:
             continue
         if line.startswith("#"):
-            key, _, value = line[1:].partition(":")
-            key, value = key.strip(), value.split()
-            if key == "Max Latencies" and value:
-                max_us = int(value[0])
-            elif key == "Histogram Overflows" and value:
-                overflows = int(value[0])
+            key, _, rest = line[1:].partition(":")
+            key, words = key.strip(), rest.split()
+            if key == "Max Latencies" and words:
+                max_us = int(words[0])
+            elif key == "Histogram Overflows" and words:
+                overflows = int(words[0])
             continue
         parts = line.split()
         if len(parts) < 2 or not parts[0].isdigit() or not parts[1].isdigit():
@@ -110,8 +110,13 @@ def parse_histogram(text: str, *, source: str = "cyclictest") -> Floor:
 
     late = sum(c for b, c in counts.items() if b > 1000) + overflows
     return Floor(
-        source=source, samples=n, median_s=quantile(0.5), p99_s=quantile(0.99), p999_s=quantile(0.999),
-        max_s=max_us * 1e-6, late_1ms=late,
+        source=source,
+        samples=n,
+        median_s=quantile(0.5),
+        p99_s=quantile(0.99),
+        p999_s=quantile(0.999),
+        max_s=max_us * 1e-6,
+        late_1ms=late,
         note="cyclictest skips the periods a stall swallowed: one late sample per stall",
     )
 
@@ -124,8 +129,17 @@ def cyclictest_command(
     exe: str, seconds: float, priority: int, cpu: int, lock_memory: bool, histfile: str, interval_us: int = 1000
 ) -> list[str]:
     """cyclictest at the rig file's priority (0: ``--policy=other``), on its CPU, one thread."""
-    cmd = [exe, "-q", "-i", str(interval_us), "-D", f"{max(1, round(seconds))}s", "-h", str(HISTOGRAM_US),
-           f"--histfile={histfile}"]
+    cmd = [
+        exe,
+        "-q",
+        "-i",
+        str(interval_us),
+        "-D",
+        f"{max(1, round(seconds))}s",
+        "-h",
+        str(HISTOGRAM_US),
+        f"--histfile={histfile}",
+    ]
     cmd += ["-p", str(priority)] if priority > 0 else ["--policy=other"]
     if cpu >= 0:
         cmd += ["-a", str(cpu)]
@@ -189,11 +203,18 @@ def probe_floor(
             return float(late[k]) if k < late.size else threshold_s
 
         f = Floor(
-            source="stall probe", samples=n, median_s=quantile(0.5), p99_s=quantile(0.99), p999_s=quantile(0.999),
-            max_s=float(late[0]) if late.size else threshold_s, late_1ms=int(np.count_nonzero(late > 1e-3)),
-            cpu=c, resolution_s=threshold_s, priority=prio,
+            source="stall probe",
+            samples=n,
+            median_s=quantile(0.5),
+            p99_s=quantile(0.99),
+            p999_s=quantile(0.999),
+            max_s=float(late[0]) if late.size else threshold_s,
+            late_1ms=int(np.count_nonzero(late > 1e-3)),
+            cpu=c,
+            resolution_s=threshold_s,
+            priority=prio,
             note=f"the built-in stall probe (cyclictest not used); figures of {threshold_s * 1e6:.0f} us "
-                 "mean 'at most that'" + (": SCHED_FIFO was refused, normal scheduling" if probe.fifo_refused else ""),
+            "mean 'at most that'" + (": SCHED_FIFO was refused, normal scheduling" if probe.fifo_refused else ""),
         )
         if best is None or (f.p999_s, f.max_s) > (best.p999_s, best.max_s):
             best = f
@@ -202,9 +223,7 @@ def probe_floor(
     return best
 
 
-def measure_floor(
-    seconds: float, priority: int, cpu: int = -1, lock_memory: bool = True
-) -> tuple[Floor, str | None]:
+def measure_floor(seconds: float, priority: int, cpu: int = -1, lock_memory: bool = True) -> tuple[Floor, str | None]:
     """cyclictest when it is installed and works, else the stall probe; and why not cyclictest."""
     why: str | None = None
     if cyclictest_path() is not None:
@@ -255,21 +274,31 @@ def judge(floor: Floor, timeouts: dict[str, float], period_s: float = 0.001) -> 
         if worst < limit:
             out.append((True, f"{name} {limit * 1e3:g} ms: holds (worst wake-up {floor.max_s * 1e3:.2f} ms late)"))
         else:
-            out.append((False, f"{name} {limit * 1e3:g} ms: the machine held a sleeping thread back "
-                               f"{floor.max_s * 1e3:.1f} ms: a trial would stop on a healthy rig"))
+            out.append(
+                (
+                    False,
+                    f"{name} {limit * 1e3:g} ms: the machine held a sleeping thread back "
+                    f"{floor.max_s * 1e3:.1f} ms: a trial would stop on a healthy rig",
+                )
+            )
 
     res = floor.us
     absolute = [
         (floor.p99_s <= ABSOLUTE_P99_S, f"lateness p99 <= {ABSOLUTE_P99_S * 1e6:.0f} us: floor {res(floor.p99_s)}"),
-        (floor.p999_s <= ABSOLUTE_P999_S,
-         f"lateness p99.9 <= {ABSOLUTE_P999_S * 1e6:.0f} us: floor {res(floor.p999_s)}"),
-        (floor.late_per_10k <= ABSOLUTE_LATE_PER_10K,
-         f"later than 1 ms <= {ABSOLUTE_LATE_PER_10K:g} per 10 000: floor {floor.late_per_10k:.1f}"),
+        (
+            floor.p999_s <= ABSOLUTE_P999_S,
+            f"lateness p99.9 <= {ABSOLUTE_P999_S * 1e6:.0f} us: floor {res(floor.p999_s)}",
+        ),
+        (
+            floor.late_per_10k <= ABSOLUTE_LATE_PER_10K,
+            f"later than 1 ms <= {ABSOLUTE_LATE_PER_10K:g} per 10 000: floor {floor.late_per_10k:.1f}",
+        ),
     ]
     budget = (
         f"lateness p99 <= {(floor.p99_s + LOOP_P99_OVER_FLOOR_S) * 1e6:.0f} us, "
         f"p99.9 <= {(floor.p999_s + LOOP_P999_OVER_FLOOR_S) * 1e6:.0f} us, "
         f"later than 1 ms <= {floor.late_per_10k + LOOP_LATE_OVER_FLOOR_PER_10K:.1f} per 10 000, "
-        f"tick compute p99 <= {LOOP_COMPUTE_P99_S * 1e6:.0f} us, mean rate within {LOOP_RATE_TOLERANCE * 100:g} % of 1 kHz"
+        f"tick compute p99 <= {LOOP_COMPUTE_P99_S * 1e6:.0f} us, "
+        f"mean rate within {LOOP_RATE_TOLERANCE * 100:g} % of 1 kHz"
     )
     return Verdict(timeouts=out, absolute=absolute, loop_budget=budget)

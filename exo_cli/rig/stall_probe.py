@@ -135,9 +135,17 @@ class StallProbe:
             path = Path(self._dir.name) / f"cpu{cpu}.txt"
             with path.open("wb") as out:
                 proc = subprocess.Popen(
-                    [sys.executable, "-c", _CHILD, repr(self.threshold_s), repr(self.period_s), str(cpu),
-                     str(self.priority)],
-                    stdout=out, stderr=subprocess.DEVNULL,
+                    [
+                        sys.executable,
+                        "-c",
+                        _CHILD,
+                        repr(self.threshold_s),
+                        repr(self.period_s),
+                        str(cpu),
+                        str(self.priority),
+                    ],
+                    stdout=out,
+                    stderr=subprocess.DEVNULL,
                 )
             self._procs.append(proc)
             self._files[cpu] = path

@@ -37,8 +37,8 @@ from exo_cli.plant.base import (
     new_sensors,
 )
 from exo_cli.protocol.schema import TimingConfig
-from exo_cli.run.clock import RealTimeClock, SimClock
 from exo_cli.run import realtime as realtime_mod
+from exo_cli.run.clock import RealTimeClock, SimClock
 from exo_cli.run.cues import clock_params, cue_at
 from exo_cli.run.tare import Tare
 from exo_cli.safety import supervisor as sup

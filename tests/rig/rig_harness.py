@@ -98,13 +98,23 @@ def write_protocol(path: Path, *, timing: dict[str, Any], safety: dict[str, Any]
 
 #: a short trial for the fault tests: 0.05 s tare, enable, the fault 0.05 s later
 FAULT_TIMING = {
-    "cycles": 1, "flexion_s": 1.0, "extension_s": 1.0, "lead_in_s": 0.5, "tare_s": 0.05,
-    "ramp_s": 0.05, "lead_out_s": 0.2,
+    "cycles": 1,
+    "flexion_s": 1.0,
+    "extension_s": 1.0,
+    "lead_in_s": 0.5,
+    "tare_s": 0.05,
+    "ramp_s": 0.05,
+    "lead_out_s": 0.2,
 }
 #: the end-to-end trial: one cycle of 2 s + 2 s
 E2E_TIMING = {
-    "cycles": 1, "flexion_s": 2.0, "extension_s": 2.0, "lead_in_s": 0.8, "tare_s": 0.3,
-    "ramp_s": 0.4, "lead_out_s": 0.3,
+    "cycles": 1,
+    "flexion_s": 2.0,
+    "extension_s": 2.0,
+    "lead_in_s": 0.8,
+    "tare_s": 0.3,
+    "ramp_s": 0.4,
+    "lead_out_s": 0.3,
 }
 
 
@@ -202,8 +212,15 @@ class EmulatedRig:
 
 @contextmanager
 def emulated_rig(
-    tmp_path: Path, protocol: Protocol, subject: Subject, *, limits: dict[str, Any] | None = None,
-    watchdog_s: float = 0.020, seed: int = 0, direction: int = 1, rig_extra: str = "",
+    tmp_path: Path,
+    protocol: Protocol,
+    subject: Subject,
+    *,
+    limits: dict[str, Any] | None = None,
+    watchdog_s: float = 0.020,
+    seed: int = 0,
+    direction: int = 1,
+    rig_extra: str = "",
 ) -> Iterator[EmulatedRig]:
     """A rig emulator on a fresh virtual channel and a pseudo-terminal, a listener on the same
     channel, and a rig file that names both (``rig_extra``: more tables; ``direction=-1``: the
@@ -214,8 +231,13 @@ def emulated_rig(
 
     channel = f"rig-{uuid.uuid4().hex[:8]}"
     emu = RigEmulator(
-        can.Bus(interface="virtual", channel=channel), protocol, subject, seed=seed, own_bus=True,
-        watchdog_s=watchdog_s, direction=direction,
+        can.Bus(interface="virtual", channel=channel),
+        protocol,
+        subject,
+        seed=seed,
+        own_bus=True,
+        watchdog_s=watchdog_s,
+        direction=direction,
     )
     emu.start()
     listener = FrameListener(channel)
@@ -289,7 +311,10 @@ class FaultRun:
 
 
 def run_on_emulated_rig(
-    rig: EmulatedRig, protocol_path: Path, subject_id: str, out: Path,
+    rig: EmulatedRig,
+    protocol_path: Path,
+    subject_id: str,
+    out: Path,
 ) -> tuple[Any, Any]:
     """``open_rig_plant`` + ``run_session`` the way ``exo run-trial --plant rig`` does."""
     from exo_cli.rig.session import open_rig_plant

@@ -20,9 +20,16 @@ def histogram(buckets: dict[int, int], overflows: int, max_us: int) -> str:
     """cyclictest's --histfile format (rt-tests 2.x, one thread)."""
     lines = ["# Histogram"] + [f"{b:06d} {buckets.get(b, 0):06d}" for b in range(0, 2000)]
     total = sum(buckets.values())
-    lines += [f"# Total: {total:09d}", "# Min Latencies: 00012", "# Avg Latencies: 00041",
-              f"# Max Latencies: {max_us:05d}", f"# Histogram Overflows: {overflows:05d}",
-              "# Histogram Overflow at cycle number:", "# Thread 0: 00475 04017", ""]
+    lines += [
+        f"# Total: {total:09d}",
+        "# Min Latencies: 00012",
+        "# Avg Latencies: 00041",
+        f"# Max Latencies: {max_us:05d}",
+        f"# Histogram Overflows: {overflows:05d}",
+        "# Histogram Overflow at cycle number:",
+        "# Thread 0: 00475 04017",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -93,8 +100,10 @@ def test_check_machine_with_cyclictest(tmp_path: Path, monkeypatch: pytest.Monke
     bin_dir = _fake_cyclictest(tmp_path / "bin", TEXT)
     monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
     rig = tmp_path / "rig.toml"
-    rig.write_text('[can]\ninterface = "virtual"\nchannel = "c"\n[imu]\nport = "/dev/null"\n'
-                   "[realtime]\npriority = 70\ncpu = 1\n[limits]\ndrive_timeout_s = 0.01\nimu_timeout_s = 0.05\n")
+    rig.write_text(
+        '[can]\ninterface = "virtual"\nchannel = "c"\n[imu]\nport = "/dev/null"\n'
+        "[realtime]\npriority = 70\ncpu = 1\n[limits]\ndrive_timeout_s = 0.01\nimu_timeout_s = 0.05\n"
+    )
     res = CliRunner().invoke(app, ["check-machine", "--rig", str(rig), "--seconds", "1"])
     args = (bin_dir / "args").read_text().split()
     assert args[args.index("-p") + 1] == "70" and args[args.index("-a") + 1] == "1" and "-m" in args
@@ -116,7 +125,9 @@ def test_check_machine_without_cyclictest_uses_the_stall_probe(tmp_path: Path, m
     assert shutil.which("cyclictest") is None
     res = CliRunner().invoke(app, ["check-machine", "--seconds", "1"])
     out = res.output
-    assert "cyclictest is not installed (Debian/Ubuntu: apt-get install rt-tests): using the built-in stall probe" in out
+    assert (
+        "cyclictest is not installed (Debian/Ubuntu: apt-get install rt-tests): using the built-in stall probe" in out
+    )
     assert "machine floor (stall probe" in out and "lateness median" in out
     assert "timeouts of the defaults (no --rig):" in out and "drive timeout 10 ms" in out
     assert res.exit_code in (0, 1) and "verdict:" in out and "Traceback" not in out
@@ -124,6 +135,8 @@ def test_check_machine_without_cyclictest_uses_the_stall_probe(tmp_path: Path, m
 
 def test_check_machine_bad_rig_file_exits_2(tmp_path: Path) -> None:
     rig = tmp_path / "rig.toml"
-    rig.write_text('[can]\ninterface = "virtual"\nchannel = "c"\n[imu]\nport = "/dev/null"\n[realtime]\npriority = 120\n')
+    rig.write_text(
+        '[can]\ninterface = "virtual"\nchannel = "c"\n[imu]\nport = "/dev/null"\n[realtime]\npriority = 120\n'
+    )
     res = CliRunner().invoke(app, ["check-machine", "--rig", str(rig), "--seconds", "1"])
     assert res.exit_code == 2 and "realtime.priority must be at most 99" in res.output

@@ -22,7 +22,9 @@ def test_dbc_is_package_data_and_loads_with_cantools() -> None:
     assert path.name == "exo_rig.dbc" and path.is_file()
     raw = cantools.database.load_file(str(path))
     assert {m.frame_id: m.name for m in raw.messages} == {
-        0x200: "DriveCommand", 0x281: "DriveStatus", 0x282: "DriveSensors"
+        0x200: "DriveCommand",
+        0x281: "DriveStatus",
+        0x282: "DriveSensors",
     }
     for m in raw.messages:
         assert m.length == 8 and not m.is_extended_frame

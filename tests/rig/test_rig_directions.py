@@ -111,7 +111,9 @@ def test_the_driver_turns_signs_at_the_wire_and_nowhere_else(tmp_path: Path, dir
     plant.read(sensors)
     row = sensors[0]
     assert (row[S_MOTOR_VELOCITY], row[S_MOTOR_CURRENT], row[S_MOTOR_POSITION]) == (
-        3.0 * direction, 0.5 * direction, 7.0 * direction
+        3.0 * direction,
+        0.5 * direction,
+        7.0 * direction,
     )
     assert row[S_FORCE] == 42.0
     assert plant.describe()["drive_direction"] == direction
@@ -126,8 +128,13 @@ def _run(tmp_path: Path, *, emulator_direction: int, rig_extra: str, mode: str =
         proto_path.write_text(text.replace('mode = "closed-loop"', f'mode = "{mode}"'))
     proto = load_protocol(proto_path)
     with emulated_rig(
-        tmp_path, proto, proto.subject("S1"), limits=RELAXED_LIMITS, watchdog_s=RELAXED_WATCHDOG_S,
-        direction=emulator_direction, rig_extra=rig_extra,
+        tmp_path,
+        proto,
+        proto.subject("S1"),
+        limits=RELAXED_LIMITS,
+        watchdog_s=RELAXED_WATCHDOG_S,
+        direction=emulator_direction,
+        rig_extra=rig_extra,
     ) as rig:
         result, _ = run_on_emulated_rig(rig, proto_path, "S1", tmp_path / "out")
         frames = list(rig.listener.frames)

@@ -35,12 +35,28 @@ def _run_trial(tmp_path: Path, realtime_toml: str) -> tuple[Any, str]:
         d = tmp_path / f"attempt{attempt}"
         d.mkdir()
         with emulated_rig(
-            d, proto, proto.subject("S1"), limits=RELAXED_LIMITS, watchdog_s=RELAXED_WATCHDOG_S,
+            d,
+            proto,
+            proto.subject("S1"),
+            limits=RELAXED_LIMITS,
+            watchdog_s=RELAXED_WATCHDOG_S,
             rig_extra=realtime_toml,
         ) as rig:
             res = CliRunner().invoke(
-                app, ["run-trial", str(proto_path), "--plant", "rig", "--rig", str(rig.rig_path), "-s", "S1", "-q",
-                      "-o", str(d / "out")],
+                app,
+                [
+                    "run-trial",
+                    str(proto_path),
+                    "--plant",
+                    "rig",
+                    "--rig",
+                    str(rig.rig_path),
+                    "-s",
+                    "S1",
+                    "-q",
+                    "-o",
+                    str(d / "out"),
+                ],
             )
         m = re.search(r"wrote (\S+) \((\w+)", res.output)
         assert m, res.output

@@ -140,8 +140,6 @@ def test_applied_to_the_calling_thread_alone_and_restored() -> None:
     assert seen["child_after"] == set(cpus)
     assert seen["main"] == os.SCHED_OTHER  # the calling thread alone
     assert rt.moved >= 3  # the main thread, the other one and the child, at least
-    assert (seen["policy_after"], seen["mine_after"], seen["other_after"]) == (
-        os.SCHED_OTHER, set(cpus), before_other
-    )
+    assert (seen["policy_after"], seen["mine_after"], seen["other_after"]) == (os.SCHED_OTHER, set(cpus), before_other)
     a = rt.attrs()
     assert (a["realtime_policy"], a["realtime_priority"], a["realtime_cpu"]) == ("SCHED_FIFO", 10, cpu)
