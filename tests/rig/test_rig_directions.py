@@ -203,3 +203,21 @@ def test_an_inverted_rig_without_direction_is_stopped(tmp_path: Path, mode: str,
     assert frames[-1].mode == 0
     stop_tick = next(e.tick for e in trial.events if reason in e.message)
     print(f"inverted rig, no direction, {mode}: stopped {stop_tick} ticks into the trial: {outcome.reason}")
+
+
+def test_the_emulator_direction_is_checked_and_offered_on_the_command_line() -> None:
+    import can
+    from typer.testing import CliRunner
+
+    from exo_cli.cli.main import app
+    from exo_cli.rig.emulator import RigEmulator
+
+    proto = load_protocol(Path(__file__).resolve().parents[2] / "protocols" / "stoop-8s.toml")
+    bus = can.Bus(interface="virtual", channel="direction-check")
+    try:
+        with pytest.raises(ValueError, match="direction must be 1 or -1"):
+            RigEmulator(bus, proto, proto.subject("S1"), direction=0)
+    finally:
+        bus.shutdown()
+    res = CliRunner().invoke(app, ["emulate-rig", "--help"], env={"COLUMNS": "200"})
+    assert "--inverted" in res.output and "direction = -1" in res.output
