@@ -173,7 +173,8 @@ class ControlLoop:
         rt: realtime_mod.Applied | None = None
         try:
             if realtime:
-                rt = self._enter_realtime()  # before start(): it checks for fresh frames after itself
+                rt = self._apply_realtime()  # before start(): it checks for fresh frames after itself
+                self._record_realtime(rt)
             plant.start()
             clock.start()
             for k in range(n_ticks):
@@ -257,18 +258,20 @@ class ControlLoop:
             result.timing = timing_summary(lateness[: k + 1], 1.0 / timing.rate_hz)
         return result
 
-    def _enter_realtime(self) -> realtime_mod.Applied:
-        """The plant's ``[realtime]`` settings (``realtime`` attribute; none: normal scheduling)
-        on this thread; recorded as ``/timing`` attributes before the first tick, and one line
-        for the operator if the system refused any of them."""
+    def _apply_realtime(self) -> realtime_mod.Applied:
+        """The plant's ``[realtime]`` settings (its ``realtime`` attribute; none: normal
+        scheduling) on this thread (``exo_cli.run.realtime``; undone after the run)."""
         cfg = getattr(self.plant, "realtime", None)
         spin_s = getattr(self.clock, "spin_ns", 0) * 1e-9
         if cfg is None:
-            rt = realtime_mod.apply(0, -1, False)
-        else:
-            rt = realtime_mod.apply(
-                cfg.priority, cfg.cpu, cfg.lock_memory, spin_s=spin_s, period_s=1.0 / self.timing.rate_hz
-            )
+            return realtime_mod.apply(0, -1, False)
+        return realtime_mod.apply(
+            cfg.priority, cfg.cpu, cfg.lock_memory, spin_s=spin_s, period_s=1.0 / self.timing.rate_hz
+        )
+
+    def _record_realtime(self, rt: realtime_mod.Applied) -> None:
+        """What was applied, as ``/timing`` attributes before the first tick; one line for the
+        operator if the system refused any of it."""
         if self.writer is not None:
             for b in range(self.batch):
                 self.writer.set_group_attrs(b, "timing", rt.attrs())
@@ -280,7 +283,6 @@ class ControlLoop:
                 self.on_event(None, 0.0, 0, "realtime", line)
             else:
                 sys.stderr.write(line + "\n")
-        return rt
 
     def _stop(
         self,
