@@ -147,6 +147,11 @@ class Emulator:
                 bufsize=1,
             )
             assert self.proc.stdout is not None
+            cpu = REALTIME["cpu"]
+            others = set(os.sched_getaffinity(0)) - {cpu}
+            if cpu >= 0 and others:  # a real drive is another computer: off the loop's CPU too
+                for tid in os.listdir(f"/proc/{self.proc.pid}/task"):
+                    os.sched_setaffinity(int(tid), others)
             line = self.proc.stdout.readline()
             if not line.startswith("IMU "):
                 raise SystemExit(f"the emulator process did not start: {line!r}")

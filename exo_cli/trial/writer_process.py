@@ -242,7 +242,9 @@ class ProcessWriter:
             return
         self._done = True
         reply = self._request(("finish", list(statuses)))
-        if reply is not None and reply[1] is None and self._error is None:
+        if reply is not None and reply[1] is None:
+            # the child wrote every row and closed the files, even if it had been slow to flush
+            # (the "hung" error): nothing to recover, and the closed files cannot be reopened
             return
         cause = self._error or (reply[1] if reply is not None else "the writer process did not answer")
         self._recover(statuses, str(cause))
