@@ -183,3 +183,21 @@ def test_a_session_stops_the_motor_when_its_writer_process_dies(tmp_path: Path) 
     mode = t.signals["drive_mode"]
     assert np.all(mode[stops[0].tick :] == 0) and np.any(mode[: stops[0].tick] != 0)  # mode 0 from the stop on
     assert json.loads(t.attrs["config_json"])["seed"] == 0
+
+
+def test_a_slow_child_that_then_finishes_is_not_recovered(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The loop calls a child hung when it has not flushed for STALE_S (here made 0 s, as when
+    a busy machine starves it, for instance with the loop pinned to the other CPU); the loop then
+    stops the trial. If the child still answers ``finish``, it has written every row and closed
+    the files: they are kept as it closed them, and finish() does not try to reopen them."""
+    import exo_cli.trial.writer_process as wp
+
+    pw, buffer, paths = open_writer(tmp_path, batch=1)
+    fill(buffer, 0, 1200)
+    monkeypatch.setattr(wp, "STALE_S", 0.0)
+    while pw.error is None:  # every LIVENESS_EVERY checks; the child is alive but "stale"
+        pass
+    assert "has not flushed" in str(pw.error)
+    pw.finish([("aborted", "the trial file could not be written (stale)")])  # must not raise
+    trial = load_trial(paths[0])
+    assert trial.status == "aborted" and trial.n_samples == 1200
