@@ -37,9 +37,9 @@ and the figures side by side:
 
 The emulator runs in another process by default (``--emulator process``: python-can
 ``udp_multicast``, as a real drive is another computer) or in this one (``--emulator thread``:
-python-can ``virtual``, sharing the interpreter lock). A stall probe (one sleeping process per
-CPU, ``exo_cli.rig.stall_probe``) measures how long the machine itself stood still meanwhile,
-and late ticks are split into those a machine stall explains and the rest.
+python-can ``virtual``, sharing the interpreter lock). With ``--probe`` a stall probe (one
+sleeping process per CPU, ``exo_cli.rig.stall_probe``) measures how long the machine itself stood
+still meanwhile, and late ticks are split into those a machine stall explains and the rest.
 
 So that a 60 s run measures timing instead of ending at the first machine freeze (a safety
 stop is the right answer to one, and the fault tests show it), the host's drive and IMU
@@ -49,8 +49,9 @@ set in code because the rig file and the protocol refuse such values; the emulat
 is 1 s, and the drive-not-following check needs 5 s of error (a freeze longer than its 0.1 s
 stopped a run).  Everything else is the production path. Not a test; prints figures.
 
-Usage: ``python benchmarks/bench_rig_loop.py [--seconds 60] [--emulator process|thread] [--quick]``
-(``--quick``: the production loop and the floor only).
+Usage: ``python benchmarks/bench_rig_loop.py [--seconds 60] [--emulator process|thread] [--quick]
+[--priority 80] [--cpu -1] [--no-lock] [--probe] [--netns auto|no]`` (``--quick``: cyclictest, the
+production loop and the empty tick only; ``--cpu N`` pins the loop, and moves the emulator off N).
 """
 
 from __future__ import annotations

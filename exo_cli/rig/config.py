@@ -135,7 +135,9 @@ class RealtimeConfig:
         le=4095,
     )
     lock_memory: bool = param(
-        True, "mlockall(MCL_CURRENT | MCL_FUTURE) while the loop runs: no page faults to disk in a tick"
+        True,
+        "mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) while the loop runs: what the process has "
+        "touched stays in memory, no page faults to disk in a tick",
     )
 
 
