@@ -57,6 +57,7 @@ production loop and the empty tick only; ``--cpu N`` pins the loop, and moves th
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -128,6 +129,7 @@ class Emulator:
 
     def __init__(self, mode: str, ov: dict[str, Any]) -> None:
         self.mode = mode
+        self.summary = ""
         self.proc: subprocess.Popen[str] | None = None
         self.emu: Any = None
         if mode == "process":
@@ -148,15 +150,11 @@ class Emulator:
                 bufsize=1,
             )
             assert self.proc.stdout is not None
-            cpu = REALTIME["cpu"]
-            others = set(os.sched_getaffinity(0)) - {cpu}
-            if cpu >= 0 and others:  # a real drive is another computer: off the loop's CPU too
-                for tid in os.listdir(f"/proc/{self.proc.pid}/task"):
-                    os.sched_setaffinity(int(tid), others)
             line = self.proc.stdout.readline()
             if not line.startswith("IMU "):
                 raise SystemExit(f"the emulator process did not start: {line!r}")
             self.imu_port = line.split(" ", 1)[1].strip()
+            self.detach_from_machine()
         else:
             import can
 
@@ -170,11 +168,27 @@ class Emulator:
             self.emu.start()
             self.imu_port = self.emu.imu_port
 
+    def detach_from_machine(self) -> None:
+        """A real drive is another computer with a CPU of its own: the emulator's threads (all
+        started by now) get SCHED_FIFO 10 below the loop's priority (a starved emulator drops
+        commands from its socket: fewer frames to receive make the loop's tick look lighter),
+        and stay off the loop's CPU when it is pinned (``--cpu``)."""
+        assert self.proc is not None
+        cpu, prio = REALTIME["cpu"], max(0, REALTIME["priority"] - 10)
+        others = set(os.sched_getaffinity(0)) - {cpu}
+        for tid in os.listdir(f"/proc/{self.proc.pid}/task"):
+            with contextlib.suppress(OSError):
+                if cpu >= 0 and others:
+                    os.sched_setaffinity(int(tid), others)
+                if prio > 0:
+                    os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(prio))
+
     def close(self) -> None:
         if self.proc is not None:
             assert self.proc.stdin is not None and self.proc.stdout is not None
             self.proc.stdin.close()
-            print("  " + self.proc.stdout.read().strip())
+            self.summary = self.proc.stdout.read().strip()
+            print("  " + self.summary)
             self.proc.wait(timeout=10)
         if self.emu is not None:
             self.emu.close()
@@ -558,6 +572,10 @@ def report_against_floor(loop: dict[str, Any], floor: Floor, py_floor: dict[str,
             f"{rt.get('realtime_priority')}, cpu {rt.get('realtime_cpu')}, memory locked "
             f"{bool(rt.get('realtime_memory_locked'))}, refused: {rt.get('realtime_refused') or 'nothing'}"
         )
+    if loop.get("emulator"):
+        print(f"{loop['emulator']} (the keep-alive's included), for the loop's {loop['ticks']} ticks")
+    if loop["status"] != "complete":
+        print(f"note: the loop's run ended {loop['status']}: {loop['reason']}")
     print("all of issue 13's targets met" if ok else "not every target met (see the NO rows)")
     return ok
 
@@ -649,6 +667,7 @@ def main() -> int:
                 results[name] = run_once(emu, ov, clock, Path(tmp) / name, probe, writer=writer)
             finally:
                 emu.close()
+            results[name]["emulator"] = emu.summary
         print(f"- {COLUMNS['floor']} ...", flush=True)
         results["floor"] = run_floor(args.seconds, probe)
     if not args.quick:
