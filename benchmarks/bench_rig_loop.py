@@ -85,6 +85,7 @@ from exo_cli.rig.machine import (
 ROOT = Path(__file__).resolve().parents[1]
 #: the [realtime] settings of the loop, the Python floor and cyclictest (set from the options)
 REALTIME: dict[str, Any] = {"priority": 80, "cpu": -1, "lock": True}
+EMULATOR_NICE = -10  #: the emulator process's threads (see Emulator.detach_from_machine)
 PROTOCOL = ROOT / "protocols" / "stoop-8s.toml"
 GROUP = "239.74.163.{}"
 CLEAR_S = 0.05  #: a tick this long after the end of a machine stall counts as clear of it
@@ -170,18 +171,19 @@ class Emulator:
 
     def detach_from_machine(self) -> None:
         """A real drive is another computer with a CPU of its own: the emulator's threads (all
-        started by now) get SCHED_FIFO 10 below the loop's priority (a starved emulator drops
-        commands from its socket: fewer frames to receive make the loop's tick look lighter),
-        and stay off the loop's CPU when it is pinned (``--cpu``)."""
+        started by now) get nice -10 (on a busy machine a starved emulator dropped a third of the
+        commands from its socket, and fewer frames to receive made the loop's tick look lighter;
+        at SCHED_FIFO it preempted the loop process's other threads while they held the
+        interpreter lock the loop then waited for: p99 lateness 1.7 ms instead of a few us), and
+        stay off the loop's CPU when it is pinned (``--cpu``)."""
         assert self.proc is not None
-        cpu, prio = REALTIME["cpu"], max(0, REALTIME["priority"] - 10)
+        cpu = REALTIME["cpu"]
         others = set(os.sched_getaffinity(0)) - {cpu}
         for tid in os.listdir(f"/proc/{self.proc.pid}/task"):
             with contextlib.suppress(OSError):
                 if cpu >= 0 and others:
                     os.sched_setaffinity(int(tid), others)
-                if prio > 0:
-                    os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(prio))
+                os.setpriority(os.PRIO_PROCESS, int(tid), EMULATOR_NICE)
 
     def close(self) -> None:
         if self.proc is not None:

@@ -10,6 +10,12 @@ from __future__ import annotations
 
 import threading
 
+#: how long a standing-by thread sleeps between two looks (hand_back wakes it at once). Long:
+#: every wake-up of another thread of the loop's process takes the interpreter lock, and a thread
+#: preempted while it holds it (normal scheduling, a busy machine) makes the SCHED_FIFO loop wait
+#: for the lock: measured, the loop's p99.9 lateness grew several-fold over the machine's floor
+STANDBY_S = 1.0
+
 
 class Handover:
     def __init__(self) -> None:
@@ -18,10 +24,11 @@ class Handover:
         self._idle = threading.Event()  #: set by the thread once it stands by
 
     def thread_may_receive(self) -> bool:
-        """The thread asks at the top of every pass; False: it stood by (up to 0.1 s) instead."""
+        """The thread asks at the top of every pass; False: it stood by (up to STANDBY_S, or until
+        :meth:`hand_back`) instead."""
         if not self._threaded.is_set():
             self._idle.set()
-            self._threaded.wait(0.1)
+            self._threaded.wait(STANDBY_S)
             return False
         self._idle.clear()
         # the loop may have taken over between the check and the clear: ask again

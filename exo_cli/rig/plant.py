@@ -100,6 +100,10 @@ POLLED_IO = True
 #: interpreter lock, a few ms). A frozen echo is still seen within max_counter_lag ticks plus
 #: this.
 INFLIGHT_S = 0.003
+#: the keep-alive and cue threads' longest sleep while there is nothing to do (the loop runs;
+#: a stop, a cue or close wakes them at once): each wake-up takes the interpreter lock, which the
+#: SCHED_FIFO loop may then have to wait for (exo_cli.rig.handover.STANDBY_S)
+IDLE_WAIT_S = 1.0
 
 
 def stderr_cue(text: str) -> None:
@@ -466,7 +470,7 @@ class RigPlant(Plant):
         long, while switched on (before the loop's first command, after a stop)."""
         perf = time.perf_counter
         while not self._closing.is_set():
-            if not self._keepalive_on.wait(0.05):
+            if not self._keepalive_on.wait(IDLE_WAIT_S):
                 continue
             link = self.link
             if link is None:
@@ -481,7 +485,7 @@ class RigPlant(Plant):
 
     def _cue_run(self) -> None:
         while not self._closing.is_set():
-            if not self._cue_event.wait(0.1):
+            if not self._cue_event.wait(IDLE_WAIT_S):
                 continue
             self._cue_event.clear()
             upto = self._cue_next
