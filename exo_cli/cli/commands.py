@@ -14,6 +14,7 @@ _MODULES = (
     "model_cmd",
     "inspect_cmd",
     "emulate_cmd",
+    "check_cmd",
     "sweep_cmd",
     "import_cmd",
     "export_cmd",

@@ -75,16 +75,69 @@ class LimitsConfig:
     max_motor_velocity_rad_s: float = param(
         NOMINAL_MOTOR_SPEED_RAD_S,
         "host-side clamp of every velocity_ref sent: the motor's nominal 1500 rpm [P], 0.22 m/s of cable",
-        unit="rad/s", gt=0, le=2 * NOMINAL_MOTOR_SPEED_RAD_S,
+        unit="rad/s",
+        gt=0,
+        le=2 * NOMINAL_MOTOR_SPEED_RAD_S,
     )
     max_motor_current_a: float = param(
         5.0,
         "[E] host-side clamp of every current_ref sent: about 3x the 1.5 A that 200 N needs at the "
         "exo end (design/plant.md), far under the 15-22 A peak that could pull past 1500 N",
-        unit="A", gt=0, le=22,
+        unit="A",
+        gt=0,
+        le=22,
     )
     startup_timeout_s: float = param(
         0.5, "the drive must answer and the IMU stream within this at start-up", unit="s", gt=0, le=10
+    )
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """``[drive]``: how this rig's drive is wired. rig-interface.md ("Directions"): positive
+    ``velocity_ref``, ``velocity``, ``current_ref`` and ``current`` wind cable onto the pulley
+    (raise the tension); "a rig wired the other way round is configured in the rig file, never by
+    changing the controller"."""
+
+    direction: int = param(
+        1,
+        "rig-interface.md Directions: +1 the drive's positive shaft direction winds cable in (the "
+        "contract); -1 it pays cable out, and the host negates velocity_ref, current_ref, velocity, "
+        "current and position at the wire (cable_force keeps its sign: positive in tension)",
+        unit="1",
+    )
+
+    def __post_init__(self) -> None:
+        if self.direction not in (1, -1):
+            raise ConfigError(f"drive.direction must be 1 or -1, not {self.direction}")
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    """``[realtime]``: the scheduling of the control loop's thread (issue 13). Applied to that
+    thread alone while the loop runs (``exo_cli.run.realtime``); where the system refuses, the
+    trial runs without it, one line says so, and ``/timing`` records what was applied."""
+
+    priority: int = param(
+        80,
+        "SCHED_FIFO priority of the loop thread, 0 = normal scheduling; 80 is cyclictest's usual "
+        "measuring priority (rt-tests), above the normal tasks and below the kernel's top watchdogs",
+        unit="1",
+        ge=0,
+        le=99,
+    )
+    cpu: int = param(
+        -1,
+        "the CPU the loop thread is pinned to (the writer process and the other threads are moved "
+        "off it); -1 = any. Best an isolated CPU (isolcpus=, nohz_full=) on the lab PC",
+        unit="1",
+        ge=-1,
+        le=4095,
+    )
+    lock_memory: bool = param(
+        True,
+        "mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) while the loop runs: what the process has "
+        "touched stays in memory, no page faults to disk in a tick",
     )
 
 
@@ -96,6 +149,8 @@ class RigConfig:
     imu: ImuConfig
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     load_cell: LoadCellConfig = field(default_factory=LoadCellConfig)
+    drive: DriveConfig = field(default_factory=DriveConfig)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import gc
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -42,6 +43,7 @@ from exo_cli.plant.base import (
     new_sensors,
 )
 from exo_cli.protocol.schema import TimingConfig
+from exo_cli.run import realtime as realtime_mod
 from exo_cli.run.clock import RealTimeClock, SimClock
 from exo_cli.run.cues import clock_params, cue_at, rest_at
 from exo_cli.run.lateness import LatenessStats
@@ -190,7 +192,11 @@ class ControlLoop:
         wall0 = time.perf_counter()
         k = 0
         n_stopped = 0
+        rt: realtime_mod.Applied | None = None
         try:
+            if realtime:
+                rt = self._apply_realtime()  # before start(): it checks for fresh frames after itself
+                self._record_realtime(rt)
             plant.start()
             clock.start()
             if writer is not None and not realtime:
@@ -283,6 +289,8 @@ class ControlLoop:
             try:
                 plant.safe_stop()
             finally:
+                if rt is not None:
+                    rt.restore()
                 gc.enable()
                 gc.unfreeze()
         rows = np.minimum(end_tick, self.buffer.count)
@@ -352,6 +360,32 @@ class ControlLoop:
         why = writer.error or f"the writer is {behind_s:.1f} s behind and the sample buffer is full"
         self.request_stop(sup.WRITER_FAILED, f"the trial file could not be written ({why})")
         return self.buffer.room()
+
+    def _apply_realtime(self) -> realtime_mod.Applied:
+        """The plant's ``[realtime]`` settings (its ``realtime`` attribute; none: normal
+        scheduling) on this thread (``exo_cli.run.realtime``; undone after the run)."""
+        cfg = getattr(self.plant, "realtime", None)
+        spin_s = getattr(self.clock, "spin_ns", 0) * 1e-9
+        if cfg is None:
+            return realtime_mod.apply(0, -1, False)
+        return realtime_mod.apply(
+            cfg.priority, cfg.cpu, cfg.lock_memory, spin_s=spin_s, period_s=1.0 / self.timing.rate_hz
+        )
+
+    def _record_realtime(self, rt: realtime_mod.Applied) -> None:
+        """What was applied, as ``/timing`` attributes before the first tick; one line for the
+        operator if the system refused any of it."""
+        if self.writer is not None:
+            for b in range(self.batch):
+                self.writer.set_group_attrs(b, "timing", rt.attrs())
+        msg = rt.message
+        if msg is not None:
+            where = getattr(self.plant, "source", "")
+            line = f"{where}: {msg}" if where else msg
+            if self.on_event is not None:
+                self.on_event(None, 0.0, 0, "realtime", line)
+            else:
+                sys.stderr.write(line + "\n")
 
     def _stop(
         self,
