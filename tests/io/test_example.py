@@ -43,6 +43,7 @@ def test_units_are_converted(imported: Path) -> None:
     t_src = (raw["t_ms"].to_numpy() - raw["t_ms"].iloc[0]) / 1e3
     with h5py.File(imported, "r") as f:
         sig = {k: f["signals"][k][()] for k in f["signals"]}
+        precision = {k: float(f["signals"][k].attrs.get("precision", 0.0)) for k in f["signals"]}
         assert f["signals/force"].attrs["source_column"] == "loadcell_V"
         assert f["signals/trunk_acceleration"].attrs["estimated"].startswith("d2(trunk_angle)")
         assert f.attrs["subject"] == "P02" and f.attrs["rate_hz"] == 250.0
@@ -50,11 +51,12 @@ def test_units_are_converted(imported: Path) -> None:
     np.testing.assert_allclose(np.diff(sig["time"]), 1 / 250.0, rtol=1e-9)
     # the trial's samples are the source's, converted, at the uniform grid's times
     force = np.interp(sig["time"], t_src, 100.0 * (raw["loadcell_V"].to_numpy() - 0.012))
-    np.testing.assert_allclose(sig["force"], force, atol=1e-9)
+    # stored rounded to each channel's precision (trial-format.md "Storage"): at most half of it off
+    np.testing.assert_allclose(sig["force"], force, atol=0.5 * precision["force"] + 1e-12)
     angle = np.interp(sig["time"], t_src, np.radians(raw["imu_pitch_deg"].to_numpy()))
-    np.testing.assert_allclose(sig["trunk_angle"], angle, atol=1e-12)
+    np.testing.assert_allclose(sig["trunk_angle"], angle, atol=0.5 * precision["trunk_angle"] + 1e-12)
     current = np.interp(sig["time"], t_src, raw["motor_I_mA"].to_numpy() / 1e3)
-    np.testing.assert_allclose(sig["motor_current"], current, atol=1e-12)
+    np.testing.assert_allclose(sig["motor_current"], current, atol=0.5 * precision["motor_current"] + 1e-12)
     assert np.all(np.isnan(sig["velocity_ref"]))  # not in the log
     assert set(np.unique(sig["cycle"])) == {-1, 0, 1, 2}
 

@@ -84,6 +84,9 @@ class _StuckWriter:
     def drain_if_due(self) -> None:
         pass
 
+    def set_group_attrs(self, b: int, group: str, attrs: Any) -> None:
+        pass
+
     def make_room(self, row: int, timeout_s: float) -> bool:
         raise AssertionError("a real-time loop must not wait for its writer")
 
