@@ -272,7 +272,7 @@ def reproduce(
     progress: Callable[[str], None] | None = None,
 ) -> ReproduceResult:
     from exo_cli.analysis import analyze_files
-    from exo_cli.cli.plot_cmd import plot_figures
+    from exo_cli.figures.output import plot_figures
     from exo_cli.models.report import model_results
     from exo_cli.protocol import load_protocol
     from exo_cli.run.session import SessionOptions, run_session

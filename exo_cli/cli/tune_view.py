@@ -173,8 +173,8 @@ def bode_loops(t: PlantTuning | None) -> list[tuple[str, Any]]:
 
 
 def draw_bode(folder: Path, t: PlantTuning | None, *, force: bool) -> None:
-    from exo_cli.cli.plot_cmd import _save
     from exo_cli.figures.loop_figs import BODE_FIGURE, loop_bode
+    from exo_cli.figures.output import save_figure as _save
     from exo_cli.figures.registry import FigureContext
 
     loops = bode_loops(t)
