@@ -14,9 +14,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from exo_cli.errors import ExoError
 from exo_cli.figures.registry import FigureContext, register
 from exo_cli.figures.style import axis_label, new_figure, publication_style, save_figure
+from exo_cli.figures.trial_figs import FigureUnavailableError
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -38,7 +38,7 @@ def _pair(ctx: FigureContext) -> tuple[Signals, Signals, list[int]]:
             if t is not r and t.path.name == name:
                 cyc = sorted(int(c) for c in np.unique(t.signals["cycle"]) if c >= 0)
                 return t.signals, r.signals, cyc
-    raise ExoError("the twin figures need a recorded trial and its replay (a file whose replay_of names it).")
+    raise FigureUnavailableError("it needs a recorded trial and its replay (a file whose replay_of names it).")
 
 
 def _cycle_slice(sig: Signals, cycle: int) -> np.ndarray:

@@ -317,6 +317,21 @@ class SafetyConfig:
         ge=0,
         le=200,
     )
+    tare_max_motion_rad: float = param(
+        5 * DEG,
+        "the trunk angle may span at most this during the upright tare (IMU noise 0.05-0.2 deg RMS and a "
+        "slow fusion error, design/plant.md, stay well inside it): else the drive is not enabled",
+        unit="rad",
+        gt=0,
+        le=0.5,
+    )
+    tare_max_angle_rad: float = param(
+        20 * DEG,
+        "... and its mean must be within this of 0 (upright; the IMU mounting offset is 0-2 deg): else not upright",
+        unit="rad",
+        gt=0,
+        le=1.0,
+    )
     max_takeup_m: float = param(
         0.05, "... and reeling in more cable than this without force: broken or unhooked cable", unit="m", gt=0, le=1
     )

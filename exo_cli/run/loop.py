@@ -257,6 +257,16 @@ class ControlLoop:
                         tare.finish()
                         tare.apply(sensors)
                         controller.reset()
+                        # a subject who moved or was not upright gives a wrong zero: no enable
+                        if supervisor.check_tare(tare.angle_zero_rad, tare.angle_range_rad):
+                            for bad in np.flatnonzero(supervisor.codes):
+                                b = int(bad)
+                                if not stopped[b]:
+                                    code = int(supervisor.codes[b])
+                                    reason = sup.describe(code, float(supervisor.detail[b]))
+                                    self._stop(b, k, k * dt, code, reason, stops, stopped, end_tick)
+                            supervisor.codes[:] = sup.OK
+                            n_stopped = int(stopped.sum())
                         self._event(None, k * dt, k, "tare", "upright tare done; drive enabled")
                     controller.step(sensors, (k - tare_ticks) / ramp_ticks, commands, k * dt)
                 if n_stopped:

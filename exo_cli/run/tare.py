@@ -28,12 +28,23 @@ class Tare:
         self.angle_zero_rad = np.zeros(batch)
         self.force_offset_n = np.zeros(batch)
         self.first_force_offset_n = np.zeros(batch)
+        #: the lowest and highest angle seen in the window (is the subject still and upright?)
+        self.angle_min_rad = np.full(batch, np.inf)
+        self.angle_max_rad = np.full(batch, -np.inf)
         self.done = False
 
     def add(self, sensors: np.ndarray) -> None:
-        self.sum_angle += sensors[:, S_TRUNK_ANGLE]
+        angle = sensors[:, S_TRUNK_ANGLE]
+        self.sum_angle += angle
         self.sum_force += sensors[:, S_FORCE]
+        np.minimum(self.angle_min_rad, angle, out=self.angle_min_rad)
+        np.maximum(self.angle_max_rad, angle, out=self.angle_max_rad)
         self.n += 1
+
+    @property
+    def angle_range_rad(self) -> np.ndarray:
+        """How far the trunk moved during the window (0 before any sample)."""
+        return np.where(self.n > 0, self.angle_max_rad - self.angle_min_rad, 0.0)
 
     def finish(self) -> None:
         if self.n:

@@ -58,6 +58,8 @@ IMU_IMPLAUSIBLE = 13
 LOAD_CELL_DISAGREES = 14
 CABLE_TAKEUP = 15
 FORCE_JUMP = 16
+TARE_NOT_STILL = 17
+TARE_NOT_UPRIGHT = 18
 
 KINDS = {
     FORCE_LIMIT: "safety-stop",
@@ -76,6 +78,8 @@ KINDS = {
     LOAD_CELL_DISAGREES: "sensor-fault",
     CABLE_TAKEUP: "safety-stop",
     FORCE_JUMP: "safety-stop",
+    TARE_NOT_STILL: "safety-stop",
+    TARE_NOT_UPRIGHT: "safety-stop",
 }
 
 # limit columns
@@ -266,6 +270,16 @@ def describe(code: int, value: float) -> str:
         return f"cable force changed by {value:.0f} N in one tick: cable slipped or broke, or load-cell fault"
     if code == CABLE_TAKEUP:
         return f"motor reeled in {value * 1e3:.0f} mm of cable without force: broken or unhooked cable"
+    if code == TARE_NOT_STILL:
+        return (
+            f"the trunk moved {math.degrees(value):.1f} deg during the upright tare: its zero would be wrong; "
+            "the drive was not enabled (stand upright and still, then start again)"
+        )
+    if code == TARE_NOT_UPRIGHT:
+        return (
+            f"the IMU read {math.degrees(value):.1f} deg during the upright tare: the subject was not upright "
+            "(or the IMU is mounted wrong); the drive was not enabled"
+        )
     if code == WRITER_FAILED:
         return "the trial file could not be written"
     if code == INTERRUPT:
@@ -290,6 +304,21 @@ class Supervisor:
         self.v = np.zeros((self.batch, N_VSTATE))
         self.codes = np.zeros(self.batch, dtype=np.int64)
         self.detail = np.zeros(self.batch)
+        self.tare_max_motion_rad = np.array([s.tare_max_motion_rad for s in safety])
+        self.tare_max_angle_rad = np.array([s.tare_max_angle_rad for s in safety])
+
+    def check_tare(self, angle_mean_rad: np.ndarray, angle_range_rad: np.ndarray) -> int:
+        """At the end of the upright tare, before the drive is enabled: a trunk that moved
+        during it, or was not upright, would give a wrong zero of the assistance law (F = K
+        sin(theta)). Sets ``codes`` and ``detail`` like :meth:`check`; returns how many failed."""
+        self.codes[:] = OK
+        moved = angle_range_rad > self.tare_max_motion_rad
+        bent = np.abs(angle_mean_rad) > self.tare_max_angle_rad
+        self.codes[bent] = TARE_NOT_UPRIGHT
+        self.detail[bent] = angle_mean_rad[bent]
+        self.codes[moved] = TARE_NOT_STILL
+        self.detail[moved] = angle_range_rad[moved]
+        return int(np.count_nonzero(moved | bent))
 
     @staticmethod
     def limits_row(s: SafetyConfig, rate_hz: float, tr: TransmissionConfig) -> np.ndarray:
