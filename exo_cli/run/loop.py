@@ -222,13 +222,7 @@ class ControlLoop:
                     self._external_stop = None
                     n_stopped = int(stopped.sum())
                 if n_bad:
-                    for bad in np.flatnonzero(supervisor.codes):
-                        b = int(bad)
-                        if not stopped[b]:
-                            code = int(supervisor.codes[b])
-                            reason = sup.describe(code, float(supervisor.detail[b]))
-                            self._stop(b, k, k * dt, code, reason, stops, stopped, end_tick)
-                    n_stopped = int(stopped.sum())
+                    n_stopped = self._stop_flagged(k, k * dt, stops, stopped, end_tick)
                 rest_j, rest_w = rest_at(k, cue_clock) if rests else (-1, 0.0)
                 if k < tare_ticks:
                     tare.add(sensors)
@@ -259,14 +253,8 @@ class ControlLoop:
                         controller.reset()
                         # a subject who moved or was not upright gives a wrong zero: no enable
                         if supervisor.check_tare(tare.angle_zero_rad, tare.angle_range_rad):
-                            for bad in np.flatnonzero(supervisor.codes):
-                                b = int(bad)
-                                if not stopped[b]:
-                                    code = int(supervisor.codes[b])
-                                    reason = sup.describe(code, float(supervisor.detail[b]))
-                                    self._stop(b, k, k * dt, code, reason, stops, stopped, end_tick)
+                            n_stopped = self._stop_flagged(k, k * dt, stops, stopped, end_tick)
                             supervisor.codes[:] = sup.OK
-                            n_stopped = int(stopped.sum())
                         self._event(None, k * dt, k, "tare", "upright tare done; drive enabled")
                     controller.step(sensors, (k - tare_ticks) / ramp_ticks, commands, k * dt)
                 if n_stopped:
@@ -396,6 +384,19 @@ class ControlLoop:
                 self.on_event(None, 0.0, 0, "realtime", line)
             else:
                 sys.stderr.write(line + "\n")
+
+    def _stop_flagged(
+        self, k: int, t: float, stops: list[Stop | None], stopped: np.ndarray, end_tick: np.ndarray
+    ) -> int:
+        """Stop every plant the supervisor flagged (its ``codes``) that is not stopped yet, each
+        with its reason; returns how many plants are stopped now."""
+        sv = self.supervisor
+        for bad in np.flatnonzero(sv.codes):
+            b = int(bad)
+            if not stopped[b]:
+                code = int(sv.codes[b])
+                self._stop(b, k, t, code, sup.describe(code, float(sv.detail[b])), stops, stopped, end_tick)
+        return int(stopped.sum())
 
     def _stop(
         self,
