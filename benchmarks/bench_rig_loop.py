@@ -10,12 +10,22 @@ ticks later than 1 ms per 10 000 <= floor + 2, tick compute p99 <= 150 us, mean 
 0.05 % of 1 kHz. cyclictest skips the periods a stall swallowed while the loop runs every missed
 tick, so the late ticks are also given counted its way (runs of late ticks, once each).
 
+The LSL outlet (issue 14): ``--pairs N`` runs the production loop without and with the trial's
+LSL outlet (``SessionOptions(stream=True)``: the outlet lives in the writer process and pushes
+each drain's rows there), alternated N times so that each pair meets about the same machine,
+with a receiver in another process pulling every sample (``--serve-inlet``). Per pair: ticks
+later than 1 ms per 10 000 without and with (target: within 1 of each other) and tick compute
+p99 without and with (target: within 10 us). LSL is kept to this machine (``LSLAPICFG``:
+tests/stream/lsl_api_local.cfg unless set). The floor table is the first pair's loop without
+the outlet.
+
 As root, the benchmark runs itself in a loopback-only network namespace (``unshare --net``, the
 multicast route on ``lo``; ``--netns no`` to stay): udp_multicast on a machine with a network
 route hands every frame to the network card too, which on a virtual machine costs each send tens
 to hundreds of microseconds (``benchmarks/bench_can_interfaces.py`` measures both).
 
-Older columns, kept (not with ``--quick``):
+Older columns, kept (not with ``--quick``; one pair without and with the outlet unless
+``--pairs`` says otherwise):
 
 The real path: ``run_session`` with a :class:`~exo_cli.rig.plant.RigPlant` (CAN over python-can,
 the IMU over a pseudo-terminal), so the loop is ``ControlLoop`` with its ``RealTimeClock``
@@ -50,8 +60,9 @@ is 1 s, and the drive-not-following check needs 5 s of error (a freeze longer th
 stopped a run).  Everything else is the production path. Not a test; prints figures.
 
 Usage: ``python benchmarks/bench_rig_loop.py [--seconds 60] [--emulator process|thread] [--quick]
-[--priority 80] [--cpu -1] [--no-lock] [--probe] [--netns auto|no]`` (``--quick``: cyclictest, the
-production loop and the empty tick only; ``--cpu N`` pins the loop, and moves the emulator off N).
+[--pairs N] [--priority 80] [--cpu -1] [--no-lock] [--probe] [--netns auto|no]`` (``--quick``:
+cyclictest, the production loop and the empty tick only, plus the loop with the outlet when
+``--pairs`` is given; ``--cpu N`` pins the loop, and moves the emulator and the receiver off N).
 """
 
 from __future__ import annotations
@@ -235,9 +246,50 @@ class NaiveSleepClock:
         return max(0.0, time.perf_counter() - (self.t0 + k * self.dt))
 
 
+# --- the receiver of the LSL outlet ---------------------------------------------------------
+def off_loop_cpu() -> None:
+    """Keep this process off the loop's CPU when the loop is pinned (``--cpu``)."""
+    cpu = REALTIME["cpu"]
+    others = set(os.sched_getaffinity(0)) - {cpu}
+    if cpu >= 0 and others:
+        os.sched_setaffinity(0, others)
+
+
+def serve_inlet(name: str) -> int:
+    """A receiver in its own process (LabRecorder's part): every sample of ``name`` until the
+    stream ends; prints how many arrived."""
+    from exo_cli.stream.clock import import_pylsl
+
+    off_loop_cpu()  # before pylsl starts its threads: they inherit the affinity
+    pylsl = import_pylsl()
+    found = pylsl.resolve_byprop("name", name, timeout=60)
+    if not found:
+        print("inlet: no stream", flush=True)
+        return 1
+    inlet = pylsl.StreamInlet(found[0], max_buflen=60, recover=False)
+    inlet.open_stream(timeout=10)
+    n = 0
+    try:  # pulls that do not wait: pylsl drops what a pull had gathered when the outlet goes away
+        while True:
+            _, ts = inlet.pull_chunk(timeout=0.0, max_samples=100_000)
+            n += len(ts)
+            if not ts:
+                time.sleep(0.02)
+    except pylsl.util.LostError:
+        pass
+    print(f"inlet: {n} samples received", flush=True)
+    return 0
+
+
 # --- one run ---------------------------------------------------------------------------------
 def run_once(
-    emu: Emulator, ov: dict[str, Any], clock_cls: Any, out: Path, probe: Any, writer: str = "auto"
+    emu: Emulator,
+    ov: dict[str, Any],
+    clock_cls: Any,
+    out: Path,
+    probe: Any,
+    writer: str = "auto",
+    stream: bool = False,
 ) -> dict[str, Any]:
     import exo_cli.run.session as session
     from exo_cli.protocol import load_protocol
@@ -261,13 +313,34 @@ def run_once(
     plant.open()
     saved = session.RealTimeClock  # type: ignore[attr-defined]
     session.RealTimeClock = clock_cls  # type: ignore[attr-defined]
+    receiver = None
+    if stream:
+        cmd = [sys.executable, __file__, "--serve-inlet", f"exo-{proto.name}-{subj.id}", "--cpu", str(REALTIME["cpu"])]
+        receiver = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    # no stream_wait_s: the loop starts as promptly as without the outlet (a delay between opening
+    # the rig and the first enable changes what the emulator does); the receiver joins a moment
+    # after the start (what it received is printed against the file's rows)
+    opts = SessionOptions(out=out, force=True, writer=writer, stream=stream)
     ru0 = resource.getrusage(resource.RUSAGE_SELF)
+    res = None
+    inlet = ""
     try:
-        res = run_session(proto, [subj], SessionOptions(out=out, force=True, writer=writer), plant=plant)
+        res = run_session(proto, [subj], opts, plant=plant)
     finally:
         session.RealTimeClock = saved  # type: ignore[attr-defined]
         plant.close()
+        if receiver is not None:
+            assert receiver.stdout is not None
+            try:
+                receiver.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                receiver.kill()
+                receiver.wait()
+            rows = res.outcomes[0].rows if res else "?"
+            inlet = (receiver.stdout.read().strip() or "inlet: no output") + f" (of {rows} rows in the file)"
+            print("  " + inlet)
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
+    assert res is not None
     o = res.outcomes[0]
     n = int(o.rows)
     tim = res.buffer.data["timing"][0, :n]
@@ -282,6 +355,7 @@ def run_once(
         "reason": o.reason,
         "realtime": applied or attrs,
         "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
+        "inlet": inlet,
     }
 
 
@@ -398,10 +472,17 @@ def fmt_us(x: float) -> str:
 
 COLUMNS = {
     "loop": "loop (production)",
+    "stream": "with the LSL outlet",
     "thread": "writer in a thread",
     "naive": "naive sleep(dt)",
     "floor": "empty tick (floor)",
 }
+
+
+def column(name: str) -> str:
+    """The heading of run ``name`` (``loop 2``: the second pair's loop without the outlet)."""
+    base, _, k = name.partition(" ")
+    return COLUMNS[base] + (f" #{k}" if k else "")
 
 
 def report(results: dict[str, dict[str, Any]]) -> None:
@@ -418,7 +499,7 @@ def report(results: dict[str, dict[str, Any]]) -> None:
         row("  against the loop", cells)
 
     print()
-    row("", [COLUMNS[n] for n in names], "target")
+    row("", [column(n) for n in names], "target")
     for key, label, target in (
         ("median", "lateness median", ""),
         ("p99", "lateness p99", "<= 200 us"),
@@ -459,7 +540,7 @@ def report(results: dict[str, dict[str, Any]]) -> None:
     )
     for n, r in results.items():
         if r["status"] != "complete":
-            print(f"note: the {COLUMNS[n]} run ended {r['status']}: {r['reason']}")
+            print(f"note: the {column(n)} run ended {r['status']}: {r['reason']}")
     floor = results.get("floor")
     if floor is not None and (floor["p99"] > 200e-6 or floor["late_1ms"] / floor["ticks"] * 1e4 > 1):
         print("note: an empty tick already misses the targets on this machine: it cannot host them.")
@@ -582,6 +663,64 @@ def report_against_floor(loop: dict[str, Any], floor: Floor, py_floor: dict[str,
     return ok
 
 
+def pair_names(pairs: int) -> list[tuple[str, str]]:
+    """The runs of each pair without and with the outlet: (``loop``, ``stream``), (``loop 2``, ...)."""
+    return [("loop", "stream") if k == 1 else (f"loop {k}", f"stream {k}") for k in range(1, pairs + 1)]
+
+
+def report_pairs(results: dict[str, dict[str, Any]], pairs: int) -> bool:
+    """The issue-14 table: each pair's loop without and with the LSL outlet; True when every pair
+    meets both targets."""
+    w = 16
+    print(
+        f"\nthe LSL outlet, pair by pair (runs alternated: without, with, without, ...)\n"
+        f"{'':34s}{'without':>{w}s}{'with outlet':>{w}s}{'with - without':>{w}s}   {'target':16s} met"
+    )
+    ok = True
+    for k, (a, b) in enumerate(pair_names(pairs), 1):
+        lo, st = results[a], results[b]
+        per_lo, per_st = (1e4 * r["late_1ms"] / r["ticks"] for r in (lo, st))
+        late_ok = abs(per_st - per_lo) <= 1.0
+        comp_ok = abs(st["compute_p99"] - lo["compute_p99"]) <= 10e-6
+        ok = ok and late_ok and comp_ok
+        rows = [
+            (
+                "later than 1 ms / 10 000",
+                f"{per_lo:.1f}",
+                f"{per_st:.1f}",
+                f"{per_st - per_lo:+.1f}",
+                "within 1",
+                late_ok,
+            ),
+            (
+                "tick compute p99",
+                us(lo["compute_p99"]),
+                us(st["compute_p99"]),
+                f"{(st['compute_p99'] - lo['compute_p99']) * 1e6:+.0f} us",
+                "within 10 us",
+                comp_ok,
+            ),
+            ("tick compute median", us(lo["compute_median"]), us(st["compute_median"]), "", "", None),
+            ("lateness p99", us(lo["p99"]), us(st["p99"]), f"{(st['p99'] - lo['p99']) * 1e6:+.0f} us", "", None),
+            ("lateness p99.9", us(lo["p999"]), us(st["p999"]), f"{(st['p999'] - lo['p999']) * 1e6:+.0f} us", "", None),
+        ]
+        pad = " " * len(f"pair {k}: ")
+        for i, (label, x, y, d, target, met) in enumerate(rows):
+            mark = "" if met is None else ("yes" if met else "NO")
+            head = f"pair {k}: " if i == 0 else pad
+            print(f"{head + label:34s}{x:>{w}s}{y:>{w}s}{d:>{w}s}   {target:16s} {mark}")
+        print(f"{pad}receiver: {st.get('inlet') or '-'}")
+        for name, r in ((a, lo), (b, st)):
+            if r["status"] != "complete":
+                print(f"note: the {column(name)} run ended {r['status']}: {r['reason']}")
+    print(
+        "the outlet met issue 14's targets in every pair"
+        if ok
+        else "the outlet did not meet issue 14's targets in every pair (see the NO rows)"
+    )
+    return ok
+
+
 def in_netns() -> bool:
     """True when this process is in a network namespace with no route but loopback."""
     try:
@@ -607,7 +746,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--emulator", choices=("process", "thread"), default="process")
-    ap.add_argument("--quick", action="store_true", help="the production loop and the floor only")
+    ap.add_argument(
+        "--quick", action="store_true", help="the production loop and the floors only (and the --pairs, if given)"
+    )
+    ap.add_argument(
+        "--pairs",
+        type=int,
+        default=None,
+        help="runs of the loop without and with the LSL outlet, alternated (default 1, with --quick 0)",
+    )
     ap.add_argument(
         "--probe",
         action="store_true",
@@ -627,9 +774,17 @@ def main() -> int:
     ap.add_argument("--serve-emulator", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--channel", default="", help=argparse.SUPPRESS)
     ap.add_argument("--overrides", default="{}", help=argparse.SUPPRESS)
+    ap.add_argument("--serve-inlet", default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    os.environ.setdefault("LSLAPICFG", str(ROOT / "tests" / "stream" / "lsl_api_local.cfg"))
     if args.serve_emulator:
         return serve_emulator(args)
+    if args.serve_inlet:
+        REALTIME.update(cpu=args.cpu)
+        return serve_inlet(args.serve_inlet)
+    pairs = args.pairs if args.pairs is not None else (0 if args.quick else 1)
+    if pairs < 0:
+        ap.error("--pairs must be 0 or more")
     if args.netns == "auto" and args.emulator == "process" and not in_netns():
         rc = reexec_in_netns()
         if rc is not None:
@@ -657,6 +812,9 @@ def main() -> int:
         print(f"  {err}: the stall probe instead")
         floor = probe_floor(args.seconds, cpu=args.cpu, priority=args.priority)
     runs = [("loop", recording_clock(), "auto")]
+    for a, b in pair_names(pairs):  # alternated, so that each pair meets about the same machine
+        runs += [] if a == "loop" else [(a, recording_clock(), "auto")]
+        runs += [(b, recording_clock(), "auto")]
     if not args.quick:
         runs += [("thread", recording_clock(), "thread"), ("naive", NaiveSleepClock, "auto")]
     results: dict[str, dict[str, Any]] = {}
@@ -665,8 +823,16 @@ def main() -> int:
         for name, clock, writer in runs:
             emu = Emulator(args.emulator, ov)
             try:
-                print(f"- {COLUMNS[name]} ...", flush=True)
-                results[name] = run_once(emu, ov, clock, Path(tmp) / name, probe, writer=writer)
+                print(f"- {column(name)} ...", flush=True)
+                results[name] = run_once(
+                    emu,
+                    ov,
+                    clock,
+                    Path(tmp) / name.replace(" ", "_"),
+                    probe,
+                    writer=writer,
+                    stream=name.startswith("stream"),
+                )
             finally:
                 emu.close()
             results[name]["emulator"] = emu.summary
@@ -675,6 +841,8 @@ def main() -> int:
     if not args.quick:
         report(results)
     report_against_floor(results["loop"], floor, results.get("floor"))
+    if pairs:
+        report_pairs(results, pairs)
     return 0
 
 
