@@ -342,9 +342,8 @@ def run_once(
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
     assert res is not None
     o = res.outcomes[0]
-    n = int(o.rows)
-    tim = res.buffer.data["timing"][0, :n]
-    period, compute, late = tim[:, 0], tim[:, 1], tim[:, 2]
+    period, compute, late = read_timing(o.path, int(o.rows))
+    n = late.size
     t0 = clock_cls.started[-1]
     dt = 1.0 / proto.body.timing.rate_hz
     deadlines = t0 + np.arange(n) * dt
@@ -357,6 +356,18 @@ def run_once(
         "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
         "inlet": inlet,
     }
+
+
+def read_timing(path: Path, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every tick's period, compute and lateness (s) from the trial file's /timing: the session's
+    ring holds only the last RING_ROWS rows (32 768, less than a 60 s run)."""
+    from exo_cli.trial.reader import load_trial
+
+    tim = load_trial(path).timing
+    if tim is None:
+        raise SystemExit(f"{path}: the trial file has no /timing group")
+    period, compute, late = (np.asarray(tim[k], dtype=np.float64)[:rows] for k in ("period", "compute", "lateness"))
+    return period, compute, late
 
 
 def rt_applied(path: Path) -> dict[str, Any]:
