@@ -45,9 +45,9 @@ def make_inputs(folder: Path, n_files: int) -> str:
     has_run = subprocess.run([*exo(), "run-trial", "--help"], capture_output=True).returncode == 0
     if has_run and protocol.exists():
         res = subprocess.run(
-            [*exo(), "run-trial", str(protocol), "--subject", "all", "--out", str(seed_dir),
-             "--quiet"],
-            capture_output=True, text=True,
+            [*exo(), "run-trial", str(protocol), "--subject", "all", "--out", str(seed_dir), "--quiet"],
+            capture_output=True,
+            text=True,
         )
         if res.returncode == 0 and list(seed_dir.glob("*.h5")):
             source = "exo run-trial (simulated plant), copied"
@@ -100,8 +100,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--files", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--untuned", action="store_true", help="also measure without allocator "
-                    "tuning (in a child process)")
+    ap.add_argument("--untuned", action="store_true", help="also measure without allocator tuning (in a child process)")
     ap.add_argument("--inner", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.inner:  # child: library comparison only, print the ratio
@@ -116,39 +115,41 @@ def main() -> None:
         source = make_inputs(folder, args.files)
         paths = sorted((folder / "trials").glob("*.h5"))
         size_mb = sum(p.stat().st_size for p in paths) / 1e6
-        print(f"inputs: {len(paths)} files, {size_mb:.0f} MB, from {source} "
-              f"(made in {time.perf_counter() - t0:.1f} s)")
+        print(f"inputs: {len(paths)} files, {size_mb:.0f} MB, from {source} (made in {time.perf_counter() - t0:.1f} s)")
         t_h5, t_an = compare(paths, args.repeats)
         samples = read_h5py(paths) // len(CHANNELS)
         best_h5, best_an = min(t_h5), min(t_an)
         ratios = [a / b for a, b in zip(t_h5, t_an, strict=True)]
         print(f"samples per channel: {samples} ({samples / len(paths):.0f} per file)")
-        print(f"h5py alone (6 datasets + attrs + events): best {best_h5:.3f} s, "
-              f"{len(paths) / best_h5:.0f} files/s")
-        print(f"analyze_files (library):                 best {best_an:.3f} s, "
-              f"{len(paths) / best_an:.0f} files/s")
+        print(f"h5py alone (6 datasets + attrs + events): best {best_h5:.3f} s, {len(paths) / best_h5:.0f} files/s")
+        print(f"analyze_files (library):                 best {best_an:.3f} s, {len(paths) / best_an:.0f} files/s")
         verdict = "PASS" if best_h5 / best_an >= 0.5 else "FAIL"
-        print(f"throughput ratio analyze / h5py-alone: {best_h5 / best_an:.2f} (best of "
-              f"{args.repeats}), median of pairs {statistics.median(ratios):.2f}, range "
-              f"{min(ratios):.2f}-{max(ratios):.2f}; target >= 0.50: {verdict}")
+        print(
+            f"throughput ratio analyze / h5py-alone: {best_h5 / best_an:.2f} (best of "
+            f"{args.repeats}), median of pairs {statistics.median(ratios):.2f}, range "
+            f"{min(ratios):.2f}-{max(ratios):.2f}; target >= 0.50: {verdict}"
+        )
 
         t0 = time.perf_counter()
-        res = subprocess.run([*exo(), "analyze", str(folder / "trials"), "--json"],
-                             capture_output=True, text=True)
+        res = subprocess.run([*exo(), "analyze", str(folder / "trials"), "--json"], capture_output=True, text=True)
         t_cli = time.perf_counter() - t0
         ok = "ok" if res.returncode == 0 else f"exit {res.returncode}"
-        print(f"exo analyze DIR --json (subprocess, once, start-up included): {t_cli:.3f} s "
-              f"({ok}); ratio to h5py-alone in-process: {best_h5 / t_cli:.2f}")
+        print(
+            f"exo analyze DIR --json (subprocess, once, start-up included): {t_cli:.3f} s "
+            f"({ok}); ratio to h5py-alone in-process: {best_h5 / t_cli:.2f}"
+        )
 
         if args.untuned:
             env = dict(os.environ, EXO_NO_MALLOC_TUNING="1")
             out = subprocess.run(
-                [sys.executable, __file__, "--inner", str(folder / "trials"), "--repeats",
-                 str(args.repeats)], capture_output=True, text=True, env=env, check=True,
+                [sys.executable, __file__, "--inner", str(folder / "trials"), "--repeats", str(args.repeats)],
+                capture_output=True,
+                text=True,
+                env=env,
+                check=True,
             ).stdout.split()
             h5, an = float(out[0]), float(out[1])
-            print(f"without allocator tuning (child process): h5py {h5:.3f} s, analyze "
-                  f"{an:.3f} s, ratio {h5 / an:.2f}")
+            print(f"without allocator tuning (child process): h5py {h5:.3f} s, analyze {an:.3f} s, ratio {h5 / an:.2f}")
 
 
 if __name__ == "__main__":

@@ -28,14 +28,17 @@ def exo() -> list[str]:
 def make_session(folder: Path) -> str:
     protocol = ROOT / "protocols" / "stoop-8s.toml"
     if subprocess.run([*exo(), "run-trial", "--help"], capture_output=True).returncode == 0:
-        res = subprocess.run([*exo(), "run-trial", str(protocol), "--subject", "all", "--out",
-                              str(folder), "--quiet"], capture_output=True, text=True)
+        res = subprocess.run(
+            [*exo(), "run-trial", str(protocol), "--subject", "all", "--out", str(folder), "--quiet"],
+            capture_output=True,
+            text=True,
+        )
         if res.returncode == 0 and len(list(folder.glob("*.h5"))) == 3:
             return "exo run-trial (simulated plant)"
     from exo_cli.analysis.synthetic import SyntheticSpec, write_synthetic_trial
 
     for k in range(3):
-        write_synthetic_trial(folder / f"S{k + 1}.h5", SyntheticSpec(seed=k, subject=f"S{k+1}"))
+        write_synthetic_trial(folder / f"S{k + 1}.h5", SyntheticSpec(seed=k, subject=f"S{k + 1}"))
     return "synthetic"
 
 
@@ -53,14 +56,15 @@ def main() -> None:
         print(f"input: 3 files x 10 cycles from {source}")
         for fmt in ("png,pdf,svg", "png"):
             out = Path(tmp) / f"figs-{fmt.replace(',', '-')}"
-            seconds, res = timed([*exo(), "plot-figures", str(trials), "--out", str(out),
-                                  "--format", fmt])
+            seconds, res = timed([*exo(), "plot-figures", str(trials), "--out", str(out), "--format", fmt])
             written = sorted(p.name for p in out.glob("*.*")) if out.exists() else []
             status = "ok" if res.returncode == 0 else f"exit {res.returncode}: {res.stderr}"
             verdict = "PASS" if seconds <= 10.0 else "FAIL"
-            print(f"plot-figures --format {fmt}: {seconds:.2f} s for {len(written)} files "
-                  f"({len({Path(w).stem for w in written})} figures), {status}; "
-                  f"target <= 10 s: {verdict}")
+            print(
+                f"plot-figures --format {fmt}: {seconds:.2f} s for {len(written)} files "
+                f"({len({Path(w).stem for w in written})} figures), {status}; "
+                f"target <= 10 s: {verdict}"
+            )
 
 
 if __name__ == "__main__":

@@ -18,8 +18,16 @@ from exo_cli.analysis._common import FloatArray
 
 @nb.njit(cache=True)
 def _hysteresis_sums(
-    f: Any, i: Any, starts: Any, stops: Any, window: int, left: Any, right: Any,
-    n_bins: int, lo_frac: float, hi_frac: float,
+    f: Any,
+    i: Any,
+    starts: Any,
+    stops: Any,
+    window: int,
+    left: Any,
+    right: Any,
+    n_bins: int,
+    lo_frac: float,
+    hi_frac: float,
 ) -> tuple[Any, Any, Any, Any]:  # pragma: no cover - compiled
     """Per cycle: closed trapezoid loop area, the bin edges, and per (bin, branch) current sums
     and counts; branches from the sign of the order-2 Savitzky-Golay slope (running sums inside
@@ -95,8 +103,16 @@ def _hysteresis_sums(
 
 
 def hysteresis_sums(
-    force: FloatArray, current: FloatArray, starts: Any, stops: Any, window: int,
-    left: FloatArray, right: FloatArray, n_bins: int, lo_frac: float, hi_frac: float,
+    force: FloatArray,
+    current: FloatArray,
+    starts: Any,
+    stops: Any,
+    window: int,
+    left: FloatArray,
+    right: FloatArray,
+    n_bins: int,
+    lo_frac: float,
+    hi_frac: float,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Typed entry to the compiled kernel (see :func:`_hysteresis_sums`)."""
     out = _hysteresis_sums(
@@ -104,7 +120,12 @@ def hysteresis_sums(
         np.ascontiguousarray(current, dtype=np.float64),
         np.asarray(starts, dtype=np.int64),
         np.asarray(stops, dtype=np.int64),
-        int(window), left, right, int(n_bins), float(lo_frac), float(hi_frac),
+        int(window),
+        left,
+        right,
+        int(n_bins),
+        float(lo_frac),
+        float(hi_frac),
     )
     return out  # type: ignore[no-any-return]
 
@@ -156,7 +177,11 @@ def _tracking_moments(
 
 
 def tracking_moments(
-    force: FloatArray, force_ref: FloatArray, x: FloatArray, starts: Any, stops: Any,
+    force: FloatArray,
+    force_ref: FloatArray,
+    x: FloatArray,
+    starts: Any,
+    stops: Any,
     shifts: tuple[float, float, float],
 ) -> tuple[FloatArray, FloatArray]:
     """Typed entry to :func:`_tracking_moments`; ``shifts`` = (x0, f0, r0)."""

@@ -37,9 +37,7 @@ class CycleSpans:
     @property
     def contiguous(self) -> bool:
         """True when each cycle's samples are one unbroken, ordered run (the normal case)."""
-        return bool(np.all(self.last - self.first + 1 == self.counts)) and bool(
-            np.all(self.first[1:] > self.last[:-1])
-        )
+        return bool(np.all(self.last - self.first + 1 == self.counts)) and bool(np.all(self.first[1:] > self.last[:-1]))
 
 
 def cycle_spans(cycle: ArrayLike) -> CycleSpans:
@@ -134,14 +132,10 @@ def split_cycles(data: Any, *arrays: ArrayLike, cycle: ArrayLike | None = None) 
     index, ids, starts = select_cycles(cycle, spans.ids)
     cols = [np.asarray(a)[index] for a in (data, *arrays)]
     stops = np.append(starts[1:], index.size)
-    return {
-        int(i): tuple(col[s:e] for col in cols) for i, s, e in zip(ids, starts, stops, strict=True)
-    }
+    return {int(i): tuple(col[s:e] for col in cols) for i, s, e in zip(ids, starts, stops, strict=True)}
 
 
-def resample_cycle(
-    values: ArrayLike, time: ArrayLike | None = None, n_points: int = N_POINTS
-) -> FloatArray:
+def resample_cycle(values: ArrayLike, time: ArrayLike | None = None, n_points: int = N_POINTS) -> FloatArray:
     """One cycle resampled onto ``n_points`` equally spaced points from 0 to 100 % of its own
     duration, by linear interpolation (metrics.md). Time runs from the cycle's first sample to
     its last; without ``time`` the samples are taken as equally spaced."""
@@ -169,10 +163,7 @@ def resample_cycles(
     st = np.asarray(starts, dtype=np.intp)
     stops = np.append(st[1:], v.size)
     t = None if time is None else as_array(time)
-    rows = [
-        resample_cycle(v[s:e], None if t is None else t[s:e], n_points)
-        for s, e in zip(st, stops, strict=True)
-    ]
+    rows = [resample_cycle(v[s:e], None if t is None else t[s:e], n_points) for s, e in zip(st, stops, strict=True)]
     matrix = np.vstack(rows) if rows else np.zeros((0, n_points))
     return np.linspace(0.0, 100.0, n_points), matrix
 
@@ -189,15 +180,10 @@ def mean_sd(matrix: ArrayLike) -> tuple[FloatArray, FloatArray]:
     return mean, sd
 
 
-def cycle_mean_sd(
-    df: Any, column: str, n_points: int = N_POINTS
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+def cycle_mean_sd(df: Any, column: str, n_points: int = N_POINTS) -> tuple[FloatArray, FloatArray, FloatArray]:
     """``(percent, mean, sd)`` of a DataFrame column across its complete cycles (Fig. 13)."""
     parts = split_cycles(df)
-    rows = [
-        resample_cycle(g[column].to_numpy(), g["time"].to_numpy(), n_points)
-        for g in parts.values()
-    ]
+    rows = [resample_cycle(g[column].to_numpy(), g["time"].to_numpy(), n_points) for g in parts.values()]
     matrix = np.vstack(rows) if rows else np.zeros((0, n_points))
     mean, sd = mean_sd(matrix)
     return np.linspace(0.0, 100.0, n_points), mean, sd

@@ -58,10 +58,7 @@ def trial_to_dataframe(trial: Trial, *, truth: bool = True) -> pd.DataFrame:
         incomplete_cycles=incomplete,
         design_stiffness_n=stiffness,
         design_stiffness_note=note,
-        events=[
-            {"time_s": e.time_s, "tick": e.tick, "kind": e.kind, "message": e.message}
-            for e in trial.events
-        ],
+        events=[{"time_s": e.time_s, "tick": e.tick, "kind": e.kind, "message": e.message} for e in trial.events],
         units={k: v for k, v in units.items() if k in df.columns},
     )
     df.attrs.update(attrs)

@@ -32,8 +32,13 @@ def timing_summary(
     else:
         late = int(np.count_nonzero(p > 2.0 * dt))
     if p.size == 0:
-        return {"period_median_s": None, "period_p99_s": None, "period_p99_9_s": None,
-                "period_max_s": None, "late_ticks": late}
+        return {
+            "period_median_s": None,
+            "period_p99_s": None,
+            "period_p99_9_s": None,
+            "period_max_s": None,
+            "late_ticks": late,
+        }
     q = np.percentile(p, [50.0, 99.0, 99.9])
     return {
         "period_median_s": num(q[0]),
@@ -44,18 +49,14 @@ def timing_summary(
     }
 
 
-def trial_health(
-    trial: Trial, complete_ids: list[int], incomplete_ids: list[int]
-) -> dict[str, Any]:
+def trial_health(trial: Trial, complete_ids: list[int], incomplete_ids: list[int]) -> dict[str, Any]:
     """The health block of one trial file."""
     time = trial.signals["time"]
     n = int(time.shape[0])
     rate = float(trial.attrs.get("rate_hz", 0.0) or 0.0)
     out: dict[str, Any] = {
         "samples": n,
-        "duration_s": num(float(time[-1] - time[0]) + (1.0 / rate if rate > 0 else 0.0))
-        if n
-        else 0.0,
+        "duration_s": num(float(time[-1] - time[0]) + (1.0 / rate if rate > 0 else 0.0)) if n else 0.0,
         "complete_cycles": len(complete_ids),
         "incomplete_cycles": incomplete_ids,
         "status": trial.status,
@@ -65,8 +66,7 @@ def trial_health(
         "subject": str(trial.attrs.get("subject", "")),
         "rate_hz": num(rate),
         "events": [
-            {"time_s": num(e.time_s), "tick": e.tick, "kind": e.kind, "message": e.message}
-            for e in trial.events
+            {"time_s": num(e.time_s), "tick": e.tick, "kind": e.kind, "message": e.message} for e in trial.events
         ],
     }
     if trial.timing is not None and "period" in trial.timing:

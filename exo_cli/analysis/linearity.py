@@ -47,8 +47,7 @@ class LineFit:
     n: int
 
     def to_dict(self) -> dict[str, float | None]:
-        return {"slope_n": num(self.slope_n), "intercept_n": num(self.intercept_n),
-                "r2": num(self.r2)}
+        return {"slope_n": num(self.slope_n), "intercept_n": num(self.intercept_n), "r2": num(self.r2)}
 
 
 @dataclass(frozen=True)
@@ -91,15 +90,15 @@ class Moments:
         return out
 
     @classmethod
-    def from_sums(cls, n: int, sx: float, sxx: float, sy: float, syy: float, sxy: float,
-                  x0: float = 0.0, y0: float = 0.0) -> Moments:
+    def from_sums(
+        cls, n: int, sx: float, sxx: float, sy: float, syy: float, sxy: float, x0: float = 0.0, y0: float = 0.0
+    ) -> Moments:
         """Moments from raw sums (n, sum x, sum x^2, sum y, sum y^2, sum x y) of x - x0 and
         y - y0 (shifts near the means keep the centred sums accurate)."""
         if n == 0:
             return cls()
         mx, my = sx / n, sy / n
-        return cls(n, mx + x0, my + y0, max(sxx - n * mx * mx, 0.0),
-                   max(syy - n * my * my, 0.0), sxy - n * mx * my)
+        return cls(n, mx + x0, my + y0, max(sxx - n * mx * mx, 0.0), max(syy - n * my * my, 0.0), sxy - n * mx * my)
 
     def __add__(self, other: Moments) -> Moments:
         if self.n == 0:
@@ -135,17 +134,14 @@ def fit_line(x: ArrayLike, y: ArrayLike) -> LineFit:
     return Moments.from_arrays(xa, ya).fit()
 
 
-def spring_fit(trunk_angle: Any, force: ArrayLike | None = None, *, column: str = "force"
-               ) -> LineFit:
+def spring_fit(trunk_angle: Any, force: ArrayLike | None = None, *, column: str = "force") -> LineFit:
     """Least squares of a force on sin(trunk_angle) (paper Fig. 12). With a DataFrame, fits
     ``column`` (``"force"`` or ``"force_ref"``) over the analysed rows."""
     theta, f = columns(trunk_angle, [force], ("trunk_angle", column))
     return Moments.from_arrays(np.sin(theta), f).fit()
 
 
-def linearity_from_fits(
-    force_fit: LineFit, ref_fit: LineFit, design_stiffness_n: float
-) -> dict[str, Any]:
+def linearity_from_fits(force_fit: LineFit, ref_fit: LineFit, design_stiffness_n: float) -> dict[str, Any]:
     """The metrics.md linearity block from the two fits and the design stiffness K."""
     ratio = force_fit.slope_n / ref_fit.slope_n if ref_fit.slope_n else float("nan")
     dev = 100.0 * (force_fit.slope_n - design_stiffness_n) / design_stiffness_n
@@ -173,9 +169,7 @@ def linearity_metrics(
         attrs = getattr(trunk_angle, "attrs", {}) or {}
         design_stiffness_n = float(attrs.get("design_stiffness_n", PAPER_STIFFNESS_N))
     x = np.sin(theta)
-    return linearity_from_fits(
-        Moments.from_arrays(x, f).fit(), Moments.from_arrays(x, r).fit(), design_stiffness_n
-    )
+    return linearity_from_fits(Moments.from_arrays(x, f).fit(), Moments.from_arrays(x, r).fit(), design_stiffness_n)
 
 
 def _impedance_block(text: str) -> dict[str, Any] | None:

@@ -191,8 +191,7 @@ def analyze_prepared(p: PreparedTrial, engine: str = "numpy") -> FileResult:
         cycle_tracking=per_cycle,
         force_moments=force_m,
         ref_moments=ref_m,
-        cycle_hysteresis=segment_hysteresis(p.force, p.motor_current, p.starts, p.rate_hz,
-                                            engine=engine),
+        cycle_hysteresis=segment_hysteresis(p.force, p.motor_current, p.starts, p.rate_hz, engine=engine),
         health=trial_health(p.trial, [int(i) for i in p.cycle_ids], p.incomplete_ids),
         bench=bench,
     )
@@ -242,9 +241,7 @@ class _Collector:
             why = f"status '{trial.status}'"
             if p.incomplete_ids:
                 why += f", cycle {p.incomplete_ids[-1]} was cut"
-            self.problems.append(
-                {"path": p.path, "reason": f"{p.path}: no complete cycle to analyse ({why})."}
-            )
+            self.problems.append({"path": p.path, "reason": f"{p.path}: no complete cycle to analyse ({why})."})
             return
         if p.incomplete_ids or trial.status != "complete":
             left = ", ".join(str(i) for i in p.incomplete_ids) or "none"
@@ -329,10 +326,7 @@ class _Collector:
                 }
             )
         if len({r.design_stiffness_n for r in self.results}) > 1:
-            notes.append(
-                {"path": "", "note": "the files have different stiffness gains; no pooled "
-                 "slope deviation."}
-            )
+            notes.append({"path": "", "note": "the files have different stiffness gains; no pooled slope deviation."})
         return {
             "schema": SCHEMA,
             "software_version": __version__,
@@ -452,11 +446,11 @@ def cycle_rows(doc: dict[str, Any]) -> list[dict[str, Any]]:
     """The per-cycle table of a document, one flat dict per cycle (:data:`CYCLE_COLUMNS`)."""
     rows = []
     for c in doc["cycles"]:
-        row = {k: c.get(k) for k in ("path", "control_mode", "subject", "cycle", "samples",
-                                     "duration_s")}
+        row = {k: c.get(k) for k in ("path", "control_mode", "subject", "cycle", "samples", "duration_s")}
         row.update(c["tracking"])
-        row.update({k: c["hysteresis"].get(k) for k in
-                    ("loop_area_an", "max_branch_gap_a", "branch_ratio", "higher_branch")})
+        row.update(
+            {k: c["hysteresis"].get(k) for k in ("loop_area_an", "max_branch_gap_a", "branch_ratio", "higher_branch")}
+        )
         rows.append({k: row.get(k) for k in CYCLE_COLUMNS})
     return rows
 

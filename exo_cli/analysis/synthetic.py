@@ -95,9 +95,7 @@ def synthetic_attrs(spec: SyntheticSpec = SyntheticSpec(), **overrides: Any) -> 
     """Root attributes of a synthetic trial; ``config_json`` holds the stiffness gain where the
     analysis looks for it (``controller.impedance.stiffness_n``)."""
     config = {
-        "controller": {
-            "impedance": {"stiffness_n": spec.stiffness_n, "damping_ns": spec.damping_ns}
-        },
+        "controller": {"impedance": {"stiffness_n": spec.stiffness_n, "damping_ns": spec.damping_ns}},
         "synthetic": True,
     }
     attrs: dict[str, Any] = {

@@ -124,9 +124,7 @@ class TrackingSums:
         }
 
 
-def segment_tracking(
-    force: FloatArray, force_ref: FloatArray, starts: NDArray[np.intp]
-) -> list[TrackingSums]:
+def segment_tracking(force: FloatArray, force_ref: FloatArray, starts: NDArray[np.intp]) -> list[TrackingSums]:
     """Tracking sums of consecutive segments (cycles) of the samples, vectorised with
     ``np.add.reduceat``; ``starts`` are the first index of each (non-empty) segment."""
     if starts.size == 0:

@@ -24,26 +24,31 @@ def register(app: typer.Typer) -> None:
     @user_errors
     def plot_figures_cmd(
         files: list[Path] | None = typer.Argument(
-            None, help="Trial files (.h5) or folders of them, or a sweep table (.parquet); "
-            "none: model figures only.",
+            None,
+            help="Trial files (.h5) or folders of them, or a sweep table (.parquet); none: model figures only.",
             show_default=False,
         ),
         out: Path = typer.Option(Path("figures"), "--out", "-o", help="Output folder."),
-        fmt: str = typer.Option(
-            "png,pdf,svg", "--format", "-f", help="Comma-separated: png, pdf, svg."
-        ),
+        fmt: str = typer.Option("png,pdf,svg", "--format", "-f", help="Comma-separated: png, pdf, svg."),
         only: list[str] | None = typer.Option(
-            None, "--only", help="Only these figures (NAME[,NAME]; repeatable).",
+            None,
+            "--only",
+            help="Only these figures (NAME[,NAME]; repeatable).",
             metavar="NAMES",
         ),
         width: str | None = typer.Option(
-            None, "--width", help="Force every figure to IEEE 'single' (3.5 in) or 'double' "
+            None,
+            "--width",
+            help="Force every figure to IEEE 'single' (3.5 in) or 'double' "
             "(7.16 in) column width (default: each figure's own).",
         ),
         force: bool = typer.Option(False, "--force", help="Overwrite existing figure files."),
         plant_params: Path | None = typer.Option(
-            None, "--plant-params", help="Bench figures: predict the loop from this identified plant file "
-            "(exo-plant/1) instead of the simulated plant's own parameters.", metavar="PLANT.toml",
+            None,
+            "--plant-params",
+            help="Bench figures: predict the loop from this identified plant file "
+            "(exo-plant/1) instead of the simulated plant's own parameters.",
+            metavar="PLANT.toml",
         ),
         list_only: bool = typer.Option(False, "--list", help="List the figures and exit."),
     ) -> None:
@@ -62,8 +67,7 @@ def register(app: typer.Typer) -> None:
                 kind = "trials" if spec.needs_trials else "models"
                 typer.echo(f"{name:22s} [{kind}] {spec.description}")
             return
-        formats = tuple(dict.fromkeys(f.strip().lower().lstrip(".") for f in fmt.split(",")
-                                      if f.strip()))
+        formats = tuple(dict.fromkeys(f.strip().lower().lstrip(".") for f in fmt.split(",") if f.strip()))
         bad = [f for f in formats if f not in FORMATS]
         if bad or not formats:
             raise ExoError(
@@ -74,8 +78,14 @@ def register(app: typer.Typer) -> None:
         if width is not None and width not in ("single", "double"):
             raise ExoError(f"--width must be 'single' or 'double', not '{width}'.", exit_code=2)
         _, problems = plot_figures(
-            list(files or []), out, formats=formats, only=_split(only) or None, width=width,
-            force=force, echo=typer.echo, echo_err=lambda m: typer.echo(m, err=True),
+            list(files or []),
+            out,
+            formats=formats,
+            only=_split(only) or None,
+            width=width,
+            force=force,
+            echo=typer.echo,
+            echo_err=lambda m: typer.echo(m, err=True),
             plant_params=plant_params,
         )
         if problems:

@@ -30,8 +30,7 @@ PAPER = COLORS["fit"]
 
 @register(
     "fig2d",
-    description="Fig. 2(d): range of motion beta over disc radius r and gap d (eq. 3), "
-    "with the design point",
+    description="Fig. 2(d): range of motion beta over disc radius r and gap d (eq. 3), with the design point",
     needs_trials=False,
 )
 def fig2d(ctx: FigureContext) -> Figure:
@@ -49,9 +48,7 @@ def fig2d(ctx: FigureContext) -> Figure:
     beta_design = math.degrees(float(beta_eq3(design.radius_m, design.gap_m)))
     with publication_style():
         fig, ax = new_figure("single", aspect=0.78)
-        filled = ax.contourf(
-            1e3 * rr, 1e3 * dd, beta_deg, levels=np.arange(0, 181, 10), cmap="viridis"
-        )
+        filled = ax.contourf(1e3 * rr, 1e3 * dd, beta_deg, levels=np.arange(0, 181, 10), cmap="viridis")
         lines = ax.contour(
             1e3 * rr,
             1e3 * dd,
@@ -94,8 +91,7 @@ def fig2d(ctx: FigureContext) -> Figure:
 
 @register(
     "fig10",
-    description="Fig. 10: cable displacement vs bending, chord model and calibrated map, "
-    "with the paper's points",
+    description="Fig. 10: cable displacement vs bending, chord model and calibrated map, with the paper's points",
     needs_trials=False,
 )
 def fig10(ctx: FigureContext) -> Figure:
@@ -110,9 +106,7 @@ def fig10(ctx: FigureContext) -> Figure:
     cmap = CalibratedSteerMap.fit(cal)
     bend = np.linspace(0.0, cmap.max_bending_rad, 201)
     chord = cable_displacement_chord(bend, design.n_discs, design.cable_offset_m)
-    r_as_offset = float(
-        cable_displacement_chord(cmap.max_bending_rad, design.n_discs, design.radius_m)
-    )
+    r_as_offset = float(cable_displacement_chord(cmap.max_bending_rad, design.n_discs, design.radius_m))
     with publication_style():
         fig, ax = new_figure("single", aspect=0.72)
         ax.plot(
@@ -157,8 +151,7 @@ def fig10(ctx: FigureContext) -> Figure:
         ax.legend(loc="upper left")
         annotate_box(
             ax,
-            f"offset = r = {1e3 * design.radius_m:g} mm would need\n"
-            f"{100 * r_as_offset:.1f} cm at 100°",
+            f"offset = r = {1e3 * design.radius_m:g} mm would need\n{100 * r_as_offset:.1f} cm at 100°",
             loc="lower right",
         )
     return fig
@@ -269,9 +262,7 @@ def fig6(ctx: FigureContext) -> Figure:
             ax.set_ylim(0, 1.18 * float(max(np.max(y0), pv[p0]["value"] if p0 else 0.0)))
             ax.set_title(f"({letter})", loc="left")
         axes[0].legend(loc="lower left", fontsize=6)
-        axes[1].plot(
-            [], [], color="black", linestyle=":", linewidth=0.8, label="paper peaks (CoBi-Dyn)"
-        )
+        axes[1].plot([], [], color="black", linestyle=":", linewidth=0.8, label="paper peaks (CoBi-Dyn)")
         axes[1].legend(handles=axes[1].get_lines()[-1:], loc="upper right", fontsize=6)
         axes[2].text(
             0.97,
@@ -314,22 +305,16 @@ def spine_relief(ctx: FigureContext) -> Figure:
     trials = [t for t in ctx.trials if t.attrs.get("control_mode") == "closed-loop"] or list(ctx.trials)
     curves0, curves1, p2p, same, labels = [], [], [], [], []
     for trial in trials:
-        body = ctx.extra.get("body") or BodyParams(
-            load_mass_kg=float(trial.attrs.get("load_kg", 15.0))
-        )
+        body = ctx.extra.get("body") or BodyParams(load_mass_kg=float(trial.attrs.get("load_kg", 15.0)))
         sig = trial.signals
-        rel = replay_recorded(
-            sig["time"], sig["trunk_angle"], sig["force"], sig["cycle"], body, transmission
-        )
+        rel = replay_recorded(sig["time"], sig["trunk_angle"], sig["force"], sig["cycle"], body, transmission)
         cyc = np.asarray(sig["cycle"])
         t = np.asarray(sig["time"], dtype=float)
         for c in rel.cycles:
             m = cyc == c.cycle
             tm = t[m]
             theta = np.asarray(sig["trunk_angle"], dtype=float)[m]
-            f_exo = transmission.exo_force_per_tension * np.maximum(
-                np.asarray(sig["force"], dtype=float)[m], 0.0
-            )
+            f_exo = transmission.exo_force_per_tension * np.maximum(np.asarray(sig["force"], dtype=float)[m], 0.0)
             curves0.append(_resample(tm, spine_loads(theta, 0.0, body).compression_n))
             curves1.append(_resample(tm, spine_loads(theta, f_exo, body).compression_n))
             p2p.append(c.reductions["compression"].peak_to_peak_pct)
@@ -338,9 +323,7 @@ def spine_relief(ctx: FigureContext) -> Figure:
     c0, c1 = np.array(curves0), np.array(curves1)
     pct = np.linspace(0, 100, c0.shape[1])
     with publication_style():
-        fig, (ax0, ax1) = new_figure(
-            "double", aspect=0.30, ncols=2, gridspec_kw={"width_ratios": [1.2, 1.0]}
-        )
+        fig, (ax0, ax1) = new_figure("double", aspect=0.30, ncols=2, gridspec_kw={"width_ratios": [1.2, 1.0]})
         for arr, colour, name in (
             (c0, WITHOUT, "without exo"),
             (c1, WITH, "with the recorded force"),

@@ -91,9 +91,7 @@ def _rc() -> Any:  # matplotlib types rcParams keys as literals
     from cycler import cycler
 
     rc = dict(RC_PARAMS)
-    rc["axes.prop_cycle"] = cycler(
-        color=["#0072B2", "#D55E00", "#009E73", "#E69F00", "#CC79A7", "#56B4E9", "#000000"]
-    )
+    rc["axes.prop_cycle"] = cycler(color=["#0072B2", "#D55E00", "#009E73", "#E69F00", "#CC79A7", "#56B4E9", "#000000"])
     return rc
 
 

@@ -88,7 +88,7 @@ def _width(ctx: FigureContext, default: str) -> Any:
 def _who(block: dict[str, Any], trials: list[PreparedTrial]) -> str:
     subjects = sorted({str(p.trial.attrs.get("subject", "")) for p in trials})
     n_sub = len(subjects)
-    return (f"{block['cycles']} cycles, {n_sub} subject{'s' if n_sub != 1 else ''}")
+    return f"{block['cycles']} cycles, {n_sub} subject{'s' if n_sub != 1 else ''}"
 
 
 def _fmt(value: Any, digits: int) -> str:
@@ -132,14 +132,21 @@ def fig11(ctx: FigureContext) -> Figure:
                 sel = slice(None, None, SCATTER_EVERY)
                 f, i, d = p.force[sel], p.motor_current[sel], slope[sel]
                 for branch, mask in (("loading", d > 0), ("unloading", d < 0)):
-                    ax.plot(f[mask], i[mask], linestyle="none", marker=".", markersize=0.8,
-                            markeredgewidth=0, alpha=0.35, color=COLORS[branch],
-                            rasterized=True)
+                    ax.plot(
+                        f[mask],
+                        i[mask],
+                        linestyle="none",
+                        marker=".",
+                        markersize=0.8,
+                        markeredgewidth=0,
+                        alpha=0.35,
+                        color=COLORS[branch],
+                        rasterized=True,
+                    )
             # per-bin branch means over all cycles of this mode (the bins the gap is taken on)
             centers, load, unload = [], [], []
             for p in trials:
-                slope = segment_savgol_derivative(p.force, p.starts, smoothing_window(p.rate_hz),
-                                                  scaled=False)
+                slope = segment_savgol_derivative(p.force, p.starts, smoothing_window(p.rate_hz), scaled=False)
                 bins = segment_branch_bins(p.force, p.motor_current, slope, p.starts)
                 centers.append(bins.centers)
                 load.append(bins.loading_a)
@@ -148,10 +155,24 @@ def fig11(ctx: FigureContext) -> Figure:
             with np.errstate(all="ignore"):
                 lm = np.nanmean(np.vstack(load), axis=0)
                 um = np.nanmean(np.vstack(unload), axis=0)
-            ax.plot(c, lm, color=COLORS["loading"], marker="o", markersize=2.2, linewidth=1.0,
-                    label="loading (force rising)")
-            ax.plot(c, um, color=COLORS["unloading"], marker="s", markersize=2.0,
-                    linewidth=1.0, label="unloading (force falling)")
+            ax.plot(
+                c,
+                lm,
+                color=COLORS["loading"],
+                marker="o",
+                markersize=2.2,
+                linewidth=1.0,
+                label="loading (force rising)",
+            )
+            ax.plot(
+                c,
+                um,
+                color=COLORS["unloading"],
+                marker="s",
+                markersize=2.0,
+                linewidth=1.0,
+                label="unloading (force falling)",
+            )
             hy = _mode_block(ctx, mode)["hysteresis"]
             annotate_box(
                 ax,
@@ -192,20 +213,37 @@ def fig12(ctx: FigureContext) -> Figure:
         for p in trials:
             x = np.sin(p.trunk_angle)
             for sl in p.cycle_slices():
-                ax.plot(x[sl], p.force[sl], color=COLORS["force"], linewidth=0.35, alpha=0.45,
-                        rasterized=True,
-                        label=f"measured force ({_who(block, trials)})" if first else None)
+                ax.plot(
+                    x[sl],
+                    p.force[sl],
+                    color=COLORS["force"],
+                    linewidth=0.35,
+                    alpha=0.45,
+                    rasterized=True,
+                    label=f"measured force ({_who(block, trials)})" if first else None,
+                )
                 first = False
         xs = np.linspace(0.0, 1.0, 50)
         if fit["slope_n"] is not None:
             sign = "−" if fit["intercept_n"] < 0 else "+"
-            ax.plot(xs, fit["slope_n"] * xs + fit["intercept_n"], color=COLORS["fit"],
-                    linewidth=1.6, zorder=3,
-                    label=f"fit {fit['slope_n']:.1f} sin θ {sign} {abs(fit['intercept_n']):.1f} N,"
-                    f" R² = {fit['r2']:.3f}")
+            ax.plot(
+                xs,
+                fit["slope_n"] * xs + fit["intercept_n"],
+                color=COLORS["fit"],
+                linewidth=1.6,
+                zorder=3,
+                label=f"fit {fit['slope_n']:.1f} sin θ {sign} {abs(fit['intercept_n']):.1f} N, R² = {fit['r2']:.3f}",
+            )
         if k is not None:  # on top of the fit, dashed, so that both stay visible
-            ax.plot(xs, k * xs, color=COLORS["force_ref"], linestyle=(0, (4, 3)),
-                    linewidth=0.9, zorder=4, label=f"desired spring {k:g} sin θ")
+            ax.plot(
+                xs,
+                k * xs,
+                color=COLORS["force_ref"],
+                linestyle=(0, (4, 3)),
+                linewidth=0.9,
+                zorder=4,
+                label=f"desired spring {k:g} sin θ",
+            )
         annotate_box(
             ax,
             f"reference fit: slope {_fmt(ref['slope_n'], 1)} N, R² = {_fmt(ref['r2'], 3)}\n"
@@ -221,9 +259,7 @@ def fig12(ctx: FigureContext) -> Figure:
     return fig
 
 
-def _mean_sd_curves(
-    trials: list[PreparedTrial], name: str, scale: float = 1.0
-) -> tuple[Any, Any, Any]:
+def _mean_sd_curves(trials: list[PreparedTrial], name: str, scale: float = 1.0) -> tuple[Any, Any, Any]:
     """Percent grid, mean and SD across all cycles of ``trials`` of channel ``name``."""
     import numpy as np
 
@@ -254,37 +290,47 @@ def fig13(ctx: FigureContext) -> Figure:
     tr = block["tracking"]
     with publication_style():
         fig, (ax, ax2) = new_figure(
-            _width(ctx, "single"), aspect=1.0, nrows=2, sharex=True,
+            _width(ctx, "single"),
+            aspect=1.0,
+            nrows=2,
+            sharex=True,
             gridspec_kw={"height_ratios": [1.6, 1.0]},
         )
         pct, ref_m, _ref_sd = _mean_sd_curves(trials, "force_ref")
         _, f_m, f_sd = _mean_sd_curves(trials, "force")
         _, a_m, a_sd = _mean_sd_curves(trials, "trunk_angle", scale=180.0 / math.pi)
-        ax.plot(pct, ref_m, color=COLORS["force_ref"], linestyle=(0, (3, 2.5)), linewidth=0.9,
-                label="reference $F_r$ (mean)", zorder=3)
+        ax.plot(
+            pct,
+            ref_m,
+            color=COLORS["force_ref"],
+            linestyle=(0, (3, 2.5)),
+            linewidth=0.9,
+            label="reference $F_r$ (mean)",
+            zorder=3,
+        )
         ax.plot(pct, f_m, color=COLORS["force"], linewidth=1.6, label="measured (mean)")
-        ax.fill_between(pct, f_m - f_sd, f_m + f_sd, color=COLORS["force"], alpha=0.22,
-                        linewidth=0, label="measured ± 1 SD")
+        ax.fill_between(
+            pct, f_m - f_sd, f_m + f_sd, color=COLORS["force"], alpha=0.22, linewidth=0, label="measured ± 1 SD"
+        )
         annotate_box(
             ax,
-            f"RMSE {_fmt(tr['rmse_n'], 2)} N\n({_fmt(tr['rmse_pct_peak'], 1)} % of "
-            f"{_fmt(tr['peak_ref_n'], 0)} N peak)",
+            f"RMSE {_fmt(tr['rmse_n'], 2)} N\n({_fmt(tr['rmse_pct_peak'], 1)} % of {_fmt(tr['peak_ref_n'], 0)} N peak)",
             loc="upper right",
         )
         top = float(np.nanmax(np.concatenate([ref_m, f_m + np.nan_to_num(f_sd)])))
-        ax.set_ylim(bottom=min(0.0, float(np.nanmin(f_m - np.nan_to_num(f_sd)))),
-                    top=top * 1.45)
+        ax.set_ylim(bottom=min(0.0, float(np.nanmin(f_m - np.nan_to_num(f_sd)))), top=top * 1.45)
         ax.set_ylabel(axis_label("cable force", "N"))
         ax.set_title(f"{MODE_TITLE.get(mode, mode)}, {_who(block, trials)}")
         ax.legend(loc="upper left")
         ax2.plot(pct, a_m, color=COLORS["angle"], linewidth=1.1, label="mean")
-        ax2.fill_between(pct, a_m - a_sd, a_m + a_sd, color=COLORS["angle"], alpha=0.25,
-                         linewidth=0, label="± 1 SD")
+        ax2.fill_between(pct, a_m - a_sd, a_m + a_sd, color=COLORS["angle"], alpha=0.25, linewidth=0, label="± 1 SD")
         ax2.set_ylabel(axis_label("trunk angle θ", "deg"))
         ax2.set_xlabel(axis_label("stoop cycle", "%"))
         ax2.set_xlim(0.0, 100.0)
-        ax2.set_ylim(bottom=min(0.0, float(np.nanmin(a_m - np.nan_to_num(a_sd)))),
-                     top=float(np.nanmax(a_m + np.nan_to_num(a_sd))) * 1.15)
+        ax2.set_ylim(
+            bottom=min(0.0, float(np.nanmin(a_m - np.nan_to_num(a_sd)))),
+            top=float(np.nanmax(a_m + np.nan_to_num(a_sd))) * 1.15,
+        )
         ax2.legend(loc="upper right")
     return fig
 
@@ -301,8 +347,7 @@ def tracking_comparison(ctx: FigureContext) -> Figure:
     groups = _by_mode(ctx)
     if len(groups) < 2:
         raise FigureUnavailableError(
-            "tracking_comparison needs closed-loop and open-loop trials; got "
-            f"{', '.join(groups)} only."
+            f"tracking_comparison needs closed-loop and open-loop trials; got {', '.join(groups)} only."
         )
     with publication_style():
         fig, (ax, ax2) = new_figure(_width(ctx, "double"), aspect=0.36, ncols=2, sharex=True)
@@ -312,14 +357,18 @@ def tracking_comparison(ctx: FigureContext) -> Figure:
             tr = block["tracking"]
             pct, ref_m, _ = _mean_sd_curves(trials, "force_ref")
             _, f_m, _ = _mean_sd_curves(trials, "force")
-            ax.plot(pct, ref_m, color=color, linestyle="--", linewidth=0.9,
-                    label=f"{mode}: reference")
+            ax.plot(pct, ref_m, color=color, linestyle="--", linewidth=0.9, label=f"{mode}: reference")
             ax.plot(pct, f_m, color=color, linewidth=1.1, label=f"{mode}: measured")
             e_m, e_sd = _error_curves(trials)
             ax2.fill_between(pct, e_m - e_sd, e_m + e_sd, color=color, alpha=0.2, linewidth=0)
-            ax2.plot(pct, e_m, color=color, linewidth=1.1,
-                     label=f"{mode} ({block['cycles']} cycles): RMSE {_fmt(tr['rmse_n'], 2)} N"
-                     f" ({_fmt(tr['rmse_pct_peak'], 1)} % of peak)")
+            ax2.plot(
+                pct,
+                e_m,
+                color=color,
+                linewidth=1.1,
+                label=f"{mode} ({block['cycles']} cycles): RMSE {_fmt(tr['rmse_n'], 2)} N"
+                f" ({_fmt(tr['rmse_pct_peak'], 1)} % of peak)",
+            )
         ax.set_ylabel(axis_label("cable force", "N"))
         ax.set_xlabel(axis_label("stoop cycle", "%"))
         ax.set_ylim(bottom=0.0, top=ax.get_ylim()[1] * 1.35)

@@ -59,8 +59,7 @@ def compression_eq10(
 ) -> Array:
     """Eq. 10: F_p = F_e + (m_body + m_load) g cos(angle); angle = disc normal from vertical."""
     return np.asarray(
-        np.asarray(f_e_n, dtype=float)
-        + (m_body_kg + m_load_kg) * g_m_s2 * np.cos(np.asarray(angle_rad, dtype=float)),
+        np.asarray(f_e_n, dtype=float) + (m_body_kg + m_load_kg) * g_m_s2 * np.cos(np.asarray(angle_rad, dtype=float)),
         dtype=float,
     )
 
@@ -282,10 +281,7 @@ def replay(
         raise ConfigError("time and trunk angle must be 1-D arrays of one length.")
     without = spine_loads(theta, 0.0, body, disc_angle_rad)
     with_ = spine_loads(theta, f_exo_n, body, disc_angle_rad)
-    reds = {
-        name: reduction(name, t, getattr(without, attr), getattr(with_, attr))
-        for name, attr in QUANTITIES
-    }
+    reds = {name: reduction(name, t, getattr(without, attr), getattr(with_, attr)) for name, attr in QUANTITIES}
     return Replay(time_s=t, without=without, with_=with_, reductions=reds)
 
 

@@ -199,10 +199,7 @@ def rom_check(
     tilt = float(joint_tilt_rad(req.flexion_rad / n_discs, req.lateral_rad / n_discs))
     # fewest discs for the combined tilt: the tilt per joint falls as 1/n
     n_min = 1
-    while (
-        float(joint_tilt_rad(req.flexion_rad / n_min, req.lateral_rad / n_min)) > beta_rad + 1e-12
-        and n_min < 10_000
-    ):
+    while float(joint_tilt_rad(req.flexion_rad / n_min, req.lateral_rad / n_min)) > beta_rad + 1e-12 and n_min < 10_000:
         n_min += 1
     rows.append(
         RomRow(
@@ -285,9 +282,7 @@ class CalibratedSteerMap:
         if cable_m <= 0:
             return 0.0
         if cable_m > float(self.cable_m(hi)):
-            raise ConfigError(
-                f"cable displacement {cable_m:g} m lies beyond the calibrated map's range."
-            )
+            raise ConfigError(f"cable displacement {cable_m:g} m lies beyond the calibrated map's range.")
         for _ in range(80):
             mid = 0.5 * (lo + hi)
             if float(self.cable_m(mid)) < cable_m:
@@ -321,9 +316,7 @@ def steer_table(
     b = np.asarray(bending_rad, dtype=float)
     chord = cable_displacement_chord(b, des.n_discs, des.cable_offset_m)
     calibrated = cmap.cable_m(b)
-    paper = {
-        round(math.degrees(x), 6): c for x, c in zip(cal.bending_rad, cal.cable_m, strict=True)
-    }
+    paper = {round(math.degrees(x), 6): c for x, c in zip(cal.bending_rad, cal.cable_m, strict=True)}
     paper[0.0] = 0.0
     rows = []
     for bi, ch, ca in zip(b, chord, calibrated, strict=True):

@@ -24,8 +24,7 @@ FLAGS: dict[str, str] = {
         "equal to the load-cell tension at the base"
     ),
     "sheath-reaction-ignored": (
-        "the Bowden sheath pushes on the base with the cable tension; eq. 7-8 leave it out of "
-        "the base balance"
+        "the Bowden sheath pushes on the base with the cable tension; eq. 7-8 leave it out of the base balance"
     ),
     "base-reaction-magnitude": (
         "eq. 7-8 set the backbone reaction at the base to the full joint-reaction magnitude "
@@ -39,9 +38,7 @@ FLAGS: dict[str, str] = {
         "the text says Fig. 3(a) is the even case and (b) the odd one; the caption says the "
         "opposite; the toolkit follows eq. 7 (odd: force only) and eq. 8 (even: force + moment)"
     ),
-    "r2-not-published": (
-        "r2 (and l) are not given in the paper; the values used are estimates (models.md)"
-    ),
+    "r2-not-published": ("r2 (and l) are not given in the paper; the values used are estimates (models.md)"),
 }
 
 
@@ -99,9 +96,7 @@ class DiscForceTable:
         return "even" if self.n_discs % 2 == 0 else "odd"
 
 
-def disc_forces_eq4_8(
-    n_discs: int, cable_force_n: float, r1_m: float, r2_m: float
-) -> DiscForceTable:
+def disc_forces_eq4_8(n_discs: int, cable_force_n: float, r1_m: float, r2_m: float) -> DiscForceTable:
     """Eq. 4-8: per-disc backbone and joint reactions, and the base reaction (and moment).
 
     Distal disc: F_an = F_c r1/r2, F_rn = F_c sqrt(r1^2 + r2^2)/r2 (eq. 4, 6). Other discs:
@@ -111,10 +106,7 @@ def disc_forces_eq4_8(
     if not (isinstance(n_discs, int) and n_discs >= 1):
         raise ConfigError(f"the number of discs must be a positive integer, got {n_discs!r}.")
     if not (cable_force_n >= 0 and math.isfinite(cable_force_n)):
-        raise ConfigError(
-            "the cable force must be zero or positive (a cable cannot push), "
-            f"got {cable_force_n!r}."
-        )
+        raise ConfigError(f"the cable force must be zero or positive (a cable cannot push), got {cable_force_n!r}.")
     alpha = kinetic_angle_eq4(r1_m, r2_m)
     f_an, f_rn = distal_disc_forces_eq4(cable_force_n, r1_m, r2_m)
     rows = [DiscForceRow(disc=n_discs, backbone_n=f_an, joint_n=f_rn)]

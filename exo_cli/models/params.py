@@ -31,17 +31,13 @@ def _positive(obj: object, *names: str) -> None:
     for name in names:
         value = getattr(obj, name)
         if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-            raise ConfigError(
-                f"model parameter '{name}' must be a positive finite number, got {value!r}."
-            )
+            raise ConfigError(f"model parameter '{name}' must be a positive finite number, got {value!r}.")
 
 
 def _within(obj: object, name: str, low: float, high: float, unit: str) -> None:
     value = getattr(obj, name)
     if not (isinstance(value, int | float) and math.isfinite(value) and low <= value <= high):
-        raise ConfigError(
-            f"model parameter '{name}' must lie in [{low:g}, {high:g}] {unit}, got {value!r}."
-        )
+        raise ConfigError(f"model parameter '{name}' must lie in [{low:g}, {high:g}] {unit}, got {value!r}.")
 
 
 def describe(params: object) -> list[dict[str, Any]]:
@@ -66,24 +62,18 @@ class DiscDesign:
     n_discs: int = _p(20, "1", "[P] Sec. II-B: twenty segments, each a disc on a ball joint")
     radius_m: float = _p(0.07, "m", "[P] Sec. III-A: r = 0.07 m chosen for beta = 20 deg")
     gap_m: float = _p(0.00216, "m", "[P] Sec. III-A: d = 0.00216 m chosen for beta = 20 deg")
-    joint_spacing_m: float = _p(
-        0.0235, "m", "[E] models.md: l not published, estimate 22-25 mm (midpoint)"
-    )
+    joint_spacing_m: float = _p(0.0235, "m", "[E] models.md: l not published, estimate 22-25 mm (midpoint)")
     cable_offset_m: float = _p(
         0.030,
         "m",
         "[D] secant moment arm of Sec. VI-A: 5.23 cm of cable for 100 deg (models.md); "
         "the cable offset itself is not published",
     )
-    backbone_arm_m: float = _p(
-        0.015, "m", "[E] models.md: r2 not published, estimate 10-20 mm (midpoint)"
-    )
+    backbone_arm_m: float = _p(0.015, "m", "[E] models.md: r2 not published, estimate 10-20 mm (midpoint)")
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_discs, int) and 1 <= self.n_discs <= 500):
-            raise ConfigError(
-                f"model parameter 'n_discs' must be an integer in [1, 500], got {self.n_discs!r}."
-            )
+            raise ConfigError(f"model parameter 'n_discs' must be an integer in [1, 500], got {self.n_discs!r}.")
         _positive(self, "radius_m", "joint_spacing_m", "cable_offset_m", "backbone_arm_m")
         _within(self, "gap_m", 0.0, 1.0, "m")
         _within(self, "radius_m", 0.0, 1.0, "m")
@@ -93,15 +83,9 @@ class DiscDesign:
 class RomRequirements:
     """What the wearer must be free to do (Sec. II-A)."""
 
-    flexion_rad: float = _p(
-        math.radians(70.0), "rad", "[P] Sec. II-A: 70 deg lumbar flexion in stoop lifting"
-    )
-    lateral_rad: float = _p(
-        math.radians(20.0), "rad", "[P] Sec. II-A: 20 deg lateral flexion (frontal plane)"
-    )
-    rotation_rad: float = _p(
-        math.radians(90.0), "rad", "[P] Sec. II-A: 90 deg rotation (transverse plane)"
-    )
+    flexion_rad: float = _p(math.radians(70.0), "rad", "[P] Sec. II-A: 70 deg lumbar flexion in stoop lifting")
+    lateral_rad: float = _p(math.radians(20.0), "rad", "[P] Sec. II-A: 20 deg lateral flexion (frontal plane)")
+    rotation_rad: float = _p(math.radians(90.0), "rad", "[P] Sec. II-A: 90 deg rotation (transverse plane)")
 
     def __post_init__(self) -> None:
         for name in ("flexion_rad", "lateral_rad", "rotation_rad"):
@@ -121,15 +105,11 @@ class SteerCalibration:
         "rad",
         "[P] Sec. VI-A (100 deg) and Fig. 10 of the text (70 deg point)",
     )
-    cable_m: tuple[float, ...] = _p(
-        (0.0262, 0.0523), "m", "[P] Sec. VI-A: 5.23 cm; Fig. 10 of the text: 2.62 cm"
-    )
+    cable_m: tuple[float, ...] = _p((0.0262, 0.0523), "m", "[P] Sec. VI-A: 5.23 cm; Fig. 10 of the text: 2.62 cm")
 
     def __post_init__(self) -> None:
         if len(self.bending_rad) != len(self.cable_m) or not self.bending_rad:
-            raise ConfigError(
-                "steer calibration needs as many cable displacements as bending angles."
-            )
+            raise ConfigError("steer calibration needs as many cable displacements as bending angles.")
         prev_b, prev_c = 0.0, 0.0
         for b, c in zip(self.bending_rad, self.cable_m, strict=True):
             if not (math.isfinite(b) and math.isfinite(c) and b > prev_b and c > prev_c):
@@ -157,15 +137,13 @@ class BodyParams:
     com_distance_m: float = _p(
         0.331,
         "m",
-        "[L] centre of mass above L5/S1 along the trunk, arms hanging included "
-        "(Winter; de Leva 1996; models.md)",
+        "[L] centre of mass above L5/S1 along the trunk, arms hanging included (Winter; de Leva 1996; models.md)",
     )
     load_mass_kg: float = _p(15.0, "kg", "[P] Sec. II-A, VI: 15 kg lifted")
     load_distance_m: float = _p(
         0.45,
         "m",
-        "[L] load 0.45 m horizontal from L5/S1 at 90 deg flexion (Chaffin, Occupational "
-        "Biomechanics; models.md)",
+        "[L] load 0.45 m horizontal from L5/S1 at 90 deg flexion (Chaffin, Occupational Biomechanics; models.md)",
     )
     erector_arm_m: float = _p(
         0.06,
@@ -173,9 +151,7 @@ class BodyParams:
         "[L] erector spinae moment arm: 0.06 m from imaging studies, best match to the paper "
         "(0.05 m in fixed-arm models; models.md)",
     )
-    exo_arm_m: float = _p(
-        0.35, "m", "[E] models.md: D_exo, lever of the force on the back about L5/S1"
-    )
+    exo_arm_m: float = _p(0.35, "m", "[E] models.md: D_exo, lever of the force on the back about L5/S1")
     gravity_m_s2: float = _p(G_M_S2, "m/s^2", "standard gravity (models.md: g = 9.81)")
 
     def __post_init__(self) -> None:
@@ -266,9 +242,7 @@ class AssistProfile:
 
     peak_force_n: float = _p(250.0, "N", "[P] Sec. IV-B: 250 N at full flexion, cosine to 0 at 4 s")
     duration_s: float = _p(4.0, "s", "[P] Sec. IV-B: 0 to 4 s, from full flexion to erect")
-    start_angle_rad: float = _p(
-        math.radians(110.0), "rad", "[E] models.md: trunk from 110 deg to 0 over 4 s"
-    )
+    start_angle_rad: float = _p(math.radians(110.0), "rad", "[E] models.md: trunk from 110 deg to 0 over 4 s")
 
     def __post_init__(self) -> None:
         _within(self, "peak_force_n", 0.0, 2000.0, "N")

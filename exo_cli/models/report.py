@@ -46,9 +46,7 @@ def paper_values(path: Path = PAPER_VALUES_PATH) -> dict[str, dict[str, Any]]:
     return {k: dict(v) for k, v in data.items() if isinstance(v, dict)}
 
 
-def _row(
-    name: str, computed: float, unit: str, key: str | None, note: str, **extra: Any
-) -> dict[str, Any]:
+def _row(name: str, computed: float, unit: str, key: str | None, note: str, **extra: Any) -> dict[str, Any]:
     pv = paper_values()
     paper = pv[key] if key else None
     return {
@@ -96,9 +94,7 @@ def model_results() -> list[dict[str, Any]]:
 
     chord_100 = float(cable_displacement_chord(math.radians(100.0), design.n_discs, 0.030))
     chord_70 = float(cable_displacement_chord(math.radians(70.0), design.n_discs, 0.030))
-    r_as_offset = float(
-        cable_displacement_chord(math.radians(100.0), design.n_discs, design.radius_m)
-    )
+    r_as_offset = float(cable_displacement_chord(math.radians(100.0), design.n_discs, design.radius_m))
     cmap = CalibratedSteerMap.fit()
     rows.append(
         _row(

@@ -52,7 +52,7 @@ class LoadCellConfig:
 
     def __post_init__(self) -> None:
         if self.source == "nidaqmx" and not self.channel:
-            raise ConfigError("load_cell.channel: needed when load_cell.source is \"nidaqmx\" (e.g. \"Dev1/ai0\").")
+            raise ConfigError('load_cell.channel: needed when load_cell.source is "nidaqmx" (e.g. "Dev1/ai0").')
 
 
 def import_nidaqmx(source: str) -> Any:
@@ -61,7 +61,7 @@ def import_nidaqmx(source: str) -> Any:
         return importlib.import_module("nidaqmx")
     except ImportError:
         raise ExoError(
-            f"{source}: load_cell.source is \"nidaqmx\" but the nidaqmx package is not installed ({INSTALL_HINT})."
+            f'{source}: load_cell.source is "nidaqmx" but the nidaqmx package is not installed ({INSTALL_HINT}).'
         ) from None
 
 

@@ -40,8 +40,13 @@ def crc16_ccitt_false(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -
 
 
 def encode_frame(
-    sequence: int, timestamp_us: int, pitch_deg: float, pitch_rate_dps: float, pitch_acc_dps2: float,
-    *, corrupt_crc: bool = False,
+    sequence: int,
+    timestamp_us: int,
+    pitch_deg: float,
+    pitch_rate_dps: float,
+    pitch_acc_dps2: float,
+    *,
+    corrupt_crc: bool = False,
 ) -> bytes:
     """One IMU frame as the IMU sends it (the emulator's side). ``corrupt_crc`` flips the CRC
     (a fault to inject)."""
@@ -150,8 +155,11 @@ class ImuParser:
 
     def stats(self) -> dict[str, int]:
         return {
-            "frames": self.frames, "bad_crc": self.bad_crc, "lost": self.lost,
-            "duplicates": self.duplicates, "garbage_bytes": self.garbage_bytes,
+            "frames": self.frames,
+            "bad_crc": self.bad_crc,
+            "lost": self.lost,
+            "duplicates": self.duplicates,
+            "garbage_bytes": self.garbage_bytes,
         }
 
 
@@ -172,7 +180,12 @@ def open_serial(port: str, baudrate: int, timeout_s: float = 0.01) -> Any:
     import serial
 
     ser = serial.serial_for_url(
-        port, baudrate=baudrate, bytesize=8, parity="N", stopbits=1, timeout=timeout_s,
+        port,
+        baudrate=baudrate,
+        bytesize=8,
+        parity="N",
+        stopbits=1,
+        timeout=timeout_s,
         do_not_open=False,
     )
     # a USB-serial adapter buffers for up to 16 ms by default: ask the driver not to

@@ -280,8 +280,7 @@ class RigPlant(Plant):
                 why.append(f"read error {imu.error}")
             detail = f" ({', '.join(why)}: check imu.baudrate and the wiring)" if why else ""
             raise ExoError(
-                f"{self.source}: the IMU sent no valid frames on {cfg.imu.port} within "
-                f"{timeout_s:g} s{detail}."
+                f"{self.source}: the IMU sent no valid frames on {cfg.imu.port} within {timeout_s:g} s{detail}."
             )
 
     def start(self) -> None:
@@ -306,8 +305,10 @@ class RigPlant(Plant):
                 break
             if time.perf_counter() > deadline:
                 what = (
-                    "the drive stopped answering" if not drive_ok
-                    else "the IMU stopped streaming" if not imu_ok
+                    "the drive stopped answering"
+                    if not drive_ok
+                    else "the IMU stopped streaming"
+                    if not imu_ok
                     else "the load cell's DAQ delivers no samples"
                 )
                 raise ExoError(f"{self.source}: {what} before the trial started.")

@@ -293,9 +293,16 @@ def _run(
     from exo_cli.stream.lsl import live_setup, open_sinks
 
     live = live_setup(
-        stream=opts.stream, record_clock=opts.record_clock or opts.stream, protocol=protocol, subjects=subjects,
-        paths=paths, created_utc=created, plant_kind=plant.kind, safety=safety,
-        decimate=opts.stream_decimate or body.stream.decimate, wait_s=opts.stream_wait_s,
+        stream=opts.stream,
+        record_clock=opts.record_clock or opts.stream,
+        protocol=protocol,
+        subjects=subjects,
+        paths=paths,
+        created_utc=created,
+        plant_kind=plant.kind,
+        safety=safety,
+        decimate=opts.stream_decimate or body.stream.decimate,
+        wait_s=opts.stream_wait_s,
     )
     specs = [live.spec] if live.spec is not None else []
     tb = live.timebase

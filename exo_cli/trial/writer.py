@@ -69,6 +69,8 @@ def stored_event(event: tuple[float, int, str, str]) -> tuple[float, int, str, s
     t, k, kind, msg = event
     cut = (kind.encode()[:_KIND_BYTES], msg.encode()[:_MESSAGE_BYTES])
     return float(t), int(k), cut[0].decode(errors="replace"), cut[1].decode(errors="replace")
+
+
 LIBVER = ("earliest", "v110")
 
 
@@ -129,9 +131,7 @@ def as_stored(
     out: dict[str, dict[str, np.ndarray]] = {}
     for g, block in blocks.items():
         prec = {ch.name: ch.precision for ch in tables.get(g, ())} if storage.compress else {}
-        out[g] = {
-            name: quantize(arr, p) if (p := prec.get(name)) is not None else arr for name, arr in block.items()
-        }
+        out[g] = {name: quantize(arr, p) if (p := prec.get(name)) is not None else arr for name, arr in block.items()}
     return out
 
 
@@ -577,16 +577,18 @@ class SampleBuffer:
         return cls._from_raw(raw, groups, batch, capacity, fill_end=True)
 
     @classmethod
-    def _from_raw(cls, raw: dict[str, Any], groups: Sequence[str], batch: int, capacity: int,
-                  fill_end: bool = False) -> SampleBuffer:
+    def _from_raw(
+        cls, raw: dict[str, Any], groups: Sequence[str], batch: int, capacity: int, fill_end: bool = False
+    ) -> SampleBuffer:
         tables = {"signals": SIGNALS, "truth": TRUTH, "timing": TIMING}
         data = {g: np.frombuffer(raw[g], dtype=np.float64).reshape(batch, capacity, len(tables[g])) for g in groups}
         end = np.frombuffer(raw["end"], dtype=np.int64)
         if fill_end:
             end[:] = np.iinfo(np.int64).max
         counter = np.frombuffer(raw["counter"], dtype=np.int64)
-        return cls(data=data, channels={g: tables[g] for g in groups}, capacity=capacity, end=end,
-                   counter=counter, raw=raw)
+        return cls(
+            data=data, channels={g: tables[g] for g in groups}, capacity=capacity, end=end, counter=counter, raw=raw
+        )
 
     def shared_parts(self) -> tuple[dict[str, Any], list[str], int, int]:
         """What a spawned process needs to map this buffer (:meth:`from_shared_parts`)."""

@@ -188,8 +188,14 @@ class ProcessWriter:
         self._proc = ctx.Process(
             target=_serve,
             args=(
-                child, [str(p) for p in self.paths], self.fsync, parts, interval_s, self._state_raw,
-                list(sink_specs), timebase,
+                child,
+                [str(p) for p in self.paths],
+                self.fsync,
+                parts,
+                interval_s,
+                self._state_raw,
+                list(sink_specs),
+                timebase,
             ),
             name="exo-trial-writer",
             daemon=False,  # a daemon would be sent SIGTERM at exit, which the child ignores
@@ -378,7 +384,8 @@ class ProcessWriter:
                 w.append(self.buffer.rows(b, w.rows, stop))
             written = set(w.event_rows())
             events = [
-                (t, k, kind, msg) for (eb, t, k, kind, msg) in self._events
+                (t, k, kind, msg)
+                for (eb, t, k, kind, msg) in self._events
                 if (eb is None or eb == b) and stored_event((t, k, kind, msg)) not in written
             ]
             w.add_events([*events, (self.buffer.time_at(b, stop - 1), stop, "error", note[:200])])
@@ -388,4 +395,3 @@ class ProcessWriter:
             w.close(STATUS_ABORTED, status[1] if status[0] == STATUS_ABORTED and status[1] else note)
         finally:
             w.abandon()
-

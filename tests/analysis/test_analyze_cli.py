@@ -25,9 +25,7 @@ def good(tmp_path: Path) -> Path:
     return write_synthetic_trial(tmp_path / "good.h5", SPEC)
 
 
-def test_running_file_is_analysed_over_complete_cycles_with_a_warning(
-    tmp_path: Path, good: Path
-) -> None:
+def test_running_file_is_analysed_over_complete_cycles_with_a_warning(tmp_path: Path, good: Path) -> None:
     # the writer died 2.5 cycles in: 1 s stand-still, cycles 0 and 1, half of cycle 2
     cut = write_synthetic_trial(tmp_path / "cut.h5", SPEC, status="running", cut_at_s=1 + 8 * 2.5)
     with h5py.File(cut) as f:
@@ -98,11 +96,9 @@ def test_dataframe_api_agrees_with_analyze(good: Path) -> None:
     lin = xa.linearity_metrics(df)
     assert lin["force"]["slope_n"] == pytest.approx(f["linearity"]["force"]["slope_n"], rel=1e-9)
     hy = xa.hysteresis_metrics(df)
-    assert hy["loop_area_an_mean"] == pytest.approx(f["hysteresis"]["loop_area_an_mean"],
-                                                    rel=1e-9)
+    assert hy["loop_area_an_mean"] == pytest.approx(f["hysteresis"]["loop_area_an_mean"], rel=1e-9)
     one = df[df.cycle == 2]
-    assert xa.loop_area_an(one) == pytest.approx(doc["cycles"][2]["hysteresis"]["loop_area_an"],
-                                                 rel=1e-9)
+    assert xa.loop_area_an(one) == pytest.approx(doc["cycles"][2]["hysteresis"]["loop_area_an"], rel=1e-9)
     with pytest.raises(ValueError, match="cycles"):
         xa.loop_area_an(df)
     pct, mean, sd = xa.cycle_mean_sd(df, "force")

@@ -26,11 +26,11 @@ def synthetic_files(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     out = tmp_path_factory.mktemp("synthetic")
     return [
         write_synthetic_trial(out / "a.h5", SyntheticSpec(cycles=3, seed=1, subject="S1")),
-        write_synthetic_trial(out / "b.h5", SyntheticSpec(cycles=4, seed=2, subject="S2",
-                                                          peak_angle_rad=1.7)),
-        write_synthetic_trial(out / "c.h5", SyntheticSpec(cycles=3, seed=3, subject="S3",
-                                                          control_mode="open-loop",
-                                                          lag_s=0.12, friction_mu=0.3)),
+        write_synthetic_trial(out / "b.h5", SyntheticSpec(cycles=4, seed=2, subject="S2", peak_angle_rad=1.7)),
+        write_synthetic_trial(
+            out / "c.h5",
+            SyntheticSpec(cycles=3, seed=3, subject="S3", control_mode="open-loop", lag_s=0.12, friction_mu=0.3),
+        ),
     ]
 
 
@@ -40,8 +40,7 @@ def synthetic_files(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
 def raw(path: Path) -> dict[str, Any]:
     with h5py.File(path, "r") as f:
         s = f["signals"]
-        d = {k: s[k][()] for k in ("time", "trunk_angle", "force", "force_ref",
-                                    "motor_current", "cycle")}
+        d = {k: s[k][()] for k in ("time", "trunk_angle", "force", "force_ref", "motor_current", "cycle")}
         d["status"] = f.attrs["status"]
         d["rate"] = float(f.attrs["rate_hz"])
     return d
@@ -50,9 +49,14 @@ def raw(path: Path) -> dict[str, Any]:
 def tracking(force: np.ndarray, ref: np.ndarray) -> dict[str, float]:
     e = force - ref
     rmse = float(np.sqrt(np.mean(e**2)))
-    return {"rmse_n": rmse, "mae_n": float(np.mean(np.abs(e))),
-            "max_abs_error_n": float(np.max(np.abs(e))), "bias_n": float(np.mean(e)),
-            "peak_ref_n": float(np.max(ref)), "rmse_pct_peak": 100 * rmse / float(np.max(ref))}
+    return {
+        "rmse_n": rmse,
+        "mae_n": float(np.mean(np.abs(e))),
+        "max_abs_error_n": float(np.max(np.abs(e))),
+        "bias_n": float(np.mean(e)),
+        "peak_ref_n": float(np.max(ref)),
+        "rmse_pct_peak": 100 * rmse / float(np.max(ref)),
+    }
 
 
 def fit(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
@@ -78,10 +82,14 @@ def hysteresis_of_cycle(f: np.ndarray, i: np.ndarray, rate: float) -> dict[str, 
     load_a, unload_a = np.array(load), np.array(unload)
     loading_higher = load_a.mean() >= unload_a.mean()
     high, low = (load_a, unload_a) if loading_higher else (unload_a, load_a)
-    return {"loop_area_an": area, "max_branch_gap_a": float(np.max(np.abs(load_a - unload_a))),
-            "branch_ratio": float(high.mean() / low.mean()),  # metrics.md: a ratio of means
-            "higher_branch": "loading" if loading_higher else "unloading",
-            "load": load_a, "unload": unload_a}
+    return {
+        "loop_area_an": area,
+        "max_branch_gap_a": float(np.max(np.abs(load_a - unload_a))),
+        "branch_ratio": float(high.mean() / low.mean()),  # metrics.md: a ratio of means
+        "higher_branch": "loading" if loading_higher else "unloading",
+        "load": load_a,
+        "unload": unload_a,
+    }
 
 
 def pooled_ratio(hyst: list[dict[str, Any]]) -> float:
@@ -109,22 +117,39 @@ def independent(paths: list[Path]) -> dict[str, Any]:
             m = c == k
             h = hysteresis_of_cycle(d["force"][m], d["motor_current"][m], d["rate"])
             per_cycle.append(h)
-            cycles.append({"path": str(path), "cycle": int(k),
-                           "tracking": tracking(d["force"][m], d["force_ref"][m]),
-                           "hysteresis": h})
-        files.append({"path": str(path), "tracking": tracking(f, r),
-                      "force": fit(x, f), "force_ref": fit(x, r), "hyst": per_cycle})
+            cycles.append(
+                {
+                    "path": str(path),
+                    "cycle": int(k),
+                    "tracking": tracking(d["force"][m], d["force_ref"][m]),
+                    "hysteresis": h,
+                }
+            )
+        files.append(
+            {
+                "path": str(path),
+                "tracking": tracking(f, r),
+                "force": fit(x, f),
+                "force_ref": fit(x, r),
+                "hyst": per_cycle,
+            }
+        )
         for key, arr in (("force", f), ("force_ref", r), ("x", x)):
             pooled[key].append(arr)
         pooled["hyst"].extend(per_cycle)
     F, R, X = (np.concatenate(pooled[k]) for k in ("force", "force_ref", "x"))
     areas = [h["loop_area_an"] for h in pooled["hyst"]]
-    return {"tracking": tracking(F, R), "force": fit(X, F), "force_ref": fit(X, R),
-            "loop_area_an_mean": float(np.mean(areas)),
-            "loop_area_an_sd": float(np.std(areas, ddof=1)),
-            "max_branch_gap_a": float(np.mean([h["max_branch_gap_a"] for h in pooled["hyst"]])),
-            "branch_ratio": pooled_ratio(pooled["hyst"]),
-            "files": files, "cycles": cycles}
+    return {
+        "tracking": tracking(F, R),
+        "force": fit(X, F),
+        "force_ref": fit(X, R),
+        "loop_area_an_mean": float(np.mean(areas)),
+        "loop_area_an_sd": float(np.std(areas, ddof=1)),
+        "max_branch_gap_a": float(np.mean([h["max_branch_gap_a"] for h in pooled["hyst"]])),
+        "branch_ratio": pooled_ratio(pooled["hyst"]),
+        "files": files,
+        "cycles": cycles,
+    }
 
 
 # --- the comparison -----------------------------------------------------------------------------
@@ -147,8 +172,7 @@ def check(doc: dict[str, Any], ref: dict[str, Any], n_files: int) -> None:
     close(pooled["tracking"], ref["tracking"])
     for which in ("force", "force_ref"):
         close(pooled["linearity"][which], ref[which])
-    close(pooled["linearity"]["slope_ratio"],
-          ref["force"]["slope_n"] / ref["force_ref"]["slope_n"])
+    close(pooled["linearity"]["slope_ratio"], ref["force"]["slope_n"] / ref["force_ref"]["slope_n"])
     close(pooled["linearity"]["slope_deviation_pct"], (ref["force"]["slope_n"] - 200) / 2)
     for key in ("loop_area_an_mean", "loop_area_an_sd", "max_branch_gap_a", "branch_ratio"):
         close(pooled["hysteresis"][key], ref[key])
@@ -159,9 +183,7 @@ def check(doc: dict[str, Any], ref: dict[str, Any], n_files: int) -> None:
         close(got["linearity"]["force"], exp["force"])
         close(got["linearity"]["force_ref"], exp["force_ref"])
         assert got["complete_cycles"] == len(exp["hyst"])
-    assert [(c["path"], c["cycle"]) for c in doc["cycles"]] == [
-        (c["path"], c["cycle"]) for c in ref["cycles"]
-    ]
+    assert [(c["path"], c["cycle"]) for c in doc["cycles"]] == [(c["path"], c["cycle"]) for c in ref["cycles"]]
     for got, exp in zip(doc["cycles"], ref["cycles"], strict=True):
         close(got["tracking"], exp["tracking"])
         for key in ("loop_area_an", "max_branch_gap_a", "branch_ratio"):

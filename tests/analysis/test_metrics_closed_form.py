@@ -21,9 +21,7 @@ from exo_cli.analysis.linearity import Moments
 # --- tracking -----------------------------------------------------------------------------------
 
 
-def sinusoidal_error(
-    amplitude: float, n_periods: int = 7, n: int = 7000
-) -> tuple[np.ndarray, np.ndarray]:
+def sinusoidal_error(amplitude: float, n_periods: int = 7, n: int = 7000) -> tuple[np.ndarray, np.ndarray]:
     t = np.arange(n) / n * n_periods * 2 * np.pi  # whole periods, equally spaced
     ref = 150.0 + 50.0 * np.sin(0.5 * t)
     return ref + amplitude * np.sin(t), ref
@@ -74,9 +72,7 @@ def test_segment_sums_equal_direct_computation() -> None:
     starts = np.array([0, 700, 1900])
     parts = segment_tracking(f, r, starts)
     assert parts[1].metrics()["rmse_n"] == pytest.approx(xa.rmse_n(f[700:1900], r[700:1900]))
-    assert parts[2].metrics()["max_abs_error_n"] == pytest.approx(
-        xa.max_abs_error_n(f[1900:], r[1900:])
-    )
+    assert parts[2].metrics()["max_abs_error_n"] == pytest.approx(xa.max_abs_error_n(f[1900:], r[1900:]))
     total = parts[0] + parts[1] + parts[2]
     assert total.metrics() == pytest.approx(TrackingSums.from_arrays(f, r).metrics())
 
@@ -105,15 +101,13 @@ def test_noisy_fit_r2_matches_textbook_formula() -> None:
     fit = xa.fit_line(x, y)
     slope, intercept = np.polyfit(x, y, 1)
     r2 = 1 - np.sum((y - (slope * x + intercept)) ** 2) / np.sum((y - y.mean()) ** 2)
-    assert (fit.slope_n, fit.intercept_n, fit.r2) == pytest.approx((slope, intercept, r2),
-                                                                    rel=1e-10)
+    assert (fit.slope_n, fit.intercept_n, fit.r2) == pytest.approx((slope, intercept, r2), rel=1e-10)
     assert 0.8 < fit.r2 < 0.99
 
 
 def test_slope_ratio_and_deviation_from_design() -> None:
     theta = np.linspace(0.05, 1.7, 1000)
-    lin = xa.linearity_metrics(theta, 190.0 * np.sin(theta) + 2.0, 200.0 * np.sin(theta),
-                               design_stiffness_n=200.0)
+    lin = xa.linearity_metrics(theta, 190.0 * np.sin(theta) + 2.0, 200.0 * np.sin(theta), design_stiffness_n=200.0)
     assert lin["slope_ratio"] == pytest.approx(0.95)
     assert lin["slope_deviation_pct"] == pytest.approx(-5.0)
     assert lin["force"]["intercept_n"] == pytest.approx(2.0)
@@ -132,8 +126,7 @@ def test_moments_pool_exactly_like_concatenation() -> None:
         (direct.slope_n, direct.intercept_n, direct.r2), rel=1e-12
     )
     shared = Moments.from_shared_x(xs[2], ys[2])[0].fit()
-    assert shared.slope_n == pytest.approx(Moments.from_arrays(xs[2], ys[2]).fit().slope_n,
-                                           rel=1e-11)
+    assert shared.slope_n == pytest.approx(Moments.from_arrays(xs[2], ys[2]).fit().slope_n, rel=1e-11)
 
 
 @pytest.mark.parametrize(
@@ -141,8 +134,11 @@ def test_moments_pool_exactly_like_concatenation() -> None:
     [
         ({"protocol": {"controller": {"impedance": {"stiffness_n": 180.0}}}}, 180.0, False),
         ({"controller": {"impedance": {"stiffness_n": 150}}}, 150.0, False),
-        ({"protocol": {"controller": {"impedance": {"stiffness_n": None, "stiffness_nm": 6.0,
-                                                    "r1_m": 0.03}}}}, 200.0, False),
+        (
+            {"protocol": {"controller": {"impedance": {"stiffness_n": None, "stiffness_nm": 6.0, "r1_m": 0.03}}}},
+            200.0,
+            False,
+        ),
         ({"plant": {}}, 200.0, True),
         ("not json", 200.0, True),
     ],
@@ -165,9 +161,7 @@ def test_ellipse_loop_area_is_pi_a_b(direction: int) -> None:
     force, current = 100 + a * np.cos(t), 2.0 + b * np.sin(t)
     # the trapezoid rule on the closed polygon: pi a b * sin(2 pi / n) / (2 pi / n)
     assert xa.loop_area_an(force, current) == pytest.approx(math.pi * a * b, rel=1e-5)
-    assert xa.cycle_hysteresis(force, current)["loop_area_an"] == pytest.approx(
-        math.pi * a * b, rel=1e-5
-    )
+    assert xa.cycle_hysteresis(force, current)["loop_area_an"] == pytest.approx(math.pi * a * b, rel=1e-5)
 
 
 def test_open_curve_is_closed_last_to_first() -> None:
@@ -175,9 +169,7 @@ def test_open_curve_is_closed_last_to_first() -> None:
     assert xa.loop_area_an([0.0, 10.0, 10.0], [0.0, 0.0, 1.0]) == pytest.approx(5.0)
 
 
-def branch_cycle(
-    gap: float, loading_higher: bool, n: int = 8000
-) -> tuple[np.ndarray, np.ndarray]:
+def branch_cycle(gap: float, loading_higher: bool, n: int = 8000) -> tuple[np.ndarray, np.ndarray]:
     """Force rising 0 -> 200 N then falling back; the current on one branch offset by gap."""
     up = np.linspace(0.0, 200.0, n // 2, endpoint=False)
     force = np.concatenate([up, 200.0 - up])
@@ -261,14 +253,12 @@ def test_savgol_derivative_equals_scipy() -> None:
 
 def test_segment_derivative_is_per_cycle_scipy_smoothing() -> None:
     rng = np.random.default_rng(4)
-    parts = [150 * np.sin(np.linspace(0, np.pi, n)) + rng.normal(0, 2, n) for n in
-             (8000, 8000, 4000, 60)]
+    parts = [150 * np.sin(np.linspace(0, np.pi, n)) + rng.normal(0, 2, n) for n in (8000, 8000, 4000, 60)]
     y = np.concatenate(parts)
     starts = np.cumsum([0, *[p.size for p in parts[:-1]]])
     got = segment_savgol_derivative(y, starts, smoothing_window(1000.0))
     expected = np.concatenate(
-        [savgol_filter(p, 101 if p.size >= 101 else 59, 2, deriv=1, mode="interp")
-         for p in parts]
+        [savgol_filter(p, 101 if p.size >= 101 else 59, 2, deriv=1, mode="interp") for p in parts]
     )
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-8)
     assert smoothing_window(1000.0) == 101
@@ -285,8 +275,7 @@ def test_segment_hysteresis_equals_cycle_by_cycle() -> None:
             assert block[key] == pytest.approx(alone[key], rel=1e-9)
     agg = xa.aggregate_hysteresis(together)
     assert agg["max_branch_gap_a"] == pytest.approx(0.3, rel=1e-9)  # mean of the cycles' gaps
-    assert agg["loop_area_an_sd"] == pytest.approx(np.std([0.1 * 200, 0.3 * 200, 0.5 * 200],
-                                                          ddof=1), rel=5e-3)
+    assert agg["loop_area_an_sd"] == pytest.approx(np.std([0.1 * 200, 0.3 * 200, 0.5 * 200], ddof=1), rel=5e-3)
     assert agg["higher_branch"] == "loading"
 
 

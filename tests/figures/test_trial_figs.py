@@ -22,8 +22,9 @@ def trial_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("trials")
     write_synthetic_trial(out / "closed_S1.h5", SyntheticSpec(cycles=3, seed=1, subject="S1"))
     write_synthetic_trial(out / "closed_S2.h5", SyntheticSpec(cycles=3, seed=2, subject="S2"))
-    write_synthetic_trial(out / "open_S1.h5", SyntheticSpec(cycles=3, seed=3, subject="S1",
-                                                            control_mode="open-loop", lag_s=0.1))
+    write_synthetic_trial(
+        out / "open_S1.h5", SyntheticSpec(cycles=3, seed=3, subject="S1", control_mode="open-loop", lag_s=0.1)
+    )
     return out
 
 
@@ -42,8 +43,9 @@ def texts(fig) -> list[str]:  # type: ignore[no-untyped-def]
 
 def test_plot_figures_writes_each_figure_in_each_format(trial_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "figs"
-    res = runner.invoke(app, ["plot-figures", str(trial_dir), "--out", str(out), "--format",
-                              "png,svg", "--only", ",".join(TRIAL_FIGS)])
+    res = runner.invoke(
+        app, ["plot-figures", str(trial_dir), "--out", str(out), "--format", "png,svg", "--only", ",".join(TRIAL_FIGS)]
+    )
     assert res.exit_code == 0, res.output
     for name in TRIAL_FIGS:
         for ext in ("png", "svg"):
@@ -55,8 +57,7 @@ def test_plot_figures_writes_each_figure_in_each_format(trial_dir: Path, tmp_pat
 
 
 def test_existing_figures_are_not_overwritten(trial_dir: Path, tmp_path: Path) -> None:
-    args = ["plot-figures", str(trial_dir), "--out", str(tmp_path), "--format", "png",
-            "--only", "fig13"]
+    args = ["plot-figures", str(trial_dir), "--out", str(tmp_path), "--format", "png", "--only", "fig13"]
     assert runner.invoke(app, args).exit_code == 0
     target = tmp_path / "fig13.png"
     before = target.read_bytes()
@@ -73,15 +74,24 @@ def test_usage_errors_are_one_sentence(trial_dir: Path, tmp_path: Path) -> None:
     assert res.stderr.count("\n") == 1
     res = runner.invoke(app, ["plot-figures", "--out", str(tmp_path), "--only", "fig12"])
     assert res.exit_code == 2 and "needs trial files" in res.stderr
-    res = runner.invoke(app, ["plot-figures", str(trial_dir), "--out", str(tmp_path),
-                              "--format", "jpg"])
+    res = runner.invoke(app, ["plot-figures", str(trial_dir), "--out", str(tmp_path), "--format", "jpg"])
     assert res.exit_code == 2 and "png" in res.stderr
 
 
 def test_comparison_needs_both_modes(trial_dir: Path, tmp_path: Path) -> None:
-    res = runner.invoke(app, ["plot-figures", str(trial_dir / "closed_S1.h5"), "--out",
-                              str(tmp_path), "--format", "png", "--only",
-                              "tracking_comparison,fig12"])
+    res = runner.invoke(
+        app,
+        [
+            "plot-figures",
+            str(trial_dir / "closed_S1.h5"),
+            "--out",
+            str(tmp_path),
+            "--format",
+            "png",
+            "--only",
+            "tracking_comparison,fig12",
+        ],
+    )
     assert res.exit_code == 0
     assert "skipped tracking_comparison" in res.stderr
     assert (tmp_path / "fig12.png").exists()
@@ -126,13 +136,12 @@ def test_layout_no_clipped_text_no_overlaps(ctx: FigureContext, name: str) -> No
             assert bb is not None
             assert bb.x0 >= canvas.x0 - 1 and bb.x1 <= canvas.x1 + 1, (name, ax.get_title())
             assert bb.y0 >= canvas.y0 - 1 and bb.y1 <= canvas.y1 + 1, (name, ax.get_title())
-            boxes = [c.get_window_extent(renderer) for c in ax.get_children()
-                     if isinstance(c, AnchoredText)]
+            boxes = [c.get_window_extent(renderer) for c in ax.get_children() if isinstance(c, AnchoredText)]
             legend = ax.get_legend()
             if legend is not None:
                 boxes.append(legend.get_window_extent(renderer))
             for i, a in enumerate(boxes):
-                for b in boxes[i + 1:]:
+                for b in boxes[i + 1 :]:
                     assert not a.overlaps(b), f"{name}: legend/annotation overlap"
             if ax.get_xlabel():
                 assert "(" in ax.get_xlabel() and ")" in ax.get_xlabel()
@@ -147,9 +156,7 @@ def test_width_option_sets_ieee_widths(ctx: FigureContext) -> None:
     fig = all_figures()["fig12"].func(ctx)
     assert fig.get_size_inches()[0] == pytest.approx(SINGLE_COLUMN_IN)
     wide = FigureContext(trials=ctx.trials, analysis=ctx.analysis, extra={"width": "double"})
-    assert all_figures()["fig12"].func(wide).get_size_inches()[0] == pytest.approx(
-        DOUBLE_COLUMN_IN
-    )
+    assert all_figures()["fig12"].func(wide).get_size_inches()[0] == pytest.approx(DOUBLE_COLUMN_IN)
     assert all_figures()["fig11"].func(ctx).get_size_inches()[0] == pytest.approx(
         DOUBLE_COLUMN_IN  # two control modes side by side
     )
@@ -159,7 +166,6 @@ def test_model_figures_draw_without_trial_files(tmp_path: Path) -> None:
     model = [n for n, s in all_figures().items() if not s.needs_trials]
     if not model:
         pytest.skip("no model figure registered yet")
-    res = runner.invoke(app, ["plot-figures", "--out", str(tmp_path), "--format", "svg",
-                              "--only", model[0]])
+    res = runner.invoke(app, ["plot-figures", "--out", str(tmp_path), "--format", "svg", "--only", model[0]])
     assert res.exit_code == 0, res.output
     assert (tmp_path / f"{model[0]}.svg").exists()

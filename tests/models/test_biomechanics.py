@@ -125,9 +125,7 @@ def test_disc_angle_apart_from_trunk_angle_projects_the_assistance() -> None:
     w = (M_BODY + M_LOAD) * G
     assert float(res.shear_n) == pytest.approx(-f * math.cos(theta - alpha) + w * math.sin(alpha))
     f_e = float(res.erector_n)
-    assert float(res.compression_n) == pytest.approx(
-        f_e + w * math.cos(alpha) - f * math.sin(theta - alpha)
-    )
+    assert float(res.compression_n) == pytest.approx(f_e + w * math.cos(alpha) - f * math.sin(theta - alpha))
     same = spine_loads(theta, f, body, disc_angle_rad=theta)
     plain = spine_loads(theta, f, body)
     assert float(same.shear_n) == pytest.approx(float(plain.shear_n))

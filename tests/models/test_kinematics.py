@@ -61,9 +61,7 @@ def test_eq1_order_rot_x_then_rot_y_then_translate() -> None:
     phi, theta, spacing = 0.3, 0.5, 0.02
     t = disc_transform_eq1(phi, theta, 0.0, spacing)
     # Rot_x(phi) Rot_y(theta) (0, 0, l) worked by hand
-    expected = spacing * np.array(
-        [math.sin(theta), -math.sin(phi) * math.cos(theta), math.cos(phi) * math.cos(theta)]
-    )
+    expected = spacing * np.array([math.sin(theta), -math.sin(phi) * math.cos(theta), math.cos(phi) * math.cos(theta)])
     assert np.allclose(t[:3, 3], expected)
     assert not np.allclose(t, rot_y(theta) @ rot_x(phi) @ disc_transform_eq1(0, 0, 0, spacing))
 
@@ -132,16 +130,10 @@ def test_rom_check_of_the_prototype_and_a_short_column() -> None:
 
 def test_chord_model_golden_values() -> None:
     # models.md golden: 20 discs, offset 0.030 m: 5.23 cm at 100 deg, 3.66 cm at 70 deg
-    assert 100 * float(cable_displacement_chord(math.radians(100), 20, 0.030)) == pytest.approx(
-        5.23, abs=0.005
-    )
-    assert 100 * float(cable_displacement_chord(math.radians(70), 20, 0.030)) == pytest.approx(
-        3.66, abs=0.005
-    )
+    assert 100 * float(cable_displacement_chord(math.radians(100), 20, 0.030)) == pytest.approx(5.23, abs=0.005)
+    assert 100 * float(cable_displacement_chord(math.radians(70), 20, 0.030)) == pytest.approx(3.66, abs=0.005)
     # r = 70 mm as the offset would need 12.2 cm (models.md)
-    assert 100 * float(cable_displacement_chord(math.radians(100), 20, 0.07)) == pytest.approx(
-        12.2, abs=0.05
-    )
+    assert 100 * float(cable_displacement_chord(math.radians(100), 20, 0.07)) == pytest.approx(12.2, abs=0.05)
 
 
 def test_chord_model_is_linear_within_half_a_millimetre() -> None:

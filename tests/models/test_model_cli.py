@@ -114,8 +114,7 @@ def test_spine_trial(tmp_path: Path) -> None:
     assert doc["mode"] == "trial" and len(doc["cycles"]) == 3
     assert doc["transmission"]["exo_force_per_tension"] == 1.0
     assert (
-        doc["parameters"][[p["name"] for p in doc["parameters"]].index("load_mass_kg")]["value"]
-        == 10.0
+        doc["parameters"][[p["name"] for p in doc["parameters"]].index("load_mass_kg")]["value"] == 10.0
     )  # the trial's load_kg
     c = doc["cycles"][0]
     assert c["peak_tension_n"] == pytest.approx(200.0, abs=0.5)

@@ -29,11 +29,16 @@ def write(tmp_path: Path, text: str) -> Path:
 
 
 def test_the_documented_example_loads(tmp_path: Path) -> None:
-    rig = load_rig_file(write(tmp_path, (
-        '[can]\ninterface = "socketcan"\nchannel = "can0"\nbitrate = 1000000\n'
-        '[imu]\nport = "/dev/ttyUSB0"\nbaudrate = 921600\n'
-        "[limits]\nmax_force_n = 250.0\ndrive_timeout_s = 0.010\nimu_timeout_s = 0.020\n"
-    )))
+    rig = load_rig_file(
+        write(
+            tmp_path,
+            (
+                '[can]\ninterface = "socketcan"\nchannel = "can0"\nbitrate = 1000000\n'
+                '[imu]\nport = "/dev/ttyUSB0"\nbaudrate = 921600\n'
+                "[limits]\nmax_force_n = 250.0\ndrive_timeout_s = 0.010\nimu_timeout_s = 0.020\n"
+            ),
+        )
+    )
     c = rig.config
     assert (c.can.interface, c.can.channel, c.can.bitrate) == ("socketcan", "can0", 1_000_000)
     assert (c.imu.port, c.imu.baudrate) == ("/dev/ttyUSB0", 921600)
@@ -45,7 +50,7 @@ def test_the_documented_example_loads(tmp_path: Path) -> None:
     [
         ('[imu]\nport = "/dev/null"\n', "can is missing"),
         ('[can]\ninterface = "virtual"\n[imu]\nport = "x"\n', "can.channel is missing"),
-        (GOOD + "[limits]\nmax_force_n = \"high\"\n", "limits.max_force_n must be a number"),
+        (GOOD + '[limits]\nmax_force_n = "high"\n', "limits.max_force_n must be a number"),
         (GOOD + "[limits]\ndrive_timeout_s = 0\n", "limits.drive_timeout_s must be greater than 0"),
         (GOOD + "[limits]\nimu_timeout_s = 5.0\n", "limits.imu_timeout_s must be at most 0.2"),
         (GOOD + "[limits]\nmax_force_n = 2000\n", "limits.max_force_n must be at most 1500"),

@@ -126,8 +126,9 @@ def daq_silent_run(d: Path, dev: Any, tested: dict[str, float], probe: Any) -> t
     stopped before that (a machine freeze trips the plausibility checks of a short trial)."""
     proto_path = write_protocol(d / "protocol.toml", timing=FAULT_TIMING, safety={**RELAXED_SAFETY, **tested})
     proto = load_protocol(proto_path)
-    with emulated_rig(d, proto, proto.subject("S1"), limits={**RELAXED_LIMITS, **tested},
-                      watchdog_s=RELAXED_WATCHDOG_S) as rig:
+    with emulated_rig(
+        d, proto, proto.subject("S1"), limits={**RELAXED_LIMITS, **tested}, watchdog_s=RELAXED_WATCHDOG_S
+    ) as rig:
         emu = rig.emulator
         dev.dead = False
         dev.volts = staticmethod(lambda: 0.5 + emu._snapshot()[2] / 100.0)

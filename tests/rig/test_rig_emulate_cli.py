@@ -16,9 +16,11 @@ from typer.testing import CliRunner
 
 from exo_cli.cli.main import app
 
-EXO = [str(Path(sys.executable).with_name("exo"))] if Path(sys.executable).with_name("exo").exists() else [
-    sys.executable, "-m", "exo_cli"
-]
+EXO = (
+    [str(Path(sys.executable).with_name("exo"))]
+    if Path(sys.executable).with_name("exo").exists()
+    else [sys.executable, "-m", "exo_cli"]
+)
 
 
 def test_list_faults() -> None:
@@ -60,9 +62,25 @@ def test_dry_run_in_two_processes(tmp_path: Path, stall_probe: Any) -> None:
     )
     proto = write_protocol(tmp_path / "p.toml", timing=E2E_TIMING, safety=RELAXED_TRIAL_SAFETY)
     emu = subprocess.Popen(
-        [*EXO, "emulate-rig", "--rig", str(rig), "-p", str(proto), "-s", "S1", "--imu-link", str(link),
-         "--watchdog-ms", "200", "--duration", "60"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        [
+            *EXO,
+            "emulate-rig",
+            "--rig",
+            str(rig),
+            "-p",
+            str(proto),
+            "-s",
+            "S1",
+            "--imu-link",
+            str(link),
+            "--watchdog-ms",
+            "200",
+            "--duration",
+            "60",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
     )
     try:
         assert emu.stdout is not None
@@ -72,9 +90,23 @@ def test_dry_run_in_two_processes(tmp_path: Path, stall_probe: Any) -> None:
         for attempt in range(3):
             t0 = time.perf_counter()
             run = subprocess.run(
-                [*EXO, "run-trial", str(proto), "--plant", "rig", "--rig", str(rig), "-s", "S1", "-q",
-                 "-o", str(tmp_path / f"out{attempt}")],
-                capture_output=True, text=True, timeout=60,
+                [
+                    *EXO,
+                    "run-trial",
+                    str(proto),
+                    "--plant",
+                    "rig",
+                    "--rig",
+                    str(rig),
+                    "-s",
+                    "S1",
+                    "-q",
+                    "-o",
+                    str(tmp_path / f"out{attempt}"),
+                ],
+                capture_output=True,
+                text=True,
+                timeout=60,
             )
             stall = stall_probe.longest(t0, time.perf_counter())
             if run.returncode == 0:

@@ -59,8 +59,19 @@ def test_run_trial_on_the_emulated_rig(tmp_path: Path, stall_probe: Any, lock_pr
             t0 = time.perf_counter()
             res = CliRunner().invoke(
                 app,
-                ["run-trial", str(proto_path), "--plant", "rig", "--rig", str(rig.rig_path), "-s", "S1",
-                 "-q", "-o", str(d / "out")],
+                [
+                    "run-trial",
+                    str(proto_path),
+                    "--plant",
+                    "rig",
+                    "--rig",
+                    str(rig.rig_path),
+                    "-s",
+                    "S1",
+                    "-q",
+                    "-o",
+                    str(d / "out"),
+                ],
             )
             t1 = time.perf_counter()
             time.sleep(0.2)  # the plant closes itself 100 ms after the loop's last safe stop
@@ -159,8 +170,9 @@ def test_signal_during_a_rig_run_stops_safely(tmp_path: Path, stall_probe: Any, 
             continue
         latency = t_stop - t_kill
         net = latency - machine_stall_s(stall_probe, t_kill, t_stop)
-        print(f"LATENCY {name}: {latency * 1e3:.2f} ms from the signal to the first mode-0 frame "
-              f"(net {net * 1e3:.2f} ms)")
+        print(
+            f"LATENCY {name}: {latency * 1e3:.2f} ms from the signal to the first mode-0 frame (net {net * 1e3:.2f} ms)"
+        )
         trial = load_trial(o.path)
         late = float(trial.timing["lateness"].max()) if trial.timing is not None else 0.0
         if net > TICK_S + MARGIN_S and late > MARGIN_S:

@@ -74,15 +74,24 @@ CASES: list[tuple[str, dict[str, Any], dict[str, Any], float, str]] = [
     # counter_echo frozen: the lag passes max_counter_lag once that many commands older than the
     # in-flight allowance are unanswered
     (
-        "ignore_commands", {"echo": False}, {"max_counter_lag": MAX_COUNTER_LAG},
-        INFLIGHT_S + (MAX_COUNTER_LAG + 1) * TICK_S + TICK_S, "counter_echo lags",
+        "ignore_commands",
+        {"echo": False},
+        {"max_counter_lag": MAX_COUNTER_LAG},
+        INFLIGHT_S + (MAX_COUNTER_LAG + 1) * TICK_S + TICK_S,
+        "counter_echo lags",
     ),
 ]
 
 
 def run_fault(
-    tmp_path: Path, probe: Any, fault: str, options: dict[str, Any], tested: dict[str, Any],
-    extra_safety: dict[str, Any] | None = None, reason: str = "", bound_s: float | None = None,
+    tmp_path: Path,
+    probe: Any,
+    fault: str,
+    options: dict[str, Any],
+    tested: dict[str, Any],
+    extra_safety: dict[str, Any] | None = None,
+    reason: str = "",
+    bound_s: float | None = None,
     lock_probe: Any = None,
 ) -> FaultRun:
     """One fault on a fresh emulated rig, checked. An attempt is repeated only when it was
@@ -115,13 +124,23 @@ def run_fault(
         o = result.outcomes[0]
         if t_inj is None or t_stop is None or sent < t_inj:
             t_end = t_stop or t_enable
-            notes.append(f"attempt {attempt}: stopped before the injection ({o.reason}); longest machine "
-                         f"stall before it {probe.longest(t_enable - 0.05, t_end) * 1e3:.0f} ms")
+            notes.append(
+                f"attempt {attempt}: stopped before the injection ({o.reason}); longest machine "
+                f"stall before it {probe.longest(t_enable - 0.05, t_end) * 1e3:.0f} ms"
+            )
             continue
         run = FaultRun(
-            fault=fault, status=o.status, reason=o.reason, path=o.path, injected_s=t_inj,
-            first_mode0_s=t_stop, stall_s=machine_stall_s(probe, t_inj - 0.001, t_stop), attempts=attempt,
-            mode0_frames=count, mode0_span_s=span, extra={"plant": plant.stats(), "notes": notes},
+            fault=fault,
+            status=o.status,
+            reason=o.reason,
+            path=o.path,
+            injected_s=t_inj,
+            first_mode0_s=t_stop,
+            stall_s=machine_stall_s(probe, t_inj - 0.001, t_stop),
+            attempts=attempt,
+            mode0_frames=count,
+            mode0_span_s=span,
+            extra={"plant": plant.stats(), "notes": notes},
         )
         if bound_s is None:
             # no latency to check (the caller checks its own); a stop for another reason while
@@ -131,8 +150,10 @@ def run_fault(
             cpu = probe.longest(t_inj - 0.001, t_stop)
             late = loop_lateness_before_stop(run)
             if max(cpu, late) > MARGIN_S:
-                notes.append(f"attempt {attempt}: {o.reason!r}; a CPU stalled {cpu * 1e3:.1f} ms, the loop "
-                             f"was {late * 1e3:.1f} ms late")
+                notes.append(
+                    f"attempt {attempt}: {o.reason!r}; a CPU stalled {cpu * 1e3:.1f} ms, the loop "
+                    f"was {late * 1e3:.1f} ms late"
+                )
                 continue
             return run
         ok = o.status == "aborted" and reason in o.reason and run.net_latency_s <= bound_s + MARGIN_S
@@ -201,8 +222,14 @@ def check_stopped(run: FaultRun, reason: str, bound_s: float) -> None:
     ids=[f"{c[0]}-{c[1].get('flags', '')}".rstrip("-") for c in CASES],
 )
 def test_fault_stops_within_its_timeout(
-    tmp_path: Path, stall_probe: Any, lock_probe: Any, fault: str, options: dict[str, Any],
-    tested: dict[str, Any], bound_s: float, reason: str,
+    tmp_path: Path,
+    stall_probe: Any,
+    lock_probe: Any,
+    fault: str,
+    options: dict[str, Any],
+    tested: dict[str, Any],
+    bound_s: float,
+    reason: str,
 ) -> None:
     run = run_fault(
         tmp_path, stall_probe, fault, options, tested, reason=reason, bound_s=bound_s, lock_probe=lock_probe
@@ -234,8 +261,10 @@ def test_drive_that_answers_but_does_not_follow(tmp_path: Path, stall_probe: Any
     while k - 1 >= 0 and err[k - 1] > follow["follow_error_rad_s"]:
         k -= 1
     onset_to_stop_s = t_rel[stop_tick] - t_rel[k]
-    print(f"LATENCY not-following: onset to stop {onset_to_stop_s * 1e3:.1f} ms (follow_time_s 50 ms); "
-          f"injection to mode 0 {run.latency_s * 1e3:.1f} ms")
+    print(
+        f"LATENCY not-following: onset to stop {onset_to_stop_s * 1e3:.1f} ms (follow_time_s 50 ms); "
+        f"injection to mode 0 {run.latency_s * 1e3:.1f} ms"
+    )
     assert onset_to_stop_s <= follow["follow_time_s"] + TICK_S + MARGIN_S + run.stall_s
     assert run.latency_s < 1.0
     assert trial.status == "aborted" and any("does not follow" in e.message for e in trial.events)

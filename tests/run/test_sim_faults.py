@@ -85,8 +85,20 @@ def test_a_stop_before_any_cycle_prints_no_tracking_error(protocol_path: Path, t
     from exo_cli.cli.main import app
 
     res = CliRunner().invoke(
-        app, ["run-trial", str(protocol_path), "-s", "S1", "--cycles", "1", "--fault", "drive-dropout@0.5",
-              "-o", str(tmp_path), "-q"],
+        app,
+        [
+            "run-trial",
+            str(protocol_path),
+            "-s",
+            "S1",
+            "--cycles",
+            "1",
+            "--fault",
+            "drive-dropout@0.5",
+            "-o",
+            str(tmp_path),
+            "-q",
+        ],
     )
     assert res.exit_code == 3, res.output
     assert "no tracking error: the trial stopped before any cycle" in res.output

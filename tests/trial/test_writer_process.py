@@ -28,9 +28,16 @@ from exo_cli.trial.writer_process import PARENT_DIED, ProcessWriter
 
 def attrs(subject: str) -> dict[str, object]:
     return {
-        "software_version": "test", "created_utc": "2026-01-01T00:00:00Z", "plant": "rig",
-        "subject": subject, "load_kg": 15.0, "control_mode": "closed-loop", "rate_hz": 1000.0,
-        "protocol_toml": "", "config_json": "{}", "seed": 0,
+        "software_version": "test",
+        "created_utc": "2026-01-01T00:00:00Z",
+        "plant": "rig",
+        "subject": subject,
+        "load_kg": 15.0,
+        "control_mode": "closed-loop",
+        "rate_hz": 1000.0,
+        "protocol_toml": "",
+        "config_json": "{}",
+        "seed": 0,
     }
 
 
