@@ -38,22 +38,15 @@ def no_drift_protocol(folder: Path) -> Path:
     return path
 
 
+def run_trial_args(protocol: Path, cycles: int, out: Path) -> list[str]:
+    """The measured command: `exo run-trial PROTOCOL -s S1 --cycles N --out OUT -q`."""
+    cmd = ["run-trial", str(protocol), "-s", "S1", "--cycles", str(cycles), "--out", str(out), "-q"]
+    return [sys.executable, "-m", "exo_cli", *cmd]
+
+
 def peak_rss_mb(cycles: int, out: Path, protocol: Path = PROTOCOL) -> tuple[float, float, int, int]:
     """(peak RSS in MB, wall s, exit status, bytes written) of one run of `cycles` cycles."""
-    args = [
-        sys.executable,
-        "-m",
-        "exo_cli",
-        "run-trial",
-        str(protocol),
-        "-s",
-        "S1",
-        "--cycles",
-        str(cycles),
-        "--out",
-        str(out),
-        "-q",
-    ]
+    args = run_trial_args(protocol, cycles, out)
     t0 = time.perf_counter()
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=out.parent)
     _, status, usage = os.wait4(proc.pid, 0)
@@ -68,20 +61,7 @@ def peak_rss_mb(cycles: int, out: Path, protocol: Path = PROTOCOL) -> tuple[floa
 
 def interrupted_day(seconds: float, out: Path, protocol: Path) -> int:
     """`--cycles 100000` (9.6 days of lifting), stopped with SIGINT (Ctrl-C) after ``seconds``."""
-    args = [
-        sys.executable,
-        "-m",
-        "exo_cli",
-        "run-trial",
-        str(protocol),
-        "-s",
-        "S1",
-        "--cycles",
-        "100000",
-        "--out",
-        str(out),
-        "-q",
-    ]
+    args = run_trial_args(protocol, 100000, out)
     out.parent.mkdir(parents=True, exist_ok=True)
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=out.parent)
     time.sleep(seconds)

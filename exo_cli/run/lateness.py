@@ -75,7 +75,7 @@ class LatenessStats:
 
     def summary(self) -> dict[str, float]:
         """Median, p99, p99.9 and max lateness, and how many ticks were later than one period
-        (the keys of :func:`exo_cli.run.loop.timing_summary`)."""
+        (the ``/timing`` group's summary attributes, design/trial-format.md)."""
         return {
             "lateness_median_s": self.percentile(50.0),
             "lateness_p99_s": self.percentile(99.0),

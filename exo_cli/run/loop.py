@@ -455,19 +455,6 @@ class RestPlan:
         return self.RAMP_IN, min((w - self.ramp_in_from_s) / self.ramp_s, 1.0)
 
 
-def timing_summary(lateness_s: np.ndarray, period_s: float) -> dict[str, float]:
-    """Median, p99, p99.9 and max lateness, and how many ticks were later than one period."""
-    lat = np.asarray(lateness_s)
-    return {
-        "lateness_median_s": float(np.median(lat)),
-        "lateness_p99_s": float(np.percentile(lat, 99)),
-        "lateness_p999_s": float(np.percentile(lat, 99.9)),
-        "lateness_max_s": float(lat.max()),
-        "late_ticks": int(np.count_nonzero(lat > period_s)),
-        "ticks": int(lat.size),
-    }
-
-
 def warm_up() -> None:
     """Load (or compile) every kernel the loop calls, before any file is opened or any motor
     enabled: the first call of a numba function costs 0.3-1 s, which must not land inside the
