@@ -174,7 +174,7 @@ def bode_loops(t: PlantTuning | None) -> list[tuple[str, Any]]:
 
 def draw_bode(folder: Path, t: PlantTuning | None, *, force: bool) -> None:
     from exo_cli.figures.loop_figs import BODE_FIGURE, loop_bode
-    from exo_cli.figures.output import save_figure as _save
+    from exo_cli.figures.output import save_figure
     from exo_cli.figures.registry import FigureContext
 
     loops = bode_loops(t)
@@ -186,5 +186,5 @@ def draw_bode(folder: Path, t: PlantTuning | None, *, force: bool) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     fig = loop_bode(ctx)
     for path in paths:
-        _save(fig, path, path.suffix[1:])
+        save_figure(fig, path, path.suffix[1:])
         typer.echo(f"wrote {path}")

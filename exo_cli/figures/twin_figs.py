@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from exo_cli.figures.registry import FigureContext, register
-from exo_cli.figures.style import axis_label, new_figure, publication_style, save_figure
+from exo_cli.figures.style import axis_label, new_figure, publication_style
 from exo_cli.figures.trial_figs import FigureUnavailableError
 
 if TYPE_CHECKING:
@@ -152,6 +152,7 @@ def replay_fig11(ctx: FigureContext) -> Figure:
 def draw_replay_figures(result: ReplayResult, out_dir: str | Path, *, force: bool = False) -> list[Path]:
     """The two figures of ``exo replay --figures``, as PNG files beside the replay."""
     from exo_cli.errors import OutputExistsError
+    from exo_cli.figures.output import save_figure
 
     ctx = FigureContext(
         extra={"recorded": result.recorded, "replayed": result.replayed, "cycles": result.cycles, "fit": result.twin}
@@ -162,7 +163,7 @@ def draw_replay_figures(result: ReplayResult, out_dir: str | Path, *, force: boo
         if path.exists() and not force:
             raise OutputExistsError(f"{path}: exists; not overwritten (pass --force to replace it).")
         fig = func(ctx)
-        save_figure(fig, str(path))
+        save_figure(fig, path, "png")  # through a temporary file: never a half-written figure
         import matplotlib.pyplot as plt
 
         plt.close(fig)
