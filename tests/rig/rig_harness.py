@@ -249,6 +249,17 @@ def emulated_rig(
         emu.close()
 
 
+def run_trial_cli(proto_path: Path, rig_path: Path, out: Path, subject: str = "S1") -> Any:
+    """``exo run-trial PROTO --plant rig --rig RIG -s SUBJECT -q -o OUT`` in this process, as a
+    user runs it against the emulator (typer's CliRunner result)."""
+    from typer.testing import CliRunner
+
+    from exo_cli.cli.main import app
+
+    args = ["run-trial", str(proto_path), "--plant", "rig", "--rig", str(rig_path), "-s", subject, "-q", "-o", str(out)]
+    return CliRunner().invoke(app, args)
+
+
 class LockProbe:
     """The same measurement inside this process: a thread that sleeps 0.5 ms at a time and
     records when it woke later than the threshold. A late wake-up here that the machine probe

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from rig_harness import RELAXED_LIMITS, RELAXED_TRIAL_SAFETY, RELAXED_WATCHDOG_S, dump_toml, emulated_rig
+from rig_harness import RELAXED_LIMITS, RELAXED_TRIAL_SAFETY, RELAXED_WATCHDOG_S, dump_toml, emulated_rig, run_trial_cli
 from typer.testing import CliRunner
 
 from exo_cli.cli.main import app
@@ -57,22 +57,7 @@ def test_chirp_on_the_emulated_rig_gives_the_simulated_bandwidth(
         d.mkdir()
         with emulated_rig(d, proto, subj, limits=RELAXED_LIMITS, watchdog_s=RELAXED_WATCHDOG_S) as rig:
             t0 = time.perf_counter()
-            res = CliRunner().invoke(
-                app,
-                [
-                    "run-trial",
-                    str(proto_path),
-                    "--plant",
-                    "rig",
-                    "--rig",
-                    str(rig.rig_path),
-                    "-s",
-                    "S1",
-                    "-q",
-                    "-o",
-                    str(d / "out"),
-                ],
-            )
+            res = run_trial_cli(proto_path, rig.rig_path, d / "out")
             t1 = time.perf_counter()
             time.sleep(0.2)
         if res.exit_code == 0:

@@ -31,11 +31,10 @@ from rig_harness import (
     emulated_rig,
     machine_stall_s,
     run_on_emulated_rig,
+    run_trial_cli,
     write_protocol,
 )
-from typer.testing import CliRunner
 
-from exo_cli.cli.main import app
 from exo_cli.protocol import load_protocol
 from exo_cli.run.session import SessionOptions, run_session, tracking_rmse
 from exo_cli.trial.reader import load_trial
@@ -57,22 +56,7 @@ def test_run_trial_on_the_emulated_rig(tmp_path: Path, stall_probe: Any, lock_pr
         d.mkdir()
         with emulated_rig(d, proto, subj, limits=RELAXED_LIMITS, watchdog_s=RELAXED_WATCHDOG_S) as rig:
             t0 = time.perf_counter()
-            res = CliRunner().invoke(
-                app,
-                [
-                    "run-trial",
-                    str(proto_path),
-                    "--plant",
-                    "rig",
-                    "--rig",
-                    str(rig.rig_path),
-                    "-s",
-                    "S1",
-                    "-q",
-                    "-o",
-                    str(d / "out"),
-                ],
-            )
+            res = run_trial_cli(proto_path, rig.rig_path, d / "out")
             t1 = time.perf_counter()
             time.sleep(0.2)  # the plant closes itself 100 ms after the loop's last safe stop
             frames = list(rig.listener.frames)

@@ -15,11 +15,10 @@ from rig_harness import (
     RELAXED_TRIAL_SAFETY,
     RELAXED_WATCHDOG_S,
     emulated_rig,
+    run_trial_cli,
     write_protocol,
 )
-from typer.testing import CliRunner
 
-from exo_cli.cli.main import app
 from exo_cli.protocol import load_protocol
 from exo_cli.trial.reader import load_trial
 
@@ -42,22 +41,7 @@ def _run_trial(tmp_path: Path, realtime_toml: str) -> tuple[Any, str]:
             watchdog_s=RELAXED_WATCHDOG_S,
             rig_extra=realtime_toml,
         ) as rig:
-            res = CliRunner().invoke(
-                app,
-                [
-                    "run-trial",
-                    str(proto_path),
-                    "--plant",
-                    "rig",
-                    "--rig",
-                    str(rig.rig_path),
-                    "-s",
-                    "S1",
-                    "-q",
-                    "-o",
-                    str(d / "out"),
-                ],
-            )
+            res = run_trial_cli(proto_path, rig.rig_path, d / "out")
         m = re.search(r"wrote (\S+) \((\w+)", res.output)
         assert m, res.output
         trial = load_trial(m.group(1))
