@@ -19,7 +19,7 @@ from exo_cli.protocol import load_protocol
 from exo_cli.run import session as session_mod
 from exo_cli.run.clock import SimClock
 from exo_cli.run.lateness import LatenessStats
-from exo_cli.run.loop import ControlLoop, timing_summary
+from exo_cli.run.loop import ControlLoop
 from exo_cli.run.session import SessionOptions, estimate_bytes, run_session, sim_plant_for
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.reader import load_trial
@@ -112,6 +112,19 @@ def test_a_real_time_loop_whose_writer_stops_stops_the_motor_and_never_overwrite
     assert any(e[3] == "write-failure" for e in writer.events)
 
 
+def numpy_summary(lateness_s: np.ndarray, period_s: float) -> dict[str, float]:
+    """The reference: the same summary from every tick's lateness, with numpy."""
+    lat = np.asarray(lateness_s)
+    return {
+        "lateness_median_s": float(np.median(lat)),
+        "lateness_p99_s": float(np.percentile(lat, 99)),
+        "lateness_p999_s": float(np.percentile(lat, 99.9)),
+        "lateness_max_s": float(lat.max()),
+        "late_ticks": int(np.count_nonzero(lat > period_s)),
+        "ticks": int(lat.size),
+    }
+
+
 def test_lateness_summary_in_bounded_memory_equals_numpy_on_every_tick() -> None:
     rng = np.random.default_rng(3)
     ns = np.concatenate([rng.integers(0, 80_000, 200_000), rng.integers(1_000_000, 30_000_000, 300)])
@@ -120,7 +133,7 @@ def test_lateness_summary_in_bounded_memory_equals_numpy_on_every_tick() -> None
     stats = LatenessStats(1e-3)
     for x in late:
         stats.add(float(x))
-    got, want = stats.summary(), timing_summary(late, 1e-3)
+    got, want = stats.summary(), numpy_summary(late, 1e-3)
     assert got.keys() == want.keys()
     for key in want:
         assert got[key] == pytest.approx(want[key], rel=1e-12, abs=1e-15), key
