@@ -105,6 +105,25 @@ def test_recorded_motion_replays_the_true_plant_closely(trial4: Path) -> None:
     assert good["motor_velocity"] > bad["motor_velocity"] + 10
 
 
+def test_a_replay_is_the_mean_plant_not_one_more_draw(trial4: Path) -> None:
+    """The replayed plant has no per-cycle sheath spread and no load-cell noise (random, never
+    recorded), and everything else as given: the replayed force is the twin's prediction, with
+    no noise of its own."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    true = load_protocol(PROTOCOL).sim_params["S1"]
+    mean = mean_plant(true)
+    assert mean.cable.sheath_bend_cycle_variation == 0.0 and mean.load_cell.noise_rms_n == 0.0
+    assert replace(mean, cable=true.cable, load_cell=true.load_cell) == true
+    assert replace(mean.load_cell, noise_rms_n=true.load_cell.noise_rms_n) == true.load_cell
+    rec = load_recording(trial4)
+    sim = simulate(rec, [mean])[0]
+    force = np.asarray(sim.signals["force"])[: rec.tare_ticks]  # standing still, drive off: the tare
+    assert float(np.ptp(force)) < 0.1  # one count of noise at 0.3 N RMS would spread it over 1 N
+
+
 def test_fast_recovery(trial4: Path) -> None:
     """Direct regressions alone: the lumped transmission and the velocity loop's delay come out
     inside their intervals or close, and the twin predicts velocity better than the defaults."""
