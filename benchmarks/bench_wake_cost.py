@@ -11,8 +11,8 @@ cost, in one process, on three pieces of a tick:
 - ``python``: a small block of pure Python (a few hundred dictionary and float operations, about
   the supervisor's and controller's share of a tick).
 
-Each is timed ``--n`` times back to back, and ``--n`` times each right after a sleep of ``--sleep-
-us`` (the frame sent before the sleep), with the loop's own real-time settings
+Each is timed ``--n`` times back to back, and ``--n`` times each right after a sleep of
+``--sleep-us`` (the frame sent before the sleep), with the loop's own real-time settings
 (``exo_cli.run.realtime.apply``: ``--priority``, ``--cpu``, ``--cpu-dma-latency-us``). Prints
 median and p99 per piece and the ratio after-sleep / back-to-back. On this project's 2-core VM a
 frame's receive cost several times more after the sleep, which is why the tick's compute
