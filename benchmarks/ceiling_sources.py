@@ -2,7 +2,7 @@
 own true plant's mean, with the plant's unrecorded random processes switched off one at a time.
 
 The ceiling (``exo_cli.twin.recovery.Case.ceiling_fit``) is the best any twin can reach under
-``design/digital-twin.md``'s replay. Two random processes of the simulated plant are neither
+``design/digital-twin.md``'s replay. Three random processes of the simulated plant are neither
 recorded nor predictable, so they cap it:
 
 - the per-cycle spread of the sheath bend (``cable.sheath_bend_cycle_variation``, design/plant.md
@@ -11,13 +11,14 @@ recorded nor predictable, so they cap it:
 - the IMU's slowly varying fusion error (``imu.dynamic_error_rad``, [E] 1-3 deg RMS below
   ``imu.dynamic_error_hz``): the replay's wearer follows the measured angle (the contract: "the
   measured angle stands in for the true one"), so the simulated cable is paid out for an angle
-  that is off by this error.
+  that is off by this error;
+- the load-cell noise (``load_cell.noise_rms_n``, [E] 0.1-0.5 N RMS): the recorded loop answered
+  its own draw of it, which shows in the recorded current; a replay answers none.
 
-For each seed of ``recovery.draw_plant`` the trial is recorded four times (as drawn; without the
-IMU error; without the sheath spread; without both) with the same seed, and each recording is
-replayed on the true plant's mean, once from the measured angle (as a replay must) and once from
-``/truth``'s angle (which no replay has). The fit is on ``identify.split_cycles``' held-out
-cycles. Prints figures; not a test. Usage:
+For each seed of ``recovery.draw_plant`` the trial is recorded with the same seed as drawn and with
+these switched off (one, two or all three), and each recording is replayed on the true plant's
+mean, once from the measured angle (as a replay must) and once from ``/truth``'s angle (which no
+replay has). The fit is on ``identify.split_cycles``' held-out cycles. Prints figures; not a test. Usage:
 ``python benchmarks/ceiling_sources.py [--seeds 11 12 13 14 15] [--cycles 10]``.
 """
 
@@ -37,6 +38,12 @@ VARIANTS: dict[str, dict[str, float]] = {
     "no IMU fusion error": {"plant.imu.dynamic_error_rad": 0.0},
     "no sheath spread": {"plant.cable.sheath_bend_cycle_variation": 0.0},
     "neither": {"plant.imu.dynamic_error_rad": 0.0, "plant.cable.sheath_bend_cycle_variation": 0.0},
+    "no load-cell noise": {"plant.load_cell.noise_rms_n": 0.0},
+    "none of the three": {
+        "plant.imu.dynamic_error_rad": 0.0,
+        "plant.cable.sheath_bend_cycle_variation": 0.0,
+        "plant.load_cell.noise_rms_n": 0.0,
+    },
 }
 
 
