@@ -285,19 +285,17 @@ class ImuReader:
             if fd is not None:
                 # TIOCINQ first: a read of a terminal with nothing in its line discipline waits
                 # for the kernel worker that pushes the driver's bytes (flush_work), a normal-
-                # priority thread the real-time loop must then wait for; the ioctl never does
-                data = b""
-                inq = self._inq
-                for _ in range(16):
-                    waiting = _INQ.unpack(inq())[0]
-                    if not waiting:
-                        break
-                    chunk = os.read(fd, waiting)
-                    if not chunk:  # end of file: the line hung up (pyserial raises here too)
-                        self._read_failed(OSError("the serial port reports end of file (disconnected?)"))
-                        break
-                    data += chunk
-                if not data:
+                # priority thread the real-time loop must then wait for; the ioctl never does.
+                # One look per tick: bytes that arrive after it are read by the next poll (and
+                # dated at this one, so never younger than they are), which saves the tick a
+                # second system call whenever a frame was waiting (benchmarks/bench_wake_cost.py:
+                # a system call right after the loop's sleep costs this VM 13-19x its warm cost)
+                waiting = _INQ.unpack(self._inq())[0]
+                if not waiting:
+                    return 0
+                data = os.read(fd, waiting)
+                if not data:  # end of file: the line hung up (pyserial raises here too)
+                    self._read_failed(OSError("the serial port reports end of file (disconnected?)"))
                     return 0
             else:
                 waiting = self.ser.in_waiting
