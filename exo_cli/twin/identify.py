@@ -1040,7 +1040,7 @@ def identify(
         notes=(
             "Identified by exo identify from /signals, /tare and the protocol only. Fit % on the held-out "
             "cycles (fit.cycles of each source: the cycles not in cycles_used). A replay is the twin's mean "
-            "prediction (the per-cycle spread of the sheath bend set to zero)."
+            "prediction (the per-cycle spread of the sheath bend and the load-cell noise set to zero)."
         ),
     )
     return Identified(pf, per_file_fit, evaluations, est)
