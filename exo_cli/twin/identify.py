@@ -1011,6 +1011,20 @@ def identify(
             if k == "damping_n_s_per_m":
                 method[k] = "simulation least squares on the training cycles (cluster-robust interval)"
 
+        # the drive again, now around the refined plant: its first fit held the rest at the
+        # regressions' values, whose errors it absorbed (delay and bandwidth trade off)
+        say("drive: refining the velocity loop again around the refined plant")
+        _drive_base.clear()
+        _drive_base.update({**_drive_defaults(), **est})
+        d, bw, dci, bci, n_ev = refine_drive(
+            r0, splits[recs.index(r0)].train, est["round_trip_delay_s"], est["velocity_bandwidth_hz"]
+        )
+        evaluations += n_ev
+        est["round_trip_delay_s"], est["velocity_bandwidth_hz"] = d, bw
+        floor_d, floor_b = 0.1 / recs[0].rate_hz, 0.05 * bw
+        ci["round_trip_delay_s"] = (min(dci[0], d - floor_d), max(dci[1], d + floor_d))
+        ci["velocity_bandwidth_hz"] = (min(bci[0], bw - floor_b), max(bci[1], bw + floor_b))
+
         for f_ in SERIES_AT_N:
             method[f"series_stiffness_{int(f_)}n"] = (
                 "from the refined interface with k_b nominal (delta method, k_b's 20-60 N/mm spread included)"
