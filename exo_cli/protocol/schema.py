@@ -298,8 +298,52 @@ class SafetyConfig:
     force_current_ratio_max: float = param(
         3.5, "... or above this: the load cell disagrees with the motor ...", unit="1", gt=1
     )
+    force_current_gain_max: float = param(
+        2.5,
+        "... the load cell reads low only if also below (implied - motor friction) / this: the most "
+        "current-implied force per N at the load cell, reeling in (design/plant.md: capstan exp(0.75) / "
+        "gear 0.90 = 2.35; the ratio's 0.4 above) ...",
+        unit="1",
+        gt=1,
+    )
+    force_current_gain_min: float = param(
+        1 / 2.6,
+        "... and high only if the signed implied force is also below this x F - motor friction: the least, "
+        "back-driven (gear 0.85 x capstan exp(-0.75) = 0.40; the ratio's 2.6 above) ...",
+        unit="1",
+        gt=0,
+        lt=1,
+    )
+    force_check_coulomb_nm: float = param(
+        0.05,
+        "... the motor friction: its Coulomb part, carried by the current at any force (design/plant.md: "
+        "0.01-0.05 N m, its top; 36 N of cable force through 36:1 and 0.05 m) ...",
+        unit="N m",
+        ge=0,
+        le=1,
+    )
+    force_check_viscous_nm_s_per_rad: float = param(
+        1e-3,
+        "... plus its viscous part x |motor velocity| (design/plant.md: 1e-4 to 1e-3 N m s/rad, its top) ...",
+        unit="N m s/rad",
+        ge=0,
+        le=0.1,
+    )
+    force_check_max_cable_speed_m_s: float = param(
+        0.02,
+        "... up to this cable speed (design/plant.md: the stoop moves the cable at most 1-2 cm/s, 14.4 rad/s "
+        "at the motor, 10 N of viscous friction; faster motion is no stoop's and earns no more) ...",
+        unit="m/s",
+        ge=0,
+        le=0.22,
+    )
     force_check_time_s: float = param(
-        0.2, "... for this long: load-cell fault (drift, saturation, unplugged)", unit="s", gt=0, le=5
+        0.2,
+        "... for this long: load-cell fault (drift, saturation, unplugged); longer than the rotor's "
+        "inertial transients at reversals and slack take-up (a few ms), which the allowance leaves out",
+        unit="s",
+        gt=0,
+        le=5,
     )
     max_force_rate_n_s: float = param(
         15000.0,

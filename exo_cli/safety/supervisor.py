@@ -87,7 +87,8 @@ KINDS = {
 (L_MAX_FORCE, L_ANGLE_MIN, L_ANGLE_MAX, L_IMU_TIMEOUT, L_DRIVE_TIMEOUT, L_COUNTER_LAG,
  L_FOLLOW_ERR, L_FOLLOW_TIME, L_DT, L_MAX_RATE, L_MAX_STEP, L_CHECK_MIN_N, L_RATIO_MIN,
  L_RATIO_MAX, L_CHECK_TIME, L_SLACK_N, L_MAX_TAKEUP, L_N_PER_A, L_M_PER_RAD, L_MAX_DF,
- L_TAUT_N, N_LIMITS) = range(22)
+ L_TAUT_N, L_FRICTION_N, L_VISCOUS_N_S_PER_RAD, L_FRICTION_SPEED, L_GAIN_MAX, L_GAIN_MIN,
+ N_LIMITS) = range(27)
 # fmt: on
 # state columns: how long conditions have lasted, what was sent last, the previous angle
 # fmt: off
@@ -165,11 +166,28 @@ def check(lim: np.ndarray, v: np.ndarray, sensors: np.ndarray, detail: np.ndarra
                 else:
                     v[b, V_FOLLOW_S] = 0.0
                 # analytic redundancy: the load cell against the force the motor current implies
-                # through the nameplate transmission (friction keeps the ratio within 0.5-2)
-                implied = abs(sensors[b, S_MOTOR_CURRENT]) * lim[b, L_N_PER_A]
+                # through the nameplate transmission. design/plant.md's chain: k_t I = (r / N) T_e
+                # exp(mu Theta z) / eta_d + tau_c sign(w) + b w + J dw/dt reeling in (x eta_b for
+                # 1 / eta_d paying out), so the signed implied force lies within [g_min F - f,
+                # g_max F + f]: g the capstan and gear gains (force_current_gain_*), f the motor
+                # friction as cable force, up to 36 + 10 N at any force. The bare ratio (within
+                # ratio_min-ratio_max of |implied|) is sound where f is small against the force;
+                # where it is not, it misreads friction as a fault (a plant with 0.05 N m of
+                # Coulomb friction reeling in at 6 N: ratio 0.13; one paying out at 210 N: 4.2).
+                # So a reading is out only if the friction band cannot explain it either; the bare
+                # ratio alone decides nothing more than before. Inertia: force_check_time_s.
+                current_n = sensors[b, S_MOTOR_CURRENT] * lim[b, L_N_PER_A]
+                implied = abs(current_n)
+                speed = min(abs(sensors[b, S_MOTOR_VELOCITY]), lim[b, L_FRICTION_SPEED])
+                friction = lim[b, L_FRICTION_N] + lim[b, L_VISCOUS_N_S_PER_RAD] * speed
                 if v[b, V_LAST_MODE] != 0.0 and implied > lim[b, L_CHECK_MIN_N]:
-                    ratio = force / implied
-                    if ratio < lim[b, L_RATIO_MIN] or ratio > lim[b, L_RATIO_MAX]:
+                    reads_low = (
+                        force < lim[b, L_RATIO_MIN] * implied and force * lim[b, L_GAIN_MAX] < implied - friction
+                    )
+                    reads_high = (
+                        force > lim[b, L_RATIO_MAX] * implied and current_n < force * lim[b, L_GAIN_MIN] - friction
+                    )
+                    if reads_low or reads_high:
                         v[b, V_RATIO_S] += lim[b, L_DT]
                     else:
                         v[b, V_RATIO_S] = 0.0
@@ -335,6 +353,12 @@ class Supervisor:
         row[L_MAX_DF] = s.max_force_rate_n_s / rate_hz
         # nameplate transmission: N of cable force per A, m of cable per motor rad
         row[L_N_PER_A] = tr.torque_constant_nm_per_a * tr.gear_ratio / tr.pulley_radius_m
+        # the motor's friction torque as cable force through the same transmission
+        row[L_FRICTION_N] = s.force_check_coulomb_nm * tr.gear_ratio / tr.pulley_radius_m
+        row[L_VISCOUS_N_S_PER_RAD] = s.force_check_viscous_nm_s_per_rad * tr.gear_ratio / tr.pulley_radius_m
+        row[L_GAIN_MAX] = s.force_current_gain_max
+        row[L_GAIN_MIN] = s.force_current_gain_min
+        row[L_FRICTION_SPEED] = s.force_check_max_cable_speed_m_s * tr.gear_ratio / tr.pulley_radius_m
         row[L_M_PER_RAD] = tr.pulley_radius_m / tr.gear_ratio
         row[L_MAX_FORCE] = s.max_force_n
         row[L_ANGLE_MIN] = s.trunk_angle_min_rad

@@ -108,3 +108,71 @@ def test_a_taut_cable_resets_the_takeup_count() -> None:
     forces = np.concatenate([np.full(500, 3.0), np.linspace(3.0, 60.0, 1500)])
     s = sup.Supervisor([SafetyConfig()], 1000.0)
     assert reel_in(s, forces, rad_per_tick=0.02) == -1
+
+
+def hold(s: sup.Supervisor, force_n: float, current_a: float, velocity_rad_s: float, seconds: float) -> int:
+    """Feed a steady row (velocity mode) for ``seconds``; return the tick of the first stop or -1."""
+    cmd = np.zeros((1, 3))
+    cmd[0, 0], cmd[0, 1] = 1.0, velocity_rad_s
+    for k in range(int(round(seconds * 1000))):
+        r = row(
+            t=1.0 + k * 1e-3,
+            S_FORCE=force_n,
+            S_MOTOR_CURRENT=current_a,
+            S_MOTOR_VELOCITY=velocity_rad_s,
+            S_MOTOR_POSITION=velocity_rad_s * k * 1e-3,
+        )
+        if s.check(r):
+            return k
+        s.note(cmd)
+    return -1
+
+
+# the seed-21 plant of exo_cli.twin.recovery (0.0497 N m of motor Coulomb friction) reeling the
+# cable in at 6.2 N during the force ramp-in: 0.243 A (50.5 N through 207.8 N/A) at 3.46 rad/s
+RAMP_IN = {"current_a": 0.243, "velocity_rad_s": 3.46}
+
+
+def test_motor_friction_at_low_force_is_not_a_load_cell_fault() -> None:
+    """The current of the motor's Coulomb friction (up to 36 N of cable force) reads as a ratio
+    of 0.12 at 6 N: with the friction allowed for, no stop; without it (the bare ratio), a stop
+    after force_check_time_s."""
+    assert hold(sup.Supervisor([SafetyConfig()], 1000.0), 6.16, seconds=1.0, **RAMP_IN) == -1
+    bare = SafetyConfig(force_check_coulomb_nm=0.0, force_check_viscous_nm_s_per_rad=0.0)
+    s = sup.Supervisor([bare], 1000.0)
+    assert hold(s, 6.16, seconds=1.0, **RAMP_IN) == pytest.approx(200, abs=2)
+    assert s.codes[0] == sup.LOAD_CELL_DISAGREES
+
+
+@pytest.mark.parametrize("force_n", [0.0, -2.0, 1.5])
+def test_a_zeroed_load_cell_is_still_a_fault_at_the_same_current(force_n: float) -> None:
+    """The same current with the load cell reading zero (unplugged, zeroed, or drifted down to
+    it): the motor pushes 50 N where friction explains at most 36 + 2.5: stop after 0.2 s."""
+    s = sup.Supervisor([SafetyConfig()], 1000.0)
+    assert hold(s, force_n, seconds=1.0, **RAMP_IN) == pytest.approx(200, abs=2)
+    assert s.codes[0] == sup.LOAD_CELL_DISAGREES
+    assert "load cell and motor current disagree" in sup.describe(int(s.codes[0]), float(s.detail[0]))
+
+
+@pytest.mark.parametrize(
+    ("force_n", "current_a"),
+    [
+        (150.0, 3.0),  # high force: the bare ratio decides as before (150 < 0.3 x 623 N)
+        (60.0, 1.0),  # 60 < 0.3 x 208 N, and 60 x 2.5 < 208 - 36 - 2.5
+        (250.0, 45.0 / 207.8),  # reads high: 250 N against 45 N of current (ratio 5.6), as before
+    ],
+)
+def test_disagreement_away_from_the_friction_band_still_stops(force_n: float, current_a: float) -> None:
+    s = sup.Supervisor([SafetyConfig()], 1000.0)
+    assert hold(s, force_n, current_a, 3.46, seconds=1.0) == pytest.approx(200, abs=2)
+    assert s.codes[0] == sup.LOAD_CELL_DISAGREES
+
+
+def test_the_allowance_leaves_the_ratio_alone_where_the_force_dominates() -> None:
+    """Above about f / (1 / ratio_min - gain_max) = 45 N the friction term cannot save a reading
+    the bare ratio condemns: at 100 N a current implying 340 N (ratio 0.29) stops either way."""
+    for cfg in (SafetyConfig(), SafetyConfig(force_check_coulomb_nm=0.0, force_check_viscous_nm_s_per_rad=0.0)):
+        s = sup.Supervisor([cfg], 1000.0)
+        assert hold(s, 100.0, 340.0 / 207.8, 3.46, seconds=1.0) == pytest.approx(200, abs=2)
+    # and just inside the ratio (0.31), no stop with or without the allowance
+    assert hold(sup.Supervisor([SafetyConfig()], 1000.0), 100.0, 322.0 / 207.8, 3.46, seconds=1.0) == -1

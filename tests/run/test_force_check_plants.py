@@ -1,0 +1,82 @@
+"""The load-cell cross-check on a plausible plant at the top of design/plant.md's motor Coulomb
+friction (0.01-0.05 N m): the seed-21 draw of exo_cli.twin.recovery (0.0497 N m) reeling the
+cable in at 5-8 N during the force ramp-in reads a measured / current-implied ratio of 0.10-0.16
+for over 0.5 s. It runs its trial without a stop, and a load-cell fault on the same plant is
+still stopped by the same check: reason recorded, mode 0 sent, torque gone."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from exo_cli.plant.sim.faults import SimFault
+from exo_cli.protocol import load_protocol
+from exo_cli.run.session import SessionOptions, run_session
+from exo_cli.trial.reader import load_trial
+from exo_cli.twin.recovery import draw_plant
+
+DISAGREE = "load cell and motor current disagree"
+
+
+def seed21_overrides(**extra: Any) -> dict[str, Any]:
+    flat = draw_plant(np.random.default_rng(21))
+    assert flat["motor.coulomb_nm"] > 0.049  # the corner of the range this test is about
+    overrides: dict[str, Any] = {f"plant.{k}": v for k, v in flat.items()}
+    overrides["timing.cycles"] = 1
+    overrides.update(extra)
+    return overrides
+
+
+def run(protocol_path: Path, out: Path, faults: list[SimFault] | None = None, **extra: Any) -> Any:
+    proto = load_protocol(protocol_path, seed21_overrides(**extra))
+    res = run_session(proto, [proto.subjects[0]], SessionOptions(out=out, seed=21, faults=faults or []))
+    return res.outcomes[0]
+
+
+def test_the_seed21_plant_runs_without_a_false_stop(protocol_path: Path, tmp_path: Path) -> None:
+    out = run(protocol_path, tmp_path)
+    assert out.status == "complete", out.reason
+    trial = load_trial(out.path)
+    sig = trial.signals
+    # the condition that tripped the bare ratio is really there: low force, friction-sized current
+    implied = np.abs(sig["motor_current"]) * 0.2886 * 36 / 0.05
+    ramp = (sig["time"] > 1.0) & (sig["time"] < 1.8)
+    assert np.median(implied[ramp]) > 40.0 and np.median(sig["force"][ramp] / implied[ramp]) < 0.3
+
+
+def test_the_bare_ratio_stops_the_seed21_plant(protocol_path: Path, tmp_path: Path) -> None:
+    """Without the friction allowance (the check as it was) this plant is stopped in the ramp-in."""
+    out = run(
+        protocol_path,
+        tmp_path,
+        **{"safety.force_check_coulomb_nm": 0.0, "safety.force_check_viscous_nm_s_per_rad": 0.0},
+    )
+    assert out.status == "aborted" and DISAGREE in out.reason
+    stop = next(e for e in load_trial(out.path).events if e.kind != "tare")
+    assert 1.0 < stop.time_s < 2.0
+
+
+@pytest.mark.parametrize(
+    ("at_s", "value"),
+    [(5.0, -150.0), (9.0, -150.0), (9.0, 150.0)],  # near the peak force, and near upright (both ways)
+)
+def test_a_drifting_load_cell_on_the_seed21_plant_is_stopped(
+    protocol_path: Path, tmp_path: Path, at_s: float, value: float
+) -> None:
+    out = run(protocol_path, tmp_path, faults=[SimFault(kind="load-cell-drift", at_s=at_s, value=value)])
+    assert out.status == "aborted" and DISAGREE in out.reason, out.reason
+    trial = load_trial(out.path)
+    assert trial.status == "aborted" and DISAGREE in trial.attrs["abort_reason"]
+    stops = [e for e in trial.events if e.kind != "tare"]
+    assert len(stops) == 1 and DISAGREE in stops[0].message
+    stop_t = stops[0].time_s
+    assert at_s < stop_t <= at_s + 2.0
+    sig = trial.signals
+    after = sig["time"] >= stop_t - 1e-9
+    assert np.all(sig["drive_mode"][after] == 0)
+    assert sig["time"][after][-1] - stop_t >= 0.1 - 1e-9
+    assert trial.truth is not None
+    assert np.all(np.abs(trial.truth["motor_torque"][sig["time"] > stop_t + 0.01]) < 1e-3)
