@@ -19,6 +19,8 @@ from exo_cli.trial.reader import load_trial
 from exo_cli.twin.recovery import draw_plant
 
 DISAGREE = "load cell and motor current disagree"
+#: the check as it was: no friction allowance (the bare ratio)
+BARE = {"safety.force_check_coulomb_nm": 0.0, "safety.force_check_viscous_nm_s_per_rad": 0.0}
 
 
 def seed21_overrides(**extra: Any) -> dict[str, Any]:
@@ -49,11 +51,7 @@ def test_the_seed21_plant_runs_without_a_false_stop(protocol_path: Path, tmp_pat
 
 def test_the_bare_ratio_stops_the_seed21_plant(protocol_path: Path, tmp_path: Path) -> None:
     """Without the friction allowance (the check as it was) this plant is stopped in the ramp-in."""
-    out = run(
-        protocol_path,
-        tmp_path,
-        **{"safety.force_check_coulomb_nm": 0.0, "safety.force_check_viscous_nm_s_per_rad": 0.0},
-    )
+    out = run(protocol_path, tmp_path, **BARE)
     assert out.status == "aborted" and DISAGREE in out.reason
     stop = next(e for e in load_trial(out.path).events if e.kind != "tare")
     assert 1.0 < stop.time_s < 2.0
@@ -80,3 +78,28 @@ def test_a_drifting_load_cell_on_the_seed21_plant_is_stopped(
     assert sig["time"][after][-1] - stop_t >= 0.1 - 1e-9
     assert trial.truth is not None
     assert np.all(np.abs(trial.truth["motor_torque"][sig["time"] > stop_t + 0.01]) < 1e-3)
+
+
+#: design/plant.md's corner: friction at the top of both ranges, mu at its top, the slowest
+#: velocity loop and the softest cable (with the bare ratio it stops paying out at 210 N, ratio 4.2)
+CORNER = {
+    "plant.motor.coulomb_nm": 0.05,
+    "plant.motor.viscous_nm_s_per_rad": 1e-3,
+    "plant.cable.mu": 0.2,
+    "plant.drive.velocity_bandwidth_hz": 50.0,
+    "plant.cable.stiffness_n_per_m": 20_000.0,
+    "plant.cable.pretension_n": 5.0,
+    "plant.drive.can_delay_s": 0.002,
+    "plant.drive.sensor_delay_s": 0.002,
+    "plant.load_cell.lowpass_hz": 20.0,
+    "timing.cycles": 1,
+}
+
+
+def test_the_friction_corner_runs_without_a_false_stop(protocol_path: Path, tmp_path: Path) -> None:
+    for extra, status in (({}, "complete"), (BARE, "aborted")):
+        proto = load_protocol(protocol_path, {**CORNER, **extra})
+        out = run_session(proto, [proto.subject("S1")], SessionOptions(out=tmp_path, seed=1, force=True)).outcomes[0]
+        assert out.status == status, out.reason
+        if status == "aborted":
+            assert DISAGREE in out.reason

@@ -176,3 +176,23 @@ def test_the_allowance_leaves_the_ratio_alone_where_the_force_dominates() -> Non
         assert hold(s, 100.0, 340.0 / 207.8, 3.46, seconds=1.0) == pytest.approx(200, abs=2)
     # and just inside the ratio (0.31), no stop with or without the allowance
     assert hold(sup.Supervisor([SafetyConfig()], 1000.0), 100.0, 322.0 / 207.8, 3.46, seconds=1.0) == -1
+
+
+def test_back_driven_friction_at_high_force_is_not_a_load_cell_fault() -> None:
+    """Paying out at 210 N on a plant with 0.05 N m Coulomb and 1e-3 N m s/rad viscous friction
+    and mu = 0.2 (design/plant.md's corner): the current implies only 50 N (ratio 4.2), which the
+    back-driven gear and capstan (0.385 x 210 = 81 N) less the friction (36 + 7 N) explain."""
+    assert hold(sup.Supervisor([SafetyConfig()], 1000.0), 210.0, 50.0 / 207.8, -10.0, seconds=1.0) == -1
+    bare = SafetyConfig(force_check_coulomb_nm=0.0, force_check_viscous_nm_s_per_rad=0.0)
+    s = sup.Supervisor([bare], 1000.0)
+    assert hold(s, 210.0, 50.0 / 207.8, -10.0, seconds=1.0) == pytest.approx(200, abs=2)
+    assert s.codes[0] == sup.LOAD_CELL_DISAGREES
+
+
+def test_a_load_cell_reading_high_over_a_slack_cable_is_still_a_fault() -> None:
+    """A load cell drifted up to 211 N while the loop pays a slack cable out at the speed limit:
+    the motor pushes (-48 N of current), which no tension can give; the friction allowance stops
+    growing at the stoop's 2 cm/s, so the top speed cannot explain it away: stop after 0.2 s."""
+    s = sup.Supervisor([SafetyConfig()], 1000.0)
+    assert hold(s, 211.0, -48.0 / 207.8, -157.0, seconds=1.0) == pytest.approx(200, abs=2)
+    assert s.codes[0] == sup.LOAD_CELL_DISAGREES
