@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import tempfile
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -56,12 +55,12 @@ def measure(seed: int, cycles: int, changes: dict[str, float], out: Path) -> tup
     from exo_cli.run.session import SessionOptions, run_session
     from exo_cli.twin import replay as rp
     from exo_cli.twin.identify import split_cycles
-    from exo_cli.twin.recovery import draw_plant
+    from exo_cli.twin.recovery import draw_plant, subject_overrides
 
     flat = draw_plant(np.random.default_rng(seed))
-    overrides: dict[str, Any] = {f"plant.{k}": v for k, v in flat.items()}
+    overrides = subject_overrides(flat)
     overrides["timing.cycles"] = cycles
-    overrides.update(changes)
+    overrides.update({k.replace("plant.", "subjects.*.plant.", 1): v for k, v in changes.items()})
     proto = load_protocol(ROOT / "protocols" / "stoop-8s.toml", overrides)
     subject = proto.subjects[0]
     true = rp.mean_plant(proto.sim_params[subject.id])

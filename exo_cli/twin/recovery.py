@@ -42,6 +42,14 @@ def draw_plant(rng: np.random.Generator) -> dict[str, float]:
     return flat
 
 
+def subject_overrides(flat: dict[str, float]) -> dict[str, Any]:
+    """The draw as protocol overrides of every subject's own plant table: a subject's
+    ``[subjects.plant]`` values win over the protocol's ``[plant]``, so a draw set at the protocol
+    level would leave the keys a subject sets (stoop-8s.toml's S1 sets the interface's stiffness
+    scale and bending ratio) at the subject's values."""
+    return {f"subjects.*.plant.{k}": v for k, v in flat.items()}
+
+
 def strip(path: Path) -> None:
     """Remove /truth and every plant value from a trial file, in place."""
     import h5py
@@ -86,11 +94,15 @@ def run_case(protocol_path: Path, out: Path, seed: int, *, cycles: int = 10, ref
 
     rng = np.random.default_rng(seed)
     flat = draw_plant(rng)
-    overrides: dict[str, Any] = {f"plant.{k}": v for k, v in flat.items()}
+    overrides = subject_overrides(flat)
     overrides["timing.cycles"] = cycles
     proto = load_protocol(protocol_path, overrides)
     subject = proto.subjects[0]
     true = proto.sim_params[subject.id]
+    for key, value in flat.items():  # the plant simulated is the plant drawn
+        sec, name = key.split(".")
+        if getattr(getattr(true, sec), name) != value:
+            raise AssertionError(f"the drawn {key} = {value} did not reach the simulated plant")
     res = run_session(proto, [subject], SessionOptions(out=out, seed=seed, force=True))
     path = res.outcomes[0].path
     strip(path)
