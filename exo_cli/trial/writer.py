@@ -38,6 +38,8 @@ running file and the closed one hold the same values; ``time``, the integer chan
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import errno
 import math
 import multiprocessing as mp
@@ -184,6 +186,181 @@ def _writer_error(err: BaseException) -> BaseException:
     return DiskFullError() if is_disk_full(err) else err
 
 
+class FlushedTail:
+    """What a trial file's last successful flush wrote into each dataset's last, partly filled
+    chunk (a copy of at most one chunk per dataset), and the rows appended since.
+
+    A flush that fails on a full disk leaves that chunk in a state HDF5 does not vouch for: its
+    cache may have dropped the dirty chunk, and the chunk index in memory may have lost it
+    ("B-tree key not found" when the salvage then resized the dataset; the file, reopened, then
+    held only the chunks before it: 350 to 1002 samples of the last flush lost in 6 of 6 full-disk
+    runs). The salvage (:meth:`TrialWriter.salvage`, :meth:`TrialWriter.repair`) rewrites that
+    chunk's rows from here once the reserve is released, so the file keeps every sample of its
+    last good flush. Keyed by dataset path (``signals/force``, ``events``, ``clock/lsl_time``).
+    """
+
+    def __init__(self) -> None:
+        #: rows of each dataset at the last successful flush
+        self.flushed: dict[str, int] = {}
+        #: rows ``flushed - len(tail) : flushed`` of each dataset (the last chunk's, as written)
+        self.tail: dict[str, np.ndarray] = {}
+        self._pending: dict[str, tuple[int, int, list[np.ndarray]]] = {}
+
+    def start(self, key: str, ds: h5py.Dataset) -> None:
+        """Track ``ds`` as the file holds it now (just flushed: a new or reopened file)."""
+        n = int(ds.shape[0])
+        chunk = int(ds.chunks[0]) if ds.chunks else max(1, n)
+        self.flushed[key] = n
+        self.tail[key] = np.asarray(ds[n - n % chunk : n]) if n % chunk else np.zeros(0, dtype=ds.dtype)
+
+    def appended(self, key: str, ds: h5py.Dataset, values: np.ndarray) -> None:
+        """``values`` were just written at the end of ``ds`` (now ``ds.shape[0]`` rows)."""
+        chunk = int(ds.chunks[0]) if ds.chunks else 1
+        parts = self._pending[key][2] if key in self._pending else []
+        parts.append(np.asarray(values, dtype=ds.dtype))
+        self._pending[key] = (int(ds.shape[0]), chunk, parts)
+
+    def start_row(self, key: str) -> int:
+        return self.flushed.get(key, 0) - len(self.tail.get(key, ()))
+
+    def pending(self, key: str) -> np.ndarray | None:
+        """The rows appended to ``key`` since the last successful flush (None: none)."""
+        if key not in self._pending:
+            return None
+        return np.concatenate(self._pending[key][2])
+
+    def tail_of(self, key: str, dtype: np.dtype[Any]) -> np.ndarray:
+        return self.tail[key] if key in self.tail else np.zeros(0, dtype=dtype)
+
+    def discard(self) -> None:
+        """Forget what was appended since the last successful flush (the salvage drops it)."""
+        self._pending.clear()
+
+    def copy(self) -> FlushedTail:
+        other = FlushedTail()
+        other.flushed = dict(self.flushed)
+        other.tail = dict(self.tail)
+        return other
+
+    def commit(self) -> None:
+        """The flush succeeded: what was appended is in the file; keep its last chunk's rows."""
+        for key, (n, chunk, parts) in self._pending.items():
+            keep = n % chunk
+            have = [self.tail[key], *parts] if key in self.tail else parts
+            taken: list[np.ndarray] = []
+            need = keep
+            for part in reversed(have):
+                if need <= 0:
+                    break
+                taken.append(part[max(0, len(part) - need) :])
+                need -= len(taken[-1])
+            self.tail[key] = np.concatenate(taken[::-1]) if taken else np.zeros(0, dtype=parts[-1].dtype)
+            self.flushed[key] = n
+        self._pending.clear()
+
+
+class FileRoom:
+    """Disk room set aside inside a trial file, past its end, before HDF5 writes there.
+
+    A flush that fails on a full disk leaves HDF5's chunk index half-written (its cache then
+    said "B-tree key not found", and the reopened file had lost complete chunks of its last good
+    flush: 350 to 1984 samples lost in 11 of 11 full-disk runs). So before each drain the writer
+    reserves, with ``fallocate(FALLOC_FL_KEEP_SIZE)``, the blocks that the drain's rows and
+    metadata will take beyond the file's end (:meth:`ensure`): HDF5 then writes only into blocks
+    that are already the file's and never meets a full disk, and a disk that is full fails the
+    reservation instead, before anything of the drain is written, with the file as its last
+    flush left it. What is left reserved past the end is given back when the file closes
+    (:meth:`release`). A file system without ``fallocate`` (and macOS) reserves nothing:
+    the salvage's other defences (:class:`FlushedTail`, :meth:`TrialWriter.repair`) remain."""
+
+    _KEEP_SIZE = 0x01  # FALLOC_FL_KEEP_SIZE, linux/falloc.h
+    _PUNCH_HOLE = 0x02  # FALLOC_FL_PUNCH_HOLE
+    #: beyond the rows: the chunk index, object headers, attributes a flush rewrites
+    METADATA_BYTES = 512 * 1024
+
+    def __init__(self, path: Path) -> None:
+        self._fd: int | None = None
+        self._fallocate = _libc_fallocate()
+        if self._fallocate is None:
+            return
+        with contextlib.suppress(OSError):
+            self._fd = os.open(path, os.O_RDWR)
+
+    def ensure(self, nbytes: int) -> None:
+        """Reserve ``nbytes`` + :data:`METADATA_BYTES` past the file's end; raise
+        :class:`DiskFullError` if the disk has not that room."""
+        if self._fd is None or self._fallocate is None:
+            return
+        end = os.fstat(self._fd).st_size
+        if self._fallocate(self._fd, self._KEEP_SIZE, end, nbytes + self.METADATA_BYTES) != 0:
+            err = ctypes.get_errno()
+            if err == errno.ENOSPC:
+                raise DiskFullError()
+            self.close()  # EOPNOTSUPP (a file system without it): reserve nothing from now on
+
+    def release(self) -> None:
+        """Give back what is reserved past the file's end (the file's bytes are untouched)."""
+        if self._fd is not None and self._fallocate is not None:
+            end = os.fstat(self._fd).st_size
+            self._fallocate(self._fd, self._KEEP_SIZE | self._PUNCH_HOLE, end, 1 << 40)
+        self.close()
+
+    def close(self) -> None:
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self._fd)
+            self._fd = None
+
+
+_FALLOCATE: list[Callable[[int, int, int, int], int] | None] = []
+
+
+def _libc_fallocate() -> Callable[[int, int, int, int], int] | None:
+    """Linux's ``fallocate(2)`` (os.posix_fallocate has no mode), or None elsewhere."""
+    if not _FALLOCATE:
+        fn = None
+        if sys.platform.startswith("linux"):
+            with contextlib.suppress(OSError, AttributeError):
+                libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+                fn = libc.fallocate
+                fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int64, ctypes.c_int64]
+                fn.restype = ctypes.c_int
+        _FALLOCATE.append(fn)
+    return _FALLOCATE[0]
+
+
+def _new_chunk_bytes(ds: h5py.Dataset, rows: int, n: int) -> int:
+    """Bytes of the chunks that ``n`` more rows after ``rows`` add to uncompressed ``ds``."""
+    chunk = int(ds.chunks[0]) if ds.chunks else max(1, rows + n)
+    return int((-(-(rows + n) // chunk) - -(-rows // chunk)) * chunk * ds.dtype.itemsize)
+
+
+def _event_tuples(rows: np.ndarray) -> list[tuple[float, int, str, str]]:
+    """Rows of the event table as :meth:`TrialWriter.add_events` takes them."""
+    return [
+        (float(t), int(k), bytes(kind).decode(errors="replace"), bytes(msg).decode(errors="replace"))
+        for t, k, kind, msg in rows
+    ]
+
+
+def _rewrite_tail(ds: h5py.Dataset, start: int, values: np.ndarray) -> bool:
+    """Cut ``ds`` to ``start + len(values)`` rows, write ``values`` (what its last good flush
+    wrote there: the same bytes, in place, in a chunk that is still there; a new chunk where a
+    failed flush dropped it) from row ``start`` on and read them back. False if that failed
+    (``ds`` is then cut to ``start`` rows, if HDF5 allows)."""
+    try:
+        ds.resize((start + len(values),))
+        if len(values):
+            ds[start:] = values
+            if not _same(ds[start:], values):
+                raise OSError(f"{ds.name}: rows {start}: read back different values")
+        return True
+    except Exception:
+        with contextlib.suppress(Exception):
+            ds.resize((start,))
+        return False
+
+
 class TrialWriter:
     """One trial file, open for appending. Not thread-safe: one thread calls it."""
 
@@ -209,6 +386,7 @@ class TrialWriter:
         part = self.path.with_name(f".{self.path.name}.{os.getpid()}.part")
         self._f = h5py.File(part, "w", libver=LIBVER, **_cache(storage))
         _small_metadata_cache(self._f)
+        self.room = FileRoom(part)
         try:
             self._build(attrs, truth, timing, storage)
             _publish(part, self.path)
@@ -256,6 +434,9 @@ class TrialWriter:
         self.rows = 0
         #: rows in the file at its last successful flush (what a failed write falls back to)
         self.flushed_rows = 0
+        self.tails = FlushedTail()
+        for key, ds in self._tracked().items():
+            self.tails.start(key, ds)
         self.flush()
 
     @classmethod
@@ -267,8 +448,10 @@ class TrialWriter:
         self.fsync = fsync
         self._f = h5py.File(self.path, "r+", libver=LIBVER, **_cache(STORAGE))
         _small_metadata_cache(self._f)
+        self.room = FileRoom(self.path)
         if self._f.attrs.get("status") != STATUS_RUNNING:
             self._f.close()
+            self.room.close()
             raise ValueError(f"{self.path}: not a trial being written")
         tables = {"signals": SIGNALS, "truth": TRUTH, "timing": TIMING}
         self._groups = [
@@ -284,13 +467,24 @@ class TrialWriter:
             if ds.shape[0] != self.rows:
                 ds.resize((self.rows,))
         self.flushed_rows = self.rows
+        self.tails = FlushedTail()
+        for key, ds in self._tracked().items():
+            self.tails.start(key, ds)
         return self
+
+    def _tracked(self) -> dict[str, h5py.Dataset]:
+        """The datasets that grow while the trial runs: samples, events, ``/clock``."""
+        out = {**self._ds, "events": self._events}
+        if "clock" in self._f:
+            out.update({f"clock/{k}": ds for k, ds in self._f["clock"].items() if isinstance(ds, h5py.Dataset)})
+        return out
 
     def detach(self) -> None:
         """Flush and close, leaving the file ``running`` for :meth:`reopen` in another process."""
         if self._f.id.valid:
             self.flush()
             self._f.close()
+        self.room.release()
 
     @property
     def group_names(self) -> list[str]:
@@ -310,6 +504,8 @@ class TrialWriter:
                     raise ValueError(f"block '{gname}/{ch.name}' has {data.shape[0]} rows, not {n}")
         if not n:
             return {}
+        # the room the new rows' chunks take, set aside before HDF5 writes any of them
+        self.room.ensure(sum(_new_chunk_bytes(ds, self.rows, n) for ds in self._ds.values()))
         stored = as_stored({g: blocks[g] for g, _ in self._groups}, self.storage)
         for gname, channels in self._groups:
             block = stored[gname]
@@ -317,6 +513,7 @@ class TrialWriter:
                 ds = self._ds[f"{gname}/{ch.name}"]
                 ds.resize((self.rows + n,))
                 ds[self.rows :] = block[ch.name]
+                self.tails.appended(f"{gname}/{ch.name}", ds, block[ch.name])
         self.rows += n
         return stored
 
@@ -330,6 +527,7 @@ class TrialWriter:
         n0 = self._events.shape[0]
         self._events.resize((n0 + len(rows),))
         self._events[n0:] = rows
+        self.tails.appended("events", self._events, rows)
 
     def add_clock(self, trial_time_s: float, lsl_time_s: float) -> None:
         """Append one pair to ``/clock``: the LSL clock (``pylsl.local_clock()``, s) at trial time
@@ -345,15 +543,11 @@ class TrialWriter:
         for name, value in (("trial_time", trial_time_s), ("lsl_time", lsl_time_s)):
             grp[name].resize((n0 + 1,))
             grp[name][n0] = value
+            self.tails.appended(f"clock/{name}", grp[name], np.array([value]))
 
     def event_rows(self) -> list[tuple[float, int, str, str]]:
         """The events written so far, as :meth:`add_events` takes them (truncated as stored)."""
-        if not self._events.shape[0]:
-            return []
-        return [
-            (float(t), int(k), bytes(kind).decode(errors="replace"), bytes(msg).decode(errors="replace"))
-            for t, k, kind, msg in self._events[()]
-        ]
+        return _event_tuples(self._events[()]) if self._events.shape[0] else []
 
     def set_group_attrs(self, group: str, attrs: Mapping[str, Any]) -> None:
         grp = self._f.require_group(group)
@@ -371,18 +565,28 @@ class TrialWriter:
         if self.fsync:
             os.fsync(self._f.id.get_vfd_handle())
         self.flushed_rows = self.rows
+        self.tails.commit()
+
+    def unflushed_events(self) -> list[tuple[float, int, str, str]]:
+        """The events written since the last successful flush (a failed one may have lost them)."""
+        rows = self.tails.pending("events")
+        return [] if rows is None else _event_tuples(rows)
 
     def salvage(self, events: Sequence[tuple[float, int, str, str]], reason: str) -> None:
-        """After a failed write (a full disk): cut every dataset back to the rows of the last
-        flush that succeeded, add ``events``, close the file ``aborted`` with ``reason``. What a
-        failed flush left half-written past that point is dropped, so the file is whole. Raises
-        if even that cannot be written; the file is then closed as it is (see :meth:`abandon`)."""
+        """After a failed write (a full disk, the reserve released): cut every dataset back to
+        the rows of the last flush that succeeded, rewrite its last chunk's rows from memory
+        (:class:`FlushedTail`: the failed flush may have dropped that chunk), add ``events``,
+        close the file ``aborted`` with ``reason``. What a failed flush left half-written past
+        that point is dropped, so the file is whole. Raises if even that cannot be written, or
+        the closed file does not read back those rows; the file is then closed as it is (see
+        :meth:`abandon`) for :meth:`repair`."""
         if not self._f.id.valid:
             return
+        self.tails.discard()
         try:
-            for ds in self._ds.values():
-                if ds.shape[0] != self.flushed_rows:
-                    ds.resize((self.flushed_rows,))
+            for key, ds in self._tracked().items():
+                if not _rewrite_tail(ds, self.tails.start_row(key), self.tails.tail_of(key, ds.dtype)):
+                    raise OSError(f"{self.path}: /{key} cannot be cut back to its last flush")
             self.rows = self.flushed_rows
             self.add_events(events)
             self._f.attrs["status"] = STATUS_ABORTED
@@ -391,27 +595,41 @@ class TrialWriter:
         finally:
             self.abandon()
         # a chunk that the failed flush dropped from HDF5's cache never reaches the file, and
-        # reads back as zeros: check that every chunk below the rows kept is there
+        # reads back as zeros: check that every chunk below the rows kept is there, and that the
+        # last one holds what the last good flush wrote
         with h5py.File(self.path, "r", libver=LIBVER) as f:
             dsets = [f[g][k] for g in ("signals", "truth", "timing") if g in f for k in f[g]]
             whole = min([self.flushed_rows, *(_allocated_rows(ds) for ds in dsets)])
+            for ds in dsets:
+                key = ds.name.lstrip("/")
+                i0 = self.tails.start_row(key)
+                if int(ds.shape[0]) != self.flushed_rows or not _same(ds[i0:], self.tails.tail_of(key, ds.dtype)):
+                    whole = min(whole, i0)
         if whole < self.flushed_rows:
             raise OSError(f"{self.path}: chunks below row {self.flushed_rows} are missing")
         self._compress()
 
     @staticmethod
-    def repair(path: Path, events: Sequence[tuple[float, int, str, str]], reason: str, flushed_rows: int) -> int:
+    def repair(
+        path: Path,
+        events: Sequence[tuple[float, int, str, str]],
+        reason: str,
+        flushed_rows: int,
+        tails: FlushedTail | None = None,
+    ) -> int:
         """The last resort after a failed write that :meth:`salvage` could not close: reopen the
         file and cut every dataset back to the complete chunks of the last good flush that all of
-        them hold and read back (a failed flush can leave a chunk allocated but unwritten), add
-        ``events`` and close it ``aborted``, saying so if that is fewer than ``flushed_rows`` (the
-        rows of the last flush that succeeded). Returns the rows kept."""
+        them hold and read back (a failed flush can leave a chunk allocated but unwritten, or drop
+        it from the chunk index), rewrite the rows of the last good flush after them from
+        ``tails`` (what the writer kept in memory), add ``events`` and close it ``aborted``,
+        saying so if that is fewer than ``flushed_rows`` (the rows of the last flush that
+        succeeded). Returns the rows kept."""
         with h5py.File(path, "r+", libver=LIBVER) as f:
             dsets = [f[g][k] for g in ("signals", "truth", "timing") if g in f for k in f[g]]
             chunk = max(1, min(int(ds.chunks[0]) if ds.chunks else 1 for ds in dsets))
             # the chunk that was partly filled at the last good flush was rewritten by the
-            # failed one, and HDF5 may have given its old room to another chunk: what the file
-            # holds there now cannot be trusted; the complete chunks before it were not touched
+            # failed one: what the file holds there now cannot be trusted; the complete chunks
+            # before it were not touched
             n = min(min(int(ds.shape[0]) for ds in dsets), (flushed_rows // chunk) * chunk)
             n = min([n, *(_allocated_rows(ds) for ds in dsets)])
             while True:
@@ -425,11 +643,25 @@ class TrialWriter:
                     if n == 0:
                         raise
                     n = ((n - 1) // chunk) * chunk  # the chunk boundary before
+            keys = {ds.name.lstrip("/"): ds for ds in dsets}
+            if tails is not None and all(
+                tails.flushed.get(k) == flushed_rows and tails.start_row(k) == n for k in keys
+            ):
+                ok = True
+                for k, ds in keys.items():
+                    ok = _rewrite_tail(ds, n, tails.tail_of(k, ds.dtype)) and ok
+                if ok:
+                    n = flushed_rows
+                else:
+                    for ds in dsets:
+                        ds.resize((n,))
             ev = f["events"]
-            have = {
-                (float(t), int(k), bytes(kd).decode(errors="replace"), bytes(m).decode(errors="replace"))
-                for t, k, kd, m in (ev[()] if ev.shape[0] else [])
-            }
+            for key in [] if tails is None else [k for k in tails.flushed if k == "events" or k.startswith("clock/")]:
+                ds = f.get(key)
+                i0 = tails.start_row(key) if tails is not None else 0
+                if isinstance(ds, h5py.Dataset) and tails is not None and _allocated_rows(ds) >= i0:
+                    _rewrite_tail(ds, i0, tails.tail_of(key, ds.dtype))
+            have = set(_event_tuples(ev[()])) if ev.shape[0] else set()
             events = [e for e in events if stored_event(e) not in have]  # salvage() may have written them
             rows = np.array(
                 [(t, k, kd.encode()[:_KIND_BYTES], m.encode()[:_MESSAGE_BYTES]) for t, k, kd, m in events],
@@ -460,6 +692,7 @@ class TrialWriter:
         self._f.attrs["abort_reason"] = reason if status == STATUS_ABORTED else ""
         self.flush()
         self._f.close()
+        self.room.release()
         if compress:
             self._compress()
 
@@ -477,6 +710,7 @@ class TrialWriter:
         are then released first and the file closed by force, so that nothing is left for the
         garbage collector to finalise at exit (which crashed the interpreter)."""
         if not self._f.id.valid:
+            self.room.release()
             return
         try:
             self._f.close()
@@ -484,6 +718,7 @@ class TrialWriter:
             _force_close(self._f)
         finally:
             self._ds = {}
+            self.room.release()
 
 
 def written_storage(f: h5py.File) -> Storage:
@@ -923,19 +1158,27 @@ class BackgroundWriter:
                 self._events = [[] for _ in self.writers]
             pair = self.clock_pair() if self.clock_pair is not None else None
             recorded = self.buffer.count  # every trial is final up to here (or ended before)
-            for b, w in enumerate(self.writers):
-                stop = min(recorded, int(self.buffer.end[b]))
-                block = None
-                if stop > self._written[b]:
-                    # as stored (rounded to the precision): the sinks see the file's values
-                    block = w.append(self.buffer.rows(b, self._written[b], stop))
-                    self._written[b] = stop
-                w.add_events(events[b])
-                if pair is not None:
-                    w.add_clock(*pair)
-                w.flush()
-                if block or events[b]:
-                    self._feed("rows", b, block["signals"] if block else {}, events[b])
+            taken = 0  # the files that have this drain's events (a failed flush keeps them in memory)
+            try:
+                for b, w in enumerate(self.writers):
+                    stop = min(recorded, int(self.buffer.end[b]))
+                    block = None
+                    if stop > self._written[b]:
+                        # as stored (rounded to the precision): the sinks see the file's values
+                        block = w.append(self.buffer.rows(b, self._written[b], stop))
+                        self._written[b] = stop
+                    w.add_events(events[b])
+                    taken = b + 1
+                    if pair is not None:
+                        w.add_clock(*pair)
+                    w.flush()
+                    if block or events[b]:
+                        self._feed("rows", b, block["signals"] if block else {}, events[b])
+            except BaseException:
+                with self._lock:  # the events no file took go back to the queue, for salvage()
+                    for i in range(taken, len(self.writers)):
+                        self._events[i][:0] = events[i]
+                raise
             self._feed("flushed")
             # every file holds its rows below `recorded`: the loop may reuse their slots
             self.buffer.consumed = recorded
@@ -1025,11 +1268,15 @@ class BackgroundWriter:
             self._events = [[] for _ in self.writers]
         broken = []
         for b, w in enumerate(self.writers):
+            # the events of the failed flush too (it may have lost them); repair() starts from
+            # what the last good flush wrote (salvage() may flush the events, then fail)
+            queued = [*w.unflushed_events(), *events[b]]
+            tails = w.tails.copy()
             try:
-                w.salvage(events[b], reason)
+                w.salvage(queued, reason)
             except Exception:
                 try:
-                    kept = TrialWriter.repair(w.path, events[b], reason, w.flushed_rows)
+                    kept = TrialWriter.repair(w.path, queued, reason, w.flushed_rows, tails)
                     if kept < w.flushed_rows:
                         broken.append(f"{w.path} kept {kept} of the {w.flushed_rows} samples of its last flush")
                 except Exception as err:
