@@ -274,7 +274,6 @@ class FileRoom:
     the salvage's other defences (:class:`FlushedTail`, :meth:`TrialWriter.repair`) remain."""
 
     _KEEP_SIZE = 0x01  # FALLOC_FL_KEEP_SIZE, linux/falloc.h
-    _PUNCH_HOLE = 0x02  # FALLOC_FL_PUNCH_HOLE
     #: beyond the rows: the chunk index, object headers, attributes a flush rewrites
     METADATA_BYTES = 512 * 1024
 
@@ -300,9 +299,13 @@ class FileRoom:
 
     def release(self) -> None:
         """Give back what is reserved past the file's end (the file's bytes are untouched)."""
-        if self._fd is not None and self._fallocate is not None:
-            end = os.fstat(self._fd).st_size
-            self._fallocate(self._fd, self._KEEP_SIZE | self._PUNCH_HOLE, end, 1 << 40)
+        if self._fd is not None:
+            # a file that shrinks loses every block past its new end (the reserved ones too:
+            # punching a hole past the end does nothing on ext4); it is closed by HDF5 by now
+            with contextlib.suppress(OSError):
+                end = os.fstat(self._fd).st_size
+                os.ftruncate(self._fd, end + 1)
+                os.ftruncate(self._fd, end)
         self.close()
 
     def close(self) -> None:

@@ -65,6 +65,12 @@ def test_a_disk_that_fills_during_a_trial(protocol_path: Path, tmp_path: Path) -
         free = shutil.disk_usage(disk).free
         with open(disk / "filler", "wb") as fill:
             fill.write(bytes(max(0, free - 300_000)))
+        # the rows of every flush a reader sees while the writer goes on into the full disk: the
+        # last good flush holds at least the last of them
+        seen = 0
+        while proc.poll() is None and time.monotonic() < deadline + 180:
+            seen = max(seen, rows_in(trial))
+            time.sleep(0.005)
         _, err = proc.communicate(timeout=300)
         text = err.decode()
         assert proc.returncode == 4, (proc.returncode, text)  # not 139 (a segfault), not 1
@@ -73,12 +79,14 @@ def test_a_disk_that_fills_during_a_trial(protocol_path: Path, tmp_path: Path) -
         assert len(errors) == 1 and "the disk is full" in errors[0] and "motor was stopped first" in errors[0]
         assert "write-failure" in text  # the stop, reported as it happened
         assert not list(disk.glob(".exo-reserve-*"))  # the reserve was given back
+        assert not re.search(r"kept \d+ of the \d+ samples", errors[0]), text  # none of the last flush lost
 
         t = load_trial(trial)
         assert t.status == "aborted" and "disk is full" in t.attrs["abort_reason"]
         assert [e.kind for e in t.events][-1] == "write-failure"
         n = t.n_samples
-        assert n > 14_000
+        assert n > 14_000 and n >= seen, (n, seen)  # every sample of the last good flush
+        assert "lost" not in t.attrs["abort_reason"]
         with h5py.File(trial, "r") as f:  # every dataset cut to the same last good flush
             assert {f[f"{g}/{k}"].shape[0] for g in ("signals", "truth") for k in f[g]} == {n}
         if shutil.which("h5dump"):
@@ -96,8 +104,10 @@ def test_a_disk_that_fills_during_a_trial(protocol_path: Path, tmp_path: Path) -
         ref = subprocess.run([*EXO, *args, "--out", str(ref_dir)], capture_output=True, text=True, timeout=300)
         assert ref.returncode == 0, ref.stderr
         full = load_trial(next(ref_dir.glob("*.h5")))
-        for key, values in t.signals.items():
-            np.testing.assert_array_equal(values, full.signals[key][:n], err_msg=key)
+        assert full.truth is not None and t.truth is not None
+        for block, ref_block in ((t.signals, full.signals), (t.truth, full.truth)):
+            for key, values in block.items():
+                np.testing.assert_array_equal(values, ref_block[key][:n], err_msg=key)
 
         analysis = subprocess.run([*EXO, "analyze", str(trial)], capture_output=True, text=True, timeout=300)
         assert analysis.returncode == 0, analysis.stderr
@@ -150,10 +160,12 @@ def test_a_disk_that_fills_under_the_writer_process(protocol_path: Path, tmp_pat
             )
         assert filled and err.value.exit_code == 4, err.value
         assert "the disk is full" in str(err.value) and "motor was stopped first" in str(err.value)
+        assert not re.search(r"kept \d+ of the \d+ samples", str(err.value)), err.value  # none of them lost
         assert "write-failure" in events
         (path,) = disk.glob("*.h5")
         t = load_trial(path)
         assert t.status == "aborted" and "disk is full" in t.attrs["abort_reason"]
         assert t.n_samples > 0 and t.events[-1].kind == "write-failure"
+        assert "lost" not in t.attrs["abort_reason"]
         mode = t.signals["drive_mode"]
         assert np.any(mode != 0)
