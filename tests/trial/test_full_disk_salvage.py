@@ -13,12 +13,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from trial_attrs import root_attrs
 
 from exo_cli.trial.reader import load_trial
 from exo_cli.trial.schema import SIGNALS, STATUS_ABORTED, TRUTH
 from exo_cli.trial.writer import CHUNK_ROWS, DiskFullError, FileRoom, TrialWriter, _libc_fallocate
-
-from trial_attrs import root_attrs
 
 
 def _blocks(start: int, n: int) -> dict[str, dict[str, np.ndarray]]:
@@ -35,9 +34,13 @@ def _blocks(start: int, n: int) -> dict[str, dict[str, np.ndarray]]:
     return out
 
 
-def _written(path: Path, sizes: list[int], flush_after: set[int]) -> tuple[TrialWriter, list[dict[str, dict[str, np.ndarray]]]]:
+Blocks = dict[str, dict[str, np.ndarray]]
+
+
+def _written(path: Path, sizes: list[int], flush_after: set[int]) -> tuple[TrialWriter, list[Blocks]]:
     w = TrialWriter(path, root_attrs(), truth=True, timing=False)
-    stored, row = [], 0
+    stored: list[Blocks] = []
+    row = 0
     for i, n in enumerate(sizes):
         stored.append(w.append(_blocks(row, n)))
         row += n
@@ -109,10 +112,7 @@ def test_the_room_of_a_drain_is_set_aside_inside_the_file_and_given_back(tmp_pat
     path.write_bytes(b"x" * 5000)
     room = FileRoom(path)
     before = os.stat(path).st_blocks
-    try:
-        room.ensure(4 << 20)
-    except DiskFullError:
-        raise
+    room.ensure(4 << 20)
     st = os.stat(path)
     if st.st_blocks == before:
         pytest.skip("this file system does not reserve with fallocate")
