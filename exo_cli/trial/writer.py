@@ -33,6 +33,14 @@ it turns a NaN into a number, and a NaN from a failed sensor is what the file mu
 running file and the closed one hold the same values; ``time``, the integer channels and
 ``/timing`` exactly. The chunk cache is a few chunks per dataset and evicts written chunks first
 (HDF5 2.0's default, up to 8 MiB per dataset, grew with the trial: 550 MB for an hour).
+
+A full disk (``tests/run/test_full_disk.py``): an HDF5 flush that fails half-way leaves the chunk
+index broken, and the salvaged file then lacked one or two chunks of its last good flush (350 to
+1984 samples, in every full-disk run). So HDF5 never meets the full disk: before each append the
+writer sets aside inside the file, past its end, the room the new chunks and the flush's metadata
+take (:class:`FileRoom`), and a disk without that room fails there, before anything of the drain
+is written. The rows of the last good flush's partly filled chunks are also kept in memory
+(:class:`FlushedTail`) and rewritten by the salvage, for a file system without ``fallocate``.
 """
 
 from __future__ import annotations
