@@ -35,8 +35,10 @@ running file and the closed one hold the same values; ``time``, the integer chan
 (HDF5 2.0's default, up to 8 MiB per dataset, grew with the trial: 550 MB for an hour).
 
 A full disk (``tests/run/test_full_disk.py``): an HDF5 flush that fails half-way leaves the chunk
-index broken, and the salvaged file then lacked one or two chunks of its last good flush (350 to
-1984 samples, in every full-disk run). So HDF5 never meets the full disk: before each append the
+index broken, and the salvaged file lacked the partly filled chunk of its last good flush (2 to
+1002 samples lost in 9 of 9 full-disk runs); with that chunk kept in memory and rewritten, whole
+chunks before it were still lost (1056 to 1984 samples in 7 of 15 runs). So HDF5 never meets the
+full disk: before each append the
 writer sets aside inside the file, past its end, the room the new chunks and the flush's metadata
 take (:class:`FileRoom`), and a disk without that room fails there, before anything of the drain
 is written. The rows of the last good flush's partly filled chunks are also kept in memory
@@ -201,7 +203,7 @@ class FlushedTail:
     A flush that fails on a full disk leaves that chunk in a state HDF5 does not vouch for: its
     cache may have dropped the dirty chunk, and the chunk index in memory may have lost it
     ("B-tree key not found" when the salvage then resized the dataset; the file, reopened, then
-    held only the chunks before it: 350 to 1002 samples of the last flush lost in 6 of 6 full-disk
+    held only the chunks before it: 2 to 1002 samples of the last flush lost in 9 of 9 full-disk
     runs). The salvage (:meth:`TrialWriter.salvage`, :meth:`TrialWriter.repair`) rewrites that
     chunk's rows from here once the reserve is released, so the file keeps every sample of its
     last good flush. Keyed by dataset path (``signals/force``, ``events``, ``clock/lsl_time``).
@@ -272,7 +274,8 @@ class FileRoom:
 
     A flush that fails on a full disk leaves HDF5's chunk index half-written (its cache then
     said "B-tree key not found", and the reopened file had lost complete chunks of its last good
-    flush: 350 to 1984 samples lost in 11 of 11 full-disk runs). So before each drain the writer
+    flush, which :class:`FlushedTail` cannot give back: 1056 to 1984 samples lost in 7 of 15
+    full-disk runs without this reservation; 0 in 16 of 16 with it). So before each drain the writer
     reserves, with ``fallocate(FALLOC_FL_KEEP_SIZE)``, the blocks that the drain's rows and
     metadata will take beyond the file's end (:meth:`ensure`): HDF5 then writes only into blocks
     that are already the file's and never meets a full disk, and a disk that is full fails the
