@@ -223,12 +223,14 @@ class FlushedTail:
         self.flushed[key] = n
         self.tail[key] = np.asarray(ds[n - n % chunk : n]) if n % chunk else np.zeros(0, dtype=ds.dtype)
 
-    def appended(self, key: str, ds: h5py.Dataset, values: np.ndarray) -> None:
-        """``values`` were just written at the end of ``ds`` (now ``ds.shape[0]`` rows)."""
-        chunk = int(ds.chunks[0]) if ds.chunks else 1
-        parts = self._pending[key][2] if key in self._pending else []
-        parts.append(np.asarray(values, dtype=ds.dtype))
-        self._pending[key] = (int(ds.shape[0]), chunk, parts)
+    def appended(self, key: str, rows: int, chunk: int, values: np.ndarray) -> None:
+        """``values`` were just written at the end of dataset ``key`` (of ``chunk``-row chunks,
+        now ``rows`` long; passed in: h5py's ``shape`` and ``chunks`` cost 20 us a call)."""
+        if key in self._pending:
+            self._pending[key][2].append(values)
+            self._pending[key] = (rows, chunk, self._pending[key][2])
+        else:
+            self._pending[key] = (rows, chunk, [values])
 
     def start_row(self, key: str) -> int:
         return self.flushed.get(key, 0) - len(self.tail.get(key, ()))
@@ -343,12 +345,6 @@ def _libc_fallocate() -> Callable[[int, int, int, int], int] | None:
     return _FALLOCATE[0]
 
 
-def _new_chunk_bytes(ds: h5py.Dataset, rows: int, n: int) -> int:
-    """Bytes of the chunks that ``n`` more rows after ``rows`` add to uncompressed ``ds``."""
-    chunk = int(ds.chunks[0]) if ds.chunks else max(1, rows + n)
-    return int((-(-(rows + n) // chunk) - -(-rows // chunk)) * chunk * ds.dtype.itemsize)
-
-
 def _event_tuples(rows: np.ndarray) -> list[tuple[float, int, str, str]]:
     """Rows of the event table as :meth:`TrialWriter.add_events` takes them."""
     return [
@@ -451,6 +447,7 @@ class TrialWriter:
         self.tails = FlushedTail()
         for key, ds in self._tracked().items():
             self.tails.start(key, ds)
+        self._layout: tuple[int, int] | None = None
         self.flush()
 
     @classmethod
@@ -484,6 +481,7 @@ class TrialWriter:
         self.tails = FlushedTail()
         for key, ds in self._tracked().items():
             self.tails.start(key, ds)
+        self._layout = None
         return self
 
     def _tracked(self) -> dict[str, h5py.Dataset]:
@@ -518,8 +516,12 @@ class TrialWriter:
                     raise ValueError(f"block '{gname}/{ch.name}' has {data.shape[0]} rows, not {n}")
         if not n:
             return {}
+        if self._layout is None:  # chunk rows, bytes per row of all datasets (h5py: 20 us a look-up)
+            first = next(iter(self._ds.values()))
+            self._layout = (int(first.chunks[0]), sum(ds.dtype.itemsize for ds in self._ds.values()))
+        chunk, row_bytes = self._layout
         # the room the new rows' chunks take, set aside before HDF5 writes any of them
-        self.room.ensure(sum(_new_chunk_bytes(ds, self.rows, n) for ds in self._ds.values()))
+        self.room.ensure((-(-(self.rows + n) // chunk) - -(-self.rows // chunk)) * chunk * row_bytes)
         stored = as_stored({g: blocks[g] for g, _ in self._groups}, self.storage)
         for gname, channels in self._groups:
             block = stored[gname]
@@ -527,7 +529,9 @@ class TrialWriter:
                 ds = self._ds[f"{gname}/{ch.name}"]
                 ds.resize((self.rows + n,))
                 ds[self.rows :] = block[ch.name]
-                self.tails.appended(f"{gname}/{ch.name}", ds, block[ch.name])
+                self.tails.appended(
+                    f"{gname}/{ch.name}", self.rows + n, chunk, np.asarray(block[ch.name], dtype=ch.dtype)
+                )
         self.rows += n
         return stored
 
@@ -541,7 +545,7 @@ class TrialWriter:
         n0 = self._events.shape[0]
         self._events.resize((n0 + len(rows),))
         self._events[n0:] = rows
-        self.tails.appended("events", self._events, rows)
+        self.tails.appended("events", n0 + len(rows), int(self._events.chunks[0]), rows)
 
     def add_clock(self, trial_time_s: float, lsl_time_s: float) -> None:
         """Append one pair to ``/clock``: the LSL clock (``pylsl.local_clock()``, s) at trial time
@@ -557,7 +561,7 @@ class TrialWriter:
         for name, value in (("trial_time", trial_time_s), ("lsl_time", lsl_time_s)):
             grp[name].resize((n0 + 1,))
             grp[name][n0] = value
-            self.tails.appended(f"clock/{name}", grp[name], np.array([value]))
+            self.tails.appended(f"clock/{name}", n0 + 1, int(grp[name].chunks[0]), np.array([value]))
 
     def event_rows(self) -> list[tuple[float, int, str, str]]:
         """The events written so far, as :meth:`add_events` takes them (truncated as stored)."""
