@@ -59,12 +59,10 @@ def test_twin_beats_the_nominal_plant_and_nears_the_ceiling(cases: list[Case]) -
 
 @pytest.mark.timeout(1800)
 @pytest.mark.xfail(
-    reason="not met where no twin can meet it: on seeds 14 and 15 the true plant's own mean replay (the "
-    "ceiling) reaches 87.4 % and 88.8 % on the motor current (and 91.0 % on seed 14's velocity, where the twin "
-    "reaches 89.9 %). benchmarks/ceiling_sources.py separates what caps it, the plant's unrecorded randomness: "
-    "on seed 14 the per-cycle sheath spread (91.9 % without it) and the IMU's fusion error that the replay's "
-    "wearer inherits from the measured angle (88.8 % without it); on seed 15 chiefly the load-cell noise "
-    "(0.44 N RMS) that the recorded loop answered (91.9 % without it); without all three, 95.6 % and 94.5 %",
+    reason="not met where no twin can meet it: on seed 14 the true plant's own mean replay (the ceiling) "
+    "reaches 89.0 % on the motor current (the twin 88.6 %) and 91.0 % on the velocity (the twin 89.8 %). "
+    "benchmarks/ceiling_sources.py separates what caps it, the plant's unrecorded randomness: chiefly the "
+    "per-cycle spread of the sheath bend (96.4 % and 95.0 % without it)",
     strict=False,
 )
 def test_recovery_contract_in_full(cases: list[Case]) -> None:
