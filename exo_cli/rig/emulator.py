@@ -89,12 +89,49 @@ FAULTS = (
     "watchdog_trip",  # the drive trips its command watchdog (as if commands were lost)
     "ignore_commands",  # keeps answering, applies no new command; echo=True: counter_echo advances
 )
-#: the real link replaces the simulated transport delay (design/plant.md: 1-2 ms each way): a
-#: command waits on average half an emulator tick before the physics applies it, and a sample
-#: reaches the host about 1.5 ticks after the physics produced it (it waits for the next
-#: command, then for the host's next tick)
-INHERENT_COMMAND_DELAY_S = 0.0006
-INHERENT_SENSOR_DELAY_S = 0.0015
+
+
+def inherent_link_delays(tick_s: float) -> tuple[float, float]:
+    """(command, sensor) delay, in s, that the emulated link adds on its own to the simulated
+    plant inside, counted as :class:`~exo_cli.plant.sim.plant.SimPlant` counts its transport
+    delays (``design/plant.md``: a command computed from the sample of host tick n takes effect
+    ``can_delay_s`` after tick n's time, and a sample is ``sensor_delay_s`` old at the host).
+
+    From the tick structure of the emulator (one physics tick per ``tick_s`` of the wall clock,
+    the DriveStatus + DriveSensors of a command sent as it arrives, carrying the latest physics
+    tick's snapshot) and of the host (each tick: drain the bus and the IMU line, compute, send one
+    DriveCommand; the reply is read at the next tick's drain, ``exo_cli.rig.drive.DriveLink.poll``).
+    With the physics tick falling between the host's send and its next drain (the usual phase:
+    the host's compute time is a fraction of the tick) the host reads at tick n
+
+    * the IMU frame of the physics tick just before tick n, the one that first took command n-1
+      (the subject's clock: the IMU's sim time at tick n is what the plant's is at tick n), and
+    * the drive's snapshot of the physics tick before that one (it left with the reply to
+      command n-1, sent before that tick had run): one tick older than the IMU;
+
+    and command n is taken by the physics tick after tick n's send, which integrates from the
+    sim time the IMU showed at tick n: it adds nothing. So (0, one tick); the round trip (one
+    tick) does not depend on the phase. When the physics tick instead falls inside the host's
+    compute window (between its drain and its send) the split is (one tick, 0), the round trip
+    the same. ``benchmarks/emulator_delays.py`` measures it end to end on recorded files.
+    """
+    return 0.0, tick_s
+
+
+def emulated_drive_delays(can_delay_s: float, sensor_delay_s: float, tick_s: float) -> tuple[float, float]:
+    """The (can_delay_s, sensor_delay_s) to configure the emulator's simulated plant with so
+    that the emulated rig's delays are the configured ones: the inherent part
+    (:func:`inherent_link_delays`) subtracted, the sensor side first and what it cannot give
+    from the command side, so that the round trip is kept whenever it is at least the inherent
+    one (the emulated rig cannot be faster than its tick structure; then it is that)."""
+    inherent_cmd, inherent_sensor = inherent_link_delays(tick_s)
+    cmd = can_delay_s - inherent_cmd
+    sensor = sensor_delay_s - inherent_sensor
+    if sensor < 0.0:
+        cmd, sensor = cmd + sensor, 0.0
+    if cmd < 0.0:
+        sensor, cmd = max(0.0, sensor + cmd), 0.0
+    return cmd, sensor
 
 
 @dataclass
@@ -177,19 +214,19 @@ def emulated_sim_plant(
     imu_rate_hz: float | None = None,
     timing: TimingConfig | None = None,
 ) -> SimPlant:
-    """The subject's simulated plant with the simulated CAN transport replaced by the real one
-    (see :data:`INHERENT_COMMAND_DELAY_S`) and the IMU at the rig's rate."""
+    """The subject's simulated plant with the part of the simulated CAN transport that the
+    emulated link adds itself taken out (:func:`emulated_drive_delays`) and the IMU at the rig's rate."""
     params = protocol.sim_params[subject.id]
-    drive = replace(
-        params.drive,
-        can_delay_s=max(0.0, params.drive.can_delay_s - INHERENT_COMMAND_DELAY_S),
-        sensor_delay_s=max(0.0, params.drive.sensor_delay_s - INHERENT_SENSOR_DELAY_S),
+    timing = timing or protocol.body.timing
+    can_delay_s, sensor_delay_s = emulated_drive_delays(
+        params.drive.can_delay_s, params.drive.sensor_delay_s, 1.0 / timing.rate_hz
     )
+    drive = replace(params.drive, can_delay_s=can_delay_s, sensor_delay_s=sensor_delay_s)
     imu = params.imu if imu_rate_hz is None else replace(params.imu, rate_hz=float(imu_rate_hz))
     params = replace(params, drive=drive, imu=imu)
     index = [s.id for s in protocol.subjects].index(subject.id)
     element = SimElement(params=params, motion=subject.motion, seed=seed, subject_index=index)
-    return SimPlant([element], timing or protocol.body.timing)
+    return SimPlant([element], timing)
 
 
 class RigEmulator:
