@@ -113,7 +113,12 @@ def inherent_link_delays(tick_s: float) -> tuple[float, float]:
     sim time the IMU showed at tick n: it adds nothing. So (0, one tick); the round trip (one
     tick) does not depend on the phase. When the physics tick instead falls inside the host's
     compute window (between its drain and its send) the split is (one tick, 0), the round trip
-    the same. ``benchmarks/emulator_delays.py`` measures it end to end on recorded files.
+    the same. The host's tick is taken to be the emulator's (both the protocol's rate). This
+    replaces 0.6 ms + 1.5 ms, which counted the reply as read a tick late, as the host's drain
+    did before it stopped at the reply (``DriveLink.poll``): the emulated round trip came out
+    1.1 ms short. ``tests/rig/test_rig_emulator_delays.py`` checks it tick by tick on a fake
+    clock; ``benchmarks/emulator_link_ticks.py`` counts it on a live emulator and
+    ``benchmarks/emulator_delays.py`` measures the round trip on recorded trials.
     """
     return 0.0, tick_s
 
