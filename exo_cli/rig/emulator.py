@@ -125,18 +125,21 @@ def inherent_link_delays(tick_s: float) -> tuple[float, float]:
 
 def emulated_drive_delays(can_delay_s: float, sensor_delay_s: float, tick_s: float) -> tuple[float, float]:
     """The (can_delay_s, sensor_delay_s) to configure the emulator's simulated plant with so
-    that the emulated rig's delays are the configured ones: the inherent part
-    (:func:`inherent_link_delays`) subtracted, the sensor side first and what it cannot give
-    from the command side, so that the round trip is kept whenever it is at least the inherent
-    one (the emulated rig cannot be faster than its tick structure; then it is that)."""
+    that the emulated rig's round trip is the configured one: the inherent part
+    (:func:`inherent_link_delays`) subtracted. The sensor side keeps whole ticks only, the rest
+    goes to the command side: a fractional sensor delay would make the simulated plant
+    interpolate two ticks of the drive's readings (``kernel.read_sensors``), and a real link
+    delivers them as they are (``exo identify`` takes a rig file's force as not interpolated;
+    an interpolated one reads as a slower load-cell filter). The split is thus off by less than
+    a tick (the sum, all a recording tells, is kept); a round trip shorter than the inherent one
+    cannot be emulated, the emulated rig then has the inherent one."""
     inherent_cmd, inherent_sensor = inherent_link_delays(tick_s)
-    cmd = can_delay_s - inherent_cmd
-    sensor = sensor_delay_s - inherent_sensor
-    if sensor < 0.0:
-        cmd, sensor = cmd + sensor, 0.0
+    round_trip = can_delay_s + sensor_delay_s - inherent_cmd - inherent_sensor
+    sensor = max(0.0, math.floor((sensor_delay_s - inherent_sensor) / tick_s + 1e-9) * tick_s)
+    cmd = round_trip - sensor
     if cmd < 0.0:
-        sensor, cmd = max(0.0, sensor + cmd), 0.0
-    return cmd, sensor
+        cmd, sensor = 0.0, max(0.0, round_trip)  # only when can_delay_s < inherent_cmd (never at 0)
+    return max(0.0, cmd), sensor
 
 
 @dataclass

@@ -103,7 +103,7 @@ def simulated_host_velocity(proto: Any, ticks: int) -> np.ndarray:
 
 
 @pytest.mark.parametrize("physics_before_send", [False, True], ids=["physics-after-send", "physics-in-compute"])
-@pytest.mark.parametrize(("can_delay_s", "sensor_delay_s"), [(0.0015, 0.0015), (0.002, 0.001), (0.0005, 0.0025)])
+@pytest.mark.parametrize(("can_delay_s", "sensor_delay_s"), [(0.0015, 0.001), (0.002, 0.002), (0.0005, 0.003)])
 def test_the_host_sees_the_simulated_plant_tick_for_tick(
     can_delay_s: float, sensor_delay_s: float, physics_before_send: bool
 ) -> None:
@@ -125,10 +125,12 @@ def _lag_ticks(rig: np.ndarray, sim: np.ndarray) -> float:
     return float(shifts[int(np.argmin(err))])
 
 
-def test_a_sensor_delay_shorter_than_the_tick_keeps_the_round_trip() -> None:
-    """The tick the sensor side cannot give comes off the command side: the same round trip
-    (the simulated plant interpolates between ticks, so not the same numbers to the LSB)."""
-    proto = _protocol(0.002, 0.0005)
+@pytest.mark.parametrize(("can_delay_s", "sensor_delay_s"), [(0.0015, 0.0015), (0.002, 0.0005), (0.001, 0.0025)])
+def test_fractional_sensor_delays_keep_the_round_trip(can_delay_s: float, sensor_delay_s: float) -> None:
+    """A fraction of a tick on the sensor side goes to the command side (the emulated link
+    delivers whole samples): the same round trip, though not the same numbers to the LSB (the
+    simulated plant interpolates its readings between ticks)."""
+    proto = _protocol(can_delay_s, sensor_delay_s)
     sim = simulated_host_velocity(proto, 200)
     for phase in (False, True):
         assert abs(_lag_ticks(emulated_host_velocity(proto, 200, phase), sim)) <= 0.1
@@ -147,8 +149,14 @@ def test_a_tick_of_error_shows() -> None:
 def test_inherent_delays_come_from_the_tick() -> None:
     assert inherent_link_delays(0.001) == (0.0, 0.001)
     assert inherent_link_delays(0.002) == (0.0, 0.002)
-    # the sensor side gives first, then the command side; the round trip is kept
-    assert emulated_drive_delays(0.0015, 0.0015, 0.001) == pytest.approx((0.0015, 0.0005))
+    # the sensor side keeps whole ticks (a real link does not interpolate), the command side the
+    # rest; the round trip is the configured one less the inherent tick
+    assert emulated_drive_delays(0.0015, 0.0015, 0.001) == pytest.approx((0.002, 0.0))
+    assert emulated_drive_delays(0.0015, 0.0025, 0.001) == pytest.approx((0.002, 0.001))
     assert emulated_drive_delays(0.002, 0.0005, 0.001) == pytest.approx((0.0015, 0.0))
+    for c, s in [(0.0015, 0.0015), (0.0007, 0.0031), (0.004, 0.0012)]:
+        cmd, sensor = emulated_drive_delays(c, s, 0.001)
+        assert cmd + sensor == pytest.approx(c + s - 0.001)
+        assert sensor / 0.001 == pytest.approx(round(sensor / 0.001))
     # a round trip shorter than the tick structure allows: the fastest the emulator can be
     assert emulated_drive_delays(0.0003, 0.0004, 0.001) == pytest.approx((0.0, 0.0))
