@@ -89,12 +89,57 @@ FAULTS = (
     "watchdog_trip",  # the drive trips its command watchdog (as if commands were lost)
     "ignore_commands",  # keeps answering, applies no new command; echo=True: counter_echo advances
 )
-#: the real link replaces the simulated transport delay (design/plant.md: 1-2 ms each way): a
-#: command waits on average half an emulator tick before the physics applies it, and a sample
-#: reaches the host about 1.5 ticks after the physics produced it (it waits for the next
-#: command, then for the host's next tick)
-INHERENT_COMMAND_DELAY_S = 0.0006
-INHERENT_SENSOR_DELAY_S = 0.0015
+
+
+def inherent_link_delays(tick_s: float) -> tuple[float, float]:
+    """(command, sensor) delay, in s, that the emulated link adds on its own to the simulated
+    plant inside, counted as :class:`~exo_cli.plant.sim.plant.SimPlant` counts its transport
+    delays (``design/plant.md``: a command computed from the sample of host tick n takes effect
+    ``can_delay_s`` after tick n's time, and a sample is ``sensor_delay_s`` old at the host).
+
+    From the tick structure of the emulator (one physics tick per ``tick_s`` of the wall clock,
+    the DriveStatus + DriveSensors of a command sent as it arrives, carrying the latest physics
+    tick's snapshot) and of the host (each tick: drain the bus and the IMU line, compute, send one
+    DriveCommand; the reply is read at the next tick's drain, ``exo_cli.rig.drive.DriveLink.poll``).
+    With the physics tick falling between the host's send and its next drain (the usual phase:
+    the host's compute time is a fraction of the tick) the host reads at tick n
+
+    * the IMU frame of the physics tick just before tick n, the one that first took command n-1
+      (the subject's clock: the IMU's sim time at tick n is what the plant's is at tick n), and
+    * the drive's snapshot of the physics tick before that one (it left with the reply to
+      command n-1, sent before that tick had run): one tick older than the IMU;
+
+    and command n is taken by the physics tick after tick n's send, which integrates from the
+    sim time the IMU showed at tick n: it adds nothing. So (0, one tick); the round trip (one
+    tick) does not depend on the phase. When the physics tick instead falls inside the host's
+    compute window (between its drain and its send) the split is (one tick, 0), the round trip
+    the same. The host's tick is taken to be the emulator's (both the protocol's rate). This
+    replaces 0.6 ms + 1.5 ms, which counted the reply as read a tick late, as the host's drain
+    did before it stopped at the reply (``DriveLink.poll``): the emulated round trip came out
+    1.1 ms short. ``tests/rig/test_rig_emulator_delays.py`` checks it tick by tick on a fake
+    clock; ``benchmarks/emulator_link_ticks.py`` counts it on a live emulator and
+    ``benchmarks/emulator_delays.py`` measures the round trip on recorded trials.
+    """
+    return 0.0, tick_s
+
+
+def emulated_drive_delays(can_delay_s: float, sensor_delay_s: float, tick_s: float) -> tuple[float, float]:
+    """The (can_delay_s, sensor_delay_s) to configure the emulator's simulated plant with so
+    that the emulated rig's round trip is the configured one: the inherent part
+    (:func:`inherent_link_delays`) subtracted. The sensor side keeps whole ticks only, the rest
+    goes to the command side: a fractional sensor delay would make the simulated plant
+    interpolate two ticks of the drive's readings (``kernel.read_sensors``), and a real link
+    delivers them as they are (``exo identify`` takes a rig file's force as not interpolated;
+    an interpolated one reads as a slower load-cell filter). The split is thus off by less than
+    a tick (the sum, all a recording tells, is kept); a round trip shorter than the inherent one
+    cannot be emulated, the emulated rig then has the inherent one."""
+    inherent_cmd, inherent_sensor = inherent_link_delays(tick_s)
+    round_trip = can_delay_s + sensor_delay_s - inherent_cmd - inherent_sensor
+    sensor = max(0.0, math.floor((sensor_delay_s - inherent_sensor) / tick_s + 1e-9) * tick_s)
+    cmd = round_trip - sensor
+    if cmd < 0.0:
+        cmd, sensor = 0.0, max(0.0, round_trip)  # only when can_delay_s < inherent_cmd (never at 0)
+    return max(0.0, cmd), sensor
 
 
 @dataclass
@@ -177,19 +222,19 @@ def emulated_sim_plant(
     imu_rate_hz: float | None = None,
     timing: TimingConfig | None = None,
 ) -> SimPlant:
-    """The subject's simulated plant with the simulated CAN transport replaced by the real one
-    (see :data:`INHERENT_COMMAND_DELAY_S`) and the IMU at the rig's rate."""
+    """The subject's simulated plant with the part of the simulated CAN transport that the
+    emulated link adds itself taken out (:func:`emulated_drive_delays`) and the IMU at the rig's rate."""
     params = protocol.sim_params[subject.id]
-    drive = replace(
-        params.drive,
-        can_delay_s=max(0.0, params.drive.can_delay_s - INHERENT_COMMAND_DELAY_S),
-        sensor_delay_s=max(0.0, params.drive.sensor_delay_s - INHERENT_SENSOR_DELAY_S),
+    timing = timing or protocol.body.timing
+    can_delay_s, sensor_delay_s = emulated_drive_delays(
+        params.drive.can_delay_s, params.drive.sensor_delay_s, 1.0 / timing.rate_hz
     )
+    drive = replace(params.drive, can_delay_s=can_delay_s, sensor_delay_s=sensor_delay_s)
     imu = params.imu if imu_rate_hz is None else replace(params.imu, rate_hz=float(imu_rate_hz))
     params = replace(params, drive=drive, imu=imu)
     index = [s.id for s in protocol.subjects].index(subject.id)
     element = SimElement(params=params, motion=subject.motion, seed=seed, subject_index=index)
-    return SimPlant([element], timing or protocol.body.timing)
+    return SimPlant([element], timing)
 
 
 class RigEmulator:
