@@ -46,6 +46,10 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "drive": ("drive.velocity_bandwidth_hz", "drive.can_delay_s", "drive.sensor_delay_s"),
     "load_cell": ("load_cell.lowpass_hz", "load_cell.noise_rms_n"),
     "imu": ("imu.latency_s",),
+    "viscous": ("motor.viscous_nm_s_per_rad",),
+    "current loop": ("drive.current_bandwidth_hz",),
+    "slip distance": ("cable.slip_distance_m",),
+    "load-cell range": ("load_cell.full_scale_n",),
 }
 
 

@@ -359,13 +359,30 @@ def drive_replay(rec: Recording, params: Sequence[SimParams], n_ticks: int) -> n
 _drive_base: dict[str, float] = {}
 
 
+#: held at nominal around the drive's fit but not known (design/plant.md's ranges, taken as +-2
+#: SD): how far each moves the drive's estimates is added to their intervals
+DRIVE_NUISANCE: dict[str, tuple[float, float]] = {
+    "current_bandwidth_hz": (1000.0, 3000.0),  # the current loop, 1-3 kHz
+    "viscous_nm_s_per_rad": (1e-4, 1e-3),  # the motor's viscous friction
+}
+
+
 def refine_drive(
-    rec: Recording, cycles: Sequence[int], delay_s: float, bandwidth_hz: float, *, max_nfev: int = 8
+    rec: Recording,
+    cycles: Sequence[int],
+    delay_s: float,
+    bandwidth_hz: float,
+    *,
+    max_nfev: int = 8,
+    nuisance: Mapping[str, tuple[float, float]] | None = None,
 ) -> tuple[float, float, tuple[float, float], tuple[float, float], int]:
     """The velocity loop's bandwidth and the round-trip delay by least squares on batched drive
     replays (:func:`drive_replay`) of the training cycles, the residual the high-passed motor
     velocity (what the drive's loop shapes; the slow part is the motion's); cluster-robust
-    95 % interval over the cycles. Returns (delay, bandwidth, their intervals, evaluations)."""
+    95 % interval over the cycles, widened by what each ``nuisance`` (a named estimate held at
+    its nominal value, with the ends of its range) would move the estimates to, to first order
+    (one batch: each end's residual at the solution through the fit's pseudo-inverse). Returns
+    (delay, bandwidth, their intervals, evaluations)."""
     from scipy.optimize import least_squares
     from scipy.signal import butter, sosfiltfilt
 
@@ -415,7 +432,27 @@ def refine_drive(
         g = J[sel].T @ res[sel]
         meat += np.outer(g, g)
     cov = jtj_inv @ meat @ jtj_inv * (ids.size / max(ids.size - 1, 1))
-    half = _t95(int(ids.size)) * np.sqrt(np.maximum(np.diag(cov), 0.0))
+    var = np.maximum(np.diag(cov), 0.0)
+    if nuisance:
+        ends = [(k, v) for k, pair in nuisance.items() for v in pair]
+        w = drive_replay(
+            rec,
+            [
+                params_of(
+                    {**_drive_base, "round_trip_delay_s": math.exp(x[0]), "velocity_bandwidth_hz": math.exp(x[1]), k: v}
+                )
+                for k, v in ends
+            ],
+            end,
+        )
+        evals[0] += 1
+        shifts = [
+            -(jtj_inv @ J.T) @ ((np.asarray(sosfiltfilt(sos, w[j]))[mask] - w_rec) / scale - res)
+            for j in range(len(ends))
+        ]
+        for i in range(0, len(shifts), 2):  # the two ends of one nuisance: +-2 SD apart
+            var = var + ((shifts[i + 1] - shifts[i]) / 4.0) ** 2
+    half = _t95(int(ids.size)) * np.sqrt(var)
     return (
         math.exp(x[0]),
         math.exp(x[1]),
@@ -640,6 +677,12 @@ def plant_flat(d: dict[str, float]) -> dict[str, float]:
     }
     if "damping_n_s_per_m" in d:
         flat["interface.damping_n_s_per_m"] = d["damping_n_s_per_m"]
+    if "slip_m" in d:
+        flat["cable.slip_distance_m"] = d["slip_m"]
+    if "current_bandwidth_hz" in d:  # nuisances: only set to probe them (DRIVE_NUISANCE)
+        flat["drive.current_bandwidth_hz"] = d["current_bandwidth_hz"]
+    if "viscous_nm_s_per_rad" in d:
+        flat["motor.viscous_nm_s_per_rad"] = d["viscous_nm_s_per_rad"]
     return flat
 
 
@@ -677,6 +720,7 @@ REFINE = (
     "s_out",
     "coulomb",
     "damping_n_s_per_m",
+    "slip_m",
     "k_low_scaled_n_per_m",
     "stiffening_scaled_per_m",
     "payout_m_per_rad",
@@ -957,6 +1001,9 @@ def identify(
         ci[k] = _interval(est[k], [x for s in st for x in s[1][k]])
         method[k] = "motor position against force and trunk angle (nonlinear regression)"
     est["damping_n_s_per_m"] = NOMINAL.interface.damping_n_s_per_m
+    # the friction state's slip distance between the two branches (plant.md: delta 0.5-3 mm):
+    # how fast the current changes branch at a reversal; only the simulation sees it
+    est["slip_m"] = NOMINAL.cable.slip_distance_m
 
     if closed and refine_nfev > 0:
         say("drive: refining the velocity loop on batched replays of the recorded commands")
@@ -1008,7 +1055,7 @@ def identify(
             method[k] = (
                 method.get(k, "") + "; " if k in method else ""
             ) + "simulation least squares (cluster-robust, with k_b and the IMU latency spread)"
-            if k == "damping_n_s_per_m":
+            if k in ("damping_n_s_per_m", "slip_m"):
                 method[k] = "simulation least squares on the training cycles (cluster-robust interval)"
 
         # the drive again, now around the refined plant: its first fit held the rest at the
@@ -1017,13 +1064,22 @@ def identify(
         _drive_base.clear()
         _drive_base.update({**_drive_defaults(), **est})
         d, bw, dci, bci, n_ev = refine_drive(
-            r0, splits[recs.index(r0)].train, est["round_trip_delay_s"], est["velocity_bandwidth_hz"]
+            r0,
+            splits[recs.index(r0)].train,
+            est["round_trip_delay_s"],
+            est["velocity_bandwidth_hz"],
+            nuisance=DRIVE_NUISANCE,
         )
         evaluations += n_ev
         est["round_trip_delay_s"], est["velocity_bandwidth_hz"] = d, bw
         floor_d, floor_b = 0.1 / recs[0].rate_hz, 0.05 * bw
         ci["round_trip_delay_s"] = (min(dci[0], d - floor_d), max(dci[1], d + floor_d))
         ci["velocity_bandwidth_hz"] = (min(bci[0], bw - floor_b), max(bci[1], bw + floor_b))
+        for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
+            method[key] += (
+                "; refit around the refined plant, the interval with the current loop's and the viscous "
+                "friction's spread (held nominal)"
+            )
 
         for f_ in SERIES_AT_N:
             method[f"series_stiffness_{int(f_)}n"] = (
@@ -1090,6 +1146,7 @@ def _report(
         assumed="not separable from the interface's stiffness in these recordings: see the lumped series_stiffness_*",
     )
     direct("interface.damping_n_s_per_m", "damping_n_s_per_m")
+    direct("cable.slip_distance_m", "slip_m")
     direct("cable.initial_slack_m", "slack_m")
     half = "split equally between can_delay_s and sensor_delay_s (only their sum, the round trip, is told)"
     for key in ("drive.can_delay_s", "drive.sensor_delay_s"):
@@ -1192,6 +1249,7 @@ def true_lumped(p: SimParams) -> dict[str, float]:
         "drive.velocity_bandwidth_hz": p.drive.velocity_bandwidth_hz,
         "drive.velocity_integral_ratio": p.drive.velocity_integral_ratio,
         "interface.damping_n_s_per_m": p.interface.damping_n_s_per_m,
+        "cable.slip_distance_m": p.cable.slip_distance_m,
         "motor.coulomb_nm": p.motor.coulomb_nm,
         "load_cell.lowpass_hz": p.load_cell.lowpass_hz,
         "load_cell.noise_rms_n": p.load_cell.noise_rms_n,

@@ -1,5 +1,5 @@
 """The load-cell cross-check on a plausible plant at the top of design/plant.md's motor Coulomb
-friction (0.01-0.05 N m): the seed-21 draw of exo_cli.twin.recovery (0.0497 N m) reeling the
+friction (0.01-0.05 N m): the seed-21 draw of exo_cli.twin.recovery as it was (0.0497 N m) reeling the
 cable in at 5-8 N during the force ramp-in reads a measured / current-implied ratio of 0.10-0.16
 for over 0.5 s. It runs its trial without a stop, and a load-cell fault on the same plant is
 still stopped by the same check: reason recorded, mode 0 sent, torque gone."""
@@ -16,17 +16,35 @@ from exo_cli.plant.sim.faults import SimFault
 from exo_cli.protocol import load_protocol
 from exo_cli.run.session import SessionOptions, run_session
 from exo_cli.trial.reader import load_trial
-from exo_cli.twin.recovery import draw_plant
 
 DISAGREE = "load cell and motor current disagree"
 #: the check as it was: no friction allowance (the bare ratio)
 BARE = {"safety.force_check_coulomb_nm": 0.0, "safety.force_check_viscous_nm_s_per_rad": 0.0}
 
 
+#: the plant exo_cli.twin.recovery.draw_plant drew for seed 21 when it tripped the bare ratio (its
+#: draw has grown since), set at the protocol level as it was then
+SEED21_PLANT = {
+    "cable.mu": 0.16716763832262066,
+    "cable.stiffness_n_per_m": 44233.881182838726,
+    "cable.pretension_n": 15.647017856126377,
+    "interface.stiffness_low_n_per_m": 2267.293618766627,
+    "interface.stiffness_scale": 1.4460716238108564,
+    "interface.damping_n_s_per_m": 492.3242808897811,
+    "interface.bending_ratio": 0.5693620689439025,
+    "drive.velocity_bandwidth_hz": 66.86046250210134,
+    "drive.can_delay_s": 0.0019582664453658425,
+    "drive.sensor_delay_s": 0.0016759821849217068,
+    "load_cell.lowpass_hz": 25.915782078348368,
+    "load_cell.noise_rms_n": 0.36882370261071484,
+    "motor.coulomb_nm": 0.049709665109463716,
+    "motor.backlash_rad": 0.008243733137457299,
+    "interface.stiffening_per_m": 81.35652183179354,
+}
+
+
 def seed21_overrides(**extra: Any) -> dict[str, Any]:
-    flat = draw_plant(np.random.default_rng(21))
-    assert flat["motor.coulomb_nm"] > 0.049  # the corner of the range this test is about
-    overrides: dict[str, Any] = {f"plant.{k}": v for k, v in flat.items()}
+    overrides: dict[str, Any] = {f"plant.{k}": v for k, v in SEED21_PLANT.items()}
     overrides["timing.cycles"] = 1
     overrides.update(extra)
     return overrides
