@@ -70,7 +70,8 @@ def test_twin_nears_its_ceiling(cases: list[Case]) -> None:
     reason="not met (measured 2026-12-15 with every range of design/plant.md drawn): current and velocity "
     "both reach 90 % on seeds 14 and 15 only (seed 11's velocity 89.7 %, seed 12's 88.0 % and 89.2 %, seed "
     "13's current 89.3 %; their ceilings 90.5-93.8 %); the velocity bandwidth's interval covers the truth "
-    "in 2 of 5 (its estimate 13-15 % high on seeds 12-14, a bias not yet found; 5 of 5 on seeds 22-26). "
+    "in 2 of 5 (its estimate 13-15 % high on seeds 12-14, 5 of 5 on seeds 22-26: the drive fit makes up "
+    "for the equal split of the round trip between command and sensor, which identify assumes). "
     "Where the ceiling itself is below 90 %, benchmarks/ceiling_sources.py shows the plant's unrecorded "
     "randomness (chiefly the per-cycle spread of the sheath bend) capping it",
     strict=False,
