@@ -396,8 +396,11 @@ def refine_drive(
     evals = [0]
     step = 0.02
 
-    def cand(x: np.ndarray) -> SimParams:
-        return params_of({**_drive_base, "round_trip_delay_s": math.exp(x[0]), "velocity_bandwidth_hz": math.exp(x[1])})
+    def cand(x: np.ndarray, **held: float) -> SimParams:
+        """The plant around the drive at ``x``, with ``held`` named estimates set (the nuisances)."""
+        return params_of(
+            {**_drive_base, "round_trip_delay_s": math.exp(x[0]), "velocity_bandwidth_hz": math.exp(x[1]), **held}
+        )
 
     def points(x: np.ndarray) -> list[np.ndarray]:
         return [x, x + np.array([step, 0.0]), x + np.array([0.0, step])]
@@ -435,16 +438,7 @@ def refine_drive(
     var = np.maximum(np.diag(cov), 0.0)
     if nuisance:
         ends = [(k, v) for k, pair in nuisance.items() for v in pair]
-        w = drive_replay(
-            rec,
-            [
-                params_of(
-                    {**_drive_base, "round_trip_delay_s": math.exp(x[0]), "velocity_bandwidth_hz": math.exp(x[1]), k: v}
-                )
-                for k, v in ends
-            ],
-            end,
-        )
+        w = drive_replay(rec, [cand(x, **{k: v}) for k, v in ends], end)
         evals[0] += 1
         shifts = [
             -(jtj_inv @ J.T) @ ((np.asarray(sosfiltfilt(sos, w[j]))[mask] - w_rec) / scale - res)
@@ -675,15 +669,18 @@ def plant_flat(d: dict[str, float]) -> dict[str, float]:
         "load_cell.noise_rms_n": d["noise_rms_n"],
         "imu.latency_s": d.get("imu_latency_s", NOMINAL.imu.latency_s),
     }
-    if "damping_n_s_per_m" in d:
-        flat["interface.damping_n_s_per_m"] = d["damping_n_s_per_m"]
-    if "slip_m" in d:
-        flat["cable.slip_distance_m"] = d["slip_m"]
-    if "current_bandwidth_hz" in d:  # nuisances: only set to probe them (DRIVE_NUISANCE)
-        flat["drive.current_bandwidth_hz"] = d["current_bandwidth_hz"]
-    if "viscous_nm_s_per_rad" in d:
-        flat["motor.viscous_nm_s_per_rad"] = d["viscous_nm_s_per_rad"]
+    flat.update({key: d[name] for name, key in _OPTIONAL_KEYS.items() if name in d})
     return flat
+
+
+#: named estimates that are [plant] keys as they are, present only once estimated (or, for the
+#: drive's nuisances, only while they are probed: DRIVE_NUISANCE)
+_OPTIONAL_KEYS = {
+    "damping_n_s_per_m": "interface.damping_n_s_per_m",
+    "slip_m": "cable.slip_distance_m",
+    "current_bandwidth_hz": "drive.current_bandwidth_hz",
+    "viscous_nm_s_per_rad": "motor.viscous_nm_s_per_rad",
+}
 
 
 def _drive_defaults() -> dict[str, float]:
@@ -1005,13 +1002,17 @@ def identify(
     # how fast the current changes branch at a reversal; only the simulation sees it
     est["slip_m"] = NOMINAL.cable.slip_distance_m
 
-    if closed and refine_nfev > 0:
-        say("drive: refining the velocity loop on batched replays of the recorded commands")
-        r0 = closed[0]
+    def fit_drive(r0: Recording, nuisance: Mapping[str, tuple[float, float]] | None = None) -> int:
+        """:func:`refine_drive` around the plant ``est`` holds now; ``est`` and ``ci`` take its
+        delay and bandwidth. Returns its batch evaluations."""
         _drive_base.clear()
-        _drive_base.update({**_drive_defaults(), **est})  # the regressions' plant around the drive
-        d, bw, dci, bci, drive_evals = refine_drive(
-            r0, splits[recs.index(r0)].train, est["round_trip_delay_s"], est["velocity_bandwidth_hz"]
+        _drive_base.update({**_drive_defaults(), **est})
+        d, bw, dci, bci, n_ev = refine_drive(
+            r0,
+            splits[recs.index(r0)].train,
+            est["round_trip_delay_s"],
+            est["velocity_bandwidth_hz"],
+            nuisance=nuisance,
         )
         est["round_trip_delay_s"], est["velocity_bandwidth_hz"] = d, bw
         # the statistical interval of a nearly deterministic fit is far narrower than what the
@@ -1021,6 +1022,12 @@ def identify(
         floor_d, floor_b = 0.1 / recs[0].rate_hz, 0.05 * bw
         ci["round_trip_delay_s"] = (min(dci[0], d - floor_d), max(dci[1], d + floor_d))
         ci["velocity_bandwidth_hz"] = (min(bci[0], bw - floor_b), max(bci[1], bw + floor_b))
+        return n_ev
+
+    if closed and refine_nfev > 0:
+        say("drive: refining the velocity loop on batched replays of the recorded commands")
+        r0 = closed[0]
+        drive_evals = fit_drive(r0)  # the regressions' plant around the drive
         for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
             method[key] = (
                 "least squares on batched simulated drives fed the recorded commands (high-passed motor "
@@ -1061,20 +1068,7 @@ def identify(
         # the drive again, now around the refined plant: its first fit held the rest at the
         # regressions' values, whose errors it absorbed (delay and bandwidth trade off)
         say("drive: refining the velocity loop again around the refined plant")
-        _drive_base.clear()
-        _drive_base.update({**_drive_defaults(), **est})
-        d, bw, dci, bci, n_ev = refine_drive(
-            r0,
-            splits[recs.index(r0)].train,
-            est["round_trip_delay_s"],
-            est["velocity_bandwidth_hz"],
-            nuisance=DRIVE_NUISANCE,
-        )
-        evaluations += n_ev
-        est["round_trip_delay_s"], est["velocity_bandwidth_hz"] = d, bw
-        floor_d, floor_b = 0.1 / recs[0].rate_hz, 0.05 * bw
-        ci["round_trip_delay_s"] = (min(dci[0], d - floor_d), max(dci[1], d + floor_d))
-        ci["velocity_bandwidth_hz"] = (min(bci[0], bw - floor_b), max(bci[1], bw + floor_b))
+        evaluations += fit_drive(r0, DRIVE_NUISANCE)
         for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
             method[key] += (
                 "; refit around the refined plant, the interval with the current loop's and the viscous "
