@@ -51,6 +51,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import errno
+import functools
 import math
 import multiprocessing as mp
 import os
@@ -226,11 +227,9 @@ class FlushedTail:
     def appended(self, key: str, rows: int, chunk: int, values: np.ndarray) -> None:
         """``values`` were just written at the end of dataset ``key`` (of ``chunk``-row chunks,
         now ``rows`` long; passed in: h5py's ``shape`` and ``chunks`` cost 20 us a call)."""
-        if key in self._pending:
-            self._pending[key][2].append(values)
-            self._pending[key] = (rows, chunk, self._pending[key][2])
-        else:
-            self._pending[key] = (rows, chunk, [values])
+        parts = self._pending[key][2] if key in self._pending else []
+        parts.append(values)
+        self._pending[key] = (rows, chunk, parts)
 
     def start_row(self, key: str) -> int:
         return self.flushed.get(key, 0) - len(self.tail.get(key, ()))
@@ -328,21 +327,18 @@ class FileRoom:
             self._fd = None
 
 
-_FALLOCATE: list[Callable[[int, int, int, int], int] | None] = []
-
-
+@functools.cache
 def _libc_fallocate() -> Callable[[int, int, int, int], int] | None:
     """Linux's ``fallocate(2)`` (os.posix_fallocate has no mode), or None elsewhere."""
-    if not _FALLOCATE:
-        fn = None
-        if sys.platform.startswith("linux"):
-            with contextlib.suppress(OSError, AttributeError):
-                libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-                fn = libc.fallocate
-                fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int64, ctypes.c_int64]
-                fn.restype = ctypes.c_int
-        _FALLOCATE.append(fn)
-    return _FALLOCATE[0]
+    if not sys.platform.startswith("linux"):
+        return None
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        fn = libc.fallocate
+        fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int64, ctypes.c_int64]
+        fn.restype = ctypes.c_int
+        return fn  # type: ignore[no-any-return]
+    return None
 
 
 def _event_tuples(rows: np.ndarray) -> list[tuple[float, int, str, str]]:
@@ -521,7 +517,8 @@ class TrialWriter:
             self._layout = (int(first.chunks[0]), sum(ds.dtype.itemsize for ds in self._ds.values()))
         chunk, row_bytes = self._layout
         # the room the new rows' chunks take, set aside before HDF5 writes any of them
-        self.room.ensure((-(-(self.rows + n) // chunk) - -(-self.rows // chunk)) * chunk * row_bytes)
+        chunks_now, chunks_after = -(-self.rows // chunk), -(-(self.rows + n) // chunk)  # ceil division
+        self.room.ensure((chunks_after - chunks_now) * chunk * row_bytes)
         stored = as_stored({g: blocks[g] for g, _ in self._groups}, self.storage)
         for gname, channels in self._groups:
             block = stored[gname]
@@ -674,11 +671,12 @@ class TrialWriter:
                     for ds in dsets:
                         ds.resize((n,))
             ev = f["events"]
-            for key in [] if tails is None else [k for k in tails.flushed if k == "events" or k.startswith("clock/")]:
-                ds = f.get(key)
-                i0 = tails.start_row(key) if tails is not None else 0
-                if isinstance(ds, h5py.Dataset) and tails is not None and _allocated_rows(ds) >= i0:
-                    _rewrite_tail(ds, i0, tails.tail_of(key, ds.dtype))
+            if tails is not None:  # the events and /clock rows of the last good flush, as it wrote them
+                for key in [k for k in tails.flushed if k == "events" or k.startswith("clock/")]:
+                    ds = f.get(key)
+                    i0 = tails.start_row(key)
+                    if isinstance(ds, h5py.Dataset) and _allocated_rows(ds) >= i0:
+                        _rewrite_tail(ds, i0, tails.tail_of(key, ds.dtype))
             have = set(_event_tuples(ev[()])) if ev.shape[0] else set()
             events = [e for e in events if stored_event(e) not in have]  # salvage() may have written them
             rows = np.array(
