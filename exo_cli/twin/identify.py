@@ -323,10 +323,11 @@ def velocity_loop(rec: Recording, cycles: Sequence[int]) -> tuple[float, float, 
 
 def drive_replay(rec: Recording, params: Sequence[SimParams], n_ticks: int) -> np.ndarray:
     """The recorded commands (mode, velocity and current references) sent to a batch of simulated
-    drives, the recorded motion driving the wearer: the motor velocity each would measure
-    (batch x ticks). The controller is left out, so the velocity's fast part is the drive's
-    response to the recorded reference, sample for sample, and not the loop's noise."""
-    from exo_cli.plant.base import C_CURRENT_REF, C_MODE, C_VELOCITY_REF, S_MOTOR_VELOCITY, new_commands, new_sensors
+    drives, the recorded motion driving the wearer: the motor velocity and current each would
+    measure (batch x 2 x ticks: velocity, current). The controller is left out, so their fast
+    part is the drive's response to the recorded reference, sample for sample, and not the
+    loop's noise."""
+    from exo_cli.plant.base import C_CURRENT_REF, C_MODE, C_VELOCITY_REF, S_MOTOR_CURRENT, S_MOTOR_VELOCITY, new_commands, new_sensors
     from exo_cli.plant.sim.plant import SimElement, SimPlant
     from exo_cli.twin.replay import motion_table
 
@@ -343,10 +344,11 @@ def drive_replay(rec: Recording, params: Sequence[SimParams], n_ticks: int) -> n
     vref = np.asarray(s["velocity_ref"], dtype=np.float64)
     cref = np.asarray(s["current_ref"], dtype=np.float64)
     sensors, commands = new_sensors(len(params)), new_commands(len(params))
-    out = np.zeros((len(params), n))
+    out = np.zeros((len(params), 2, n))
     for k in range(n):
         plant.read(sensors)
-        out[:, k] = sensors[:, S_MOTOR_VELOCITY]
+        out[:, 0, k] = sensors[:, S_MOTOR_VELOCITY]
+        out[:, 1, k] = sensors[:, S_MOTOR_CURRENT]
         commands[:, C_MODE] = mode[k]
         commands[:, C_VELOCITY_REF] = vref[k]
         commands[:, C_CURRENT_REF] = cref[k]
@@ -367,22 +369,43 @@ DRIVE_NUISANCE: dict[str, tuple[float, float]] = {
 }
 
 
+#: the command side's share of the round trip (drive.can_delay_s / round trip) is fitted within
+#: these bounds: design/plant.md gives each side 1-2 ms, a share of 1/3-2/3 at the nominal sum
+_SHARE_BOUNDS = (0.2, 0.8)
+
+
+@dataclass
+class DriveFit:
+    """:func:`refine_drive`'s estimates, each with its 95 % interval."""
+
+    delay_s: float
+    bandwidth_hz: float
+    command_share: float
+    delay_ci: tuple[float, float]
+    bandwidth_ci: tuple[float, float]
+    share_ci: tuple[float, float]
+    evaluations: int
+
+
 def refine_drive(
     rec: Recording,
     cycles: Sequence[int],
     delay_s: float,
     bandwidth_hz: float,
+    command_share: float = 0.5,
     *,
     max_nfev: int = 8,
     nuisance: Mapping[str, tuple[float, float]] | None = None,
-) -> tuple[float, float, tuple[float, float], tuple[float, float], int]:
-    """The velocity loop's bandwidth and the round-trip delay by least squares on batched drive
-    replays (:func:`drive_replay`) of the training cycles, the residual the high-passed motor
-    velocity (what the drive's loop shapes; the slow part is the motion's); cluster-robust
-    95 % interval over the cycles, widened by what each ``nuisance`` (a named estimate held at
-    its nominal value, with the ends of its range) would move the estimates to, to first order
-    (one batch: each end's residual at the solution through the fit's pseudo-inverse). Returns
-    (delay, bandwidth, their intervals, evaluations)."""
+) -> DriveFit:
+    """The velocity loop's bandwidth, the round-trip delay and its command side's share by least
+    squares on batched drive replays (:func:`drive_replay`) of the training cycles. The residual
+    is the high-passed motor velocity and motor current (what the drive's loops shape; the slow
+    part is the motion's), each over its own spread. The share is told apart from the sum because
+    a command's effect crosses both sides of the link, the recorded motion's load only the
+    sensor side, and the current comes back through the sensor side alone. Cluster-robust 95 %
+    interval over the cycles, widened by what each ``nuisance`` (a named estimate held at its
+    nominal value, with the ends of its range) would move the estimates to, to first order (one
+    batch: each end's residual at the solution through the fit's pseudo-inverse)."""
     from scipy.optimize import least_squares
     from scipy.signal import butter, sosfiltfilt
 
@@ -390,20 +413,35 @@ def refine_drive(
     end = int(np.flatnonzero(cyc == max(cycles))[-1]) + 1
     mask = cycle_mask(cyc, cycles)[:end]
     sos = butter(2, 2.0 * 2.0 / rec.rate_hz, btype="highpass", output="sos")
-    w_rec = sosfiltfilt(sos, np.asarray(rec.signals["motor_velocity"][:end], dtype=np.float64))[mask]
-    scale = float(np.std(w_rec)) or 1.0
+    recorded = [
+        sosfiltfilt(sos, np.asarray(rec.signals[name][:end], dtype=np.float64))[mask]
+        for name in ("motor_velocity", "motor_current")
+    ]
+    scales = [float(np.std(r)) or 1.0 for r in recorded]
     cache: dict[bytes, np.ndarray] = {}
     evals = [0]
-    step = 0.02
+    steps = np.array([0.02, 0.02, 0.02])
 
     def cand(x: np.ndarray, **held: float) -> SimParams:
         """The plant around the drive at ``x``, with ``held`` named estimates set (the nuisances)."""
         return params_of(
-            {**_drive_base, "round_trip_delay_s": math.exp(x[0]), "velocity_bandwidth_hz": math.exp(x[1]), **held}
+            {
+                **_drive_base,
+                "round_trip_delay_s": math.exp(x[0]),
+                "velocity_bandwidth_hz": math.exp(x[1]),
+                "command_share": float(x[2]),
+                **held,
+            }
+        )
+
+    def residual(w: np.ndarray) -> np.ndarray:
+        """One replay's (2 x ticks) residual against the recording, high-passed and scaled."""
+        return np.concatenate(
+            [(np.asarray(sosfiltfilt(sos, w[i]))[mask] - recorded[i]) / scales[i] for i in range(2)]
         )
 
     def points(x: np.ndarray) -> list[np.ndarray]:
-        return [x, x + np.array([step, 0.0]), x + np.array([0.0, step])]
+        return [x] + [x + steps[i] * np.eye(3)[i] for i in range(3)]
 
     def run(xs: list[np.ndarray]) -> list[np.ndarray]:
         todo = [x for x in xs if x.tobytes() not in cache]
@@ -411,7 +449,7 @@ def refine_drive(
             evals[0] += 1
             w = drive_replay(rec, [cand(x) for x in todo], end)
             for j, x in enumerate(todo):
-                cache[x.tobytes()] = (np.asarray(sosfiltfilt(sos, w[j]))[mask] - w_rec) / scale
+                cache[x.tobytes()] = residual(w[j])
         return [cache[x.tobytes()] for x in xs]
 
     def fun(x: np.ndarray) -> np.ndarray:
@@ -419,16 +457,19 @@ def refine_drive(
 
     def jac(x: np.ndarray) -> np.ndarray:
         p = run(points(x))
-        return np.column_stack([(p[1] - p[0]) / step, (p[2] - p[0]) / step])
+        return np.column_stack([(p[i + 1] - p[0]) / steps[i] for i in range(3)])
 
-    x0 = np.log([max(delay_s, 1e-4), bandwidth_hz])
-    r = least_squares(fun, x0, jac=jac, bounds=(x0 - math.log(2.0), x0 + math.log(2.0)), max_nfev=max_nfev)
+    share0 = min(max(command_share, _SHARE_BOUNDS[0] + 0.05), _SHARE_BOUNDS[1] - 0.05)
+    x0 = np.array([math.log(max(delay_s, 1e-4)), math.log(bandwidth_hz), share0])
+    lo = np.array([x0[0] - math.log(2.0), x0[1] - math.log(2.0), _SHARE_BOUNDS[0]])
+    hi = np.array([x0[0] + math.log(2.0), x0[1] + math.log(2.0), _SHARE_BOUNDS[1]])
+    r = least_squares(fun, x0, jac=jac, bounds=(lo, hi), max_nfev=max_nfev)
     x = r.x
     J = jac(x)
     res = fun(x)
-    cl = cyc[:end][mask]
+    cl = np.tile(cyc[:end][mask], 2)
     jtj_inv = np.linalg.pinv(J.T @ J)
-    meat = np.zeros((2, 2))
+    meat = np.zeros((3, 3))
     ids = np.unique(cl)
     for c in ids:
         sel = cl == c
@@ -440,19 +481,18 @@ def refine_drive(
         ends = [(k, v) for k, pair in nuisance.items() for v in pair]
         w = drive_replay(rec, [cand(x, **{k: v}) for k, v in ends], end)
         evals[0] += 1
-        shifts = [
-            -(jtj_inv @ J.T) @ ((np.asarray(sosfiltfilt(sos, w[j]))[mask] - w_rec) / scale - res)
-            for j in range(len(ends))
-        ]
+        shifts = [-(jtj_inv @ J.T) @ (residual(w[j]) - res) for j in range(len(ends))]
         for i in range(0, len(shifts), 2):  # the two ends of one nuisance: +-2 SD apart
             var = var + ((shifts[i + 1] - shifts[i]) / 4.0) ** 2
     half = _t95(int(ids.size)) * np.sqrt(var)
-    return (
-        math.exp(x[0]),
-        math.exp(x[1]),
-        (math.exp(x[0] - half[0]), math.exp(x[0] + half[0])),
-        (math.exp(x[1] - half[1]), math.exp(x[1] + half[1])),
-        evals[0],
+    return DriveFit(
+        delay_s=math.exp(x[0]),
+        bandwidth_hz=math.exp(x[1]),
+        command_share=float(x[2]),
+        delay_ci=(math.exp(x[0] - half[0]), math.exp(x[0] + half[0])),
+        bandwidth_ci=(math.exp(x[1] - half[1]), math.exp(x[1] + half[1])),
+        share_ci=(float(x[2] - half[2]), float(x[2] + half[2])),
+        evaluations=evals[0],
     )
 
 
@@ -663,8 +703,8 @@ def plant_flat(d: dict[str, float]) -> dict[str, float]:
         "interface.cable_per_bend_m_per_rad": d["payout_m_per_rad"] / gamma,
         "interface.bending_ratio": gamma,
         "drive.velocity_bandwidth_hz": d["velocity_bandwidth_hz"],
-        "drive.can_delay_s": 0.5 * d["round_trip_delay_s"],
-        "drive.sensor_delay_s": 0.5 * d["round_trip_delay_s"],
+        "drive.can_delay_s": d.get("command_share", 0.5) * d["round_trip_delay_s"],
+        "drive.sensor_delay_s": (1.0 - d.get("command_share", 0.5)) * d["round_trip_delay_s"],
         "load_cell.lowpass_hz": d["lowpass_hz"],
         "load_cell.noise_rms_n": d["noise_rms_n"],
         "imu.latency_s": d.get("imu_latency_s", NOMINAL.imu.latency_s),
@@ -1007,31 +1047,36 @@ def identify(
         delay and bandwidth. Returns its batch evaluations."""
         _drive_base.clear()
         _drive_base.update({**_drive_defaults(), **est})
-        d, bw, dci, bci, n_ev = refine_drive(
+        fit = refine_drive(
             r0,
             splits[recs.index(r0)].train,
             est["round_trip_delay_s"],
             est["velocity_bandwidth_hz"],
+            est.get("command_share", 0.5),
             nuisance=nuisance,
         )
-        est["round_trip_delay_s"], est["velocity_bandwidth_hz"] = d, bw
+        d, bw = fit.delay_s, fit.bandwidth_hz
+        est["round_trip_delay_s"], est["velocity_bandwidth_hz"], est["command_share"] = d, bw, fit.command_share
         # the statistical interval of a nearly deterministic fit is far narrower than what the
         # fixed parts of the drive's replay (its load, the transport seen at 1 kHz) allow: it is
         # never narrower than a tenth of a tick and 5 % of the bandwidth (the spread of this fit
         # on simulated recordings of plants drawn across design/plant.md's ranges)
         floor_d, floor_b = 0.1 / recs[0].rate_hz, 0.05 * bw
+        dci, bci = fit.delay_ci, fit.bandwidth_ci
         ci["round_trip_delay_s"] = (min(dci[0], d - floor_d), max(dci[1], d + floor_d))
         ci["velocity_bandwidth_hz"] = (min(bci[0], bw - floor_b), max(bci[1], bw + floor_b))
-        return n_ev
+        ci["command_share"] = fit.share_ci
+        return fit.evaluations
 
     if closed and refine_nfev > 0:
         say("drive: refining the velocity loop on batched replays of the recorded commands")
         r0 = closed[0]
         drive_evals = fit_drive(r0)  # the regressions' plant around the drive
-        for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
+        for key in ("round_trip_delay_s", "velocity_bandwidth_hz", "command_share"):
             method[key] = (
                 "least squares on batched simulated drives fed the recorded commands (high-passed motor "
-                "velocity; started from the velocity_ref -> motor_velocity regression); cluster-robust interval"
+                "velocity and current; started from the velocity_ref -> motor_velocity regression); "
+                "cluster-robust interval"
             )
     evaluations = drive_evals
     if closed and refine_nfev > 0:
@@ -1069,7 +1114,7 @@ def identify(
         # regressions' values, whose errors it absorbed (delay and bandwidth trade off)
         say("drive: refining the velocity loop again around the refined plant")
         evaluations += fit_drive(r0, DRIVE_NUISANCE)
-        for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
+        for key in ("round_trip_delay_s", "velocity_bandwidth_hz", "command_share"):
             method[key] += (
                 "; refit around the refined plant, the interval with the current loop's and the viscous "
                 "friction's spread (held nominal)"
@@ -1142,9 +1187,19 @@ def _report(
     direct("interface.damping_n_s_per_m", "damping_n_s_per_m")
     direct("cable.slip_distance_m", "slip_m")
     direct("cable.initial_slack_m", "slack_m")
-    half = "split equally between can_delay_s and sensor_delay_s (only their sum, the round trip, is told)"
-    for key in ("drive.can_delay_s", "drive.sensor_delay_s"):
-        params[key] = Estimate(flat[key], method="split of the lumped round_trip_delay_s", assumed=half)
+    if "command_share" in ci and "round_trip_delay_s" in ci:
+        # each side from the round trip and the command side's share: the interval is the box of
+        # the two intervals (conservative: their errors are taken as the worst combination)
+        (s_lo, s_hi), (d_lo, d_hi) = ci["command_share"], ci["round_trip_delay_s"]
+        how = method.get("command_share", "the round trip's command-side share, fitted with it")
+        params["drive.can_delay_s"] = Estimate(flat["drive.can_delay_s"], s_lo * d_lo, s_hi * d_hi, how)
+        params["drive.sensor_delay_s"] = Estimate(
+            flat["drive.sensor_delay_s"], (1.0 - s_hi) * d_lo, (1.0 - s_lo) * d_hi, how
+        )
+    else:
+        half = "split equally between can_delay_s and sensor_delay_s (only their sum, the round trip, is told)"
+        for key in ("drive.can_delay_s", "drive.sensor_delay_s"):
+            params[key] = Estimate(flat[key], method="split of the lumped round_trip_delay_s", assumed=half)
     tx_assumed = (
         "only the two branch slopes are told (mu Theta and the gear efficiencies act together); split with "
         "motor.gear_efficiency_driving nominal and cable.sheath_bend_rad nominal"
@@ -1241,6 +1296,8 @@ def true_lumped(p: SimParams) -> dict[str, float]:
         "cable.stiffness_n_per_m": p.cable.stiffness_n_per_m,
         "cable.initial_slack_m": p.cable.initial_slack_m,
         "drive.velocity_bandwidth_hz": p.drive.velocity_bandwidth_hz,
+        "drive.can_delay_s": p.drive.can_delay_s,
+        "drive.sensor_delay_s": p.drive.sensor_delay_s,
         "drive.velocity_integral_ratio": p.drive.velocity_integral_ratio,
         "interface.damping_n_s_per_m": p.interface.damping_n_s_per_m,
         "cable.slip_distance_m": p.cable.slip_distance_m,
