@@ -13,7 +13,10 @@ never the plant values of ``config_json``). Two stages, both on the training cyc
    velocity (capstan friction and gear losses act together: only the two branch slopes are
    told, the split assumes the driving efficiency nominal); and the series stiffness, the cable
    paid out per radian and the zero-stretch offset from motor position against force and trunk
-   angle (pulley cable = offset + interface compression(F) + F / k_b - pay-out x theta).
+   angle (pulley cable = offset + interface compression(F) + F / k_b - pay-out x theta). The
+   drive (the round trip, its split between the command and the sensor side, the velocity
+   loop) is then fitted on batched replays of the recorded commands (:func:`refine_drive`),
+   around the regressions' plant and again around the refined one;
 2. a simulation-based refinement (``scipy.optimize.least_squares``) of the parameters the
    replay is most sensitive to, every Jacobian evaluated as one batch of the simulated plant
    replaying the recorded motion (:func:`exo_cli.twin.replay.simulate`); its interval is the
@@ -324,17 +327,26 @@ def velocity_loop(rec: Recording, cycles: Sequence[int]) -> tuple[float, float, 
 def drive_replay(rec: Recording, params: Sequence[SimParams], n_ticks: int) -> np.ndarray:
     """The recorded commands (mode, velocity and current references) sent to a batch of simulated
     drives, the recorded motion driving the wearer: the motor velocity and current each would
-    measure (batch x 2 x ticks: velocity, current). The controller is left out, so their fast
-    part is the drive's response to the recorded reference, sample for sample, and not the
-    loop's noise."""
-    from exo_cli.plant.base import C_CURRENT_REF, C_MODE, C_VELOCITY_REF, S_MOTOR_CURRENT, S_MOTOR_VELOCITY, new_commands, new_sensors
+    measure (batch x 2 x ticks: velocity, current), each plant's mean (:func:`mean_plant`: a
+    drawn current noise would pull the fit towards the delay whose interpolation smooths it
+    most). The controller is left out, so their fast part is the drive's response to the
+    recorded reference, sample for sample, and not the loop's noise."""
+    from exo_cli.plant.base import (
+        C_CURRENT_REF,
+        C_MODE,
+        C_VELOCITY_REF,
+        S_MOTOR_CURRENT,
+        S_MOTOR_VELOCITY,
+        new_commands,
+        new_sensors,
+    )
     from exo_cli.plant.sim.plant import SimElement, SimPlant
     from exo_cli.twin.replay import motion_table
 
     timing = rec.protocol.body.timing
     n = min(n_ticks, rec.n)
     plant = SimPlant(
-        [SimElement(p, rec.subject.motion, 0, 0) for p in params],
+        [SimElement(mean_plant(p), rec.subject.motion, 0, 0) for p in params],
         timing,
         recorded=np.stack([motion_table(rec, p.imu.latency_s, p.imu.rate_hz) for p in params]),
     )
@@ -357,10 +369,6 @@ def drive_replay(rec: Recording, params: Sequence[SimParams], n_ticks: int) -> n
     return out
 
 
-#: the values the drive replay holds fixed (the drive's parameters are refined over them)
-_drive_base: dict[str, float] = {}
-
-
 #: held at nominal around the drive's fit but not known (design/plant.md's ranges, taken as +-2
 #: SD): how far each moves the drive's estimates is added to their intervals
 DRIVE_NUISANCE: dict[str, tuple[float, float]] = {
@@ -369,9 +377,26 @@ DRIVE_NUISANCE: dict[str, tuple[float, float]] = {
 }
 
 
-#: the command side's share of the round trip (drive.can_delay_s / round trip) is fitted within
-#: these bounds: design/plant.md gives each side 1-2 ms, a share of 1/3-2/3 at the nominal sum
+#: each side of the round trip is kept within design/plant.md's 1-2 ms ([E]): whole ticks of
+#: delay moved from one side to the other leave the drive's response to the recorded commands as
+#: it was (the fractions of a tick stay the same), so only the wearer's load, which crosses the
+#: sensor side alone, tells them apart, and weakly. Outside a 2-4 ms round trip (no split with
+#: both sides in range) the command side's share is kept within _SHARE_BOUNDS instead.
+_SIDE_DELAY_S = (0.001, 0.002)
 _SHARE_BOUNDS = (0.2, 0.8)
+#: the grid of the share: one batch of candidates this far apart in delay, and at most this many
+#: rounds of least squares and grid
+_SHARE_GRID_S = 1e-4
+_ROUNDS = 3
+#: bootstrap resamples of the cycles for the share's interval
+_BOOTSTRAP = 400
+
+
+def share_bounds(round_trip_s: float) -> tuple[float, float]:
+    """The command side's share of ``round_trip_s`` with each side in ``_SIDE_DELAY_S``."""
+    lo = max(_SIDE_DELAY_S[0], round_trip_s - _SIDE_DELAY_S[1]) / round_trip_s
+    hi = min(_SIDE_DELAY_S[1], round_trip_s - _SIDE_DELAY_S[0]) / round_trip_s
+    return (lo, hi) if hi - lo > 1e-3 else _SHARE_BOUNDS
 
 
 @dataclass
@@ -390,15 +415,15 @@ class DriveFit:
 def refine_drive(
     rec: Recording,
     cycles: Sequence[int],
-    delay_s: float,
-    bandwidth_hz: float,
-    command_share: float = 0.5,
+    around: Mapping[str, float],
     *,
     max_nfev: int = 8,
     nuisance: Mapping[str, tuple[float, float]] | None = None,
 ) -> DriveFit:
     """The velocity loop's bandwidth, the round-trip delay and its command side's share by least
-    squares on batched drive replays (:func:`drive_replay`) of the training cycles. The residual
+    squares on batched drive replays (:func:`drive_replay`) of the training cycles, the rest of
+    the plant held at ``around`` (named estimates, as :func:`params_of` takes them; its round
+    trip, bandwidth and share, 0.5 if absent, are the start). The residual
     is the high-passed motor velocity and motor current (what the drive's loops shape; the slow
     part is the motion's), each over its own spread. The share is told apart from the sum because
     a command's effect crosses both sides of the link, the recorded motion's load only the
@@ -420,78 +445,109 @@ def refine_drive(
     scales = [float(np.std(r)) or 1.0 for r in recorded]
     cache: dict[bytes, np.ndarray] = {}
     evals = [0]
-    steps = np.array([0.02, 0.02, 0.02])
+    step = 0.02
+    n_vel = int(mask.sum())
 
-    def cand(x: np.ndarray, **held: float) -> SimParams:
-        """The plant around the drive at ``x``, with ``held`` named estimates set (the nuisances)."""
+    def cand(x: np.ndarray, share: float, **held: float) -> SimParams:
+        """The plant around the drive at ``x`` (log round trip, log bandwidth) and ``share``, with
+        ``held`` named estimates set (the nuisances)."""
         return params_of(
             {
-                **_drive_base,
+                **around,
                 "round_trip_delay_s": math.exp(x[0]),
                 "velocity_bandwidth_hz": math.exp(x[1]),
-                "command_share": float(x[2]),
+                "command_share": share,
                 **held,
             }
         )
 
     def residual(w: np.ndarray) -> np.ndarray:
         """One replay's (2 x ticks) residual against the recording, high-passed and scaled."""
-        return np.concatenate(
-            [(np.asarray(sosfiltfilt(sos, w[i]))[mask] - recorded[i]) / scales[i] for i in range(2)]
-        )
+        return np.concatenate([(np.asarray(sosfiltfilt(sos, w[i]))[mask] - recorded[i]) / scales[i] for i in range(2)])
 
-    def points(x: np.ndarray) -> list[np.ndarray]:
-        return [x] + [x + steps[i] * np.eye(3)[i] for i in range(3)]
-
-    def run(xs: list[np.ndarray]) -> list[np.ndarray]:
-        todo = [x for x in xs if x.tobytes() not in cache]
+    def run(xs: list[np.ndarray], share: float) -> list[np.ndarray]:
+        """Residuals (velocity, then current) at each ``x`` with the share ``share``."""
+        key = [np.append(x, share).tobytes() for x in xs]
+        todo = [(k, x) for k, x in zip(key, xs, strict=True) if k not in cache]
         if todo:
             evals[0] += 1
-            w = drive_replay(rec, [cand(x) for x in todo], end)
-            for j, x in enumerate(todo):
-                cache[x.tobytes()] = residual(w[j])
-        return [cache[x.tobytes()] for x in xs]
+            w = drive_replay(rec, [cand(x, share) for _, x in todo], end)
+            for j, (k, _) in enumerate(todo):
+                cache[k] = residual(w[j])
+        return [cache[k] for k in key]
 
-    def fun(x: np.ndarray) -> np.ndarray:
-        return run(points(x))[0]
+    def points(x: np.ndarray) -> list[np.ndarray]:
+        return [x, x + np.array([step, 0.0]), x + np.array([0.0, step])]
 
-    def jac(x: np.ndarray) -> np.ndarray:
-        p = run(points(x))
-        return np.column_stack([(p[i + 1] - p[0]) / steps[i] for i in range(3)])
+    def jac_at(x: np.ndarray, share: float) -> np.ndarray:
+        p = [v[:n_vel] for v in run(points(x), share)]
+        return np.column_stack([(p[1] - p[0]) / step, (p[2] - p[0]) / step])
 
-    share0 = min(max(command_share, _SHARE_BOUNDS[0] + 0.05), _SHARE_BOUNDS[1] - 0.05)
-    x0 = np.array([math.log(max(delay_s, 1e-4)), math.log(bandwidth_hz), share0])
-    lo = np.array([x0[0] - math.log(2.0), x0[1] - math.log(2.0), _SHARE_BOUNDS[0]])
-    hi = np.array([x0[0] + math.log(2.0), x0[1] + math.log(2.0), _SHARE_BOUNDS[1]])
-    r = least_squares(fun, x0, jac=jac, bounds=(lo, hi), max_nfev=max_nfev)
-    x = r.x
-    J = jac(x)
-    res = fun(x)
-    cl = np.tile(cyc[:end][mask], 2)
-    jtj_inv = np.linalg.pinv(J.T @ J)
-    meat = np.zeros((3, 3))
+    rt0 = max(around["round_trip_delay_s"], 1e-4)
+    s_lo, s_hi = share_bounds(rt0)
+    n_grid = max(int(round((s_hi - s_lo) * rt0 / _SHARE_GRID_S)), 2) + 1
+    shares = np.linspace(s_lo, s_hi, n_grid)
+    x = np.array([math.log(rt0), math.log(around["velocity_bandwidth_hz"])])
+    lo, hi = x - math.log(2.0), x + math.log(2.0)
+    # the round trip and the bandwidth by least squares on the velocity (smooth in both), the
+    # share by a grid on velocity and current together (one batch), in turn. The current's fit
+    # against the share is rough, sharpest at the fractions of a tick the recording has, so
+    # finite differences across it are no guide; and its broad minimum moves with the bandwidth
+    share = float(shares[int(np.argmin(np.abs(shares - around.get("command_share", 0.5))))])
+    grid_res: list[np.ndarray] = []
+    for _ in range(_ROUNDS):
+        r = least_squares(
+            lambda x_, sh=share: run(points(x_), sh)[0][:n_vel],
+            x,
+            jac=lambda x_, sh=share: jac_at(x_, sh),
+            bounds=(lo, hi),
+            max_nfev=max_nfev,
+        )
+        x = r.x
+        grid_res = [run([x], float(sh))[0] for sh in shares]  # one batch: every share at x
+        best = float(shares[int(np.argmin([float(np.sum(v**2)) for v in grid_res]))])
+        if best == share:
+            break
+        share = best
+    # intervals: the round trip's and bandwidth's cluster-robust over the cycles (the velocity
+    # fit's), the share's from a bootstrap over the cycles of the grid's minimum
+    J = jac_at(x, share)
+    res = run([x], share)[0][:n_vel]
+    cl = cyc[:end][mask]
     ids = np.unique(cl)
+    jtj_inv = np.linalg.pinv(J.T @ J)
+    meat = np.zeros((2, 2))
     for c in ids:
         sel = cl == c
         g = J[sel].T @ res[sel]
         meat += np.outer(g, g)
     cov = jtj_inv @ meat @ jtj_inv * (ids.size / max(ids.size - 1, 1))
     var = np.maximum(np.diag(cov), 0.0)
+    both = np.tile(cl, 2)
+    per_cycle = np.array([[float(np.sum(v[both == c] ** 2)) for c in ids] for v in grid_res])  # share x cycle
+    rng = np.random.default_rng(0)
+    picks = rng.integers(0, ids.size, size=(_BOOTSTRAP, ids.size))
+    boot = shares[np.argmin(np.stack([per_cycle[:, pk].sum(axis=1) for pk in picks]), axis=1)]
+    s_step = float(shares[1] - shares[0])
+    share_ci = (
+        min(float(np.percentile(boot, 2.5)), share) - s_step,
+        max(float(np.percentile(boot, 97.5)), share) + s_step,
+    )
     if nuisance:
         ends = [(k, v) for k, pair in nuisance.items() for v in pair]
-        w = drive_replay(rec, [cand(x, **{k: v}) for k, v in ends], end)
+        w = drive_replay(rec, [cand(x, share, **{k: v}) for k, v in ends], end)
         evals[0] += 1
-        shifts = [-(jtj_inv @ J.T) @ (residual(w[j]) - res) for j in range(len(ends))]
+        shifts = [-(jtj_inv @ J.T) @ (residual(w[j])[:n_vel] - res) for j in range(len(ends))]
         for i in range(0, len(shifts), 2):  # the two ends of one nuisance: +-2 SD apart
             var = var + ((shifts[i + 1] - shifts[i]) / 4.0) ** 2
     half = _t95(int(ids.size)) * np.sqrt(var)
     return DriveFit(
         delay_s=math.exp(x[0]),
         bandwidth_hz=math.exp(x[1]),
-        command_share=float(x[2]),
+        command_share=share,
         delay_ci=(math.exp(x[0] - half[0]), math.exp(x[0] + half[0])),
         bandwidth_ci=(math.exp(x[1] - half[1]), math.exp(x[1] + half[1])),
-        share_ci=(float(x[2] - half[2]), float(x[2] + half[2])),
+        share_ci=share_ci,
         evaluations=evals[0],
     )
 
@@ -1045,16 +1101,7 @@ def identify(
     def fit_drive(r0: Recording, nuisance: Mapping[str, tuple[float, float]] | None = None) -> int:
         """:func:`refine_drive` around the plant ``est`` holds now; ``est`` and ``ci`` take its
         delay and bandwidth. Returns its batch evaluations."""
-        _drive_base.clear()
-        _drive_base.update({**_drive_defaults(), **est})
-        fit = refine_drive(
-            r0,
-            splits[recs.index(r0)].train,
-            est["round_trip_delay_s"],
-            est["velocity_bandwidth_hz"],
-            est.get("command_share", 0.5),
-            nuisance=nuisance,
-        )
+        fit = refine_drive(r0, splits[recs.index(r0)].train, {**_drive_defaults(), **est}, nuisance=nuisance)
         d, bw = fit.delay_s, fit.bandwidth_hz
         est["round_trip_delay_s"], est["velocity_bandwidth_hz"], est["command_share"] = d, bw, fit.command_share
         # the statistical interval of a nearly deterministic fit is far narrower than what the
@@ -1072,12 +1119,16 @@ def identify(
         say("drive: refining the velocity loop on batched replays of the recorded commands")
         r0 = closed[0]
         drive_evals = fit_drive(r0)  # the regressions' plant around the drive
-        for key in ("round_trip_delay_s", "velocity_bandwidth_hz", "command_share"):
+        for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
             method[key] = (
                 "least squares on batched simulated drives fed the recorded commands (high-passed motor "
-                "velocity and current; started from the velocity_ref -> motor_velocity regression); "
-                "cluster-robust interval"
+                "velocity; started from the velocity_ref -> motor_velocity regression); cluster-robust interval"
             )
+        method["command_share"] = (
+            "the round trip split by a grid of batched simulated drives fed the recorded commands (high-passed "
+            "motor velocity and current), each side within design/plant.md's 1-2 ms; interval from a bootstrap "
+            "over the training cycles"
+        )
     evaluations = drive_evals
     if closed and refine_nfev > 0:
         say("refining in simulation (batched replays, scipy least_squares)")
@@ -1114,11 +1165,12 @@ def identify(
         # regressions' values, whose errors it absorbed (delay and bandwidth trade off)
         say("drive: refining the velocity loop again around the refined plant")
         evaluations += fit_drive(r0, DRIVE_NUISANCE)
-        for key in ("round_trip_delay_s", "velocity_bandwidth_hz", "command_share"):
+        for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
             method[key] += (
                 "; refit around the refined plant, the interval with the current loop's and the viscous "
                 "friction's spread (held nominal)"
             )
+        method["command_share"] += "; refit around the refined plant"
 
         for f_ in SERIES_AT_N:
             method[f"series_stiffness_{int(f_)}n"] = (
@@ -1304,4 +1356,32 @@ def true_lumped(p: SimParams) -> dict[str, float]:
         "motor.coulomb_nm": p.motor.coulomb_nm,
         "load_cell.lowpass_hz": p.load_cell.lowpass_hz,
         "load_cell.noise_rms_n": p.load_cell.noise_rms_n,
+    }
+
+
+def true_named(p: SimParams) -> dict[str, float]:
+    """The named estimates of a known plant, as :func:`params_of` takes them (for tests and
+    benchmarks: the plant around a fit set to the truth)."""
+    tl = true_lumped(p)
+    rt = tl["round_trip_delay_s"]
+    return {
+        "s_in": tl["transmission_in"],
+        "s_out": tl["transmission_out"],
+        "coulomb": p.motor.coulomb_nm,
+        "cable_stiffness_n_per_m": p.cable.stiffness_n_per_m,
+        "c0_m": tl["zero_stretch_offset_m"],
+        "slack_m": p.cable.initial_slack_m,
+        "k_low_scaled_n_per_m": tl["k_low_scaled_n_per_m"],
+        "stiffening_scaled_per_m": tl["stiffening_scaled_per_m"],
+        "payout_m_per_rad": tl["payout_m_per_rad"],
+        "velocity_bandwidth_hz": p.drive.velocity_bandwidth_hz,
+        "round_trip_delay_s": rt,
+        "command_share": p.drive.can_delay_s / rt,
+        "lowpass_hz": p.load_cell.lowpass_hz,
+        "noise_rms_n": p.load_cell.noise_rms_n,
+        "damping_n_s_per_m": p.interface.damping_n_s_per_m,
+        "slip_m": p.cable.slip_distance_m,
+        "current_bandwidth_hz": p.drive.current_bandwidth_hz,
+        "viscous_nm_s_per_rad": p.motor.viscous_nm_s_per_rad,
+        "imu_latency_s": p.imu.latency_s,
     }

@@ -415,14 +415,15 @@ def replay_trial(
 
 
 def mean_plant(params: SimParams) -> SimParams:
-    """The plant replayed: the per-cycle spread of the sheath bend and the load-cell noise (both
-    random, neither recorded) are set to zero, so that a replay is the twin's mean prediction
-    rather than one more draw of its randomness (a draw adds its own variance to every
-    difference from the recording: ``benchmarks/ceiling_sources.py``)."""
+    """The plant replayed: the per-cycle spread of the sheath bend, the load-cell noise and the
+    drive's current noise (all random, none recorded) are set to zero, so that a replay is the
+    twin's mean prediction rather than one more draw of its randomness (a draw adds its own
+    variance to every difference from the recording: ``benchmarks/ceiling_sources.py``)."""
     return replace(
         params,
         cable=replace(params.cable, sheath_bend_cycle_variation=0.0),
         load_cell=replace(params.load_cell, noise_rms_n=0.0),
+        drive=replace(params.drive, current_noise_a=0.0),
     )
 
 

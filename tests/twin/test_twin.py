@@ -106,9 +106,9 @@ def test_recorded_motion_replays_the_true_plant_closely(trial4: Path) -> None:
 
 
 def test_a_replay_is_the_mean_plant_not_one_more_draw(trial4: Path) -> None:
-    """The replayed plant has no per-cycle sheath spread and no load-cell noise (random, never
-    recorded), and everything else as given: the replayed force is the twin's prediction, with
-    no noise of its own."""
+    """The replayed plant has no per-cycle sheath spread, no load-cell noise and no current noise
+    (random, never recorded), and everything else as given: the replayed force and current are
+    the twin's prediction, with no noise of their own."""
     from dataclasses import replace
 
     import numpy as np
@@ -116,12 +116,17 @@ def test_a_replay_is_the_mean_plant_not_one_more_draw(trial4: Path) -> None:
     true = load_protocol(PROTOCOL).sim_params["S1"]
     mean = mean_plant(true)
     assert mean.cable.sheath_bend_cycle_variation == 0.0 and mean.load_cell.noise_rms_n == 0.0
-    assert replace(mean, cable=true.cable, load_cell=true.load_cell) == true
+    assert mean.drive.current_noise_a == 0.0 < true.drive.current_noise_a
+    assert replace(mean, cable=true.cable, load_cell=true.load_cell, drive=true.drive) == true
     assert replace(mean.load_cell, noise_rms_n=true.load_cell.noise_rms_n) == true.load_cell
+    assert replace(mean.drive, current_noise_a=true.drive.current_noise_a) == true.drive
     rec = load_recording(trial4)
     sim = simulate(rec, [mean])[0]
-    force = np.asarray(sim.signals["force"])[: rec.tare_ticks]  # standing still, drive off: the tare
+    standing = slice(0, rec.tare_ticks)  # standing still, drive off: the tare
+    force = np.asarray(sim.signals["force"])[standing]
     assert float(np.ptp(force)) < 0.1  # one count of noise at 0.3 N RMS would spread it over 1 N
+    current = np.asarray(sim.signals["motor_current"])[standing]
+    assert float(np.ptp(current)) < 1e-3  # 0.01 A RMS of noise would spread it over 0.05 A
 
 
 def test_fast_recovery(trial4: Path) -> None:

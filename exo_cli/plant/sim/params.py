@@ -56,6 +56,7 @@ class DriveParams:
     loop_rate_hz: float = param(20_000.0, YU_RAL_2019 + ": velocity PID at 20 kHz", unit="Hz", gt=0, le=100_000)
     current_bandwidth_hz: float = param(2000.0, "[E] 1 to 3 kHz, first order", unit="Hz", gt=0)
     current_limit_a: float = param(18.0, "[E] peak 15 to 22 A", unit="A", gt=0)
+    current_noise_a: float = param(0.01, "[E] the drive's current measurement noise, RMS", unit="A", ge=0, le=1)
     velocity_bandwidth_hz: float = param(100.0, "[E] 50 to 200 Hz velocity PI", unit="Hz", gt=0)
     velocity_integral_ratio: float = param(
         0.2, "[E] PI zero at this fraction of the velocity bandwidth", unit="1", ge=0, le=1

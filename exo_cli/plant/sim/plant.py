@@ -145,7 +145,7 @@ def pack_params(params: SimParams, motion: MotionConfig, timing: TimingConfig, r
     p[K.P_LC_LSB] = 2.0 * lc.full_scale_n / 2.0**lc.resolution_bits
     tick_dt = 1.0 / timing.rate_hz
     p[K.P_LC_ALPHA] = 1.0 - math.exp(-2.0 * math.pi * lc.lowpass_hz * tick_dt) if lc.lowpass_hz > 0 else 1.0
-    p[K.P_CURRENT_NOISE] = 0.01  # [E] drive current measurement noise, A RMS
+    p[K.P_CURRENT_NOISE] = d.current_noise_a
     p[K.P_TICK_DT] = tick_dt
     p[K.P_BOTTOM_FRACTION] = motion.bottom_fraction
     p[K.P_PAUSE] = motion.pause_s

@@ -1,0 +1,49 @@
+"""The drive's fit (``identify.refine_drive``): it tells the round trip's command side from its
+sensor side. With the rest of the plant true and the fit started from an equal split and a
+bandwidth 15 % off, the share and the bandwidth come out at the plant's, on recordings whose
+split leans either way. (Not at the ends of design/plant.md's 1-2 ms, where a whole tick moved
+from one side to the other keeps both sides in range: identify.share_bounds.)"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from exo_cli.protocol import load_protocol
+from exo_cli.run.session import SessionOptions, run_session
+from exo_cli.twin.identify import refine_drive, split_cycles, true_named
+from exo_cli.twin.recovery import strip
+from exo_cli.twin.replay import load_recording
+
+ROOT = Path(__file__).resolve().parents[2]
+PROTOCOL = ROOT / "protocols" / "stoop-8s.toml"
+
+
+@pytest.mark.parametrize(("can_delay_s", "sensor_delay_s"), [(0.0012, 0.0017), (0.0019, 0.0011)])
+def test_the_drive_fit_tells_the_command_side_from_the_sensor_side(
+    tmp_path: Path, can_delay_s: float, sensor_delay_s: float
+) -> None:
+    proto = load_protocol(
+        PROTOCOL,
+        {
+            "subjects.*.plant.drive.can_delay_s": can_delay_s,
+            "subjects.*.plant.drive.sensor_delay_s": sensor_delay_s,
+            "timing.cycles": 3,
+        },
+    )
+    subject = proto.subjects[0]
+    true = proto.sim_params[subject.id]
+    assert (true.drive.can_delay_s, true.drive.sensor_delay_s) == (can_delay_s, sensor_delay_s)
+    path = run_session(proto, [subject], SessionOptions(out=tmp_path, seed=5)).outcomes[0].path
+    strip(path)
+    rec = load_recording(path)
+    around = true_named(true)
+    share = around.pop("command_share")
+    bandwidth = around["velocity_bandwidth_hz"]
+    around["velocity_bandwidth_hz"] = 1.15 * bandwidth  # started off the truth, and from an equal split
+    fit = refine_drive(rec, split_cycles(rec).train, around)
+    assert fit.command_share == pytest.approx(share, abs=0.04)
+    assert fit.share_ci[0] <= share <= fit.share_ci[1]
+    assert fit.bandwidth_hz == pytest.approx(bandwidth, rel=0.05)
+    assert fit.delay_s == pytest.approx(can_delay_s + sensor_delay_s, abs=1e-4)
