@@ -54,9 +54,10 @@ def test_twin_beats_the_nominal_plant(cases: list[Case]) -> None:
 
 @pytest.mark.timeout(1800)
 @pytest.mark.xfail(
-    reason="not met on 2 of 5 (measured 2026-12-15 with every range of design/plant.md drawn): seed 12 "
-    "(current 88.0 % against its ceiling's 90.5 %, the recording replayed on the true plant's mean, the best "
-    "any twin can do; velocity 89.2 % against 93.2 %) and seed 13 (current 89.3 % against 93.4 %)",
+    reason="not met on 1 of 5 (measured 2026-12-15, third session, the round trip's split fitted): seed 12 "
+    "(velocity 89.3 % against its ceiling's 93.2 %, the recording replayed on the true plant's mean, the best "
+    "any twin can do; current 88.6 % against 90.5 %): its drive is found (a true drive in the twin changes "
+    "nothing), the rest of the refinement trades errors (offset, stiffness, Coulomb)",
     strict=False,
 )
 def test_twin_nears_its_ceiling(cases: list[Case]) -> None:
@@ -67,13 +68,11 @@ def test_twin_nears_its_ceiling(cases: list[Case]) -> None:
 
 @pytest.mark.timeout(1800)
 @pytest.mark.xfail(
-    reason="not met (measured 2026-12-15 with every range of design/plant.md drawn): current and velocity "
-    "both reach 90 % on seeds 14 and 15 only (seed 11's velocity 89.7 %, seed 12's 88.0 % and 89.2 %, seed "
-    "13's current 89.3 %; their ceilings 90.5-93.8 %); the velocity bandwidth's interval covers the truth "
-    "in 2 of 5 (its estimate 13-15 % high on seeds 12-14, 5 of 5 on seeds 22-26: the drive fit makes up "
-    "for the equal split of the round trip between command and sensor, which identify assumes). "
-    "Where the ceiling itself is below 90 %, benchmarks/ceiling_sources.py shows the plant's unrecorded "
-    "randomness (chiefly the per-cycle spread of the sheath bend) capping it",
+    reason="not met (measured 2026-12-15, third session): current and velocity both reach 90 % on seeds 13, "
+    "14 and 15; seed 11's velocity is 89.8 % (ceiling 90.6 %), seed 12's current and velocity 88.6 % and "
+    "89.3 % (ceilings 90.5 % and 93.2 %). Every interval covers the truth in 4 or 5 of 5. Where the ceiling "
+    "itself is below 90 %, benchmarks/ceiling_sources.py shows the plant's unrecorded randomness (chiefly the "
+    "per-cycle spread of the sheath bend) capping it",
     strict=False,
 )
 def test_recovery_contract_in_full(cases: list[Case]) -> None:
