@@ -901,6 +901,7 @@ def refine(
         scales.append({k: float(np.std(rec.signals[k][m])) or 1.0 for k in _REF_SIGNALS})
         clusters.append(np.tile(cyc[keep], len(_REF_SIGNALS)))
     cache: dict[bytes, np.ndarray] = {}
+    stopped: set[bytes] = set()  # the candidates whose replay the supervisor stopped
     evals = [0]
 
     nuis0 = {"cable_stiffness_n_per_m": NOMINAL.cable.stiffness_n_per_m, "imu_latency_s": NOMINAL.imu.latency_s}
@@ -924,6 +925,9 @@ def refine(
             for rec, end, mask, sc in zip(recs, horizon, masks, scales, strict=True):
                 sims = simulate(rec, [mean_plant(c) for c in cands], n_ticks=end)
                 per_file.append([_residual_parts(rec, sm.signals, mask, sc) for sm in sims])
+                for x, sm in zip(todo, sims, strict=True):
+                    if sm.stop_reason:
+                        stopped.add(x.tobytes())
             for j, x in enumerate(todo):
                 cache[x.tobytes()] = np.concatenate([pf[j] for pf in per_file])
         return [cache[x.tobytes()] for x in xs]
@@ -931,12 +935,26 @@ def refine(
     def jac_points(x: np.ndarray) -> list[np.ndarray]:
         return [x] + [x + step * np.eye(len(x))[i] for i in range(len(x))]
 
+    def columns(x: np.ndarray) -> np.ndarray:
+        """Forward differences at ``x`` (one batch with ``x``), each whose forward point the
+        supervisor stopped taken backward instead (a second batch): a stopped replay's residual
+        is the supervisor's, not the plant's, and would make its column, and the interval, a
+        cliff's (a Coulomb friction just under where the force cross-check stops the replay)."""
+        pts = jac_points(x)
+        vals = run(pts)
+        back = [i for i in range(len(x)) if pts[i + 1].tobytes() in stopped and x.tobytes() not in stopped]
+        cols = [(p - vals[0]) / step for p in vals[1:]]
+        if back:
+            behind = run([x - step * np.eye(len(x))[i] for i in back])
+            for i, v in zip(back, behind, strict=True):
+                cols[i] = (vals[0] - v) / step
+        return np.column_stack(cols)
+
     def fun(x: np.ndarray) -> np.ndarray:
         return run(jac_points(x))[0]  # the perturbed points come with it, in the same batch
 
     def jac(x: np.ndarray) -> np.ndarray:
-        pts = run(jac_points(x))
-        return np.column_stack([(p - pts[0]) / step for p in pts[1:]])
+        return columns(x)
 
     if alternatives:
         xs = [x0] + [np.array([to_x(k, {**start, **alt}[k]) for k in names]) for alt in alternatives]
@@ -949,11 +967,9 @@ def refine(
     x = r.x
     # the Jacobian and the nuisances' columns in one batch
     xn = np.concatenate([x, np.zeros(len(nuis_keys))])
-    pts = [xn] + [xn + step * np.eye(len(xn))[i] for i in range(len(xn))]
-    vals = run(pts)
-    J = np.column_stack([(p - vals[0]) / step for p in vals[1 : len(x) + 1]])
-    Jn = np.column_stack([(p - vals[0]) / step for p in vals[len(x) + 1 :]])
-    res = vals[0]
+    J_all = columns(xn)
+    J, Jn = J_all[:, : len(x)], J_all[:, len(x) :]
+    res = run([xn])[0]
     cl = np.concatenate(clusters)
     # cluster-robust covariance: the residuals of a cycle are strongly correlated, its cycles not
     jtj_inv = np.linalg.pinv(J.T @ J)
