@@ -818,18 +818,18 @@ REFINE = (
     "stiffening_scaled_per_m",
     "payout_m_per_rad",
     "c0_m",
+    "cable_stiffness_n_per_m",
 )
 #: held at nominal but not known: their plausible spread (log scale, one SD: design/plant.md's
 #: range taken as +-2 SD) is propagated into the refined values' intervals
 NUISANCE = {
-    "cable_stiffness_n_per_m": math.log(60_000.0 / 20_000.0) / 4.0,  # k_b 20-60 N/mm
     "imu_latency_s": math.log(0.015 / 0.005) / 4.0,  # 5-15 ms
 }
 #: refined on a linear scale (x = value / scale; the others on a log scale): they may be negative
 _LINEAR = {"c0_m": 1e-3}
 #: the refinement's bounds, as a factor either side of the start (3 unless given): the Coulomb
 #: friction's intercept regression is the least precise start
-_WIDTH = {"coulomb": 5.0}
+_WIDTH = {"coulomb": 5.0, "cable_stiffness_n_per_m": 2.0}
 #: the start of the Coulomb friction is kept inside design/plant.md's range widened by 2 either side
 _COULOMB_START = (0.005, 0.1)
 _REF_SIGNALS = ("motor_current", "motor_velocity", "force", "motor_position")
@@ -904,7 +904,7 @@ def refine(
     stopped: set[bytes] = set()  # the candidates whose replay the supervisor stopped
     evals = [0]
 
-    nuis0 = {"cable_stiffness_n_per_m": NOMINAL.cable.stiffness_n_per_m, "imu_latency_s": NOMINAL.imu.latency_s}
+    nuis0 = {"imu_latency_s": NOMINAL.imu.latency_s}
     nuis_keys = tuple(NUISANCE)
 
     def run(xs: list[np.ndarray]) -> list[np.ndarray]:
@@ -991,27 +991,25 @@ def refine(
     # capped where exp still holds it (it reads as not told)
     half = np.minimum(np.nan_to_num(half, nan=50.0, posinf=50.0), 50.0)
     ci = {k: (from_x(k, float(x[i] - half[i])), from_x(k, float(x[i] + half[i]))) for i, k in enumerate(names)}
-    # the series stiffness (what the data tell) by the delta method, k_b a nuisance in it
-    if "k_low_scaled_n_per_m" in names and "stiffening_scaled_per_m" in names:
-        ia, ib = names.index("k_low_scaled_n_per_m"), names.index("stiffening_scaled_per_m")
-        ik = nuis_keys.index("cable_stiffness_n_per_m")
-        kb0 = nuis0["cable_stiffness_n_per_m"]
+    # the series stiffness (what the data tell best) by the delta method from the interface and
+    # the cable, the nuisances' spread included
+    stiff = ("k_low_scaled_n_per_m", "stiffening_scaled_per_m", "cable_stiffness_n_per_m")
+    if all(k in names for k in stiff):
+        ia, ib, ik = (names.index(k) for k in stiff)
 
-        def series(xv: np.ndarray, lkb: float, f_: float) -> float:
-            return series_stiffness(math.exp(xv[ia]), math.exp(xv[ib]), kb0 * math.exp(lkb), f_)
+        def series(xv: np.ndarray, f_: float) -> float:
+            return series_stiffness(math.exp(xv[ia]), math.exp(xv[ib]), math.exp(xv[ik]), f_)
 
         for f_ in SERIES_AT_N:
             h = 1e-4
             gx = np.zeros(len(x))
-            for i in (ia, ib):
+            for i in (ia, ib, ik):
                 e = np.zeros(len(x))
                 e[i] = h
-                gx[i] = (series(x + e, 0.0, f_) - series(x - e, 0.0, f_)) / (2 * h)
-            gk = (series(x, h, f_) - series(x, -h, f_)) / (2 * h)
+                gx[i] = (series(x + e, f_) - series(x - e, f_)) / (2 * h)
             g_n = gx @ G
-            g_n[ik] += gk
             var = _t95(len(ids)) ** 2 * float(gx @ cov @ gx) + 1.96**2 * float(g_n @ np.diag(sd**2) @ g_n)
-            v = series(x, 0.0, f_)
+            v = series(x, f_)
             name = f"series_stiffness_{int(f_)}n"
             values[name] = v
             ci[name] = (v - math.sqrt(var), v + math.sqrt(var))
@@ -1150,6 +1148,7 @@ def identify(
         say("refining in simulation (batched replays, scipy least_squares)")
         use = [(r, splits[recs.index(r)]) for r in closed]
         c0_before = est["c0_m"]
+        est.setdefault("cable_stiffness_n_per_m", NOMINAL.cable.stiffness_n_per_m)
         est["coulomb"] = min(max(est["coulomb"], _COULOMB_START[0]), _COULOMB_START[1])
         nominal = _drive_defaults()
         alternatives = [
@@ -1173,7 +1172,7 @@ def identify(
             ci[k] = rci[k]
             method[k] = (
                 method.get(k, "") + "; " if k in method else ""
-            ) + "simulation least squares (cluster-robust, with k_b and the IMU latency spread)"
+            ) + "simulation least squares (cluster-robust, with the IMU latency's spread)"
             if k in ("damping_n_s_per_m", "slip_m"):
                 method[k] = "simulation least squares on the training cycles (cluster-robust interval)"
 
@@ -1190,7 +1189,7 @@ def identify(
 
         for f_ in SERIES_AT_N:
             method[f"series_stiffness_{int(f_)}n"] = (
-                "from the refined interface with k_b nominal (delta method, k_b's 20-60 N/mm spread included)"
+                "from the refined interface and cable stiffness (delta method, the IMU latency's spread included)"
             )
 
     twin = params_of(est)
@@ -1247,11 +1246,14 @@ def _report(
     direct("load_cell.lowpass_hz", "lowpass_hz")
     direct("load_cell.noise_rms_n", "noise_rms_n")
     direct("drive.velocity_bandwidth_hz", "velocity_bandwidth_hz")
-    params["cable.stiffness_n_per_m"] = Estimate(
-        flat["cable.stiffness_n_per_m"],
-        method="nominal",
-        assumed="not separable from the interface's stiffness in these recordings: see the lumped series_stiffness_*",
-    )
+    if "cable_stiffness_n_per_m" in method:
+        direct("cable.stiffness_n_per_m", "cable_stiffness_n_per_m")
+    else:
+        params["cable.stiffness_n_per_m"] = Estimate(
+            flat["cable.stiffness_n_per_m"],
+            method="nominal",
+            assumed="not separable from the interface's stiffness without the simulation's refinement",
+        )
     direct("interface.damping_n_s_per_m", "damping_n_s_per_m")
     direct("cable.slip_distance_m", "slip_m")
     direct("cable.initial_slack_m", "slack_m")
@@ -1320,18 +1322,19 @@ def _report(
         "m/rad",
         "cable paid out per radian of trunk flexion: bending_ratio x cable_per_bend",
     )
-    kb_note = " (split from the series stiffness with cable.stiffness_n_per_m nominal: no interval)"
-    lumped["k_low_scaled_n_per_m"] = Lumped(
-        est["k_low_scaled_n_per_m"],
-        method=method.get("k_low_scaled_n_per_m", "nominal") + kb_note,
-        unit="N/m",
-        meaning="interface stiffness at zero force: stiffness_low x stiffness_scale",
+    # refined together with the cable's stiffness, each has an interval (wide where the three
+    # trade off: the series stiffness below is what the recordings tell best)
+    lump(
+        "k_low_scaled_n_per_m",
+        "k_low_scaled_n_per_m",
+        "N/m",
+        "interface stiffness at zero force: stiffness_low x stiffness_scale",
     )
-    lumped["stiffening_scaled_per_m"] = Lumped(
-        est["stiffening_scaled_per_m"],
-        method=method.get("stiffening_scaled_per_m", "nominal") + kb_note,
-        unit="1/m",
-        meaning="interface stiffening: stiffening_per_m x stiffness_scale",
+    lump(
+        "stiffening_scaled_per_m",
+        "stiffening_scaled_per_m",
+        "1/m",
+        "interface stiffening: stiffening_per_m x stiffness_scale",
     )
     for f_ in SERIES_AT_N:
         name = f"series_stiffness_{int(f_)}n"
