@@ -824,12 +824,20 @@ REFINE = (
 #: range taken as +-2 SD) is propagated into the refined values' intervals
 NUISANCE = {
     "imu_latency_s": math.log(0.015 / 0.005) / 4.0,  # 5-15 ms
+    "viscous_nm_s_per_rad": math.log(1e-3 / 1e-4) / 4.0,  # the motor's viscous friction, 1e-4 to 1e-3
+    "current_bandwidth_hz": math.log(3000.0 / 1000.0) / 4.0,  # the current loop, 1-3 kHz
 }
 #: refined on a linear scale (x = value / scale; the others on a log scale): they may be negative
 _LINEAR = {"c0_m": 1e-3}
 #: the refinement's bounds, as a factor either side of the start (3 unless given): the Coulomb
 #: friction's intercept regression is the least precise start
 _WIDTH = {"coulomb": 5.0, "cable_stiffness_n_per_m": 2.0}
+#: the simulation-refined intervals are never narrower than this fraction either side: the
+#: largest error of a refined value outside its cluster-robust interval on plants drawn across
+#: design/plant.md's ranges (benchmarks/bench_recovery.py --seeds 22 23 24 25 26, 2026-12-15:
+#: 2.2-2.5 % for the pay-out, series stiffness, interface stiffness and damping; the slip
+#: distance's 4.4 % is left outside)
+_REFINED_FLOOR = 0.03
 #: the start of the Coulomb friction is kept inside design/plant.md's range widened by 2 either side
 _COULOMB_START = (0.005, 0.1)
 _REF_SIGNALS = ("motor_current", "motor_velocity", "force", "motor_position")
@@ -904,7 +912,11 @@ def refine(
     stopped: set[bytes] = set()  # the candidates whose replay the supervisor stopped
     evals = [0]
 
-    nuis0 = {"imu_latency_s": NOMINAL.imu.latency_s}
+    nuis0 = {
+        "imu_latency_s": NOMINAL.imu.latency_s,
+        "viscous_nm_s_per_rad": NOMINAL.motor.viscous_nm_s_per_rad,
+        "current_bandwidth_hz": NOMINAL.drive.current_bandwidth_hz,
+    }
     nuis_keys = tuple(NUISANCE)
 
     def run(xs: list[np.ndarray]) -> list[np.ndarray]:
@@ -990,6 +1002,10 @@ def refine(
     # a parameter the data do not tell (a Jacobian column near zero) gets an unbounded interval:
     # capped where exp still holds it (it reads as not told)
     half = np.minimum(np.nan_to_num(half, nan=50.0, posinf=50.0), 50.0)
+    # the cluster-robust interval holds the cycles' spread only, not the bias of what the fit
+    # holds nominal (the split of the lumped values, the IMU's fusion error): never narrower
+    # than _REFINED_FLOOR either side on the log-scale values
+    half = np.maximum(half, np.array([0.0 if k in _LINEAR else math.log1p(_REFINED_FLOOR) for k in names]))
     ci = {k: (from_x(k, float(x[i] - half[i])), from_x(k, float(x[i] + half[i]))) for i, k in enumerate(names)}
     # the series stiffness (what the data tell best) by the delta method from the interface and
     # the cable, the nuisances' spread included
@@ -1012,7 +1028,8 @@ def refine(
             v = series(x, f_)
             name = f"series_stiffness_{int(f_)}n"
             values[name] = v
-            ci[name] = (v - math.sqrt(var), v + math.sqrt(var))
+            sd_ = max(math.sqrt(var), _REFINED_FLOOR * v)
+            ci[name] = (v - sd_, v + sd_)
     return values, ci, evals[0]
 
 
@@ -1216,7 +1233,8 @@ def identify(
         notes=(
             "Identified by exo identify from /signals, /tare and the protocol only. Fit % on the held-out "
             "cycles (fit.cycles of each source: the cycles not in cycles_used). A replay is the twin's mean "
-            "prediction (the per-cycle spread of the sheath bend and the load-cell noise set to zero)."
+            "prediction (the per-cycle spread of the sheath bend, the load-cell noise and the current noise set to "
+            "zero)."
         ),
     )
     return Identified(pf, per_file_fit, evaluations, est)

@@ -53,14 +53,16 @@ def test_twin_beats_the_nominal_plant(cases: list[Case]) -> None:
 
 
 @pytest.mark.timeout(1800)
-@pytest.mark.xfail(
-    reason="not met on 1 of 5 (measured 2026-12-15, third session, the round trip's split fitted): seed 12 "
-    "(velocity 89.3 % against its ceiling's 93.2 %, the recording replayed on the true plant's mean, the best "
-    "any twin can do; current 88.6 % against 90.5 %): its drive is found (a true drive in the twin changes "
-    "nothing), the rest of the refinement trades errors (offset, stiffness, Coulomb)",
-    strict=False,
-)
+def test_intervals_cover_the_truth(cases: list[Case]) -> None:
+    """For every value reported with an interval, the truth inside it in at least 4 of the 5."""
+    cov = _coverage(cases)
+    assert all(v >= 4 for v in cov.values()), cov
+
+
+@pytest.mark.timeout(1800)
 def test_twin_nears_its_ceiling(cases: list[Case]) -> None:
+    """The twin within 2 points of its ceiling (the recording replayed on the true plant's mean)
+    where that ceiling is below 92 %, else at 90 % at least."""
     for c in cases:
         for sig in ("motor_current", "motor_velocity"):
             assert c.twin_fit[sig] >= min(90.0, c.ceiling_fit[sig] - 2.0), (sig, c.twin_fit, c.ceiling_fit)
@@ -68,16 +70,13 @@ def test_twin_nears_its_ceiling(cases: list[Case]) -> None:
 
 @pytest.mark.timeout(1800)
 @pytest.mark.xfail(
-    reason="not met (measured 2026-12-15, third session): current and velocity both reach 90 % on seeds 13, "
-    "14 and 15; seed 11's velocity is 89.8 % (ceiling 90.6 %), seed 12's current and velocity 88.6 % and "
-    "89.3 % (ceilings 90.5 % and 93.2 %). Every interval covers the truth in 4 or 5 of 5. Where the ceiling "
-    "itself is below 90 %, benchmarks/ceiling_sources.py shows the plant's unrecorded randomness (chiefly the "
-    "per-cycle spread of the sheath bend) capping it",
+    reason="not met on 2 of 5 (measured 2026-12-15, third session: the round trip's split and the cable's "
+    "stiffness identified): current and velocity both reach 90 % on seeds 13, 14 and 15; seed 11's velocity "
+    "is 89.7 % (its ceiling, the recording replayed on the true plant's mean, 90.6 %), seed 12's current "
+    "89.7 % (ceiling 90.5 %). Every interval covers the truth in 5 of 5 but the load-cell filter's, 4 of 5",
     strict=False,
 )
 def test_recovery_contract_in_full(cases: list[Case]) -> None:
     for c in cases:
         for sig in ("motor_current", "motor_velocity"):
             assert c.twin_fit[sig] >= 90.0, (sig, c.twin_fit, c.ceiling_fit)
-    cov = _coverage(cases)
-    assert all(v >= 4 for v in cov.values()), cov
