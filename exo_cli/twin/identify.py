@@ -465,16 +465,20 @@ def refine_drive(
         """One replay's (2 x ticks) residual against the recording, high-passed and scaled."""
         return np.concatenate([(np.asarray(sosfiltfilt(sos, w[i]))[mask] - recorded[i]) / scales[i] for i in range(2)])
 
-    def run(xs: list[np.ndarray], share: float) -> list[np.ndarray]:
-        """Residuals (velocity, then current) at each ``x`` with the share ``share``."""
-        key = [np.append(x, share).tobytes() for x in xs]
-        todo = [(k, x) for k, x in zip(key, xs, strict=True) if k not in cache]
+    def run_pairs(pairs: list[tuple[np.ndarray, float]]) -> list[np.ndarray]:
+        """Residuals (velocity, then current) at each (``x``, share), the new ones in one batch."""
+        key = [np.append(x, sh).tobytes() for x, sh in pairs]
+        todo = [(k, x, sh) for k, (x, sh) in zip(key, pairs, strict=True) if k not in cache]
         if todo:
             evals[0] += 1
-            w = drive_replay(rec, [cand(x, share) for _, x in todo], end)
-            for j, (k, _) in enumerate(todo):
+            w = drive_replay(rec, [cand(x, sh) for _, x, sh in todo], end)
+            for j, (k, _, _) in enumerate(todo):
                 cache[k] = residual(w[j])
         return [cache[k] for k in key]
+
+    def run(xs: list[np.ndarray], share: float) -> list[np.ndarray]:
+        """Residuals at each ``x`` with the share ``share``."""
+        return run_pairs([(x, share) for x in xs])
 
     def points(x: np.ndarray) -> list[np.ndarray]:
         return [x, x + np.array([step, 0.0]), x + np.array([0.0, step])]
@@ -504,7 +508,7 @@ def refine_drive(
             max_nfev=max_nfev,
         )
         x = r.x
-        grid_res = [run([x], float(sh))[0] for sh in shares]  # one batch: every share at x
+        grid_res = run_pairs([(x, float(sh)) for sh in shares])  # one batch: every share at x
         best = float(shares[int(np.argmin([float(np.sum(v**2)) for v in grid_res]))])
         if best == share:
             break
