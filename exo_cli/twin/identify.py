@@ -418,19 +418,21 @@ def refine_drive(
     around: Mapping[str, float],
     *,
     max_nfev: int = 8,
+    rounds: int = _ROUNDS,
     nuisance: Mapping[str, tuple[float, float]] | None = None,
 ) -> DriveFit:
-    """The velocity loop's bandwidth, the round-trip delay and its command side's share by least
-    squares on batched drive replays (:func:`drive_replay`) of the training cycles, the rest of
-    the plant held at ``around`` (named estimates, as :func:`params_of` takes them; its round
-    trip, bandwidth and share, 0.5 if absent, are the start). The residual
-    is the high-passed motor velocity and motor current (what the drive's loops shape; the slow
-    part is the motion's), each over its own spread. The share is told apart from the sum because
-    a command's effect crosses both sides of the link, the recorded motion's load only the
-    sensor side, and the current comes back through the sensor side alone. Cluster-robust 95 %
-    interval over the cycles, widened by what each ``nuisance`` (a named estimate held at its
-    nominal value, with the ends of its range) would move the estimates to, to first order (one
-    batch: each end's residual at the solution through the fit's pseudo-inverse)."""
+    """The velocity loop's bandwidth, the round-trip delay and its command side's share, from
+    batched drive replays (:func:`drive_replay`) of the training cycles, the rest of the plant
+    held at ``around`` (named estimates, as :func:`params_of` takes them; its round trip,
+    bandwidth and share, 0.5 if absent, are the start). The residuals are the high-passed motor
+    velocity and motor current (what the drive's loops shape; the slow part is the motion's),
+    each over its own spread. The round trip and the bandwidth come from least squares on the
+    velocity, the share from a grid on both signals, in turn (at most ``rounds``): the current
+    comes back through the sensor side alone, and where in a tick a command lands shows in it.
+    Intervals: the round trip's and bandwidth's cluster-robust over the cycles, widened by what
+    each ``nuisance`` (a named estimate held at its nominal value, with the ends of its range)
+    would move them to, to first order (one batch: each end's residual at the solution through
+    the fit's pseudo-inverse); the share's a bootstrap over the cycles of the grid's minimum."""
     from scipy.optimize import least_squares
     from scipy.signal import butter, sosfiltfilt
 
@@ -499,7 +501,7 @@ def refine_drive(
     # finite differences across it are no guide; and its broad minimum moves with the bandwidth
     share = float(shares[int(np.argmin(np.abs(shares - around.get("command_share", 0.5))))])
     grid_res: list[np.ndarray] = []
-    for _ in range(_ROUNDS):
+    for _ in range(rounds):
         r = least_squares(
             lambda x_, sh=share: run(points(x_), sh)[0][:n_vel],
             x,
@@ -869,6 +871,29 @@ def _lp(x: np.ndarray, rate: float) -> np.ndarray:
     return _zero_phase_lowpass(np.asarray(x, dtype=np.float64), 10.0 / rate)
 
 
+def difference_columns(
+    run: Callable[[list[np.ndarray]], list[np.ndarray]],
+    x: np.ndarray,
+    step: float,
+    stopped: Callable[[np.ndarray], bool],
+) -> np.ndarray:
+    """Forward differences of the residuals ``run`` gives at ``x`` (``x`` and its forward points
+    in one batch), each whose forward point ``stopped`` (the supervisor stopped its replay) taken
+    backward instead (a second batch): a stopped replay's residual is the supervisor's, not the
+    plant's, and would make its column, and the interval, a cliff's (seed 15 of the recovery
+    draw: a Coulomb friction 3 % under where the force cross-check stops the replay)."""
+    eye = np.eye(len(x))
+    pts = [x] + [x + step * eye[i] for i in range(len(x))]
+    vals = run(pts)
+    cols = [(p - vals[0]) / step for p in vals[1:]]
+    back = [i for i in range(len(x)) if stopped(pts[i + 1]) and not stopped(x)]
+    if back:
+        behind = run([x - step * eye[i] for i in back])
+        for i, v in zip(back, behind, strict=True):
+            cols[i] = (vals[0] - v) / step
+    return np.column_stack(cols)
+
+
 def refine(
     recs: Sequence[Recording],
     splits: Sequence[Split],
@@ -952,19 +977,7 @@ def refine(
         return [x] + [x + step * np.eye(len(x))[i] for i in range(len(x))]
 
     def columns(x: np.ndarray) -> np.ndarray:
-        """Forward differences at ``x`` (one batch with ``x``), each whose forward point the
-        supervisor stopped taken backward instead (a second batch): a stopped replay's residual
-        is the supervisor's, not the plant's, and would make its column, and the interval, a
-        cliff's (a Coulomb friction just under where the force cross-check stops the replay)."""
-        pts = jac_points(x)
-        vals = run(pts)
-        back = [i for i in range(len(x)) if pts[i + 1].tobytes() in stopped and x.tobytes() not in stopped]
-        cols = [(p - vals[0]) / step for p in vals[1:]]
-        if back:
-            behind = run([x - step * np.eye(len(x))[i] for i in back])
-            for i, v in zip(back, behind, strict=True):
-                cols[i] = (vals[0] - v) / step
-        return np.column_stack(cols)
+        return difference_columns(run, x, step, lambda p: p.tobytes() in stopped)
 
     def fun(x: np.ndarray) -> np.ndarray:
         return run(jac_points(x))[0]  # the perturbed points come with it, in the same batch
@@ -981,7 +994,7 @@ def refine(
     hi = x0 + width
     r = least_squares(fun, x0, jac=jac, bounds=(lo, hi), max_nfev=max_nfev, x_scale=1.0, diff_step=step)
     x = r.x
-    # the Jacobian and the nuisances' columns in one batch
+    # the Jacobian and the nuisances' columns in one batch (and one more for any taken backward)
     xn = np.concatenate([x, np.zeros(len(nuis_keys))])
     J_all = columns(xn)
     J, Jn = J_all[:, : len(x)], J_all[:, len(x) :]

@@ -47,3 +47,29 @@ def test_the_drive_fit_tells_the_command_side_from_the_sensor_side(
     assert fit.share_ci[0] <= share <= fit.share_ci[1]
     assert fit.bandwidth_hz == pytest.approx(bandwidth, rel=0.05)
     assert fit.delay_s == pytest.approx(can_delay_s + sensor_delay_s, abs=1e-4)
+
+
+def test_a_column_whose_forward_replay_was_stopped_is_taken_backward() -> None:
+    """``identify.difference_columns``: where the supervisor stopped the forward point's replay
+    (its residual is the stop's, here a cliff of 1e3), the column is the backward difference,
+    the plant's slope; the other columns stay forward."""
+    import numpy as np
+
+    from exo_cli.twin.identify import difference_columns
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        r = np.array([2.0 * x[0] + x[1], x[0] - 3.0 * x[1]])
+        return r + (1e3 if x[0] > 1.0 else 0.0)  # past x0 = 1 the replay is stopped
+
+    calls: list[int] = []
+
+    def run(xs: list[np.ndarray]) -> list[np.ndarray]:
+        calls.append(len(xs))
+        return [residual(x) for x in xs]
+
+    x = np.array([0.99, 0.5])
+    J = difference_columns(run, x, 0.02, lambda p: bool(p[0] > 1.0))
+    np.testing.assert_allclose(J, [[2.0, 1.0], [1.0, -3.0]], atol=1e-9)
+    assert calls == [3, 1]  # the point and its forward points in one batch, the backward one after
+    naive = difference_columns(run, x, 0.02, lambda p: False)
+    assert abs(naive[0, 0]) > 1e4  # without the stop known, the cliff's column
