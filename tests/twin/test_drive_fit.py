@@ -73,3 +73,15 @@ def test_a_column_whose_forward_replay_was_stopped_is_taken_backward() -> None:
     assert calls == [3, 1]  # the point and its forward points in one batch, the backward one after
     naive = difference_columns(run, x, 0.02, lambda p: False)
     assert abs(naive[0, 0]) > 1e4  # without the stop known, the cliff's column
+
+
+def test_each_side_of_the_round_trip_stays_within_plant_md_range() -> None:
+    """``identify.share_bounds``: the command side's share keeps both sides within 1-2 ms; a round
+    trip outside 2-4 ms (no such split) falls back to a share of 0.2-0.8."""
+    from exo_cli.twin.identify import share_bounds
+
+    assert share_bounds(0.003) == pytest.approx((1 / 3, 2 / 3))
+    assert share_bounds(0.0025) == pytest.approx((0.4, 0.6))
+    assert share_bounds(0.0039) == pytest.approx((1.9 / 3.9, 2.0 / 3.9))
+    assert share_bounds(0.005) == (0.2, 0.8)
+    assert share_bounds(0.0015) == (0.2, 0.8)

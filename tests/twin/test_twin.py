@@ -241,7 +241,7 @@ def test_recorded_motion_mode_reproduces_the_prescribed_run(trial4: Path, monkey
     # the file stores each channel rounded to its precision (trial-format.md "Storage"), so the
     # replay's inputs carry that rounding, and where it moves the simulated load cell across one
     # step of its ADC, the force differs by that step: the same trial to one ADC step
-    prec = {ch.name: ch.precision for ch in SIGNALS}
+    prec = {ch.name: ch.precision for ch in SIGNALS if ch.precision is not None}
     lc = params.load_cell
     lsb_n = 2.0 * lc.full_scale_n / 2.0**lc.resolution_bits
     f_err = np.abs(sim.signals["force"] - rec.signals["force"])
