@@ -59,6 +59,20 @@ def _t95(n: int) -> float:
     return float(t.ppf(0.975, max(n - 1, 1)))
 
 
+def _cluster_robust(J: np.ndarray, res: np.ndarray, clusters: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """(J'J)^-1, the cluster-robust covariance of a least-squares fit with Jacobian ``J`` and
+    residuals ``res`` (the residuals of a cycle are strongly correlated, its cycles not; each
+    sample's cycle in ``clusters``), and the number of clusters."""
+    jtj_inv = np.linalg.pinv(J.T @ J)
+    meat = np.zeros((J.shape[1], J.shape[1]))
+    ids = np.unique(clusters)
+    for c in ids:
+        sel = clusters == c
+        g = J[sel].T @ res[sel]
+        meat += np.outer(g, g)
+    return jtj_inv, jtj_inv @ meat @ jtj_inv * (ids.size / max(ids.size - 1, 1)), int(ids.size)
+
+
 def _interval(pooled: float, per_cycle: Sequence[float]) -> tuple[float, float]:
     """95 % t interval around the pooled estimate from the spread of the per-cycle estimates."""
     v = np.asarray([x for x in per_cycle if np.isfinite(x)])
@@ -369,11 +383,17 @@ def drive_replay(rec: Recording, params: Sequence[SimParams], n_ticks: int) -> n
     return out
 
 
-#: held at nominal around the drive's fit but not known (design/plant.md's ranges, taken as +-2
-#: SD): how far each moves the drive's estimates is added to their intervals
+#: named estimates held at nominal around the fits but not known: (nominal, design/plant.md's
+#: range), the range taken as +-2 SD
+HELD: dict[str, tuple[float, tuple[float, float]]] = {
+    "imu_latency_s": (NOMINAL.imu.latency_s, (0.005, 0.015)),  # 5-15 ms
+    "viscous_nm_s_per_rad": (NOMINAL.motor.viscous_nm_s_per_rad, (1e-4, 1e-3)),  # the motor's viscous friction
+    "current_bandwidth_hz": (NOMINAL.drive.current_bandwidth_hz, (1000.0, 3000.0)),  # the current loop, 1-3 kHz
+}
+#: held around the drive's fit: how far each, at the ends of its range, moves the drive's
+#: estimates is added to their intervals
 DRIVE_NUISANCE: dict[str, tuple[float, float]] = {
-    "current_bandwidth_hz": (1000.0, 3000.0),  # the current loop, 1-3 kHz
-    "viscous_nm_s_per_rad": (1e-4, 1e-3),  # the motor's viscous friction
+    k: HELD[k][1] for k in ("current_bandwidth_hz", "viscous_nm_s_per_rad")
 }
 
 
@@ -521,13 +541,7 @@ def refine_drive(
     res = run([x], share)[0][:n_vel]
     cl = cyc[:end][mask]
     ids = np.unique(cl)
-    jtj_inv = np.linalg.pinv(J.T @ J)
-    meat = np.zeros((2, 2))
-    for c in ids:
-        sel = cl == c
-        g = J[sel].T @ res[sel]
-        meat += np.outer(g, g)
-    cov = jtj_inv @ meat @ jtj_inv * (ids.size / max(ids.size - 1, 1))
+    jtj_inv, cov, _ = _cluster_robust(J, res, cl)
     var = np.maximum(np.diag(cov), 0.0)
     both = np.tile(cl, 2)
     per_cycle = np.array([[float(np.sum(v[both == c] ** 2)) for c in ids] for v in grid_res])  # share x cycle
@@ -826,13 +840,9 @@ REFINE = (
     "c0_m",
     "cable_stiffness_n_per_m",
 )
-#: held at nominal but not known: their plausible spread (log scale, one SD: design/plant.md's
-#: range taken as +-2 SD) is propagated into the refined values' intervals
-NUISANCE = {
-    "imu_latency_s": math.log(0.015 / 0.005) / 4.0,  # 5-15 ms
-    "viscous_nm_s_per_rad": math.log(1e-3 / 1e-4) / 4.0,  # the motor's viscous friction, 1e-4 to 1e-3
-    "current_bandwidth_hz": math.log(3000.0 / 1000.0) / 4.0,  # the current loop, 1-3 kHz
-}
+#: held around the refinement: their spread (log scale, one SD) is propagated into the refined
+#: values' intervals
+NUISANCE = {k: math.log(hi / lo) / 4.0 for k, (_, (lo, hi)) in HELD.items()}
 #: refined on a linear scale (x = value / scale; the others on a log scale): they may be negative
 _LINEAR = {"c0_m": 1e-3}
 #: the refinement's bounds, as a factor either side of the start (3 unless given): the Coulomb
@@ -941,11 +951,6 @@ def refine(
     stopped: set[bytes] = set()  # the candidates whose replay the supervisor stopped
     evals = [0]
 
-    nuis0 = {
-        "imu_latency_s": NOMINAL.imu.latency_s,
-        "viscous_nm_s_per_rad": NOMINAL.motor.viscous_nm_s_per_rad,
-        "current_bandwidth_hz": NOMINAL.drive.current_bandwidth_hz,
-    }
     nuis_keys = tuple(NUISANCE)
 
     def run(xs: list[np.ndarray]) -> list[np.ndarray]:
@@ -960,7 +965,7 @@ def refine(
                     d["slack_m"] = start["slack_m"] + d["c0_m"] - start["c0_m"]
                 for j, k in enumerate(nuis_keys):
                     if len(x) > len(names):
-                        d[k] = nuis0[k] * math.exp(float(x[len(names) + j]))
+                        d[k] = HELD[k][0] * math.exp(float(x[len(names) + j]))
                 cands.append(params_of(d))
             per_file = []
             for rec, end, mask, sc in zip(recs, horizon, masks, scales, strict=True):
@@ -999,22 +1004,12 @@ def refine(
     J_all = columns(xn)
     J, Jn = J_all[:, : len(x)], J_all[:, len(x) :]
     res = run([xn])[0]
-    cl = np.concatenate(clusters)
-    # cluster-robust covariance: the residuals of a cycle are strongly correlated, its cycles not
-    jtj_inv = np.linalg.pinv(J.T @ J)
-    meat = np.zeros((len(x), len(x)))
-    ids = np.unique(cl)
-    for c in ids:
-        sel = cl == c
-        g = J[sel].T @ res[sel]
-        meat += np.outer(g, g)
-    g_n = len(ids)
-    cov = jtj_inv @ meat @ jtj_inv * (g_n / max(g_n - 1, 1))
+    jtj_inv, cov, n_cl = _cluster_robust(J, res, np.concatenate(clusters))
     # what the nuisances, if off by their spread, would move the fit by (linearised)
     G = jtj_inv @ J.T @ Jn
     sd = np.array([NUISANCE[k] for k in nuis_keys])
     cov_n = G @ np.diag(sd**2) @ G.T
-    half = np.sqrt(_t95(g_n) ** 2 * np.maximum(np.diag(cov), 0.0) + 1.96**2 * np.maximum(np.diag(cov_n), 0.0))
+    half = np.sqrt(_t95(n_cl) ** 2 * np.maximum(np.diag(cov), 0.0) + 1.96**2 * np.maximum(np.diag(cov_n), 0.0))
     values = {k: from_x(k, float(x[i])) for i, k in enumerate(names)}
     # a parameter the data do not tell (a Jacobian column near zero) gets an unbounded interval:
     # capped where exp still holds it (it reads as not told)
@@ -1041,7 +1036,7 @@ def refine(
                 e[i] = h
                 gx[i] = (series(x + e, f_) - series(x - e, f_)) / (2 * h)
             g_n = gx @ G
-            var = _t95(len(ids)) ** 2 * float(gx @ cov @ gx) + 1.96**2 * float(g_n @ np.diag(sd**2) @ g_n)
+            var = _t95(n_cl) ** 2 * float(gx @ cov @ gx) + 1.96**2 * float(g_n @ np.diag(sd**2) @ g_n)
             v = series(x, f_)
             name = f"series_stiffness_{int(f_)}n"
             values[name] = v
