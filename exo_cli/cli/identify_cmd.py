@@ -36,11 +36,27 @@ def identify(
     typer.echo("  parameters with an interval:")
     for key, e in pf.identifiable().items():
         typer.echo(f"    {key:34s} {e.estimate:11.4g} [{e.ci95_low:.4g}, {e.ci95_high:.4g}]")
-    _print_fit(pf.fit.cycles, pf.fit.twin, pf.fit.nominal)
+    if len(result.per_file_fit) == 1:
+        _print_fit(pf.fit.cycles, pf.fit.twin, pf.fit.nominal)
+        _print_stops(result.per_file_fit[0].stops)
+        return
+    for ff in result.per_file_fit:
+        typer.echo(f"  {Path(ff.path).name}:")
+        _print_fit(ff.hold, ff.twin, ff.nominal)
+        _print_stops(ff.stops)
+    typer.echo(f"  mean over the {len(result.per_file_fit)} files:")
+    _print_fit(None, pf.fit.twin, pf.fit.nominal)
 
 
-def _print_fit(cycles: tuple[int, ...] | list[int], twin: dict[str, float], nominal: dict[str, float]) -> None:
-    typer.echo(f"  fit % on the held-out cycles {list(cycles)} (100 = perfect, 0 = the mean):")
+def _print_stops(stops: dict[str, str]) -> None:
+    for plant, reason in stops.items():
+        if reason:
+            typer.echo(f"    the {plant} plant's replay was stopped by the supervisor: {reason}")
+
+
+def _print_fit(cycles: tuple[int, ...] | list[int] | None, twin: dict[str, float], nominal: dict[str, float]) -> None:
+    which = "each file's held-out cycles" if cycles is None else f"the held-out cycles {list(cycles)}"
+    typer.echo(f"  fit % on {which} (100 = perfect, 0 = the mean):")
     typer.echo(f"    {'signal':18s} {'twin':>8s} {'nominal':>8s}")
     for k in twin:
         typer.echo(f"    {k:18s} {twin[k]:8.1f} {nominal.get(k, float('nan')):8.1f}")

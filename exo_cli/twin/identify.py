@@ -82,6 +82,17 @@ def _interval(pooled: float, per_cycle: Sequence[float]) -> tuple[float, float]:
     return pooled - half, pooled + half
 
 
+def branch_told(pooled: Sequence[float], per_cycle: Sequence[float]) -> bool:
+    """Whether a branch's regression of current against force tells its transmission: a positive
+    slope in every file and in at least 3 cycles, their spread within half the mean (a closed-loop
+    stoop's spread is 2-5 %; an open-loop one's paying-out branch, with a few hundred samples of
+    steady motion, gives slopes of either sign)."""
+    v = np.asarray([x for x in per_cycle if math.isfinite(x)])
+    if not pooled or not all(math.isfinite(x) and x > 0.0 for x in pooled) or v.size < 3 or np.any(v <= 0.0):
+        return False
+    return float(np.std(v, ddof=1)) <= 0.5 * float(np.mean(v))
+
+
 @dataclass
 class Split:
     train: list[int]
@@ -1047,9 +1058,21 @@ def refine(
 
 # --- the whole identification --------------------------------------------------------------------
 @dataclass
+class FileFit:
+    """One source file's held-out cycles and their fit % with the twin and the nominal plant."""
+
+    path: str
+    hold: list[int]
+    twin: dict[str, float]
+    nominal: dict[str, float]
+    #: where the supervisor stopped each replay ("" when it ran to the end)
+    stops: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
 class Identified:
     plant_file: PlantFile
-    per_file_fit: list[tuple[str, dict[str, float], dict[str, float]]]
+    per_file_fit: list[FileFit]
     evaluations: int
     lumped_values: dict[str, float]
 
@@ -1101,6 +1124,11 @@ def identify(
     else:
         est["round_trip_delay_s"] = NOMINAL.drive.can_delay_s + NOMINAL.drive.sensor_delay_s
         est["velocity_bandwidth_hz"] = NOMINAL.drive.velocity_bandwidth_hz
+        for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
+            method[key] = (
+                "nominal: open-loop trials send no velocity reference (the drive runs its current loop, and a "
+                "stoop's smooth current command does not show a few ms of delay)"
+            )
 
     # load cell from the tares (pooled over files: mean of the estimates)
     say("load cell: filter and noise from the force's spectrum (training cycles and upright tare)")
@@ -1123,11 +1151,23 @@ def identify(
 
     say("transmission per direction: current against force")
     tx = [transmission(r, sp.train, est["lowpass_hz"]) for r, sp in zip(recs, splits, strict=True)]
-    for k in ("s_in", "s_out", "coulomb"):
-        est[k] = float(np.nanmean([t[0][k] for t in tx]))
+    start = _drive_defaults()
+    untold: list[str] = []
     for k in ("s_in", "s_out"):
-        ci[k] = _interval(est[k], [x for t in tx for x in t[1][k]])
-        method[k] = "current against force per direction of motion (regression), refined in simulation"
+        pooled, per_cycle = [t[0][k] for t in tx], [x for t in tx for x in t[1][k]]
+        if branch_told(pooled, per_cycle):
+            est[k] = float(np.mean([v for v in pooled if math.isfinite(v)]))
+            ci[k] = _interval(est[k], per_cycle)
+            method[k] = "current against force per direction of motion (regression), refined in simulation"
+        else:
+            est[k] = start[k]
+            untold.append(k)
+            method[k] = (
+                "too little steady motion this way for the regression (an open-loop trial's motor barely turns "
+                "while it pays out): nominal start, refined in simulation"
+            )
+    coulombs = [t[0]["coulomb"] for t in tx if math.isfinite(t[0]["coulomb"])]
+    est["coulomb"] = float(np.mean(coulombs)) if coulombs and not untold else start["coulomb"]
 
     say("series stiffness, pay-out and slack: motor position against force and trunk angle")
     mu_theta = split_transmission(est["s_in"], est["s_out"])[0]
@@ -1173,9 +1213,9 @@ def identify(
             "over the training cycles"
         )
     evaluations = drive_evals
-    if closed and refine_nfev > 0:
+    if refine_nfev > 0:
         say("refining in simulation (batched replays, scipy least_squares)")
-        use = [(r, splits[recs.index(r)]) for r in closed]
+        use = list(zip(recs, splits, strict=True))  # closed and open loop alike: a replay is either
         c0_before = est["c0_m"]
         est.setdefault("cable_stiffness_n_per_m", NOMINAL.cable.stiffness_n_per_m)
         est["coulomb"] = min(max(est["coulomb"], _COULOMB_START[0]), _COULOMB_START[1])
@@ -1204,11 +1244,16 @@ def identify(
             ) + "simulation least squares (cluster-robust, with the IMU latency's spread)"
             if k in ("damping_n_s_per_m", "slip_m"):
                 method[k] = "simulation least squares on the training cycles (cluster-robust interval)"
+        for f_ in SERIES_AT_N:
+            method[f"series_stiffness_{int(f_)}n"] = (
+                "from the refined interface and cable stiffness (delta method, the IMU latency's spread included)"
+            )
 
+    if closed and refine_nfev > 0:
         # the drive again, now around the refined plant: its first fit held the rest at the
         # regressions' values, whose errors it absorbed (delay and bandwidth trade off)
         say("drive: refining the velocity loop again around the refined plant")
-        evaluations += fit_drive(r0, DRIVE_NUISANCE)
+        evaluations += fit_drive(closed[0], DRIVE_NUISANCE)
         for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
             method[key] += (
                 "; refit around the refined plant, the interval with the current loop's and the viscous "
@@ -1216,21 +1261,16 @@ def identify(
             )
         method["command_share"] += "; refit around the refined plant"
 
-        for f_ in SERIES_AT_N:
-            method[f"series_stiffness_{int(f_)}n"] = (
-                "from the refined interface and cable stiffness (delta method, the IMU latency's spread included)"
-            )
-
     twin = params_of(est)
     say("replaying the held-out cycles on the twin and on the nominal plant")
     per_file_fit = []
     for r, sp in zip(recs, splits, strict=True):
         sims = simulate(r, [mean_plant(twin), mean_plant(NOMINAL)])
-        per_file_fit.append(
-            (str(r.path), fits(r.signals, sims[0].signals, sp.hold), fits(r.signals, sims[1].signals, sp.hold))
-        )
-    twin_fit = {k: float(np.mean([f[1][k] for f in per_file_fit])) for k in per_file_fit[0][1]}
-    nominal_fit = {k: float(np.mean([f[2][k] for f in per_file_fit])) for k in per_file_fit[0][2]}
+        twin_f, nominal_f = (fits(r.signals, sm.signals, sp.hold) for sm in sims)
+        stops = {"twin": sims[0].stop_reason, "nominal": sims[1].stop_reason}
+        per_file_fit.append(FileFit(str(r.path), list(sp.hold), twin_f, nominal_f, stops))
+    twin_fit = {k: float(np.mean([f.twin[k] for f in per_file_fit])) for k in per_file_fit[0].twin}
+    nominal_fit = {k: float(np.mean([f.nominal[k] for f in per_file_fit])) for k in per_file_fit[0].nominal}
 
     flat = plant_flat(est)
     parameters, lumped = _report(est, ci, method, flat)

@@ -70,10 +70,12 @@ def test_twin_nears_its_ceiling(cases: list[Case]) -> None:
 
 @pytest.mark.timeout(1800)
 @pytest.mark.xfail(
-    reason="not met on 2 of 5 (measured 2026-12-15, third session: the round trip's split and the cable's "
-    "stiffness identified): current and velocity both reach 90 % on seeds 13, 14 and 15; seed 11's velocity "
-    "is 89.7 % (its ceiling, the recording replayed on the true plant's mean, 90.6 %), seed 12's current "
-    "89.7 % (ceiling 90.5 %). Every interval covers the truth in 5 of 5 but the load-cell filter's, 4 of 5",
+    reason="not met on 2 of 5 (measured 2026-12-15): current and velocity both reach 90 % on seeds 13, 14 and "
+    "15; seed 11's velocity is 89.7 % (its ceiling, the recording replayed on the true plant's mean, 90.6 %), "
+    "seed 12's current 89.7 % (ceiling 90.5 %). benchmarks/twin_gap.py: seed 12's training cycles drew sheath "
+    "bends whose exp(mu Theta) averages 3.8 % above the true mean, and the twin's transmission follows them "
+    "(with the true transmission: 90.2 %); on seed 11 the IMU's slow fusion error biases the fit (identified "
+    "on the true angle: 90.3 %). Every interval covers the truth in 5 of 5 but the load-cell filter's, 4 of 5",
     strict=False,
 )
 def test_recovery_contract_in_full(cases: list[Case]) -> None:

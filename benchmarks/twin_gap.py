@@ -1,0 +1,130 @@
+"""Why a twin falls short of its ceiling (issue 12): the two causes measured on one recovery seed.
+
+``ceiling_sources.py`` shows what caps the ceiling (the recording replayed on its own true
+plant's mean). This script measures what keeps the twin below that ceiling. Both causes are
+random processes of the plant that a finite recording samples:
+
+- **the training cycles' sheath bends.** Each cycle's bend is drawn anew
+  (``cable.sheath_bend_cycle_variation``, design/plant.md [E] +-20 %). The twin's transmission is
+  the mean over the training cycles it saw, and the held-out cycles have their own. The script
+  prints exp(mu Theta_c) averaged over the training and over the held-out cycles, each against
+  the true mean. It also prints the twin's branch slopes against the truth, and the fit with the
+  true transmission put into the twin.
+- **the IMU's slowly varying fusion error.** Identification replays the measured angle, as a
+  replay must, so the error biases the fitted values. The script identifies again with /truth's
+  angle as the replays' motion (which no identification has) and replays that twin on the
+  measured angle, as ``exo identify`` reports it.
+
+Held-out fit % (design/digital-twin.md) on ``identify.split_cycles``' held-out cycles.
+Prints figures; it is not a test. Usage:
+``python benchmarks/twin_gap.py [--seeds 11 12] [--cycles 10]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shutil
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SIGNALS = ("motor_current", "motor_velocity", "tracking_error")
+
+
+def measure(seed: int, cycles: int, out: Path) -> None:
+    import h5py
+
+    from exo_cli.plant.sim import kernel as K
+    from exo_cli.plant.sim.plant import SimElement, SimPlant
+    from exo_cli.protocol import load_protocol
+    from exo_cli.run.session import SessionOptions, run_session
+    from exo_cli.twin import replay as rp
+    from exo_cli.twin.identify import identify, split_cycles, true_lumped
+    from exo_cli.twin.recovery import draw_plant, strip, subject_overrides
+
+    overrides = subject_overrides(draw_plant(np.random.default_rng(seed)))
+    overrides["timing.cycles"] = cycles
+    proto = load_protocol(ROOT / "protocols" / "stoop-8s.toml", overrides)
+    subject = proto.subjects[0]
+    true = proto.sim_params[subject.id]
+    path = run_session(proto, [subject], SessionOptions(out=out, seed=seed, force=True)).outcomes[0].path
+    with h5py.File(path, "r") as f:
+        true_angle = np.asarray(f["truth/trunk_angle"][:], dtype=np.float64)
+    stripped = out / "stripped.h5"
+    shutil.copy(path, stripped)
+    strip(stripped)
+    rec = rp.load_recording(stripped)
+    split = split_cycles(rec)
+
+    # the bends the trial drew, cycle by cycle (the plant draws them from the trial's seed)
+    bends = SimPlant([SimElement(true, subject.motion, seed, 0)], proto.body.timing).bends[0]
+    mu, bend = true.cable.mu, true.cable.sheath_bend_rad
+
+    def mean_factor(cs: list[int]) -> float:
+        return float(np.mean([math.exp(mu * bends[c]) for c in cs])) / math.exp(mu * bend)
+
+    print(
+        f"seed {seed}: exp(mu Theta) per cycle against the true mean, training cycles {split.train}: "
+        f"{mean_factor(split.train):.4f}; held-out {split.hold}: {mean_factor(split.hold):.4f}"
+    )
+
+    twin = identify([stripped]).plant_file.sim_params()
+    tl, wl = true_lumped(true), true_lumped(twin)
+    print(
+        "  twin / true: transmission_in "
+        f"{wl['transmission_in'] / tl['transmission_in']:.4f}, transmission_out "
+        f"{wl['transmission_out'] / tl['transmission_out']:.4f}"
+    )
+    with_true_tx = replace(
+        twin,
+        cable=replace(twin.cable, mu=true.cable.mu, sheath_bend_rad=true.cable.sheath_bend_rad),
+        motor=replace(
+            twin.motor,
+            gear_efficiency_driving=true.motor.gear_efficiency_driving,
+            gear_efficiency_backdriven=true.motor.gear_efficiency_backdriven,
+        ),
+    )
+    table = rp.motion_table
+
+    def from_truth(r: rp.Recording, latency_s: float, rate_hz: float = 500.0) -> np.ndarray:
+        t = table(r, latency_s, rate_hz)
+        t[: r.n, K.R_TRUE] = true_angle[: r.n]
+        t[r.n, K.R_TRUE] = true_angle[r.n - 1]
+        return t
+
+    rp.motion_table = from_truth  # type: ignore[assignment]
+    try:
+        twin_on_truth = identify([stripped]).plant_file.sim_params()
+    finally:
+        rp.motion_table = table  # type: ignore[assignment]
+    rows = {
+        "twin": twin,
+        "twin with the true transmission": with_true_tx,
+        "twin identified on the true angle": twin_on_truth,
+        "ceiling (the true plant)": true,
+    }
+    sims = rp.simulate(rec, [rp.mean_plant(p) for p in rows.values()])
+    print(f"  held-out fit %, replayed on the measured angle: {' | '.join(s.replace('motor_', '') for s in SIGNALS)}")
+    for name, sm in zip(rows, sims, strict=True):
+        f = rp.fits(rec.signals, sm.signals, split.hold)
+        print(f"    {name:36s} " + " | ".join(f"{f[s]:5.1f}" for s in SIGNALS), flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[11, 12])
+    ap.add_argument("--cycles", type=int, default=10)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in args.seeds:
+            out = Path(tmp) / str(seed)
+            out.mkdir()
+            measure(seed, args.cycles, out)
+
+
+if __name__ == "__main__":
+    main()
