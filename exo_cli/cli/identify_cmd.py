@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from exo_cli.cli.common import user_errors
+from exo_cli.cli.twin_view import print_fit, print_stops
 
 
 def identify(
@@ -37,29 +38,15 @@ def identify(
     for key, e in pf.identifiable().items():
         typer.echo(f"    {key:34s} {e.estimate:11.4g} [{e.ci95_low:.4g}, {e.ci95_high:.4g}]")
     if len(result.per_file_fit) == 1:
-        _print_fit(pf.fit.cycles, pf.fit.twin, pf.fit.nominal)
-        _print_stops(result.per_file_fit[0].stops)
+        print_fit(pf.fit.cycles, pf.fit.twin, pf.fit.nominal)
+        print_stops(result.per_file_fit[0].stops)
         return
     for ff in result.per_file_fit:
         typer.echo(f"  {Path(ff.path).name}:")
-        _print_fit(ff.hold, ff.twin, ff.nominal)
-        _print_stops(ff.stops)
+        print_fit(ff.hold, ff.twin, ff.nominal)
+        print_stops(ff.stops)
     typer.echo(f"  mean over the {len(result.per_file_fit)} files:")
-    _print_fit(None, pf.fit.twin, pf.fit.nominal)
-
-
-def _print_stops(stops: dict[str, str]) -> None:
-    for plant, reason in stops.items():
-        if reason:
-            typer.echo(f"    the {plant} plant's replay was stopped by the supervisor: {reason}")
-
-
-def _print_fit(cycles: tuple[int, ...] | list[int] | None, twin: dict[str, float], nominal: dict[str, float]) -> None:
-    which = "each file's held-out cycles" if cycles is None else f"the held-out cycles {list(cycles)}"
-    typer.echo(f"  fit % on {which} (100 = perfect, 0 = the mean):")
-    typer.echo(f"    {'signal':18s} {'twin':>8s} {'nominal':>8s}")
-    for k in twin:
-        typer.echo(f"    {k:18s} {twin[k]:8.1f} {nominal.get(k, float('nan')):8.1f}")
+    print_fit(None, pf.fit.twin, pf.fit.nominal)
 
 
 def register(app: typer.Typer) -> None:

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from exo_cli.cli.common import user_errors
+from exo_cli.cli.twin_view import newtons, print_fit, print_stops
 
 
 def replay(
@@ -22,17 +23,17 @@ def replay(
     """Simulate the recorded trial on the plant file (recorded trunk motion, the file's own
     protocol and controller), write it aligned sample for sample, and print the fit per signal
     beside the nominal plant's."""
-    from exo_cli.cli.identify_cmd import _print_fit
     from exo_cli.twin.replay import replay_trial
 
     r = replay_trial(trial, plant_params, out, protocol_path=protocol, force=force)
     typer.echo(
         f"{r.path}: replay of {trial.name} on {plant_params.name}" + (f" ({r.stop_reason})" if r.stop_reason else "")
     )
-    _print_fit(r.cycles, r.twin, r.nominal)
+    print_fit(r.cycles, r.twin, r.nominal)
+    print_stops({"nominal": r.nominal_stop_reason})
     typer.echo(
-        f"  tracking RMSE: recorded {r.rmse_recorded_n:.2f} N, twin {r.rmse_twin_n:.2f} N, "
-        f"nominal {r.rmse_nominal_n:.2f} N"
+        f"  tracking RMSE: recorded {newtons(r.rmse_recorded_n)}, twin {newtons(r.rmse_twin_n)}, "
+        f"nominal {newtons(r.rmse_nominal_n)}"
     )
     if figures:
         from exo_cli.figures.twin_figs import draw_replay_figures

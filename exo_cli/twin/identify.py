@@ -1158,13 +1158,13 @@ def identify(
         if branch_told(pooled, per_cycle):
             est[k] = float(np.mean([v for v in pooled if math.isfinite(v)]))
             ci[k] = _interval(est[k], per_cycle)
-            method[k] = "current against force per direction of motion (regression), refined in simulation"
+            method[k] = "current against force per direction of motion (regression)"
         else:
             est[k] = start[k]
             untold.append(k)
             method[k] = (
                 "too little steady motion this way for the regression (an open-loop trial's motor barely turns "
-                "while it pays out): nominal start, refined in simulation"
+                "while it pays out): nominal"
             )
     coulombs = [t[0]["coulomb"] for t in tx if math.isfinite(t[0]["coulomb"])]
     est["coulomb"] = float(np.mean(coulombs)) if coulombs and not untold else start["coulomb"]

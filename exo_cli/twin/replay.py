@@ -315,6 +315,7 @@ class ReplayResult:
     recorded: dict[str, np.ndarray]
     replayed: dict[str, np.ndarray]
     replayed_nominal: dict[str, np.ndarray]
+    nominal_stop_reason: str = ""
 
 
 def replay_filename(rec: Recording) -> str:
@@ -411,6 +412,7 @@ def replay_trial(
         recorded=rec.signals,
         replayed=twin_run.signals,
         replayed_nominal=nominal_run.signals,
+        nominal_stop_reason=nominal_run.stop_reason,
     )
 
 
