@@ -1077,7 +1077,18 @@ class Identified:
     lumped_values: dict[str, float]
 
 
-def _check_same_subject(recs: Sequence[Recording]) -> None:
+def _check_sources(recs: Sequence[Recording]) -> None:
+    """One subject's files, each once (a file given twice would count its cycles twice, and
+    narrow every interval for nothing)."""
+    seen: dict[str, Recording] = {}
+    for r in recs:
+        if r.sha256 in seen:
+            raise TrialFileError(
+                f"{r.path}: the same recording as {seen[r.sha256].path} (sha256 {r.sha256[:12]}...); give each "
+                "trial once.",
+                exit_code=2,
+            )
+        seen[r.sha256] = r
     ids = {r.subject.id for r in recs}
     if len(ids) > 1:
         raise TrialFileError(
@@ -1096,9 +1107,9 @@ def identify(
 
     say = progress or (lambda _m: None)
     recs = [load_recording(p) for p in paths]
-    _check_same_subject(recs)
+    _check_sources(recs)
     splits = [split_cycles(r) for r in recs]
-    closed = [r for r in recs if r.protocol.body.controller.mode == "closed-loop"]
+    closed = [i for i, r in enumerate(recs) if r.protocol.body.controller.mode == "closed-loop"]
     imu_latency = NOMINAL.imu.latency_s
     drive_evals = 0
     est: dict[str, float] = {}
@@ -1108,7 +1119,7 @@ def identify(
     # velocity loop and delay (closed loop only: open loop sends no velocity reference)
     say("drive: velocity loop and round-trip delay")
     if closed:
-        vals = [velocity_loop(r, splits[recs.index(r)].train) for r in closed]
+        vals = [velocity_loop(recs[i], splits[i].train) for i in closed]
         for j, key in enumerate(("round_trip_delay_s", "velocity_bandwidth_hz")):
             est[key] = float(np.mean([v[j] for v in vals]))
             per_cycle: list[float] = [x for v in vals for x in (v[2] if j == 0 else v[3])]
@@ -1181,10 +1192,10 @@ def identify(
     # how fast the current changes branch at a reversal; only the simulation sees it
     est["slip_m"] = NOMINAL.cable.slip_distance_m
 
-    def fit_drive(r0: Recording, nuisance: Mapping[str, tuple[float, float]] | None = None) -> int:
+    def fit_drive(i0: int, nuisance: Mapping[str, tuple[float, float]] | None = None) -> int:
         """:func:`refine_drive` around the plant ``est`` holds now; ``est`` and ``ci`` take its
         delay and bandwidth. Returns its batch evaluations."""
-        fit = refine_drive(r0, splits[recs.index(r0)].train, {**_drive_defaults(), **est}, nuisance=nuisance)
+        fit = refine_drive(recs[i0], splits[i0].train, {**_drive_defaults(), **est}, nuisance=nuisance)
         d, bw = fit.delay_s, fit.bandwidth_hz
         est["round_trip_delay_s"], est["velocity_bandwidth_hz"], est["command_share"] = d, bw, fit.command_share
         # the statistical interval of a nearly deterministic fit is far narrower than what the
@@ -1200,8 +1211,7 @@ def identify(
 
     if closed and refine_nfev > 0:
         say("drive: refining the velocity loop on batched replays of the recorded commands")
-        r0 = closed[0]
-        drive_evals = fit_drive(r0)  # the regressions' plant around the drive
+        drive_evals = fit_drive(closed[0])  # the regressions' plant around the drive
         for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
             method[key] = (
                 "least squares on batched simulated drives fed the recorded commands (high-passed motor "

@@ -178,6 +178,13 @@ def _aborted(d: Path) -> list[str]:
     return ["identify", str(path), "--out", str(d / "p.toml")]
 
 
+def _twice(d: Path) -> list[str]:
+    src = _trial(d, 3)
+    copy = d / "copy.h5"
+    copy.write_bytes(src.read_bytes())
+    return ["identify", str(src), str(copy), "--out", str(d / "p.toml")]
+
+
 def _bad_plant(d: Path, text: str) -> list[str]:
     p = d / "bad.toml"
     p.write_text('schema = "exo-plant/1"\n[plant.cable]\n' + text + "\n")
@@ -192,6 +199,7 @@ CASES = [
         ["motor_position is missing", "written before it was added", "exo analyze"],
     ),
     ("aborted", _aborted, ["aborted", "complete cycle(s)", "at least 3"]),
+    ("same-recording-twice", _twice, ["copy.h5", "the same recording as", "give each trial once"]),
     ("plant-unknown-key", lambda d: _bad_plant(d, "muu = 0.1"), ["bad.toml", "plant.cable.muu is not a known key"]),
     ("plant-out-of-range", lambda d: _bad_plant(d, "mu = 3.0"), ["bad.toml", "plant.cable.mu must be at most 1"]),
 ]
