@@ -107,6 +107,10 @@ def _read_group(
         shape = dsid.shape
         if len(shape) != 1:
             raise TrialFileError(f"{path}: dataset '/{name}/{key}' is not one-dimensional.")
+        if dsid.dtype.kind not in "biuf" or dsid.dtype.names is not None:
+            raise TrialFileError(
+                f"{path}: dataset '/{name}/{key}' holds {dsid.dtype} values, not numbers (trial-format.md)."
+            )
         lengths[key] = int(shape[0]) if limit is None else min(limit, int(shape[0]))
         if limit is not None and (only is None or key in only):
             out[key] = grp[key][:limit]

@@ -125,18 +125,68 @@ def recording_from_trial(trial: Trial, sha256: str = "") -> Recording:
     subject = protocol.subjects[0]
     rate = float(trial.attrs["rate_hz"])
     tare = trial.groups.get("tare", {})
+    status = str(trial.attrs["status"])
     return Recording(
         path=path,
         sha256=sha256,
         protocol=protocol,
         subject=subject,
-        signals={k: np.asarray(v) for k, v in sig.items()},
+        signals=_finite_signals(path, {k: np.asarray(v) for k, v in sig.items()}, status),
         tare_angle_rad=float(tare.get("trunk_angle_zero_rad", 0.0)),
         tare_ticks=int(round(float(protocol.body.timing.tare_s) * rate)),
-        status=str(trial.attrs["status"]),
+        status=status,
         abort_reason=str(trial.attrs.get("abort_reason", "")),
         attrs=dict(trial.attrs),
     )
+
+
+def _finite_signals(path: Path, sig: dict[str, np.ndarray], status: str) -> dict[str, np.ndarray]:
+    """The signals, checked: a non-finite sample (a sensor's dropout, a broken logger) before the
+    end of the last complete cycle is refused in one sentence, since identification fits every
+    sample of those cycles and a replay is driven by them; after it (the tail of a trial stopped
+    by the dropout) it is held at the last finite value, with a warning, so that the filters
+    over the whole recording stay finite. Neither fit nor replay fit uses that tail."""
+    import warnings
+
+    from exo_cli.trial.reader import TrialFileWarning
+
+    cyc = np.asarray(sig["cycle"])
+    present = sorted(int(c) for c in np.unique(cyc) if c >= 0)
+    last_c = int(cyc[-1]) if cyc.size else -1
+    complete = present if status == "complete" else [c for c in present if c < last_c]
+    end = int(np.flatnonzero(cyc == complete[-1])[-1]) + 1 if complete else 0
+    out = dict(sig)
+    for name, x in sig.items():
+        if x.dtype.kind != "f":
+            continue
+        bad = ~np.isfinite(x)
+        if not bad.any():
+            continue
+        first = int(np.argmax(bad))
+        if first < end:
+            t = float(sig["time"][first]) if "time" in sig and np.isfinite(sig["time"][first]) else float("nan")
+            raise TrialFileError(
+                f"{path}: /signals/{name} has {int(bad[:end].sum())} non-finite sample(s) within its complete "
+                f"cycles (the first at sample {first}, t = {t:.3f} s); it cannot be identified or replayed, but "
+                "`exo analyze` still reads it.",
+                exit_code=2,
+            )
+        held = x.copy()
+        if first == 0:
+            held[:] = 0.0
+        else:
+            idx = np.where(bad, 0, np.arange(x.size))
+            np.maximum.accumulate(idx, out=idx)
+            held = x[idx]
+        out[name] = held
+        warnings.warn(
+            f"{path}: /signals/{name} has {int(bad.sum())} non-finite sample(s) after its last complete cycle "
+            f"(from t = {float(sig['time'][first]):.3f} s); held at the last finite value there, which neither "
+            "the fit nor the replay's fit uses.",
+            TrialFileWarning,
+            stacklevel=3,
+        )
+    return out
 
 
 def load_recording(path: str | Path) -> Recording:

@@ -81,6 +81,13 @@ def shorter(f: h5py.File) -> None:
     ds.resize((ds.shape[0] - 10,))
 
 
+def strings_for_numbers(f: h5py.File) -> None:
+    """A broken logger's force column: its numbers written as text."""
+    text = f["signals/force"][()].astype("S8")
+    del f["signals/force"]
+    f["signals/force"] = text
+
+
 def existing_output(d: Path, trial: Path) -> list[str]:
     shutil.copy(trial, d / trial.name)
     return ["run-trial", str(PROTOCOL), "-s", "S1", "--cycles", "1", "--out", str(d), "-q"]
@@ -229,6 +236,7 @@ CASES = [
     Case("trial-newer-schema", trial_with(lambda f: f.attrs.__setitem__("schema", "exo-trial/2")), "newer schema"),
     Case("trial-missing-dataset", trial_with(lambda f: f.__delitem__("signals/force")), "'/signals/force' is missing"),
     Case("trial-extra-short-dataset", trial_with(shorter), "unequal length"),
+    Case("trial-text-for-numbers", trial_with(strings_for_numbers), "'/signals/force' holds |S8 values, not numbers"),
     Case("trial-missing-attribute", trial_with(lambda f: f.attrs.__delitem__("rate_hz")), "'rate_hz' is missing"),
     Case("trial-bad-status", trial_with(lambda f: f.attrs.__setitem__("status", "finished")), "'status'"),
     Case("analyze-missing-path", lambda d, _t: ["analyze", str(d / "nothing.h5")], "nothing.h5"),

@@ -68,7 +68,7 @@ def test_one_twin_from_several_trials(open_trial: Path, closed_trial: Path, tmp_
     """exo identify on a closed-loop and an open-loop trial of one subject: one plant file naming
     both sources, the fit of each file printed and their mean."""
     out = tmp_path / "S1.toml"
-    r = CliRunner().invoke(app, ["identify", str(closed_trial), str(open_trial), "--out", str(out)])
+    r = CliRunner().invoke(app, ["identify", str(closed_trial), str(open_trial), "--out", str(out), "--refine", "2"])
     assert r.exit_code == 0, r.output
     pf = load_plant_file(out)
     assert [s.path for s in pf.sources] == [closed_trial.name, open_trial.name]

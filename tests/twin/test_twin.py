@@ -185,6 +185,15 @@ def _twice(d: Path) -> list[str]:
     return ["identify", str(src), str(copy), "--out", str(d / "p.toml")]
 
 
+def _nan_in_cycle(d: Path) -> list[str]:
+    src = _trial(d, 3)
+    with h5py.File(src, "r+") as f:
+        x = f["signals/motor_position"][()]
+        x[5000:5100] = np.nan  # a broken encoder read, in cycle 0
+        f["signals/motor_position"][...] = x
+    return ["identify", str(src), "--out", str(d / "p.toml")]
+
+
 def _bad_plant(d: Path, text: str) -> list[str]:
     p = d / "bad.toml"
     p.write_text('schema = "exo-plant/1"\n[plant.cable]\n' + text + "\n")
@@ -200,6 +209,11 @@ CASES = [
     ),
     ("aborted", _aborted, ["aborted", "complete cycle(s)", "at least 3"]),
     ("same-recording-twice", _twice, ["copy.h5", "the same recording as", "give each trial once"]),
+    (
+        "non-finite-in-a-cycle",
+        _nan_in_cycle,
+        ["/signals/motor_position has 100 non-finite sample(s) within its complete cycles", "t = 5.000 s"],
+    ),
     ("plant-unknown-key", lambda d: _bad_plant(d, "muu = 0.1"), ["bad.toml", "plant.cable.muu is not a known key"]),
     ("plant-out-of-range", lambda d: _bad_plant(d, "mu = 3.0"), ["bad.toml", "plant.cable.mu must be at most 1"]),
 ]
@@ -267,3 +281,17 @@ def test_aborted_trial_with_enough_complete_cycles_is_identified(tmp_path: Path)
     assert rec.complete_cycles() == [0, 1, 2, 3]
     pf = identify([path], refine_nfev=0).plant_file
     assert pf.sources[0].cycles_used == (0, 1, 2) and pf.fit.cycles == (3,)
+
+
+def test_a_dropout_that_stopped_the_trial_is_held_not_fitted(tmp_path: Path) -> None:
+    """A load cell's dropout stops the trial in its fifth cycle: the non-finite tail is held at
+    the last finite value (with a warning), so that four complete cycles are still identified."""
+    from exo_cli.trial.reader import TrialFileWarning
+
+    path = _trial(tmp_path, 6, (SimFault("force-nan", at_s=38.0),))
+    with h5py.File(path, "r") as f:
+        assert np.isnan(f["signals/force"][-1])
+    with pytest.warns(TrialFileWarning, match="non-finite sample.* after its last complete cycle"):
+        res = identify([path], refine_nfev=0)
+    assert all(np.isfinite(v) for v in res.lumped_values.values())
+    assert res.plant_file.fit.twin["motor_velocity"] > res.plant_file.fit.nominal["motor_velocity"]
