@@ -1222,6 +1222,10 @@ def identify(
             "motor velocity and current), each side within design/plant.md's 1-2 ms; interval from a bootstrap "
             "over the training cycles"
         )
+        if len(closed) > 1:  # the drive is the device's, not the trial's: one file's replays fit it
+            only = f" (on {recs[closed[0]].path.name} alone, the first closed-loop file)"
+            for key in ("round_trip_delay_s", "velocity_bandwidth_hz", "command_share"):
+                method[key] += only
     evaluations = drive_evals
     if refine_nfev > 0:
         say("refining in simulation (batched replays, scipy least_squares)")
