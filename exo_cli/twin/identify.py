@@ -444,8 +444,8 @@ class DriveFit:
 
 
 def refine_drive(
-    rec: Recording,
-    cycles: Sequence[int],
+    recs: Sequence[Recording],
+    cycles: Sequence[Sequence[int]],
     around: Mapping[str, float],
     *,
     max_nfev: int = 8,
@@ -453,7 +453,9 @@ def refine_drive(
     nuisance: Mapping[str, tuple[float, float]] | None = None,
 ) -> DriveFit:
     """The velocity loop's bandwidth, the round-trip delay and its command side's share, from
-    batched drive replays (:func:`drive_replay`) of the training cycles, the rest of the plant
+    batched drive replays (:func:`drive_replay`) of the training cycles (``cycles[i]`` of each
+    closed-loop file ``recs[i]``; the drive is the device's, so every file's residuals join one
+    fit, and a (file, cycle) pair is a cluster of the intervals), the rest of the plant
     held at ``around`` (named estimates, as :func:`params_of` takes them; its round trip,
     bandwidth and share, 0.5 if absent, are the start). The residuals are the high-passed motor
     velocity and motor current (what the drive's loops shape; the slow part is the motion's),
@@ -467,19 +469,31 @@ def refine_drive(
     from scipy.optimize import least_squares
     from scipy.signal import butter, sosfiltfilt
 
-    cyc = np.asarray(rec.signals["cycle"])
-    end = int(np.flatnonzero(cyc == max(cycles))[-1]) + 1
-    mask = cycle_mask(cyc, cycles)[:end]
-    sos = butter(2, 2.0 * 2.0 / rec.rate_hz, btype="highpass", output="sos")
-    recorded = [
-        sosfiltfilt(sos, np.asarray(rec.signals[name][:end], dtype=np.float64))[mask]
-        for name in ("motor_velocity", "motor_current")
-    ]
+    ends: list[int] = []
+    masks: list[np.ndarray] = []
+    cl_parts: list[np.ndarray] = []
+    soses = [butter(2, 2.0 * 2.0 / rec.rate_hz, btype="highpass", output="sos") for rec in recs]
+    per_file: list[list[np.ndarray]] = []  # each file's recorded (velocity, current), high-passed
+    for f, (rec, cs, sos) in enumerate(zip(recs, cycles, soses, strict=True)):
+        cyc = np.asarray(rec.signals["cycle"])
+        end = int(np.flatnonzero(cyc == max(cs))[-1]) + 1
+        mask = cycle_mask(cyc, cs)[:end]
+        ends.append(end)
+        masks.append(mask)
+        cl_parts.append(cyc[:end][mask] + f * 1_000_000)  # (file, cycle) as one cluster id
+        per_file.append(
+            [
+                sosfiltfilt(sos, np.asarray(rec.signals[name][:end], dtype=np.float64))[mask]
+                for name in ("motor_velocity", "motor_current")
+            ]
+        )
+    # the residual's layout: every file's velocity, then every file's current
+    recorded = [np.concatenate([pf[i] for pf in per_file]) for i in range(2)]
     scales = [float(np.std(r)) or 1.0 for r in recorded]
     cache: dict[bytes, np.ndarray] = {}
     evals = [0]
     step = 0.02
-    n_vel = int(mask.sum())
+    n_vel = int(recorded[0].size)
 
     def cand(x: np.ndarray, share: float, **held: float) -> SimParams:
         """The plant around the drive at ``x`` (log round trip, log bandwidth) and ``share``, with
@@ -494,9 +508,18 @@ def refine_drive(
             }
         )
 
-    def residual(w: np.ndarray) -> np.ndarray:
-        """One replay's (2 x ticks) residual against the recording, high-passed and scaled."""
-        return np.concatenate([(np.asarray(sosfiltfilt(sos, w[i]))[mask] - recorded[i]) / scales[i] for i in range(2)])
+    def replays(params: list[SimParams]) -> list[np.ndarray]:
+        """Each candidate's residual (every file's velocity, then every file's current) against
+        the recordings, high-passed and scaled: one batch per file."""
+        ws = [drive_replay(rec, params, end) for rec, end in zip(recs, ends, strict=True)]
+        out = []
+        for j in range(len(params)):
+            parts = [
+                [np.asarray(sosfiltfilt(so, w[j, i]))[m] for w, m, so in zip(ws, masks, soses, strict=True)]
+                for i in range(2)
+            ]
+            out.append(np.concatenate([(np.concatenate(parts[i]) - recorded[i]) / scales[i] for i in range(2)]))
+        return out
 
     def run_pairs(pairs: list[tuple[np.ndarray, float]]) -> list[np.ndarray]:
         """Residuals (velocity, then current) at each (``x``, share), the new ones in one batch."""
@@ -504,9 +527,8 @@ def refine_drive(
         todo = [(k, x, sh) for k, (x, sh) in zip(key, pairs, strict=True) if k not in cache]
         if todo:
             evals[0] += 1
-            w = drive_replay(rec, [cand(x, sh) for _, x, sh in todo], end)
-            for j, (k, _, _) in enumerate(todo):
-                cache[k] = residual(w[j])
+            for (k, _, _), r_ in zip(todo, replays([cand(x, sh) for _, x, sh in todo]), strict=True):
+                cache[k] = r_
         return [cache[k] for k in key]
 
     def run(xs: list[np.ndarray], share: float) -> list[np.ndarray]:
@@ -550,7 +572,7 @@ def refine_drive(
     # fit's), the share's from a bootstrap over the cycles of the grid's minimum
     J = jac_at(x, share)
     res = run([x], share)[0][:n_vel]
-    cl = cyc[:end][mask]
+    cl = np.concatenate(cl_parts)
     ids = np.unique(cl)
     jtj_inv, cov, _ = _cluster_robust(J, res, cl)
     var = np.maximum(np.diag(cov), 0.0)
@@ -565,10 +587,10 @@ def refine_drive(
         max(float(np.percentile(boot, 97.5)), share) + s_step,
     )
     if nuisance:
-        ends = [(k, v) for k, pair in nuisance.items() for v in pair]
-        w = drive_replay(rec, [cand(x, share, **{k: v}) for k, v in ends], end)
+        held = [(k, v) for k, pair in nuisance.items() for v in pair]
+        moved = replays([cand(x, share, **{k: v}) for k, v in held])
         evals[0] += 1
-        shifts = [-(jtj_inv @ J.T) @ (residual(w[j])[:n_vel] - res) for j in range(len(ends))]
+        shifts = [-(jtj_inv @ J.T) @ (m_[:n_vel] - res) for m_ in moved]
         for i in range(0, len(shifts), 2):  # the two ends of one nuisance: +-2 SD apart
             var = var + ((shifts[i + 1] - shifts[i]) / 4.0) ** 2
     half = _t95(int(ids.size)) * np.sqrt(var)
@@ -1192,10 +1214,15 @@ def identify(
     # how fast the current changes branch at a reversal; only the simulation sees it
     est["slip_m"] = NOMINAL.cable.slip_distance_m
 
-    def fit_drive(i0: int, nuisance: Mapping[str, tuple[float, float]] | None = None) -> int:
+    def fit_drive(nuisance: Mapping[str, tuple[float, float]] | None = None) -> int:
         """:func:`refine_drive` around the plant ``est`` holds now; ``est`` and ``ci`` take its
         delay and bandwidth. Returns its batch evaluations."""
-        fit = refine_drive(recs[i0], splits[i0].train, {**_drive_defaults(), **est}, nuisance=nuisance)
+        fit = refine_drive(
+            [recs[i] for i in closed],
+            [splits[i].train for i in closed],
+            {**_drive_defaults(), **est},
+            nuisance=nuisance,
+        )
         d, bw = fit.delay_s, fit.bandwidth_hz
         est["round_trip_delay_s"], est["velocity_bandwidth_hz"], est["command_share"] = d, bw, fit.command_share
         # the statistical interval of a nearly deterministic fit is far narrower than what the
@@ -1211,7 +1238,7 @@ def identify(
 
     if closed and refine_nfev > 0:
         say("drive: refining the velocity loop on batched replays of the recorded commands")
-        drive_evals = fit_drive(closed[0])  # the regressions' plant around the drive
+        drive_evals = fit_drive()  # the regressions' plant around the drive
         for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
             method[key] = (
                 "least squares on batched simulated drives fed the recorded commands (high-passed motor "
@@ -1222,10 +1249,6 @@ def identify(
             "motor velocity and current), each side within design/plant.md's 1-2 ms; interval from a bootstrap "
             "over the training cycles"
         )
-        if len(closed) > 1:  # the drive is the device's, not the trial's: one file's replays fit it
-            only = f" (on {recs[closed[0]].path.name} alone, the first closed-loop file)"
-            for key in ("round_trip_delay_s", "velocity_bandwidth_hz", "command_share"):
-                method[key] += only
     evaluations = drive_evals
     if refine_nfev > 0:
         say("refining in simulation (batched replays, scipy least_squares)")
@@ -1267,7 +1290,7 @@ def identify(
         # the drive again, now around the refined plant: its first fit held the rest at the
         # regressions' values, whose errors it absorbed (delay and bandwidth trade off)
         say("drive: refining the velocity loop again around the refined plant")
-        evaluations += fit_drive(closed[0], DRIVE_NUISANCE)
+        evaluations += fit_drive(DRIVE_NUISANCE)
         for key in ("round_trip_delay_s", "velocity_bandwidth_hz"):
             method[key] += (
                 "; refit around the refined plant, the interval with the current loop's and the viscous "

@@ -42,10 +42,40 @@ def test_the_drive_fit_tells_the_command_side_from_the_sensor_side(
     share = around.pop("command_share")
     bandwidth = around["velocity_bandwidth_hz"]
     around["velocity_bandwidth_hz"] = 1.15 * bandwidth  # started off the truth, and from an equal split
-    fit = refine_drive(rec, split_cycles(rec).train, around)
+    fit = refine_drive([rec], [split_cycles(rec).train], around)
     assert fit.command_share == pytest.approx(share, abs=0.04)
     assert fit.share_ci[0] <= share <= fit.share_ci[1]
     assert fit.bandwidth_hz == pytest.approx(bandwidth, rel=0.05)
+    assert fit.delay_s == pytest.approx(can_delay_s + sensor_delay_s, abs=1e-4)
+
+
+def test_the_drive_fit_takes_every_closed_loop_file(tmp_path: Path) -> None:
+    """Two recordings of one plant (two seeds: other noise, other sheath bends) fitted together:
+    the drive is the device's, so both files' replays join one fit, and its (file, cycle)
+    clusters give the intervals. The split, the bandwidth and the round trip come out as from one."""
+    can_delay_s, sensor_delay_s = 0.0019, 0.0011
+    overrides = {
+        "subjects.*.plant.drive.can_delay_s": can_delay_s,
+        "subjects.*.plant.drive.sensor_delay_s": sensor_delay_s,
+        "timing.cycles": 3,
+    }
+    proto = load_protocol(PROTOCOL, overrides)
+    subject = proto.subjects[0]
+    recs = []
+    for seed in (5, 6):
+        out = tmp_path / str(seed)
+        path = run_session(proto, [subject], SessionOptions(out=out, seed=seed)).outcomes[0].path
+        strip(path)
+        recs.append(load_recording(path))
+    around = true_named(proto.sim_params[subject.id])
+    share = around.pop("command_share")
+    bandwidth = around["velocity_bandwidth_hz"]
+    around["velocity_bandwidth_hz"] = 1.15 * bandwidth
+    fit = refine_drive(recs, [split_cycles(r).train for r in recs], around)
+    assert fit.command_share == pytest.approx(share, abs=0.04)
+    assert fit.share_ci[0] <= share <= fit.share_ci[1]
+    assert fit.bandwidth_hz == pytest.approx(bandwidth, rel=0.05)
+    assert fit.bandwidth_ci[0] <= bandwidth <= fit.bandwidth_ci[1]
     assert fit.delay_s == pytest.approx(can_delay_s + sensor_delay_s, abs=1e-4)
 
 
