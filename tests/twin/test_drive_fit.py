@@ -73,7 +73,8 @@ def test_the_drive_fit_takes_every_closed_loop_file(tmp_path: Path) -> None:
     around["velocity_bandwidth_hz"] = 1.15 * bandwidth
     fit = refine_drive(recs, [split_cycles(r).train for r in recs], around)
     assert fit.command_share == pytest.approx(share, abs=0.04)
-    assert fit.share_ci[0] <= share <= fit.share_ci[1]
+    # the interval's end falls on a grid point, here the true share itself: equal within rounding
+    assert fit.share_ci[0] - 1e-9 <= share <= fit.share_ci[1] + 1e-9
     assert fit.bandwidth_hz == pytest.approx(bandwidth, rel=0.05)
     assert fit.bandwidth_ci[0] <= bandwidth <= fit.bandwidth_ci[1]
     assert fit.delay_s == pytest.approx(can_delay_s + sensor_delay_s, abs=1e-4)
