@@ -35,10 +35,13 @@ def param(
     le: float | None = None,
     lt: float | None = None,
     doc: str = "",
+    spread: tuple[float, float] | None = None,
 ) -> Any:
     """A dataclass field with its unit, range and source (``[P]`` paper, ``[L]`` literature,
-    ``[E]`` engineering estimate, ``[D]`` derived; see ``design/plant.md``)."""
-    meta = {"source": source, "unit": unit, "ge": ge, "gt": gt, "le": le, "lt": lt, "doc": doc}
+    ``[E]`` engineering estimate, ``[D]`` derived; see ``design/plant.md``). ``ge``/``gt``/
+    ``le``/``lt`` bound what a file may set; ``spread`` is where the source puts the real value
+    (design/plant.md's range), for what draws plants or holds a value with its uncertainty."""
+    meta = {"source": source, "unit": unit, "ge": ge, "gt": gt, "le": le, "lt": lt, "doc": doc, "spread": spread}
     if isinstance(default, (list, dict, set)):
         return dataclasses.field(default_factory=lambda: default, metadata=meta)
     if dataclasses.is_dataclass(default) and not isinstance(default, type):

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from exo_cli.errors import TrialFileError
-from exo_cli.plant.sim.params import SimParams
+from exo_cli.plant.sim.params import SimParams, plant_spread
 from exo_cli.twin.plantfile import Estimate, Fit, Lumped, PlantFile, Source, nest
 from exo_cli.twin.replay import (
     Recording,
@@ -397,9 +397,9 @@ def drive_replay(rec: Recording, params: Sequence[SimParams], n_ticks: int) -> n
 #: named estimates held at nominal around the fits but not known: (nominal, design/plant.md's
 #: range), the range taken as +-2 SD
 HELD: dict[str, tuple[float, tuple[float, float]]] = {
-    "imu_latency_s": (NOMINAL.imu.latency_s, (0.005, 0.015)),  # 5-15 ms
-    "viscous_nm_s_per_rad": (NOMINAL.motor.viscous_nm_s_per_rad, (1e-4, 1e-3)),  # the motor's viscous friction
-    "current_bandwidth_hz": (NOMINAL.drive.current_bandwidth_hz, (1000.0, 3000.0)),  # the current loop, 1-3 kHz
+    "imu_latency_s": (NOMINAL.imu.latency_s, plant_spread("imu.latency_s")),  # 5-15 ms
+    "viscous_nm_s_per_rad": (NOMINAL.motor.viscous_nm_s_per_rad, plant_spread("motor.viscous_nm_s_per_rad")),
+    "current_bandwidth_hz": (NOMINAL.drive.current_bandwidth_hz, plant_spread("drive.current_bandwidth_hz")),
 }
 #: held around the drive's fit: how far each, at the ends of its range, moves the drive's
 #: estimates is added to their intervals

@@ -6,46 +6,46 @@ the identified intervals and replay fits compared with the truth. Used by the he
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from exo_cli.plant.sim.params import SimParams
-from exo_cli.units import DEG
+from exo_cli.plant.sim.params import SimParams, plant_spread
 
-#: design/plant.md's ranges ([E]) for what the draw varies: every plant parameter it gives a range
-#: for, but the IMU's rate (the rig's is fixed at 500 Hz) and the drive's current clamp (never
-#: reached: 1.5 A of 15-22 A, plant.md "the actuator never saturates")
-RANGES: dict[str, tuple[float, float]] = {
-    "cable.mu": (0.05, 0.2),
-    "cable.stiffness_n_per_m": (20_000.0, 60_000.0),
-    "cable.pretension_n": (5.0, 20.0),
-    "cable.slip_distance_m": (0.5e-3, 3e-3),
-    "interface.stiffness_low_n_per_m": (2000.0, 5000.0),
-    "interface.stiffness_scale": (0.5, 2.0),
-    "interface.damping_n_s_per_m": (100.0, 500.0),
-    "interface.bending_ratio": (0.4, 0.8),
-    "drive.velocity_bandwidth_hz": (50.0, 200.0),
-    "drive.current_bandwidth_hz": (1000.0, 3000.0),
-    "drive.can_delay_s": (0.001, 0.002),
-    "drive.sensor_delay_s": (0.001, 0.002),
-    "load_cell.full_scale_n": (445.0, 890.0),
-    "load_cell.lowpass_hz": (20.0, 50.0),
-    "load_cell.noise_rms_n": (0.1, 0.5),
-    "motor.coulomb_nm": (0.01, 0.05),
-    "motor.viscous_nm_s_per_rad": (1e-4, 1e-3),
-    "motor.backlash_rad": (0.2 * DEG, 1.5 * DEG),
-    "imu.latency_s": (0.005, 0.015),
-    "imu.angle_noise_rad": (0.05 * DEG, 0.2 * DEG),
-    "imu.dynamic_error_rad": (1.0 * DEG, 3.0 * DEG),
-    "imu.gyro_noise_density": (0.005 * DEG, 0.01 * DEG),
-}
+#: what the draw varies, in this order (the order of the random draws): every plant parameter
+#: design/plant.md gives a range for ([E]; ``params.plant_spread``), but the IMU's rate (the rig's
+#: is fixed at 500 Hz) and the drive's current clamp (never reached: 1.5 A of 15-22 A, plant.md
+#: "the actuator never saturates")
+DRAWN = (
+    "cable.mu",
+    "cable.stiffness_n_per_m",
+    "cable.pretension_n",
+    "cable.slip_distance_m",
+    "interface.stiffness_low_n_per_m",
+    "interface.stiffness_scale",
+    "interface.damping_n_s_per_m",
+    "interface.bending_ratio",
+    "drive.velocity_bandwidth_hz",
+    "drive.current_bandwidth_hz",
+    "drive.can_delay_s",
+    "drive.sensor_delay_s",
+    "load_cell.full_scale_n",
+    "load_cell.lowpass_hz",
+    "load_cell.noise_rms_n",
+    "motor.coulomb_nm",
+    "motor.viscous_nm_s_per_rad",
+    "motor.backlash_rad",
+    "imu.latency_s",
+    "imu.angle_noise_rad",
+    "imu.dynamic_error_rad",
+    "imu.gyro_noise_density",
+)
+RANGES: dict[str, tuple[float, float]] = {k: plant_spread(k) for k in DRAWN}
 #: the sheath's total bend (plant.md: pi/2 to 2 pi), drawn with mu so that mu * Theta stays within
 #: plant.md's 0.1-0.6 (its ranges of mu and Theta alone would allow up to 1.26)
-SHEATH_BEND_RAD = (0.5 * math.pi, 2.0 * math.pi)
+SHEATH_BEND_RAD = plant_spread("cable.sheath_bend_rad")
 MU_THETA = (0.1, 0.6)
 
 
