@@ -25,7 +25,9 @@ replay has). The fit is on ``identify.split_cycles``' held-out cycles. Prints fi
 from __future__ import annotations
 
 import argparse
+import contextlib
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -46,11 +48,32 @@ VARIANTS: dict[str, dict[str, float]] = {
 }
 
 
+@contextlib.contextmanager
+def motion_from_truth(true_angle: np.ndarray) -> Iterator[None]:
+    """Within it, every replay's wearer follows ``true_angle`` (a recording's /truth, which no
+    replay has) instead of the measured one: ``twin.replay.motion_table`` patched, and restored."""
+    from exo_cli.plant.sim import kernel as K
+    from exo_cli.twin import replay as rp
+
+    table = rp.motion_table
+
+    def from_truth(r: rp.Recording, latency_s: float, rate_hz: float = 500.0) -> np.ndarray:
+        t = table(r, latency_s, rate_hz)
+        t[: r.n, K.R_TRUE] = true_angle[: r.n]
+        t[r.n, K.R_TRUE] = true_angle[r.n - 1]
+        return t
+
+    rp.motion_table = from_truth  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        rp.motion_table = table  # type: ignore[assignment]
+
+
 def measure(seed: int, cycles: int, changes: dict[str, float], out: Path) -> tuple[dict[str, float], ...]:
     """Held-out fits of the true plant's mean replay: from the measured angle, from the true one."""
     import h5py
 
-    from exo_cli.plant.sim import kernel as K
     from exo_cli.protocol import load_protocol
     from exo_cli.run.session import SessionOptions, run_session
     from exo_cli.twin import replay as rp
@@ -71,19 +94,8 @@ def measure(seed: int, cycles: int, changes: dict[str, float], out: Path) -> tup
     rec = rp.load_recording(path)
     hold = split_cycles(rec).hold
     measured = rp.simulate(rec, [true])[0]
-    table = rp.motion_table
-
-    def from_truth(r: rp.Recording, latency_s: float, rate_hz: float = 500.0) -> np.ndarray:
-        t = table(r, latency_s, rate_hz)
-        t[: r.n, K.R_TRUE] = true_angle[: r.n]
-        t[r.n, K.R_TRUE] = true_angle[r.n - 1]
-        return t
-
-    rp.motion_table = from_truth  # type: ignore[assignment]
-    try:
+    with motion_from_truth(true_angle):
         ideal = rp.simulate(rec, [true])[0]
-    finally:
-        rp.motion_table = table  # type: ignore[assignment]
     return rp.fits(rec.signals, measured.signals, hold), rp.fits(rec.signals, ideal.signals, hold)
 
 

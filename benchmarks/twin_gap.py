@@ -37,8 +37,8 @@ SIGNALS = ("motor_current", "motor_velocity", "tracking_error")
 
 def measure(seed: int, cycles: int, out: Path) -> None:
     import h5py
+    from ceiling_sources import motion_from_truth  # this folder's (python benchmarks/twin_gap.py)
 
-    from exo_cli.plant.sim import kernel as K
     from exo_cli.plant.sim.plant import SimElement, SimPlant
     from exo_cli.protocol import load_protocol
     from exo_cli.run.session import SessionOptions, run_session
@@ -88,19 +88,8 @@ def measure(seed: int, cycles: int, out: Path) -> None:
             gear_efficiency_backdriven=true.motor.gear_efficiency_backdriven,
         ),
     )
-    table = rp.motion_table
-
-    def from_truth(r: rp.Recording, latency_s: float, rate_hz: float = 500.0) -> np.ndarray:
-        t = table(r, latency_s, rate_hz)
-        t[: r.n, K.R_TRUE] = true_angle[: r.n]
-        t[r.n, K.R_TRUE] = true_angle[r.n - 1]
-        return t
-
-    rp.motion_table = from_truth  # type: ignore[assignment]
-    try:
+    with motion_from_truth(true_angle):
         twin_on_truth = identify([stripped]).plant_file.sim_params()
-    finally:
-        rp.motion_table = table  # type: ignore[assignment]
     rows = {
         "twin": twin,
         "twin with the true transmission": with_true_tx,

@@ -1184,23 +1184,23 @@ def identify(
 
     say("transmission per direction: current against force")
     tx = [transmission(r, sp.train, est["lowpass_hz"]) for r, sp in zip(recs, splits, strict=True)]
-    start = _drive_defaults()
-    untold: list[str] = []
+    nominal = _drive_defaults()
+    both_told = True
     for k in ("s_in", "s_out"):
         pooled, per_cycle = [t[0][k] for t in tx], [x for t in tx for x in t[1][k]]
         if branch_told(pooled, per_cycle):
-            est[k] = float(np.mean([v for v in pooled if math.isfinite(v)]))
+            est[k] = float(np.mean(pooled))  # branch_told: every file's slope finite and positive
             ci[k] = _interval(est[k], per_cycle)
             method[k] = "current against force per direction of motion (regression)"
         else:
-            est[k] = start[k]
-            untold.append(k)
+            est[k] = nominal[k]
+            both_told = False
             method[k] = (
                 "too little steady motion this way for the regression (an open-loop trial's motor barely turns "
                 "while it pays out): nominal"
             )
     coulombs = [t[0]["coulomb"] for t in tx if math.isfinite(t[0]["coulomb"])]
-    est["coulomb"] = float(np.mean(coulombs)) if coulombs and not untold else start["coulomb"]
+    est["coulomb"] = float(np.mean(coulombs)) if coulombs and both_told else nominal["coulomb"]
 
     say("series stiffness, pay-out and slack: motor position against force and trunk angle")
     mu_theta = split_transmission(est["s_in"], est["s_out"])[0]
@@ -1256,7 +1256,6 @@ def identify(
         c0_before = est["c0_m"]
         est.setdefault("cable_stiffness_n_per_m", NOMINAL.cable.stiffness_n_per_m)
         est["coulomb"] = min(max(est["coulomb"], _COULOMB_START[0]), _COULOMB_START[1])
-        nominal = _drive_defaults()
         alternatives = [
             {"coulomb": nominal["coulomb"]},
             {"c0_m": nominal["c0_m"]},

@@ -66,13 +66,18 @@ class Recording:
 
     def complete_cycles(self) -> list[int]:
         """Cycles recorded whole (the last one of an aborted trial is not)."""
-        cyc = self.signals["cycle"]
-        present = sorted(int(c) for c in np.unique(cyc) if c >= 0)
-        if self.status == "complete":
-            return present
-        # aborted: a cycle counts only if the recording went on past its end
-        last = int(cyc[-1])
-        return [c for c in present if c < last or (last < 0 and c < present[-1])] if present else []
+        return complete_cycles(self.signals["cycle"], self.status)
+
+
+def complete_cycles(cycle: np.ndarray, status: str) -> list[int]:
+    """The cycles of a ``/signals/cycle`` column recorded whole: all of a complete trial's; of an
+    aborted one, those the recording went on past."""
+    cyc = np.asarray(cycle)
+    present = sorted(int(c) for c in np.unique(cyc) if c >= 0)
+    if status == "complete" or not present:
+        return present
+    last = int(cyc[-1])
+    return [c for c in present if c < last or (last < 0 and c < present[-1])]
 
 
 def _strip_plant(body: dict[str, Any]) -> dict[str, Any]:
@@ -151,9 +156,7 @@ def _finite_signals(path: Path, sig: dict[str, np.ndarray], status: str) -> dict
     from exo_cli.trial.reader import TrialFileWarning
 
     cyc = np.asarray(sig["cycle"])
-    present = sorted(int(c) for c in np.unique(cyc) if c >= 0)
-    last_c = int(cyc[-1]) if cyc.size else -1
-    complete = present if status == "complete" else [c for c in present if c < last_c]
+    complete = complete_cycles(cyc, status)
     end = int(np.flatnonzero(cyc == complete[-1])[-1]) + 1 if complete else 0
     out = dict(sig)
     for name, x in sig.items():
@@ -171,14 +174,12 @@ def _finite_signals(path: Path, sig: dict[str, np.ndarray], status: str) -> dict
                 "`exo analyze` still reads it.",
                 exit_code=2,
             )
-        held = x.copy()
-        if first == 0:
-            held[:] = 0.0
+        if first == 0:  # nothing finite to hold (a file with no complete cycle)
+            out[name] = np.zeros_like(x)
         else:
             idx = np.where(bad, 0, np.arange(x.size))
             np.maximum.accumulate(idx, out=idx)
-            held = x[idx]
-        out[name] = held
+            out[name] = x[idx]
         warnings.warn(
             f"{path}: /signals/{name} has {int(bad.sum())} non-finite sample(s) after its last complete cycle "
             f"(from t = {float(sig['time'][first]):.3f} s); held at the last finite value there, which neither "
