@@ -43,9 +43,9 @@ Older columns, kept (not with ``--quick``; one pair without and with the outlet 
 
 The real path: ``run_session`` with a :class:`~exo_cli.rig.plant.RigPlant` (CAN over python-can,
 the IMU over a pseudo-terminal), so the loop is ``ControlLoop`` with its ``RealTimeClock``
-(absolute deadlines, sleep then a 0.3 ms spin, the garbage collector frozen, the file written
-by the writer thread). For every tick its lateness against its deadline t0 + k dt (the loop's
-own /timing record). Then, in the same run, three baselines:
+(absolute deadlines, sleep then a 0.3 ms spin, the plant's prefetch of its inputs on waking,
+the garbage collector frozen, the file written by the writer thread). For every tick its
+lateness against its deadline t0 + k dt (the loop's own /timing record). Then, in the same run, three baselines:
 
 - the same session with the trial writer in a thread of the loop's process (``writer="thread"``,
   the design before the writer process: h5py keeps the interpreter lock about 1.5 ms per flush);
@@ -264,6 +264,8 @@ class NaiveSleepClock:
     realtime = True
     started: ClassVar[list[float]] = []
 
+    early_s = 0.0  #: the plant's prefetch runs in the tick here (a naive loop has no slack)
+
     def __init__(self, rate_hz: float, spin_s: float = 0.0) -> None:
         self.dt = 1.0 / rate_hz
         self.t0 = 0.0
@@ -275,9 +277,11 @@ class NaiveSleepClock:
     def now_s(self) -> float:
         return time.perf_counter() - self.t0
 
-    def wait(self, k: int) -> float:
+    def wait(self, k: int, early: Any = None) -> float:
         if k:
             time.sleep(self.dt)
+        if early is not None:
+            early()
         return max(0.0, time.perf_counter() - (self.t0 + k * self.dt))
 
 
@@ -389,6 +393,7 @@ def run_once(
     deadlines = t0 + np.arange(n) * dt
     attrs = {k: v for k, v in (res.loop.timing or {}).items()}
     applied = rt_applied(o.path)
+    pre = read_prefetch(o.path, int(o.rows))
     return summarise(late, period, compute, deadlines, t0, dt, probe) | {
         "status": o.status,
         "reason": o.reason,
@@ -396,6 +401,8 @@ def run_once(
         "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
         "inlet": inlet,
         "path": str(o.path),
+        "prefetch_median": float(np.median(pre)) if pre.size else 0.0,
+        "prefetch_p99": float(np.percentile(pre, 99)) if pre.size else 0.0,
     }
 
 
@@ -409,6 +416,15 @@ def read_timing(path: Path, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarr
         raise SystemExit(f"{path}: the trial file has no /timing group")
     period, compute, late = (np.asarray(tim[k], dtype=np.float64)[:rows] for k in ("period", "compute", "lateness"))
     return period, compute, late
+
+
+def read_prefetch(path: Path, rows: int) -> np.ndarray:
+    """Every tick's prefetch time (s, /timing/prefetch: the plant receiving its inputs before the
+    deadline, outside the compute); empty for a file written before it was recorded."""
+    from exo_cli.trial.reader import load_trial
+
+    tim = load_trial(path).timing or {}
+    return np.asarray(tim.get("prefetch", np.zeros(0)), dtype=np.float64)[:rows]
 
 
 def rt_applied(path: Path) -> dict[str, Any]:
@@ -669,6 +685,15 @@ def report_against_floor(loop: dict[str, Any], floor: Floor, py_floor: dict[str,
             f"{1e4 * py['late_episodes'] / py['ticks']:.1f}" if py else "",
         ),
         ("tick compute median", "-", us(loop["compute_median"]), "", "", None, ""),
+        (
+            "  inputs' prefetch p50/p99",
+            "-",
+            f"{loop.get('prefetch_median', 0.0) * 1e6:.0f} / {loop.get('prefetch_p99', 0.0) * 1e6:.0f} us",
+            "",
+            "(before the deadline)",
+            None,
+            "",
+        ),
         (
             "tick compute p99",
             "-",

@@ -12,7 +12,10 @@ imported from there). Two runs back to back, so that both meet about the same ma
    tick: the CAN drain (each ``bus.recv`` split into the frames that came back, by kind, and the
    last, empty one; the decode), the IMU poll, the supervisor, the controller, the command
    (the frame codec, ``can.Message``, ``bus.send``), the row record. Each section's median and
-   p99 over the ticks, and its share of the mean compute. The wrappers themselves cost a little
+   p99 over the ticks, and its share of the mean compute. The CAN drain and the IMU poll run in
+   ``plant.prefetch``, which the clock calls as it wakes, before the deadline (outside the
+   compute); ``plant.read`` drains the bus again only when the reply to the last command was
+   not in yet. The wrappers themselves cost a little
    (measured here and printed); the profiled run's compute is therefore larger than the plain
    one's by about that times the wrapped calls per tick.
 
@@ -44,12 +47,14 @@ import bench_rig_loop as brl  # the benchmark's emulator and set-up, shared
 
 #: sections in display order: (key, label, parent key or "")
 SECTIONS = [
-    ("read", "plant.read (all of it)", ""),
-    ("can_poll", "  CAN drain (DriveLink.poll)", "read"),
+    ("prefetch", "plant.prefetch (before the deadline)", ""),
+    ("can_poll", "  CAN drain (DriveLink.poll)", "prefetch"),
     ("recv_frame", "    bus.recv -> a frame", "can_poll"),
     ("recv_none", "    bus.recv -> nothing (the last)", "can_poll"),
     ("handle", "    decode and store (_handle)", "can_poll"),
-    ("imu_poll", "  IMU poll (ImuReader.poll)", "read"),
+    ("imu_poll", "  IMU poll (ImuReader.poll)", "prefetch"),
+    ("read", "plant.read (at the deadline)", ""),
+    ("read_poll", "  CAN drain again (reply not in)", "read"),
     ("tare", "tare.apply", ""),
     ("check", "supervisor.check", ""),
     ("step", "controller.step", ""),
@@ -140,10 +145,23 @@ def instrument(plant: Any, prof: Profile) -> Callable[[], None]:
     link._handle = prof.timed(link._handle, "handle")
     link._encode = prof.timed(link._encode, "encode")
     link._message = prof.timed(link._message, "message")
-    link.poll = prof.timed(link.poll, "can_poll")
+    poll = prof.timed(link.poll, "can_poll")
+    in_read = [False]
+    read_poll = prof.timed(poll, "read_poll")
+    link.poll = lambda: read_poll() if in_read[0] else poll()
     link.send = prof.timed(link.send, "send")
     imu.poll = prof.timed(imu.poll, "imu_poll")
-    plant.read = prof.timed(plant.read, "read")
+    plant.prefetch = prof.timed(plant.prefetch, "prefetch")
+    read = prof.timed(plant.read, "read")
+
+    def read_marked(sensors: Any) -> None:
+        in_read[0] = True
+        try:
+            read(sensors)
+        finally:
+            in_read[0] = False
+
+    plant.read = read_marked
     plant.command = prof.timed(plant.command, "command")
     safe_stop = plant.safe_stop
 
@@ -176,11 +194,10 @@ def tick_clock(prof: Profile | None) -> type:
     from exo_cli.run.clock import RealTimeClock
 
     class TickClock(RealTimeClock):
-        def wait(self, k: int) -> float:
-            late = super().wait(k)
-            if prof is not None:
+        def wait(self, k: int, early: Any = None) -> float:
+            if prof is not None:  # the prefetch, called in the wait, is this tick's
                 prof.k = k if k < prof.n else prof.n
-            return late
+            return super().wait(k, early)
 
     return TickClock
 
@@ -243,13 +260,19 @@ def report(plain: np.ndarray, compute: np.ndarray, prof: Profile, wrap_ns: float
     )
     print(f"one wrapped call costs about {wrap_ns:.0f} ns more than the bare call (already inside each figure)")
     print(f"\n{'section':40s}{'median us':>10s}{'p99 us':>10s}{'mean us':>10s}{'of mean compute':>17s}")
+    before = {"prefetch"}  # the prefetch and what is inside it run before the deadline
+    for key, _, parent in SECTIONS:
+        if parent in before:
+            before.add(key)
     for key, label, _parent in SECTIONS:
         x = prof.t[key][sl].astype(np.float64)
+        share = "(before it)" if key in before else f"{100 * float(np.mean(x)) / mean_compute:.0f} %"
         print(
             f"{label:40s}{us(float(np.median(x))):>10s}{us(float(np.percentile(x, 99))):>10s}"
-            f"{us(float(np.mean(x))):>10s}{100 * float(np.mean(x)) / mean_compute:16.0f} %"
+            f"{us(float(np.mean(x))):>10s}{share:>17s}"
         )
-    tops = [k for k, _, p in SECTIONS if not p]
+    # the sections inside the compute (the prefetch runs before the deadline, outside it)
+    tops = [k for k, _, p in SECTIONS if not p and k != "prefetch"]
     rest = compute[sl] * 1e9 - sum(prof.t[k][sl] for k in tops)
     print(
         f"{'rest of the tick (loop code, wrappers)':40s}{us(float(np.median(rest))):>10s}"

@@ -70,6 +70,11 @@ class Plant(ABC):
     def start(self) -> None:  # noqa: B027 - a plant without start-up checks
         """Start-up checks before the trial (the rig: drive answers, IMU streams, re-arm)."""
 
+    def prefetch(self) -> None:  # noqa: B027 - a plant whose inputs need no receiving
+        """Receive what has arrived, before the tick's deadline: the real-time clock calls it as
+        it wakes, in the slack before its spin (``exo_cli.run.clock``), so that :meth:`read` finds
+        the inputs decoded (the rig: its CAN drain and IMU poll). Never blocks."""
+
     @abstractmethod
     def read(self, sensors: np.ndarray) -> None:
         """Write the latest sensor sample of every plant of the batch into ``sensors``."""

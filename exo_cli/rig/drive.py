@@ -152,6 +152,7 @@ class DriveLink:
             self.last_send_s = now
             self.send_times[counter] = now
             self._reply_status = False
+            self._reply_done = False  # reply_in: not until a poll has received this one's reply
             try:
                 self.bus.send(self._message(arbitration_id=self.command_id, data=data, is_extended_id=False))
             except Exception as err:  # the drive's watchdog disables it if this persists
@@ -231,6 +232,12 @@ class DriveLink:
             if self._reply_done:
                 break
         return n
+
+    @property
+    def reply_in(self) -> bool:
+        """Whether the last :meth:`poll` received the whole reply to the last command sent (its
+        DriveStatus echoing that counter and arrived after the send, then a DriveSensors)."""
+        return self._reply_done
 
     def _handle(self, msg: Any) -> None:
         arrival = time.perf_counter()

@@ -23,11 +23,22 @@ Safety, in the order things happen:
   for at least 100 ms") before it releases the bus and the port.
 
 Receiving: the CAN bus and the IMU port have receive threads for the set-up and the stop. From
-the first tick on, :meth:`read` drains both itself (``DriveLink.poll``, ``ImuReader.poll``,
+the first tick on, the loop's thread drains both itself (``DriveLink.poll``, ``ImuReader.poll``,
 never blocking) and the threads stand by, so that no other thread of this process takes the
 interpreter lock between two ticks (measured with ``benchmarks/bench_rig_loop.py``: the
 receive threads alone raised an empty tick's p99 lateness from about 0.1 to 0.4 ms on the
-2-core VM). The per-tick methods allocate nothing but the CAN frame and import nothing.
+2-core VM; receive threads at SCHED_FIFO 79, in four runs alternated with the polled loop,
+took the tick's compute median from about 80 to 55 us but not its p99, 129-178 against 161-210
+us, and made no fewer late ticks). It drains them in
+:meth:`prefetch`, which the real-time clock calls as it wakes, in the slack before its spin
+(``exo_cli.run.clock``): the drive's reply to the last command (DriveStatus, then DriveSensors)
+has arrived long before, so :meth:`read` at the deadline only copies the latest values into the
+row, and drains the bus once more only when that reply was still missing. An IMU frame that
+arrives in the spin (0.3 ms of the 2 ms between frames at 500 Hz) is read at the next tick, one
+tick older, and dated at the prefetch that read it (its age overestimated, never under). What
+this saves the tick: the system calls after the wake-up, the costliest part of it
+(``benchmarks/profile_tick.py``). The per-tick methods allocate nothing but the CAN frame and
+import nothing.
 """
 
 from __future__ import annotations
@@ -171,6 +182,7 @@ class RigPlant(Plant):
         self._cue_thread = threading.Thread(target=self._cue_run, name="rig-cues", daemon=True)
         self._tick = 0
         self._polling = False  #: the loop receives (DriveLink.poll, ImuReader.poll), not the threads
+        self._prefetched = False  #: prefetch has drained both since the last read
         self._loop_started = False
         self._switch_interval: float | None = None
         self._auto_close: threading.Timer | None = None
@@ -342,13 +354,26 @@ class RigPlant(Plant):
         return self.safety
 
     # --- the tick ----------------------------------------------------------------------------
+    def prefetch(self) -> None:
+        """Drain the CAN bus and the IMU port (never blocks), before the tick's deadline."""
+        if self._polling:
+            link, imu = self.link, self.imu
+            if link is not None and imu is not None:
+                link.poll()
+                imu.poll()
+                self._prefetched = True
+
     def read(self, sensors: np.ndarray) -> None:
         link, imu = self.link, self.imu
         if link is None or imu is None:
             raise ExoError(f"{self.source}: the rig is not open.")
         if self._polling:
-            link.poll()
-            imu.poll()
+            if not self._prefetched:  # a caller that did not prefetch: drain both here
+                link.poll()
+                imu.poll()
+            elif not link.reply_in:
+                link.poll()  # the reply to the last command was not in at the prefetch: look again
+            self._prefetched = False
         now = time.perf_counter()
         st = link.status
         se = link.sensors

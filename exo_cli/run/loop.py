@@ -176,6 +176,7 @@ class ControlLoop:
         tim = self.buffer.data.get("timing")
         realtime = self.clock.realtime
         plant, controller, supervisor, clock = self.plant, self.controller, self.supervisor, self.clock
+        prefetch = plant.prefetch  # the clock calls it as it wakes, before the deadline
         writer = self.writer
         progress = self.progress
         last_start = 0.0
@@ -207,7 +208,7 @@ class ControlLoop:
                     if k >= room:  # the writer is stuck and the stop's rows are recorded
                         break
                 slot = k % cap
-                late = clock.wait(k)
+                late = clock.wait(k, prefetch)
                 cycle_k, phase_k = cue_at(k, cue_clock)
                 t_start = clock.now_s() if realtime else k * dt
                 plant.read(sensors)
@@ -269,6 +270,7 @@ class ControlLoop:
                     tim[:, slot, 0] = t_start - last_start if k else 1.0 / timing.rate_hz
                     tim[:, slot, 1] = now - t_start
                     tim[:, slot, 2] = late
+                    tim[:, slot, 3] = clock.early_s
                     last_start = t_start
                 if lateness is not None:
                     lateness.add(late)

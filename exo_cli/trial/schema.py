@@ -81,6 +81,12 @@ TIMING: tuple[Channel, ...] = (
     Channel("period", np.float64, "s", "time between this tick's start and the previous one's"),
     Channel("compute", np.float64, "s", "time spent in the tick"),
     Channel("lateness", np.float64, "s", "start of the tick minus its absolute deadline"),
+    Channel(
+        "prefetch",
+        np.float64,
+        "s",
+        "time the plant spent receiving its inputs before the deadline (in the clock's spin, not in compute)",
+    ),
 )
 
 ROOT_ATTRS: tuple[str, ...] = (

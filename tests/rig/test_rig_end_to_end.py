@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from rig_harness import (
     E2E_TIMING,
@@ -81,8 +82,11 @@ def test_run_trial_on_the_emulated_rig(tmp_path: Path, stall_probe: Any, lock_pr
     tare = trial.groups.get("tare") or {}
     assert "trunk_angle_zero_rad" in tare and "force_offset_n" in tare, trial.groups.keys()
     # /timing per tick and summarised (design/trial-format.md)
-    assert trial.timing is not None and set(trial.timing) >= {"period", "compute", "lateness"}
+    assert trial.timing is not None and set(trial.timing) >= {"period", "compute", "lateness", "prefetch"}
     assert {"lateness_p99_s", "late_ticks"} <= set(trial.timing_attrs)
+    # the inputs were received before each deadline, by the loop's own thread (the prefetch)
+    pre = trial.timing["prefetch"]
+    assert np.all(np.isfinite(pre)) and np.all(pre >= 0) and np.median(pre) > 0
     # what was run on: the rig file, the DBC file, the limits actually enforced
     plant = trial.config["plant"]
     assert plant["kind"] == "rig" and plant["dbc"]["sha256"]

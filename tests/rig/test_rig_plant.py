@@ -194,3 +194,53 @@ def test_read_fills_si_units_and_ages(open_rig, stall_probe) -> None:
     time.sleep(0.05)
     plant.read(s)
     assert s[0, S_IMU_AGE] >= 0.04  # age = now - last valid arrival
+
+
+def test_prefetch_receives_the_inputs_and_read_at_the_deadline_only_copies_them(open_rig, stall_probe) -> None:
+    """The real-time clock calls prefetch as it wakes: it drains the bus and the IMU port. read at
+    the deadline then receives nothing when the reply to the last command is in; drains the bus
+    again when it was not (the drive silent); drains both when no prefetch came first."""
+    rig, plant = open_rig
+    plant.start()
+    link, imu = plant.link, plant.imu
+    recvs: list[float | None] = []
+    imu_polls: list[int] = []
+    recv, poll = link.bus.recv, imu.poll
+
+    def counting_recv(timeout: float | None = None) -> object:
+        recvs.append(timeout)
+        return recv(timeout)
+
+    def counting_poll() -> int:
+        imu_polls.append(1)
+        return poll()
+
+    link.bus.recv = counting_recv
+    imu.poll = counting_poll
+    s, cmd = new_sensors(1), new_commands(1)
+    for _ in range(5):  # the emulator answers within a few ms unless the machine froze
+        plant.command(cmd)
+        time.sleep(0.05)
+        plant.prefetch()
+        if link.reply_in:
+            break
+    assert link.reply_in and recvs and imu_polls
+    n, m = len(recvs), len(imu_polls)
+    plant.read(s)
+    assert (len(recvs), len(imu_polls)) == (n, m)  # nothing received at the deadline
+    fresh = 0.1 + stall_probe.longest(time.perf_counter() - 0.2, time.perf_counter())
+    assert np.all(np.isfinite(s)) and 0 <= s[0, S_DRIVE_AGE] < fresh and 0 <= s[0, S_IMU_AGE] < fresh
+
+    rig.emulator.inject("drive_silent")
+    time.sleep(0.02)
+    plant.command(cmd)
+    time.sleep(0.02)
+    plant.prefetch()
+    assert not link.reply_in
+    n, m = len(recvs), len(imu_polls)
+    plant.read(s)
+    assert len(recvs) > n and len(imu_polls) == m  # the bus looked at again, the IMU not
+
+    n, m = len(recvs), len(imu_polls)
+    plant.read(s)  # no prefetch since the last read
+    assert len(recvs) > n and len(imu_polls) == m + 1

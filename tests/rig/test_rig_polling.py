@@ -128,6 +128,25 @@ def test_poll_stops_once_the_reply_to_the_last_command_is_in(interface: str) -> 
         drive.shutdown()
 
 
+def test_reply_in_from_the_poll_that_received_it_until_the_next_send() -> None:
+    """RigPlant.read at the deadline receives again only when the prefetch's poll did not get
+    the reply to the last command: reply_in says whether it did, and a new command clears it."""
+    drive, link = polled_link()
+    try:
+        c = link.send_disable()
+        assert not link.reply_in
+        settle(drive, [status_frame(c), sensors_frame(5.0)])
+        assert link.poll() == 2 and link.reply_in
+        link.send_disable()
+        assert not link.reply_in  # its reply is not in yet
+        assert link.poll() == 0 and not link.reply_in
+        settle(drive, [status_frame(c)])  # the old command's echo again: not this one's reply
+        assert link.poll() == 1 and not link.reply_in
+    finally:
+        link.close()
+        drive.shutdown()
+
+
 @pytest.mark.parametrize("interface", ["virtual", "exo_unix"])
 def test_poll_drains_a_backlog_to_the_latest_reply(interface: str) -> None:
     """Replies to older commands (a drive working through a backlog, a loop that stalled) do not
