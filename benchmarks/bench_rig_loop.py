@@ -353,7 +353,7 @@ def run_once(
         realtime=RealtimeConfig(priority=REALTIME["priority"], cpu=REALTIME["cpu"], lock_memory=REALTIME["lock"]),
     )
     rig = RigFile(path=out / "bench-rig.toml", text="(built in bench_rig_loop.py)", config=cfg)
-    plant = RigPlant(rig, proto.body.safety, proto.body.timing, cue=None)
+    plant = RigPlant(rig, proto.body.safety, proto.body.timing)
     plant.open()
     saved = session.RealTimeClock  # type: ignore[attr-defined]
     session.RealTimeClock = clock_cls  # type: ignore[attr-defined]

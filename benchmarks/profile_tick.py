@@ -224,7 +224,7 @@ def run(ov: dict[str, Any], out: Path, profiled: bool) -> tuple[np.ndarray, Prof
             realtime=RealtimeConfig(priority=rt["priority"], cpu=rt["cpu"], lock_memory=rt["lock"]),
         )
         rig = RigFile(path=out / "profile-rig.toml", text="(built in profile_tick.py)", config=cfg)
-        plant = RigPlant(rig, proto.body.safety, proto.body.timing, cue=None)
+        plant = RigPlant(rig, proto.body.safety, proto.body.timing)
         plant.open()
         prof = Profile(proto.body.timing.n_ticks + 1) if profiled else None
         undo = instrument(plant, prof) if prof is not None else (lambda: None)

@@ -35,6 +35,7 @@ def run_trial_command(
 ) -> int:
     from exo_cli.protocol.overrides import parse_assignments
     from exo_cli.protocol.plant_files import protocol_with_plant_files
+    from exo_cli.run.cues import stderr_cue
     from exo_cli.run.session import SessionOptions, run_session
 
     if plant_params and plant != "sim":
@@ -64,6 +65,7 @@ def run_trial_command(
         stream_wait_s=stream_wait_s,
         record_clock=True,
         realtime=realtime,
+        cue=stderr_cue if plant == "rig" else None,  # the subject on the rig hears each cue
         cli={
             "subject": subject,
             "mode": mode,

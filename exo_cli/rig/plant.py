@@ -49,7 +49,6 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -88,9 +87,6 @@ from exo_cli.rig.daq import DaqLoadCell
 from exo_cli.rig.dbc import load_database
 from exo_cli.rig.drive import DriveLink, open_bus
 from exo_cli.rig.imu import ImuReader, open_serial
-from exo_cli.run.cues import cue_list  # the run layer owns the protocol's cue list
-
-CueFn = Callable[[str], None]
 
 STOP_HOLD_S = 0.100  #: rig-interface.md: keep sending mode 0 for at least 100 ms
 KEEPALIVE_PERIOD_S = 0.001  #: mode 0 as often as the loop would send commands (1 kHz)
@@ -112,16 +108,10 @@ POLLED_IO = True
 #: interpreter lock, a few ms). A frozen echo is still seen within max_counter_lag ticks plus
 #: this.
 INFLIGHT_S = 0.003
-#: the keep-alive and cue threads' longest sleep while there is nothing to do (the loop runs;
-#: a stop, a cue or close wakes them at once): each wake-up takes the interpreter lock, which the
+#: the keep-alive thread's longest sleep while there is nothing to do (the loop runs; a stop or
+#: close wakes it at once): each wake-up takes the interpreter lock, which the
 #: SCHED_FIFO loop may then have to wait for (exo_cli.rig.handover.STANDBY_S)
 IDLE_WAIT_S = 1.0
-
-
-def stderr_cue(text: str) -> None:
-    """Default cue: one line on standard error (a progress bar prints it above itself)."""
-    sys.stderr.write(f"cue: {text}\n")
-    sys.stderr.flush()
 
 
 class RigPlant(Plant):
@@ -136,7 +126,6 @@ class RigPlant(Plant):
         protocol_safety: SafetyConfig,
         timing: TimingConfig,
         *,
-        cue: CueFn | None = stderr_cue,
         bus: Any = None,
         serial_port: Any = None,
     ) -> None:
@@ -172,15 +161,6 @@ class RigPlant(Plant):
         self._keepalive_on = threading.Event()
         self._closing = threading.Event()
         self._keepalive = threading.Thread(target=self._keepalive_run, name="rig-keepalive", daemon=True)
-        # cues: the tick only counts and, at a phase change, wakes the cue thread
-        self._cue_fn = cue
-        self._cues = cue_list(timing)
-        self._cue_next = 0
-        self._cue_tick = self._cues[0][0] if self._cues else -1
-        self._cue_shown = 0
-        self._cue_event = threading.Event()
-        self._cue_thread = threading.Thread(target=self._cue_run, name="rig-cues", daemon=True)
-        self._tick = 0
         self._polling = False  #: the loop receives (DriveLink.poll, ImuReader.poll), not the threads
         self._prefetched = False  #: prefetch has drained both since the last read
         self._loop_started = False
@@ -219,7 +199,6 @@ class RigPlant(Plant):
             self._t0 = time.perf_counter()
             self._keepalive_on.set()
             self._keepalive.start()
-            self._cue_thread.start()
             self._check_startup(self.limits.startup_timeout_s)
         except BaseException:
             self.close(hold_s=0.0 if not self._opened else STOP_HOLD_S)
@@ -419,10 +398,6 @@ class RigPlant(Plant):
         if not self._loop_started:
             self._loop_started = True
             self._keepalive_on.clear()  # the loop feeds the drive from now on
-        tick = self._tick
-        self._tick = tick + 1
-        if tick == self._cue_tick:
-            self._next_cue()
         if self._stopped:
             link.send(MODE_DISABLED, 0.0, 0.0)
             return
@@ -442,11 +417,6 @@ class RigPlant(Plant):
             self.bad_commands += 1
             self._latch(f"invalid command (mode {mode}, velocity_ref {vel}, current_ref {cur})")
             link.send(MODE_DISABLED, 0.0, 0.0)
-
-    def _next_cue(self) -> None:
-        self._cue_next += 1
-        self._cue_tick = self._cues[self._cue_next][0] if self._cue_next < len(self._cues) else -1
-        self._cue_event.set()
 
     # --- stopping ----------------------------------------------------------------------------
     def _latch(self, cause: str) -> None:
@@ -491,19 +461,6 @@ class RigPlant(Plant):
             else:
                 time.sleep(early - 0.0001)  # sleep overshoots by about 0.1 ms
 
-    def _cue_run(self) -> None:
-        while not self._closing.is_set():
-            if not self._cue_event.wait(IDLE_WAIT_S):
-                continue
-            self._cue_event.clear()
-            upto = self._cue_next
-            while self._cue_shown < upto:
-                text = self._cues[self._cue_shown][1]
-                self._cue_shown += 1
-                if self._cue_fn is not None:
-                    with contextlib.suppress(Exception):
-                        self._cue_fn(text)
-
     def close(self, hold_s: float = STOP_HOLD_S) -> None:
         """Mode 0 until ``hold_s`` (100 ms by default) have passed since the stop, then
         release the bus and the port. Idempotent (a second caller waits for the first to
@@ -533,9 +490,6 @@ class RigPlant(Plant):
             self._closing.set()
             if self._keepalive.is_alive() and self._keepalive is not threading.current_thread():
                 self._keepalive.join(timeout=1.0)
-            if self._cue_thread.is_alive():
-                self._cue_event.set()
-                self._cue_thread.join(timeout=1.0)
             if self.link is not None:
                 try:
                     self.link.send_disable()

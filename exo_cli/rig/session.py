@@ -18,7 +18,7 @@ from typing import Any
 from exo_cli.protocol.load import Protocol
 from exo_cli.protocol.schema import SafetyConfig, Subject, TimingConfig
 from exo_cli.rig.config import load_rig_file, merged_safety
-from exo_cli.rig.plant import CueFn, RigPlant, stderr_cue
+from exo_cli.rig.plant import RigPlant
 
 
 def rig_safety(rig_path: str | Path, safety: SafetyConfig) -> SafetyConfig:
@@ -34,18 +34,18 @@ def open_rig_plant(
     subject: Subject,
     *,
     cycles: int | None = None,
-    cue: CueFn | None = stderr_cue,
     bus: Any = None,
     serial_port: Any = None,
 ) -> RigPlant:
     """Validate ``rig_path``, open the rig and check it; the returned plant is feeding the
-    drive mode 0. ``cycles`` is the ``--cycles`` override (the subject's cues follow it);
-    ``bus`` and ``serial_port`` replace the ones the rig file names (tests, tools)."""
+    drive mode 0. ``cycles`` is the ``--cycles`` override; ``bus`` and ``serial_port`` replace
+    the ones the rig file names (tests, tools). The subject's cues are the run layer's
+    (``SessionOptions.cue``, :class:`exo_cli.run.cues.CueSpeaker`)."""
     rig = load_rig_file(rig_path)
     timing: TimingConfig = protocol.body.timing
     if cycles is not None:
         timing = replace(timing, cycles=cycles)
-    plant = RigPlant(rig, protocol.body.safety, timing, cue=cue, bus=bus, serial_port=serial_port)
+    plant = RigPlant(rig, protocol.body.safety, timing, bus=bus, serial_port=serial_port)
     plant.open()
     plant.subject_id = subject.id
     return plant

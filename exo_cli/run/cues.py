@@ -4,7 +4,8 @@ blocks of cycles, in constant memory.
 The loop asks for one tick at a time (:func:`cue_at`, :func:`rest_at`), so an hour or a day of
 cycles costs no more memory than ten (a table of every tick was 13 bytes per tick: 47 MB for an
 hour). :func:`cue_schedule` gives the same values for a range of ticks, for analysis and tests;
-:func:`cue_list` is what the subject is told and when (the rig speaks it from its cue thread).
+:func:`cue_list` is what the subject is told and when; :class:`CueSpeaker` tells it, from a thread of
+its own, on a real-time run (the rig).
 
 Timeline (``TimingConfig``): the lead-in (tare, ramp-in), then blocks of ``block_cycles``
 cycles, a rest of ``rest_s`` after every block but the last, the lead-out. The cycle index
@@ -13,7 +14,11 @@ counts on across blocks; outside cycles (lead-in, rests, lead-out) cycle and pha
 
 from __future__ import annotations
 
+import contextlib
 import math
+import sys
+import threading
+from collections.abc import Callable
 
 import numba as nb
 import numpy as np
@@ -136,3 +141,67 @@ def cue_list(timing: TimingConfig) -> list[tuple[int, str]]:
         )
     cues.append((_tick(timing.cycle_start_s(n), rate), "last cycle done: stand upright and still"))
     return sorted(cues, key=lambda c: c[0])
+
+
+CueFn = Callable[[str], None]  #: tells the subject one cue (a line on a terminal, a speech engine)
+
+
+def stderr_cue(text: str) -> None:
+    """The default cue: one line on standard error (a progress bar prints it above itself)."""
+    sys.stderr.write(f"cue: {text}\n")
+    sys.stderr.flush()
+
+
+class CueSpeaker:
+    """Tells the subject the protocol's cues (:func:`cue_list`) at their ticks.
+
+    The control loop calls :meth:`tick` once per tick: it compares the tick with the next cue's
+    and, at a phase change, wakes the speaker's thread, which calls ``fn``. A slow terminal or a
+    speech engine never holds up the tick, and the thread sleeps, without waking, between cues.
+    A cue ``fn`` raises for is dropped (the trial goes on)."""
+
+    def __init__(self, timing: TimingConfig, fn: CueFn) -> None:
+        self.cues = cue_list(timing)
+        self._fn = fn
+        self._due = 0  #: cues whose tick has come (set by the loop's thread)
+        self._told = 0  #: cues told (by the speaker's thread)
+        self._next_tick = self.cues[0][0] if self.cues else -1
+        self._wake = threading.Event()
+        self._closing = False
+        self._thread = threading.Thread(target=self._run, name="cues", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def tick(self, k: int) -> None:
+        """Tick ``k`` runs now: tell every cue whose tick has come."""
+        if 0 <= self._next_tick <= k:
+            cues, due = self.cues, self._due
+            while due < len(cues) and cues[due][0] <= k:
+                due += 1
+            self._due = due
+            self._next_tick = cues[due][0] if due < len(cues) else -1
+            self._wake.set()
+
+    def close(self) -> None:
+        """Tell what is due, then end the thread."""
+        self._closing = True
+        self._wake.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
+
+    @property
+    def told(self) -> int:
+        return self._told
+
+    def _run(self) -> None:
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            while self._told < self._due:
+                text = self.cues[self._told][1]
+                self._told += 1
+                with contextlib.suppress(Exception):
+                    self._fn(text)
+            if self._closing:
+                return

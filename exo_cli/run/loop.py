@@ -45,7 +45,7 @@ from exo_cli.plant.base import (
 from exo_cli.protocol.schema import TimingConfig
 from exo_cli.run import realtime as realtime_mod
 from exo_cli.run.clock import RealTimeClock, SimClock
-from exo_cli.run.cues import clock_params, cue_at, rest_at
+from exo_cli.run.cues import CueSpeaker, clock_params, cue_at, rest_at
 from exo_cli.run.lateness import LatenessStats
 from exo_cli.run.tare import Rezero, Tare
 from exo_cli.safety import supervisor as sup
@@ -124,6 +124,7 @@ class ControlLoop:
         stop_hold_s: float = 0.1,
         progress: ProgressFn | None = None,
         on_event: Callable[[int | None, float, int, str, str], None] | None = None,
+        cues: CueSpeaker | None = None,
     ) -> None:
         self.plant = plant
         self.controller = controller
@@ -135,6 +136,8 @@ class ControlLoop:
         self.hold_ticks = int(math.ceil(stop_hold_s * timing.rate_hz))
         self.progress = progress
         self.on_event = on_event
+        #: tells the subject the protocol's cues as their ticks come (a real-time run)
+        self.cues = cues
         self.batch = plant.batch
         self._external_stop: tuple[int, str] | None = None
         self._ring_failed = False
@@ -177,6 +180,7 @@ class ControlLoop:
         realtime = self.clock.realtime
         plant, controller, supervisor, clock = self.plant, self.controller, self.supervisor, self.clock
         prefetch = plant.prefetch  # the clock calls it as it wakes, before the deadline
+        cues = self.cues
         writer = self.writer
         progress = self.progress
         last_start = 0.0
@@ -261,6 +265,8 @@ class ControlLoop:
                 if n_stopped:
                     commands[stopped] = 0.0
                 plant.command(commands)
+                if cues is not None:
+                    cues.tick(k)
                 supervisor.note(commands)
                 record(sig, slot, t_start, sensors, commands, controller.force_ref, cycle_k, phase_k)
                 if truth is not None:

@@ -37,6 +37,7 @@ from exo_cli.plant.sim.plant import SimElement, SimPlant
 from exo_cli.protocol.load import Protocol
 from exo_cli.protocol.schema import Subject
 from exo_cli.run.clock import PacedSimClock, RealTimeClock, SimClock
+from exo_cli.run.cues import CueFn, CueSpeaker
 from exo_cli.run.loop import ControlLoop, LoopResult, ProgressFn, warm_up
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.schema import SIGNALS, STATUS_ABORTED, STATUS_COMPLETE, TIMING, TRUTH
@@ -96,6 +97,9 @@ class SessionOptions:
     record_clock: bool = False
     #: pace the simulated plant at 1x (exo_cli.run.clock.PacedSimClock)
     realtime: bool = False
+    #: tells the subject each cue of the protocol on a real-time run (the rig), from a thread of
+    #: its own (exo_cli.run.cues.CueSpeaker); None: no cues
+    cue: CueFn | None = None
 
 
 @dataclass
@@ -330,6 +334,7 @@ def _run(
         clock = PacedSimClock(timing.rate_hz) if opts.realtime else SimClock()
     if tb is not None and hasattr(clock, "on_start"):
         clock.on_start.append(tb.listener(getattr(clock, "wall_time", True)))
+    speaker = CueSpeaker(timing, opts.cue) if opts.cue is not None and clock.realtime else None
     loop = ControlLoop(
         plant,
         controller,
@@ -341,6 +346,7 @@ def _run(
         stop_hold_s=safety.stop_hold_s,
         progress=progress,
         on_event=on_event,
+        cues=speaker,
     )
     try:
         bg.start()
@@ -351,6 +357,8 @@ def _run(
         for b in range(len(paths)):
             ids = {"signals_source_id": live.spec.trials[b].source_id} if live.spec is not None else {}
             bg.set_group_attrs(b, "clock", {**tb.clock_attrs(getattr(clock, "wall_time", True)), **ids})
+    if speaker is not None:
+        speaker.start()  # before the loop: its real-time settings move this thread off its CPU
     try:
         with _Signals(loop):
             result = loop.run()
@@ -360,6 +368,9 @@ def _run(
             bg.event(b, buffer.count / timing.rate_hz, buffer.count, "error", f"run failed: {err}"[:200])
         bg.finish([(STATUS_ABORTED, f"run failed: {err}")] * len(writers))
         raise
+    finally:
+        if speaker is not None:
+            speaker.close()
     statuses: list[tuple[str, str]] = []
     for b in range(len(writers)):
         bg.set_group_attrs(

@@ -334,7 +334,7 @@ def run_on_emulated_rig(
 
     proto = load_protocol(protocol_path)
     subj = proto.subject(subject_id)
-    plant = open_rig_plant(rig.rig_path, proto, subj, cue=None)
+    plant = open_rig_plant(rig.rig_path, proto, subj)
     try:
         result = run_session(proto, [subj], SessionOptions(out=out, force=True), plant=plant)
     finally:

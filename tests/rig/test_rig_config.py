@@ -96,7 +96,7 @@ def test_the_rig_limits_reach_the_supervisor(tmp_path: Path) -> None:
 
     rig = load_rig_file(write(tmp_path, GOOD + "[limits]\nmax_force_n = 260.0\ndrive_timeout_s = 0.008\n"))
     proto = load_protocol(PROTOCOL)
-    plant = RigPlant(rig, proto.body.safety, proto.body.timing, cue=None)
+    plant = RigPlant(rig, proto.body.safety, proto.body.timing)
     s = plant.safety_limits(proto.body.safety)
     assert (s.max_force_n, s.drive_timeout_s, s.imu_timeout_s) == (260.0, 0.008, 0.020)
     assert Plant.safety_limits(plant, proto.body.safety) is proto.body.safety  # the base: unchanged

@@ -97,7 +97,7 @@ def test_the_driver_turns_signs_at_the_wire_and_nowhere_else(tmp_path: Path, dir
     path = tmp_path / "rig.toml"
     path.write_text(GOOD + f"[drive]\ndirection = {direction}\n[limits]\nmax_motor_current_a = 2.0\n")
     proto = load_protocol(Path(__file__).resolve().parents[2] / "protocols" / "stoop-8s.toml")
-    plant = RigPlant(load_rig_file(path), proto.body.safety, proto.body.timing, cue=None)
+    plant = RigPlant(load_rig_file(path), proto.body.safety, proto.body.timing)
     link = _Link()
     plant.link, plant.imu = link, _Imu()  # type: ignore[assignment]
     plant._loop_started = True

@@ -46,7 +46,7 @@ def test_drive_that_does_not_answer(tmp_path: Path) -> None:
         rig = write_rig_file(tmp_path / "rig.toml", "nobody-here", pty.port, {"startup_timeout_s": 0.2})
         t0 = time.perf_counter()
         with pytest.raises(ExoError) as err:
-            open_rig_plant(rig, PROTO, SUBJ, cue=None)
+            open_rig_plant(rig, PROTO, SUBJ)
         assert time.perf_counter() - t0 < 1.0
         assert str(err.value) == (
             f"{rig}: the drive did not answer on virtual channel nobody-here within 0.2 s "
@@ -71,7 +71,7 @@ def test_start_up_checks(tmp_path: Path, fault: str, options: dict, words: str) 
     with emulated_rig(tmp_path, PROTO, SUBJ, limits={"startup_timeout_s": 0.2}) as rig:
         rig.emulator.inject(fault, **options)
         with pytest.raises(ExoError) as err:
-            open_rig_plant(rig.rig_path, PROTO, SUBJ, cue=None)
+            open_rig_plant(rig.rig_path, PROTO, SUBJ)
         msg = str(err.value)
         assert msg.startswith(str(rig.rig_path)) and words in msg and "\n" not in msg, msg
         time.sleep(0.05)
@@ -81,7 +81,7 @@ def test_start_up_checks(tmp_path: Path, fault: str, options: dict, words: str) 
 @pytest.fixture
 def open_rig(tmp_path: Path):
     with emulated_rig(tmp_path, PROTO, SUBJ, watchdog_s=0.2) as rig:
-        plant = open_rig_plant(rig.rig_path, PROTO, SUBJ, cue=None)
+        plant = open_rig_plant(rig.rig_path, PROTO, SUBJ)
         try:
             yield rig, plant
         finally:

@@ -176,7 +176,7 @@ def test_a_silent_drive_over_exo_unix_stops_the_trial_safely(tmp_path: Path) -> 
     )
     try:
         emu.inject_after_enable("drive_silent", 0.05)
-        plant = open_rig_plant(rig, proto, subj, cue=None)
+        plant = open_rig_plant(rig, proto, subj)
         try:
             result = run_session(proto, [subj], SessionOptions(out=tmp_path / "out", force=True), plant=plant)
         finally:

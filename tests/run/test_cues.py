@@ -76,11 +76,15 @@ def test_cue_list_matches_the_clock(timing: TimingConfig) -> None:
     assert cues[-1][1].startswith("last cycle done") and cue_at(cues[-1][0], clock) == (-1, -1)
 
 
-def test_rig_plant_takes_its_cues_from_the_run_layer() -> None:
-    from exo_cli.rig import plant as rig_plant
-    from exo_cli.run import cues
+def test_the_rig_plant_leaves_the_cues_to_the_run_layer() -> None:
+    """The subject's cues are told by the run layer (SessionOptions.cue, CueSpeaker), whatever
+    the plant: the rig plant neither schedules nor tells them."""
+    import inspect
 
-    assert rig_plant.cue_list is cues.cue_list
+    from exo_cli.rig import plant as rig_plant
+
+    assert "cue" not in inspect.signature(rig_plant.RigPlant).parameters
+    assert not hasattr(rig_plant, "cue_list") and not hasattr(rig_plant, "stderr_cue")
 
 
 @pytest.mark.parametrize(
@@ -101,3 +105,65 @@ def test_no_rests_by_default_keeps_the_papers_timeline() -> None:
     assert not t.has_rests and t.n_rests == 0
     assert t.cue_times_s() == pytest.approx([2.0 + 8.0 * c for c in range(11)])
     assert t.duration_s == pytest.approx(83.0)
+
+
+def _wait_for(cond, timeout_s: float = 5.0) -> bool:
+    import time
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.002)
+    return False
+
+
+def test_the_speaker_tells_each_cue_once_in_order_from_its_own_thread() -> None:
+    """The loop's tick only hands the cue over; the speaker's thread tells it, once, in order,
+    when its tick has come and not before; close tells what is due and ends the thread."""
+    import threading
+
+    from exo_cli.run.cues import CueSpeaker
+
+    timing = TimingConfig(cycles=2, block_cycles=1, rest_s=7.0)
+    cues = cue_list(timing)
+    told: list[str] = []
+    threads: set[int] = set()
+
+    def fn(text: str) -> None:
+        told.append(text)
+        threads.add(threading.get_ident())
+
+    sp = CueSpeaker(timing, fn)
+    sp.start()
+    sp.tick(0)
+    assert _wait_for(lambda: told == [cues[0][1]])
+    sp.tick(cues[1][0] - 1)  # a tick before the next cue's: nothing more
+    sp.tick(cues[1][0] - 1)
+    assert not _wait_for(lambda: len(told) > 1, timeout_s=0.05)
+    sp.tick(cues[3][0])  # several cues due at once (a late tick): all of them, in order
+    assert _wait_for(lambda: told == [c[1] for c in cues[:4]])
+    sp.tick(cues[-1][0])
+    sp.close()
+    assert told == [c[1] for c in cues] and sp.told == len(cues)
+    assert threads and threading.get_ident() not in threads
+
+
+def test_a_cue_that_fails_to_be_told_does_not_stop_the_next() -> None:
+    from exo_cli.run.cues import CueSpeaker
+
+    timing = TimingConfig(cycles=1)
+    told: list[str] = []
+
+    def fn(text: str) -> None:
+        if not told:
+            told.append("failed")
+            raise OSError("the terminal went away")
+        told.append(text)
+
+    sp = CueSpeaker(timing, fn)
+    sp.start()
+    for k in range(timing.n_ticks):
+        sp.tick(k)
+    sp.close()
+    assert told == ["failed"] + [c[1] for c in cue_list(timing)[1:]]
