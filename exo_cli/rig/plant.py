@@ -27,8 +27,8 @@ the first tick on, the loop's thread drains both itself (``DriveLink.poll``, ``I
 never blocking) and the threads stand by, so that no other thread of this process takes the
 interpreter lock between two ticks (measured with ``benchmarks/bench_rig_loop.py``: the
 receive threads alone raised an empty tick's p99 lateness from about 0.1 to 0.4 ms on the
-2-core VM; receive threads at SCHED_FIFO 79, in four runs alternated with the polled loop,
-took the tick's compute median from about 80 to 55 us but not its p99, 129-178 against 161-210
+2-core VM; receive threads at SCHED_FIFO 79, in ten runs alternated with the polled loop,
+took the tick's compute median from 67-99 to 48-72 us but not its p99, 114-330 against 143-252
 us, and made no fewer late ticks). It drains them in
 :meth:`prefetch`, which the real-time clock calls as it wakes, in the slack before its spin
 (``exo_cli.run.clock``): the drive's reply to the last command (DriveStatus, then DriveSensors)
