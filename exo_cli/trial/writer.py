@@ -1377,7 +1377,8 @@ def write_trial_file(
     if truth is not None:
         blocks["truth"] = truth
     if timing is not None:
-        blocks["timing"] = timing
+        # /timing/prefetch came after period, compute and lateness: a block without it is NaN there
+        blocks["timing"] = {"prefetch": np.full(n, np.nan), **timing}
     w.append(blocks)
     w.add_events(events)
     if status == STATUS_RUNNING:

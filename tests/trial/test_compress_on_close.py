@@ -189,3 +189,20 @@ def test_a_closed_file_with_an_unreadable_chunk_is_still_refused(tmp_path: Path)
 
     with pytest.raises(TrialFileError, match="damaged HDF5 content"):
         load_trial(path)
+
+
+def test_a_timing_block_from_before_prefetch_was_recorded_is_written_with_it_unknown(tmp_path: Path) -> None:
+    """write_trial_file (converters, tests) with /timing's first three columns only: the file has
+    /timing/prefetch, NaN (not measured), and the given columns as they were."""
+    from exo_cli.analysis.synthetic import SyntheticSpec, synthetic_attrs, synthetic_signals
+    from exo_cli.trial.reader import load_trial
+    from exo_cli.trial.writer import write_trial_file
+
+    spec = SyntheticSpec(cycles=1)
+    sig = synthetic_signals(spec)
+    n = sig["time"].size
+    timing = {"period": np.full(n, 1e-3), "compute": np.full(n, 5e-5), "lateness": np.zeros(n)}
+    path = write_trial_file(tmp_path / "old.h5", synthetic_attrs(spec, plant="rig", seed=-1), sig, timing=timing)
+    tim = load_trial(path).timing
+    assert tim is not None and np.all(np.isnan(tim["prefetch"]))
+    assert np.array_equal(tim["compute"], timing["compute"]) and np.array_equal(tim["period"], timing["period"])
