@@ -9,7 +9,8 @@ stood still at once (nothing at all could run), :meth:`StallProbe.longest` the l
 of any one CPU. Tests and the rig benchmark use it to tell a loop that was late from a machine
 that stood still; an operator can run ``python -m exo_cli.rig.stall_probe 10`` on the rig PC
 before anyone wears the device: any stall longer than the drive timeout (10 ms) would stop
-trials.
+trials. A probe process whose parent died without stopping it (killed, or its pipe closed)
+ends by itself within about 0.1 s: it looks at its parent every 200 wake-ups.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ _CHILD = r"""
 import os, sys, time
 threshold, period, cpu = float(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
 priority = int(sys.argv[4]) if len(sys.argv) > 4 else 0
+parent = int(sys.argv[5]) if len(sys.argv) > 5 else os.getppid()
 if cpu >= 0 and hasattr(os, "sched_setaffinity"):
     os.sched_setaffinity(0, {cpu})
 if priority > 0:
@@ -38,12 +40,16 @@ mono = time.clock_gettime
 M = time.CLOCK_MONOTONIC
 print("clock", repr(mono(M)), flush=True)
 last = mono(M)
+n = 0
 while True:
     time.sleep(period)
     now = mono(M)
     if now - last > threshold:
         print(repr(last), repr(now), flush=True)
     last = now
+    n += 1
+    if n % 200 == 0 and os.getppid() != parent:  # the parent died without stopping us: stop
+        break
 """
 
 
@@ -143,6 +149,7 @@ class StallProbe:
                         repr(self.period_s),
                         str(cpu),
                         str(self.priority),
+                        str(os.getpid()),
                     ],
                     stdout=out,
                     stderr=subprocess.DEVNULL,

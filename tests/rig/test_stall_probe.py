@@ -51,3 +51,52 @@ def test_longest_and_overlapping_see_stalls_that_started_before_the_window() -> 
     assert probe.longest(1.21, 1.29) == 0.0
     probe.by_cpu[1].append((1.25, 1.28))  # a new report is seen at once
     assert probe.longest(1.21, 1.29) == pytest.approx(0.03)
+
+
+def test_the_probe_processes_end_when_their_parent_is_killed() -> None:
+    """A parent killed without stop() (SIGKILL, a closed pipe) leaves no probe running: each
+    probe process sees its parent gone and ends by itself."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    parent = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time\n"
+            "from exo_cli.rig.stall_probe import StallProbe\n"
+            "p = StallProbe().start()\n"
+            "print(' '.join(str(c.pid) for c in p._procs), flush=True)\n"
+            "time.sleep(60)\n",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert parent.stdout is not None
+    pids = [int(x) for x in parent.stdout.readline().split()]
+    assert pids
+    parent.send_signal(signal.SIGKILL)
+    parent.wait()
+
+    def alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        # a zombie (ended, not yet reaped by init) counts as ended
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                return f.read().split(")")[-1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    deadline = time.monotonic() + 10.0
+    while any(alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    left = [p for p in pids if alive(p)]
+    for p in left:  # do not leave them behind even when the test fails
+        os.kill(p, signal.SIGKILL)
+    assert not left
