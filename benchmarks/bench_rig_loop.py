@@ -386,14 +386,13 @@ def run_once(
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
     assert res is not None
     o = res.outcomes[0]
-    period, compute, late = read_timing(o.path, int(o.rows))
+    period, compute, late, pre = read_timing(o.path, int(o.rows), ("period", "compute", "lateness", "prefetch"))
     n = late.size
     t0 = clock_cls.started[-1]
     dt = 1.0 / proto.body.timing.rate_hz
     deadlines = t0 + np.arange(n) * dt
     attrs = {k: v for k, v in (res.loop.timing or {}).items()}
     applied = rt_applied(o.path)
-    pre = read_prefetch(o.path, int(o.rows))
     return summarise(late, period, compute, deadlines, t0, dt, probe) | {
         "status": o.status,
         "reason": o.reason,
@@ -401,30 +400,22 @@ def run_once(
         "cpu_s": (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
         "inlet": inlet,
         "path": str(o.path),
-        "prefetch_median": float(np.median(pre)) if pre.size else 0.0,
-        "prefetch_p99": float(np.percentile(pre, 99)) if pre.size else 0.0,
+        "prefetch_median": float(np.median(pre)),
+        "prefetch_p99": float(np.percentile(pre, 99)),
     }
 
 
-def read_timing(path: Path, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every tick's period, compute and lateness (s) from the trial file's /timing: the session's
-    ring holds only the last RING_ROWS rows (32 768, less than a 60 s run)."""
+def read_timing(
+    path: Path, rows: int, keys: tuple[str, ...] = ("period", "compute", "lateness")
+) -> tuple[np.ndarray, ...]:
+    """Every tick's ``keys`` of the trial file's /timing (s; period, compute and lateness unless
+    told): the session's ring holds only the last RING_ROWS rows (32 768, less than a 60 s run)."""
     from exo_cli.trial.reader import load_trial
 
     tim = load_trial(path).timing
     if tim is None:
         raise SystemExit(f"{path}: the trial file has no /timing group")
-    period, compute, late = (np.asarray(tim[k], dtype=np.float64)[:rows] for k in ("period", "compute", "lateness"))
-    return period, compute, late
-
-
-def read_prefetch(path: Path, rows: int) -> np.ndarray:
-    """Every tick's prefetch time (s, /timing/prefetch: the plant receiving its inputs before the
-    deadline, outside the compute); empty for a file written before it was recorded."""
-    from exo_cli.trial.reader import load_trial
-
-    tim = load_trial(path).timing or {}
-    return np.asarray(tim.get("prefetch", np.zeros(0)), dtype=np.float64)[:rows]
+    return tuple(np.asarray(tim[k], dtype=np.float64)[:rows] for k in keys)
 
 
 def rt_applied(path: Path) -> dict[str, Any]:

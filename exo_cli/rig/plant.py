@@ -348,8 +348,7 @@ class RigPlant(Plant):
             raise ExoError(f"{self.source}: the rig is not open.")
         if self._polling:
             if not self._prefetched:  # a caller that did not prefetch: drain both here
-                link.poll()
-                imu.poll()
+                self.prefetch()
             elif not link.reply_in:
                 link.poll()  # the reply to the last command was not in at the prefetch: look again
             self._prefetched = False
