@@ -10,10 +10,13 @@ random processes of the plant that a finite recording samples:
   prints exp(mu Theta_c) averaged over the training and over the held-out cycles, each against
   the true mean. It also prints the twin's branch slopes against the truth, and the fit with the
   true transmission put into the twin.
-- **the IMU's slowly varying fusion error.** Identification replays the measured angle, as a
-  replay must, so the error biases the fitted values. The script identifies again with /truth's
-  angle as the replays' motion (which no identification has) and replays that twin on the
-  measured angle, as ``exo identify`` reports it.
+- **the IMU's slowly varying fusion error.** Identification lets the simulated wearer follow the
+  gyro-anchored angle (``exo_cli.twin.motion``), so that the error does not bias the fitted values
+  (it did while the fits replayed the measured angle: seed 11's held-out velocity fit was 89.7 %,
+  90.4 % now). The script
+  identifies again with /truth's angle as the replays' motion (which no identification has) and
+  replays that twin on the measured angle, as ``exo identify`` reports it: what is left of the
+  error's bias is the difference between the two rows.
 
 Held-out fit % (design/digital-twin.md) on ``identify.split_cycles``' held-out cycles.
 Prints figures; it is not a test. Usage:

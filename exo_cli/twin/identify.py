@@ -22,21 +22,24 @@ never the plant values of ``config_json``). Two stages, both on the training cyc
    replaying the recorded motion (:func:`exo_cli.twin.replay.simulate`); its interval is the
    cluster-robust (cycles as clusters) covariance of the fit.
 
-Then the held-out cycles are replayed on the twin and on the nominal plant and the fit % of both
-is reported (``design/digital-twin.md``, "Fit").
+Every fit lets the simulated wearer follow the gyro-anchored trunk angle (:mod:`exo_cli.twin.motion`:
+the IMU's fused angle has a slow dynamic error in the stoop's own band, which biased the fits);
+the held-out cycles are then replayed on the twin and on the nominal plant from the measured
+angle, as every replay is, and the fit % of both is reported (``design/digital-twin.md``, "Fit").
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from exo_cli.errors import TrialFileError
 from exo_cli.plant.sim.params import SimParams, plant_spread
+from exo_cli.twin import motion
 from exo_cli.twin.plantfile import Estimate, Fit, Lumped, PlantFile, Source, nest
 from exo_cli.twin.replay import (
     Recording,
@@ -1128,9 +1131,16 @@ def identify(
     from exo_cli.run.session import now_utc
 
     say = progress or (lambda _m: None)
-    recs = [load_recording(p) for p in paths]
-    _check_sources(recs)
-    splits = [split_cycles(r) for r in recs]
+    measured = [load_recording(p) for p in paths]
+    _check_sources(measured)
+    splits = [split_cycles(r) for r in measured]
+    # every fit below lets the simulated wearer follow the gyro-anchored angle (twin.motion);
+    # the held-out fit replays the measured angle, as design/digital-twin.md's replay does
+    motions = [motion.of_recording(r) for r in measured]
+    recs = [replace(r, wearer_angle_rad=m.angle_rad) if m.used else r for r, m in zip(measured, motions, strict=True)]
+    for r, m in zip(measured, motions, strict=True):
+        if not m.used:
+            say(f"{r.path.name}: the wearer follows the measured angle ({m.reason})")
     closed = [i for i, r in enumerate(recs) if r.protocol.body.controller.mode == "closed-loop"]
     imu_latency = NOMINAL.imu.latency_s
     drive_evals = 0
@@ -1300,7 +1310,7 @@ def identify(
     twin = params_of(est)
     say("replaying the held-out cycles on the twin and on the nominal plant")
     per_file_fit = []
-    for r, sp in zip(recs, splits, strict=True):
+    for r, sp in zip(measured, splits, strict=True):
         sims = simulate(r, [mean_plant(twin), mean_plant(NOMINAL)])
         twin_f, nominal_f = (fits(r.signals, sm.signals, sp.hold) for sm in sims)
         stops = {"twin": sims[0].stop_reason, "nominal": sims[1].stop_reason}
@@ -1322,10 +1332,25 @@ def identify(
             "Identified by exo identify from /signals, /tare and the protocol only. Fit % on the held-out "
             "cycles (fit.cycles of each source: the cycles not in cycles_used). A replay is the twin's mean "
             "prediction (the per-cycle spread of the sheath bend, the load-cell noise and the current noise set to "
-            "zero)."
+            "zero). " + _motion_note(measured, motions)
         ),
     )
     return Identified(pf, per_file_fit, evaluations, est)
+
+
+def _motion_note(recs: Sequence[Recording], motions: Sequence[motion.AnchoredAngle]) -> str:
+    """The plant file's sentence on the motion the fits replayed."""
+    parts = [
+        f"{r.path.name}: gyro-anchored, {math.degrees(m.rms_difference_rad):.2f} deg RMS from the fused angle"
+        if m.used
+        else f"{r.path.name}: the measured angle ({m.reason})"
+        for r, m in zip(recs, motions, strict=True)
+    ]
+    return (
+        "The fits let the simulated wearer follow the gyro's rate integrated over each cycle and anchored to "
+        "the fused angle at the upright cycle boundaries (twin.motion; the held-out replay follows the measured "
+        "angle): " + "; ".join(parts) + "."
+    )
 
 
 def _ci(ci: dict[str, tuple[float, float]], k: str) -> tuple[float | None, float | None]:

@@ -55,6 +55,9 @@ class Recording:
     status: str
     abort_reason: str
     attrs: dict[str, Any]
+    #: the tare-corrected angle the simulated wearer follows; None: the measured angle, as
+    #: design/digital-twin.md's replay has it. Identification sets it (``twin.motion``).
+    wearer_angle_rad: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -210,16 +213,24 @@ def _zero_phase_lowpass(x: np.ndarray, cutoff_per_sample: float) -> np.ndarray:
     return np.asarray(sosfiltfilt(sos, x))
 
 
+def corrected_angle(rec: Recording) -> np.ndarray:
+    """The measured trunk angle from the upright zero throughout (during the tare the file holds
+    the raw angle, after it the tare-corrected one)."""
+    corrected = np.asarray(rec.signals["trunk_angle"], dtype=np.float64).copy()
+    corrected[: rec.tare_ticks] -= rec.tare_angle_rad
+    return corrected
+
+
 def motion_table(rec: Recording, imu_latency_s: float, imu_rate_hz: float = 500.0) -> np.ndarray:
     """The recorded-motion table of the simulated plant (``kernel.R_*``): the true angle is the
-    tare-corrected measured angle ``imu_latency_s`` later; the IMU columns are as recorded
-    (raw, i.e. with the tare zero, so that the replay's own tare finds the same zero)."""
+    tare-corrected measured angle (or ``rec.wearer_angle_rad``) ``imu_latency_s`` later; the IMU
+    columns are as recorded (raw, i.e. with the tare zero, so that the replay's own tare finds
+    the same zero)."""
     s = rec.signals
     n = rec.n
     angle = np.asarray(s["trunk_angle"], dtype=np.float64)
     k = np.arange(n)
-    corrected = angle.copy()
-    corrected[: rec.tare_ticks] -= rec.tare_angle_rad  # during the tare the file holds the raw angle
+    corrected = corrected_angle(rec) if rec.wearer_angle_rad is None else np.asarray(rec.wearer_angle_rad)
     raw = angle.copy()
     raw[rec.tare_ticks :] += rec.tare_angle_rad
     table = np.zeros((n + 1, K.N_REC))

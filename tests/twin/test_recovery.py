@@ -61,21 +61,21 @@ def test_intervals_cover_the_truth(cases: list[Case]) -> None:
 
 @pytest.mark.timeout(1800)
 def test_twin_nears_its_ceiling(cases: list[Case]) -> None:
-    """The twin within 2 points of its ceiling (the recording replayed on the true plant's mean)
-    where that ceiling is below 92 %, else at 90 % at least."""
+    """The twin within 1 point of its ceiling (the recording replayed on the true plant's mean)
+    where that ceiling is below 91 %, else at 90 % at least (measured 2026-12-15: within 0.6 on
+    every seed, once identification's wearer followed the gyro-anchored angle; 0.9 before)."""
     for c in cases:
         for sig in ("motor_current", "motor_velocity"):
-            assert c.twin_fit[sig] >= min(90.0, c.ceiling_fit[sig] - 2.0), (sig, c.twin_fit, c.ceiling_fit)
+            assert c.twin_fit[sig] >= min(90.0, c.ceiling_fit[sig] - 1.0), (sig, c.twin_fit, c.ceiling_fit)
 
 
 @pytest.mark.timeout(1800)
 @pytest.mark.xfail(
-    reason="not met on 2 of 5 (measured 2026-12-15): current and velocity both reach 90 % on seeds 13, 14 and "
-    "15; seed 11's velocity is 89.7 % (its ceiling, the recording replayed on the true plant's mean, 90.6 %), "
-    "seed 12's current 89.7 % (ceiling 90.5 %). benchmarks/twin_gap.py: seed 12's training cycles drew sheath "
-    "bends whose exp(mu Theta) averages 3.8 % above the true mean, and the twin's transmission follows them "
-    "(with the true transmission: 90.2 %); on seed 11 the IMU's slow fusion error biases the fit (identified "
-    "on the true angle: 90.3 %). Every interval covers the truth in 5 of 5 but the load-cell filter's, 4 of 5",
+    reason="not met on 1 of 5 (measured 2026-12-15): current and velocity reach 90 % on seeds 11, 13, 14 and 15; "
+    "seed 12's current is 89.9 % (its ceiling, the recording replayed on the true plant's mean, 90.5 %). "
+    "benchmarks/twin_gap.py: seed 12's training cycles drew sheath bends whose exp(mu Theta) averages 3.8 % "
+    "above the true mean (the held-out cycles' 1.3 %), and the twin's transmission follows them (with the true "
+    "transmission: 90.4 %). No fit on the training cycles can know the held-out cycles' bends",
     strict=False,
 )
 def test_recovery_contract_in_full(cases: list[Case]) -> None:

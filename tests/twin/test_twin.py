@@ -295,3 +295,39 @@ def test_a_dropout_that_stopped_the_trial_is_held_not_fitted(tmp_path: Path) -> 
         res = identify([path], refine_nfev=0)
     assert all(np.isfinite(v) for v in res.lumped_values.values())
     assert res.plant_file.fit.twin["motor_velocity"] > res.plant_file.fit.nominal["motor_velocity"]
+
+
+def test_the_fits_follow_the_gyro_anchored_angle_and_the_held_out_replay_the_measured_one(trial4: Path) -> None:
+    """Identification's wearer follows the gyro-anchored angle (twin.motion), closer to /truth's
+    than the fused one; the fit it reports is the contract's replay, on the measured angle."""
+    from exo_cli.twin.motion import of_recording
+    from exo_cli.twin.replay import corrected_angle, fits
+
+    rec = load_recording(trial4)
+    a = of_recording(rec)
+    with h5py.File(trial4, "r") as f:
+        true = np.asarray(f["truth/trunk_angle"][()])
+    lag = int(round(load_protocol(PROTOCOL).sim_params["S1"].imu.latency_s * rec.rate_hz))
+    inside = rec.signals["cycle"][lag:] >= 0
+    err_fused = np.sqrt(np.mean((corrected_angle(rec)[lag:] - true[: rec.n - lag])[inside] ** 2))
+    err_gyro = np.sqrt(np.mean((a.angle_rad[lag:] - true[: rec.n - lag])[inside] ** 2))
+    assert a.used and err_gyro < 0.2 * err_fused
+    pf = identify([trial4], refine_nfev=0).plant_file
+    assert "gyro-anchored" in pf.notes
+    replayed = simulate(rec, [mean_plant(pf.sim_params())])[0]
+    assert fits(rec.signals, replayed.signals, pf.fit.cycles) == pytest.approx(pf.fit.twin)
+
+
+def test_a_trunk_velocity_that_is_not_the_angles_rate_keeps_the_fused_angle(trial4: Path, tmp_path: Path) -> None:
+    """A rate written in deg/s (a broken logger): the fits keep the fused angle, the plant file
+    and the progress say why, and the trial is still identified (its replay is not worth much:
+    the replayed controller's damping term takes the rate as recorded)."""
+    bad = tmp_path / "deg.h5"
+    bad.write_bytes(trial4.read_bytes())
+    with h5py.File(bad, "r+") as f:
+        f["signals/trunk_velocity"][...] = np.degrees(f["signals/trunk_velocity"][()])
+    said: list[str] = []
+    res = identify([bad], refine_nfev=0, progress=said.append)
+    assert any("follows the measured angle" in m and "trunk_velocity" in m for m in said)
+    assert "deg.h5: the measured angle" in res.plant_file.notes
+    assert all(np.isfinite(v) for v in res.lumped_values.values())
