@@ -1,6 +1,6 @@
 """What ``exo tune`` prints and writes: the design rule's gains, crossover and margins (on the
-designer's assumptions, or on a plant file's plant beside a protocol's own gains), a copy of the
-protocol with the new gains, the Bode figure."""
+designer's assumptions, or on a plant file's plant beside a protocol's own gains), the load-cell
+cross-check's bounds the twin supports, a copy of the protocol with both, the Bode figure."""
 
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ if TYPE_CHECKING:
     from exo_cli.control.loop_model import LoopModel
     from exo_cli.control.plant_tuning import PlantTuning
     from exo_cli.protocol.load import Protocol
-    from exo_cli.protocol.schema import PidConfig
+    from exo_cli.protocol.schema import PidConfig, SafetyConfig
+    from exo_cli.twin.cross_check import CrossCheckBounds
 
 TWO_PI = 2 * math.pi
 
@@ -150,8 +151,25 @@ def nominal_lines() -> list[str]:
     ]
 
 
-def write_tuned_protocol(protocol: Protocol, t: PlantTuning, out: Path, *, force: bool) -> Path:
-    """``protocol``'s text with the tuned gains and a comment line saying where they come from."""
+def cross_check_lines(b: CrossCheckBounds | None, safety: SafetyConfig) -> list[str]:
+    """The cross-check's bounds from the twin beside the protocol's."""
+    if b is None:
+        return [
+            "  load-cell cross-check: the plant file does not tell both transmissions with an interval; the "
+            "protocol's bounds are kept"
+        ]
+    return [
+        "  load-cell cross-check (exo_cli/twin/cross_check.py): current-implied force per N at the load cell "
+        f"{b.gain_min:.3f}-{b.gain_max:.3f} (the transmissions' intervals x the per-cycle bend spread "
+        f"{b.spread:.3f}); protocol's {safety.force_current_gain_min:.3f}-{safety.force_current_gain_max:.3f}"
+    ]
+
+
+def write_tuned_protocol(
+    protocol: Protocol, t: PlantTuning, out: Path, *, force: bool, cross_check: CrossCheckBounds | None = None
+) -> Path:
+    """``protocol``'s text with the tuned gains (and ``cross_check``'s bounds in ``[safety]``),
+    each with a comment line saying where they come from."""
     import hashlib
 
     from exo_cli.protocol.gains import write_protocol_with_gains
@@ -171,7 +189,19 @@ def write_tuned_protocol(protocol: Protocol, t: PlantTuning, out: Path, *, force
     gains = {"kp_rad_s_per_n": g.kp_rad_s_per_n, "ki_rad_s2_per_n": g.ki_rad_s2_per_n}
     if g.kd_rad_per_n or "kd_rad_per_n" in protocol.text:
         gains["kd_rad_per_n"] = g.kd_rad_per_n
-    return write_protocol_with_gains(protocol, gains, out, force=force, note=note)
+    safety_note = (
+        f"exo tune --plant-params {t.plant_path.name} (sha256 {sha}...): the load-cell cross-check narrowed to "
+        "the twin's transmissions (exo_cli/twin/cross_check.py)"
+    )
+    return write_protocol_with_gains(
+        protocol,
+        gains,
+        out,
+        force=force,
+        note=note,
+        safety=cross_check.safety_values() if cross_check is not None else None,
+        safety_note=safety_note,
+    )
 
 
 def tune_command(
@@ -207,9 +237,17 @@ def tune_command(
     t = tune_on_plant(params, plant_params, rate, operating_force_n, pid, interval=interval)
     for line in plant_lines(t):
         typer.echo(line)
+    bounds = None
+    if protocol is not None:
+        from exo_cli.twin.cross_check import cross_check_bounds
+
+        bounds = cross_check_bounds(pf, protocol.body.safety)
+        for line in cross_check_lines(bounds, protocol.body.safety):
+            typer.echo(line)
     if out is not None and protocol is not None:
-        write_tuned_protocol(protocol, t, out, force=force)
-        typer.echo(f"wrote {out} ({protocol.path} with the tuned [controller.pid] gains)")
+        write_tuned_protocol(protocol, t, out, force=force, cross_check=bounds)
+        what = "gains and the twin's [safety] cross-check bounds" if bounds is not None else "gains"
+        typer.echo(f"wrote {out} ({protocol.path} with the tuned [controller.pid] {what})")
     if figures is not None:
         draw_bode(figures, t, force=force)
 

@@ -51,5 +51,5 @@ def test_a_gain_in_another_table_is_left_alone() -> None:
     ],
 )
 def test_a_layout_it_cannot_edit_is_one_sentence(text: str) -> None:
-    with pytest.raises(ConfigError, match=r"^x\.toml: .*set (them|the gains) by hand\.$"):
+    with pytest.raises(ConfigError, match=r"^x\.toml: .*set (them|the values) by hand\.$"):
         set_pid_gains(text, {"kp_rad_s_per_n": 2.0}, source="x.toml")
