@@ -99,7 +99,11 @@ def anchored_angle(angle_rad: np.ndarray, rate_rad_s: np.ndarray, cycle: np.ndar
 
 
 def of_recording(rec: Recording) -> AnchoredAngle:
-    """:func:`anchored_angle` of a recording: its tare-corrected fused angle and its gyro rate."""
+    """:func:`anchored_angle` of a recording: its tare-corrected fused angle and its gyro rate,
+    over its complete cycles (an aborted trial's last cycle ends mid-stoop, not upright: it keeps
+    the fused angle)."""
     from exo_cli.twin.replay import corrected_angle
 
-    return anchored_angle(corrected_angle(rec), rec.signals["trunk_velocity"], rec.signals["cycle"], rec.rate_hz)
+    cycle = np.asarray(rec.signals["cycle"])
+    whole = np.where(np.isin(cycle, rec.complete_cycles()), cycle, -1)
+    return anchored_angle(corrected_angle(rec), rec.signals["trunk_velocity"], whole, rec.rate_hz)

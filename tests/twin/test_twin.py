@@ -331,3 +331,18 @@ def test_a_trunk_velocity_that_is_not_the_angles_rate_keeps_the_fused_angle(tria
     assert any("follows the measured angle" in m and "trunk_velocity" in m for m in said)
     assert "deg.h5: the measured angle" in res.plant_file.notes
     assert all(np.isfinite(v) for v in res.lumped_values.values())
+
+
+def test_an_aborted_trials_last_cycle_keeps_the_fused_angle(tmp_path: Path) -> None:
+    """The safety stop ends the fifth cycle mid-stoop, not upright: no anchor there, so that cycle
+    keeps the fused angle, and the four complete ones are anchored."""
+    from exo_cli.twin.motion import of_recording
+    from exo_cli.twin.replay import corrected_angle
+
+    rec = load_recording(_trial(tmp_path, 6, (SimFault("force-spike", at_s=38.0, value=400.0),)))
+    a = of_recording(rec)
+    cyc = rec.signals["cycle"]
+    last = cyc == 4
+    assert a.used and a.anchors == 5 and last.any()
+    np.testing.assert_array_equal(a.angle_rad[last][1:], corrected_angle(rec)[last][1:])
+    assert not np.array_equal(a.angle_rad[cyc == 3], corrected_angle(rec)[cyc == 3])
