@@ -10,7 +10,9 @@ to the true values (what that group's error costs), and of the true plant with o
 the twin's.
 
 Prints figures; it is not a test. Usage:
-``python benchmarks/bench_recovery.py [--seeds 11 12 13 14 15] [--swap]``.
+``python benchmarks/bench_recovery.py [--seeds 11 12 13 14 15] [--cycles 10] [--swap]``
+(``--cycles``: a longer trial, so more training and held-out cycles, whose sheath bends
+average closer to the plant's mean; the issue's draw is 10).
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ def row(label: str, f: dict[str, float]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, nargs="+", default=[11, 12, 13, 14, 15])
+    ap.add_argument("--cycles", type=int, default=10, help="cycles per recorded trial (the issue: 10)")
     ap.add_argument("--swap", action="store_true", help="diagnose: swap each parameter group true <-> twin")
     args = ap.parse_args()
     from exo_cli.twin.recovery import run_case
@@ -79,9 +82,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         for seed in args.seeds:
             t0 = time.perf_counter()
-            c = run_case(protocol, Path(d) / f"p{seed}", seed)
+            c = run_case(protocol, Path(d) / f"p{seed}", seed, cycles=args.cycles)
             cases.append(c)
-            print(f"== seed {seed}  (identify {c.wall_s:.1f} s, case {time.perf_counter() - t0:.1f} s)")
+            case_s = time.perf_counter() - t0
+            print(f"== seed {seed}, {args.cycles} cycles  (identify {c.wall_s:.1f} s, case {case_s:.1f} s)")
             print("  fit % on the held-out cycles, twin / ceiling / nominal:")
             for s in SIGNALS:
                 print(f"    {SHORT[s]:>9}: {c.twin_fit[s]:5.1f} / {c.ceiling_fit[s]:5.1f} / {c.nominal_fit[s]:5.1f}")
@@ -95,7 +99,7 @@ def main() -> None:
                     print(f"    {mark} {k:36s} {v:12.5g} [{lo:12.5g}, {hi:12.5g}]  true {c.truth[k]:12.5g}")
             if args.swap:
                 rec = load_recording(c.path)
-                hold = list(range(max(rec.complete_cycles()) - 2, max(rec.complete_cycles()) + 1))
+                hold = c.held_out
                 twin, true = mean_plant(c.twin_params), mean_plant(c.true_params)
                 labels = ["twin", "ceiling"]
                 cands = [twin, true]

@@ -103,6 +103,8 @@ class Case:
     path: Path
     true_params: SimParams
     twin_params: SimParams
+    #: the cycles the fits are measured on (identification's held-out cycles)
+    held_out: list[int]
 
 
 def run_case(protocol_path: Path, out: Path, seed: int, *, cycles: int = 10, refine_nfev: int = 6) -> Case:
@@ -159,4 +161,5 @@ def run_case(protocol_path: Path, out: Path, seed: int, *, cycles: int = 10, ref
         path=path,
         true_params=true,
         twin_params=twin_params,
+        held_out=hold,
     )
