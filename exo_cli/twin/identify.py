@@ -20,7 +20,8 @@ never the plant values of ``config_json``). Two stages, both on the training cyc
 2. a simulation-based refinement (``scipy.optimize.least_squares``) of the parameters the
    replay is most sensitive to, every Jacobian evaluated as one batch of the simulated plant
    replaying the recorded motion (:func:`exo_cli.twin.replay.simulate`); its interval is the
-   cluster-robust (cycles as clusters) covariance of the fit.
+   cluster-robust (cycles as clusters) covariance of the fit, with how far the values held
+   nominal (``HELD``), each at either end of its range, move the fit.
 
 Every fit lets the simulated wearer follow the gyro-anchored trunk angle (:mod:`exo_cli.twin.motion`:
 the IMU's fused angle has a slow dynamic error in the stoop's own band, which biased the fits);
@@ -876,9 +877,15 @@ REFINE = (
     "c0_m",
     "cable_stiffness_n_per_m",
 )
-#: held around the refinement: their spread (log scale, one SD) is propagated into the refined
-#: values' intervals
-NUISANCE = {k: math.log(hi / lo) / 4.0 for k, (_, (lo, hi)) in HELD.items()}
+#: held around the refinement: each is set to the two ends of design/plant.md's range (as log
+#: factors of its nominal value), and how far that moves the refined values is added to their
+#: intervals. The ends, not a slope at nominal: the viscous friction's range (1e-4 to 1e-3
+#: N m s/rad) reaches 3.3 x its nominal, where a slope at nominal on the log scale says half the
+#: move, and the Coulomb friction, which takes up what the held viscous friction leaves, fell
+#: outside its interval on 6 of 20 plants drawn across the ranges, every time a plant with
+#: 2-3 x the nominal viscous friction (benchmarks/bench_recovery.py --seeds 30 ... 49, 2026-12-15)
+NUISANCE = {k: (math.log(lo / nom), math.log(hi / nom)) for k, (nom, (lo, hi)) in HELD.items()}
+_HELD_NOTE = "the held IMU latency, viscous friction and current loop at the ends of their ranges"
 #: refined on a linear scale (x = value / scale; the others on a log scale): they may be negative
 _LINEAR = {"c0_m": 1e-3}
 #: the refinement's bounds, as a factor either side of the start (3 unless given): the Coulomb
@@ -1035,17 +1042,26 @@ def refine(
     hi = x0 + width
     r = least_squares(fun, x0, jac=jac, bounds=(lo, hi), max_nfev=max_nfev, x_scale=1.0, diff_step=step)
     x = r.x
-    # the Jacobian and the nuisances' columns in one batch (and one more for any taken backward)
-    xn = np.concatenate([x, np.zeros(len(nuis_keys))])
-    J_all = columns(xn)
-    J, Jn = J_all[:, : len(x)], J_all[:, len(x) :]
+    # the Jacobian, and the residuals with each nuisance at either end of its range (NUISANCE), in
+    # one batch (and one more for any difference taken backward)
+    zeros = np.zeros(len(nuis_keys))
+    xn = np.concatenate([x, zeros])
+    ends = [xn + e * np.eye(len(xn))[len(x) + j] for j, k in enumerate(nuis_keys) for e in NUISANCE[k]]
+    run([*jac_points(xn)[: len(x) + 1], *ends])
+
+    def run_nominal(xs: list[np.ndarray]) -> list[np.ndarray]:
+        return run([np.concatenate([v, zeros]) for v in xs])
+
+    J = difference_columns(run_nominal, x, step, lambda p: np.concatenate([p, zeros]).tobytes() in stopped)
     res = run([xn])[0]
     jtj_inv, cov, n_cl = _cluster_robust(J, res, np.concatenate(clusters))
-    # what the nuisances, if off by their spread, would move the fit by (linearised)
-    G = jtj_inv @ J.T @ Jn
-    sd = np.array([NUISANCE[k] for k in nuis_keys])
-    cov_n = G @ np.diag(sd**2) @ G.T
-    half = np.sqrt(_t95(n_cl) ** 2 * np.maximum(np.diag(cov), 0.0) + 1.96**2 * np.maximum(np.diag(cov_n), 0.0))
+    # how far each nuisance at either end of its range moves the fit (a Gauss-Newton step from
+    # the fit with the nuisance there): the larger of the two ends, per nuisance (n_nuis x n)
+    moves = jtj_inv @ J.T @ np.array([r_ - res for r_ in run(ends)]).T
+    # an end whose replay the supervisor stopped is not a plant the recording came from
+    moves[:, [e.tobytes() in stopped for e in ends]] = 0.0
+    shift = np.max(np.abs(moves).reshape(len(x), len(nuis_keys), 2), axis=2).T
+    half = np.sqrt(_t95(n_cl) ** 2 * np.maximum(np.diag(cov), 0.0) + np.sum(shift**2, axis=0))
     values = {k: from_x(k, float(x[i])) for i, k in enumerate(names)}
     # a parameter the data do not tell (a Jacobian column near zero) gets an unbounded interval:
     # capped where exp still holds it (it reads as not told)
@@ -1056,7 +1072,7 @@ def refine(
     half = np.maximum(half, np.array([0.0 if k in _LINEAR else math.log1p(_REFINED_FLOOR) for k in names]))
     ci = {k: (from_x(k, float(x[i] - half[i])), from_x(k, float(x[i] + half[i]))) for i, k in enumerate(names)}
     # the series stiffness (what the data tell best) by the delta method from the interface and
-    # the cable, the nuisances' spread included
+    # the cable, the nuisances' moves included
     stiff = ("k_low_scaled_n_per_m", "stiffening_scaled_per_m", "cable_stiffness_n_per_m")
     if all(k in names for k in stiff):
         ia, ib, ik = (names.index(k) for k in stiff)
@@ -1071,8 +1087,8 @@ def refine(
                 e = np.zeros(len(x))
                 e[i] = h
                 gx[i] = (series(x + e, f_) - series(x - e, f_)) / (2 * h)
-            g_n = gx @ G
-            var = _t95(n_cl) ** 2 * float(gx @ cov @ gx) + 1.96**2 * float(g_n @ np.diag(sd**2) @ g_n)
+            g_n = np.max(np.abs(gx @ moves).reshape(len(nuis_keys), 2), axis=1)
+            var = _t95(n_cl) ** 2 * float(gx @ cov @ gx) + float(np.sum(g_n**2))
             v = series(x, f_)
             name = f"series_stiffness_{int(f_)}n"
             values[name] = v
@@ -1286,13 +1302,16 @@ def identify(
             est[k] = values[k]
             ci[k] = rci[k]
             method[k] = (
-                method.get(k, "") + "; " if k in method else ""
-            ) + "simulation least squares (cluster-robust, with the IMU latency's spread)"
+                (method.get(k, "") + "; " if k in method else "")
+                + "simulation least squares (cluster-robust, with "
+                + _HELD_NOTE
+                + ")"
+            )
             if k in ("damping_n_s_per_m", "slip_m"):
-                method[k] = "simulation least squares on the training cycles (cluster-robust interval)"
+                method[k] = "simulation least squares on the training cycles (cluster-robust, with " + _HELD_NOTE + ")"
         for f_ in SERIES_AT_N:
             method[f"series_stiffness_{int(f_)}n"] = (
-                "from the refined interface and cable stiffness (delta method, the IMU latency's spread included)"
+                "from the refined interface and cable stiffness (delta method, with " + _HELD_NOTE + ")"
             )
 
     if closed and refine_nfev > 0:

@@ -346,3 +346,27 @@ def test_an_aborted_trials_last_cycle_keeps_the_fused_angle(tmp_path: Path) -> N
     assert a.used and a.anchors == 5 and last.any()
     np.testing.assert_array_equal(a.angle_rad[last][1:], corrected_angle(rec)[last][1:])
     assert not np.array_equal(a.angle_rad[cyc == 3], corrected_angle(rec)[cyc == 3])
+
+
+def test_the_held_viscous_frictions_range_is_in_the_refined_intervals(tmp_path: Path) -> None:
+    """Identification holds the motor's viscous friction at nominal (identify.HELD) and adds to
+    the refined values' intervals how far either end of its range moves them. A plant with 2.3 x
+    the nominal viscous friction: the Coulomb friction, which takes up the rest, comes out high
+    (0.0230 N m against 0.0200), and its interval holds the truth. With the former slope at
+    nominal, on the log scale, it was [0.0205, 0.0259]: the truth outside."""
+    key = "subjects.*.plant.motor.viscous_nm_s_per_rad"
+    proto = load_protocol(PROTOCOL, {key: 7e-4})
+    path = run_session(proto, [proto.subject("S1")], SessionOptions(cycles=5, out=tmp_path, seed=2)).outcomes[0].path
+    strip(path)
+    pf = identify([path]).plant_file
+    true = proto.sim_params["S1"]
+    assert true.motor.viscous_nm_s_per_rad == pytest.approx(7e-4)
+    c = pf.identifiable()["motor.coulomb_nm"]
+    assert c.ci95_low is not None and c.ci95_high is not None
+    assert c.estimate > 1.1 * true.motor.coulomb_nm  # the bias the interval must hold
+    assert c.ci95_low <= true.motor.coulomb_nm <= c.ci95_high, (c.estimate, c.ci95_low, c.ci95_high)
+    truth = true_lumped(true)
+    for k in ("transmission_in", "transmission_out"):
+        v = pf.lumped[k]
+        assert v.ci95_low is not None and v.ci95_high is not None
+        assert v.ci95_low <= truth[k] <= v.ci95_high, (k, v)
