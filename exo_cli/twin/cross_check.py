@@ -26,6 +26,7 @@ import math
 from dataclasses import dataclass
 
 from exo_cli.plant.sim.params import SimParams
+from exo_cli.protocol.gains import CROSS_CHECK_KEYS
 from exo_cli.protocol.schema import SafetyConfig
 from exo_cli.twin.plantfile import PlantFile
 
@@ -42,13 +43,8 @@ class CrossCheckBounds:
     spread: float
 
     def safety_values(self) -> dict[str, float]:
-        """The ``[safety]`` keys and values."""
-        return {
-            "force_current_gain_max": self.gain_max,
-            "force_current_gain_min": self.gain_min,
-            "force_current_ratio_min": self.ratio_min,
-            "force_current_ratio_max": self.ratio_max,
-        }
+        """The ``[safety]`` keys (``protocol.gains.CROSS_CHECK_KEYS``) and values."""
+        return {k: getattr(self, k.removeprefix("force_current_")) for k in CROSS_CHECK_KEYS}
 
 
 def cross_check_bounds(pf: PlantFile, safety: SafetyConfig) -> CrossCheckBounds | None:

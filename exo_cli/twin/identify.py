@@ -997,7 +997,8 @@ def refine(
     nuis_keys = tuple(NUISANCE)
 
     def run(xs: list[np.ndarray]) -> list[np.ndarray]:
-        """Residuals at each x; an x longer than ``names`` carries log-factors of the nuisances."""
+        """Residuals at each x; an x longer than ``names`` carries log-factors of the nuisances
+        (a shorter one runs them at nominal, as an x with zero factors would)."""
         todo = [x for x in xs if x.tobytes() not in cache]
         if todo:
             evals[0] += 1
@@ -1007,8 +1008,7 @@ def refine(
                 if "c0_m" in names and "slack_m" in start:
                     d["slack_m"] = start["slack_m"] + d["c0_m"] - start["c0_m"]
                 for j, k in enumerate(nuis_keys):
-                    if len(x) > len(names):
-                        d[k] = HELD[k][0] * math.exp(float(x[len(names) + j]))
+                    d[k] = HELD[k][0] * (math.exp(float(x[len(names) + j])) if len(x) > len(names) else 1.0)
                 cands.append(params_of(d))
             per_file = []
             for rec, end, mask, sc in zip(recs, horizon, masks, scales, strict=True):
@@ -1042,18 +1042,12 @@ def refine(
     hi = x0 + width
     r = least_squares(fun, x0, jac=jac, bounds=(lo, hi), max_nfev=max_nfev, x_scale=1.0, diff_step=step)
     x = r.x
-    # the Jacobian, and the residuals with each nuisance at either end of its range (NUISANCE), in
-    # one batch (and one more for any difference taken backward)
-    zeros = np.zeros(len(nuis_keys))
-    xn = np.concatenate([x, zeros])
-    ends = [xn + e * np.eye(len(xn))[len(x) + j] for j, k in enumerate(nuis_keys) for e in NUISANCE[k]]
-    run([*jac_points(xn)[: len(x) + 1], *ends])
-
-    def run_nominal(xs: list[np.ndarray]) -> list[np.ndarray]:
-        return run([np.concatenate([v, zeros]) for v in xs])
-
-    J = difference_columns(run_nominal, x, step, lambda p: np.concatenate([p, zeros]).tobytes() in stopped)
-    res = run([xn])[0]
+    # the Jacobian at the fit (its points already run by the last step of least squares), then
+    # the residuals with each nuisance at either end of its range (NUISANCE), in one batch
+    J = columns(x)
+    res = run([x])[0]
+    eye = np.eye(len(nuis_keys))
+    ends = [np.concatenate([x, e * eye[j]]) for j, k in enumerate(nuis_keys) for e in NUISANCE[k]]
     jtj_inv, cov, n_cl = _cluster_robust(J, res, np.concatenate(clusters))
     # how far each nuisance at either end of its range moves the fit (a Gauss-Newton step from
     # the fit with the nuisance there): the larger of the two ends, per nuisance (n_nuis x n)
