@@ -844,7 +844,7 @@ def _copy_group(src: h5py.Group, dst: h5py.Group, storage: Storage) -> None:
             continue
         if not isinstance(obj, h5py.Dataset):
             continue
-        if obj.chunks is None or obj.ndim != 1:
+        if obj.chunks is None or obj.ndim == 0:  # chunked N-D (/streams/<name>/data): by rows
             ds = dst.create_dataset(name, data=obj[()], dtype=obj.dtype)
             _copy_attrs(obj, ds)
             continue
@@ -893,7 +893,7 @@ def _check_group(a: h5py.Group, b: h5py.Group) -> None:
             continue
         if not isinstance(y, h5py.Dataset) or x.shape != y.shape or x.dtype != y.dtype:
             raise OSError(f"the compressed copy of {x.name} has another shape or type")
-        step = int(x.chunks[0]) * _COPY_CHUNKS if x.chunks and x.ndim == 1 else max(1, int(x.shape[0]) if x.ndim else 1)
+        step = int(x.chunks[0]) * _COPY_CHUNKS if x.chunks and x.ndim >= 1 else max(1, int(x.shape[0]) if x.ndim else 1)
         if x.ndim == 0:
             ok = _same(x[()], y[()])
         else:
