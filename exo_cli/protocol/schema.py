@@ -11,6 +11,7 @@ one exception: this schema keeps them as tables, since their keys are the simula
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -435,17 +436,67 @@ class Subject:
             raise ConfigError(f"id must be a non-empty name of letters, digits, - or _, not {self.id!r}")
 
 
+#: what a protocol is for: ``trial`` (stoop cycles or a bench excitation, the drive assists) or
+#: ``mvc`` (maximal voluntary contractions for EMG normalisation, design/emg.md: the drive is never
+#: enabled, the device must not move; the runner enforces it)
+ProtocolKind = Literal["trial", "mvc"]
+EMG_SIDES: tuple[str, ...] = ("left", "right")
+#: a vertebral level: C1-C7, T1-T12, L1-L5, S1-S5 (design/emg.md: "level (vertebra, e.g. L1, L3)")
+_LEVEL = re.compile(r"^(C[1-7]|T([1-9]|1[0-2])|L[1-5]|S[1-5])$")
+
+
+@dataclass(frozen=True)
+class EmgChannel:
+    """One surface-EMG channel of the montage (design/emg.md "Montage"). The label names the
+    stream's channel; data carry the labels, never a person's name."""
+
+    label: str = param("", "channel label, unique in the montage (e.g. LT_L1_L)")
+    muscle: str = param("", "muscle under the electrodes (e.g. longissimus thoracis, iliocostalis lumborum)")
+    side: Literal["left", "right"] = param("left", "body side")
+    level: str = param("", "vertebral level of the electrodes (e.g. L1, L3)")
+    placement: str = param("", "placement text (SENIAM wording or the lab's)")
+
+    def __post_init__(self) -> None:
+        if not self.label or not all(c.isalnum() or c in "-_" for c in self.label):
+            raise ConfigError(f"label must be a non-empty name of letters, digits, - or _, not {self.label!r}")
+        if not self.muscle.strip():
+            raise ConfigError(f"muscle of channel {self.label!r} is missing")
+        if not _LEVEL.match(self.level):
+            raise ConfigError(
+                f"level of channel {self.label!r} must be a vertebra (C1-C7, T1-T12, L1-L5, S1-S5), not {self.level!r}"
+            )
+
+
+@dataclass(frozen=True)
+class EmgConfig:
+    """The surface-EMG montage (design/emg.md): one table per channel under ``[[emg.channels]]``."""
+
+    channels: tuple[EmgChannel, ...] = param((), "the montage's channels")
+
+    def __post_init__(self) -> None:
+        labels = [c.label for c in self.channels]
+        dup = sorted({x for x in labels if labels.count(x) > 1})
+        if dup:
+            raise ConfigError(f"emg.channels has duplicate label {dup[0]!r}: each channel needs its own label")
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        return tuple(c.label for c in self.channels)
+
+
 @dataclass(frozen=True)
 class ProtocolBody:
     """The TOML file, key by key."""
 
     name: str = param("", "protocol name")
     description: str = param("", "free text")
+    kind: ProtocolKind = param("trial", "trial: the drive assists; mvc: EMG reference efforts, drive never enabled")
     load_kg: float = param(15.0, "[P] Sec. VI: 15 kg", unit="kg", ge=0, le=100)
     timing: TimingConfig = field(default_factory=TimingConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     stream: StreamConfig = field(default_factory=StreamConfig)
+    emg: EmgConfig = field(default_factory=EmgConfig)
     plant: dict[str, Any] = param({}, "simulated plant parameters (exo_cli.plant.sim.params)")
     subjects: tuple[Subject, ...] = param((), "the subjects")
 
@@ -465,6 +516,11 @@ class ProtocolBody:
                 "supervisor cannot tell a cable held at the minimum tension from a slack one"
             )
         check_reference_limits(self)
+        if self.kind == "mvc":
+            if not self.emg.channels:
+                raise ConfigError('kind = "mvc" needs an [emg] montage: an MVC trial records the EMG reference')
+            if self.controller.reference.kind != "impedance":
+                raise ConfigError('kind = "mvc" takes no bench reference: the drive is never enabled')
 
 
 def check_reference_limits(body: ProtocolBody) -> None:
@@ -509,7 +565,8 @@ def check_reference_limits(body: ProtocolBody) -> None:
 
 
 def _standing_subjects(body: ProtocolBody, data: dict[str, Any], source: str) -> ProtocolBody:
-    """A bench reference is prescribed with the wearer standing still: every subject's motion
+    """A bench reference is prescribed with the wearer standing still, and an MVC trial's efforts
+    move no joint (the simulated wearer stands still): every subject's motion
     becomes ``kind = "stand"``; one that asks for stoop cycles is refused."""
     from dataclasses import replace
 
@@ -517,9 +574,14 @@ def _standing_subjects(body: ProtocolBody, data: dict[str, Any], source: str) ->
     for i, table in enumerate(tables):
         motion = table.get("motion") if isinstance(table, dict) else None
         if isinstance(motion, dict) and motion.get("kind", "stand") != "stand":
+            why = (
+                'kind = "mvc": the efforts are prone and isometric, the device never moves'
+                if body.kind == "mvc"
+                else f'controller.reference.kind = "{body.controller.reference.kind}"'
+            )
             raise ConfigError(
-                f'{source}: subjects[{i}].motion.kind must be "stand" with a bench reference '
-                f'(controller.reference.kind = "{body.controller.reference.kind}"): the wearer stands still.'
+                f'{source}: subjects[{i}].motion.kind must be "stand" with a bench reference or an MVC protocol '
+                f"({why}): the wearer stands still."
             )
     subjects = tuple(replace(s, motion=replace(s.motion, kind="stand")) for s in body.subjects)
     return replace(body, subjects=subjects)
@@ -533,6 +595,6 @@ def protocol_body(data: dict[str, Any], source: str) -> ProtocolBody:
     where a protocol is loaded (:mod:`exo_cli.protocol.load`).
     """
     body = from_mapping(ProtocolBody, data, source=source)
-    if body.controller.reference.kind in BENCH_KINDS:
+    if body.controller.reference.kind in BENCH_KINDS or body.kind == "mvc":
         body = _standing_subjects(body, data, source)
     return body
