@@ -18,9 +18,11 @@ _MODULES = (
     "sweep_cmd",
     "import_cmd",
     "export_cmd",
+    "attach_cmd",
     "identify_cmd",
     "replay_cmd",
     "watch_cmd",
+    "study_cmd",
 )
 
 

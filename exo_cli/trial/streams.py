@@ -190,9 +190,20 @@ class StreamAppender:
 
     @classmethod
     def create(
-        cls, f: h5py.File | h5py.Group, meta: StreamMeta, *, room: RoomFn | None = None, chunk_rows: int = CHUNK_ROWS
+        cls,
+        f: h5py.File | h5py.Group,
+        meta: StreamMeta,
+        *,
+        room: RoomFn | None = None,
+        chunk_rows: int = CHUNK_ROWS,
+        compressed: bool = False,
     ) -> StreamAppender:
-        """A new, empty group ``/streams/<meta.name>``; refused if it exists."""
+        """A new, empty group ``/streams/<meta.name>``; refused if it exists. ``compressed``: with
+        the closed file's filters from the start (a file written whole, not while a trial runs)."""
+        from exo_cli.trial.writer import STORAGE
+
+        filters = STORAGE.filters() if compressed else {}
+        filters_text = f"{STORAGE.closed_filters}; exact" if compressed else _RUNNING
         parent = f.require_group(GROUP)
         if "description" not in parent.attrs:
             parent.attrs["description"] = "external streams recorded with the trial (design/emg.md)"
@@ -232,10 +243,10 @@ class StreamAppender:
                 ),
             )
             for name, shape, maxshape, dtype, chunks, unit, text in specs:
-                ds = grp.create_dataset(name, shape=shape, maxshape=maxshape, dtype=dtype, chunks=chunks)
+                ds = grp.create_dataset(name, shape=shape, maxshape=maxshape, dtype=dtype, chunks=chunks, **filters)
                 ds.attrs["unit"] = unit
                 ds.attrs["description"] = text
-                ds.attrs["filters"] = _RUNNING
+                ds.attrs["filters"] = filters_text
             for key, value in meta.attrs().items():
                 grp.attrs[key] = value
             grp.attrs["gaps"] = 0
@@ -304,11 +315,13 @@ def write_stream(
     samples_expected: int | None = None,
     extra_attrs: dict[str, Any] | None = None,
     chunk_rows: int = CHUNK_ROWS,
+    compressed: bool = False,
 ) -> h5py.Group:
     """Write a whole stream as ``/streams/<meta.name>`` of the open file ``f`` (refused if it
-    exists). ``samples_expected`` defaults to rate x the stamps' span + 1 (0 if irregular)."""
+    exists). ``samples_expected`` defaults to rate x the stamps' span + 1 (0 if irregular).
+    ``compressed``: shuffle + deflate now (a closed file; a running one is compressed on close)."""
     d, tl, tt = _as_block(meta, data, time_lsl, time)
-    app = StreamAppender.create(f, meta, chunk_rows=max(1, min(chunk_rows, max(tl.size, 1))))
+    app = StreamAppender.create(f, meta, chunk_rows=max(1, min(chunk_rows, max(tl.size, 1))), compressed=compressed)
     app.append(d, tl, tt)
     app.add_offsets(clock_offsets)
     if samples_expected is None:
