@@ -1,0 +1,3 @@
+"""Studies (design/study.md): subjects x conditions in a counterbalanced plan, run trial by
+trial into a BIDS-inspired folder whose files are the truth, and analysed as a whole with
+repeated-measures statistics. Subjects are codes, never names."""
