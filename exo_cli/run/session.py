@@ -100,6 +100,10 @@ class SessionOptions:
     #: tells the subject each cue of the protocol on a real-time run (the rig), from a thread of
     #: its own (exo_cli.run.cues.CueSpeaker); None: no cues
     cue: CueFn | None = None
+    #: exo study: extra root attributes of every file (study, condition, run) and the files'
+    #: names, one per subject, instead of :func:`trial_filename`'s
+    root_attrs: dict[str, Any] = field(default_factory=dict)
+    filenames: Sequence[str] | None = None
 
 
 @dataclass
@@ -234,6 +238,8 @@ def run_session(
         raise ValueError("one plant per subject")
     out = Path(opts.out)
     paths = [out / trial_filename(protocol, s, mode, opts.seed, plant.kind) for s in subjects]
+    if opts.filenames is not None:
+        paths = [out / name for name in opts.filenames]
     if not opts.force:
         for p in paths:
             if p.exists():
@@ -293,6 +299,7 @@ def _run(
             attrs = trial_attrs(
                 protocol, s, plant, b, opts.seed, created, config_json(protocol, s, desc, b, opts.seed, extra)
             )
+            attrs.update(opts.root_attrs)
             writers.append(
                 TrialWriter(
                     p, attrs, truth="truth" in groups, timing="timing" in groups, overwrite=opts.force, fsync=opts.fsync
