@@ -23,7 +23,7 @@ from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -35,7 +35,7 @@ from exo_cli.plant.base import Plant
 from exo_cli.plant.sim.faults import SimFault
 from exo_cli.plant.sim.plant import SimElement, SimPlant
 from exo_cli.protocol.load import Protocol
-from exo_cli.protocol.schema import Subject
+from exo_cli.protocol.schema import ProtocolBody, SafetyConfig, Subject
 from exo_cli.run.clock import PacedSimClock, RealTimeClock, SimClock
 from exo_cli.run.cues import CueFn, CueSpeaker
 from exo_cli.run.loop import ControlLoop, LoopResult, ProgressFn, warm_up
@@ -51,6 +51,10 @@ from exo_cli.trial.writer import (
     is_disk_full,
 )
 from exo_cli.trial.writer_process import ProcessWriter
+
+if TYPE_CHECKING:
+    from exo_cli.stream.clock import TimeBase
+    from exo_cli.stream.lsl import LiveSetup
 
 #: exit status of a trial whose files could not be written (a full disk, a failed writer): the
 #: motor was stopped first and each file closed ``aborted`` (README, ``exo run-trial --help``)
@@ -276,21 +280,80 @@ def _run(
     on_event: Callable[[int | None, float, int, str, str], None] | None,
     extra_config: dict[str, Any] | None,
 ) -> SessionResult:
+    """The session's steps, in order: controller and supervisor, the shared ring, one open file
+    per subject, the LSL outlet, the writer, the clock, the loop; then each file's status and
+    the write failures, each said in one sentence."""
     body = protocol.body
-    mode = body.controller.mode
     timing = body.timing
     warm_up()
-    safety = plant.safety_limits(body.safety)  # the rig: the stricter of protocol and rig file
-    controller = Controller([body.controller] * len(subjects), [safety] * len(subjects), timing.rate_hz)
-    supervisor = sup.Supervisor(
-        [safety] * len(subjects), timing.rate_hz, [body.controller.transmission] * len(subjects)
-    )
-    groups = ["signals"] + (["truth"] if plant.kind == "sim" else []) + (["timing"] if plant.kind == "rig" else [])
-    if opts.writer not in ("auto", "thread", "process"):
-        raise ValueError(f"unknown writer {opts.writer!r}")
-    in_process = opts.writer == "process" or (opts.writer == "auto" and plant.kind == "rig")
+    safety, controller, supervisor = _control(body, plant, len(subjects))
+    groups = _groups(plant)
+    in_process = _writer_in_process(opts, plant)
     buffer = SampleBuffer.allocate(len(subjects), min(timing.n_ticks, RING_ROWS), groups, shared=in_process)
     created = now_utc()
+    writers = _open_writers(protocol, subjects, opts, plant, paths, groups, created, extra_config)
+    live = _live(protocol, subjects, opts, plant, paths, created, safety)
+    bg = _background_writer(writers, buffer, opts, live, in_process)
+    clock = _clock(plant, opts, timing.rate_hz, live.timebase)
+    speaker = CueSpeaker(timing, opts.cue) if opts.cue is not None and clock.realtime else None
+    loop = ControlLoop(
+        plant,
+        controller,
+        supervisor,
+        timing,
+        buffer,
+        writer=bg,
+        clock=clock,
+        stop_hold_s=safety.stop_hold_s,
+        progress=progress,
+        on_event=on_event,
+        cues=speaker,
+    )
+    _start_writer(bg, live, clock, len(paths))
+    result = _run_loop(loop, bg, len(writers), buffer, timing.rate_hz, speaker)
+    statuses = _close_groups(bg, result, timing.tare_s, len(writers))
+    _raise_write_failure(bg, ballast, statuses, paths[0].parent)
+    bg.finish(statuses)
+    outcomes = [
+        TrialOutcome(subject=s.id, path=p, status=st, reason=r, rows=int(result.rows[b]))
+        for b, (s, p, (st, r)) in enumerate(zip(subjects, paths, statuses, strict=True))
+    ]
+    return SessionResult(outcomes=outcomes, loop=result, buffer=buffer, mode=body.controller.mode, notes=live.notes)
+
+
+def _control(body: ProtocolBody, plant: Plant, n: int) -> tuple[SafetyConfig, Controller, sup.Supervisor]:
+    """The safety limits (the rig: the stricter of protocol and rig file), one controller and one
+    supervisor for the ``n`` plants of the batch."""
+    timing = body.timing
+    safety = plant.safety_limits(body.safety)
+    controller = Controller([body.controller] * n, [safety] * n, timing.rate_hz)
+    supervisor = sup.Supervisor([safety] * n, timing.rate_hz, [body.controller.transmission] * n)
+    return safety, controller, supervisor
+
+
+def _groups(plant: Plant) -> list[str]:
+    """The trial file's sampled groups: /signals, and /truth (simulated) or /timing (the rig)."""
+    return ["signals"] + (["truth"] if plant.kind == "sim" else []) + (["timing"] if plant.kind == "rig" else [])
+
+
+def _writer_in_process(opts: SessionOptions, plant: Plant) -> bool:
+    """Whether h5py runs in a process of its own (SessionOptions.writer)."""
+    if opts.writer not in ("auto", "thread", "process"):
+        raise ValueError(f"unknown writer {opts.writer!r}")
+    return opts.writer == "process" or (opts.writer == "auto" and plant.kind == "rig")
+
+
+def _open_writers(
+    protocol: Protocol,
+    subjects: Sequence[Subject],
+    opts: SessionOptions,
+    plant: Plant,
+    paths: list[Path],
+    groups: list[str],
+    created: str,
+    extra_config: dict[str, Any] | None,
+) -> list[TrialWriter]:
+    """One open trial file per subject with its root attributes; on failure none is left."""
     writers: list[TrialWriter] = []
     desc = plant.describe()
     extra = {"command_line": opts.cli, **(extra_config or {})}
@@ -309,9 +372,22 @@ def _run(
         for w in writers:
             w.abandon()
         raise
-    from exo_cli.stream.lsl import live_setup, open_sinks
+    return writers
 
-    live = live_setup(
+
+def _live(
+    protocol: Protocol,
+    subjects: Sequence[Subject],
+    opts: SessionOptions,
+    plant: Plant,
+    paths: list[Path],
+    created: str,
+    safety: SafetyConfig,
+) -> LiveSetup:
+    """The LSL outlet's description and the /clock timebase (exo_cli.stream.lsl)."""
+    from exo_cli.stream.lsl import live_setup
+
+    return live_setup(
         stream=opts.stream,
         record_clock=opts.record_clock or opts.stream,
         protocol=protocol,
@@ -320,73 +396,99 @@ def _run(
         created_utc=created,
         plant_kind=plant.kind,
         safety=safety,
-        decimate=opts.stream_decimate or body.stream.decimate,
+        decimate=opts.stream_decimate or protocol.body.stream.decimate,
         wait_s=opts.stream_wait_s,
     )
+
+
+def _background_writer(
+    writers: list[TrialWriter], buffer: SampleBuffer, opts: SessionOptions, live: LiveSetup, in_process: bool
+) -> BackgroundWriter | ProcessWriter:
+    """The writer beside the loop: a process of its own, or a thread with the LSL sinks."""
+    from exo_cli.stream.lsl import open_sinks
+
     specs = [live.spec] if live.spec is not None else []
     tb = live.timebase
-    bg: BackgroundWriter | ProcessWriter
     if in_process:
-        bg = ProcessWriter(writers, buffer, interval_s=opts.flush_interval_s, sink_specs=specs, timebase=tb)
-    else:
-        sinks, notes = open_sinks(specs)
-        live.notes += notes
-        bg = BackgroundWriter(
-            writers, buffer, interval_s=opts.flush_interval_s, sinks=sinks, clock_pair=tb.pair if tb else None
-        )
+        return ProcessWriter(writers, buffer, interval_s=opts.flush_interval_s, sink_specs=specs, timebase=tb)
+    sinks, notes = open_sinks(specs)
+    live.notes += notes
+    return BackgroundWriter(
+        writers, buffer, interval_s=opts.flush_interval_s, sinks=sinks, clock_pair=tb.pair if tb else None
+    )
+
+
+def _clock(plant: Plant, opts: SessionOptions, rate_hz: float, tb: TimeBase | None) -> SimClock | RealTimeClock:
+    """The rig's real-time clock, or the simulated plant's (paced at 1x with --realtime); the
+    timebase listens to its start."""
     clock: SimClock | RealTimeClock
     if plant.kind == "rig":
-        clock = RealTimeClock(timing.rate_hz)
+        clock = RealTimeClock(rate_hz)
+    elif opts.realtime:
+        clock = PacedSimClock(rate_hz)
     else:
-        clock = PacedSimClock(timing.rate_hz) if opts.realtime else SimClock()
+        clock = SimClock()
     if tb is not None and hasattr(clock, "on_start"):
         clock.on_start.append(tb.listener(getattr(clock, "wall_time", True)))
-    speaker = CueSpeaker(timing, opts.cue) if opts.cue is not None and clock.realtime else None
-    loop = ControlLoop(
-        plant,
-        controller,
-        supervisor,
-        timing,
-        buffer,
-        writer=bg,
-        clock=clock,
-        stop_hold_s=safety.stop_hold_s,
-        progress=progress,
-        on_event=on_event,
-        cues=speaker,
-    )
+    return clock
+
+
+def _start_writer(
+    bg: BackgroundWriter | ProcessWriter, live: LiveSetup, clock: SimClock | RealTimeClock, n: int
+) -> None:
+    """Start the writer (abandoned if it cannot start) and give each file its /clock attributes."""
     try:
         bg.start()
     except BaseException:
         bg.abandon()
         raise
+    tb = live.timebase
     if tb is not None:
-        for b in range(len(paths)):
+        for b in range(n):
             ids = {"signals_source_id": live.spec.trials[b].source_id} if live.spec is not None else {}
             bg.set_group_attrs(b, "clock", {**tb.clock_attrs(getattr(clock, "wall_time", True)), **ids})
+
+
+def _run_loop(
+    loop: ControlLoop,
+    bg: BackgroundWriter | ProcessWriter,
+    n: int,
+    buffer: SampleBuffer,
+    rate_hz: float,
+    speaker: CueSpeaker | None,
+) -> LoopResult:
+    """Run the loop with SIGINT/SIGTERM stopping it safely; if it fails, every file is closed
+    ``aborted`` with what was recorded and the error goes on."""
     if speaker is not None:
         speaker.start()  # before the loop: its real-time settings move this thread off its CPU
     try:
         with _Signals(loop):
-            result = loop.run()
+            return loop.run()
     except BaseException as err:
         # the motor is already stopped (the loop's finally); keep what was recorded
-        for b in range(len(writers)):
-            bg.event(b, buffer.count / timing.rate_hz, buffer.count, "error", f"run failed: {err}"[:200])
-        bg.finish([(STATUS_ABORTED, f"run failed: {err}")] * len(writers))
+        for b in range(n):
+            bg.event(b, buffer.count / rate_hz, buffer.count, "error", f"run failed: {err}"[:200])
+        bg.finish([(STATUS_ABORTED, f"run failed: {err}")] * n)
         raise
     finally:
         if speaker is not None:
             speaker.close()
+
+
+def _close_groups(
+    bg: BackgroundWriter | ProcessWriter, result: LoopResult, tare_s: float, n: int
+) -> list[tuple[str, str]]:
+    """Each file's /tare (and the rig's /timing) attributes, and its status: complete, or
+    aborted with the supervisor's reason."""
     statuses: list[tuple[str, str]] = []
-    for b in range(len(writers)):
+    for b in range(n):
         bg.set_group_attrs(
             b,
             "tare",
             {
                 "trunk_angle_zero_rad": float(result.tare_angle_rad[b]),
                 "force_offset_n": float(result.tare_force_n[b]),
-                "duration_s": float(timing.tare_s),
+                "duration_s": float(tare_s),
                 "description": "upright tare, drive disabled: subtracted from trunk_angle and force after it",
                 **rezero_attrs(result, b),
             },
@@ -395,7 +497,14 @@ def _run(
             bg.set_group_attrs(b, "timing", result.timing)
         stop = result.stops[b]
         statuses.append((STATUS_COMPLETE, "") if stop is None else (STATUS_ABORTED, stop.reason))
-    folder = paths[0].parent
+    return statuses
+
+
+def _raise_write_failure(
+    bg: BackgroundWriter | ProcessWriter, ballast: Ballast, statuses: list[tuple[str, str]], folder: Path
+) -> None:
+    """If the writer failed (a full disk, a failed process), close what can be closed and say so
+    in one sentence (exit status :data:`EXIT_WRITE_FAILED`)."""
     if bg.error is not None and is_disk_full(bg.error):
         reason = "the disk is full: the trial stopped; the file keeps the samples of its last flush"
         ballast.release()  # the room to close each file whole
@@ -424,12 +533,6 @@ def _run(
             f"{folder}: writing the trial files failed ({cause}); the motor was stopped first{lost}.",
             exit_code=EXIT_WRITE_FAILED,
         )
-    bg.finish(statuses)
-    outcomes = [
-        TrialOutcome(subject=s.id, path=p, status=st, reason=r, rows=int(result.rows[b]))
-        for b, (s, p, (st, r)) in enumerate(zip(subjects, paths, statuses, strict=True))
-    ]
-    return SessionResult(outcomes=outcomes, loop=result, buffer=buffer, mode=mode, notes=live.notes)
 
 
 def rezero_attrs(result: LoopResult, b: int) -> dict[str, Any]:
