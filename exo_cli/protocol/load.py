@@ -1,8 +1,9 @@
 """A loaded protocol: the file's body (:mod:`exo_cli.protocol.schema`) composed with the
-simulated plant's parameters (:mod:`exo_cli.plant.sim.params`).
+plant's parameters (:mod:`exo_cli.plant_params`, a schema below the protocol: the protocol does
+not depend on the simulated plant).
 
 The schema checks every key of a protocol but keeps its plant tables (``[plant]`` and each
-subject's ``plant``) as written: what those keys mean is the simulated plant's business. Loading
+subject's ``plant``) as written: what those keys mean is the plant parameters' schema. Loading
 composes the two, resolving each subject's plant (the plant's defaults, then the protocol's
 ``[plant]``, then the subject's table), so a bad plant key is still found when the file is read:
 one sentence naming the file and the key path (exit status 2).
@@ -16,7 +17,7 @@ from typing import Any
 
 from exo_cli.config import read_toml
 from exo_cli.errors import ConfigError
-from exo_cli.plant.sim.params import SimParams, resolve_sim_params
+from exo_cli.plant_params import SimParams, resolve_sim_params
 from exo_cli.protocol.schema import ProtocolBody, Subject, protocol_body
 
 
