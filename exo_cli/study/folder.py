@@ -240,7 +240,15 @@ def scan_trials(root: Path, state: StudyState) -> list[TrialRecord]:
                 }
                 reason = str(_attr(f.attrs.get("abort_reason", "")))
         except OSError:
-            raise ExoError(f"{path}: not a readable HDF5 trial file.", exit_code=2) from None
+            # a file of this study's name that HDF5 cannot open: a writer killed before its first
+            # flush (the trial writer publishes only flushed files, so this is rare); kept, never
+            # touched, its run number taken, attributed to no row
+            sub, ses = m["sub"], int(m["ses"])
+            why = "unreadable: not an HDF5 file that opens (its writer died)"
+            out.append(
+                TrialRecord(path, "", sub, ses, m["acq"] or "mvc", int(m["run"]), CRASHED, why, sha256_file(path))
+            )
+            continue
         if attrs.get("study_uid") != state.uid:
             which = f"study {attrs['study']!r}" if "study" in attrs else "no study"
             raise ExoError(

@@ -10,6 +10,8 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 PROTOCOL = REPO / "protocols" / "stoop-8s.toml"
 #: one short cycle: the trials take a fraction of a second each
+OFF = '"controller.impedance.stiffness_n" = 0.0, "controller.impedance.damping_n_s_per_rad" = 0.0'
+HALF = '"controller.impedance.stiffness_n" = 100.0, "controller.impedance.damping_n_s_per_rad" = 10.0'
 TINY = (
     '"timing.cycles" = 1, "timing.flexion_s" = 2.0, "timing.extension_s" = 2.0, '
     '"timing.lead_in_s" = 1.0, "timing.ramp_s" = 0.4, "timing.lead_out_s" = 0.2'
@@ -26,9 +28,9 @@ def study_text(
     subj = f"subjects = {subjects}\n" if subjects is not None else ""
     conds = conditions or (
         '[[conditions]]\nid = "off"\nlabel = "transparent"\n'
-        f'set = {{ "controller.impedance.stiffness_n" = 0.0, "controller.impedance.damping_n_s_per_rad" = 0.0, {TINY} }}\n'
+        f"set = {{ {OFF}, {TINY} }}\n"
         '[[conditions]]\nid = "half"\n'
-        f'set = {{ "controller.impedance.stiffness_n" = 100.0, "controller.impedance.damping_n_s_per_rad" = 10.0, {TINY} }}\n'
+        f"set = {{ {HALF}, {TINY} }}\n"
         f'[[conditions]]\nid = "full"\nset = {{ {TINY} }}\n'
     )
     return (

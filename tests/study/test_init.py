@@ -7,10 +7,10 @@ import csv
 import json
 from pathlib import Path
 
+from study_fixtures import study_text
 from typer.testing import CliRunner
 
 from exo_cli.cli.main import app
-from study_fixtures import study_text
 
 runner = CliRunner()
 
@@ -96,7 +96,8 @@ def test_not_a_study_folder(tmp_path: Path) -> None:
         r = runner.invoke(app, ["study", cmd, str(tmp_path)])
         assert r.exit_code == 2, r.output
         assert r.output.strip().splitlines() == [
-            f"error: {tmp_path}: not a study folder (no dataset_description.json and study.toml; make one with exo study init)."
+            f"error: {tmp_path}: not a study folder (no dataset_description.json and study.toml; "
+            "make one with exo study init)."
         ]
     assert [p.name for p in tmp_path.iterdir()] == ["x.txt"]
 
