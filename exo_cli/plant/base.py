@@ -92,6 +92,11 @@ class Plant(ABC):
         """Disable the drive of plant ``b`` (all plants when None) now: mode 0 at once, without
         waiting for the next tick. Callable from any state, more than once."""
 
+    def stop_detail(self, b: int = 0) -> str:
+        """The plant's own words for what the supervisor stopped plant ``b`` for (the rig: the
+        drive protocol's decoded fault, design/drives.md), appended to the stop's reason; ''."""
+        return ""
+
     def read_truth(self, truth: np.ndarray) -> bool:
         """Write the plant's true state into ``truth`` (simulated plant only); False if none."""
         return False

@@ -15,12 +15,13 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from exo_cli.config import from_mapping, param, read_toml, to_dict
 from exo_cli.errors import ConfigError
 from exo_cli.protocol.schema import SafetyConfig
-from exo_cli.rig.daq import LoadCellConfig
+from exo_cli.rig.daq import LoadCellConfig, check_load_cell_dbc
+from exo_cli.rig.drives.config import Cia402Config, OdriveConfig, check_files
 
 NOMINAL_MOTOR_SPEED_RAD_S = 1500 * 2 * math.pi / 60  #: [P] 1500 rpm (design/plant.md)
 
@@ -107,9 +108,23 @@ class DriveConfig:
         unit="1",
     )
 
+    protocol: Literal["exo-rig-v1", "cia402", "odrive-cansimple"] = param(
+        "exo-rig-v1",
+        "design/drives.md: the drive's protocol; exo-rig-v1 = the paper's board (rig-interface.md)",
+    )
+    cia402: Cia402Config | None = param(None, 'design/drives.md: the CiA 402 drive (protocol = "cia402")')
+    odrive: OdriveConfig | None = param(None, 'design/drives.md: the ODrive (protocol = "odrive-cansimple")')
+
     def __post_init__(self) -> None:
         if self.direction not in (1, -1):
             raise ConfigError(f"drive.direction must be 1 or -1, not {self.direction}")
+        if self.protocol == "cia402" and self.cia402 is None:
+            raise ConfigError('drive.cia402 is missing: protocol "cia402" needs its node_id and eds')
+        if self.protocol == "odrive-cansimple" and self.odrive is None:
+            object.__setattr__(self, "odrive", OdriveConfig())
+        for name, wanted in (("cia402", "cia402"), ("odrive", "odrive-cansimple")):
+            if getattr(self, name) is not None and self.protocol != wanted:
+                raise ConfigError(f'drive.{name} is given but drive.protocol is "{self.protocol}"')
 
 
 @dataclass(frozen=True)
@@ -179,6 +194,11 @@ def load_rig_file(path: str | Path) -> RigFile:
     path = Path(path)
     data, text = read_toml(path, "rig")
     config = from_mapping(RigConfig, data, source=str(path))
+    check_files(config.drive.cia402, config.drive.odrive, path.parent, str(path))
+    if config.load_cell.source == "cia402" and config.drive.protocol != "cia402":
+        raise ConfigError(f'{path}: load_cell.source "cia402" needs drive.protocol = "cia402".')
+    if config.load_cell.source == "can":
+        check_load_cell_dbc(config.load_cell, path.parent, str(path))
     return RigFile(path=path, text=text, config=config)
 
 

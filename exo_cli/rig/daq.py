@@ -20,6 +20,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -34,8 +35,11 @@ INSTALL_HINT = 'pip install "exo-cli[daq]" and NI-DAQmx itself'
 class LoadCellConfig:
     """``[load_cell]`` (an addition the rig-interface contract allows: "more may be added")."""
 
-    source: Literal["drive", "nidaqmx"] = param(
-        "drive", "rig-interface.md: the drive reports the load cell in DriveSensors; nidaqmx: an NI DAQ reads it"
+    source: Literal["drive", "nidaqmx", "cia402", "can"] = param(
+        "drive",
+        "rig-interface.md: the drive reports the load cell in DriveSensors; nidaqmx: an NI DAQ reads it; "
+        "cia402: an analogue input object of the CiA 402 drive; can: a frame of a separate amplifier in a DBC "
+        "(design/drives.md)",
     )
     channel: str = param("", "nidaqmx only: the physical channel, e.g. Dev1/ai0")
     newton_per_volt: float = param(
@@ -49,10 +53,66 @@ class LoadCellConfig:
     samples_per_read: int = param(
         2, "nidaqmx only: samples per read; the value handed to the loop is their mean", ge=1, le=100
     )
+    object: str = param(
+        "", 'cia402 only: the drive object of the analogue input, "0xINDEX:SUB" (EPOS4 analog input 1: "0x3160:1")'
+    )
+    newton_per_unit: float = param(
+        1.0, "cia402 and can: force = newton_per_unit x (raw - zero) (design/drives.md)", unit="N", gt=0, le=1e6
+    )
+    zero: float = param(0.0, "cia402 and can: the raw value at zero force, in the object's own units")
+    dbc: str = param("", "can only: the amplifier's DBC file, relative to the rig file")
+    message: str = param("", "can only: the message in the DBC that carries the force")
+    signal: str = param("", "can only: the signal of that message (its DBC scaling applied, then newton_per_unit)")
+    lowpass_hz: float = param(
+        0.0,
+        "the amplifier's low-pass corner as its datasheet or setting states it (0: not stated); exo identify keeps "
+        "it where the recording does not tell the filter (design/digital-twin.md)",
+        unit="Hz",
+        ge=0,
+        le=1000,
+    )
+    noise_rms_n: float = param(
+        0.0,
+        "the amplifier's stated noise, N RMS before its filter (0: not stated); kept by exo identify as lowpass_hz is",
+        unit="N",
+        ge=0,
+        le=100,
+    )
 
     def __post_init__(self) -> None:
         if self.source == "nidaqmx" and not self.channel:
             raise ConfigError('load_cell.channel: needed when load_cell.source is "nidaqmx" (e.g. "Dev1/ai0").')
+        if self.source == "cia402":
+            from exo_cli.rig.drives.config import parse_object
+
+            if not self.object:
+                raise ConfigError('load_cell.object: needed when load_cell.source is "cia402" (e.g. "0x3160:1").')
+            parse_object(self.object, "load_cell.object")
+        if self.source == "can":
+            for key in ("dbc", "message", "signal"):
+                if not getattr(self, key):
+                    raise ConfigError(f'load_cell.{key}: needed when load_cell.source is "can".')
+
+
+def check_load_cell_dbc(cfg: LoadCellConfig, folder: Path, source: str) -> None:
+    """``[load_cell] source = "can"``: the DBC exists and has the message and the signal."""
+    from exo_cli.rig.drives.config import resolve
+
+    path = resolve(cfg.dbc, folder)
+    if not path.is_file():
+        raise ConfigError(f"{source}: load_cell.dbc: the DBC file {path} does not exist.")
+    import cantools
+
+    try:
+        db: Any = cantools.database.load_file(str(path), database_format="dbc", strict=True)
+    except Exception as err:
+        raise ConfigError(f"{source}: load_cell.dbc: {path} is not a readable DBC file ({err}).") from None
+    try:
+        msg = db.get_message_by_name(cfg.message)
+    except KeyError:
+        raise ConfigError(f'{source}: load_cell.message: "{cfg.message}" is not a message of {path}.') from None
+    if cfg.signal not in [sig.name for sig in msg.signals]:
+        raise ConfigError(f'{source}: load_cell.signal: "{cfg.signal}" is not a signal of {cfg.message} in {path}.')
 
 
 def import_nidaqmx(source: str) -> Any:

@@ -63,7 +63,6 @@ from exo_cli.plant.base import (
     FLAG_FAULT,
     FLAG_OVERCURRENT,
     FLAG_OVERTEMP,
-    FLAG_WATCHDOG,
     MODE_CURRENT,
     MODE_DISABLED,
     MODE_VELOCITY,
@@ -85,7 +84,9 @@ from exo_cli.protocol.schema import SafetyConfig, TimingConfig
 from exo_cli.rig.config import RigFile, merged_safety
 from exo_cli.rig.daq import DaqLoadCell
 from exo_cli.rig.dbc import load_database
-from exo_cli.rig.drive import DriveLink, open_bus
+from exo_cli.rig.drive import open_bus
+from exo_cli.rig.drives import open_drive
+from exo_cli.rig.drives.base import DriveBackend
 from exo_cli.rig.imu import ImuReader, open_serial
 
 STOP_HOLD_S = 0.100  #: rig-interface.md: keep sending mode 0 for at least 100 ms
@@ -139,7 +140,7 @@ class RigPlant(Plant):
         self.rate_hz = timing.rate_hz
         self._bus_given = bus
         self._serial_given = serial_port
-        self.link: DriveLink | None = None
+        self.link: DriveBackend | None = None
         self.imu: ImuReader | None = None
         #: the load cell on an NI DAQ ([load_cell] source = "nidaqmx"); None: the drive's ADC
         self.daq: DaqLoadCell | None = None
@@ -176,9 +177,10 @@ class RigPlant(Plant):
         if self._opened:
             return
         cfg = self.rig.config
-        load_database()  # parse the DBC file now, not in the first tick
+        if cfg.drive.protocol == "exo-rig-v1":
+            load_database()  # parse the DBC file now, not in the first tick
         bus = self._bus_given if self._bus_given is not None else open_bus(cfg.can, source=self.source)
-        self.link = DriveLink(bus)
+        self.link = open_drive(self.rig, bus)
         self.link.start()
         try:
             ser = self._serial_given
@@ -210,52 +212,12 @@ class RigPlant(Plant):
         link, imu = self.link, self.imu
         assert link is not None and imu is not None
         cfg = self.rig.config
-        t_open = time.perf_counter()
-        deadline = t_open + timeout_s
+        deadline = time.perf_counter() + timeout_s
         where = f"{cfg.can.interface} channel {cfg.can.channel}"
-        while time.perf_counter() < deadline:
-            st, se = link.status, link.sensors
-            if st is not None and se is not None and st[0] > t_open and se[0] > t_open and link.received["status"] >= 5:
-                break
-            time.sleep(0.002)
-        else:
-            st, se = link.status, link.sensors
-            if st is None or st[0] <= t_open:
-                extra = f"; sending failed: {link.last_send_error}" if link.send_errors else ""
-                raise ExoError(
-                    f"{self.source}: the drive did not answer on {where} within {timeout_s:g} s "
-                    f"(no DriveStatus 0x281 to DriveCommand 0x200 mode 0{extra})."
-                )
-            raise ExoError(
-                f"{self.source}: the drive answers on {where} but sent no DriveSensors 0x282 "
-                f"(the load cell) within {timeout_s:g} s."
-            )
-        # the keep-alive's frames must be echoed: a drive that applies nothing is not driven
-        time.sleep(0.005)
-        st = link.status
-        assert st is not None
-        lag = (link.counter - st[4]) & 0xFF
-        if lag > self.safety.max_counter_lag:
-            raise ExoError(
-                f"{self.source}: the drive does not echo the command counter (counter_echo {st[4]}, "
-                f"last counter sent {link.counter}): it is not applying commands."
-            )
-        flags = st[3]
-        if flags & FAULT_FLAGS:
-            raise ExoError(
-                f"{self.source}: the drive reports a fault at start-up (flags 0x{flags:02x}); clear "
-                "it on the drive before a trial."
-            )
-        if flags & FLAG_WATCHDOG:
-            raise ExoError(
-                f"{self.source}: the drive's command watchdog stays tripped after mode 0 "
-                f"(flags 0x{flags:02x}): it did not re-arm."
-            )
-        if flags & FLAG_ENABLED:
-            raise ExoError(
-                f"{self.source}: the drive reports enabled while commanded mode 0 (flags "
-                f"0x{flags:02x}): it does not obey the disable command."
-            )
+        # the drive's own start-up (design/drives.md): exo-rig-v1 answers and echoes the
+        # keep-alive's mode 0; CiA 402 walks NMT, the PDO set-up and its state machine
+        link.bring_up(timeout_s, where, self.source, self.safety.max_counter_lag)
+        deadline = max(deadline, time.perf_counter() + 0.05)
         while imu.parser.frames < IMU_FRAMES_AT_START and time.perf_counter() < deadline:
             time.sleep(0.002)
         if imu.parser.frames < IMU_FRAMES_AT_START:
@@ -369,7 +331,7 @@ class RigPlant(Plant):
             d = self.direction
             row[S_MOTOR_VELOCITY] = st[1] * d
             row[S_MOTOR_CURRENT] = st[2] * d
-            row[S_DRIVE_FLAGS] = st[3]
+            row[S_DRIVE_FLAGS] = st[3] | link.watch(now)
             # against the commands sent before this DriveStatus arrived (by its bus time stamp):
             # a receive thread that fell behind after a stall does not look like lost commands
             row[S_COUNTER_LAG] = link.counter_lag(st[4], st[0], INFLIGHT_S)
@@ -398,7 +360,7 @@ class RigPlant(Plant):
             self._loop_started = True
             self._keepalive_on.clear()  # the loop feeds the drive from now on
         if self._stopped:
-            link.send(MODE_DISABLED, 0.0, 0.0)
+            link.send_stop()
             return
         mode = commands.item(0, C_MODE)
         vel = commands.item(0, C_VELOCITY_REF)
@@ -415,7 +377,7 @@ class RigPlant(Plant):
         else:
             self.bad_commands += 1
             self._latch(f"invalid command (mode {mode}, velocity_ref {vel}, current_ref {cur})")
-            link.send(MODE_DISABLED, 0.0, 0.0)
+            link.send_stop()
 
     # --- stopping ----------------------------------------------------------------------------
     def _latch(self, cause: str) -> None:
@@ -432,7 +394,7 @@ class RigPlant(Plant):
         try:
             self._latch("safe stop")
             if self.link is not None and not self._closed:
-                self.link.send_disable()
+                self.link.send_stop()
         except Exception as err:  # the keep-alive retries; the drive's watchdog is the backstop
             sys.stderr.write(f"rig: sending mode 0 failed ({err})\n")
         if b is None:
@@ -456,7 +418,10 @@ class RigPlant(Plant):
             due = link.last_send_s + KEEPALIVE_PERIOD_S
             early = due - perf()
             if early <= 0.0001:
-                link.send_disable()
+                if self._stopped:
+                    link.send_stop()
+                else:
+                    link.send_disable()
             else:
                 time.sleep(early - 0.0001)  # sleep overshoots by about 0.1 ms
 
@@ -480,7 +445,7 @@ class RigPlant(Plant):
         try:
             if self.link is not None and self._keepalive.is_alive():
                 self._latch("closed")
-                self.link.send_disable()
+                self.link.send_stop()
                 stop_s = self._stop_s if self._stop_s is not None else time.perf_counter()
                 remaining = stop_s + hold_s - time.perf_counter()
                 if remaining > 0:
@@ -491,7 +456,7 @@ class RigPlant(Plant):
                 self._keepalive.join(timeout=1.0)
             if self.link is not None:
                 try:
-                    self.link.send_disable()
+                    self.link.send_stop()
                 finally:
                     self.link.close()
             if self.imu is not None:
@@ -513,14 +478,26 @@ class RigPlant(Plant):
             out["load_cell"] = self.daq.stats()
         return out
 
+    def stop_detail(self, b: int = 0) -> str:
+        """The drive protocol's own words for the fault it reported (an EMCY decoded per CiA 301,
+        an ODrive axis error), for the stop's reason; '' when it has none."""
+        return self.link.fault_detail() if self.link is not None else ""
+
     def describe(self) -> dict[str, Any]:
-        db = load_database()
-        return {
+        protocol = self.rig.config.drive.protocol
+        out: dict[str, Any] = {
             "kind": "rig",
-            "interface": "design/rig-interface.md version 1",
+            "interface": "design/rig-interface.md version 1"
+            if protocol == "exo-rig-v1"
+            else f"design/drives.md {protocol} (the plant interface of design/rig-interface.md)",
+            "drive_protocol": protocol,
+            "drive": self.link.identity() if self.link is not None else {"protocol": protocol},
             "rig": self.rig.describe(),
-            "dbc": {"file": db.path, "sha256": db.sha256},
             "safety_applied": to_dict(self.safety),
             "command_bounds": {"max_motor_velocity_rad_s": self._vmax, "max_motor_current_a": self._imax},
             "drive_direction": int(self.direction),
         }
+        if protocol == "exo-rig-v1":
+            db = load_database()
+            out["dbc"] = {"file": db.path, "sha256": db.sha256}
+        return out

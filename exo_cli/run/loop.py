@@ -408,7 +408,9 @@ class ControlLoop:
             b = int(bad)
             if not stopped[b]:
                 code = int(sv.codes[b])
-                self._stop(b, k, t, code, sup.describe(code, float(sv.detail[b])), stops, stopped, end_tick)
+                reason = sup.describe(code, float(sv.detail[b]))
+                detail = self.plant.stop_detail(b)  # the drive's own words (design/drives.md: EMCY)
+                self._stop(b, k, t, code, f"{reason}: {detail}" if detail else reason, stops, stopped, end_tick)
         return int(stopped.sum())
 
     def _stop(

@@ -82,6 +82,12 @@ class _Link:
     def counter_lag(self, echo: int, at_s: float, inflight_s: float) -> int:
         return 0
 
+    def watch(self, now: float) -> int:  # DriveBackend: no protocol-only faults here
+        return 0
+
+    def identity(self) -> dict[str, str]:
+        return {"protocol": "exo-rig-v1"}
+
 
 class _Imu:
     class parser:  # noqa: N801 - the attribute ImuReader has
