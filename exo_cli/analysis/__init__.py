@@ -11,6 +11,10 @@ Pure functions on numpy arrays, each also callable on a trial DataFrame from
     xa.hysteresis_metrics(df)           # Fig. 11: loop area, branch gap, higher branch
     doc = xa.analyze_files(["trials/"])  # the exo-analysis/1 document of `exo analyze --json`
     xa.xdf_on_trial_time("lab.xdf", "S1.h5")  # an LSL recording's streams on the trial's time
+
+Layer (``.importlinter``, held by tests/test_layering.py): beside emg (the two may import each
+other), above models and twin. May import: emg, models, twin, run and everything below them;
+never io, sweep, figures, reproduce, study or cli.
 """
 
 from exo_cli.analysis._common import ANALYSIS_CHANNELS

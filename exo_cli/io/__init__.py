@@ -1,6 +1,11 @@
 """Data in and out: import MATLAB/Simulink (MAT v5, v7.3) and CSV recordings as ``exo-trial/1``
 files (:mod:`.importer`, driven by a map file, :mod:`.mapping`), and export trial files to MAT,
-CSV and NWB (:mod:`.exporter`)."""
+CSV and NWB (:mod:`.exporter`).
+
+Layer (``.importlinter``, held by tests/test_layering.py): beside sweep, below figures. May
+import: analysis, emg, models, twin, run and everything below them; never sweep, figures,
+reproduce, study or cli.
+"""
 
 from __future__ import annotations
 

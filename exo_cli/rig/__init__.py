@@ -4,4 +4,8 @@ speaks the same wire protocol with the simulated plant inside.
 
 Nothing is imported here: python-can, cantools and pyserial load only when a rig module is
 imported (``exo --help`` stays fast).
+
+Layer (``.importlinter``, held by tests/test_layering.py): beside control and safety
+(independent of both), above stream and plant. May import: stream, plant, protocol,
+plant_params, trial, config and the foundations; never control, safety, run or above.
 """

@@ -10,4 +10,8 @@ resumes; :mod:`~exo_cli.sweep.results` writes the one Parquet table; :mod:`~exo_
 says which parameters move the tracking error most (``exo analyze SWEEP.parquet``).
 
 Nothing here is imported by ``exo --help``; pyarrow and dask are imported only when used.
+
+Layer (``.importlinter``, held by tests/test_layering.py): beside io, below figures. May import:
+analysis, emg, models, twin, run and everything below them; never io, figures, reproduce, study
+or cli.
 """
