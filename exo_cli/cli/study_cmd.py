@@ -123,3 +123,23 @@ def status(
         typer.echo(json.dumps(doc, indent=2))
     else:
         typer.echo(status_text(doc))
+
+
+@study_app.command("analyze")
+@user_errors
+def analyze(
+    study_dir: Path = typer.Argument(..., help="The study folder."),
+    out: Path = typer.Option(..., "--out", "-o", help="The results folder (new)."),
+    no_figures: bool = typer.Option(False, "--no-figures", help="Tables and report only."),
+) -> None:
+    """Tidy table, per-subject means, group summaries, statistics, model beside measurement, figures."""
+    from exo_cli.study.analysis import analyze_study, stats_table
+
+    an = analyze_study(study_dir, out, figures=not no_figures)
+    typer.echo("\n".join(stats_table(an.doc)))
+    for n in an.doc["notes"]:
+        typer.echo(f"note: {n}", err=True)
+    typer.echo(
+        f"{out}: report.md, report.json, tidy.parquet, tidy.csv, subject_means.csv"
+        + (", figures/" if not no_figures else "")
+    )

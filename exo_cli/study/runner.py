@@ -194,7 +194,7 @@ def _run_row(
     subj = protocol.subjects[0]
     run = state.next_run(row)
     name = trial_name(row, run)
-    seed = trial_seed(state.loaded.study.order.seed, row.row_id, run)
+    seed = trial_seed(state.loaded.study.order.seed, row.subject)
     attrs: dict[str, Any] = {
         "study": state.loaded.study.name,
         "study_uid": state.uid,

@@ -60,10 +60,13 @@ def simulated_subject(seed: int, code: str) -> dict[str, Any]:
     return {"id": code, **body, "motion": motion, "plant": plant}
 
 
-def trial_seed(seed: int, row_id: str, run: int) -> int:
-    """The simulated plant's seed of one trial: the study's seed, the row and the run (a repeat
-    is a new trial, not a replay of the aborted one)."""
-    return int(subject_rng(seed, row_id, f"trial:{run}").integers(0, 2**31 - 1))
+def trial_seed(seed: int, code: str) -> int:
+    """The simulated plant's seed of a subject's trials: the study's seed and the subject's code.
+    One seed per subject, not per trial: design/emg.md draws the simulated EMG constants (the
+    electrode gains) from the subject and the seed, so the subject's MVC trial and lifting
+    trials must share it for the %MVC to mean anything; the conditions then differ only by
+    what the condition sets."""
+    return int(subject_rng(seed, code, "trial").integers(0, 2**31 - 1))
 
 
 @dataclass
