@@ -22,6 +22,7 @@ ANALYSIS_CHANNELS: tuple[str, ...] = (
     "force",
     "motor_current",
     "cycle",
+    "force_ref_law",  # rmse_law_n, where the file has it (trial-format.md)
 )
 
 

@@ -27,7 +27,7 @@ from exo_cli.analysis.dataframe import stop_tick
 from exo_cli.analysis.health import trial_health
 from exo_cli.analysis.hysteresis import aggregate_hysteresis, segment_hysteresis
 from exo_cli.analysis.linearity import Moments, design_stiffness, linearity_from_fits
-from exo_cli.analysis.tracking import TrackingSums, segment_tracking
+from exo_cli.analysis.tracking import TrackingSums, law_sums, segment_tracking
 from exo_cli.errors import ExoError, TrialFileError
 
 if TYPE_CHECKING:
@@ -49,6 +49,7 @@ CYCLE_COLUMNS: tuple[str, ...] = (
     "bias_n",
     "peak_ref_n",
     "rmse_pct_peak",
+    "rmse_law_n",
     "loop_area_an",
     "max_branch_gap_a",
     "branch_ratio",
@@ -75,6 +76,10 @@ class PreparedTrial:
     motor_current: FloatArray
     design_stiffness_n: float
     stiffness_note: str | None = None
+    #: F_r of the impedance law before the minimum tension, where the file has it
+    force_ref_law: FloatArray | None = None
+    #: complete cycles left out because they hold non-finite samples (:func:`non_finite_cycles`)
+    excluded: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def stops(self) -> NDArray[np.intp]:
@@ -85,25 +90,93 @@ class PreparedTrial:
         return [slice(int(s), int(e)) for s, e in zip(self.starts, self.stops, strict=True)]
 
 
+#: the /signals channels whose samples every figure uses: a cycle with a non-finite one is left out
+CHECKED_CHANNELS: tuple[str, ...] = ("time", "trunk_angle", "force", "force_ref", "motor_current", "force_ref_law")
+#: a sample beyond this magnitude (s, rad, N, A: no sensor of the rig reads 10^12) is a broken
+#: logger's, counted with the non-finite ones (their squares would overflow the sums otherwise)
+MAX_ABS_SAMPLE = 1e12
+
+
+def _cycle_index(
+    cyc: NDArray[Any], ids: Any, spans: Any
+) -> tuple[slice | NDArray[np.intp], NDArray[np.int64], NDArray[np.intp]]:
+    """(index into the file's samples, cycle ids, start of each cycle in the indexed arrays)."""
+    want = np.isin(spans.ids, np.asarray(ids, dtype=np.int64))
+    first, last = spans.first[want], spans.last[want]
+    if spans.contiguous and first.size and np.all(first[1:] == last[:-1] + 1):
+        # the normal case: complete cycles back to back, one slice (views, no copies)
+        return slice(int(first[0]), int(last[-1]) + 1), spans.ids[want], (first - first[0]).astype(np.intp)
+    return select_cycles(cyc, ids, spans)
+
+
+def non_finite_cycles(
+    arrays: dict[str, FloatArray], ids: NDArray[np.int64], starts: NDArray[np.intp], sample: Any
+) -> list[dict[str, Any]]:
+    """Per cycle holding non-finite (NaN, inf) or out-of-range (> :data:`MAX_ABS_SAMPLE`)
+    samples: ``{"cycle", "non_finite": [{"dataset", "count", "first_time_s", "first_sample"}]}``.
+
+    ``arrays`` are the checked channels over the cycles' samples, ``starts`` where each cycle
+    begins in them, ``sample(i)`` the file's sample index of array index ``i``."""
+    n = next(iter(arrays.values())).size if arrays else 0
+    if n == 0 or starts.size == 0:
+        return []
+    stops = np.append(starts[1:], n)
+    found: dict[int, list[dict[str, Any]]] = {}
+    time = arrays.get("time")
+    for name, a in arrays.items():
+        nan = np.isnan(a)
+        bad = ~np.isfinite(a)
+        inf = bad & ~nan
+        big = np.abs(np.where(bad, 0.0, a)) > MAX_ABS_SAMPLE
+        bad |= big
+        if not bad.any():
+            continue
+        counts = np.add.reduceat(bad.astype(np.intp), starts)
+        for k in np.flatnonzero(counts):
+            s, e = int(starts[k]), int(stops[k])
+            i = s + int(np.argmax(bad[s:e]))
+            t = float(time[i]) if time is not None and np.isfinite(time[i]) else None
+            found.setdefault(int(ids[k]), []).append(
+                {
+                    "dataset": f"/signals/{name}",
+                    "count": int(counts[k]),
+                    "nan": int(np.count_nonzero(nan[s:e])),
+                    "inf": int(np.count_nonzero(inf[s:e])),
+                    "out_of_range": int(np.count_nonzero(big[s:e])),
+                    "first_time_s": t,
+                    "first_sample": sample(i),
+                }
+            )
+    return [{"cycle": c, "non_finite": found[c]} for c in sorted(found)]
+
+
 def prepare_trial(trial: Trial) -> PreparedTrial:
-    """Select the samples of the complete cycles of ``trial`` (see :mod:`.cycles` for the rule)."""
+    """Select the samples of the complete cycles of ``trial`` (see :mod:`.cycles` for the rule),
+    leaving out the cycles that hold non-finite samples (``PreparedTrial.excluded`` says which,
+    with the count and first time per dataset): every figure is then over the same samples."""
     sig = trial.signals
     cyc = sig["cycle"]
     spans = cycle_spans(cyc)
     complete, incomplete = complete_cycles(cyc, trial.status, stop_tick(trial), spans)
-    want = np.isin(spans.ids, complete)
-    first, last = spans.first[want], spans.last[want]
-    if spans.contiguous and first.size and np.all(first[1:] == last[:-1] + 1):
-        # the normal case: complete cycles back to back, one slice (views, no copies)
-        ids = spans.ids[want]
-        starts = (first - first[0]).astype(np.intp)
-        index: slice | NDArray[np.intp] = slice(int(first[0]), int(last[-1]) + 1)
-    else:
-        index, ids, starts = select_cycles(cyc, complete, spans)
+    index, ids, starts = _cycle_index(cyc, complete, spans)
 
     def pick(name: str) -> FloatArray:
         return np.asarray(sig[name], dtype=np.float64)[index]
 
+    checked = {name: pick(name) for name in CHECKED_CHANNELS if name in sig}
+    law = checked.get("force_ref_law")
+    if law is not None and np.isnan(law).all():
+        del checked["force_ref_law"]  # written as NaN: "unknown" (write_trial_file), i.e. absent
+    base = index.start if isinstance(index, slice) else 0
+
+    def sample(i: int) -> int:
+        return int(base + i) if isinstance(index, slice) else int(index[i])
+
+    excluded = non_finite_cycles(checked, ids, starts, sample)
+    if excluded:
+        gone = {e["cycle"] for e in excluded}
+        index, ids, starts = _cycle_index(cyc, [c for c in ids if int(c) not in gone], spans)
+        checked = {name: pick(name) for name in checked}
     stiffness, note = design_stiffness(trial.attrs.get("config_json"))
     return PreparedTrial(
         trial=trial,
@@ -113,13 +186,15 @@ def prepare_trial(trial: Trial) -> PreparedTrial:
         cycle_ids=ids,
         starts=starts,
         incomplete_ids=incomplete,
-        time=pick("time"),
-        trunk_angle=pick("trunk_angle"),
-        force=pick("force"),
-        force_ref=pick("force_ref"),
-        motor_current=pick("motor_current"),
+        time=checked["time"],
+        trunk_angle=checked["trunk_angle"],
+        force=checked["force"],
+        force_ref=checked["force_ref"],
+        motor_current=checked["motor_current"],
         design_stiffness_n=stiffness,
         stiffness_note=note,
+        force_ref_law=checked.get("force_ref_law"),
+        excluded=excluded,
     )
 
 
@@ -144,6 +219,8 @@ class FileResult:
     health: dict[str, Any] = field(default_factory=dict)
     #: a bench trial's spectra or steps (design/metrics.md "Bench experiments"), else None
     bench: BenchFile | None = None
+    #: complete cycles left out for non-finite samples (PreparedTrial.excluded)
+    excluded: list[dict[str, Any]] = field(default_factory=list)
 
 
 #: from this many files on, ``analyze_files`` computes the hysteresis with the compiled numba
@@ -162,12 +239,16 @@ def analyze_prepared(p: PreparedTrial, engine: str = "numpy") -> FileResult:
         sub = slice(None, None, 97)  # rough means from a subsample: shifts for the sums
         x0, f0, r0 = (float(np.mean(a[sub])) for a in (x, p.force, p.force_ref))
         cyc, tot = tracking_moments(p.force, p.force_ref, x, p.starts, stops, (x0, f0, r0))
-        per_cycle = [TrackingSums(int(c[0]), *map(float, c[1:])) for c in cyc]
+        law = law_sums(p.force, p.force_ref_law, p.starts)
+        per_cycle = [
+            TrackingSums(int(c[0]), float(c[1]), float(c[2]), float(c[3]), float(c[4]), float(c[5]), *lw)
+            for c, lw in zip(cyc, law, strict=True)
+        ]
         n = int(x.size)
         force_m = Moments.from_sums(n, tot[0], tot[1], tot[2], tot[3], tot[4], x0, f0)
         ref_m = Moments.from_sums(n, tot[0], tot[1], tot[5], tot[6], tot[7], x0, r0)
     else:
-        per_cycle = segment_tracking(p.force, p.force_ref, p.starts)
+        per_cycle = segment_tracking(p.force, p.force_ref, p.starts, p.force_ref_law)
         force_m, ref_m = Moments.from_shared_x(x, p.force, p.force_ref)
     counts = stops - p.starts
     dt = 1.0 / p.rate_hz
@@ -194,6 +275,7 @@ def analyze_prepared(p: PreparedTrial, engine: str = "numpy") -> FileResult:
         cycle_hysteresis=segment_hysteresis(p.force, p.motor_current, p.starts, p.rate_hz, engine=engine),
         health=trial_health(p.trial, [int(i) for i in p.cycle_ids], p.incomplete_ids),
         bench=bench,
+        excluded=p.excluded,
     )
 
 
@@ -220,7 +302,41 @@ def _block(results: Sequence[FileResult]) -> dict[str, Any]:
         "files": len(results),
         "cycles": len(cycles),
         "samples": tracking.n,
+        # complete cycles left out of these figures for non-finite samples
+        "cycles_excluded": sum(len(r.excluded) for r in results),
     }
+
+
+def non_finite_summary(excluded: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per dataset over a file's excluded cycles: ``{"dataset", "count", "first_time_s",
+    "first_sample", "cycles"}`` (count summed, first time the earliest)."""
+    out: dict[str, dict[str, Any]] = {}
+    for e in excluded:
+        for item in e["non_finite"]:
+            d = out.setdefault(
+                item["dataset"], {**item, "count": 0, "nan": 0, "inf": 0, "out_of_range": 0, "cycles": []}
+            )
+            for key in ("count", "nan", "inf", "out_of_range"):
+                d[key] += item[key]
+            d["cycles"].append(e["cycle"])
+            if item["first_sample"] < d["first_sample"]:
+                d["first_sample"], d["first_time_s"] = item["first_sample"], item["first_time_s"]
+    return list(out.values())
+
+
+def non_finite_message(path: str, excluded: Sequence[dict[str, Any]], analysed: int) -> str:
+    """One sentence: which datasets hold how many non-finite samples from when, which cycles are
+    left out, and over how many cycles the figures are."""
+    parts = []
+    for d in non_finite_summary(excluded):
+        when = f"t = {d['first_time_s']:.3f} s" if d["first_time_s"] is not None else f"sample {d['first_sample']}"
+        kinds = [f"{d[k]} {w}" for k, w in (("nan", "NaN"), ("inf", "inf"), ("out_of_range", "beyond 1e12")) if d[k]]
+        parts.append(f"'{d['dataset']}' has {d['count']} non-finite samples ({', '.join(kinds)}), the first at {when}")
+    ids = ", ".join(str(e["cycle"]) for e in excluded)
+    what = f"over the other {analysed} cycles" if analysed else "no cycle is left to analyse"
+    return (
+        f"{path}: {'; '.join(parts)}; cycle{'s' if len(excluded) != 1 else ''} {ids} left out of every figure, {what}."
+    )
 
 
 class _Collector:
@@ -232,6 +348,8 @@ class _Collector:
         self.warnings: list[dict[str, str]] = []
         self.notes: list[dict[str, str]] = []
         self.results: list[FileResult] = []
+        #: complete cycles left out for non-finite samples, every file: {"path", "cycle", "non_finite"}
+        self.non_finite: list[dict[str, Any]] = []
 
     def add(self, trial: Trial) -> None:
         for message in trial.warnings:
@@ -239,7 +357,15 @@ class _Collector:
         p = prepare_trial(trial)
         if p.stiffness_note:
             self.notes.append({"path": p.path, "note": p.stiffness_note})
+        if p.excluded:
+            message = non_finite_message(p.path, p.excluded, int(p.cycle_ids.size))
+            self.non_finite.extend({"path": p.path, **e} for e in p.excluded)
+            if p.cycle_ids.size:
+                self.warnings.append({"path": p.path, "message": message})
         if p.cycle_ids.size == 0:
+            if p.excluded:
+                self.problems.append({"path": p.path, "reason": message})
+                return
             why = f"status '{trial.status}'"
             if p.incomplete_ids:
                 why += f", cycle {p.incomplete_ids[-1]} was cut"
@@ -274,7 +400,9 @@ class _Collector:
                 {
                     "path": r.path,
                     "status": r.status,
-                    "complete_cycles": len(r.cycle_ids),
+                    "complete_cycles": len(r.cycle_ids) + len(r.excluded),
+                    "analysed_cycles": len(r.cycle_ids),
+                    "non_finite": non_finite_summary(r.excluded),
                     "control_mode": r.control_mode,
                     "subject": r.subject,
                     "tracking": block["tracking"],
@@ -338,6 +466,7 @@ class _Collector:
             "cycles": cycles,
             "bench": bench,
             "problems": self.problems,
+            "excluded_cycles": self.non_finite,
             "warnings": self.warnings,
             "notes": notes,
         }

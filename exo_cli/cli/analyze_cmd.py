@@ -46,6 +46,7 @@ def _print_tables(doc: dict[str, Any], show_cycles: bool) -> None:
         ("tracking", "max_abs_error_n", 2, "N"),
         ("tracking", "bias_n", 2, "N"),
         ("tracking", "peak_ref_n", 1, "N"),
+        ("tracking", "rmse_law_n", 2, "N"),
         ("linearity.force", "slope_n", 1, "N"),
         ("linearity.force", "intercept_n", 2, "N"),
         ("linearity.force", "r2", 4, "1"),
@@ -65,7 +66,9 @@ def _print_tables(doc: dict[str, Any], show_cycles: bool) -> None:
     table.add_column("section")
     table.add_column("metric")
     for name, block in blocks.items():
-        table.add_column(f"{name}\n{block['files']} files, {block['cycles']} cycles", justify="right")
+        left = block.get("cycles_excluded", 0)
+        out = f"\n({left} left out: non-finite)" if left else ""
+        table.add_column(f"{name}\n{block['files']} files, {block['cycles']} cycles{out}", justify="right")
     table.add_column("unit")
     for section, key, digits, unit in rows:
         cells = []
@@ -103,7 +106,9 @@ def _print_tables(doc: dict[str, Any], show_cycles: bool) -> None:
             names[f["path"]],
             f["control_mode"],
             f["status"],
-            str(f["complete_cycles"]),
+            str(f["complete_cycles"])
+            if f.get("analysed_cycles", f["complete_cycles"]) == f["complete_cycles"]
+            else f"{f['analysed_cycles']} of {f['complete_cycles']}",
             str(h["samples"]),
             _fmt(h["duration_s"], 1),
             str(len(h["events"])),
@@ -127,9 +132,26 @@ def _print_tables(doc: dict[str, Any], show_cycles: bool) -> None:
     console.print(res)
     if show_cycles and doc["cycles"]:
         cyc = Table(title="Cycles", title_justify="left")
-        for col in ("file", "cycle", "RMSE N", "% peak", "max|e| N", "loop A N", "gap A", "ratio", "higher"):
-            cyc.add_column(col, justify="left" if col in ("file", "higher") else "right")
-        for c in doc["cycles"]:
+        left_out = {(e["path"], e["cycle"]): e for e in doc.get("excluded_cycles", [])}
+        cols = ["file", "cycle", "RMSE N", "% peak", "max|e| N", "loop A N", "gap A", "ratio", "higher"]
+        for col in cols + (["left out because"] if left_out else []):
+            cyc.add_column(col, justify="left" if col in ("file", "higher", "left out because") else "right")
+        cycle_rows: list[tuple[str, int, dict[str, Any] | None]] = [(c["path"], c["cycle"], c) for c in doc["cycles"]]
+        cycle_rows += [(e["path"], e["cycle"], None) for e in left_out.values() if e["path"] in names]
+        cycle_rows.sort(key=lambda r: (r[0], r[1]))
+        for path, cid, c in cycle_rows:
+            if c is None:  # left out: say why in the row instead of blanks
+                why = "; ".join(
+                    f"{d['dataset']}: {d['count']} non-finite from "
+                    + (
+                        f"t = {d['first_time_s']:.3f} s"
+                        if d["first_time_s"] is not None
+                        else f"sample {d['first_sample']}"
+                    )
+                    for d in left_out[(path, cid)]["non_finite"]
+                )
+                cyc.add_row(names[path], str(cid), *["-"] * 7, why)
+                continue
             t, hy = c["tracking"], c["hysteresis"]
             cyc.add_row(
                 names[c["path"]],
@@ -141,6 +163,7 @@ def _print_tables(doc: dict[str, Any], show_cycles: bool) -> None:
                 _fmt(hy["max_branch_gap_a"], 3),
                 _fmt(hy["branch_ratio"], 3),
                 _fmt(hy["higher_branch"]),
+                *([""] if left_out else []),
             )
         console.print(cyc)
     if doc.get("bench"):
@@ -263,7 +286,7 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"warning: {warning['message']}", err=True)
         if json_out:
             typer.echo(json.dumps(doc, indent=2, allow_nan=False))
-        else:
+        elif doc["files"]:  # nothing analysed: the reasons alone, no empty tables
             _print_tables(doc, cycles)
         if csv_path is not None:
             write_cycle_csv(doc, csv_path)

@@ -26,6 +26,7 @@ from exo_cli.trial.schema import (
     STATUS_RUNNING,
     STATUSES,
 )
+from exo_cli.untrusted import MAX_TRIAL_SAMPLES, check_h5_dataset, file_size, h5_dataset_rows
 
 
 @dataclass
@@ -84,6 +85,15 @@ class TrialFileWarning(UserWarning):
     """A trial file was read, but not all of it (a crashed file cut to its readable rows)."""
 
 
+class _UnwrittenError(TrialFileError):
+    """A dataset declares rows whose chunks are not in the file: refused, except in a crashed
+    writer's (``running``) file, which is then cut to the rows every dataset holds."""
+
+
+#: /signals datasets that hold integers (trial-format.md: cycle int32, phase int8)
+INTEGER_SIGNALS = ("cycle", "phase")
+
+
 def _read_group(
     f: Any, name: str, path: Path, only: Collection[str] | None = None, limit: int | None = None
 ) -> tuple[dict[str, np.ndarray], dict[str, Any], dict[str, int]]:
@@ -99,30 +109,44 @@ def _read_group(
         raise TrialFileError(f"{path}: '/{name}' is not a group, so this is not an {SCHEMA} file.")
     out: dict[str, np.ndarray] = {}
     lengths: dict[str, int] = {}
+    fsize = file_size(path)
     for key in grp:
         try:
             dsid = h5py.h5d.open(grp.id, key.encode())
         except KeyError:
             continue  # a subgroup or a dangling link, not a dataset
         shape = dsid.shape
+        if name == "truth" and key == "emg_activation":
+            continue  # N_emg x C on the EMG stream's clock (design/emg.md): read by exo_cli.emg
+        where = f"/{name}/{key}"
         if len(shape) != 1:
-            raise TrialFileError(f"{path}: dataset '/{name}/{key}' is not one-dimensional.")
+            raise TrialFileError(f"{path}: dataset '{where}' is not one-dimensional.")
         if dsid.dtype.kind not in "biuf" or dsid.dtype.names is not None:
+            raise TrialFileError(f"{path}: dataset '{where}' holds {dsid.dtype} values, not numbers (trial-format.md).")
+        if name == "signals" and key in INTEGER_SIGNALS and dsid.dtype.kind not in "biu":
             raise TrialFileError(
-                f"{path}: dataset '/{name}/{key}' holds {dsid.dtype} values, not numbers (trial-format.md)."
+                f"{path}: dataset '{where}' holds {dsid.dtype} values, not integers (trial-format.md)."
             )
         lengths[key] = int(shape[0]) if limit is None else min(limit, int(shape[0]))
-        if limit is not None and (only is None or key in only):
+        if only is not None and key not in only:
+            continue
+        # bounded allocation (exo_cli.untrusted): refuse what the file cannot really hold
+        if limit is None:
+            if h5_dataset_rows(dsid) < int(shape[0]):
+                try:
+                    check_h5_dataset(dsid, path, where, fsize=fsize, max_elements=MAX_TRIAL_SAMPLES)
+                except TrialFileError as err:
+                    raise _UnwrittenError(str(err)) from None
+            check_h5_dataset(dsid, path, where, fsize=fsize, max_elements=MAX_TRIAL_SAMPLES)
+        elif lengths[key] > min(h5_dataset_rows(dsid), MAX_TRIAL_SAMPLES):
+            check_h5_dataset(dsid, path, where, fsize=fsize, max_elements=MAX_TRIAL_SAMPLES)
+        if limit is not None:
             out[key] = grp[key][:limit]
-        elif only is None or key in only:
-            dtype = dsid.dtype
-            if dtype.kind in "biuf" and dtype.names is None:
-                arr = np.empty(shape, dtype=dtype)
-                if arr.size:
-                    dsid.read(h5py.h5s.ALL, h5py.h5s.ALL, arr)
-                out[key] = arr
-            else:
-                out[key] = grp[key][()]
+        else:
+            arr = np.empty(shape, dtype=dsid.dtype)
+            if arr.size:
+                dsid.read(h5py.h5s.ALL, h5py.h5s.ALL, arr)
+            out[key] = arr
     attrs = {k: _attr(v) for k, v in grp.attrs.items()}
     return out, attrs, lengths
 
@@ -174,15 +198,17 @@ def load_trial(path: str | Path, *, channels: Collection[str] | None = None, tru
         with f:
             try:
                 return _load_open(f, path, channels, truth)
-            except (OSError, KeyError, ValueError, RuntimeError):
+            except (OSError, KeyError, ValueError, RuntimeError, _UnwrittenError):
                 if _attr(f.attrs.get("status")) != STATUS_RUNNING:
                     raise
             # a crashed file whose last flush left a tail that does not read back
             rows, where = _readable_rows(f)
             trial = _load_open(f, path, channels, truth, limit=rows)
+    except _UnwrittenError as err:
+        raise TrialFileError(str(err)) from None
     except TrialFileError:
         raise
-    except (OSError, KeyError, ValueError, RuntimeError) as err:
+    except (OSError, KeyError, ValueError, RuntimeError, TypeError, IndexError) as err:
         raise TrialFileError(f"{path}: damaged HDF5 content ({err}).") from None
     note = (
         f"{path}: the trial's writer died and '{where}' cannot be read back past sample {rows}; "
@@ -206,7 +232,9 @@ def _readable_rows(f: Any) -> tuple[int, str]:
         for ds in f[g].values():
             if not isinstance(ds, h5py.Dataset) or ds.ndim != 1:
                 continue
-            n, step = int(ds.shape[0]), int(ds.chunks[0]) if ds.chunks else max(1, int(ds.shape[0]))
+            # only the rows whose chunks are in the file, never more than a trial may hold
+            n = min(h5_dataset_rows(ds), MAX_TRIAL_SAMPLES)
+            step = int(ds.chunks[0]) if ds.chunks else max(1, n)
             good = 0
             while good < n:
                 try:
@@ -258,7 +286,7 @@ def _load_open(
     if "timing" in f:
         trial.timing, trial.timing_attrs, _ = _read_group(f, "timing", path, limit=limit)
     if "events" in f:
-        rows = f["events"][()]
+        rows = _read_events(f, path)
         for row in rows:
             trial.events.append(
                 Event(
@@ -272,3 +300,26 @@ def _load_open(
         if gname in f:
             trial.groups[gname] = {k: _attr(v) for k, v in f[gname].attrs.items()}
     return trial
+
+
+#: the fields of an ``/events`` row (trial-format.md)
+EVENT_FIELDS = ("time", "tick", "kind", "message")
+
+
+def _read_events(f: Any, path: Path) -> Any:
+    """``/events`` as a numpy record array, after checking it is a bounded 1-D table with the
+    four fields of trial-format.md."""
+    import h5py
+
+    ds = f["events"]
+    if not isinstance(ds, h5py.Dataset) or ds.ndim != 1:
+        raise TrialFileError(f"{path}: '/events' is not a one-dimensional table (trial-format.md).")
+    names = ds.dtype.names or ()
+    missing = [k for k in EVENT_FIELDS if k not in names]
+    if missing:
+        raise TrialFileError(f"{path}: dataset '/events' has no field {', '.join(repr(m) for m in missing)}.")
+    for key in ("time", "tick"):
+        if ds.dtype[key].kind not in "biuf":
+            raise TrialFileError(f"{path}: field '{key}' of '/events' holds {ds.dtype[key]} values, not numbers.")
+    check_h5_dataset(ds, path, "/events", max_elements=MAX_TRIAL_SAMPLES)
+    return ds[()]

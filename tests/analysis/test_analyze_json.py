@@ -41,15 +41,17 @@ def raw(path: Path) -> dict[str, Any]:
     with h5py.File(path, "r") as f:
         s = f["signals"]
         d = {k: s[k][()] for k in ("time", "trunk_angle", "force", "force_ref", "motor_current", "cycle")}
+        d["force_ref_law"] = s["force_ref_law"][()] if "force_ref_law" in s else None
         d["status"] = f.attrs["status"]
         d["rate"] = float(f.attrs["rate_hz"])
     return d
 
 
-def tracking(force: np.ndarray, ref: np.ndarray) -> dict[str, float]:
+def tracking(force: np.ndarray, ref: np.ndarray, law: np.ndarray | None = None) -> dict[str, float | None]:
     e = force - ref
     rmse = float(np.sqrt(np.mean(e**2)))
     return {
+        "rmse_law_n": None if law is None else float(np.sqrt(np.mean((force - law) ** 2))),
         "rmse_n": rmse,
         "mae_n": float(np.mean(np.abs(e))),
         "max_abs_error_n": float(np.max(np.abs(e))),
@@ -102,7 +104,7 @@ def pooled_ratio(hyst: list[dict[str, Any]]) -> float:
 def independent(paths: list[Path]) -> dict[str, Any]:
     files: list[dict[str, Any]] = []
     cycles: list[dict[str, Any]] = []
-    pooled: dict[str, list[Any]] = {k: [] for k in ("force", "force_ref", "x", "hyst")}
+    pooled: dict[str, list[Any]] = {k: [] for k in ("force", "force_ref", "x", "hyst", "law")}
     for path in paths:
         d = raw(path)
         c = d["cycle"]
@@ -112,6 +114,8 @@ def independent(paths: list[Path]) -> dict[str, Any]:
             ids = np.array([k for k in ids if np.flatnonzero(c == k)[-1] < c.size - 1])
             keep = np.isin(c, ids)
         f, r, x = d["force"][keep], d["force_ref"][keep], np.sin(d["trunk_angle"][keep])
+        law = d["force_ref_law"]
+        pooled["law"].append(None if law is None else law[keep])
         per_cycle = []
         for k in ids:
             m = c == k
@@ -121,14 +125,14 @@ def independent(paths: list[Path]) -> dict[str, Any]:
                 {
                     "path": str(path),
                     "cycle": int(k),
-                    "tracking": tracking(d["force"][m], d["force_ref"][m]),
+                    "tracking": tracking(d["force"][m], d["force_ref"][m], None if law is None else law[m]),
                     "hysteresis": h,
                 }
             )
         files.append(
             {
                 "path": str(path),
-                "tracking": tracking(f, r),
+                "tracking": tracking(f, r, None if law is None else law[keep]),
                 "force": fit(x, f),
                 "force_ref": fit(x, r),
                 "hyst": per_cycle,
@@ -139,8 +143,10 @@ def independent(paths: list[Path]) -> dict[str, Any]:
         pooled["hyst"].extend(per_cycle)
     F, R, X = (np.concatenate(pooled[k]) for k in ("force", "force_ref", "x"))
     areas = [h["loop_area_an"] for h in pooled["hyst"]]
+    # rmse_law_n pooled only when every file has force_ref_law (every figure over the same samples)
+    LAW = None if any(a is None for a in pooled["law"]) else np.concatenate(pooled["law"])
     return {
-        "tracking": tracking(F, R),
+        "tracking": tracking(F, R, LAW),
         "force": fit(X, F),
         "force_ref": fit(X, R),
         "loop_area_an_mean": float(np.mean(areas)),
@@ -156,6 +162,11 @@ def independent(paths: list[Path]) -> dict[str, Any]:
 
 
 def close(got: Any, expected: Any) -> None:
+    if isinstance(expected, dict):  # a missing figure (None) must be missing on both sides
+        assert got.keys() == expected.keys()
+        assert {k for k, v in got.items() if v is None} == {k for k, v in expected.items() if v is None}
+        got = {k: v for k, v in got.items() if v is not None}
+        expected = {k: v for k, v in expected.items() if v is not None}
     assert got == pytest.approx(expected, rel=RTOL, abs=1e-12)
 
 
