@@ -261,6 +261,18 @@ def register(app: typer.Typer) -> None:
         ),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing --csv file."),
         cycles: bool = typer.Option(True, "--cycles/--no-cycles", help="Show the per-cycle table (terminal output)."),
+        mvc: list[Path] = typer.Option(
+            [],
+            "--mvc",
+            help="EMG: normalise by this MVC trial file (repeatable; default: the MVC files beside each trial).",
+            metavar="FILE",
+        ),
+        compare: Path | None = typer.Option(
+            None,
+            "--compare",
+            help="EMG: the unassisted trial; measured and predicted reductions of each file against it.",
+            metavar="FILE",
+        ),
     ) -> None:
         """Tracking error, virtual-spring linearity, cable hysteresis and trial health of trial
         files (design/metrics.md), pooled, per file and per cycle.
@@ -282,12 +294,16 @@ def register(app: typer.Typer) -> None:
         if csv_path is not None and csv_path.exists() and not force:
             raise OutputExistsError(f"{csv_path}: the file exists; use --force to overwrite it.")
         doc = analyze_files(files)
+        from exo_cli.cli.emg_view import add_emg, print_emg
+
+        add_emg(doc, mvc, compare)  # design/emg.md: raises (one sentence, exit 2) before anything is written
         for warning in doc["warnings"]:
             typer.echo(f"warning: {warning['message']}", err=True)
         if json_out:
             typer.echo(json.dumps(doc, indent=2, allow_nan=False))
         elif doc["files"]:  # nothing analysed: the reasons alone, no empty tables
             _print_tables(doc, cycles)
+            print_emg(doc)
         if csv_path is not None:
             write_cycle_csv(doc, csv_path)
             if not json_out:

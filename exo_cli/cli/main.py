@@ -41,6 +41,16 @@ def _register() -> None:
 _register()
 
 
+def _register_file_hooks() -> None:
+    """What every trial file of every command gets when it closes (exo_cli.run.file_hooks)."""
+    from exo_cli.emg.hook import register_simulated_emg
+
+    register_simulated_emg()
+
+
+_register_file_hooks()
+
+
 def _one_line_warnings() -> None:
     """A trial file read only in part (:class:`~exo_cli.trial.reader.TrialFileWarning`) is
     one line on stderr, ``warning: <what>``, not Python's file-and-source-line format."""

@@ -1,0 +1,110 @@
+"""The simulated subject's EMG into a trial file: ``/streams/emg`` (design/emg.md's layout,
+through :mod:`exo_cli.trial.streams`) and ``/truth/emg_activation``.
+
+:class:`SimEmgHook` is what the session hands a simulated trial's writer
+(``TrialWriter.before_close``): when the trial's last rows are in the file, it reads ``/truth``
+and ``/signals`` back, computes the EMG of the whole trial at once (:mod:`exo_cli.emg.simulate`)
+and writes it before the file's status is set and the file compressed. The control loop never
+pays for it. :func:`append_to_closed` does the same to a closed file (the separate writer
+process, which cannot take the hook).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from exo_cli.emg.simulate import FS_HZ, SimEmgOptions, constants_json, simulate
+from exo_cli.models.params import BodyParams
+from exo_cli.protocol.schema import ProtocolBody, Subject
+from exo_cli.trial.streams import StreamMeta, write_stream
+from exo_cli.trial.writer import RUNNING_FILTERS
+
+STREAM_NAME = "emg"
+ACTIVATION = "truth/emg_activation"
+
+
+def stream_meta(body: ProtocolBody, subject: Subject, seed: int) -> StreamMeta:
+    ch = body.emg.channels
+    return StreamMeta(
+        name=STREAM_NAME,
+        type="EMG",
+        source_id=f"exo-sim-emg-{subject.id}-seed{seed}",
+        nominal_rate_hz=FS_HZ,
+        channel_labels=tuple(c.label for c in ch),
+        channel_units=("V",) * len(ch),
+        muscles=tuple(c.muscle for c in ch),
+        sides=tuple(c.side for c in ch),
+        levels=tuple(c.level for c in ch),
+    )
+
+
+@dataclass(frozen=True)
+class SimEmgHook:
+    """Writes the simulated EMG of ``subject`` into an open trial file (see module docstring)."""
+
+    body: ProtocolBody
+    subject: Subject
+    seed: int
+    options: SimEmgOptions = field(default_factory=SimEmgOptions)
+
+    def __call__(self, f: h5py.File) -> None:
+        sig, truth = f["signals"], f["truth"]
+        motion = self.subject.motion
+        result = simulate(
+            time_s=sig["time"][()],
+            true_angle_rad=truth["trunk_angle"][()],
+            true_tension_n=truth["tension_exo"][()],
+            cycle=sig["cycle"][()],
+            phase=sig["phase"][()],
+            kind=self.body.kind,
+            body=BodyParams.for_subject(
+                self.subject.body_mass_kg, self.subject.height_m, load_mass_kg=float(self.body.load_kg)
+            ),
+            subject=self.subject.id,
+            seed=self.seed,
+            labels=self.body.emg.labels,
+            peak_flexion_rad=motion.peak_angle_rad if motion.kind == "stoop" else 0.0,
+            protocol_name=self.body.name,
+            options=self.options,
+        )
+        consts = constants_json(result.constants, self.options)
+        # the simulated stream has no LSL clock of its own: its "LSL" stamps are trial time
+        write_stream(
+            f,
+            stream_meta(self.body, self.subject, self.seed),
+            result.raw_v,
+            result.time_s,
+            result.time_s,
+            samples_expected=int(result.time_s.size),
+            extra_attrs={
+                "simulated": "the simulated subject's EMG (exo_cli.emg.simulate); time_lsl is trial time",
+                "description": "raw surface EMG, volts, one column per montage channel",
+            },
+        )
+        act = result.activation.astype(np.float32)
+        ds = f.create_dataset(
+            ACTIVATION, data=act, maxshape=(None, act.shape[1]), chunks=(min(4096, max(1, act.shape[0])), act.shape[1])
+        )
+        ds.attrs["unit"] = "1"
+        ds.attrs["description"] = (
+            "activation the simulated EMG was drawn from, at /streams/emg/time "
+            "(N_emg x C, columns as its channel_labels)"
+        )
+        ds.attrs["filters"] = f"{RUNNING_FILTERS}; exact"
+        cfg = json.loads(f.attrs["config_json"]) if "config_json" in f.attrs else {}
+        cfg["emg_simulated"] = json.loads(consts)
+        f.attrs["config_json"] = json.dumps(cfg, sort_keys=True, default=str)
+
+
+def append_to_closed(path: Path, hook: SimEmgHook) -> None:
+    """The hook on a closed trial file, then the file compressed again (its new datasets)."""
+    from exo_cli.trial.writer import compress_file
+
+    with h5py.File(path, "r+") as f:
+        hook(f)
+    compress_file(path)

@@ -1,0 +1,276 @@
+"""The simulated subject's surface EMG (design/emg.md "Simulated EMG").
+
+Per channel c, at :data:`FS_HZ` = 2000 Hz (two samples per 1 kHz control tick), computed after
+the trial from its ``/truth`` arrays (not per tick: the control loop never pays for it):
+
+- activation a0(t) = F_e(t) / F_e,mvc: F_e the corrected eq. 9 (models.md;
+  :func:`exo_cli.models.biomechanics.spine_loads`) from the *true* trunk angle, the load and the
+  *true* force on the back (true exo-end cable tension through the paper's transmission, ratio 1:
+  :class:`~exo_cli.models.params.Transmission`), the body scaled to the subject
+  (:meth:`~exo_cli.models.params.BodyParams.for_subject`); F_e,mvc = M_mvc / D_e, the subject's
+  maximal extension moment over the erector arm;
+- flexion-relaxation (Koopman 2019; Floyd & Silver 1955): above ``fr_onset`` (0.85-0.95) of the
+  subject's peak flexion a falls smoothly (a smoothstep reaching its end at the peak) to
+  ``fr_level`` (10-30 %) of its value;
+- concentric factor (Dolan & Adams 1993, J Biomech 26:513): x (1 + c w_ext / w_peak), w_ext the
+  extension speed (true angle falling), w_peak the trial's peak extension speed, c in 0.1-0.4;
+- a = clip(., 0, 1.2): ``/truth/emg_activation``;
+- raw = g_c (a + n_sd) w + baseline: w unit-variance Gaussian noise band-limited to 20-450 Hz
+  (4th-order Butterworth band-pass), g_c 0.2-1 mV at a = 1, n_sd = k_c a v(t) with v white unit
+  Gaussian and k_c 5-15 %, baseline white Gaussian 2-5 uV RMS (Shwedyk et al. 1977; Furui et
+  al. 2017); optional mains (50/60 Hz) and ECG (1-1.5 Hz QRS-like pulses, 20-100 uV), off by
+  default (``[emg.simulated]`` of the protocol... see :class:`SimEmgOptions`).
+
+The MVC protocol (kind ``mvc``): the subject lies prone, the device never moves, and each
+effort (phase 0 of each "cycle", 5 s) is a maximal voluntary contraction: the activation rises
+over 1 s (raised cosine) to a = 1, holds, and relaxes over the effort's last second; between
+efforts a = 0 (baseline noise only). a = 1 means F_e = F_e,mvc: the efforts imply the subject's
+maximal extensor force (M_mvc / D_e), so a lifting trial's %MVC of the same subject and seed
+is 100 x its activation, up to the pipeline's noise.
+
+Every constant is drawn per subject from these ranges with a generator seeded by the seed and
+the subject id only (:func:`draw_constants`), never by the protocol, so a subject's MVC trial and
+lifting trials of one seed share their electrode gains; the constants are stated in the file
+(``config_json["emg_simulated"]``). The noise realisation also depends on the protocol's name.
+This model only makes the pipeline testable end to end; it predicts nothing about real muscles.
+"""
+
+from __future__ import annotations
+
+import json
+import zlib
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+from exo_cli.models.biomechanics import exo_force_n, spine_loads
+from exo_cli.models.params import BodyParams, Transmission
+
+Array = NDArray[np.float64]
+
+FS_HZ = 2000.0  #: design/emg.md: 2000 Hz, two samples per control tick
+NOISE_BAND_HZ = (20.0, 450.0)  #: design/emg.md: w(t) band-limited to 20-450 Hz, 4th order
+ACTIVATION_MAX = 1.2  #: design/emg.md: a = clip(F_e / F_e,mvc, 0, 1.2)
+#: ranges of design/emg.md, and [E] the subject's maximal trunk-extension moment: healthy adults
+#: produce 150-350 N m isometric (e.g. McGill, Low Back Disorders; Graves et al. 1990); a middle
+#: range keeps the stoop's activation below 1.2
+RANGES: dict[str, tuple[float, float]] = {
+    "mvc_moment_nm": (200.0, 320.0),
+    "fr_onset": (0.85, 0.95),
+    "fr_level": (0.10, 0.30),
+    "concentric_c": (0.1, 0.4),
+    "gain_v": (0.2e-3, 1.0e-3),
+    "sd_noise": (0.05, 0.15),
+    "baseline_v_rms": (2e-6, 5e-6),
+    "ecg_rate_hz": (1.0, 1.5),
+}
+MVC_RAMP_S = 1.0  #: rise and relaxation of a simulated MVC effort
+_STREAM_KEY = 0x454D47  # "EMG": the draw's own stream, apart from the plant's
+
+
+@dataclass(frozen=True)
+class SimEmgOptions:
+    """Optional contamination of the simulated EMG (design/emg.md: off by default)."""
+
+    mains_hz: float = 0.0  #: 0 (off), 50 or 60
+    mains_v: float = 20e-6  #: amplitude of the mains sine when on
+    ecg_v: float = 0.0  #: 0 (off), or the QRS amplitude (20-100 uV)
+
+
+@dataclass(frozen=True)
+class SubjectEmg:
+    """The constants of one simulated subject's EMG, per subject and per channel."""
+
+    subject: str
+    seed: int
+    mvc_moment_nm: float
+    fr_onset: float
+    fr_level: float
+    concentric_c: float
+    ecg_rate_hz: float
+    labels: tuple[str, ...]
+    gain_v: tuple[float, ...]
+    sd_noise: tuple[float, ...]
+    baseline_v_rms: tuple[float, ...]
+
+    def as_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["ranges"] = {k: list(v) for k, v in RANGES.items()}
+        d["source"] = "design/emg.md 'Simulated EMG'; drawn from the subject id and the seed only"
+        return d
+
+
+def _uniform(rng: np.random.Generator, key: str, size: int | None = None) -> Any:
+    lo, hi = RANGES[key]
+    return rng.uniform(lo, hi, size)
+
+
+def subject_key(subject: str) -> int:
+    """A stable number for a subject id (crc32: the same in every process and version)."""
+    return zlib.crc32(subject.encode("utf-8"))
+
+
+def draw_constants(subject: str, seed: int, labels: Sequence[str]) -> SubjectEmg:
+    """The subject's constants: drawn from the seed and the subject id only. Channel constants
+    are drawn per label (a channel keeps its gains whatever the montage's order)."""
+    rng = np.random.default_rng([_STREAM_KEY, seed, subject_key(subject)])
+    subj = {
+        k: float(_uniform(rng, k)) for k in ("mvc_moment_nm", "fr_onset", "fr_level", "concentric_c", "ecg_rate_hz")
+    }
+    per: dict[str, list[float]] = {"gain_v": [], "sd_noise": [], "baseline_v_rms": []}
+    for label in labels:
+        r = np.random.default_rng([_STREAM_KEY, seed, subject_key(subject), subject_key(label)])
+        for k in per:
+            per[k].append(float(_uniform(r, k)))
+    return SubjectEmg(
+        subject=subject,
+        seed=seed,
+        labels=tuple(labels),
+        gain_v=tuple(per["gain_v"]),
+        sd_noise=tuple(per["sd_noise"]),
+        baseline_v_rms=tuple(per["baseline_v_rms"]),
+        **subj,
+    )
+
+
+def _smoothstep(x: Array) -> Array:
+    u = np.clip(x, 0.0, 1.0)
+    return np.asarray(u * u * (3.0 - 2.0 * u))
+
+
+def stoop_activation(
+    time_s: Array,
+    true_angle_rad: Array,
+    true_tension_n: Array,
+    body: BodyParams,
+    constants: SubjectEmg,
+    peak_flexion_rad: float,
+    transmission: Transmission | None = None,
+) -> tuple[Array, Array]:
+    """(activation, F_e N) at the samples given: eq. 9 over F_e,mvc, flexion-relaxation, the
+    concentric factor, clipped to [0, 1.2] (module docstring)."""
+    theta = np.asarray(true_angle_rad, dtype=float)
+    f_exo = exo_force_n(np.nan_to_num(np.asarray(true_tension_n, dtype=float)), transmission or Transmission())
+    f_e = spine_loads(theta, f_exo, body).erector_n
+    fe_mvc = constants.mvc_moment_nm / body.erector_arm_m
+    a = f_e / fe_mvc
+    if peak_flexion_rad > 0:
+        onset = constants.fr_onset * peak_flexion_rad
+        relax = _smoothstep((theta - onset) / max(peak_flexion_rad - onset, 1e-6))
+        a = a * (1.0 - (1.0 - constants.fr_level) * relax)
+    w_ext = np.maximum(-np.gradient(theta, time_s), 0.0) if theta.size > 1 else np.zeros_like(theta)
+    w_peak = float(np.max(w_ext)) if w_ext.size else 0.0
+    if w_peak > 0.05:  # rad/s: a trial with extension at all
+        a = a * (1.0 + constants.concentric_c * w_ext / w_peak)
+    return np.clip(a, 0.0, ACTIVATION_MAX), f_e
+
+
+def mvc_activation(time_s: Array, cycle: Array, phase: Array) -> Array:
+    """The MVC protocol's activation: each effort (phase 0 of a cycle) rises over 1 s to 1,
+    holds, and relaxes over its last second; 0 between efforts."""
+    t = np.asarray(time_s, dtype=float)
+    a = np.zeros_like(t)
+    effort = (np.asarray(cycle) >= 0) & (np.asarray(phase) == 0)
+    for k in np.unique(np.asarray(cycle)[effort]):
+        m = effort & (np.asarray(cycle) == k)
+        t0, t1 = float(t[m].min()), float(t[m].max())
+        ramp = min(MVC_RAMP_S, 0.25 * (t1 - t0)) or 1e-3
+        up = 0.5 - 0.5 * np.cos(np.pi * np.clip((t[m] - t0) / ramp, 0, 1))
+        down = 0.5 - 0.5 * np.cos(np.pi * np.clip((t1 - t[m]) / ramp, 0, 1))
+        a[m] = up * down
+    return a
+
+
+def raw_emg(
+    activation: Array,
+    constants: SubjectEmg,
+    noise_seed: Sequence[int],
+    options: SimEmgOptions | None = None,
+) -> NDArray[np.float32]:
+    """The raw EMG (N x C, volts, float32) at :data:`FS_HZ` from the activation (N x C)."""
+    opts = options or SimEmgOptions()
+    a = np.asarray(activation, dtype=float)
+    n, c = a.shape
+    rng = np.random.default_rng(list(noise_seed))
+    sos = signal.butter(4, NOISE_BAND_HZ, "bandpass", fs=FS_HZ, output="sos")
+    lead = 2000  # the filter's start-up transient, dropped
+    w = signal.sosfilt(sos, rng.standard_normal((n + lead, c)), axis=0)[lead:]
+    w /= w.std(axis=0)
+    k_sd = np.asarray(constants.sd_noise)
+    amp = a * (1.0 + k_sd * rng.standard_normal((n, c)))
+    out = np.asarray(constants.gain_v) * amp * w
+    out += np.asarray(constants.baseline_v_rms) * rng.standard_normal((n, c))
+    t = np.arange(n) / FS_HZ
+    if opts.mains_hz > 0:
+        out += opts.mains_v * np.sin(2 * np.pi * opts.mains_hz * t[:, None] + rng.uniform(0, 2 * np.pi, c))
+    if opts.ecg_v > 0:
+        out += opts.ecg_v * _ecg(t, constants.ecg_rate_hz, rng)[:, None]
+    return np.asarray(out, dtype=np.float32)
+
+
+def _ecg(t: Array, rate_hz: float, rng: np.random.Generator) -> Array:
+    """QRS-like pulses (a Ricker wavelet of 10 ms width) at ``rate_hz`` with 3 % beat jitter."""
+    beats = []
+    tb = float(rng.uniform(0, 1 / rate_hz))
+    while tb < t[-1] + 1:
+        beats.append(tb)
+        tb += (1 / rate_hz) * (1 + 0.03 * rng.standard_normal())
+    x = np.zeros_like(t)
+    s = 0.01
+    for b in beats:
+        i0, i1 = np.searchsorted(t, [b - 5 * s, b + 5 * s])
+        u = (t[i0:i1] - b) / s
+        x[i0:i1] += (1 - u * u) * np.exp(-0.5 * u * u)
+    return x
+
+
+@dataclass
+class SimulatedEmg:
+    time_s: Array  #: (N,) trial time of the EMG samples
+    raw_v: NDArray[np.float32]  #: (N, C)
+    activation: Array  #: (N, C)
+    constants: SubjectEmg
+
+
+def simulate(
+    *,
+    time_s: Array,
+    true_angle_rad: Array,
+    true_tension_n: Array,
+    cycle: Array,
+    phase: Array,
+    kind: str,
+    body: BodyParams,
+    subject: str,
+    seed: int,
+    labels: Sequence[str],
+    peak_flexion_rad: float,
+    protocol_name: str = "",
+    options: SimEmgOptions | None = None,
+) -> SimulatedEmg:
+    """The whole record from a trial's per-tick truth arrays (``time_s`` etc., the control
+    rate): the truth is interpolated onto the 2 kHz EMG clock over the same span."""
+    t = np.asarray(time_s, dtype=float)
+    rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 1000.0
+    n = int(round(t.size * FS_HZ / rate))  # the span of the ticks, at 2 kHz
+    te = np.arange(n) / FS_HZ + (float(t[0]) if t.size else 0.0)
+    constants = draw_constants(subject, seed, labels)
+    if kind == "mvc":
+        idx = np.clip(np.searchsorted(t, te, side="right") - 1, 0, t.size - 1)
+        a1 = mvc_activation(te, np.asarray(cycle)[idx], np.asarray(phase)[idx])
+    else:
+        theta = np.interp(te, t, np.asarray(true_angle_rad, dtype=float))
+        tension = np.interp(te, t, np.nan_to_num(np.asarray(true_tension_n, dtype=float)))
+        a1, _ = stoop_activation(te, theta, tension, body, constants, peak_flexion_rad)
+    act = np.repeat(a1[:, None], len(labels), axis=1)
+    noise_seed = (_STREAM_KEY, seed, subject_key(subject), zlib.crc32(protocol_name.encode()), 2)
+    raw = raw_emg(act, constants, noise_seed, options)
+    return SimulatedEmg(time_s=te, raw_v=raw, activation=act, constants=constants)
+
+
+def constants_json(constants: SubjectEmg, options: SimEmgOptions | None = None) -> str:
+    return json.dumps({**constants.as_dict(), "options": asdict(options or SimEmgOptions())}, sort_keys=True)
