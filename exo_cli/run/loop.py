@@ -125,8 +125,12 @@ class ControlLoop:
         progress: ProgressFn | None = None,
         on_event: Callable[[int | None, float, int, str, str], None] | None = None,
         cues: CueSpeaker | None = None,
+        drive_enabled: bool = True,
     ) -> None:
         self.plant = plant
+        #: False (a protocol of kind "mvc", design/emg.md): the drive is never enabled, every tick
+        #: commands mode 0 and records a zero reference, whatever the controller computes
+        self.drive_enabled = drive_enabled
         self.controller = controller
         self.supervisor = supervisor
         self.timing = timing
@@ -181,6 +185,7 @@ class ControlLoop:
         plant, controller, supervisor, clock = self.plant, self.controller, self.supervisor, self.clock
         prefetch = plant.prefetch  # the clock calls it as it wakes, before the deadline
         cues = self.cues
+        drive_enabled = self.drive_enabled
         writer = self.writer
         progress = self.progress
         last_start = 0.0
@@ -260,8 +265,19 @@ class ControlLoop:
                         if supervisor.check_tare(tare.angle_zero_rad, tare.angle_range_rad):
                             n_stopped = self._stop_flagged(k, k * dt, stops, stopped, end_tick)
                             supervisor.codes[:] = sup.OK
-                        self._event(None, k * dt, k, "tare", "upright tare done; drive enabled")
+                        self._event(
+                            None,
+                            k * dt,
+                            k,
+                            "tare",
+                            "upright tare done; drive enabled"
+                            if self.drive_enabled
+                            else "upright tare done; the drive stays disabled (MVC protocol)",
+                        )
                     controller.step(sensors, (k - tare_ticks) / ramp_ticks, commands, k * dt)
+                if not drive_enabled:
+                    commands[:] = 0.0
+                    controller.force_ref[:] = 0.0
                 if n_stopped:
                     commands[stopped] = 0.0
                 plant.command(commands)

@@ -36,6 +36,7 @@ from exo_cli.plant.sim.faults import SimFault
 from exo_cli.plant.sim.plant import SimElement, SimPlant
 from exo_cli.protocol.load import Protocol
 from exo_cli.protocol.schema import ProtocolBody, SafetyConfig, Subject
+from exo_cli.run import file_hooks
 from exo_cli.run.clock import PacedSimClock, RealTimeClock, SimClock
 from exo_cli.run.cues import CueFn, CueSpeaker
 from exo_cli.run.loop import ControlLoop, LoopResult, ProgressFn, warm_up
@@ -292,6 +293,7 @@ def _run(
     buffer = SampleBuffer.allocate(len(subjects), min(timing.n_ticks, RING_ROWS), groups, shared=in_process)
     created = now_utc()
     writers = _open_writers(protocol, subjects, opts, plant, paths, groups, created, extra_config)
+    hooks_after = file_hooks.attach(writers, body, subjects, opts.seed, plant.kind, in_process)  # the sim's EMG
     live = _live(protocol, subjects, opts, plant, paths, created, safety)
     bg = _background_writer(writers, buffer, opts, live, in_process)
     clock = _clock(plant, opts, timing.rate_hz, live.timebase)
@@ -308,12 +310,14 @@ def _run(
         progress=progress,
         on_event=on_event,
         cues=speaker,
+        drive_enabled=body.kind != "mvc",  # an MVC protocol never enables the drive (design/emg.md)
     )
     _start_writer(bg, live, clock, len(paths))
     result = _run_loop(loop, bg, len(writers), buffer, timing.rate_hz, speaker)
     statuses = _close_groups(bg, result, timing.tare_s, len(writers))
     _raise_write_failure(bg, ballast, statuses, paths[0].parent)
     bg.finish(statuses)
+    live.notes += file_hooks.run_pending(paths, hooks_after)
     outcomes = [
         TrialOutcome(subject=s.id, path=p, status=st, reason=r, rows=int(result.rows[b]))
         for b, (s, p, (st, r)) in enumerate(zip(subjects, paths, statuses, strict=True))

@@ -437,6 +437,9 @@ class TrialWriter:
         self.storage = storage
         #: what closing the file said (a file kept uncompressed), one line each
         self.notes: list[str] = []
+        #: called with the open file after its last rows and before its status is set, in the
+        #: writer's thread (the simulated subject's EMG, exo_cli.emg.sim_stream); its failure is a note
+        self.before_close: Callable[[h5py.File], None] | None = None
         self.rows = 0
         #: rows in the file at its last successful flush (what a failed write falls back to)
         self.flushed_rows = 0
@@ -704,6 +707,16 @@ class TrialWriter:
             return
         if status not in (STATUS_COMPLETE, STATUS_ABORTED):
             raise ValueError(status)
+        hook = getattr(self, "before_close", None)  # a reopened writer has none
+        if hook is not None:
+            self.flush()  # every row in the file before the hook reads it
+            try:
+                hook(self._f)
+            except Exception as err:  # what the hook adds is never worth the trial's rows
+                why = str(err).splitlines()[0] if str(err) else type(err).__name__
+                note = f"{self.path}: {why}"
+                print(f"note: {note}", file=sys.stderr)
+                self.notes.append(note)
         self._f.attrs["status"] = status
         self._f.attrs["abort_reason"] = reason if status == STATUS_ABORTED else ""
         self.flush()
