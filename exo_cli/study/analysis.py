@@ -95,7 +95,6 @@ def analyze_study(root: Path, out: Path, *, figures: bool = True) -> Analysis:
     table, notes = tidy_table(state)
     if table.empty:
         raise ExoError(f"{root}: no complete trial to analyse yet (exo study status).", exit_code=2)
-    out.mkdir(parents=True, exist_ok=True)
     conditions = state.loaded.study.condition_ids
     outcomes = list(state.loaded.study.outcomes) or list(DEFAULT_OUTCOMES)
     results = []
@@ -133,6 +132,7 @@ def analyze_study(root: Path, out: Path, *, figures: bool = True) -> Analysis:
         },
         "notes": notes,
     }
+    out.mkdir(parents=True, exist_ok=True)
     table.to_parquet(out / "tidy.parquet", index=False)
     table.to_csv(out / "tidy.csv", index=False)
     means_df.to_csv(out / "subject_means.csv", index=False)

@@ -100,18 +100,27 @@ def _pairs(means: pd.DataFrame, conditions: list[str]) -> list[dict[str, Any]]:
 def _anova(means: pd.DataFrame) -> dict[str, Any]:
     import pingouin as pg
 
+    n_subjects = int(means["subject"].nunique())
+    kw: dict[str, Any] = {"data": means, "dv": "value", "within": "condition", "subject": "subject"}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        aov = pg.rm_anova(
-            data=means, dv="value", within="condition", subject="subject", correction=True, detailed=False
-        )
-        sph = pg.sphericity(data=means, dv="value", within="condition", subject="subject")
+        try:
+            aov = pg.rm_anova(**kw, correction=True, detailed=False)
+            sph = pg.sphericity(**kw)
+            w, p_mauchly = _f(sph.W), _f(sph.pval)
+        except (ZeroDivisionError, np.linalg.LinAlgError, ValueError):
+            # pingouin computes Mauchly's test inside rm_anova; a degenerate table (e.g. a
+            # condition without variance) stops both: the ANOVA is reported as not possible
+            return {
+                "test": "one-way repeated-measures ANOVA (pingouin.rm_anova)",
+                "p": None,
+                "note": f"not computable on this table ({n_subjects} subjects)",
+            }
     r = aov.iloc[0]
     p_unc = _f(r["p_unc"])
-    p_gg = _f(r.get("p_GG_corr", r["p_unc"]))
-    p_mauchly = _f(sph.pval)
+    p_gg = _f(r.get("p_GG_corr"))
     rejected = p_mauchly is not None and p_mauchly < ALPHA
-    return {
+    out = {
         "test": "one-way repeated-measures ANOVA (pingouin.rm_anova)",
         "F": _f(r["F"]),
         "df1": _f(r["ddof1"]),
@@ -119,13 +128,16 @@ def _anova(means: pd.DataFrame) -> dict[str, Any]:
         "p_unc": p_unc,
         "p_gg": p_gg,
         "epsilon_gg": _f(r.get("eps")),
-        "mauchly_w": _f(sph.W),
+        "mauchly_w": w,
         "mauchly_p": p_mauchly,
         "sphericity_rejected": bool(rejected),
-        "p": p_gg if rejected else p_unc,
+        "p": p_gg if rejected and p_gg is not None else p_unc,
         "p_used": "Greenhouse-Geisser" if rejected else "uncorrected",
         "ng2": _f(r.get("ng2")),
     }
+    if p_mauchly is None:
+        out["note"] = f"Mauchly's test is not possible with {n_subjects} subjects: uncorrected p only"
+    return out
 
 
 def _mixed(means: pd.DataFrame, conditions: list[str]) -> dict[str, Any]:
@@ -169,9 +181,11 @@ def outcome_stats(means: pd.DataFrame, conditions: list[str]) -> dict[str, Any]:
         out["mixed_model"] = _mixed(means, present)
         out["pairwise"] = _pairs(means, present)  # on the subjects with both conditions of each pair
         return out
-    if len(present) >= 3:
+    if len(present) >= 3 and wide.shape[0] >= 3:
         out["method"] = "rm-ANOVA + paired t (Holm)"
         out["anova"] = _anova(means)
+    elif len(present) >= 3:
+        out["method"] = "paired t (Holm) only: the rm-ANOVA and Mauchly's test need at least 3 subjects"
     else:
         out["method"] = "paired t-test"
     out["pairwise"] = _pairs(means, present)
