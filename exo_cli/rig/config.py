@@ -166,6 +166,25 @@ class RealtimeConfig:
 
 
 @dataclass(frozen=True)
+class StreamEntry:
+    """``[[streams]]``: an LSL stream recorded with every trial on this rig (design/emg.md: EMG, a
+    force plate, motion capture), by ``name``, ``type`` or both (both must match)."""
+
+    name: str = param("", "design/emg.md: the LSL stream's name (StreamInfo.name)")
+    type: str = param("", "design/emg.md: the LSL stream's content type (StreamInfo.type, e.g. EMG)")
+    required: bool = param(
+        False, "design/emg.md: true = a trial does not start without it (the drive is never enabled)"
+    )
+    group: str = param("", "its group /streams/<group> (default: emg for the montage's EMG, else the stream's name)")
+
+    def __post_init__(self) -> None:
+        if not (self.name or self.type):
+            raise ConfigError("a [[streams]] entry needs a name, a type or both")
+        if self.group and ("/" in self.group or self.group in (".", "..")):
+            raise ConfigError(f"streams.group {self.group!r} cannot name an HDF5 group")
+
+
+@dataclass(frozen=True)
 class RigConfig:
     """A whole rig file."""
 
@@ -175,6 +194,7 @@ class RigConfig:
     load_cell: LoadCellConfig = field(default_factory=LoadCellConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
+    streams: tuple[StreamEntry, ...] = param((), "LSL streams recorded with every trial (exo_cli.stream.record)")
 
 
 @dataclass(frozen=True)

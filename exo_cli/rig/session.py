@@ -45,7 +45,30 @@ def open_rig_plant(
     timing: TimingConfig = protocol.body.timing
     if cycles is not None:
         timing = replace(timing, cycles=cycles)
+    notes: list[str] = []
+    specs = record_specs(rig, protocol, notes)  # before the rig opens: a missing stream refuses here
     plant = RigPlant(rig, protocol.body.safety, timing, bus=bus, serial_port=serial_port)
     plant.open()
     plant.subject_id = subject.id
+    # the writer process records them (run_session hands them over; exo_cli.stream.record)
+    setattr(plant, RECORD_SPECS, tuple(specs))  # a plant attribute the session reads
+    setattr(plant, RECORD_NOTES, notes)
     return plant
+
+
+#: the plant attributes run_session reads: the streams to record and what resolving them said
+RECORD_SPECS, RECORD_NOTES = "record_specs", "record_notes"
+
+
+def record_specs(rig: Any, protocol: Protocol, notes: list[str]) -> list[Any]:
+    """The rig file's ``[[streams]]`` found on the network, checked against the protocol's EMG
+    montage (:func:`exo_cli.stream.record.resolve_streams`); [] without any. Raises in one
+    sentence for a required stream that is absent: the drive is never enabled."""
+    entries = rig.config.streams
+    if not entries:
+        return []
+    from exo_cli.stream.record import resolve_streams
+
+    emg = getattr(protocol.body, "emg", None)
+    montage = tuple(getattr(emg, "channels", ()) or ())
+    return resolve_streams(entries, montage, source=str(rig.path), notes=notes)

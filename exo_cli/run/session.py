@@ -56,6 +56,7 @@ from exo_cli.trial.writer_process import ProcessWriter
 if TYPE_CHECKING:
     from exo_cli.stream.clock import TimeBase
     from exo_cli.stream.lsl import LiveSetup
+    from exo_cli.stream.record import RecordSetup
 
 #: exit status of a trial whose files could not be written (a full disk, a failed writer): the
 #: motor was stopped first and each file closed ``aborted`` (README, ``exo run-trial --help``)
@@ -295,7 +296,7 @@ def _run(
     writers = _open_writers(protocol, subjects, opts, plant, paths, groups, created, extra_config)
     hooks_after = file_hooks.attach(writers, body, subjects, opts.seed, plant.kind, in_process)  # the sim's EMG
     live = _live(protocol, subjects, opts, plant, paths, created, safety)
-    bg = _background_writer(writers, buffer, opts, live, in_process)
+    bg = _background_writer(writers, buffer, opts, live, in_process, _record(plant, live))
     clock = _clock(plant, opts, timing.rate_hz, live.timebase)
     speaker = CueSpeaker(timing, opts.cue) if opts.cue is not None and clock.realtime else None
     loop = ControlLoop(
@@ -393,7 +394,7 @@ def _live(
 
     return live_setup(
         stream=opts.stream,
-        record_clock=opts.record_clock or opts.stream,
+        record_clock=opts.record_clock or opts.stream or bool(getattr(plant, "record_specs", ())),
         protocol=protocol,
         subjects=subjects,
         paths=paths,
@@ -405,21 +406,44 @@ def _live(
     )
 
 
+def _record(plant: Plant, live: LiveSetup) -> RecordSetup | None:
+    """The external LSL streams the rig records (resolved by exo_cli.rig.session.open_rig_plant
+    before the drive could be enabled; exo_cli.stream.record), or None."""
+    live.notes += list(getattr(plant, "record_notes", ()))
+    specs = tuple(getattr(plant, "record_specs", ()))
+    if not specs or live.timebase is None:
+        return None
+    from exo_cli.stream.record import RecordSetup
+
+    return RecordSetup(specs=specs, timebase=live.timebase)
+
+
 def _background_writer(
-    writers: list[TrialWriter], buffer: SampleBuffer, opts: SessionOptions, live: LiveSetup, in_process: bool
+    writers: list[TrialWriter],
+    buffer: SampleBuffer,
+    opts: SessionOptions,
+    live: LiveSetup,
+    in_process: bool,
+    record: RecordSetup | None = None,
 ) -> BackgroundWriter | ProcessWriter:
-    """The writer beside the loop: a process of its own, or a thread with the LSL sinks."""
+    """The writer beside the loop: a process of its own, or a thread, with the LSL sinks and the
+    recorder of external streams."""
     from exo_cli.stream.lsl import open_sinks
 
     specs = [live.spec] if live.spec is not None else []
     tb = live.timebase
     if in_process:
-        return ProcessWriter(writers, buffer, interval_s=opts.flush_interval_s, sink_specs=specs, timebase=tb)
+        return ProcessWriter(
+            writers, buffer, interval_s=opts.flush_interval_s, sink_specs=specs, timebase=tb, record=record
+        )
     sinks, notes = open_sinks(specs)
     live.notes += notes
-    return BackgroundWriter(
+    bg = BackgroundWriter(
         writers, buffer, interval_s=opts.flush_interval_s, sinks=sinks, clock_pair=tb.pair if tb else None
     )
+    if record is not None:
+        bg.recorders = [record.open(bg.event_now)]
+    return bg
 
 
 def _clock(plant: Plant, opts: SessionOptions, rate_hz: float, tb: TimeBase | None) -> SimClock | RealTimeClock:

@@ -1156,6 +1156,9 @@ class BackgroundWriter:
         self.sinks: list[Sink] = list(sinks)
         #: the /clock pair to record at every flush
         self.clock_pair = clock_pair
+        #: external streams recorded into the files (exo_cli.stream.record.StreamRecorder):
+        #: collected at each drain, written into each file before its flush
+        self.recorders: list[Any] = []
         self.sink_errors: list[str] = []
         self.interval_s = interval_s
         self.error: BaseException | None = None
@@ -1182,6 +1185,8 @@ class BackgroundWriter:
 
     def _drain(self) -> None:
         with self._drain_lock:
+            for rec in self.recorders:  # first: a stream-lost event goes into this drain
+                rec.collect()
             with self._lock:
                 events = self._events
                 self._events = [[] for _ in self.writers]
@@ -1200,6 +1205,8 @@ class BackgroundWriter:
                     taken = b + 1
                     if pair is not None:
                         w.add_clock(*pair)
+                    for rec in self.recorders:
+                        rec.write(b, w._f, w.room.ensure)
                     w.flush()
                     if block or events[b]:
                         self._feed("rows", b, block["signals"] if block else {}, events[b])
@@ -1208,6 +1215,8 @@ class BackgroundWriter:
                     for i in range(taken, len(self.writers)):
                         self._events[i][:0] = events[i]
                 raise
+            for rec in self.recorders:
+                rec.written()
             self._feed("flushed")
             # every file holds its rows below `recorded`: the loop may reuse their slots
             self.buffer.consumed = recorded
@@ -1226,6 +1235,12 @@ class BackgroundWriter:
                 n = self.buffer.count
                 t = float(self.buffer.data["signals"][0, n - 1, 0]) if n else 0.0
                 self.event(None, t, n, "stream", note[:200])  # written with the next flush
+
+    def event_now(self, kind: str, message: str) -> None:
+        """Queue an event for every trial at the time of the last recorded row (a recorder's
+        stream-lost, from the writer's side)."""
+        n = self.buffer.count
+        self.event(None, self.buffer.time_at(0, n - 1), n, kind, message[:200])
 
     def due(self) -> bool:
         return time.monotonic() - self.last_flush_wall >= self.interval_s
@@ -1273,7 +1288,13 @@ class BackgroundWriter:
         if self._thread.is_alive():
             self._thread.join()
         if self.error is None:
+            if self.recorders:  # the samples stamped up to the trial's end, then the last drain
+                stop = self.buffer.stop_at(0)
+                end = self.buffer.time_at(0, stop - 1) if stop else None
+                for rec in self.recorders:
+                    rec.finish(end)
             self._drain()
+        self._close_recorders()
         self._feed("close", statuses)
         # every file closed with its status first, then each compressed: a kill during the
         # compression of one leaves none of them ``running``
@@ -1281,6 +1302,12 @@ class BackgroundWriter:
             w.close(status, reason, compress=False)
         for w in self.writers:
             w._compress()
+
+    def _close_recorders(self) -> None:
+        for rec in self.recorders:
+            with contextlib.suppress(Exception):
+                rec.close()
+        self.recorders = []
 
     def salvage(self, reason: str, ballast: Ballast | None = None) -> list[str]:
         """After a failed write: free the reserve, and close every file ``aborted`` with the rows
@@ -1292,6 +1319,7 @@ class BackgroundWriter:
             self._thread.join()
         if ballast is not None:
             ballast.release()
+        self._close_recorders()
         with self._lock:
             events = self._events
             self._events = [[] for _ in self.writers]
@@ -1317,6 +1345,7 @@ class BackgroundWriter:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join()
+        self._close_recorders()
         self._feed("close", [(STATUS_ABORTED, "the files were abandoned")] * len(self.writers))
         for w in self.writers:
             w.abandon()

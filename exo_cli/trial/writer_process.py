@@ -72,9 +72,11 @@ def _serve(
     state_raw: Any,
     sink_specs: Sequence[Any] = (),
     timebase: Any = None,
+    record: Any = None,
 ) -> None:
     """The child: append and flush until told to finish, or until the parent is gone. The
-    sinks (the LSL outlets, :mod:`exo_cli.stream.lsl`) are opened here, beside h5py."""
+    sinks (the LSL outlets, :mod:`exo_cli.stream.lsl`) and the recorder of external streams
+    (``record``: :class:`exo_cli.stream.record.RecordSetup`) are opened here, beside h5py."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     state = np.frombuffer(state_raw, dtype=np.int64)
@@ -94,6 +96,11 @@ def _serve(
         bg.sinks = list(opened)
         for note in notes:
             bg.event(None, 0.0, 0, "stream", note[:200])
+    if record is not None:
+        try:
+            bg.recorders = [record.open(bg.event_now)]
+        except Exception as err:  # never the trial's: one event says why nothing is recorded
+            bg.event(None, 0.0, 0, "stream-lost", f"the LSL streams could not be recorded ({err})"[:200])
     conn.send(("ready",))
     failed = False
 
@@ -165,6 +172,7 @@ class ProcessWriter:
         *,
         sink_specs: Sequence[Any] = (),
         timebase: Any = None,
+        record: Any = None,
     ) -> None:
         if not 0 < interval_s <= 0.5:
             raise ValueError("the flush interval must be in (0, 0.5] s")
@@ -196,6 +204,7 @@ class ProcessWriter:
                 self._state_raw,
                 list(sink_specs),
                 timebase,
+                record,
             ),
             name="exo-trial-writer",
             daemon=False,  # a daemon would be sent SIGTERM at exit, which the child ignores
