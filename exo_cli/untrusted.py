@@ -223,7 +223,8 @@ def _varlen(buf: bytes, pos: int) -> tuple[int, int]:
 
 
 def xdf_problem(path: str | Path) -> str | None:
-    """Why an XDF file cannot be handed to pyxdf, as the end of a sentence, or None.
+    """Why an XDF file cannot be handed to pyxdf (a phrase for "not a readable XDF file (...)"),
+    or None.
 
     Walks the chunk headers (XDF 1.0 spec: a varlen length, a 2-byte tag, the content): every
     chunk must lie inside the file, and every Samples chunk's declared sample count times the
@@ -233,11 +234,22 @@ def xdf_problem(path: str | Path) -> str | None:
 
     size = file_size(path)
     if size > MAX_XDF_BYTES:
-        return f"is {_gb(size)}, more than the {_gb(MAX_XDF_BYTES)} an XDF recording may be"
-    with open(path, "rb") as fh:
-        buf = fh.read()
+        return f"{_gb(size)}, more than the {_gb(MAX_XDF_BYTES)} an XDF recording may be"
+    if str(path).endswith((".xdfz", ".gz")):  # pyxdf reads these through gzip
+        import gzip
+
+        try:
+            with gzip.open(path, "rb") as gz:
+                buf = gz.read(MAX_XDF_BYTES + 1)
+        except (OSError, EOFError) as err:
+            return f"not a readable gzip file: {err}"
+        if len(buf) > MAX_XDF_BYTES:
+            return f"unpacked, more than the {_gb(MAX_XDF_BYTES)} an XDF recording may be"
+    else:
+        with open(path, "rb") as fh:
+            buf = fh.read()
     if buf[:4] != b"XDF:":
-        return "does not start with the XDF magic 'XDF:'"
+        return "no XDF magic 'XDF:' at its start"
     pos = 4
     streams: dict[int, tuple[int, int]] = {}  # stream id -> (channels, bytes per value)
     try:
@@ -245,37 +257,37 @@ def xdf_problem(path: str | Path) -> str | None:
             length, body = _varlen(buf, pos)
             end = body + length
             if length < 2 or end > len(buf):
-                return f"has a chunk at byte {pos} of {length} bytes that runs past the end of the file"
+                return f"a chunk at byte {pos} of {length} bytes runs past the end of the file"
             tag = struct.unpack_from("<H", buf, body)[0]
             content = body + 2
             if tag in (2, 3, 4, 5, 6) and end - content < 4:
-                return f"has a chunk at byte {pos} too short for its stream id"
+                return f"a chunk at byte {pos} too short for its stream id"
             if tag == 2:  # StreamHeader: XML with channel_count and channel_format
                 sid = struct.unpack_from("<I", buf, content)[0]
                 xml = buf[content + 4 : end].decode("utf-8", "replace")
                 m_count = re.search(r"<channel_count>\s*(\d+)\s*</channel_count>", xml)
                 m_fmt = re.search(r"<channel_format>\s*(\w+)\s*</channel_format>", xml)
                 if not m_count or not m_fmt or m_fmt.group(1) not in _XDF_FORMATS:
-                    return f"has a stream header (stream {sid}) without a channel count or a known channel format"
+                    return f"stream {sid}'s header has no channel count or no known channel format"
                 count = int(m_count.group(1))
                 if count < 1 or count > length:
-                    return f"declares {count} channels in stream {sid}'s header, which its bytes cannot hold"
+                    return f"stream {sid}'s header declares {count} channels, more than its bytes can describe"
                 streams[sid] = (count, _XDF_FORMATS[m_fmt.group(1)])
             elif tag == 3:  # Samples: stream id, varlen sample count, samples
                 sid = struct.unpack_from("<I", buf, content)[0]
                 if sid not in streams:
-                    return f"has samples of stream {sid} before (or without) its header"
+                    return f"samples of stream {sid} before (or without) its header"
                 nsamples, _ = _varlen(buf, content + 4)
                 channels, width = streams[sid]
                 least = 1 + channels * width  # a timestamp byte and each value
                 if nsamples * least > end - content:
+                    room = end - content
                     return (
-                        f"declares {nsamples} samples of stream {sid} in a chunk of {end - content} bytes, "
-                        "which cannot hold them"
+                        f"a chunk declares {nsamples} samples of stream {sid} in {room} bytes, which cannot hold them"
                     )
             pos = end
     except (ValueError, struct.error) as err:
-        return f"is damaged ({err})"
+        return str(err)
     return None
 
 
@@ -283,7 +295,7 @@ def check_xdf(path: str | Path, error: type[ExoError] = ExoError) -> None:
     """Raise ``error`` naming the file unless :func:`xdf_problem` finds nothing."""
     why = xdf_problem(path)
     if why is not None:
-        raise error(f"{path}: {why}; not read.")
+        raise error(f"{path}: not a readable XDF file ({why}); not read.")
 
 
 def check_parquet(path: str | Path, error: type[ExoError] = ExoError) -> None:

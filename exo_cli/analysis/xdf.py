@@ -16,6 +16,8 @@ time its sender gave it.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from exo_cli.errors import ExoError, TrialFileError
+from exo_cli.untrusted import MAX_TRIAL_SAMPLES, check_h5_dataset, check_xdf
 
 
 def trial_clock(trial_path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
@@ -39,14 +42,35 @@ def trial_clock(trial_path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[st
                     f"{path}: no /clock table (written by run-trial with pylsl installed); "
                     "the trial cannot be aligned with an LSL recording."
                 )
-            tt = np.asarray(f["clock/trial_time"][()], dtype=np.float64)
-            lsl = np.asarray(f["clock/lsl_time"][()], dtype=np.float64)
+            for name in ("clock/trial_time", "clock/lsl_time"):
+                if not isinstance(f[name], h5py.Dataset) or f[name].dtype.kind not in "biuf":
+                    raise TrialFileError(f"{path}: dataset '/{name}' is not a table of numbers.")
+                check_h5_dataset(f[name], path, f"/{name}", max_elements=MAX_TRIAL_SAMPLES)
+            tt = np.asarray(f["clock/trial_time"][()], dtype=np.float64).ravel()
+            lsl = np.asarray(f["clock/lsl_time"][()], dtype=np.float64).ravel()
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f["clock"].attrs.items()}
-    except OSError as err:
+    except (OSError, KeyError, ValueError, TypeError) as err:
         raise TrialFileError(f"{path}: not a readable HDF5 trial file ({err}).") from None
     if tt.size == 0 or tt.size != lsl.size or not (np.all(np.isfinite(tt)) and np.all(np.isfinite(lsl))):
         raise TrialFileError(f"{path}: /clock is empty, uneven or not finite (trial_time, lsl_time).")
     return tt, lsl, attrs
+
+
+@contextmanager
+def quiet_pyxdf() -> Iterator[None]:
+    """pyxdf logs a chopped-off chunk with ``logger.exception``, which Python's last-resort handler
+    prints as a traceback; the damage is checked before (:func:`exo_cli.untrusted.check_xdf`)."""
+    import logging
+
+    log = logging.getLogger("pyxdf")
+    level, propagate = log.level, log.propagate
+    log.setLevel(logging.CRITICAL + 1)
+    log.propagate = False
+    try:
+        yield
+    finally:
+        log.setLevel(level)
+        log.propagate = propagate
 
 
 def _line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
@@ -86,8 +110,10 @@ def xdf_on_trial_time(xdf_path: str | Path, trial_path: str | Path) -> dict[str,
     tt, lsl, attrs = trial_clock(trial_path)
     if not xdf.is_file():
         raise ExoError(f"{xdf}: no such XDF file.")
+    check_xdf(xdf)  # every chunk inside the file, every declared sample count within its chunk
     try:
-        streams, _header = pyxdf.load_xdf(str(xdf), synchronize_clocks=True, dejitter_timestamps=False)
+        with quiet_pyxdf():
+            streams, _header = pyxdf.load_xdf(str(xdf), synchronize_clocks=True, dejitter_timestamps=False)
     except Exception as err:  # pyxdf raises what the parser met: one sentence instead
         raise ExoError(f"{xdf}: not a readable XDF file ({type(err).__name__}: {err}).") from None
     own_id = str(attrs.get("signals_source_id", ""))

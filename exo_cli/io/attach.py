@@ -114,6 +114,11 @@ def _line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 def _load(xdf: Path, sync: bool) -> list[dict[str, Any]]:
     import pyxdf
 
+    from exo_cli.untrusted import xdf_problem
+
+    why = xdf_problem(xdf)  # bounded allocation (issue #26): pyxdf allocates what a chunk declares
+    if why is not None:
+        raise ExoError(f"{xdf}: not a readable XDF file ({why}); not read.", exit_code=2)
     try:
         streams, _ = pyxdf.load_xdf(str(xdf), synchronize_clocks=sync, dejitter_timestamps=False)
     except Exception as err:  # the parser's own error, as one sentence

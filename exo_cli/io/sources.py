@@ -17,6 +17,13 @@ from typing import Any
 import numpy as np
 
 from exo_cli.io import ImportInputError
+from exo_cli.untrusted import (
+    MAX_IMPORT_ELEMENTS,
+    MAX_TEXT_BYTES,
+    check_h5_dataset,
+    check_mat_v5,
+    check_text_file,
+)
 
 
 @dataclass(frozen=True)
@@ -58,6 +65,7 @@ def read_csv_columns(
     ``units_row``). Empty cells read as NaN; any other non-number is refused."""
     import pandas as pd
 
+    check_text_file(path, MAX_TEXT_BYTES, "CSV recording", ImportInputError)
     opts: dict[str, Any] = {"sep": delimiter, "comment": comment or None, "skipinitialspace": True}
     try:
         head = pd.read_csv(path, nrows=1 if units_row else 0, dtype=str, keep_default_na=False, **opts)
@@ -154,6 +162,7 @@ def read_mat_columns(path: Path, refs: Sequence[ColumnRef]) -> tuple[dict[str, n
     import scipy.io
 
     tops = sorted({ref.name.split(".")[0] for ref in refs})
+    check_mat_v5(path, tops, ImportInputError)  # declared sizes bounded before loadmat allocates
     try:
         data = scipy.io.loadmat(path, variable_names=tops, simplify_cells=True)
     except Exception as err:  # scipy raises many kinds for a file that is not MAT
@@ -193,5 +202,6 @@ def _read_mat73(path: Path, refs: Sequence[ColumnRef]) -> dict[str, np.ndarray]:
                 node = node[part]
             if not isinstance(node, h5py.Dataset):
                 raise ImportInputError(f"{path}: variable {_what(ref)} is a struct, not an array.")
+            check_h5_dataset(node, path, ref.name, max_elements=MAX_IMPORT_ELEMENTS, error=ImportInputError)
             out[column_key(ref)] = _pick(node[()], ref, path, transposed=True)
     return out

@@ -298,6 +298,9 @@ def read_sweep(path: str | Path) -> SweepTable:
     pyarrow()
     import pyarrow.parquet as pq
 
+    from exo_cli.untrusted import check_parquet
+
+    check_parquet(path, ExoError)  # rows and cells under a stated maximum, before any allocation
     try:
         table = pq.read_table(path)
     except Exception as err:
