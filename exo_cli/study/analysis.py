@@ -88,6 +88,16 @@ def model_vs_measured(table: pd.DataFrame, ref: str) -> tuple[pd.DataFrame, str 
     return pd.DataFrame(rows, columns=["subject", "condition", "predicted", "measured"]), unit
 
 
+def _simulated(state: StudyState) -> bool:
+    import h5py
+
+    for t in state.trials:
+        if t.status == "complete":
+            with h5py.File(t.path, "r", locking=False) as f:
+                return bool(f.attrs.get("plant") == "sim")
+    return False
+
+
 def analyze_study(root: Path, out: Path, *, figures: bool = True) -> Analysis:
     state = open_study(root)
     if out.exists() and any(out.iterdir()):
@@ -113,6 +123,11 @@ def analyze_study(root: Path, out: Path, *, figures: bool = True) -> Analysis:
     ref = reference_condition(state)
     mvm, emg_name = model_vs_measured(table, ref)
     agree = agreement(mvm) if not mvm.empty else None
+    if agree is not None and _simulated(state):
+        notes.append(
+            "the simulated subjects' EMG is drawn from the same extensor-force model (design/emg.md) that "
+            "predicts the reduction: on the simulated plant their agreement tests the pipeline, not the model"
+        )
     doc = {
         "schema": SCHEMA,
         "software_version": __version__,

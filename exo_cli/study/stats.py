@@ -64,10 +64,13 @@ def _pairs(means: pd.DataFrame, conditions: list[str]) -> list[dict[str, Any]]:
     import pingouin as pg
 
     wide = means.pivot(index="subject", columns="condition", values="value").dropna()
+    data = means[means["subject"].isin(wide.index)].copy()
+    # the study's order of conditions (pingouin keeps a categorical's order in its pairs)
+    data["condition"] = pd.Categorical(data["condition"], categories=conditions, ordered=True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         tab = pg.pairwise_tests(
-            data=means[means["subject"].isin(wide.index)],
+            data=data,
             dv="value",
             within="condition",
             subject="subject",
