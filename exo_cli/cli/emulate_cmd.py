@@ -15,6 +15,7 @@ import os
 import signal
 import time
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -62,19 +63,35 @@ def emulate_rig(
         help="Emulate a rig wired the other way round: positive velocity and current pay cable out "
         "(the rig file then needs \\[drive] direction = -1).",
     ),
+    drive: str | None = typer.Option(
+        None,
+        "--drive",
+        help="The drive's protocol: exo-rig-v1, cia402 or odrive-cansimple (default: the rig file's "
+        "\\[drive] protocol).",
+    ),
 ) -> None:
     """Emulate the rig (drive on CAN, IMU on a serial line) for `exo run-trial --plant rig`."""
     from exo_cli.protocol import load_protocol
     from exo_cli.rig.config import load_rig_file
     from exo_cli.rig.drive import open_bus
-    from exo_cli.rig.emulator import FAULTS, RigEmulator
+    from exo_cli.rig.drives.config import PROTOCOLS
+    from exo_cli.rig.emulator import RigEmulator
 
+    if drive is not None and drive not in PROTOCOLS:
+        raise ConfigError(f"--drive {drive!r}: unknown protocol (known: {', '.join(PROTOCOLS)}).")
     if list_faults:
-        for name in FAULTS:
+        for name in _faults_of(drive or "exo-rig-v1"):
             typer.echo(name)
         return
     rig_file = load_rig_file(rig)
     cfg = rig_file.config
+    protocol_name = drive or cfg.drive.protocol
+    if protocol_name != cfg.drive.protocol:
+        raise ConfigError(
+            f'{rig}: drive.protocol is "{cfg.drive.protocol}" but --drive is {protocol_name}: the host would not '
+            "talk to this emulator; make them the same."
+        )
+    known_faults = _faults_of(protocol_name)
     if cfg.can.interface == "virtual":
         raise ConfigError(
             f'{rig}: can.interface "virtual" does not cross processes; for a dry run in another '
@@ -82,23 +99,34 @@ def emulate_rig(
         )
     faults = [_parse_fault(f) for f in fault]
     for name, _ in faults:
-        if name not in FAULTS:
-            raise ConfigError(f"--fault {name!r}: unknown fault switch (known: {', '.join(FAULTS)}).")
+        if name not in known_faults:
+            raise ConfigError(f"--fault {name!r}: unknown fault switch (known: {', '.join(known_faults)}).")
     proto = load_protocol(protocol)
     subj = proto.subject(subject)
     bus = open_bus(cfg.can, source=str(rig))
-    emu = RigEmulator(
-        bus,
-        proto,
-        subj,
-        seed=seed,
-        imu_rate_hz=cfg.imu.rate_hz,
-        imu_port=imu_port,
-        imu_baudrate=cfg.imu.baudrate,
-        own_bus=True,
-        watchdog_s=watchdog_ms / 1e3,
-        direction=-1 if inverted else 1,
-    )
+    common: dict[str, Any] = {
+        "seed": seed,
+        "imu_rate_hz": cfg.imu.rate_hz,
+        "imu_port": imu_port,
+        "imu_baudrate": cfg.imu.baudrate,
+        "own_bus": True,
+        "direction": -1 if inverted else 1,
+    }
+    emu: RigEmulator
+    if protocol_name == "cia402":
+        from exo_cli.rig.emulators.cia402 import Cia402Emulator, check_rig_matches
+
+        assert cfg.drive.cia402 is not None
+        for line in check_rig_matches(rig_file):
+            typer.echo(line)
+        emu = Cia402Emulator(bus, proto, subj, node_id=cfg.drive.cia402.node_id, **common)
+    elif protocol_name == "odrive-cansimple":
+        from exo_cli.rig.emulators.odrive import OdriveEmulator
+
+        assert cfg.drive.odrive is not None
+        emu = OdriveEmulator(bus, proto, subj, node_id=cfg.drive.odrive.node_id, **common)
+    else:
+        emu = RigEmulator(bus, proto, subj, watchdog_s=watchdog_ms / 1e3, **common)
     for name, at in faults:
         emu.inject_after_enable(name, at)
     if imu_link is not None and imu_port is None:
@@ -117,7 +145,7 @@ def emulate_rig(
     emu.start()
     port = str(imu_link) if imu_link is not None and imu_port is None else emu.imu_port
     typer.echo(
-        f"rig emulator: drive on {cfg.can.interface} channel {cfg.can.channel}, IMU on {port}"
+        f"rig emulator ({protocol_name}): drive on {cfg.can.interface} channel {cfg.can.channel}, IMU on {port}"
         + (" (inverted: positive velocity and current pay cable out)" if inverted else "")
     )
     if port != cfg.imu.port:
@@ -149,6 +177,21 @@ def emulate_rig(
         f"stopped: {st.commands} commands, {st.replies} replies, {st.watchdog_trips} watchdog trips, "
         f"{st.imu_frames} IMU frames"
     )
+
+
+def _faults_of(protocol: str) -> tuple[str, ...]:
+    """The fault switches of the emulator of ``protocol``."""
+    if protocol == "cia402":
+        from exo_cli.rig.emulators.cia402 import FAULTS as CIA_FAULTS
+
+        return tuple(CIA_FAULTS)
+    if protocol == "odrive-cansimple":
+        from exo_cli.rig.emulators.odrive import FAULTS as ODRIVE_FAULTS
+
+        return tuple(ODRIVE_FAULTS)
+    from exo_cli.rig.emulator import FAULTS as RIG_FAULTS
+
+    return tuple(RIG_FAULTS)
 
 
 def register(app: typer.Typer) -> None:

@@ -97,6 +97,10 @@ class Plant(ABC):
         drive protocol's decoded fault, design/drives.md), appended to the stop's reason; ''."""
         return ""
 
+    def file_attrs(self) -> dict[str, Any]:
+        """More root attributes of the trial file (the rig: ``drive_protocol``, ``drive_identity``)."""
+        return {}
+
     def read_truth(self, truth: np.ndarray) -> bool:
         """Write the plant's true state into ``truth`` (simulated plant only); False if none."""
         return False

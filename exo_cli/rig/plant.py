@@ -268,10 +268,12 @@ class RigPlant(Plant):
             time.sleep(0.0005)
         assert st is not None
         if st[3] & (FAULT_FLAGS | FLAG_ENABLED):
+            detail = link.fault_detail()
             raise ExoError(
                 f"{self.source}: the drive reports flags 0x{st[3]:02x} while commanded mode 0 "
-                "just before the trial; not starting."
+                f"just before the trial{f' ({detail})' if detail else ''}; not starting."
             )
+        link.arm(self.source)  # CiA 402: the drive now watches the host's heartbeat (1016h)
         # from the first tick on, the loop drains the bus and the IMU port itself (read): no
         # receive thread then takes the interpreter lock between ticks
         if POLLED_IO:
@@ -482,6 +484,14 @@ class RigPlant(Plant):
         """The drive protocol's own words for the fault it reported (an EMCY decoded per CiA 301,
         an ODrive axis error), for the stop's reason; '' when it has none."""
         return self.link.fault_detail() if self.link is not None else ""
+
+    def file_attrs(self) -> dict[str, Any]:
+        """``drive_protocol`` and ``drive_identity`` (JSON: CiA 402 1018h vendor id, product code,
+        revision, serial; the ODrive's serial and firmware) as root attributes of the trial file."""
+        import json
+
+        ident = self.link.identity() if self.link is not None else {}
+        return {"drive_protocol": self.rig.config.drive.protocol, "drive_identity": json.dumps(ident, sort_keys=True)}
 
     def describe(self) -> dict[str, Any]:
         protocol = self.rig.config.drive.protocol

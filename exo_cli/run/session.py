@@ -367,6 +367,7 @@ def _open_writers(
             attrs = trial_attrs(
                 protocol, s, plant, b, opts.seed, created, config_json(protocol, s, desc, b, opts.seed, extra)
             )
+            attrs.update(plant.file_attrs())  # the rig: its drive's protocol and identity (design/drives.md)
             attrs.update(opts.root_attrs)
             writers.append(
                 TrialWriter(

@@ -61,6 +61,12 @@ class DriveBackend(ABC):
         every millisecond: the drive answers, reports no fault and is not enabled. One sentence
         (:class:`~exo_cli.errors.ExoError`) naming the step that failed."""
 
+    def arm(self, source: str) -> None:  # noqa: B027 - a protocol with nothing to arm
+        """Just before the loop's first tick (the plant's ``start``): what must watch the host
+        from now on (CiA 402: the drive's consumer of the host's heartbeat, 1016h). Set-up may
+        hold the interpreter for longer than a consumer time (a first compile), which would fault
+        a drive that is not even enabled; the trial's ticks send the host's heartbeat themselves."""
+
     @abstractmethod
     def close(self) -> None:
         """Stop the receive thread and release the bus."""
