@@ -17,9 +17,11 @@ Two steps, in two places:
 Times: ``time_lsl`` is each stamp as received; ``clock_offsets`` pairs (local LSL clock, the
 inlet's ``time_correction()``) are taken at the start and every :data:`OFFSET_EVERY_S` (liblsl
 measures in the background; design/emg.md asks for 5 s or less); ``time`` = ``time_lsl`` + the
-latest offset - the LSL clock at trial time 0 (the trial's ``/clock`` start pair, the same map
-the trial's own outlet stamps its rows with). Before the loop has started, samples wait in
-memory: their trial time is not known yet.
+median of the latest :data:`OFFSET_MEDIAN_OF` offsets - the LSL clock at trial time 0 (the
+trial's ``/clock`` start pair, the same map the trial's own outlet stamps its rows with). The
+median: one estimate taken while the machine was busy was 0.9 ms off on a loaded 2-CPU machine
+(benchmarks/bench_lsl_record.py: 942 us with the latest offset, 21 us with the median).
+Before the loop has started, samples wait in memory: their trial time is not known yet.
 
 A stream whose outlet goes away (liblsl's lost connection) or that sends nothing for
 :data:`STALL_S` is a ``stream-lost`` event; the trial goes on (an EMG dropout does not endanger
@@ -48,6 +50,8 @@ from exo_cli.trial.streams import StreamAppender, StreamMeta, safe_name
 
 #: a ``time_correction()`` pair at least this often (design/emg.md: every 5 s or less)
 OFFSET_EVERY_S = 1.0
+#: the offset applied is the median of this many latest ``time_correction()`` pairs
+OFFSET_MEDIAN_OF = 5
 #: a regular stream silent this long (and at least 20 of its periods) is lost
 STALL_S = 1.0
 #: after the trial's end, wait this long at most for the samples stamped up to it
@@ -287,7 +291,10 @@ class StreamRecorder:
         if now - st.last_offset_wall < OFFSET_EVERY_S:
             return
         off = float(st.inlet.time_correction(timeout=timeout))
-        st.offset = off
+        # the median of the last few: one estimate taken while the machine was busy can be off by
+        # half a round trip (up to a millisecond measured on a loaded 2-CPU machine); the median of
+        # OFFSET_MEDIAN_OF (a few seconds) follows a drift of 100 ppm within a quarter millisecond
+        st.offset = float(np.median([o for _, o in st.offsets[1 - OFFSET_MEDIAN_OF :]] + [off]))
         st.last_offset_wall = now
         st.offsets.append((float(self._pylsl.local_clock()), off))
 
@@ -390,7 +397,10 @@ class StreamRecorder:
         self.streams = []
 
 
-_TIME_SOURCE = "time = time_lsl + the latest clock offset - the LSL clock at trial time 0 (/clock's start pair)"
+_TIME_SOURCE = (
+    f"time = time_lsl + the median of the latest {OFFSET_MEDIAN_OF} clock offsets - the LSL clock at trial "
+    "time 0 (/clock's start pair)"
+)
 
 
 @dataclass(frozen=True)
