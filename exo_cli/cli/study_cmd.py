@@ -143,3 +143,39 @@ def analyze(
         f"{out}: report.md, report.json, tidy.parquet, tidy.csv, subject_means.csv"
         + (", figures/" if not no_figures else "")
     )
+
+
+@study_app.command("power")
+@user_errors
+def power(
+    conditions: int = typer.Option(3, "--conditions", "-m", min=2, help="Number of conditions."),
+    eta_squared: float | None = typer.Option(None, "--eta-squared", help="rm-ANOVA effect: partial eta squared."),
+    d: float | None = typer.Option(None, "--d", help="Paired t effect: Cohen's d_z."),
+    subjects: int | None = typer.Option(None, "--subjects", "-n", min=2, help="Planned subjects: the smallest effect."),
+    corr: float = typer.Option(0.5, "--corr", help="Correlation among the repeated measures."),
+    epsilon: float = typer.Option(1.0, "--epsilon", help="Sphericity epsilon (1: sphericity holds)."),
+    alpha: float = typer.Option(0.05, "--alpha"),
+    power_: float = typer.Option(0.8, "--power"),
+    pilot: Path | None = typer.Option(None, "--pilot", help="A pilot study folder: use its observed effects."),
+    as_json: bool = typer.Option(False, "--json", help="One JSON document."),
+) -> None:
+    """Subjects needed for an effect size, or the smallest effect the planned subjects detect."""
+    import json
+
+    from exo_cli.study.power import needed, pilot_effects, power_text
+
+    doc: object
+    if pilot is not None:
+        doc = pilot_effects(pilot, alpha=alpha, power=power_)
+    else:
+        doc = needed(
+            conditions=conditions,
+            eta_squared=eta_squared,
+            d=d,
+            subjects=subjects,
+            corr=corr,
+            epsilon=epsilon,
+            alpha=alpha,
+            power=power_,
+        )
+    typer.echo(json.dumps(doc, indent=2) if as_json else power_text(doc))  # type: ignore[arg-type]
