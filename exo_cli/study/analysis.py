@@ -99,6 +99,9 @@ def _simulated(state: StudyState) -> bool:
 
 
 def analyze_study(root: Path, out: Path, *, figures: bool = True) -> Analysis:
+    from exo_cli.study.stats import require_study_extra
+
+    require_study_extra("exo study analyze")
     state = open_study(root)
     if out.exists() and any(out.iterdir()):
         raise ExoError(f"{out}: the results folder exists and is not empty; give a new folder to --out.", exit_code=1)

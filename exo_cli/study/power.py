@@ -68,6 +68,9 @@ def needed(
     power: float = POWER,
 ) -> dict[str, Any]:
     """Subjects needed for the given effect(s), or with ``subjects`` the smallest detectable."""
+    from exo_cli.study.stats import require_study_extra
+
+    require_study_extra("exo study power")
     import pingouin as pg
 
     if conditions < 2:

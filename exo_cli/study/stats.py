@@ -31,6 +31,17 @@ import pandas as pd
 ALPHA = 0.05
 
 
+def require_study_extra(what: str) -> None:
+    """One sentence, not a traceback, when the statistics libraries are missing."""
+    import importlib.util
+
+    missing = [m for m in ("pingouin", "statsmodels", "pyarrow") if importlib.util.find_spec(m) is None]
+    if missing:
+        from exo_cli.errors import ExoError
+
+        raise ExoError(f"{what} needs {', '.join(missing)}: pip install 'exo-cli[study]'.", exit_code=2)
+
+
 def _f(x: Any) -> float | None:
     try:
         v = float(x)
