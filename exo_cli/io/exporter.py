@@ -18,12 +18,23 @@
   the session start time (``created_utc``), the cycles as the trials table and the events as a
   TimeIntervals table.
 
+External streams (``/streams/<name>``, design/emg.md; exo_cli.trial.streams) go along: in MAT
+a ``streams`` struct with one struct per stream (``data`` N x C single in the stream's units,
+``time`` trial time, ``time_lsl``, ``clock_offsets``, ``channel_labels``/``channel_units`` and,
+for EMG, ``muscles``/``sides``/``levels`` as cells, and the stream's attributes); in NWB an EMG
+stream is an ``ElectricalSeries`` (volts) over electrodes that carry each channel's label,
+muscle, side and vertebral level (a device per amplifier, an electrode group per muscle and
+side), any other stream a ``TimeSeries`` with its unit, both in acquisition, named
+``stream_<name>``, on the trial's time. CSV carries ``/signals`` and its companions only.
+
 Outputs are written under a temporary name and renamed when complete.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Callable, Iterator
@@ -56,6 +67,8 @@ class TrialTables:
     events: list[tuple[float, int, str, str]]
     #: attribute-only groups (``/tare``, ``/summary``): name -> attributes
     meta: dict[str, dict[str, Any]]
+    #: ``/streams/<name>`` (exo_cli.trial.streams.StreamData), validated
+    streams: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 def read_tables(path: Path) -> TrialTables:
@@ -85,8 +98,11 @@ def read_tables(path: Path) -> TrialTables:
                 units[g][name] = _text(ds.attrs.get("unit", ""))
                 descriptions[g][name] = _text(ds.attrs.get("description", ""))
     events = [(e.time_s, e.tick, e.kind, e.message) for e in trial.events]
-    meta = {g: {k: _plain_attr(v) for k, v in a.items()} for g, a in trial.groups.items()}
-    return TrialTables(path, dict(trial.attrs), groups, units, descriptions, events, meta)
+    meta = {g: {k: _plain_attr(v) for k, v in a.items()} for g, a in trial.groups.items() if g != "streams"}
+    from exo_cli.trial.streams import read_stream, stream_names
+
+    streams = {name: read_stream(path, name) for name in stream_names(path)}
+    return TrialTables(path, dict(trial.attrs), groups, units, descriptions, events, meta, streams)
 
 
 def _text(value: Any) -> str:
@@ -157,6 +173,8 @@ def _mat_dict(t: TrialTables) -> dict[str, Any]:
     out["attrs"] = {k: _plain_attr(v) for k, v in t.attrs.items()}
     for g, attrs in t.meta.items():
         out.setdefault(g, dict(attrs))
+    if t.streams:
+        out["streams"] = {_mat_name(name, out.get("streams", {})): _mat_stream(s) for name, s in t.streams.items()}
     ev = t.events
     out["events"] = {
         "time": np.array([e[0] for e in ev], dtype=np.float64),
@@ -168,8 +186,50 @@ def _mat_dict(t: TrialTables) -> dict[str, Any]:
     return out
 
 
+def _mat_name(name: str, taken: dict[str, Any]) -> str:
+    """A MATLAB field name for stream ``name`` (letters, digits, _; starting with a letter)."""
+    base = re.sub(r"[^A-Za-z0-9_]", "_", name)
+    base = base if base[:1].isalpha() else f"s_{base}"
+    out, i = base[:63], 2
+    while out in taken:
+        out, i = f"{base[:60]}_{i}", i + 1
+    return out
+
+
+def _mat_stream(s: Any) -> dict[str, Any]:
+    """One stream as a MAT struct (module docstring)."""
+    m = s.meta
+    cells = {
+        "channel_labels": m.channel_labels,
+        "channel_units": m.channel_units,
+        **({"muscles": m.muscles, "sides": m.sides, "levels": m.levels} if m.has_montage else {}),
+    }
+    return {
+        "data": np.asarray(s.data, dtype=np.float32),
+        "time": s.time,
+        "time_lsl": s.time_lsl,
+        "clock_offsets": s.clock_offsets,
+        **{k: np.array(list(v), dtype=object) for k, v in cells.items()},
+        "name": m.name,
+        "type": m.type,
+        "source_id": m.source_id,
+        "nominal_rate_hz": float(m.nominal_rate_hz),
+        "gaps": int(s.gaps),
+        "samples_expected": int(s.samples_expected),
+        "info_xml": m.info_xml,
+        "units": {"data": "per channel: channel_units", "time": "s", "time_lsl": "s", "clock_offsets": "s"},
+        "description": {
+            "data": "samples, N x C, one column per channel",
+            "time": "trial time (as signals.time)",
+            "time_lsl": "LSL time stamps as received",
+            "clock_offsets": "local LSL time, offset from time_correction()",
+        },
+    }
+
+
 def _group_bytes(t: TrialTables) -> int:
-    return max((sum(v.nbytes for v in d.values()) for d in t.groups.values()), default=0)
+    per_stream = [s.data.nbytes + s.time.nbytes + s.time_lsl.nbytes for s in t.streams.values()]
+    return max([*(sum(v.nbytes for v in d.values()) for d in t.groups.values()), sum(per_stream)], default=0)
 
 
 def write_mat(t: TrialTables, path: Path, version: str = "auto") -> str:
@@ -394,6 +454,8 @@ def write_nwb(t: TrialTables, path: Path, subject_age: str = DEFAULT_SUBJECT_AGE
             dt = 1.0 / rate if rate > 0 else 0.0
             for cid, a, b in zip(spans.ids, spans.first, spans.last, strict=True):
                 nwb.add_trial(start_time=float(time[a]), stop_time=float(time[b]) + dt, cycle=int(cid))
+    for name, s in t.streams.items():
+        nwb.add_acquisition(_nwb_stream(nwb, name, s))
     tick_s = 1.0 / rate if rate > 0 else 1e-3
     if t.events:
         table = TimeIntervals(name="events", description="what the operator should know: stops, dropouts, faults")
@@ -413,6 +475,78 @@ def write_nwb(t: TrialTables, path: Path, subject_age: str = DEFAULT_SUBJECT_AGE
     del pynwb
     with NWBHDF5IO(str(path), "w") as io:
         io.write(nwb)
+
+
+def _nwb_stream(nwb: Any, name: str, s: Any) -> Any:
+    """``/streams/<name>`` as an NWB series on the trial's time: EMG as an ElectricalSeries over
+    electrodes with each channel's label and montage, any other stream a TimeSeries."""
+    from hdmf.backends.hdf5.h5_utils import H5DataIO
+    from pynwb import TimeSeries
+    from pynwb.ecephys import ElectricalSeries
+
+    m = s.meta
+    rate = float(m.nominal_rate_hz)
+    timing: dict[str, Any] = (
+        {"starting_time": float(s.time[0]), "rate": rate}
+        if _uniform_rate(s.time, rate)
+        else {"timestamps": H5DataIO(np.asarray(s.time, dtype=np.float64), compression="gzip")}
+    )
+    where = f"/streams/{name} of {s.meta.source_id or 'an LSL stream'}"
+    volts = m.type.upper() == "EMG" and all(u == "V" for u in m.channel_units)
+    if volts:
+        if "label" not in (nwb.electrodes.colnames if nwb.electrodes is not None else ()):
+            for col, text in (
+                ("label", "channel label (the stream's and the montage's)"),
+                ("muscle", "muscle under the electrodes (design/emg.md montage)"),
+                ("side", "body side"),
+                ("level", "vertebral level"),
+                ("stream", "the /streams group the channel belongs to"),
+            ):
+                nwb.add_electrode_column(name=col, description=text)
+        device = nwb.create_device(
+            name=f"{name}_amplifier", description=f"surface EMG amplifier ({where}, {rate:g} Hz)"
+        )
+        first = len(nwb.electrodes) if nwb.electrodes is not None else 0
+        groups: dict[str, Any] = {}
+        for i, label in enumerate(m.channel_labels):
+            muscle = (m.muscles[i] if m.muscles else "") or "unknown"
+            side = (m.sides[i] if m.sides else "") or "unknown"
+            level = (m.levels[i] if m.levels else "") or ""
+            key = f"{name}_{muscle}_{side}".replace(" ", "_")
+            if key not in groups:
+                groups[key] = nwb.create_electrode_group(
+                    name=key, description=f"surface EMG over the {side} {muscle}", location=muscle, device=device
+                )
+            nwb.add_electrode(
+                group=groups[key],
+                location=" ".join(x for x in (muscle, side, level) if x and x != "unknown") or "unknown",
+                label=label,
+                muscle=muscle,
+                side=side,
+                level=level,
+                stream=name,
+            )
+        region = nwb.create_electrode_table_region(
+            region=list(range(first, first + m.channel_count)), description=f"the channels of {where}"
+        )
+        return ElectricalSeries(
+            name=f"stream_{name}",
+            data=H5DataIO(np.asarray(s.data, dtype=np.float32), compression="gzip"),
+            electrodes=region,
+            description=f"surface EMG, {m.channel_count} channels ({', '.join(m.channel_labels)}), {where}",
+            comments=f"exo-trial/1 {where}; {s.gaps} gaps, {s.samples} of {s.samples_expected} samples expected",
+            **timing,
+        )
+    units = sorted(set(m.channel_units))
+    chans = [f"{a} ({u})" for a, u in zip(m.channel_labels, m.channel_units, strict=True)]
+    return TimeSeries(
+        name=f"stream_{name}",
+        data=H5DataIO(np.asarray(s.data, dtype=np.float32), compression="gzip"),
+        unit=units[0] if len(units) == 1 else "n.a.",
+        description=f"{m.type or 'LSL'} stream, channels {', '.join(chans)}, {where}",
+        comments=f"exo-trial/1 {where}; {s.gaps} gaps",
+        **timing,
+    )
 
 
 # ----------------------------------------------------------------------------- the way back
