@@ -1,7 +1,11 @@
 """Benchmark: ``exo identify`` on one 10-cycle closed-loop trial (target: at most 60 s wall on
-2 cores) and ``exo replay`` of it (target: at most 5 s), as subprocesses (start-up and imports
-included), against the baseline of simulating the same trial (``exo run-trial``) in the same run,
-so that a busy machine shows in the ratio as well as in the seconds.
+2 cores), ``exo replay`` of it (target: at most 5 s) and ``exo tune --plant-params TWIN
+--protocol P --out TUNED`` with its checking replays (the recorded trial's window on the twin at
+its estimate and the ends of its intervals, both gain sets, one batch; target: at most 30 s), as
+subprocesses (start-up and imports included), against the baseline of simulating the same trial
+(``exo run-trial``) in the same run, so that a busy machine shows in the ratio as well as in the
+seconds. The CPU seconds (user + system of the child) are printed beside the wall time: on a
+shared machine the wall time is the other processes' too.
 
 Prints figures; it is not a test. Usage: ``python benchmarks/bench_twin.py [--repeats 1]``.
 """
@@ -24,9 +28,19 @@ def exo() -> list[str]:
 
 
 def timed(args: list[str]) -> float:
+    return timed_cpu(args)[0]
+
+
+def timed_cpu(args: list[str]) -> tuple[float, float]:
+    """Wall seconds and the child's CPU seconds (user + system) of one ``exo`` command."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(exo() + args, check=True, capture_output=True)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def main() -> None:
@@ -39,20 +53,25 @@ def main() -> None:
         run = ["run-trial", protocol, "--subject", "S1", "--cycles", "10", "--out", str(out / "t"), "--force"]
         timed(run)  # warm-up: numba caches
         trial = next((out / "t").glob("*.h5"))
+        plant = str(out / "t" / "p.toml")  # beside its source: exo tune's check replays that trial
         for _ in range(args.repeats):
-            base = timed(run)
-            ident = timed(["identify", str(trial), "--out", str(out / "p.toml"), "--force"])
-            rep = timed(
-                ["replay", str(trial), "--plant-params", str(out / "p.toml"), "--out", str(out / "r"), "--force"]
+            base, base_cpu = timed_cpu(run)
+            ident, ident_cpu = timed_cpu(["identify", str(trial), "--out", plant, "--force"])
+            rep, rep_cpu = timed_cpu(
+                ["replay", str(trial), "--plant-params", plant, "--out", str(out / "r"), "--force"]
             )
-            print(f"run-trial (baseline, 10 cycles, 1 subject): {base:6.1f} s")
-            print(
-                f"identify                                  : {ident:6.1f} s  "
-                f"({ident / base:.1f} x baseline; target 60 s)"
+            tuned = str(out / "tuned.toml")
+            tune_args = ["tune", "--plant-params", plant, "--protocol", protocol, "--out", tuned]
+            tune, tune_cpu = timed_cpu([*tune_args, "--force", "--write-even-if-worse"])
+            rows = (
+                ("run-trial (baseline, 10 cycles, 1 subject)", base, base_cpu, ""),
+                ("identify", ident, ident_cpu, "target 60 s"),
+                ("replay (twin and nominal)", rep, rep_cpu, "target 5 s"),
+                ("tune with its checking replays", tune, tune_cpu, "target 30 s"),
             )
-            print(
-                f"replay (twin and nominal)                 : {rep:6.1f} s  ({rep / base:.1f} x baseline; target 5 s)"
-            )
+            for name, wall, cpu, target in rows:
+                ratio = "" if not target else f"  ({wall / base:.1f} x baseline; {target})"
+                print(f"{name:43s}: {wall:6.1f} s wall, {cpu:6.1f} s CPU{ratio}")
 
 
 if __name__ == "__main__":

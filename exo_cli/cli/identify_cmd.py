@@ -37,6 +37,13 @@ def identify(
     typer.echo("  parameters with an interval:")
     for key, e in pf.identifiable().items():
         typer.echo(f"    {key:34s} {e.estimate:11.4g} [{e.ci95_low:.4g}, {e.ci95_high:.4g}]")
+    if result.rejected:
+        typer.echo("  not identified (95 % interval wider than a factor of 2, or outside design/plant.md's range):")
+        for name, r in result.rejected.items():
+            typer.echo(
+                f"    {name:26s} rejected {r.estimate:.4g} [{r.ci[0]:.4g}, {r.ci[1]:.4g}]: {r.reason}; "
+                f"{r.kept_from} {r.kept:.4g} kept"
+            )
     if len(result.per_file_fit) == 1:
         print_fit(pf.fit.cycles, pf.fit.twin, pf.fit.nominal)
         print_stops(result.per_file_fit[0].stops)

@@ -29,6 +29,7 @@ def replay(
     typer.echo(
         f"{r.path}: replay of {trial.name} on {plant_params.name}" + (f" ({r.stop_reason})" if r.stop_reason else "")
     )
+    typer.echo(f"  wearer's motion: {r.motion}")
     print_fit(r.cycles, r.twin, r.nominal)
     print_stops({"nominal": r.nominal_stop_reason})
     typer.echo(

@@ -103,6 +103,12 @@ def tune(
         200.0, "--operating-force", min=1.0, max=1500.0, help="Peak force (N) the loop is designed at."
     ),
     figures: Path | None = typer.Option(None, "--figures", help="Draw the Bode plot (loop-bode.png/.pdf) here."),
+    recording: Path | None = typer.Option(
+        None, "--recording", help="The trial the check replays (default: the plant file's source beside it)."
+    ),
+    write_even_if_worse: bool = typer.Option(
+        False, "--write-even-if-worse", help="Write --out even when the check predicts the tuned gains worse."
+    ),
 ) -> None:
     """Print the PID force-loop gains of the design rule, with crossover and margins.
 
@@ -120,6 +126,8 @@ def tune(
         force=force,
         operating_force_n=operating_force,
         figures=figures,
+        recording=recording,
+        write_even_if_worse=write_even_if_worse,
     )
 
 

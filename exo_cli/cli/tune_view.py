@@ -1,6 +1,8 @@
 """What ``exo tune`` prints and writes: the design rule's gains, crossover and margins (on the
-designer's assumptions, or on a plant file's plant beside a protocol's own gains), the load-cell
-cross-check's bounds the twin supports, a copy of the protocol with both, the Bode figure."""
+designer's assumptions, or on a plant file's plant beside a protocol's own gains), the checking
+replays of both gain sets on the twin (``exo_cli.twin.tune_check``: gains predicted worse than
+the protocol's are not written unless asked), the load-cell cross-check's bounds the twin
+supports, a copy of the protocol with both, the Bode figure."""
 
 from __future__ import annotations
 
@@ -10,14 +12,17 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 
-from exo_cli.errors import ConfigError, OutputExistsError
+from exo_cli.errors import ConfigError, ExoError, OutputExistsError
 
 if TYPE_CHECKING:
     from exo_cli.control.loop_model import LoopModel
     from exo_cli.control.plant_tuning import PlantTuning
+    from exo_cli.plant.sim.params import SimParams
     from exo_cli.protocol.load import Protocol
     from exo_cli.protocol.schema import PidConfig, SafetyConfig
     from exo_cli.twin.cross_check import CrossCheckBounds
+    from exo_cli.twin.plantfile import PlantFile
+    from exo_cli.twin.tune_check import GainCheck
 
 TWO_PI = 2 * math.pi
 
@@ -212,6 +217,8 @@ def tune_command(
     force: bool,
     operating_force_n: float,
     figures: Path | None,
+    recording: Path | None = None,
+    write_even_if_worse: bool = False,
 ) -> None:
     from exo_cli.protocol import load_protocol
 
@@ -244,12 +251,67 @@ def tune_command(
         bounds = cross_check_bounds(pf, protocol.body.safety)
         for line in cross_check_lines(bounds, protocol.body.safety):
             typer.echo(line)
-    if out is not None and protocol is not None:
+    check = None
+    if protocol is not None:
+        check = replay_check(pf, plant_params, params, t, protocol, recording)
+        for line in check_lines(check):
+            typer.echo(line)
+    if out is not None and protocol is not None and check is not None:
+        from exo_cli.twin.tune_check import summary
+
+        if out.exists() and not force:
+            raise OutputExistsError(f"{out}: the file exists; use --force to overwrite it.")
+        if check.worse and not write_even_if_worse:
+            raise TuningWorseError(
+                f"{out} not written: the tuned gains are predicted worse than the protocol's on the twin (above); "
+                "pass --write-even-if-worse to write them anyway."
+            )
         write_tuned_protocol(protocol, t, out, force=force, cross_check=bounds)
         what = "gains and the twin's [safety] cross-check bounds" if bounds is not None else "gains"
         typer.echo(f"wrote {out} ({protocol.path} with the tuned [controller.pid] {what})")
+        if check.worse:
+            typer.echo(f"  written as asked (--write-even-if-worse), though {summary(check)}.")
     if figures is not None:
         draw_bode(figures, t, force=force)
+
+
+class TuningWorseError(ExoError):
+    """The tuned gains are predicted worse than the protocol's on the twin: not written."""
+
+    exit_code = 3
+
+
+def replay_check(
+    pf: PlantFile, plant_path: Path, params: SimParams, t: PlantTuning, protocol: Protocol, recording: Path | None
+) -> GainCheck:
+    """The checking replays (``exo_cli.twin.tune_check``) of the tuned and the protocol's gains."""
+    from exo_cli.twin import tune_check
+    from exo_cli.twin.replay import load_recording, wearer_motion
+
+    path, why = tune_check.find_recording(pf, plant_path, recording)
+    if path is not None:
+        rec, motion = wearer_motion(load_recording(path))
+        what = f"{path.name} (its upright tare and first {tune_check.WINDOW_CYCLES} cycles; wearer: {motion})"
+    else:
+        rec = tune_check.stand_in_recording(protocol, pf)
+        what = (
+            f"a simulated {tune_check.WINDOW_CYCLES}-cycle trial of {protocol.path.name} on the twin ({why}; "
+            "--recording names one)"
+        )
+    plants = tune_check.variants(pf, params, [(c.label, c.params) for c in t.cases])
+    return tune_check.check_gains(rec, plants, protocol.body.controller, t.tuned_pid, what)
+
+
+def check_lines(check: GainCheck) -> list[str]:
+    """The checking replays' report: what was replayed, the table, the verdict."""
+    from exo_cli.twin.tune_check import summary, table
+
+    return [
+        f"  checked by replaying {check.replayed} on the twin at its estimate and the ends of its intervals, "
+        f"predicted RMS tracking error over cycles {list(check.cycles)}:",
+        *table(check),
+        f"  {summary(check)}.",
+    ]
 
 
 def bode_loops(t: PlantTuning | None) -> list[tuple[str, Any]]:

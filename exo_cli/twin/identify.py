@@ -25,8 +25,9 @@ never the plant values of ``config_json``). Two stages, both on the training cyc
 
 Every fit lets the simulated wearer follow the gyro-anchored trunk angle (:mod:`exo_cli.twin.motion`:
 the IMU's fused angle has a slow dynamic error in the stoop's own band, which biased the fits);
-the held-out cycles are then replayed on the twin and on the nominal plant from the measured
-angle, as every replay is, and the fit % of both is reported (``design/digital-twin.md``, "Fit").
+the held-out cycles are then replayed on the twin and on the nominal plant with the same motion,
+as every replay is (``design/digital-twin.md``, "Replay"), and the fit % of both is reported
+("Fit").
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ import numpy as np
 
 from exo_cli.errors import TrialFileError
 from exo_cli.plant.sim.params import SimParams, plant_spread
-from exo_cli.twin import motion
+from exo_cli.twin import motion, screen
 from exo_cli.twin.plantfile import Estimate, Fit, Lumped, PlantFile, Source, nest
 from exo_cli.twin.replay import (
     Recording,
@@ -189,6 +190,25 @@ def held_fraction(rec: Recording, cycles: Sequence[int]) -> float:
     return float(np.mean(same[mask]))
 
 
+#: a rig's force is the DBC's frames as sent when at least this share of its samples (training
+#: cycles and tare) lies on the DBC's step; a real link's decoded values all do
+_ON_GRID_MIN = 0.99
+
+
+def on_step_grid(rec: Recording, cycles: Sequence[int], step: float) -> float:
+    """Share of the force samples (the upright tare and ``cycles``) that are whole multiples of
+    ``step`` (to 1e-6 of a step): a value decoded from a CAN frame is raw x scale, one that passed
+    through an interpolation or a filter after the link is not."""
+    s = rec.signals
+    f = np.asarray(s["force"], dtype=np.float64)
+    mask = cycle_mask(np.asarray(s["cycle"]), cycles)
+    mask[: rec.tare_ticks] = True
+    x = f[mask & np.isfinite(f)] / step
+    if not x.size:
+        return 0.0
+    return float(np.mean(np.abs(x - np.round(x)) <= 1e-6 * np.maximum(1.0, np.abs(x)) + 1e-6))
+
+
 def force_path(rec: Recording, cycles: Sequence[int]) -> ForcePath:
     """The force's path from the file: the simulated plant's transport interpolates two ticks
     (B fitted) after its ADC step (nominal); a rig's real link delivers the drive's samples as
@@ -201,6 +221,19 @@ def force_path(rec: Recording, cycles: Sequence[int]) -> ForcePath:
     from exo_cli.rig.dbc import load_database
 
     step = float(load_database().sensors.get_signal_by_name("cable_force").scale)
+    on_grid = on_step_grid(rec, cycles, step)
+    if on_grid < _ON_GRID_MIN:
+        # the file says "rig" but its force is not the DBC's frames as sent: something between
+        # the link and the file (a resampling, an interpolating transport, another tool's export)
+        # shaped its spectrum, so the transport is not assumed away: it is fitted, as on a
+        # simulated file. (Assuming B = 0 here made Whittle's fit explain the interpolation's
+        # roll-off towards 500 Hz with the filter: 2.7 Hz [0.7, 10] for a 30 Hz filter.)
+        note = (
+            f"a rig recording whose force is not on the DBC's {step:g} N step ({100.0 * on_grid:.0f} % of the "
+            "samples on it): not the link's frames as sent, so the transport's interpolation is fitted and the "
+            "quantisation step taken nominal"
+        )
+        return ForcePath(None, _LC_LSB_N, True, note)
     held = held_fraction(rec, cycles)
     if held > _HELD_MAX:
         note = (
@@ -1110,6 +1143,8 @@ class Identified:
     per_file_fit: list[FileFit]
     evaluations: int
     lumped_values: dict[str, float]
+    #: the estimates not identified (``twin.screen``) and what the plant file keeps instead
+    rejected: dict[str, screen.Rejected] = field(default_factory=dict)
 
 
 def _check_sources(recs: Sequence[Recording]) -> None:
@@ -1144,8 +1179,8 @@ def identify(
     measured = [load_recording(p) for p in paths]
     _check_sources(measured)
     splits = [split_cycles(r) for r in measured]
-    # every fit below lets the simulated wearer follow the gyro-anchored angle (twin.motion);
-    # the held-out fit replays the measured angle, as design/digital-twin.md's replay does
+    # every fit below, and the held-out fit, lets the simulated wearer follow the gyro-anchored
+    # angle (twin.motion) where the file has a usable rate, as design/digital-twin.md's replay does
     motions = [motion.of_recording(r) for r in measured]
     recs = [replace(r, wearer_angle_rad=m.angle_rad) if m.used else r for r, m in zip(measured, motions, strict=True)]
     for r, m in zip(measured, motions, strict=True):
@@ -1201,6 +1236,14 @@ def identify(
         method["lowpass_hz"] = method["noise_rms_n"] = "; ".join(notes)
     else:
         est["lowpass_hz"], est["noise_rms_n"] = NOMINAL.load_cell.lowpass_hz, NOMINAL.load_cell.noise_rms_n
+    # what the rig file states about its amplifier (the first file that states it) stands in for
+    # a value the spectrum does not tell; screened now: the regressions below use the filter
+    stated: dict[str, float] = {}
+    for r in measured:
+        for k, v in screen.stated_load_cell(r.attrs).items():
+            stated.setdefault(k, v)
+    rejected: dict[str, screen.Rejected] = {}
+    _screen(est, ci, method, rejected, ("lowpass_hz", "noise_rms_n"), stated)
 
     say("transmission per direction: current against force")
     tx = [transmission(r, sp.train, est["lowpass_hz"]) for r, sp in zip(recs, splits, strict=True)]
@@ -1320,10 +1363,11 @@ def identify(
             )
         method["command_share"] += "; refit around the refined plant"
 
+    _screen(est, ci, method, rejected, tuple(k for k in SCREENED if k not in rejected), stated)
     twin = params_of(est)
     say("replaying the held-out cycles on the twin and on the nominal plant")
     per_file_fit = []
-    for r, sp in zip(measured, splits, strict=True):
+    for r, sp in zip(recs, splits, strict=True):
         sims = simulate(r, [mean_plant(twin), mean_plant(NOMINAL)])
         twin_f, nominal_f = (fits(r.signals, sm.signals, sp.hold) for sm in sims)
         stops = {"twin": sims[0].stop_reason, "nominal": sims[1].stop_reason}
@@ -1348,7 +1392,61 @@ def identify(
             "zero). " + _motion_note(measured, motions)
         ),
     )
-    return Identified(pf, per_file_fit, evaluations, est)
+    return Identified(pf, per_file_fit, evaluations, est, rejected)
+
+
+#: the named estimates screened (``twin.screen``: interval within a factor of 2, estimate inside
+#: design/plant.md's range) and the [plant] key whose range applies (None: a lumped quantity,
+#: the factor alone). The zero-stretch offset and the slack are positions whose zero is arbitrary:
+#: a ratio of their interval's ends means nothing, they are not screened. The interface's two
+#: stiffness terms are screened together on the series stiffness they make (what is told).
+SCREENED: dict[str, str | None] = {
+    "lowpass_hz": "load_cell.lowpass_hz",
+    "noise_rms_n": "load_cell.noise_rms_n",
+    "velocity_bandwidth_hz": "drive.velocity_bandwidth_hz",
+    "cable_stiffness_n_per_m": "cable.stiffness_n_per_m",
+    "damping_n_s_per_m": "interface.damping_n_s_per_m",
+    "slip_m": "cable.slip_distance_m",
+    "coulomb": "motor.coulomb_nm",
+    "s_in": None,
+    "s_out": None,
+    "round_trip_delay_s": None,
+    "payout_m_per_rad": None,
+    "series_stiffness_150n": None,
+}
+#: what falls back with a screened value: the values derived from it
+_WITH = {
+    "round_trip_delay_s": ("command_share",),
+    "series_stiffness_150n": ("k_low_scaled_n_per_m", "stiffening_scaled_per_m", "series_stiffness_50n"),
+}
+
+
+def _screen(
+    est: dict[str, float],
+    ci: dict[str, tuple[float, float]],
+    method: dict[str, str],
+    rejected: dict[str, screen.Rejected],
+    names: Sequence[str],
+    stated: Mapping[str, float],
+) -> None:
+    """Screen the estimates ``names`` that have an interval (``twin.screen``); a rejected one (and
+    what is derived from it, ``_WITH``) is set to its nominal or stated value, without an
+    interval, its method saying why. In place."""
+    nominal = true_named(NOMINAL)
+    nominal.update(true_lumped(NOMINAL))
+    for name in names:
+        if name not in est or name not in ci:
+            continue
+        key = SCREENED.get(name)
+        r = screen.screen(est[name], ci[name], plant_spread(key) if key else None, nominal[name], stated.get(name))
+        if r is None:
+            continue
+        rejected[name] = r
+        for k in (name, *_WITH.get(name, ())):
+            if k in est:
+                est[k] = r.kept if k == name else nominal[k]
+            ci.pop(k, None)
+            method[k] = r.method() if k == name else f"nominal: {name} not identified ({r.reason})"
 
 
 def _motion_note(recs: Sequence[Recording], motions: Sequence[motion.AnchoredAngle]) -> str:
@@ -1361,8 +1459,9 @@ def _motion_note(recs: Sequence[Recording], motions: Sequence[motion.AnchoredAng
     ]
     return (
         "The fits let the simulated wearer follow the gyro's rate integrated over each cycle and anchored to "
-        "the fused angle at the upright cycle boundaries (twin.motion; the held-out replay follows the measured "
-        "angle): " + "; ".join(parts) + "."
+        "the fused angle at the upright cycle boundaries (twin.motion; the held-out replay too): "
+        + "; ".join(parts)
+        + "."
     )
 
 
@@ -1444,7 +1543,10 @@ def _report(
         direct("motor.coulomb_nm", "coulomb")
     else:
         params["motor.coulomb_nm"] = Estimate(
-            flat["motor.coulomb_nm"], method="intercepts of current against force (no interval)"
+            flat["motor.coulomb_nm"],
+            method=method["coulomb"]
+            if method.get("coulomb", "").startswith("not identified")
+            else "intercepts of current against force (no interval)",
         )
     params["cable.sheath_bend_cycle_variation"] = Estimate(0.0, method="assumed", assumed="a replay is the mean plant")
 

@@ -11,8 +11,8 @@ integral drifts only with the gyro's bias and noise, and between two upright ins
 seconds apart a straight line takes the bias out (the zero-velocity update of inertial gait
 analysis, here at the cycle boundaries, where the stoop protocol starts each cycle upright).
 
-Only identification uses it. A replay follows the measured angle, as ``design/digital-twin.md``
-says ("the measured angle stands in for the true one").
+Identification's fits, its held-out fit and every replay use it where the file has a usable rate
+(``design/digital-twin.md``, Replay; ``twin.replay.wearer_motion``), else the measured angle.
 """
 
 from __future__ import annotations

@@ -86,6 +86,26 @@ def strip(path: Path) -> None:
         f.attrs["config_json"] = json.dumps(cfg)
 
 
+def as_rig_recording(src: Path, dst: Path) -> Path:
+    """A copy of the simulated trial ``src`` written as a rig recording would be (issue 25): root
+    attribute ``plant = "rig"``, no /truth, no plant values (:func:`strip`), the command line's
+    plant file removed, the protocol's text as it ran (nominal)."""
+    import shutil
+
+    import h5py
+
+    shutil.copy(src, dst)
+    strip(dst)
+    with h5py.File(dst, "r+") as f:
+        cfg = json.loads(f.attrs["config_json"])
+        if isinstance(cfg.get("command_line"), dict):
+            cfg["command_line"]["plant_params"] = []
+            cfg["command_line"]["plant"] = "rig"
+        f.attrs["config_json"] = json.dumps(cfg)
+        f.attrs["plant"] = "rig"
+    return dst
+
+
 @dataclass
 class Case:
     truth: dict[str, float]
@@ -113,7 +133,7 @@ def run_case(protocol_path: Path, out: Path, seed: int, *, cycles: int = 10, ref
     from exo_cli.protocol import load_protocol
     from exo_cli.run.session import SessionOptions, run_session
     from exo_cli.twin.identify import identify, true_lumped
-    from exo_cli.twin.replay import fits, load_recording, mean_plant, rmse_tracking, simulate
+    from exo_cli.twin.replay import fits, load_recording, mean_plant, rmse_tracking, simulate, wearer_motion
 
     rng = np.random.default_rng(seed)
     flat = draw_plant(rng)
@@ -143,7 +163,7 @@ def run_case(protocol_path: Path, out: Path, seed: int, *, cycles: int = 10, ref
     inside = {
         k: bool(lo is not None and hi is not None and lo <= tl[k] <= hi) for k, (_, lo, hi) in found.items() if k in tl
     }
-    rec = load_recording(path)
+    rec, _ = wearer_motion(load_recording(path))  # the replay's wearer, as the twin's fit had it
     hold = list(pf.fit.cycles)
     twin_params = pf.sim_params()
     twin_sim, ceiling_sim = simulate(rec, [mean_plant(twin_params), mean_plant(true)])

@@ -85,16 +85,16 @@ def complete_cycles(cycle: np.ndarray, status: str) -> list[int]:
 
 def _strip_plant(body: dict[str, Any]) -> dict[str, Any]:
     """The protocol body without any plant value (on a simulated file they are the answer)."""
-    body = json.loads(json.dumps(body))
-    body["plant"] = {}
-    for s in body.get("subjects", []):
+    out: dict[str, Any] = json.loads(json.dumps(body))
+    out["plant"] = {}
+    for s in out.get("subjects", []):
         s["plant"] = {}
-    imp = body.get("controller", {}).get("impedance", {})
+    imp = out.get("controller", {}).get("impedance", {})
     # config_json holds the impedance in its force form (eq. 14) beside the torque form it came
     # from: keep the force form only
     for k in ("stiffness_nm", "damping_nm_s_per_rad", "inertia_nm_s2_per_rad"):
         imp[k] = None
-    return body
+    return out
 
 
 def recording_from_trial(trial: Trial, sha256: str = "") -> Recording:
@@ -201,6 +201,24 @@ def load_recording(path: str | Path) -> Recording:
     return recording_from_trial(trial, file_sha256(path))
 
 
+GYRO_ANCHORED = "gyro-anchored"  #: the replay attribute ``replay_motion`` when the rate was used
+
+
+def wearer_motion(rec: Recording) -> tuple[Recording, str]:
+    """``rec`` with the wearer's angle a replay follows (``design/digital-twin.md``, Replay): the
+    gyro's rate integrated over each cycle and anchored to the fused angle at the upright cycle
+    boundaries (:mod:`exo_cli.twin.motion`) where the file has a usable rate, otherwise the
+    measured angle; and which it is, in words (the replay's ``replay_motion`` attribute)."""
+    from exo_cli.twin import motion
+
+    if rec.wearer_angle_rad is not None:
+        return rec, GYRO_ANCHORED
+    m = motion.of_recording(rec)
+    if m.used:
+        return replace(rec, wearer_angle_rad=m.angle_rad), GYRO_ANCHORED
+    return rec, f"measured angle ({m.reason})"
+
+
 SMOOTH_HZ = 15.0  #: low-pass of the recorded angle before it drives the simulated wearer
 
 
@@ -278,9 +296,11 @@ def simulate(
     n_ticks: int | None = None,
     seed: int = 0,
     truth: bool = False,
+    controllers: Sequence[ControllerConfig] | None = None,
 ) -> list[Simulated]:
     """Replay ``rec`` on every plant of ``params`` as one batch (each its own element, the same
-    recorded motion), for ``n_ticks`` ticks (default: as many as were recorded)."""
+    recorded motion), for ``n_ticks`` ticks (default: as many as were recorded); every element
+    runs ``controller`` (default: the recording's), or its own of ``controllers``."""
     from exo_cli.control.controller import Controller
     from exo_cli.plant.sim.plant import SimElement, SimPlant
     from exo_cli.run.loop import ControlLoop, warm_up
@@ -297,8 +317,11 @@ def simulate(
     tables = np.stack([motion_table(rec, p.imu.latency_s, p.imu.rate_hz) for p in params])
     plant = SimPlant(elements, timing, recorded=tables)
     batch = len(params)
-    controller_ = Controller([ctrl] * batch, [body.safety] * batch, timing.rate_hz)
-    supervisor = sup.Supervisor([body.safety] * batch, timing.rate_hz, [ctrl.transmission] * batch)
+    ctrls = list(controllers) if controllers is not None else [ctrl] * batch
+    if len(ctrls) != batch:
+        raise ValueError(f"{len(ctrls)} controllers for {batch} plants")
+    controller_ = Controller(ctrls, [body.safety] * batch, timing.rate_hz)
+    supervisor = sup.Supervisor([body.safety] * batch, timing.rate_hz, [c.transmission for c in ctrls])
     groups = ["signals", "truth"] if truth else ["signals"]
     buffer = SampleBuffer.allocate(batch, n, groups)
     loop = ControlLoop(plant, controller_, supervisor, timing, buffer, stop_hold_s=body.safety.stop_hold_s)
@@ -378,6 +401,8 @@ class ReplayResult:
     replayed: dict[str, np.ndarray]
     replayed_nominal: dict[str, np.ndarray]
     nominal_stop_reason: str = ""
+    #: the wearer's motion the replay followed (:func:`wearer_motion`)
+    motion: str = GYRO_ANCHORED
 
 
 def replay_filename(rec: Recording) -> str:
@@ -405,7 +430,7 @@ def replay_trial(
     from exo_cli.twin.plantfile import load_plant_file
 
     pf = load_plant_file(plant_path)
-    rec = load_recording(trial_path)
+    rec, motion_used = wearer_motion(load_recording(trial_path))
     params = pf.sim_params(str(plant_path))
     other = load_protocol(protocol_path) if protocol_path is not None else None
     out = Path(out_dir) / replay_filename(rec)
@@ -441,6 +466,7 @@ def replay_trial(
             default=str,
         ),
         replay_of=f"{rec.path.name} sha256:{rec.sha256}",
+        replay_motion=motion_used,
         seed=seed,
     )
     attrs.pop("status", None)
@@ -475,6 +501,7 @@ def replay_trial(
         replayed=twin_run.signals,
         replayed_nominal=nominal_run.signals,
         nominal_stop_reason=nominal_run.stop_reason,
+        motion=motion_used,
     )
 
 

@@ -80,3 +80,42 @@ def test_fresh_readings_on_a_rig_use_the_in_trial_spectrum() -> None:
     hz, hz_lo, hz_hi, noise, n_lo, n_hi = identify.load_cell_noise(_rig_recording(jitter=False), [0, 1])
     assert hz_lo <= LOWPASS_HZ <= hz_hi and n_lo <= NOISE_N <= n_hi, (hz, hz_lo, hz_hi, noise, n_lo, n_hi)
     assert n_hi / n_lo < 2.0
+
+
+def _interpolated(rec: Recording, f: float = 0.5) -> Recording:
+    """The same file with its force passed through a transport that interpolates two ticks
+    (y = (1 - f) x[k] + f x[k-1], the simulated plant's return path) after the DBC's step: what a
+    simulated trial written as a rig recording holds (issue 25)."""
+    force = np.asarray(rec.signals["force"], dtype=np.float64)
+    out = force.copy()
+    out[1:] = (1.0 - f) * force[1:] + f * force[:-1] + 0.001 * f  # off the 0.01 N step
+    rec.signals["force"] = out
+    return rec
+
+
+def test_a_rig_file_whose_force_is_off_the_dbc_step_has_its_transport_fitted() -> None:
+    """Issue 25's cause: a rig recording whose force had passed through an interpolating
+    transport was fitted with no interpolation (a rig's link has none), and Whittle's fit took
+    the interpolation's roll-off towards 500 Hz for the filter's: a few Hz, with an interval
+    spanning a factor of 10-20. The force off the DBC's step tells that the file is not the
+    link's frames as sent: the transport is fitted, and the filter and noise come out right."""
+    rec = _interpolated(_rig_recording(jitter=False))
+    assert identify.on_step_grid(rec, [0, 1], 0.01) < 0.1
+    path = identify.force_path(rec, [0, 1])
+    assert path.interpolation_b is None and path.in_trial and "not on the DBC" in path.note
+    hz, hz_lo, hz_hi, noise, n_lo, n_hi = identify.load_cell_noise(rec, [0, 1])
+    assert hz_lo <= LOWPASS_HZ <= hz_hi and n_lo <= NOISE_N <= n_hi, (hz, hz_lo, hz_hi, noise, n_lo, n_hi)
+    assert hz_hi / hz_lo < 2.0 and n_hi / n_lo < 2.0
+
+
+def test_assuming_no_interpolation_on_such_a_file_was_the_defect(monkeypatch: Any) -> None:
+    """The old path (no interpolation, the DBC's step) on the same file: the estimate leaves
+    design/plant.md's 20-50 Hz, or its interval spans more than a factor of 2."""
+    rec = _interpolated(_rig_recording(jitter=False))
+    monkeypatch.setattr(identify, "force_path", lambda r, c: identify.ForcePath(0.0, 0.01, True))
+    hz, hz_lo, hz_hi, *_ = identify.load_cell_noise(rec, [0, 1])
+    assert not 20.0 <= hz <= 50.0 or hz_hi / hz_lo > 2.0, (hz, hz_lo, hz_hi)
+
+
+def test_a_real_links_force_stays_on_the_dbc_step() -> None:
+    assert identify.on_step_grid(_rig_recording(jitter=True), [0, 1], 0.01) == 1.0

@@ -76,10 +76,11 @@ def test_identify_never_reads_truth_or_plant_values(trial4: Path, tmp_path: Path
 def test_replay_file_aligned_with_replay_of(plant_file: Path, trial4: Path, tmp_path: Path) -> None:
     code, out = _run(["replay", str(trial4), "--plant-params", str(plant_file), "--out", str(tmp_path)])
     assert code == 0, out
-    assert "motor_current" in out and "nominal" in out
+    assert "motor_current" in out and "nominal" in out and "wearer's motion: gyro-anchored" in out
     rep = tmp_path / f"{trial4.stem}_replay.h5"
     with h5py.File(rep, "r") as f, h5py.File(trial4, "r") as g:
         assert str(f.attrs["replay_of"]).startswith(trial4.name + " sha256:")
+        assert f.attrs["replay_motion"] == "gyro-anchored"  # the file has a rate
         assert f["signals/time"].shape == g["signals/time"].shape
         np.testing.assert_allclose(f["signals/trunk_angle"][()], g["signals/trunk_angle"][()], atol=1e-12)
         np.testing.assert_array_equal(f["signals/cycle"][()], g["signals/cycle"][()])
@@ -297,11 +298,11 @@ def test_a_dropout_that_stopped_the_trial_is_held_not_fitted(tmp_path: Path) -> 
     assert res.plant_file.fit.twin["motor_velocity"] > res.plant_file.fit.nominal["motor_velocity"]
 
 
-def test_the_fits_follow_the_gyro_anchored_angle_and_the_held_out_replay_the_measured_one(trial4: Path) -> None:
+def test_the_fits_and_the_held_out_replay_follow_the_gyro_anchored_angle(trial4: Path) -> None:
     """Identification's wearer follows the gyro-anchored angle (twin.motion), closer to /truth's
-    than the fused one; the fit it reports is the contract's replay, on the measured angle."""
+    than the fused one; the fit it reports is the contract's replay, which follows it too."""
     from exo_cli.twin.motion import of_recording
-    from exo_cli.twin.replay import corrected_angle, fits
+    from exo_cli.twin.replay import corrected_angle, fits, wearer_motion
 
     rec = load_recording(trial4)
     a = of_recording(rec)
@@ -314,8 +315,13 @@ def test_the_fits_follow_the_gyro_anchored_angle_and_the_held_out_replay_the_mea
     assert a.used and err_gyro < 0.2 * err_fused
     pf = identify([trial4], refine_nfev=0).plant_file
     assert "gyro-anchored" in pf.notes
-    replayed = simulate(rec, [mean_plant(pf.sim_params())])[0]
+    anchored, motion = wearer_motion(rec)
+    assert motion == "gyro-anchored"
+    np.testing.assert_array_equal(anchored.wearer_angle_rad, a.angle_rad)
+    replayed = simulate(anchored, [mean_plant(pf.sim_params())])[0]
     assert fits(rec.signals, replayed.signals, pf.fit.cycles) == pytest.approx(pf.fit.twin)
+    measured = simulate(rec, [mean_plant(pf.sim_params())])[0]
+    assert fits(rec.signals, measured.signals, pf.fit.cycles) != pytest.approx(pf.fit.twin)
 
 
 def test_a_trunk_velocity_that_is_not_the_angles_rate_keeps_the_fused_angle(trial4: Path, tmp_path: Path) -> None:
