@@ -67,6 +67,7 @@ nav:
       - Set up real-time scheduling: how-to/realtime.md
       - Identify, replay and tune a twin: how-to/twin.md
       - Bench experiments: how-to/bench.md
+      - Long trials, memory and disk: how-to/long-trials.md
       - Sweeps on a Dask cluster: how-to/sweeps.md
       - Import and export: how-to/import-export.md
       - Live view and LSL: how-to/live-lsl.md
