@@ -179,3 +179,22 @@ def power(
             power=power_,
         )
     typer.echo(json.dumps(doc, indent=2) if as_json else power_text(doc))  # type: ignore[arg-type]
+
+
+@study_app.command("export")
+@user_errors
+def export(
+    study_dir: Path = typer.Argument(..., help="The study folder."),
+    fmt: str = typer.Option("bids", "--format", help="bids (EMG as BDF, trunk motion as Motion-BIDS)."),
+    out: Path = typer.Option(..., "--out", "-o", help="The new dataset folder."),
+) -> None:
+    """Export the study's complete trials as a BIDS dataset (needs the bids extra)."""
+    from exo_cli.errors import ConfigError
+    from exo_cli.study.bids import export_bids
+
+    if fmt != "bids":
+        raise ConfigError(f"--format must be bids, not {fmt!r}.")
+    res = export_bids(study_dir, out)
+    typer.echo(f"{out}: {len(res['emg'])} EMG recordings, {len(res['motion'])} motion recordings")
+    for n in res["notes"]:
+        typer.echo(f"note: {n}", err=True)
