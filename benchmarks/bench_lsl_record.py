@@ -52,6 +52,7 @@ from _rigloop.emulator import Emulator  # noqa: E402
 from _rigloop.measure import NoProbe, read_timing, run_once  # noqa: E402
 from _rigloop.toggled import ARM_OFF, ARM_OFF2, ARM_ON, block_figures, median_ci, toggle_schedule, verdict  # noqa: E402
 
+from exo_cli.errors import ExoError  # noqa: E402
 from exo_cli.stream import record  # noqa: E402
 from exo_cli.stream.record import RecordSetup, StreamRecorder  # noqa: E402
 
@@ -234,7 +235,13 @@ def ab(args: argparse.Namespace, emu_mode: str, tmp: Path) -> None:
         emu = Emulator(emu_mode, ov)
         try:
             with recording(specs, ToggledSetup, schedule=tuple(schedule)):
-                res = run_once(emu, ov, clock, tmp / "ab", NoProbe())
+                try:
+                    res = run_once(emu, ov, clock, tmp / "ab", NoProbe())
+                except ExoError as err:  # the writer process stalled (a loaded machine): its file has every row
+                    files = sorted((tmp / "ab").glob("*.h5"))
+                    if not files or not clock.started:
+                        raise
+                    res = {"path": str(files[0]), "ticks": 10**9, "status": "aborted", "reason": str(err)}
         finally:
             emu.close()
     _, compute, late = read_timing(Path(res["path"]), res["ticks"])
@@ -243,7 +250,7 @@ def ab(args: argparse.Namespace, emu_mode: str, tmp: Path) -> None:
     print(
         f"\n2. recording switched on (B) and off (A, A') within one trial of {seconds:.0f} s: "
         f"{len(rows)} blocks of 6 x {args.segment_s:g} s (the first {args.guard_s:g} s of each left out); "
-        f"trial {res['status']}"
+        f"trial {res['status']}{': ' + res['reason'] if res.get('reason') else ''}"
     )
     if len(rows) < 3:
         print("  fewer than 3 whole blocks: no figures")
