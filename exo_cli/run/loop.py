@@ -196,6 +196,8 @@ class ControlLoop:
         room = self.buffer.room() - reserve if writer is not None else n_ticks
         if writer is not None:
             writer.inline = not realtime
+        fast = self._fast_path(realtime, sensors, commands)
+        skip_to = 0  # ticks below it were run by the compiled block (exo_cli.run.sim_block)
         gc.collect()
         gc.freeze()
         gc.disable()
@@ -212,10 +214,33 @@ class ControlLoop:
             if writer is not None and not realtime:
                 writer.drain_now()  # the files say they are fresh as the loop starts
             for k in range(n_ticks):
+                if k < skip_to:
+                    continue
                 if k >= room:
                     room = self._room(k, reserve, realtime)
                     if k >= room:  # the writer is stuck and the stop's rows are recorded
                         break
+                if fast is not None and self._external_stop is None:
+                    # the plain ticks up to the next progress report, in one compiled call
+                    k_end = min(n_ticks, room, -(-k // 250) * 250 + 1)
+                    nxt, all_stopped, added = fast(k, k_end, tare, stopped, n_stopped, int(end_tick.max()))
+                    tare.n += added
+                    if nxt > k:
+                        self.buffer.count = nxt
+                        if nxt - 1 >= tare_ticks:
+                            rest_stage = 0
+                        if writer is not None:
+                            writer.drain_if_due()
+                            if writer.error is not None and self._external_stop is None:
+                                self.request_stop(
+                                    sup.WRITER_FAILED, f"the trial file could not be written ({writer.error})"
+                                )
+                        if all_stopped:
+                            break
+                        if progress is not None and (nxt - 1) % 250 == 0:
+                            progress(nxt - 1, *cue_at(nxt - 1, cue_clock))
+                        skip_to = nxt
+                        continue
                 slot = k % cap
                 late = clock.wait(k, prefetch)
                 cycle_k, phase_k = cue_at(k, cue_clock)
@@ -328,6 +353,54 @@ class ControlLoop:
         if lateness is not None and lateness.ticks > 1:
             result.timing = lateness.summary()
         return result
+
+    def _fast_path(
+        self, realtime: bool, sensors: np.ndarray, commands: np.ndarray
+    ) -> Callable[[int, int, Tare, np.ndarray, int, int], tuple[int, bool, int]] | None:
+        """The compiled block of plain ticks (:mod:`exo_cli.run.sim_block`) for this run, or None
+        where every tick must run here: in real time, with cues, on a plant whose kernel arrays
+        it does not know (the rig, injected faults)."""
+        from exo_cli.run import sim_block
+
+        arrays = getattr(self.plant, "kernel_arrays", None)
+        plant_arrays = arrays() if arrays is not None else None
+        if realtime or self.cues is not None or plant_arrays is None or not sim_block.ENABLED:
+            return None
+
+        timing = self.timing
+        dt = 1.0 / timing.rate_hz
+        tare_ticks = int(round(timing.tare_s * timing.rate_hz))
+        ramp_ticks = max(1, int(round(timing.ramp_s * timing.rate_hz)))
+        cue_clock = clock_params(timing)
+        sv, ctl = self.supervisor, self.controller
+        sv_arrays = (sv.lim, sv.v, sv.detail, sv.codes, np.empty_like(sv.v))
+        sig = self.buffer.data["signals"]
+        truth = self.buffer.data.get("truth")
+        has_truth = truth is not None
+        truth_arr = truth if truth is not None else np.zeros((self.batch, 1, 7))
+        cap = self.buffer.capacity
+        enabled = bool(getattr(self, "drive_enabled", True))
+
+        def run(
+            k0: int, k1: int, tare: Tare, stopped: np.ndarray, n_stopped: int, end_max: int
+        ) -> tuple[int, bool, int]:
+            tare_arrays = (
+                tare.sum_angle,
+                tare.sum_force,
+                tare.angle_min_rad,
+                tare.angle_max_rad,
+                tare.angle_zero_rad,
+                tare.force_offset_n,
+            )
+            ctl_arrays = (ctl.q, ctl.r, ctl.force_ref, ctl.ref)
+            nxt, status, added = sim_block.run_ticks(
+                k0, k1, dt, tare_ticks, ramp_ticks, tare.done, enabled, timing.has_rests, cue_clock, cap,
+                plant_arrays, sensors, commands, tare_arrays, sv_arrays, ctl_arrays, stopped, n_stopped,
+                end_max, sig, has_truth, truth_arr,
+            )  # fmt: skip
+            return int(nxt), int(status) == sim_block.ALL_STOPPED, int(added)
+
+        return run
 
     def _rest_event(
         self,

@@ -249,6 +249,17 @@ class SimPlant(Plant):
         K.read_truth(self.p, self.x, self.starts, self.peaks, truth, self.rec)
         return True
 
+    def kernel_arrays(self) -> tuple[np.ndarray, ...] | None:
+        """The arrays the kernel steps (``read``, ``command``, ``read_truth`` and ``advance`` are
+        these calls and nothing more), for a loop that runs many ticks in one compiled call
+        (``exo_cli.run.sim_block``). None with injected faults, or in a subclass that changes
+        what a tick does: then every tick goes through the methods."""
+        cls = type(self)
+        plain = all(getattr(cls, m) is getattr(SimPlant, m) for m in ("read", "command", "advance", "read_truth"))
+        if self.faults or not plain:
+            return None
+        return (self.p, self.x, self.queue, self.starts, self.peaks, self.bends, self.keys, self.hist, self.rec)
+
     # --- injected faults (exo_cli.plant.sim.faults) --------------------------------------------
     def _targets(self, f: SimFault) -> range | list[int]:
         return range(self.batch) if f.element is None else [f.element]
