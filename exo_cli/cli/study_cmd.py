@@ -48,12 +48,24 @@ def init(
 
 @study_app.command("plan")
 @user_errors
-def plan(study_dir: Path = typer.Argument(..., help="The study folder.")) -> None:
-    """Print the plan of a study folder (plan.tsv)."""
-    from exo_cli.study.folder import open_study
+def plan(
+    study: Path = typer.Argument(..., help="A study folder, or a study file (checked, nothing written)."),
+    simulate_subjects: int | None = typer.Option(
+        None, "--simulate-subjects", min=1, max=999, help="With a study file: plan N codes (P01...)."
+    ),
+) -> None:
+    """Print the plan of a study folder (its plan.tsv), or of a study file before init."""
     from exo_cli.study.plan import plan_text
 
-    state = open_study(study_dir)
+    if study.is_file():
+        from exo_cli.study.create import preview
+
+        loaded, p = preview(study, simulate_subjects=simulate_subjects)
+        typer.echo(plan_text(p, loaded.study.order.design))
+        return
+    from exo_cli.study.folder import open_study
+
+    state = open_study(study)
     typer.echo(plan_text(state.plan, state.loaded.study.order.design))
 
 

@@ -94,6 +94,17 @@ def check_edit(old_root: Path, new: LoadedStudy, new_plan: Plan) -> list[str]:
     return [s for s in new.study.subjects if s not in old.study.subjects]
 
 
+def preview(study_path: Path, *, simulate_subjects: int | None = None) -> tuple[LoadedStudy, Plan]:
+    """The validated study and its plan, nothing written (``exo study plan STUDY.toml``)."""
+    loaded = load_study(study_path)
+    if simulate_subjects is not None:
+        loaded = _with_subject_line(loaded, simulated_codes(simulate_subjects))
+    if not loaded.study.subjects:
+        raise ConfigError(f"{study_path}: subjects is empty: list the codes, or use --simulate-subjects N.")
+    validate_protocols(loaded)
+    return loaded, study_plan(loaded)
+
+
 def init_study(study_path: Path, out: Path, *, simulate_subjects: int | None = None) -> InitResult:
     """Validate ``study_path`` and write (or update) the study folder ``out``."""
     loaded = load_study(study_path)

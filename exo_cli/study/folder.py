@@ -58,7 +58,21 @@ def session_dir(root: Path, subject: str, session: int) -> Path:
     return root / f"sub-{subject}" / f"ses-{session}"
 
 
+#: (inode, size, mtime) -> sha256: a study opened again in one process (the runner opens it
+#: before every trial) hashes only the files that changed
+_SHA_CACHE: dict[tuple[str, int, int, int], str] = {}
+
+
 def sha256_file(path: Path) -> str:
+    st = path.stat()
+    key = (str(path), st.st_ino, st.st_size, st.st_mtime_ns)
+    if key in _SHA_CACHE:
+        return _SHA_CACHE[key]
+    _SHA_CACHE[key] = digest = _sha256(path)
+    return digest
+
+
+def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     with path.open("rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
@@ -250,10 +264,14 @@ def scan_trials(root: Path, state: StudyState) -> list[TrialRecord]:
             )
             continue
         if attrs.get("study_uid") != state.uid:
-            which = f"study {attrs['study']!r}" if "study" in attrs else "no study"
+            which = (
+                f"another study ({attrs['study']!r}, id {str(attrs.get('study_uid', ''))[:8] or 'none'})"
+                if "study" in attrs
+                else "no study"
+            )
             raise ExoError(
-                f"{path}: this trial file belongs to {which}, not to this study "
-                f"({state.loaded.study.name!r}); move it out of the study folder.",
+                f"{path}: this trial file belongs to {which}, not to this one "
+                f"({state.loaded.study.name!r}, id {state.uid[:8]}); move it out of the study folder.",
                 exit_code=2,
             )
         row = rows.get(str(attrs.get("study_row")))
@@ -361,7 +379,17 @@ def participants_tsv(loaded: LoadedStudy, codes: list[str]) -> str:
         if b is not None:
             w.writerow((f"sub-{c}", b.get("body_mass_kg", "n/a"), b.get("height_m", "n/a"), "protocol"))
         else:
-            w.writerow((f"sub-{c}", "n/a", "n/a", "simulated on the simulated plant"))
+            from exo_cli.study.subjects import simulated_subject
+
+            sim = simulated_subject(loaded.study.order.seed, c)
+            w.writerow(
+                (
+                    f"sub-{c}",
+                    f"{sim['body_mass_kg']:.1f}",
+                    f"{sim['height_m']:.3f}",
+                    "simulated subject (simulated plant)",
+                )
+            )
     return buf.getvalue()
 
 

@@ -37,6 +37,12 @@ def test_init_writes_the_folder_and_prints_the_plan(study_dir: Path) -> None:
     assert (out / "protocols" / "stoop-8s.toml").is_file()
     p = runner.invoke(app, ["study", "plan", str(out)])
     assert p.exit_code == 0 and "P06 ses-1 (williams sequence 6)" in p.output
+    # a study file alone: checked and planned, nothing written
+    before = sorted(study_dir.rglob("*"))
+    q = runner.invoke(app, ["study", "plan", str(study_dir / "study.toml"), "--simulate-subjects", "2"])
+    assert q.exit_code == 0 and "P02 ses-1 (williams sequence 2): half -> full -> off" in q.output
+    assert sorted(study_dir.rglob("*")) == before
+    assert float(parts[0]["body_mass_kg"]) > 50  # the simulated subject's drawn body
 
 
 def test_mvc_first_and_repeat_blocks(study_dir: Path) -> None:

@@ -87,10 +87,11 @@ def test_trial_file_from_another_study_refused(study_dir: Path) -> None:
     for cmd in (["status", str(root)], ["run", str(root)], ["analyze", str(root), "--out", str(study_dir / "R")]):
         r = runner.invoke(app, ["study", *cmd])
         assert r.exit_code == 2, r.output
-        assert r.output.strip().splitlines() == [
-            f"error: {dst}: this trial file belongs to study 'tiny', not to this study ('tiny'); "
-            "move it out of the study folder."
-        ]
+        lines = r.output.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(
+            f"error: {dst}: this trial file belongs to another study ('tiny', id "
+        )
+        assert lines[0].endswith("move it out of the study folder.")
     assert _hashes(root) == before
     assert not (study_dir / "R").exists()
 
