@@ -23,6 +23,11 @@ RPDO1 = 0x200 + NODE_ID  #: CiA 301: RPDO1 of node 1 (controlword, target veloci
 ODRIVE_NODE = 3
 ODRIVE_SET_INPUT_VEL = ODRIVE_NODE << 5 | 0x0D
 ODRIVE_SET_AXIS_STATE = ODRIVE_NODE << 5 | 0x07
+TPDO_IDS = {0x180 + NODE_ID, 0x280 + NODE_ID, 0x380 + NODE_ID}
+HEARTBEAT_ID = 0x700 + NODE_ID
+ODRIVE_HEARTBEAT = ODRIVE_NODE << 5 | 0x01
+ODRIVE_CYCLIC = {ODRIVE_NODE << 5 | 0x09, ODRIVE_NODE << 5 | 0x14}
+DRIVE_IDS = TPDO_IDS | {HEARTBEAT_ID, ODRIVE_HEARTBEAT} | ODRIVE_CYCLIC
 
 
 def cia402_rig_extra(heartbeat_timeout_s: float = 0.2, heartbeat_s: float = 0.01) -> str:
@@ -58,6 +63,9 @@ class CommandListener:
 
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.frames: list[Command] = []
+        #: (arrival, identifier) of every frame from the drive: TPDOs, heartbeats, EMCY (CiA 402);
+        #: the ODrive's cyclic messages
+        self.drive_frames: list[tuple[float, int]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="test-cmd-listener", daemon=True)
         self._thread.start()
@@ -79,6 +87,13 @@ class CommandListener:
                 self.frames.append(Command(t, -1, struct.unpack_from("<f", data)[0]))
             elif aid == ODRIVE_SET_AXIS_STATE and len(data) >= 4:
                 self.frames.append(Command(t, struct.unpack_from("<I", data)[0], 0.0))
+            elif aid in DRIVE_IDS:
+                self.drive_frames.append((t, aid))
+
+    def last_before(self, ids: set[int], t: float) -> float | None:
+        """Arrival of the last drive frame with one of ``ids`` before ``t``."""
+        times = [a for a, i in list(self.drive_frames) if i in ids and a < t]
+        return max(times) if times else None
 
     def close(self) -> None:
         self._stop.set()
@@ -104,6 +119,7 @@ def emulated_drive(
     limits: dict[str, Any] | None = None,
     seed: int = 0,
     rig_extra: str | None = None,
+    emulator: dict[str, Any] | None = None,
 ) -> Iterator[EmulatedDrive]:
     """The emulator of ``drive`` ("cia402" or "odrive-cansimple") on a fresh virtual channel."""
     import can
@@ -113,12 +129,12 @@ def emulated_drive(
     if drive == "cia402":
         from exo_cli.rig.emulators.cia402 import Cia402Emulator
 
-        emu: Any = Cia402Emulator(bus, protocol, subject, node_id=NODE_ID, seed=seed, own_bus=True)
+        emu: Any = Cia402Emulator(bus, protocol, subject, node_id=NODE_ID, seed=seed, own_bus=True, **(emulator or {}))
         extra = cia402_rig_extra() if rig_extra is None else rig_extra
     else:
         from exo_cli.rig.emulators.odrive import OdriveEmulator
 
-        emu = OdriveEmulator(bus, protocol, subject, node_id=ODRIVE_NODE, seed=seed, own_bus=True)
+        emu = OdriveEmulator(bus, protocol, subject, node_id=ODRIVE_NODE, seed=seed, own_bus=True, **(emulator or {}))
         extra = odrive_rig_extra() if rig_extra is None else rig_extra
     emu.start()
     listener = CommandListener(channel)

@@ -64,12 +64,17 @@ def eds_path() -> Path:
 class Cia402Emulator(RigEmulator):
     """The drive of a CiA 402 rig on ``bus`` and the IMU on a serial line (module docstring)."""
 
-    def __init__(self, bus: Any, protocol: Any, subject: Any, *, node_id: int = 1, **kwargs: Any) -> None:
+    def __init__(
+        self, bus: Any, protocol: Any, subject: Any, *, node_id: int = 1, consumer_min_s: float = 0.0, **kwargs: Any
+    ) -> None:
         import canopen
 
         kwargs.setdefault("watchdog_s", 1e9)  # no exo-rig-v1 watchdog: the heartbeat consumer instead
         super().__init__(bus, protocol, subject, **kwargs)
         self.node_id = node_id
+        #: the consumer time is never shorter than this (tests of the host's own heartbeat watch
+        #: on a machine that stalls for longer than the design's 20 ms; 0: as the host wrote it)
+        self.consumer_min_s = consumer_min_s
         self.network = canopen.Network(bus)  # fed by this emulator's receive thread (notify)
         node: Any = canopen.LocalNode(node_id, str(eds_path()))
         self.node = node
@@ -88,7 +93,8 @@ class Cia402Emulator(RigEmulator):
         self._hb_ms = 0
         self._hb_due = 0.0
         self._consumer: tuple[int, float] = (0, 0.0)  #: (host node id, timeout s); 0: off
-        self.host_hb_s = 0.0  #: last host heartbeat (perf_counter)
+        self.host_hb_s = 0.0  #: last host heartbeat (perf_counter) while the consumer runs
+        self.last_host_hb_s = 0.0  #: and the last one ever (kept when the consumer trips)
         self._entries = 0  #: entries into operation enabled this session (the first is the host's check)
         self._tpdos: list[tuple[int, struct.Struct, list[tuple[int, int]]]] = []
         self._rpdo_map: tuple[int, struct.Struct, list[tuple[int, int]]] | None = None
@@ -96,6 +102,9 @@ class Cia402Emulator(RigEmulator):
         self.consumer_tripped_s: float | None = None
         self.consumer_gap_s = 0.0  #: how long the host's heartbeat had been missing then
         self.syncs = 0
+        #: (perf_counter, controlword, new state) of every state change by a controlword
+        self.transitions: list[tuple[float, int, str]] = []
+        self.enables: list[float] = []  #: each session's enable (perf_counter), kept across sessions
         self.last_tpdo_s = 0.0  #: when the last TPDO left (perf_counter): the last good frame
         self.last_hb_sent_s = 0.0  #: when the last heartbeat left
         self.tpdo_frames = 0
@@ -152,7 +161,7 @@ class Cia402Emulator(RigEmulator):
         elif index == 0x1016 and subindex == 1:
             (v,) = struct.unpack_from("<I", data)
             node, ms = (v >> 16) & 0x7F, v & 0xFFFF
-            self._consumer = (node, ms / 1e3) if node and ms else (0, 0.0)
+            self._consumer = (node, max(ms / 1e3, self.consumer_min_s)) if node and ms else (0, 0.0)
             self.host_hb_s = 0.0  # the consumer starts at the first heartbeat received (CiA 301)
         elif index == 0x6040:
             (cw,) = struct.unpack_from("<H", data)
@@ -175,6 +184,12 @@ class Cia402Emulator(RigEmulator):
 
     # --- the state machine (CiA 402-2) --------------------------------------------------------
     def _controlword(self, cw: int, now: float) -> None:
+        before = self.state
+        self._apply_controlword(cw, now)
+        if self.state != before and len(self.transitions) < 10_000:
+            self.transitions.append((now, cw, self.state))
+
+    def _apply_controlword(self, cw: int, now: float) -> None:
         s = self.state
         rising_reset = bool(cw & 0x80) and not (self._prev_cw & 0x80)
         self._prev_cw = cw
@@ -204,6 +219,7 @@ class Cia402Emulator(RigEmulator):
             self._entries += 1
             if self._entries >= 2 and self.enabled_since is None:
                 self.enabled_since = now  # the trial's enable (the first was the host's start-up check)
+                self.enables.append(now)
 
     def _torque(self) -> tuple[int, float, float]:
         """The plant loop's command (mode, velocity rad/s, current A) in the drive's state."""
@@ -245,7 +261,7 @@ class Cia402Emulator(RigEmulator):
                     if aid == 0 and self.node.nmt.state != before and self.node.nmt.state == "OPERATIONAL":
                         self._read_mapping()
                 elif self._consumer[0] and aid == 0x700 + self._consumer[0]:
-                    self.host_hb_s = now
+                    self.host_hb_s = self.last_host_hb_s = now
             except Exception:
                 self.stats.bad_commands += 1
 
