@@ -220,7 +220,11 @@ def _run_row(
         assert rig is not None
         plant_obj = open_rig_plant(rig, protocol, subj)
     say(f"{row.row_id}: {name} ...")
-    result = run_session(protocol, [subj], opts, plant=plant_obj)
+    try:
+        result = run_session(protocol, [subj], opts, plant=plant_obj)
+    finally:
+        if plant_obj is not None:
+            plant_obj.close()  # drive mode 0 held, then the bus and the IMU port closed
     out = result.outcomes[0]
     stop = result.loop.stops[0]
     interrupted = stop is not None and stop.code == sup.INTERRUPT
