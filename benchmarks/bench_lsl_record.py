@@ -229,7 +229,7 @@ def ab(args: argparse.Namespace, emu_mode: str, tmp: Path) -> None:
     seconds = schedule[-1][1] + 1.0
     ov = overrides(seconds)
     name = f"benchemg-{uuid.uuid4().hex[:6]}"
-    clock = recording_clock()
+    clock: Any = recording_clock()
     with publisher(name, args.offset_s):
         specs = resolve(name)
         emu = Emulator(emu_mode, ov)

@@ -352,9 +352,10 @@ class StreamRecorder:
                 st.offsets_done[b] = 0
             for data, stamps in st.pending:
                 app.append(data * st.scale, stamps, stamps + st.offset - lsl_t0)
-            app.add_offsets(st.offsets[st.offsets_done[b] :])
-            st.offsets_done[b] = len(st.offsets)
-            app.set_expected(self._expected(st))
+            if len(st.offsets) > st.offsets_done[b] or self.end_lsl is not None:  # every second, and the last
+                app.add_offsets(st.offsets[st.offsets_done[b] :])
+                st.offsets_done[b] = len(st.offsets)
+                app.set_expected(self._expected(st))
 
     def written(self) -> None:
         """Every file of the batch has this drain's samples: drop them from memory."""

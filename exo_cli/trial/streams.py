@@ -275,8 +275,10 @@ class StreamAppender:
             ds = self._ds[key]
             ds.resize(self.rows + n, axis=0)
             ds[self.rows :] = block
-        self.gaps += count_gaps(tl, self.meta.nominal_rate_hz, self._last)
-        self.group.attrs["gaps"] = self.gaps
+        new_gaps = count_gaps(tl, self.meta.nominal_rate_hz, self._last)
+        if new_gaps:  # an attribute write costs about as much as a dataset's append: only on change
+            self.gaps += new_gaps
+            self.group.attrs["gaps"] = self.gaps
         self._last = float(tl[-1])
         self.rows += n
         return n
