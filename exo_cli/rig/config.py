@@ -219,6 +219,21 @@ def load_rig_file(path: str | Path) -> RigFile:
         raise ConfigError(f'{path}: load_cell.source "cia402" needs drive.protocol = "cia402".')
     if config.load_cell.source == "can":
         check_load_cell_dbc(config.load_cell, path.parent, str(path))
+        if config.drive.protocol == "exo-rig-v1":
+            raise ConfigError(
+                f'{path}: load_cell.source "can" is for the other drive protocols; exo-rig-v1 reports the '
+                "load cell in DriveSensors (source = \"drive\")."
+            )
+    if config.load_cell.source == "drive" and config.drive.protocol == "odrive-cansimple":
+        raise ConfigError(
+            f'{path}: load_cell.source: an ODrive reports no load cell; use "can" (an amplifier\'s frame in a DBC) '
+            'or "nidaqmx".'
+        )
+    if config.load_cell.source == "drive" and config.drive.protocol == "cia402":
+        raise ConfigError(
+            f'{path}: load_cell.source: on a CiA 402 rig it is "cia402" (an analogue input object of the drive), '
+            '"can" or "nidaqmx".'
+        )
     return RigFile(path=path, text=text, config=config)
 
 

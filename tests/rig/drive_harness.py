@@ -43,9 +43,13 @@ def cia402_rig_extra(heartbeat_timeout_s: float = 0.2, heartbeat_s: float = 0.01
 
 
 def odrive_rig_extra(heartbeat_timeout_s: float = 0.2) -> str:
+    """The [drive] and [load_cell] tables of the emulated ODrive and its load-cell amplifier."""
+    from exo_cli.rig.emulators.odrive import amplifier_dbc
+
     return (
         f'[drive]\nprotocol = "odrive-cansimple"\n\n[drive.odrive]\nnode_id = {ODRIVE_NODE}\n'
-        f"heartbeat_timeout_s = {heartbeat_timeout_s!r}\n"
+        f"heartbeat_timeout_s = {heartbeat_timeout_s!r}\n\n"
+        f'[load_cell]\nsource = "can"\ndbc = "{amplifier_dbc()}"\nmessage = "LoadCell"\nsignal = "Force"\n'
     )
 
 
@@ -134,7 +138,9 @@ def emulated_drive(
     else:
         from exo_cli.rig.emulators.odrive import OdriveEmulator
 
-        emu = OdriveEmulator(bus, protocol, subject, node_id=ODRIVE_NODE, seed=seed, own_bus=True, **(emulator or {}))
+        # the ODrive's watchdog at 0.2 s: this loaded VM stalls the host for longer than 50 ms
+        kw = {"watchdog_timeout_s": 0.2, **(emulator or {})}
+        emu = OdriveEmulator(bus, protocol, subject, node_id=ODRIVE_NODE, seed=seed, own_bus=True, **kw)
         extra = odrive_rig_extra() if rig_extra is None else rig_extra
     emu.start()
     listener = CommandListener(channel)

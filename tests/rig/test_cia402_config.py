@@ -33,6 +33,7 @@ def test_the_documented_cia402_table_loads(tmp_path: Path) -> None:
     text = CIA + (
         'mode = "csv"\nvelocity_per_rad_s = 9.5493\nposition_per_rad = 651.9\ncurrent_object = "0x30D1:2"\n'
         "current_per_a = 1000.0\nheartbeat_s = 0.010\nheartbeat_timeout_s = 0.020\nhost_node_id = 127\n"
+        '[load_cell]\nsource = "cia402"\nobject = "0x3160:1"\nnewton_per_unit = 0.05\nzero = 120\n'
     )
     c = load_rig_file(write(tmp_path, text)).config.drive.cia402
     assert c is not None and (c.node_id, c.mode_code, c.consumer_timeout_s) == (1, 9, 0.020)
@@ -57,14 +58,38 @@ def test_the_documented_cia402_table_loads(tmp_path: Path) -> None:
         (GOOD + '[load_cell]\nsource = "cia402"\nobject = "0x3160:1"\n', True, 'needs drive.protocol = "cia402"'),
         (CIA + '[load_cell]\nsource = "cia402"\n', True, "load_cell.object: needed"),
         (GOOD + '[load_cell]\nsource = "can"\ndbc = "a.dbc"\nmessage = "M"\nsignal = "s"\n', True, "a.dbc does not"),
+        (CIA, True, 'on a CiA 402 rig it is "cia402"'),
+        (GOOD + '[drive]\nprotocol = "odrive-cansimple"\n', True, "an ODrive reports no load cell"),
+        (
+            GOOD + '[load_cell]\nsource = "can"\ndbc = "{amp}"\nmessage = "LoadCell"\nsignal = "Force"\n',
+            True,
+            "for the other",
+        ),
+        (
+            GOOD + '[drive]\nprotocol = "odrive-cansimple"\n[load_cell]\nsource = "can"\ndbc = "{amp}"\n'
+            'message = "LoadCell"\nsignal = "Torque"\n',
+            True,
+            '"Torque" is not a signal of LoadCell',
+        ),
     ],
 )
 def test_mistakes_are_one_sentence_naming_the_key(tmp_path: Path, text: str, eds: bool, words: str) -> None:
-    path = write(tmp_path, text, eds)
+    from exo_cli.rig.emulators import odrive as emulated
+
+    path = write(tmp_path, text.replace("{amp}", str(emulated.amplifier_dbc())), eds)
     with pytest.raises(ConfigError) as err:
         load_rig_file(path)
     msg = str(err.value)
     assert msg.startswith(str(path)) and words in msg and msg.count("\n") == 0, msg
+
+
+def test_a_can_load_cell_loads(tmp_path: Path) -> None:
+    from exo_cli.rig.emulators import odrive as emulated
+
+    text = GOOD + '[drive]\nprotocol = "odrive-cansimple"\n[drive.odrive]\nnode_id = 3\n'
+    text += f'[load_cell]\nsource = "can"\ndbc = "{emulated.amplifier_dbc()}"\nmessage = "LoadCell"\nsignal = "Force"\n'
+    c = load_rig_file(write(tmp_path, text)).config
+    assert c.drive.odrive is not None and c.drive.odrive.node_id == 3 and c.load_cell.source == "can"
 
 
 def test_cli_exit_status_2(tmp_path: Path) -> None:

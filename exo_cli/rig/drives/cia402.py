@@ -49,7 +49,7 @@ from exo_cli.errors import ConfigError, ExoError
 from exo_cli.plant.base import FLAG_ENABLED, FLAG_FAULT, MODE_VELOCITY
 from exo_cli.rig.drives import emcy as cia
 from exo_cli.rig.drives.config import Cia402Config, parse_object, resolve
-from exo_cli.rig.drives.link import PolledLink
+from exo_cli.rig.drives.link import CanLoadCell, PolledLink
 
 PROTOCOL = "cia402"
 SYNC_ID = 0x080  #: CiA 301 default COB-ID SYNC (1005h)
@@ -92,6 +92,9 @@ class Cia402Link(PolledLink):
         if self.force_from_drive:
             self.inputs.append(parse_object(lc.object, "load_cell.object"))
         self._lc_scale, self._lc_zero = float(lc.newton_per_unit), float(lc.zero)
+        #: [load_cell] source = "can": a separate amplifier's frame on this bus
+        self.can_lc = CanLoadCell(lc, rig.path.parent, self.source) if lc.source == "can" else None
+        self._lc_id = self.can_lc.frame_id if self.can_lc is not None else -1
         self._types: dict[tuple[int, int], str] = {}
         for obj in [*self.inputs, CONTROLWORD, TARGET_VELOCITY]:
             var = _od_var(od, obj)
@@ -261,8 +264,14 @@ class Cia402Link(PolledLink):
             if k == len(ids) - 1:
                 at = min(self._tpdo_at[1:]) if len(ids) > 1 else arrival
                 force = self._lc_scale * (raw[4] - self._lc_zero) if self.force_from_drive else math.nan
+                lc = self.can_lc
+                if lc is not None and lc.latest is not None:
+                    at = min(at, lc.latest[0])
+                    force = lc.latest[1]
                 self.sensors = (at, force, raw[2] * self._pos_scale)
                 self.received["sensors"] += 1
+        elif aid == self._lc_id and self.can_lc is not None:
+            self.can_lc.handle(msg.data, arrival)
         elif aid == self.hb_id:
             self.drive_hb_s = arrival
             state = msg.data[0] & 0x7F if len(msg.data) else -1

@@ -103,7 +103,7 @@ class OdriveConfig:
     node_id: int = param(0, "ODrive CAN Simple: the axis' node_id, 0-63 (identifier = node_id << 5 | cmd)", ge=0, le=63)
     dbc: str = param(
         "",
-        "the CAN Simple DBC file, relative to the rig file; empty: the one shipped (exo_cli/rig/odrive-cansimple.dbc)",
+        "the CAN Simple DBC file, relative to the rig file; empty: the one shipped (exo_cli/rig/odrive_cansimple.dbc)",
     )
     heartbeat_timeout_s: float = param(
         0.010,

@@ -130,3 +130,33 @@ class PolledLink(DriveBackend):
     def _shutdown_bus(self) -> None:
         with contextlib.suppress(Exception):
             self.bus.shutdown()
+
+
+class CanLoadCell:
+    """``[load_cell] source = "can"``: a separate amplifier's frame on the drive's bus, described
+    in a DBC file (design/drives.md): force = newton_per_unit x (signal - zero), the signal scaled
+    as the DBC says. The frame's identifier and layout come from the DBC (cantools), decoded with
+    the struct fast path where the layout allows (exo_cli.rig.dbc.codec_for)."""
+
+    def __init__(self, cfg: Any, folder: Any, source: str) -> None:
+        import cantools
+
+        from exo_cli.rig.dbc import codec_for
+        from exo_cli.rig.drives.config import resolve
+
+        path = resolve(cfg.dbc, folder)
+        db: Any = cantools.database.load_file(str(path), database_format="dbc", strict=True)
+        msg = db.get_message_by_name(cfg.message)
+        self.path = str(path)
+        self.frame_id: int = msg.frame_id
+        self.codec = codec_for(msg)
+        self._at = self.codec.names.index(cfg.signal)
+        self._scale, self._zero = float(cfg.newton_per_unit), float(cfg.zero)
+        #: (arrival_s, force_n) of the latest frame
+        self.latest: tuple[float, float] | None = None
+        self.frames = 0
+
+    def handle(self, data: bytes | bytearray, arrival: float) -> None:
+        raw = float(self.codec.decode(data)[self._at])
+        self.latest = (arrival, self._scale * (raw - self._zero))
+        self.frames += 1
