@@ -98,8 +98,9 @@ def test_subject_code_that_looks_like_a_name(study_dir: Path) -> None:
 
 def test_not_a_study_folder(tmp_path: Path) -> None:
     (tmp_path / "x.txt").write_text("x")
-    for cmd in ("plan", "status", "run"):
-        r = runner.invoke(app, ["study", cmd, str(tmp_path)])
+    out = ["--out", str(tmp_path / "R")]
+    for cmd in (["plan"], ["status"], ["run"], ["analyze", *out], ["export", *out]):
+        r = runner.invoke(app, ["study", cmd[0], str(tmp_path), *cmd[1:]])
         assert r.exit_code == 2, r.output
         assert r.output.strip().splitlines() == [
             f"error: {tmp_path}: not a study folder (no dataset_description.json and study.toml; "
