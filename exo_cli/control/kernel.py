@@ -34,7 +34,9 @@ from exo_cli.plant.base import (
 
 # --- state columns --------------------------------------------------------------------------
 # fmt: off
-(R_INTEGRAL, R_DERIV, R_PREV_ERROR, R_HAS_PREV, N_RSTATE) = range(5)
+# R_LAW: this tick's F_r of the law (clamped to [0, limit] and ramped in) before the minimum
+# tension: the trial's force_ref_law (trial-format.md)
+(R_INTEGRAL, R_DERIV, R_PREV_ERROR, R_HAS_PREV, R_LAW, N_RSTATE) = range(6)
 # fmt: on
 
 MODE_CLOSED_LOOP = 0.0
@@ -91,6 +93,7 @@ def step(
             f = 0.0
         elif f > qb[Q_F_LIMIT]:
             f = qb[Q_F_LIMIT]
+        r[b, R_LAW] = f * min(max(ramp, 0.0), 1.0)  # force_ref_law: the law before the floor
         if qb[Q_MODE] != MODE_OPEN_LOOP and f < qb[Q_MIN_TENSION_N]:
             f = qb[Q_MIN_TENSION_N]  # the minimum cable tension (taut whatever the zero offset)
         f *= min(max(ramp, 0.0), 1.0)

@@ -12,6 +12,7 @@ process, which cannot take the hook).
 from __future__ import annotations
 
 import json
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -71,6 +72,7 @@ class SimEmgHook:
             peak_flexion_rad=motion.peak_angle_rad if motion.kind == "stoop" else 0.0,
             protocol_name=self.body.name,
             options=self.options,
+            trial_key=zlib.crc32(str(f.attrs.get("config_json", "")).encode()),
         )
         consts = constants_json(result.constants, self.options)
         # the simulated stream has no LSL clock of its own: its "LSL" stamps are trial time

@@ -31,7 +31,8 @@ is 100 x its activation, up to the pipeline's noise.
 Every constant is drawn per subject from these ranges with a generator seeded by the seed and
 the subject id only (:func:`draw_constants`), never by the protocol, so a subject's MVC trial and
 lifting trials of one seed share their electrode gains; the constants are stated in the file
-(``config_json["emg_simulated"]``). The noise realisation also depends on the protocol's name.
+(``config_json["emg_simulated"]``). The noise realisation also depends on the protocol's name
+and the trial's configuration.
 This model only makes the pipeline testable end to end; it predicts nothing about real muscles.
 """
 
@@ -251,9 +252,13 @@ def simulate(
     peak_flexion_rad: float,
     protocol_name: str = "",
     options: SimEmgOptions | None = None,
+    trial_key: int = 0,
 ) -> SimulatedEmg:
     """The whole record from a trial's per-tick truth arrays (``time_s`` etc., the control
-    rate): the truth is interpolated onto the 2 kHz EMG clock over the same span."""
+    rate): the truth is interpolated onto the 2 kHz EMG clock over the same span. The noise
+    realisation is drawn from the seed, the subject, the protocol's name and ``trial_key`` (the
+    trial's configuration: two conditions of one subject get independent noise, one command run
+    twice the same file)."""
     t = np.asarray(time_s, dtype=float)
     rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 1000.0
     n = int(round(t.size * FS_HZ / rate))  # the span of the ticks, at 2 kHz
@@ -267,7 +272,7 @@ def simulate(
         tension = np.interp(te, t, np.nan_to_num(np.asarray(true_tension_n, dtype=float)))
         a1, _ = stoop_activation(te, theta, tension, body, constants, peak_flexion_rad)
     act = np.repeat(a1[:, None], len(labels), axis=1)
-    noise_seed = (_STREAM_KEY, seed, subject_key(subject), zlib.crc32(protocol_name.encode()), 2)
+    noise_seed = (_STREAM_KEY, seed, subject_key(subject), zlib.crc32(protocol_name.encode()), trial_key, 2)
     raw = raw_emg(act, constants, noise_seed, options)
     return SimulatedEmg(time_s=te, raw_v=raw, activation=act, constants=constants)
 

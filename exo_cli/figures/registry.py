@@ -51,6 +51,7 @@ FIGURE_MODULES = (
     "exo_cli.figures.loop_figs",
     "exo_cli.figures.twin_figs",
     "exo_cli.figures.bench_figs",
+    "exo_cli.figures.emg_figs",
 )
 
 

@@ -25,6 +25,7 @@ import numba as nb
 import numpy as np
 
 from exo_cli.control.controller import Controller
+from exo_cli.control.kernel import R_LAW
 from exo_cli.plant.base import (
     C_CURRENT_REF,
     C_MODE,
@@ -85,6 +86,16 @@ def record(
         row[11] = phase
         row[12] = mode
         row[13] = sensors[b, S_MOTOR_POSITION]
+        row[14] = math.nan  # force_ref_law: unknown unless record_law fills it
+
+
+@nb.njit(cache=True)
+def record_law(sig: np.ndarray, k: int, r: np.ndarray, force_ref: np.ndarray) -> None:
+    """``force_ref_law`` of row ``k`` (after :func:`record`): the controller's law before the
+    minimum tension (``control.kernel.R_LAW``); 0 where the reference was held at 0 (tare, rests,
+    an MVC protocol: the controller did not run, or ran ramped to 0 and so did its law)."""
+    for b in range(sig.shape[0]):
+        sig[b, k, 14] = r[b, R_LAW] if force_ref[b] != 0.0 else 0.0
 
 
 @dataclass
@@ -310,6 +321,7 @@ class ControlLoop:
                     cues.tick(k)
                 supervisor.note(commands)
                 record(sig, slot, t_start, sensors, commands, controller.force_ref, cycle_k, phase_k)
+                record_law(sig, slot, controller.r, controller.force_ref)
                 if truth is not None:
                     plant.read_truth(truth[:, slot, :])
                 if tim is not None and realtime:
@@ -586,5 +598,6 @@ def warm_up() -> None:
     cue_at(0, clock_params(timing))
     rest_at(0, clock_params(timing))
     record(sig, 0, 0.0, sensors, commands, controller.force_ref, 0, 0)
+    record_law(sig, 0, controller.r, controller.force_ref)
     plant.read_truth(truth[:, 0, :])
     plant.advance()

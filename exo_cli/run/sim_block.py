@@ -49,6 +49,16 @@ def record_fn() -> Any:
 _record: Any = record_fn()
 
 
+def record_law_fn() -> Any:
+    """The loop's force_ref_law recorder (C1, issue #27: trial-format.md's force_ref_law)."""
+    from exo_cli.run.loop import record_law
+
+    return record_law
+
+
+_record_law: Any = record_law_fn()
+
+
 @nb.njit(cache=True)
 def run_ticks(
     k0: int,
@@ -131,6 +141,7 @@ def run_ticks(
         PK.push_command(x, queue, commands)
         SV.note_commands(v, commands)
         _record(sig, slot, t_start, sensors, commands, force_ref, cycle_k, phase_k)
+        _record_law(sig, slot, r, force_ref)
         if has_truth:
             PK.read_truth(p, x, starts, peaks, truth[:, slot, :], rec)
         if n_stopped == batch and k + 1 >= end_max:

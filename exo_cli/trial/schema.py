@@ -52,6 +52,14 @@ SIGNALS: tuple[Channel, ...] = (
         "measured motor shaft position (rig: DriveSensors.position; positive winds cable in)",
         2.0**-17,
     ),
+    Channel(
+        "force_ref_law",
+        np.float64,
+        "N",
+        "F_r of the virtual impedance law (eq. 14; a bench reference: the prescribed one), clamped to "
+        "[0, limit] and ramped in, before the minimum tension; 0 while the drive is held disabled",
+        2.0**-10,
+    ),
 )
 
 # Precisions: powers of two, each at least 10x finer than what the channel is measured with
@@ -124,5 +132,5 @@ SIGNAL_NAMES = tuple(c.name for c in SIGNALS)
 #: written before it was added lack it) are optional for readers
 REQUIRED_SIGNALS = SIGNAL_NAMES[:12]
 #: written by every trial since it was added; absent from older files
-OPTIONAL_SIGNALS = ("drive_mode", "motor_position")
+OPTIONAL_SIGNALS = ("drive_mode", "motor_position", "force_ref_law")
 TRUTH_NAMES = tuple(c.name for c in TRUTH)

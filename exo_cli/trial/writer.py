@@ -503,7 +503,12 @@ class TrialWriter:
 
     def append(self, blocks: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, dict[str, np.ndarray]]:
         """Append equal-length blocks: ``{"signals": {"time": arr, ...}, "truth": {...}}``.
-        Returns the blocks as stored (rounded to each channel's precision; empty if no rows)."""
+        Returns the blocks as stored (rounded to each channel's precision; empty if no rows).
+        A ``signals`` block without ``force_ref_law`` (written by code that predates it: an
+        import, a test) gets it as NaN, "unknown" (trial-format.md: readers treat it as absent)."""
+        sig = blocks.get("signals")
+        if sig is not None and "force_ref_law" not in sig and "time" in sig:
+            blocks = {**blocks, "signals": {**sig, "force_ref_law": np.full(len(sig["time"]), np.nan)}}
         n = None
         for gname, channels in self._groups:
             block = blocks[gname]

@@ -5,7 +5,6 @@ wrong one in one sentence, writing nothing)."""
 from __future__ import annotations
 
 import json
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -15,47 +14,8 @@ import pytest
 from typer.testing import CliRunner
 
 from exo_cli.cli.main import app
-from exo_cli.emg.hook import register_simulated_emg
-from exo_cli.protocol.load import protocol_from_table
-from exo_cli.run.session import SessionOptions, run_session
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _protocol(name: str, **changes: Any) -> Any:
-    path = ROOT / "protocols" / name
-    data = tomllib.loads(path.read_text())
-    for dotted, value in changes.items():
-        node = data
-        *head, last = dotted.split(".")
-        for part in head:
-            node = node.setdefault(part, {})
-        node[last] = value
-    return protocol_from_table(data, path.read_text(), path)
-
-
-def _run(protocol: Any, subject: str, out: Path, cycles: int | None = None) -> Path:
-    register_simulated_emg()
-    subj = [s for s in protocol.subjects if s.id == subject]
-    res = run_session(protocol, subj, SessionOptions(out=out, seed=4, cycles=cycles, force=True))
-    return res.outcomes[0].path
-
-
-@pytest.fixture(scope="module")
-def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("emg")
-    mvc = _protocol("mvc.toml", **{"timing.cycles": 2, "timing.extension_s": 4.0})
-    data = tomllib.loads((ROOT / "protocols" / "mvc.toml").read_text())
-    data["emg"]["channels"] = data["emg"]["channels"][:3]
-    data["timing"].update(cycles=1, extension_s=2.0)
-    data["name"] = "mvc3"
-    three = protocol_from_table(data, "", ROOT / "protocols" / "mvc.toml")
-    return {
-        "stoop": _run(_protocol("stoop-8s.toml"), "S1", root / "a", cycles=2),
-        "mvc": _run(mvc, "S1", root / "a"),
-        "mvc_s2": _run(mvc, "S2", root / "b"),
-        "mvc_three": _run(three, "S1", root / "c"),
-    }
 
 
 def test_files_hold_the_stream_and_the_truth(files: dict[str, Path]) -> None:
@@ -75,7 +35,7 @@ def test_files_hold_the_stream_and_the_truth(files: dict[str, Path]) -> None:
     assert cfg["gain_v"] == same["gain_v"] and cfg["subject"] == "S1"  # the seed's gains, any protocol
 
 
-def test_mvc_protocol_never_enables_the_drive(files: dict[str, Path]) -> None:
+def test_mvc_protocol_never_enables_the_drive(files: dict[str, Path], emg_trial: Any) -> None:
     with h5py.File(files["mvc"], "r") as f:
         assert f.attrs["status"] == "complete"
         assert np.all(f["signals/drive_mode"][()] == 0)
@@ -85,8 +45,8 @@ def test_mvc_protocol_never_enables_the_drive(files: dict[str, Path]) -> None:
         act = f["truth/emg_activation"][()]
         assert act.max() == pytest.approx(1.0)  # the efforts imply a = 1 (F_e = F_e,mvc)
     # the same protocol as kind "trial" would enable it: the check above can fail
-    p = _protocol("mvc.toml", **{"timing.cycles": 1, "timing.extension_s": 2.0, "kind": "trial"})
-    out = _run(p, "S1", files["mvc"].parent.parent / "trial-kind")
+    changes = {"timing.cycles": 1, "timing.extension_s": 2.0, "kind": "trial"}
+    out = emg_trial("mvc.toml", "S1", files["mvc"].parent.parent / "trial-kind", **changes)
     with h5py.File(out, "r") as f:
         assert np.any(f["signals/drive_mode"][()] == 1)
 
@@ -102,9 +62,11 @@ def test_analyze_normalises_by_mvc_beside_or_given(files: dict[str, Path]) -> No
     emg = doc["files"][0]["emg"]
     assert emg["unit"] == "%MVC" and emg["mvc"]["paths"] == [str(files["mvc"])]
     mean = emg["outcomes"]["LT_L1_L"]["cycle"]["mean_pct_mvc"]["mean"]
-    with h5py.File(files["stoop"], "r") as f:
-        truth = 100 * f["truth/emg_activation"][()].mean()
-    assert 0.7 * truth < mean < 1.1 * truth
+    with h5py.File(files["stoop"], "r") as f:  # the truth over the same (in-cycle) samples
+        tick = np.searchsorted(f["signals/time"][()], f["streams/emg/time"][()], side="right") - 1
+        inside = f["signals/cycle"][()][tick] >= 0
+        truth = 100 * f["truth/emg_activation"][()][inside, 0].mean()
+    assert 0.85 * truth < mean < 1.02 * truth  # the MVC reference's max-of-means bias reads a little low
     assert "emg" in doc["cycles"][0] and doc["pooled"]["emg"]["subject"] == "S1"
     assert set(emg["channels"]["IL_L3_R"]["quality"]) >= {"flat", "saturated", "mains", "gaps", "clock_offset_jump"}
 

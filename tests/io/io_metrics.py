@@ -22,7 +22,8 @@ def flatten(node: Any, prefix: str = "") -> dict[str, Any]:
 def metric_values(doc: dict[str, Any]) -> dict[str, Any]:
     """Pooled, per-file and per-cycle tracking, linearity and hysteresis (paths left out)."""
     keep: dict[str, Any] = {
-        "pooled": doc["pooled"],
+        # the EMG stream (/streams, issue #27) is exported but not imported back from MAT/CSV
+        "pooled": {k: v for k, v in doc["pooled"].items() if k != "emg"},
         "cycles": [
             {k: c[k] for k in ("cycle", "samples", "duration_s", "tracking", "hysteresis")} for c in doc["cycles"]
         ],
