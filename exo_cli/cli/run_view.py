@@ -143,7 +143,9 @@ def run_trial_command(
         typer.echo(f"wrote {o.path} ({status}, {o.rows} samples)")
     rmse, peak, pct = tracking_rmse(result)
     head = f"{result.mode}, {len(subjects)} subject(s) x {n_cycles} cycles: "
-    if math.isfinite(pct):
+    if proto.body.kind == "mvc":  # design/emg.md: an MVC trial never enables the drive
+        typer.echo(f"MVC trial, {len(subjects)} subject(s) x {n_cycles} efforts: the drive stayed disabled throughout")
+    elif math.isfinite(pct):
         typer.echo(f"{head}RMS tracking error {rmse:.2f} N ({pct:.2f} % of the {peak:.0f} N peak reference)")
     else:  # stopped before any cycle had a force reference
         typer.echo(f"{head}no tracking error: the trial stopped before any cycle with a force reference")

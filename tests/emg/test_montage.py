@@ -73,3 +73,25 @@ def test_mvc_needs_montage_and_standing_subject() -> None:
     data["subjects"][0]["motion"] = {"kind": "stoop"}
     with pytest.raises(ConfigError, match=r'motion\.kind must be "stand"'):
         protocol_from_table(data, "", MVC)
+
+
+def _cli(*args: str) -> object:
+    from typer.testing import CliRunner
+
+    from exo_cli.cli.main import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+def test_run_trial_refuses_a_bad_montage_in_one_sentence(tmp_path: Path) -> None:
+    text = STOOP.read_text()
+    dup = tmp_path / "dup.toml"
+    dup.write_text(text.replace('label = "LT_L1_R"', 'label = "LT_L1_L"'))
+    typo = tmp_path / "typo.toml"
+    typo.write_text(text.replace('muscle = "iliocostalis lumborum"', 'musle = "iliocostalis lumborum"', 1))
+    for path, words in ((dup, "duplicate label 'LT_L1_L'"), (typo, "emg.channels[2].musle is not a known key")):
+        out = tmp_path / f"out-{path.stem}"
+        res = _cli("run-trial", str(path), "-s", "S1", "-o", str(out), "-q", "--no-stream")
+        lines = [x for x in res.output.splitlines() if x.strip()]  # type: ignore[attr-defined]
+        assert res.exit_code == 2 and len(lines) == 1 and words in lines[0] and str(path) in lines[0], res.output  # type: ignore[attr-defined]
+        assert not out.exists()
