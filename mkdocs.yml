@@ -7,6 +7,8 @@ exclude_docs: |
   hooks/
 hooks:
   - docs/hooks/reference.py
+extra_css:
+  - stylesheets/extra.css
 theme:
   name: material
   features:
