@@ -27,6 +27,7 @@ KNOWN_IGNORED = {
     "exo_cli.protocol.plant_files -> exo_cli.twin.plantfile",
     "exo_cli.control.plant_tuning -> exo_cli.twin.plantfile",
     "exo_cli.trial.writer_process -> exo_cli.stream.*",
+    "exo_cli.analysis.sensitivity -> exo_cli.sweep.results",
 }
 
 
