@@ -14,7 +14,8 @@ Pure functions on numpy arrays, each also callable on a trial DataFrame from
 
 Layer (``.importlinter``, held by tests/test_layering.py): beside emg (the two may import each
 other), above models and twin. May import: emg, models, twin, run and everything below them;
-never io, sweep, figures, reproduce, study or cli.
+never io, sweep, figures, reproduce, study or cli. (One known exception,
+``sensitivity`` naming a sweep's table type, is listed in ``.importlinter``.)
 """
 
 from exo_cli.analysis._common import ANALYSIS_CHANNELS
