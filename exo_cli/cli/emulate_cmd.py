@@ -54,8 +54,9 @@ def emulate_rig(
         "--watchdog-ms",
         min=1.0,
         max=1000.0,
-        help="The drive's command watchdog (rig-interface.md: 20 ms). Longer only on a computer "
-        "that stalls for longer (python -m exo_cli.rig.stall_probe).",
+        help="The drive's command watchdog (rig-interface.md: 20 ms; the ODrive's axis watchdog; a CiA 402 "
+        "drive's heartbeat consumer time comes from the rig file). Longer only on a computer that stalls for "
+        "longer (python -m exo_cli.rig.stall_probe).",
     ),
     inverted: bool = typer.Option(
         False,
@@ -124,7 +125,9 @@ def emulate_rig(
         from exo_cli.rig.emulators.odrive import OdriveEmulator
 
         assert cfg.drive.odrive is not None
-        emu = OdriveEmulator(bus, proto, subj, node_id=cfg.drive.odrive.node_id, **common)
+        emu = OdriveEmulator(
+            bus, proto, subj, node_id=cfg.drive.odrive.node_id, watchdog_timeout_s=watchdog_ms / 1e3, **common
+        )
     else:
         emu = RigEmulator(bus, proto, subj, watchdog_s=watchdog_ms / 1e3, **common)
     for name, at in faults:

@@ -53,6 +53,11 @@ def run_trial(
         0.0, "--stream-wait", min=0.0, max=20.0, help="Wait up to this long (s) for an LSL receiver before starting."
     ),
     realtime: bool = typer.Option(False, "--realtime", help="Simulated plant: run at 1x (for exo watch and LSL)."),
+    reset_drive_fault: bool = typer.Option(
+        False,
+        "--reset-drive-fault",
+        help="The rig's drive is in fault and its cause is found: reset it at start-up (CiA 402; never automatic).",
+    ),
 ) -> None:
     """Run PROTOCOL and write one exo-trial/1 HDF5 file per subject.
 
@@ -83,6 +88,7 @@ def run_trial(
         stream_decimate=stream_decimate,
         stream_wait_s=stream_wait,
         realtime=realtime,
+        reset_drive_fault=reset_drive_fault,
     )
     if code:
         raise typer.Exit(code)

@@ -32,6 +32,7 @@ def run_trial_command(
     stream_decimate: int | None = None,
     stream_wait_s: float = 0.0,
     realtime: bool = False,
+    reset_drive_fault: bool = False,
 ) -> int:
     from exo_cli.protocol.overrides import parse_assignments
     from exo_cli.protocol.plant_files import protocol_with_plant_files
@@ -90,7 +91,7 @@ def run_trial_command(
             raise ExoError("the rig driver is not part of this version of exo-cli.") from None
         if len(subjects) != 1:
             raise ConfigError("--plant rig runs one subject at a time: give --subject ID.")
-        plant_obj = open_rig_plant(rig, proto, subjects[0], cycles=cycles)
+        plant_obj = open_rig_plant(rig, proto, subjects[0], cycles=cycles, reset_drive_fault=reset_drive_fault)
     elif rig is not None:
         raise ConfigError("--rig is only used with --plant rig.")
     n_cycles = cycles or proto.body.timing.cycles

@@ -129,8 +129,11 @@ class RigPlant(Plant):
         *,
         bus: Any = None,
         serial_port: Any = None,
+        reset_drive_fault: bool = False,
     ) -> None:
         self.rig = rig
+        #: the operator confirmed that a drive found in fault at start-up may be reset (CiA 402)
+        self.reset_drive_fault = reset_drive_fault
         self.subject_id = ""
         self.source = str(rig.path)
         self.limits = rig.config.limits
@@ -180,7 +183,7 @@ class RigPlant(Plant):
         if cfg.drive.protocol == "exo-rig-v1":
             load_database()  # parse the DBC file now, not in the first tick
         bus = self._bus_given if self._bus_given is not None else open_bus(cfg.can, source=self.source)
-        self.link = open_drive(self.rig, bus)
+        self.link = open_drive(self.rig, bus, reset_fault=self.reset_drive_fault)
         self.link.start()
         try:
             ser = self._serial_given

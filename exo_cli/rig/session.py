@@ -36,6 +36,7 @@ def open_rig_plant(
     cycles: int | None = None,
     bus: Any = None,
     serial_port: Any = None,
+    reset_drive_fault: bool = False,
 ) -> RigPlant:
     """Validate ``rig_path``, open the rig and check it; the returned plant is feeding the
     drive mode 0. ``cycles`` is the ``--cycles`` override; ``bus`` and ``serial_port`` replace
@@ -47,7 +48,9 @@ def open_rig_plant(
         timing = replace(timing, cycles=cycles)
     notes: list[str] = []
     specs = record_specs(rig, protocol, notes)  # before the rig opens: a missing stream refuses here
-    plant = RigPlant(rig, protocol.body.safety, timing, bus=bus, serial_port=serial_port)
+    plant = RigPlant(
+        rig, protocol.body.safety, timing, bus=bus, serial_port=serial_port, reset_drive_fault=reset_drive_fault
+    )
     plant.open()
     plant.subject_id = subject.id
     # the writer process records them (run_session hands them over; exo_cli.stream.record)

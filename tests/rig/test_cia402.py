@@ -115,3 +115,27 @@ def test_a_trial_on_the_emulated_cia402_drive(tmp_path: Path) -> None:
     rmse = float(((s["force"][inside] - s["force_ref"][inside]) ** 2).mean() ** 0.5)
     assert 0.0 < rmse < 0.2 * float(s["force_ref"][inside].max())
     assert plant.stats()["can"]["faults"] == []
+
+
+def test_a_drive_in_fault_is_reset_only_when_the_operator_says_so(tmp_path: Path) -> None:
+    """Start-up refuses a drive in fault (one sentence naming the EMCY code it reads from 603Fh);
+    with the operator's --reset-drive-fault it resets it (6040h bit 7 rising, by SDO) and starts."""
+    from exo_cli.errors import ExoError
+    from exo_cli.rig.session import open_rig_plant
+
+    proto_path = write_protocol(tmp_path / "p.toml", timing=E2E_TIMING, safety=RELAXED_TRIAL_SAFETY)
+    proto = load_protocol(proto_path)
+    subj = proto.subject("S1")
+    with emulated_drive(tmp_path, proto, subj, "cia402", limits=RELAXED_LIMITS) as rig:
+        rig.emulator.inject("emcy", code=0x4310, register=0x09)
+        with pytest.raises(ExoError) as err:
+            open_rig_plant(rig.rig_path, proto, subj)
+        msg = str(err.value)
+        assert "is in fault" in msg and "0x4310" in msg and "--reset-drive-fault" in msg, msg
+        assert rig.emulator.state == cia.FAULT  # nothing reset it
+        plant = open_rig_plant(rig.rig_path, proto, subj, reset_drive_fault=True)
+        try:
+            assert rig.emulator.state == cia.SWITCHED_ON and rig.emulator.error_code == 0
+            assert plant.link is not None and plant.link.fault_detail() == ""
+        finally:
+            plant.close()

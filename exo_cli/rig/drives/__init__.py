@@ -12,8 +12,9 @@ if TYPE_CHECKING:
     from exo_cli.rig.drives.base import DriveBackend
 
 
-def open_drive(rig: RigFile, bus: Any) -> DriveBackend:
-    """The drive link the rig file's ``[drive] protocol`` names, on ``bus`` (not started)."""
+def open_drive(rig: RigFile, bus: Any, *, reset_fault: bool = False) -> DriveBackend:
+    """The drive link the rig file's ``[drive] protocol`` names, on ``bus`` (not started);
+    ``reset_fault``: the operator confirmed that a drive found in fault may be reset (CiA 402)."""
     import importlib
 
     from exo_cli.errors import ConfigError
@@ -26,7 +27,8 @@ def open_drive(rig: RigFile, bus: Any) -> DriveBackend:
         if err.name != module:
             raise
         raise ConfigError(f'{rig.path}: drive.protocol "{protocol}" is not built into this version.') from None
-    backend: DriveBackend = getattr(mod, cls)(bus, rig)
+    kwargs = {"reset_fault": True} if reset_fault and protocol == "cia402" else {}
+    backend: DriveBackend = getattr(mod, cls)(bus, rig, **kwargs)
     return backend
 
 
