@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from collections.abc import Iterator
@@ -113,7 +114,8 @@ def command_section(path: tuple[str, ...], cmd: Command) -> str:
     name = " ".join(path)
     out = [f"## `{name}`\n" if len(path) > 1 else f"## `{name}` (the program)\n"]
     ctx = _ctx(cmd, path[-1])
-    out.append(f"```text\n{' '.join(path)} {' '.join(cmd.collect_usage_pieces(ctx))}\n```\n")
+    usage = re.sub(r"\{(\w+)\}", lambda m: m.group(1).upper(), " ".join(cmd.collect_usage_pieces(ctx)))
+    out.append(f"```text\n{' '.join(path)} {usage}\n```\n")
     helptext = _help(cmd)
     if helptext:
         out.append(helptext + "\n")
