@@ -19,10 +19,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from exo_cli.emg.simulate import FS_HZ, SimEmgOptions, constants_json, simulate
+from exo_cli.emg.simulate import FS_HZ, SimEmgOptions
 from exo_cli.models.params import BodyParams
 from exo_cli.protocol.schema import ProtocolBody, Subject
-from exo_cli.trial.streams import StreamMeta, write_stream
+from exo_cli.trial.streams import StreamAppender, StreamMeta
 from exo_cli.trial.writer import RUNNING_FILTERS
 
 STREAM_NAME = "emg"
@@ -54,9 +54,11 @@ class SimEmgHook:
     options: SimEmgOptions = field(default_factory=SimEmgOptions)
 
     def __call__(self, f: h5py.File) -> None:
+        from exo_cli.emg.simulate import BLOCK_ROWS, constants_json, plan, raw_blocks
+
         sig, truth = f["signals"], f["truth"]
         motion = self.subject.motion
-        result = simulate(
+        p = plan(
             time_s=sig["time"][()],
             true_angle_rad=truth["trunk_angle"][()],
             true_tension_n=truth["tension_exo"][()],
@@ -71,35 +73,34 @@ class SimEmgHook:
             labels=self.body.emg.labels,
             peak_flexion_rad=motion.peak_angle_rad if motion.kind == "stoop" else 0.0,
             protocol_name=self.body.name,
-            options=self.options,
             trial_key=zlib.crc32(str(f.attrs.get("config_json", "")).encode()),
         )
-        consts = constants_json(result.constants, self.options)
+        c = len(self.body.emg.channels)
         # the simulated stream has no LSL clock of its own: its "LSL" stamps are trial time
-        write_stream(
-            f,
-            stream_meta(self.body, self.subject, self.seed),
-            result.raw_v,
-            result.time_s,
-            result.time_s,
-            samples_expected=int(result.time_s.size),
-            extra_attrs={
+        app = StreamAppender.create(f, stream_meta(self.body, self.subject, self.seed))
+        app.set_attrs(
+            {
                 "simulated": "the simulated subject's EMG (exo_cli.emg.simulate); time_lsl is trial time",
                 "description": "raw surface EMG, volts, one column per montage channel",
-            },
+            }
         )
-        act = result.activation.astype(np.float32)
-        ds = f.create_dataset(
-            ACTIVATION, data=act, maxshape=(None, act.shape[1]), chunks=(min(4096, max(1, act.shape[0])), act.shape[1])
-        )
+        ds = f.create_dataset(ACTIVATION, shape=(0, c), maxshape=(None, c), dtype=np.float32, chunks=(4096, c))
         ds.attrs["unit"] = "1"
         ds.attrs["description"] = (
             "activation the simulated EMG was drawn from, at /streams/emg/time "
             "(N_emg x C, columns as its channel_labels)"
         )
         ds.attrs["filters"] = f"{RUNNING_FILTERS}; exact"
+        i0 = 0
+        for block in raw_blocks(p.activation, p.constants, p.noise_seed, self.options, BLOCK_ROWS):
+            i1 = i0 + block.shape[0]
+            app.append(block, p.time_s[i0:i1], p.time_s[i0:i1])
+            ds.resize(i1, axis=0)
+            ds[i0:i1] = np.repeat(p.activation[i0:i1, None], c, axis=1)
+            i0 = i1
+        app.set_expected(int(p.time_s.size))
         cfg = json.loads(f.attrs["config_json"]) if "config_json" in f.attrs else {}
-        cfg["emg_simulated"] = json.loads(consts)
+        cfg["emg_simulated"] = json.loads(constants_json(p.constants, self.options))
         f.attrs["config_json"] = json.dumps(cfg, sort_keys=True, default=str)
 
 

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import json
 import zlib
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -186,47 +186,104 @@ def mvc_activation(time_s: Array, cycle: Array, phase: Array) -> Array:
     return a
 
 
+#: rows of raw EMG generated at a time (4 channels: 4 MB of float64 temporaries): the memory of
+#: a long trial's EMG stays bounded (design/plant.md's long trials; exo_cli.emg.sim_stream)
+BLOCK_ROWS = 1 << 17
+
+
+def _noise_norm(sos: Array) -> float:
+    """The SD of the band-pass's output for unit white noise: sqrt(sum of h^2), h its impulse
+    response (the filter's poles decay within 0.2 s at 2 kHz; 8 s of it is exact to 1e-12)."""
+    impulse = np.zeros(int(8 * FS_HZ))
+    impulse[0] = 1.0
+    h = signal.sosfilt(sos, impulse)
+    return float(np.sqrt(np.sum(h * h)))
+
+
+def raw_blocks(
+    activation: Array,
+    constants: SubjectEmg,
+    noise_seed: Sequence[int],
+    options: SimEmgOptions | None = None,
+    block_rows: int = BLOCK_ROWS,
+) -> Iterator[NDArray[np.float32]]:
+    """The raw EMG (rows x C, volts, float32) at :data:`FS_HZ`, block after block, from the
+    activation (N, one column for every channel, or N x C): the band-pass carries its state
+    from block to block, so the blocks join into one record whatever ``block_rows``."""
+    opts = options or SimEmgOptions()
+    a = np.asarray(activation, dtype=float)
+    a = a[:, None] if a.ndim == 1 else a
+    n, c = a.shape[0], len(constants.gain_v)
+    rng = np.random.default_rng(list(noise_seed))
+    # one generator per noise (carrier, amplitude, baseline), each drawn in order: the record
+    # is the same whatever the block size
+    g_w, g_sd, g_base = (np.random.default_rng(s) for s in np.random.SeedSequence(list(noise_seed)).spawn(3))
+    sos = signal.butter(4, NOISE_BAND_HZ, "bandpass", fs=FS_HZ, output="sos")
+    norm = _noise_norm(sos)
+    # the filter's start-up transient run on noise before the record
+    _, zi = signal.sosfilt(sos, g_w.standard_normal((int(FS_HZ), c)), axis=0, zi=np.zeros((sos.shape[0], 2, c)))
+    gain, k_sd, base = (
+        np.asarray(constants.gain_v),
+        np.asarray(constants.sd_noise),
+        np.asarray(constants.baseline_v_rms),
+    )
+    mains_phase = rng.uniform(0, 2 * np.pi, c)
+    beats = _beats(n / FS_HZ, constants.ecg_rate_hz, rng) if opts.ecg_v > 0 else np.zeros(0)
+    for i0 in range(0, n, block_rows):
+        m = min(n, i0 + block_rows) - i0
+        w, zi = signal.sosfilt(sos, g_w.standard_normal((m, c)), axis=0, zi=zi)
+        amp = a[i0 : i0 + m] * (1.0 + k_sd * g_sd.standard_normal((m, c)))
+        out = gain * amp * (w / norm) + base * g_base.standard_normal((m, c))
+        t = (i0 + np.arange(m)) / FS_HZ
+        if opts.mains_hz > 0:
+            out += opts.mains_v * np.sin(2 * np.pi * opts.mains_hz * t[:, None] + mains_phase)
+        if beats.size:
+            out += opts.ecg_v * _ecg(t, beats)[:, None]
+        yield np.asarray(out, dtype=np.float32)
+
+
 def raw_emg(
     activation: Array,
     constants: SubjectEmg,
     noise_seed: Sequence[int],
     options: SimEmgOptions | None = None,
 ) -> NDArray[np.float32]:
-    """The raw EMG (N x C, volts, float32) at :data:`FS_HZ` from the activation (N x C)."""
-    opts = options or SimEmgOptions()
-    a = np.asarray(activation, dtype=float)
-    n, c = a.shape
-    rng = np.random.default_rng(list(noise_seed))
-    sos = signal.butter(4, NOISE_BAND_HZ, "bandpass", fs=FS_HZ, output="sos")
-    lead = 2000  # the filter's start-up transient, dropped
-    w = signal.sosfilt(sos, rng.standard_normal((n + lead, c)), axis=0)[lead:]
-    w /= w.std(axis=0)
-    k_sd = np.asarray(constants.sd_noise)
-    amp = a * (1.0 + k_sd * rng.standard_normal((n, c)))
-    out = np.asarray(constants.gain_v) * amp * w
-    out += np.asarray(constants.baseline_v_rms) * rng.standard_normal((n, c))
-    t = np.arange(n) / FS_HZ
-    if opts.mains_hz > 0:
-        out += opts.mains_v * np.sin(2 * np.pi * opts.mains_hz * t[:, None] + rng.uniform(0, 2 * np.pi, c))
-    if opts.ecg_v > 0:
-        out += opts.ecg_v * _ecg(t, constants.ecg_rate_hz, rng)[:, None]
-    return np.asarray(out, dtype=np.float32)
+    """The whole raw EMG of :func:`raw_blocks` in one array."""
+    blocks = list(raw_blocks(activation, constants, noise_seed, options))
+    return np.concatenate(blocks) if blocks else np.zeros((0, len(constants.gain_v)), dtype=np.float32)
 
 
-def _ecg(t: Array, rate_hz: float, rng: np.random.Generator) -> Array:
-    """QRS-like pulses (a Ricker wavelet of 10 ms width) at ``rate_hz`` with 3 % beat jitter."""
+def _beats(duration_s: float, rate_hz: float, rng: np.random.Generator) -> Array:
+    """QRS times at ``rate_hz`` with 3 % beat-to-beat jitter."""
     beats = []
     tb = float(rng.uniform(0, 1 / rate_hz))
-    while tb < t[-1] + 1:
+    while tb < duration_s + 1:
         beats.append(tb)
         tb += (1 / rate_hz) * (1 + 0.03 * rng.standard_normal())
+    return np.asarray(beats)
+
+
+def _ecg(t: Array, beats: Array) -> Array:
+    """QRS-like pulses (a Ricker wavelet of 10 ms width) at the ``beats``."""
     x = np.zeros_like(t)
     s = 0.01
-    for b in beats:
+    lo, hi = np.searchsorted(beats, [t[0] - 5 * s, t[-1] + 5 * s]) if t.size else (0, 0)
+    for b in beats[lo:hi]:
         i0, i1 = np.searchsorted(t, [b - 5 * s, b + 5 * s])
         u = (t[i0:i1] - b) / s
         x[i0:i1] += (1 - u * u) * np.exp(-0.5 * u * u)
     return x
+
+
+@dataclass
+class EmgPlan:
+    """What a trial's EMG is drawn from: its 2 kHz clock, one activation for every channel,
+    the subject's constants and the noise's seed (:func:`plan`)."""
+
+    time_s: Array  #: (N,) trial time of the EMG samples
+    activation: Array  #: (N,) the activation of every channel
+    constants: SubjectEmg
+    noise_seed: tuple[int, ...]
 
 
 @dataclass
@@ -237,7 +294,7 @@ class SimulatedEmg:
     constants: SubjectEmg
 
 
-def simulate(
+def plan(
     *,
     time_s: Array,
     true_angle_rad: Array,
@@ -251,14 +308,13 @@ def simulate(
     labels: Sequence[str],
     peak_flexion_rad: float,
     protocol_name: str = "",
-    options: SimEmgOptions | None = None,
     trial_key: int = 0,
-) -> SimulatedEmg:
-    """The whole record from a trial's per-tick truth arrays (``time_s`` etc., the control
-    rate): the truth is interpolated onto the 2 kHz EMG clock over the same span. The noise
-    realisation is drawn from the seed, the subject, the protocol's name and ``trial_key`` (the
-    trial's configuration: two conditions of one subject get independent noise, one command run
-    twice the same file)."""
+) -> EmgPlan:
+    """The EMG clock and activation of a trial from its per-tick truth arrays (``time_s`` etc.,
+    the control rate): the truth is interpolated onto the 2 kHz EMG clock over the same span.
+    The noise realisation is drawn from the seed, the subject, the protocol's name and
+    ``trial_key`` (the trial's configuration: two conditions of one subject get independent
+    noise, one command run twice the same file)."""
     t = np.asarray(time_s, dtype=float)
     rate = 1.0 / float(np.median(np.diff(t))) if t.size > 1 else 1000.0
     n = int(round(t.size * FS_HZ / rate))  # the span of the ticks, at 2 kHz
@@ -271,10 +327,17 @@ def simulate(
         theta = np.interp(te, t, np.asarray(true_angle_rad, dtype=float))
         tension = np.interp(te, t, np.nan_to_num(np.asarray(true_tension_n, dtype=float)))
         a1, _ = stoop_activation(te, theta, tension, body, constants, peak_flexion_rad)
-    act = np.repeat(a1[:, None], len(labels), axis=1)
     noise_seed = (_STREAM_KEY, seed, subject_key(subject), zlib.crc32(protocol_name.encode()), trial_key, 2)
-    raw = raw_emg(act, constants, noise_seed, options)
-    return SimulatedEmg(time_s=te, raw_v=raw, activation=act, constants=constants)
+    return EmgPlan(time_s=te, activation=a1, constants=constants, noise_seed=noise_seed)
+
+
+def simulate(*, options: SimEmgOptions | None = None, **kwargs: Any) -> SimulatedEmg:
+    """The whole record at once (:func:`plan` then :func:`raw_emg`; keyword arguments as
+    :func:`plan`'s)."""
+    p = plan(**kwargs)
+    raw = raw_emg(p.activation, p.constants, p.noise_seed, options)
+    act = np.repeat(p.activation[:, None], len(p.constants.labels), axis=1)
+    return SimulatedEmg(time_s=p.time_s, raw_v=raw, activation=act, constants=p.constants)
 
 
 def constants_json(constants: SubjectEmg, options: SimEmgOptions | None = None) -> str:

@@ -89,3 +89,17 @@ def test_mains_option_raises_the_quality_flag() -> None:
     assert np.all(Q.mains_ratio(dirty, S.FS_HZ) > Q.MAINS_RATIO)
     ecg = S.raw_emg(act, c, (5,), S.SimEmgOptions(ecg_v=100e-6))
     assert np.abs(ecg - clean).max() > 50e-6
+
+
+def test_blocks_join_into_one_record() -> None:
+    """The band-pass carries its state across blocks: any block size gives the same record."""
+    c = S.draw_constants("S1", 0, LABELS)
+    act = np.linspace(0, 0.5, 30000)
+    opts = S.SimEmgOptions(mains_hz=60.0, ecg_v=50e-6)
+    whole = np.concatenate(list(S.raw_blocks(act, c, (9,), opts, block_rows=1 << 17)))
+    parts = np.concatenate(list(S.raw_blocks(act, c, (9,), opts, block_rows=7000)))
+    assert whole.shape == (30000, 3)
+    np.testing.assert_allclose(parts, whole, rtol=0, atol=1e-9)  # float32 volts: last-bit filter rounding
+    # the filtered noise has unit variance (the theoretical norm): the raw SD matches g a
+    flat = np.concatenate(list(S.raw_blocks(np.full(40000, 0.5), c, (3,))))
+    np.testing.assert_allclose(flat.std(axis=0), 0.5 * np.asarray(c.gain_v), rtol=0.04)
