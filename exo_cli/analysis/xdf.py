@@ -112,10 +112,16 @@ def xdf_on_trial_time(xdf_path: str | Path, trial_path: str | Path) -> dict[str,
         raise ExoError(f"{xdf}: no such XDF file.")
     check_xdf(xdf)  # every chunk inside the file, every declared sample count within its chunk
     try:
-        with quiet_pyxdf():
+        with quiet_pyxdf(), np.errstate(all="ignore"):  # non-finite stamps are refused just below
             streams, _header = pyxdf.load_xdf(str(xdf), synchronize_clocks=True, dejitter_timestamps=False)
     except Exception as err:  # pyxdf raises what the parser met: one sentence instead
         raise ExoError(f"{xdf}: not a readable XDF file ({type(err).__name__}: {err}).") from None
+    for s in streams:
+        stamps = np.asarray(s["time_stamps"], dtype=np.float64)
+        bad = int(np.count_nonzero(~np.isfinite(stamps)))
+        if bad:
+            name = str(s["info"]["name"][0])
+            raise ExoError(f"{xdf}: stream '{name}' has {bad} non-finite time stamps (NaN or inf); not read.")
     own_id = str(attrs.get("signals_source_id", ""))
     own = [s for s in streams if own_id and _source_id(s) == own_id]
     if own and len(own[0]["time_stamps"]) and "time" in _labels(own[0]):

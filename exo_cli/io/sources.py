@@ -192,16 +192,25 @@ def _read_mat73(path: Path, refs: Sequence[ColumnRef]) -> dict[str, np.ndarray]:
         raise ImportInputError(f"{path}: an HDF5 (MAT v7.3) file that cannot be opened ({err}).") from None
     with f:
         for ref in refs:
-            node: Any = f
-            for part in ref.name.split("."):
-                if not isinstance(node, h5py.Group) or part not in node:
-                    shown = ", ".join(k for k in f if not k.startswith("#"))
-                    raise ImportInputError(
-                        f"{path}: has no variable '{ref.name}' ({ref.key}); its variables are {shown}."
-                    )
-                node = node[part]
-            if not isinstance(node, h5py.Dataset):
-                raise ImportInputError(f"{path}: variable {_what(ref)} is a struct, not an array.")
-            check_h5_dataset(node, path, ref.name, max_elements=MAX_IMPORT_ELEMENTS, error=ImportInputError)
-            out[column_key(ref)] = _pick(node[()], ref, path, transposed=True)
+            try:
+                value = _mat73_value(f, path, ref)
+            except (OSError, KeyError, ValueError, TypeError, RuntimeError) as err:  # damaged HDF5 content
+                raise ImportInputError(f"{path}: variable {_what(ref)} cannot be read ({err}).") from None
+            out[column_key(ref)] = _pick(value, ref, path, transposed=True)
     return out
+
+
+def _mat73_value(f: Any, path: Path, ref: ColumnRef) -> Any:
+    """The array of variable ``ref`` of an open MAT v7.3 file, bounded before it is read."""
+    import h5py
+
+    node: Any = f
+    for part in ref.name.split("."):
+        if not isinstance(node, h5py.Group) or part not in node:
+            shown = ", ".join(k for k in f if not k.startswith("#"))
+            raise ImportInputError(f"{path}: has no variable '{ref.name}' ({ref.key}); its variables are {shown}.")
+        node = node[part]
+    if not isinstance(node, h5py.Dataset):
+        raise ImportInputError(f"{path}: variable {_what(ref)} is a struct, not an array.")
+    check_h5_dataset(node, path, ref.name, max_elements=MAX_IMPORT_ELEMENTS, error=ImportInputError)
+    return node[()]

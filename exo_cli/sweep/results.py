@@ -308,10 +308,41 @@ def read_sweep(path: str | Path) -> SweepTable:
     raw = (table.schema.metadata or {}).get(META_KEY)
     if raw is None:
         raise ExoError(f"{path}: not an exo sweep table (no exo_sweep metadata; write one with exo sweep).")
-    meta = json.loads(raw)
+    try:
+        meta = json.loads(raw)
+    except (ValueError, RecursionError):
+        raise ExoError(f"{path}: its exo_sweep metadata is not valid JSON.") from None
+    if not isinstance(meta, dict):
+        raise ExoError(f"{path}: its exo_sweep metadata is not a JSON object.")
     if meta.get("schema") != SCHEMA:
         raise ExoError(f"{path}: sweep table schema {meta.get('schema')!r}, this version reads {SCHEMA!r}.")
-    return SweepTable(path=path, frame=table.to_pandas(), meta=meta)
+    frame = table.to_pandas()
+    _check_sweep_frame(path, frame, meta)
+    return SweepTable(path=path, frame=frame, meta=meta)
+
+
+def _check_sweep_frame(path: Path, frame: Any, meta: dict[str, Any]) -> None:
+    """The columns a summary reads are there with their types (a file is untrusted input)."""
+    import pandas as pd
+
+    from exo_cli.sweep.summary import TARGETS
+
+    for col in ("status", "abort_reason", "subject"):
+        if col not in frame.columns:
+            raise ExoError(f"{path}: the sweep table has no column '{col}'.")
+    params = meta.get("parameters", [])
+    if not isinstance(params, list) or not all(
+        isinstance(p, dict) and isinstance(p.get("column"), str) and isinstance(p.get("kind"), str) for p in params
+    ):
+        raise ExoError(f"{path}: its exo_sweep metadata's 'parameters' is not a list of parameters.")
+    for p in params:
+        if p["column"] not in frame.columns:
+            raise ExoError(f"{path}: the sweep table has no column '{p['column']}' for its parameter.")
+    for metric, _label, _unit in TARGETS:
+        if metric in frame.columns and not (
+            pd.api.types.is_numeric_dtype(frame[metric]) and not pd.api.types.is_bool_dtype(frame[metric])
+        ):
+            raise ExoError(f"{path}: column '{metric}' holds {frame[metric].dtype} values, not numbers.")
 
 
 def figure_inputs(paths: list[Path]) -> dict[str, Any]:

@@ -264,6 +264,7 @@ def _load_open(
     for key in ROOT_ATTRS:
         if key not in attrs:
             raise TrialFileError(f"{path}: root attribute '{key}' is missing.")
+    _check_root_types(attrs, path)
     if attrs["status"] not in STATUSES:
         raise TrialFileError(
             f"{path}: root attribute 'status' is '{attrs['status']}', not one of {', '.join(STATUSES)}."
@@ -323,3 +324,31 @@ def _read_events(f: Any, path: Path) -> Any:
             raise TrialFileError(f"{path}: field '{key}' of '/events' holds {ds.dtype[key]} values, not numbers.")
     check_h5_dataset(ds, path, "/events", max_elements=MAX_TRIAL_SAMPLES)
     return ds[()]
+
+
+#: root attributes that hold numbers (trial-format.md); the others hold text
+NUMERIC_ROOT_ATTRS = ("load_kg", "rate_hz", "seed")
+
+
+def _check_root_types(attrs: dict[str, Any], path: Path) -> None:
+    """Each root attribute of trial-format.md has its type: text, a number, ``rate_hz`` finite
+    and positive, ``seed`` an integer, ``config_json`` a JSON object."""
+    import math
+
+    for key in ROOT_ATTRS:
+        value = attrs[key]
+        if key in NUMERIC_ROOT_ATTRS:
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise TrialFileError(f"{path}: root attribute '{key}' is {value!r:.60}, not a number.")
+            if key == "seed" and not float(value).is_integer():
+                raise TrialFileError(f"{path}: root attribute 'seed' is {value!r}, not an integer.")
+            if key == "rate_hz" and not (math.isfinite(value) and value > 0):
+                raise TrialFileError(f"{path}: root attribute 'rate_hz' is {value!r}, not a positive rate.")
+        elif not isinstance(value, str):
+            raise TrialFileError(f"{path}: root attribute '{key}' is {value!r:.60}, not text.")
+    try:
+        config = json.loads(attrs["config_json"])
+    except (ValueError, RecursionError):
+        raise TrialFileError(f"{path}: root attribute 'config_json' is not valid JSON.") from None
+    if not isinstance(config, dict):
+        raise TrialFileError(f"{path}: root attribute 'config_json' is not a JSON object.")

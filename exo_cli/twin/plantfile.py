@@ -269,7 +269,10 @@ def load_plant_file(path: str | Path) -> PlantFile:
 
     path = Path(path)
     check_text_file(path, MAX_TOML_BYTES, "plant file", ConfigError)
-    data, _ = read_toml(path, "plant")
+    try:
+        data, _ = read_toml(path, "plant")
+    except RecursionError:  # tomllib recurses into nested arrays and tables
+        raise ConfigError(f"{path}: nested too deeply to be a plant file.") from None
     return plant_file_from_table(data, path)
 
 

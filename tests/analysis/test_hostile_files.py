@@ -162,6 +162,8 @@ def test_rmse_law_n_against_force_ref_law(good: Path, tmp_path: Path) -> None:
     with h5py.File(path, "r+") as f:
         ref = f["signals/force_ref"][()]
         law = ref - 8.0 * (ref < 20.0)  # the law below a minimum tension, as the loop holds it
+        if "force_ref_law" in f["signals"]:  # new trials write it (NaN when not known)
+            del f["signals/force_ref_law"]
         f["signals"].create_dataset("force_ref_law", data=law)
         c, force = f["signals/cycle"][()], f["signals/force"][()]
     doc = json.loads(analyze(path).stdout)

@@ -1,0 +1,85 @@
+"""A fast slice of benchmarks/fuzz_readers.py (issue #26): a few mutated files per reader, each
+read or refused in one sentence, never a traceback or a warning. The campaign itself (minutes,
+10 000+ cases) is the script; this keeps the mutations and the readers in step."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _fuzz() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("fuzz_readers", ROOT / "benchmarks" / "fuzz_readers.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["fuzz_readers"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def fuzz() -> ModuleType:
+    return _fuzz()
+
+
+@pytest.fixture(scope="module")
+def seeds(fuzz: ModuleType, tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Path]]:
+    out = tmp_path_factory.mktemp("fuzz")
+    readers = [r for r in fuzz.READERS if r != "sweep"]  # the sweep seed runs an exo sweep: the script's
+    seeds: dict[str, dict[str, Path]] = fuzz.make_seeds(out, readers=readers)
+    return seeds
+
+
+@pytest.mark.parametrize("reader", ["trial", "plant", "csv", "mat5", "mat73", "xdf"])
+def test_seed_reads_cleanly(fuzz: ModuleType, seeds: dict[str, dict[str, Path]], reader: str) -> None:
+    assert fuzz.run_case(reader, seeds[reader]["file"], seeds[reader], 30.0) == ("ok", "")
+
+
+def test_fuzz_slice(fuzz: ModuleType, seeds: dict[str, dict[str, Path]], tmp_path: Path) -> None:
+    readers = ["trial", "plant", "csv", "mat5", "mat73", "xdf"]
+    tally = fuzz.campaign(
+        seeds, readers, 90.0, tmp_path, tmp_path / "findings", None, 20.0, base_seed=2026, max_cases=30
+    )
+    assert all(tally.cases[r] > 0 for r in readers), tally.cases
+    assert sum(tally.refused.values()) > 0  # the mutations do reach the readers' refusals
+    details = [f"[{f.reader}] {f.kind}: {f.detail[-600:]}\nplan {f.plan[:300]}" for f in tally.findings]
+    assert not tally.findings, "\n\n".join(details)
+
+
+def test_hand_picked_cases(fuzz: ModuleType, seeds: dict[str, dict[str, Path]], tmp_path: Path) -> None:
+    """The mutations that found crashes, kept as cases: declared sizes, text in numeric
+    attributes, a lying XDF sample count, deep TOML nesting."""
+    import shutil
+
+    import h5py
+
+    with h5py.File(seeds["trial"]["file"], "r") as f:
+        force = fuzz._walk(f).index("signals/force")
+    cases = [
+        ("trial", [("declare", force, 10, 0.0)], "chunks they need are in the file"),
+        ("trial", [("attr", "rate_hz", 1)], "not a number"),
+        ("trial", [("cycle", "float")], "not integers"),
+        ("trial", [("events", "huge")], "/events"),
+        ("trial", [("dtype", force, "compound")], "not numbers"),
+    ]
+    for reader, ops, expect in cases:
+        case = tmp_path / "case.h5"
+        shutil.copy(seeds[reader]["file"], case)
+        fuzz.apply_h5(case, (ops, []))
+        outcome, detail = fuzz.run_case(reader, case, seeds[reader], 30.0)
+        assert outcome == "refused" and expect in detail, (ops, outcome, detail)
+    xdf = tmp_path / "case.xdf"
+    fuzz.apply_xdf(xdf, ([("samples", 2**40)], []))
+    outcome, detail = fuzz.run_case("xdf", xdf, seeds["xdf"], 30.0)
+    assert outcome == "refused" and "cannot hold them" in detail, detail
+    plant = tmp_path / "case.toml"
+    shutil.copy(seeds["plant"]["file"], plant)
+    fuzz.apply_text(plant, [("nest", 5000)], toml=True)
+    outcome, detail = fuzz.run_case("plant", plant, seeds["plant"], 30.0)
+    assert outcome == "refused" and "nested too deeply" in detail, detail
