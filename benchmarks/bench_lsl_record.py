@@ -14,13 +14,15 @@ offset by a known amount (``--offset-s``: a Linux time namespace, ``unshare --ti
    closed (A' is A under another name: the A/A control that shows the method's noise floor).
    Per block the tick compute p99 of each arm, then the median of the per-block differences B - A
    and A' - A with 95 % bootstrap intervals (target: |B - A| within 10 us, as the outlet's).
+3. ``--drains N``: what the stream's rows add to one drain of the writer process (append +
+   flush of a rig file), drains with and without them alternated in one file, in this process.
 
 Like bench_rig_loop.py it runs itself in a loopback-only network namespace as root (the
 emulator's udp_multicast; ``--netns no`` to stay), and LSL is kept to this machine
 (tests/stream/lsl_api_local.cfg unless LSLAPICFG is set). Not a test; prints figures.
 
 Usage: ``python benchmarks/bench_lsl_record.py [--check-s 30] [--ab-blocks 6] [--segment-s 6]
-[--guard-s 1] [--offset-s 1234] [--emulator process|thread] [--netns auto|no]``
+[--guard-s 1] [--drains 600] [--offset-s 1234] [--emulator process|thread] [--netns auto|no]``
 """
 
 from __future__ import annotations
@@ -213,7 +215,7 @@ def check(args: argparse.Namespace, emu_mode: str, tmp: Path) -> None:
         f"(measured offset {np.median(s.clock_offsets[:, 1]):+.6f} s, {s.clock_offsets.shape[0]} pairs)"
     )
     print(
-        f"  samples within the trial: {inside} of {expected:.0f} expected "
+        f"  samples within the trial: {inside} of {expected:.1f} expected "
         f"({100 * (inside - expected) / expected:+.3f} %; target within 0.1 %); {s.samples} recorded in all, "
         f"indices {'consecutive' if np.all(np.diff(k) == 1) else 'NOT consecutive'},"
         f" gaps {s.gaps}, stream-lost events {kinds.count('stream-lost')}"
@@ -276,6 +278,46 @@ def ab(args: argparse.Namespace, emu_mode: str, tmp: Path) -> None:
     )
 
 
+def drains(args: argparse.Namespace, tmp: Path) -> None:
+    """What recording adds to one drain of the writer (in this process, no emulator): a rig
+    file's 100 rows of /signals and /timing appended and flushed (the baseline), against the
+    same plus 200 rows of an 8-channel stream appended to /streams/emg (2000 Hz over 0.1 s),
+    alternated drain by drain in one file."""
+    from exo_cli.trial.schema import SIGNAL_NAMES
+    from exo_cli.trial.streams import StreamAppender, StreamMeta
+    from exo_cli.trial.writer import SampleBuffer, TrialWriter
+
+    n = args.drains * 100
+    buf = SampleBuffer.allocate(1, n, ["signals", "timing"])
+    buf.data["signals"][0][:, SIGNAL_NAMES.index("time")] = np.arange(n) / 1000.0
+    buf.count = n
+    w = TrialWriter(tmp / "drains.h5", {"subject": "S1"}, truth=False, timing=True)
+    meta = StreamMeta("emg", "EMG", "bench", RATE, tuple(f"c{j}" for j in range(8)), ("V",) * 8)
+    app = StreamAppender.create(w._f, meta, room=w.room.ensure)
+    rng = np.random.default_rng(0)
+    base: list[float] = []
+    rec: list[float] = []
+    for i in range(args.drains):
+        rows = buf.rows(0, i * 100, (i + 1) * 100)
+        block = rng.normal(0, 5e-5, (200, 8))
+        stamps = 500.0 + (i * 200 + np.arange(200)) / RATE
+        a = time.perf_counter()
+        w.append(rows)
+        if i % 2:
+            app.append(block, stamps, stamps - 500.0)
+        w.flush()
+        (rec if i % 2 else base).append(time.perf_counter() - a)
+    w.close("complete")
+    b_, r_ = np.array(base), np.array(rec)
+    print(f"\n3. one writer drain (append + flush of a rig file), {args.drains} drains alternated, in this process:")
+    for label, x in (("without the stream", b_), ("with 200 x 8 stream rows", r_)):
+        print(f"  {label:26s} median {np.median(x) * 1e6:7.0f} us   p99 {np.percentile(x, 99) * 1e6:7.0f} us")
+    print(
+        f"  ratio of medians {np.median(r_) / np.median(b_):.2f}, "
+        f"of p99 {np.percentile(r_, 99) / np.percentile(b_, 99):.2f}"
+    )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check-s", type=float, default=30.0)
@@ -283,6 +325,7 @@ def main() -> int:
     ap.add_argument("--segment-s", type=float, default=6.0)
     ap.add_argument("--guard-s", type=float, default=1.0)
     ap.add_argument("--offset-s", type=int, default=1234)
+    ap.add_argument("--drains", type=int, default=600, help="part 3: writer drains, with and without the stream")
     ap.add_argument("--emulator", choices=("process", "thread"), default="process")
     ap.add_argument("--netns", choices=("auto", "no"), default="auto")
     args = ap.parse_args()
@@ -300,6 +343,8 @@ def main() -> int:
             check(args, args.emulator, Path(tmp))
         if args.ab_blocks > 0:
             ab(args, args.emulator, Path(tmp))
+        if args.drains > 0:
+            drains(args, Path(tmp))
     load = os.getloadavg()
     print(f"load average at the end: {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}")
     return 0
