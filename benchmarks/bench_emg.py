@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import resource
 import shutil
 import statistics
 import subprocess
@@ -25,10 +26,14 @@ ROOT = Path(__file__).resolve().parents[1]
 STOOP = ROOT / "protocols" / "stoop-8s.toml"
 
 
-def _exo(*args: str) -> float:
+def _exo(*args: str) -> tuple[float, float]:
+    """(wall s, CPU s of the child: user + system) of one command."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "exo_cli", *args], check=True, capture_output=True)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
 def _without_emg(text: str) -> str:
@@ -36,15 +41,21 @@ def _without_emg(text: str) -> str:
     return re.sub(r"\n\[emg\]\n.*?(?=\n\[plant\])", "\n", text, flags=re.S)
 
 
-def _ab(a: list[str], b: list[str], runs: int) -> tuple[float, float, float]:
+def _ab(a: list[str], b: list[str], runs: int) -> str:
+    """Alternated runs of A and B: medians of wall and CPU time, their ratios A/B, and the A/A
+    spread (median of A's first half over its second half)."""
     ta, tb = [], []
     for _ in range(runs):
         ta.append(_exo(*a))
         tb.append(_exo(*b))
-    ma, mb = statistics.median(ta), statistics.median(tb)
-    half = len(ta) // 2 or 1
-    aa = statistics.median(ta[:half]) / statistics.median(ta[half:] or ta)
-    return ma, mb, aa
+    out = []
+    for i, what in ((0, "wall"), (1, "CPU")):
+        xa, xb = [t[i] for t in ta], [t[i] for t in tb]
+        half = len(xa) // 2 or 1
+        aa = statistics.median(xa[:half]) / statistics.median(xa[half:] or xa)
+        ma, mb = statistics.median(xa), statistics.median(xb)
+        out.append(f"{what} {ma:.2f} s vs {mb:.2f} s, ratio {ma / mb:.3f} (A/A {aa:.3f})")
+    return "; ".join(out)
 
 
 def main() -> None:
@@ -57,24 +68,16 @@ def main() -> None:
         bare = d / "stoop-noemg.toml"
         bare.write_text(_without_emg(STOOP.read_text()))
         common = ["run-trial", "-s", "S1", "-q", "--no-stream", "--force", "--cycles", str(args.cycles)]
-        m_emg, m_bare, aa = _ab(
-            [*common, str(STOOP), "-o", str(d / "emg")], [*common, str(bare), "-o", str(d / "bare")], args.runs
-        )
-        print(
-            f"run-trial S1, {args.cycles} cycles: with EMG {m_emg:.2f} s, without {m_bare:.2f} s, "
-            f"ratio {m_emg / m_bare:.3f} (A/A spread {aa:.3f}; target <= 1.15)"
-        )
+        res = _ab([*common, str(STOOP), "-o", str(d / "emg")], [*common, str(bare), "-o", str(d / "bare")], args.runs)
+        print(f"run-trial S1, {args.cycles} cycles, with EMG vs without (target <= 1.15): {res}")
         trial = next((d / "emg").glob("*.h5"))
         plain = d / "plain.h5"
         shutil.copy(trial, plain)
         with h5py.File(plain, "r+") as f:
             del f["streams"]
             del f["truth/emg_activation"]
-        m_emg, m_bare, aa = _ab(["analyze", str(trial), "--json"], ["analyze", str(plain), "--json"], args.runs)
-        print(
-            f"analyze, {args.cycles} cycles, 4 EMG channels at 2 kHz: {m_emg:.2f} s, without EMG {m_bare:.2f} s, "
-            f"ratio {m_emg / m_bare:.3f} (A/A spread {aa:.3f}; target <= 2)"
-        )
+        res = _ab(["analyze", str(trial), "--json"], ["analyze", str(plain), "--json"], args.runs)
+        print(f"analyze, {args.cycles} cycles, 4 EMG channels at 2 kHz vs without EMG (target <= 2): {res}")
 
 
 if __name__ == "__main__":

@@ -44,9 +44,9 @@ from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 from exo_cli.models.biomechanics import exo_force_n, spine_loads
 from exo_cli.models.params import BodyParams, Transmission
@@ -71,6 +71,44 @@ RANGES: dict[str, tuple[float, float]] = {
 }
 MVC_RAMP_S = 1.0  #: rise and relaxation of a simulated MVC effort
 _STREAM_KEY = 0x454D47  # "EMG": the draw's own stream, apart from the plant's
+#: w(t)'s band-pass, ``scipy.signal.butter(4, [20, 450], "bandpass", fs=2000, output="sos")``
+#: (design/emg.md), written out so that ``exo run-trial`` does not import scipy.signal for it
+#: (0.5 s of CPU, a third of a simulated 10-cycle trial); tests/emg check it against scipy
+NOISE_SOS = np.array(
+    [
+        (
+            0.058512708571376006,
+            0.11702541714275201,
+            0.058512708571376006,
+            1.0,
+            -0.23229445475416327,
+            0.0584632902836265,
+        ),
+        (1.0, 2.0, 1.0, 1.0, -0.24489098121705158, 0.4773969314979959),
+        (1.0, -2.0, 1.0, 1.0, -1.8805833029749925, 0.8848214006208994),
+        (1.0, -2.0, 1.0, 1.0, -1.9516001944028154, 0.9555335061459913),
+    ]
+)
+
+
+@nb.njit(cache=True)
+def sosfilt(sos: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
+    """Second-order sections along axis 0 of ``x`` (N x C), transposed direct form II as
+    ``scipy.signal.sosfilt`` computes it; ``zi`` (sections x 2 x C) is the state, updated in
+    place. For the simulator only (tests/emg compare it with scipy); the analysis filters with
+    scipy (exo_cli.emg.process)."""
+    y = np.empty_like(x)
+    for c in range(x.shape[1]):
+        for i in range(x.shape[0]):
+            v = x[i, c]
+            for s in range(sos.shape[0]):
+                b0, b1, b2, a1, a2 = sos[s, 0], sos[s, 1], sos[s, 2], sos[s, 4], sos[s, 5]
+                out = b0 * v + zi[s, 0, c]
+                zi[s, 0, c] = b1 * v - a1 * out + zi[s, 1, c]
+                zi[s, 1, c] = b2 * v - a2 * out
+                v = out
+            y[i, c] = v
+    return y
 
 
 @dataclass(frozen=True)
@@ -194,9 +232,9 @@ BLOCK_ROWS = 1 << 17
 def _noise_norm(sos: Array) -> float:
     """The SD of the band-pass's output for unit white noise: sqrt(sum of h^2), h its impulse
     response (the filter's poles decay within 0.2 s at 2 kHz; 8 s of it is exact to 1e-12)."""
-    impulse = np.zeros(int(8 * FS_HZ))
-    impulse[0] = 1.0
-    h = signal.sosfilt(sos, impulse)
+    impulse = np.zeros((int(8 * FS_HZ), 1))
+    impulse[0, 0] = 1.0
+    h = sosfilt(sos, impulse, np.zeros((sos.shape[0], 2, 1)))
     return float(np.sqrt(np.sum(h * h)))
 
 
@@ -218,10 +256,11 @@ def raw_blocks(
     # one generator per noise (carrier, amplitude, baseline), each drawn in order: the record
     # is the same whatever the block size
     g_w, g_sd, g_base = (np.random.default_rng(s) for s in np.random.SeedSequence(list(noise_seed)).spawn(3))
-    sos = signal.butter(4, NOISE_BAND_HZ, "bandpass", fs=FS_HZ, output="sos")
+    sos = NOISE_SOS
     norm = _noise_norm(sos)
     # the filter's start-up transient run on noise before the record
-    _, zi = signal.sosfilt(sos, g_w.standard_normal((int(FS_HZ), c)), axis=0, zi=np.zeros((sos.shape[0], 2, c)))
+    zi = np.zeros((sos.shape[0], 2, c))
+    sosfilt(sos, g_w.standard_normal((int(FS_HZ), c)), zi)
     gain, k_sd, base = (
         np.asarray(constants.gain_v),
         np.asarray(constants.sd_noise),
@@ -231,7 +270,7 @@ def raw_blocks(
     beats = _beats(n / FS_HZ, constants.ecg_rate_hz, rng) if opts.ecg_v > 0 else np.zeros(0)
     for i0 in range(0, n, block_rows):
         m = min(n, i0 + block_rows) - i0
-        w, zi = signal.sosfilt(sos, g_w.standard_normal((m, c)), axis=0, zi=zi)
+        w = sosfilt(sos, g_w.standard_normal((m, c)), zi)
         amp = a[i0 : i0 + m] * (1.0 + k_sd * g_sd.standard_normal((m, c)))
         out = gain * amp * (w / norm) + base * g_base.standard_normal((m, c))
         t = (i0 + np.arange(m)) / FS_HZ

@@ -103,3 +103,17 @@ def test_blocks_join_into_one_record() -> None:
     # the filtered noise has unit variance (the theoretical norm): the raw SD matches g a
     flat = np.concatenate(list(S.raw_blocks(np.full(40000, 0.5), c, (3,))))
     np.testing.assert_allclose(flat.std(axis=0), 0.5 * np.asarray(c.gain_v), rtol=0.04)
+
+
+def test_the_simulator_filter_is_scipys() -> None:
+    from scipy import signal
+
+    np.testing.assert_allclose(
+        S.NOISE_SOS, signal.butter(4, list(S.NOISE_BAND_HZ), "bandpass", fs=S.FS_HZ, output="sos"), rtol=1e-13
+    )
+    x = np.random.default_rng(2).standard_normal((5000, 2))
+    zi = np.zeros((4, 2, 2))
+    y1 = S.sosfilt(S.NOISE_SOS, x[:3000], zi)
+    y2 = S.sosfilt(S.NOISE_SOS, x[3000:], zi)
+    ref = signal.sosfilt(S.NOISE_SOS, x, axis=0)
+    np.testing.assert_allclose(np.vstack([y1, y2]), ref, rtol=0, atol=1e-12)
