@@ -109,6 +109,9 @@ class ToggledRecorder(StreamRecorder):
         self.starts = np.array([s[0] for s in schedule])
         self.busy = False
         self.switches = 0
+        self.last_collect = 0.0
+        self.max_gap = (0.0, "")
+        self.max_collect = 0.0
         for st in self.streams:
             if st.inlet is not None:
                 st.inlet.close_stream()
@@ -136,6 +139,25 @@ class ToggledRecorder(StreamRecorder):
         self.busy = False
 
     def collect(self) -> None:
+        now = time.monotonic()
+        if self.last_collect:
+            gap = now - self.last_collect
+            if gap > self.max_gap[0]:
+                self.max_gap = (gap, self._arm())
+        self.last_collect = now
+        self._collect()
+        self.max_collect = max(self.max_collect, time.monotonic() - now)
+
+    def close(self) -> None:
+        super().close()
+        print(
+            f"  writer: {self.switches} switches; longest gap between two drains {1e3 * self.max_gap[0]:.0f} ms "
+            f"(ending in arm {self.max_gap[1]}), longest collect {1e3 * self.max_collect:.1f} ms",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def _collect(self) -> None:
         want = self._arm() == ARM_ON
         if not self.busy and any((st.inlet is not None) != want for st in self.streams):
             self.busy = True
