@@ -212,5 +212,7 @@ def _mat73_value(f: Any, path: Path, ref: ColumnRef) -> Any:
         node = node[part]
     if not isinstance(node, h5py.Dataset):
         raise ImportInputError(f"{path}: variable {_what(ref)} is a struct, not an array.")
+    if node.dtype.kind not in "biuf":  # refused before reading: variable-length data can hang HDF5 on a damaged file
+        raise ImportInputError(f"{path}: variable {_what(ref)} is not a numeric array (it is {node.dtype}).")
     check_h5_dataset(node, path, ref.name, max_elements=MAX_IMPORT_ELEMENTS, error=ImportInputError)
     return node[()]
