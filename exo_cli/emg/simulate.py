@@ -271,8 +271,8 @@ def raw_blocks(
     for i0 in range(0, n, block_rows):
         m = min(n, i0 + block_rows) - i0
         w = sosfilt(sos, g_w.standard_normal((m, c)), zi)
-        amp = a[i0 : i0 + m] * (1.0 + k_sd * g_sd.standard_normal((m, c)))
-        out = gain * amp * (w / norm) + base * g_base.standard_normal((m, c))
+        amp = a[i0 : i0 + m] * (1.0 + k_sd * g_sd.standard_normal((m, c), dtype=np.float32))
+        out = gain * amp * (w / norm) + base * g_base.standard_normal((m, c), dtype=np.float32)
         t = (i0 + np.arange(m)) / FS_HZ
         if opts.mains_hz > 0:
             out += opts.mains_v * np.sin(2 * np.pi * opts.mains_hz * t[:, None] + mains_phase)
@@ -350,7 +350,8 @@ def plan(
     trial_key: int = 0,
 ) -> EmgPlan:
     """The EMG clock and activation of a trial from its per-tick truth arrays (``time_s`` etc.,
-    the control rate): the truth is interpolated onto the 2 kHz EMG clock over the same span.
+    the control rate): the activation is computed at the ticks and interpolated onto the 2 kHz
+    EMG clock over the same span.
     The noise realisation is drawn from the seed, the subject, the protocol's name and
     ``trial_key`` (the trial's configuration: two conditions of one subject get independent
     noise, one command run twice the same file)."""
@@ -363,9 +364,12 @@ def plan(
         idx = np.clip(np.searchsorted(t, te, side="right") - 1, 0, t.size - 1)
         a1 = mvc_activation(te, np.asarray(cycle)[idx], np.asarray(phase)[idx])
     else:
-        theta = np.interp(te, t, np.asarray(true_angle_rad, dtype=float))
-        tension = np.interp(te, t, np.nan_to_num(np.asarray(true_tension_n, dtype=float)))
-        a1, _ = stoop_activation(te, theta, tension, body, constants, peak_flexion_rad)
+        # at the control rate, then onto the 2 kHz clock: the activation is smooth (eq. 9 of a
+        # trunk moving below 2 Hz), and half the samples halve the model's cost
+        theta = np.asarray(true_angle_rad, dtype=float)
+        tension = np.nan_to_num(np.asarray(true_tension_n, dtype=float))
+        a_ticks, _ = stoop_activation(t, theta, tension, body, constants, peak_flexion_rad)
+        a1 = np.interp(te, t, a_ticks)
     noise_seed = (_STREAM_KEY, seed, subject_key(subject), zlib.crc32(protocol_name.encode()), trial_key, 2)
     return EmgPlan(time_s=te, activation=a1, constants=constants, noise_seed=noise_seed)
 
