@@ -68,6 +68,7 @@ nav:
       - Dry-run a rig file: how-to/dry-run-rig.md
       - Set up real-time scheduling: how-to/realtime.md
       - Identify, replay and tune a twin: how-to/twin.md
+      - Simulate on a measured plant: how-to/plant-files.md
       - Bench experiments: how-to/bench.md
       - Long trials, memory and disk: how-to/long-trials.md
       - Sweeps on a Dask cluster: how-to/sweeps.md
