@@ -260,6 +260,12 @@ def register(app: typer.Typer) -> None:
             None, "--csv", help="Write the per-cycle table to this CSV file.", metavar="PATH"
         ),
         force: bool = typer.Option(False, "--force", help="Overwrite an existing --csv file."),
+        sensitivity: bool = typer.Option(
+            False,
+            "--sensitivity",
+            help="A Sobol' sweep table: first-order and total Sobol' indices with bootstrap 95 % CIs per outcome "
+            "(SALib); --json for the exo-sensitivity/1 document.",
+        ),
         cycles: bool = typer.Option(True, "--cycles/--no-cycles", help="Show the per-cycle table (terminal output)."),
         mvc: list[Path] = typer.Option(
             [],
@@ -285,6 +291,11 @@ def register(app: typer.Typer) -> None:
         from exo_cli.analysis.report import analyze_files, expand_paths
         from exo_cli.errors import OutputExistsError
 
+        if sensitivity:  # Sobol' indices of a sweep table: exo_cli.analysis.sensitivity
+            from exo_cli.cli.sensitivity_view import sensitivity_command
+
+            sensitivity_command(paths, json_out=json_out, echo=typer.echo)
+            return
         if any(p.suffix == ".parquet" for p in paths):  # a sweep table: exo_cli.sweep.summary
             from exo_cli.sweep.summary import analyze_sweep_command
 

@@ -53,6 +53,10 @@ class BatchTask:
     #: (run, point, subject id, seed)
     runs: tuple[tuple[int, int, str, int], ...]
     metrics: tuple[str, ...]
+    #: an analytic model (``module:function``) in place of the simulated trial, and the points'
+    #: levels by column (its inputs)
+    model: str | None = None
+    values: dict[int, dict[str, Any]] = field(default_factory=dict)
 
 
 @dataclass
@@ -78,11 +82,15 @@ def make_task(plan: SweepPlan, batch_index: int) -> BatchTask:
         points=points,
         runs=tuple((r.run, r.point, r.subject, r.seed) for r in batch.runs),
         metrics=loaded.metrics,
+        model=loaded.spec.model,
+        values={pt: plan.points[pt].values for pt in points} if loaded.spec.model else {},
     )
 
 
 def simulate_batch(task: BatchTask) -> BatchResult:
     """Simulate one batch and return its rows: run, point, subject, seed, the metrics, status."""
+    if task.model is not None:
+        return model_batch(task)
     from exo_cli.analysis import analyze_trials
     from exo_cli.protocol.load import protocol_from_table
     from exo_cli.run.batch import Variant, run_batch
@@ -112,6 +120,54 @@ def simulate_batch(task: BatchTask) -> BatchResult:
         rows["status"].append(trial.status)
         rows["abort_reason"].append(str(trial.attrs.get("abort_reason", "")))
     del trials
+    return BatchResult(
+        batch=task.batch,
+        rows=rows,
+        elapsed_s=time.perf_counter() - t0,
+        software_version=__version__,
+        worker=f"{socket.gethostname()}:{os.getpid()}",
+    )
+
+
+def load_model(spec: str) -> Callable[..., dict[str, float]]:
+    """The analytic model ``module:function`` of a sweep file (it is imported: a sweep file that
+    names one runs its code, like a plugin)."""
+    import importlib
+
+    module, _, name = spec.partition(":")
+    try:
+        fn = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as err:
+        raise ExoError(f"model {spec}: cannot import it ({err}).", exit_code=2) from None
+    if not callable(fn):
+        raise ExoError(f"model {spec} is not a function.", exit_code=2)
+    return fn  # type: ignore[no-any-return]
+
+
+def model_batch(task: BatchTask) -> BatchResult:
+    """A batch of an analytic model: ``fn(subject=..., seed=..., **inputs)`` returns the metrics by
+    name for each run (a missing or non-finite value is null, the run ``aborted``)."""
+    import math
+
+    t0 = time.perf_counter()
+    fn = load_model(str(task.model))
+    names = ("run", "point", "subject", "seed", *task.metrics, "status", "abort_reason")
+    rows: dict[str, list[Any]] = {k: [] for k in names}
+    for run, pt, sid, seed in task.runs:
+        out = fn(subject=sid, seed=seed, **task.values[pt])
+        rows["run"].append(run)
+        rows["point"].append(pt)
+        rows["subject"].append(sid)
+        rows["seed"].append(seed)
+        bad = []
+        for m in task.metrics:
+            v = out.get(m)
+            ok = isinstance(v, (int, float)) and math.isfinite(float(v))
+            rows[m].append(float(v) if ok else None)  # type: ignore[arg-type]
+            if not ok:
+                bad.append(m)
+        rows["status"].append("aborted" if bad else "complete")
+        rows["abort_reason"].append(f"the model gave no finite {bad[0]}" if bad else "")
     return BatchResult(
         batch=task.batch,
         rows=rows,

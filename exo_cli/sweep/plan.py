@@ -116,7 +116,10 @@ def build_plan(loaded: LoadedSpec) -> SweepPlan:
         raise ConfigError(
             f"{source}: the sweep has {n_runs:,} runs; at most {MAX_RUNS:,} (fewer levels, samples or seeds)."
         )
+    model = spec.model is not None  # an analytic model: no protocol per point
     for p in params:  # clearer messages first: each level alone
+        if p.spec.is_input:
+            continue
         for v in grid_levels(p, source) if p.kind == "grid" else level_bounds(p):
             _check_level(loaded, p, v)
     points: list[Point] = []
@@ -125,6 +128,10 @@ def build_plan(loaded: LoadedSpec) -> SweepPlan:
         overrides: dict[str, Any] = {}
         for p in params:
             overrides.update(p.overrides(values[p.column]))
+        if model:
+            points.append(Point(i, values, overrides))
+            timings.append(loaded.protocol.body.timing)
+            continue
         try:
             proto = loaded.build_protocol(overrides)
         except ConfigError as err:
@@ -146,7 +153,7 @@ def build_plan(loaded: LoadedSpec) -> SweepPlan:
     batches: list[Batch] = []
     for timing, members in groups.items():
         ticks = timing.n_ticks
-        fit = max(1, MAX_BATCH_BYTES // (ticks * BYTES_PER_TICK))
+        fit = max(1, MAX_BATCH_BYTES // (ticks * BYTES_PER_TICK)) if not model else max(size, 1)
         if spec.batch_size is not None and spec.batch_size > fit:
             gb = spec.batch_size * ticks * BYTES_PER_TICK / 1e9
             raise ConfigError(

@@ -17,6 +17,7 @@ hash differs. The parts are merged into ``OUT`` at the end and then removed.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import tempfile
@@ -59,7 +60,7 @@ def table_columns(plan: SweepPlan) -> dict[str, str]:
     for p in plan.loaded.parameters:
         cols[p.column] = p.dtype
     for m in plan.loaded.metrics:
-        cols[m] = METRICS[m]
+        cols[m] = METRICS.get(m, "float64")  # an analytic model's outcomes are numbers
     cols.update(STATUS_COLUMNS)
     return cols
 
@@ -113,6 +114,8 @@ def sweep_metadata(plan: SweepPlan, extra: dict[str, Any] | None = None) -> dict
         "subjects": list(loaded.subjects),
         "seeds": list(loaded.seeds),
         "parameters": [p.metadata() for p in loaded.parameters],
+        "sampling": dataclasses.asdict(loaded.spec.sampling) if loaded.spec.sampling is not None else None,
+        "model": loaded.spec.model,
         "metrics": list(loaded.metrics),
         **({"plant_files": loaded.plant_files} if loaded.plant_files else {}),
         "points": len(plan.points),

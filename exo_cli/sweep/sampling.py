@@ -7,6 +7,12 @@ numbers on every platform and numpy version that keeps the PCG64 stream), or a L
 probability slices of each parameter holds exactly one draw). A normal distribution is truncated
 to ``[low, high]`` exactly (inverse CDF between the bounds' probabilities), not by rejection, so
 the draws never depend on how many were rejected.
+
+``method = "sobol"``: Saltelli's design for first-order and total Sobol' indices
+(:func:`SALib.sample.sobol.sample`, scrambled Sobol' sequence, ``calc_second_order = False``):
+``samples`` base points give ``samples x (d + 2)`` points in SALib's order (A, the d A_B^i, B),
+which :mod:`exo_cli.analysis.sensitivity` hands back to :func:`SALib.analyze.sobol.analyze`.
+SALib draws on [0, 1); each parameter's distribution is applied afterwards, as for the other methods.
 """
 
 from __future__ import annotations
@@ -41,7 +47,10 @@ def grid_levels(p: ResolvedParameter, source: str = "") -> list[Any]:
 
 
 def uniform_draws(n: int, d: int, sampling: SamplingSpec) -> np.ndarray:
-    """``(n, d)`` numbers in [0, 1) from ``sampling.seed`` by ``sampling.method``."""
+    """``(n, d)`` numbers in [0, 1) from ``sampling.seed`` by ``sampling.method`` (Sobol': ``n``
+    base samples, ``n x (d + 2)`` rows)."""
+    if sampling.method == "sobol":
+        return sobol_unit_design(n, d, sampling.seed)
     if sampling.method == "latin-hypercube":
         from scipy.stats import qmc
 
@@ -51,6 +60,20 @@ def uniform_draws(n: int, d: int, sampling: SamplingSpec) -> np.ndarray:
             engine = qmc.LatinHypercube(d=d, seed=np.random.default_rng(sampling.seed))
         return np.asarray(engine.random(n), dtype=np.float64)
     return np.random.default_rng(sampling.seed).random((n, d))
+
+
+def sobol_unit_design(n: int, d: int, seed: int) -> np.ndarray:
+    """Saltelli's design on the unit cube: ``n x (d + 2)`` rows (SALib.sample.sobol)."""
+    import warnings
+
+    from SALib.sample import sobol
+
+    problem = {"num_vars": d, "names": [f"x{i}" for i in range(d)], "bounds": [[0.0, 1.0]] * d}
+    with warnings.catch_warnings():  # SALib warns when n is not a power of 2 (the balance of the sequence)
+        warnings.simplefilter("ignore")
+        x = sobol.sample(problem, n, calc_second_order=False, scramble=True, seed=seed)
+    out: np.ndarray = np.clip(np.asarray(x, dtype=np.float64), 0.0, np.nextafter(1.0, 0.0))
+    return out
 
 
 def transform(p: ResolvedParameter, u: np.ndarray) -> np.ndarray:
@@ -68,7 +91,8 @@ def transform(p: ResolvedParameter, u: np.ndarray) -> np.ndarray:
         a, b = ndtr((lo - mean) / sd), ndtr((hi - mean) / sd)
         q = np.clip(a + u * (b - a), np.finfo(float).tiny, 1.0 - np.finfo(float).epsneg)
         x = mean + sd * ndtri(q)
-    return np.clip(x, lo, hi)
+    out: np.ndarray = np.clip(np.asarray(x, dtype=np.float64), lo, hi)
+    return out
 
 
 def random_levels(params: Sequence[ResolvedParameter], sampling: SamplingSpec) -> list[tuple[Any, ...]]:
@@ -79,7 +103,7 @@ def random_levels(params: Sequence[ResolvedParameter], sampling: SamplingSpec) -
     n = int(sampling.samples or 0)
     u = uniform_draws(n, len(params), sampling)
     cols = [transform(p, u[:, j]) for j, p in enumerate(params)]
-    return [tuple(p.convert(float(c[i])) for p, c in zip(params, cols, strict=True)) for i in range(n)]
+    return [tuple(p.convert(float(c[i])) for p, c in zip(params, cols, strict=True)) for i in range(u.shape[0])]
 
 
 def level_bounds(p: ResolvedParameter) -> list[Any]:
@@ -109,6 +133,7 @@ def count_points(params: Sequence[ResolvedParameter], sampling: SamplingSpec | N
     for p in params:
         if p.kind == "grid":
             n *= len(p.spec.values) if p.spec.values is not None else int(p.spec.num or 1)
-    if any(p.kind == "random" for p in params) and sampling is not None:
-        n *= int(sampling.samples or 0)
+    randoms = sum(p.kind == "random" for p in params)
+    if randoms and sampling is not None:
+        n *= int(sampling.samples or 0) * (randoms + 2 if sampling.method == "sobol" else 1)
     return n

@@ -143,10 +143,12 @@ class ParameterSpec:
     sd: float | None = param(None, "normal: standard deviation", gt=0)
 
     def __post_init__(self) -> None:
-        if (self.path is None) == (self.scale is None):
+        if self.path is not None and self.scale is not None:
             raise ConfigError("give either path (one value) or scale with name (values scaled together)")
-        if self.scale is not None:
-            if not self.scale:
+        if self.path is None and self.scale is None and not self.name:
+            raise ConfigError("give either path (one value) or scale with name (values scaled together)")
+        if self.scale is not None or self.path is None:
+            if self.scale is not None and not self.scale:
                 raise ConfigError("scale is empty: list the dotted key paths to scale")
             if not self.name:
                 raise ConfigError("name is missing: a scale parameter needs a column name")
@@ -158,6 +160,10 @@ class ParameterSpec:
             raise ConfigError("name is only used with scale (a path parameter's column is its path)")
         grid_range = self.start is not None or self.stop is not None or self.num is not None
         kinds = [self.values is not None, grid_range, self.distribution is not None]
+        if sum(kinds) == 0 and self.path is not None and self.path.partition(".")[0] in ("plant", "subjects"):
+            # no levels: design/plant.md's range, drawn (SweepSpec fills it in; params.plant_spread)
+            self._check_distribution()
+            return
         if sum(kinds) != 1:
             raise ConfigError("give exactly one of values = [...], start/stop/num, or distribution")
         if self.values is not None:
@@ -211,8 +217,17 @@ class ParameterSpec:
         return "random" if self.distribution is not None else "grid"
 
     @property
+    def is_input(self) -> bool:
+        """An input of an analytic ``model`` (a name, no protocol path)."""
+        return self.path is None and self.scale is None
+
+    @property
+    def levels_given(self) -> bool:
+        return self.values is not None or self.start is not None or self.distribution is not None
+
+    @property
     def column(self) -> str:
-        return str(self.name) if self.scale is not None else str(self.path)
+        return str(self.name) if self.path is None else str(self.path)
 
 
 @dataclass(frozen=True)
@@ -221,7 +236,11 @@ class SamplingSpec:
 
     samples: int | None = param(None, "random draws, jointly over the random parameters", ge=1, le=10_000_000)
     seed: int = param(0, "seed of the draws (not of the simulated plant)", ge=0)
-    method: Literal["random", "latin-hypercube"] = param("random", "independent draws or a Latin hypercube")
+    method: Literal["random", "latin-hypercube", "sobol"] = param(
+        "random",
+        "independent draws, a Latin hypercube, or Saltelli's design for Sobol' indices (SALib.sample.sobol: "
+        "samples x (parameters + 2) points; exo analyze --sensitivity)",
+    )
 
 
 @dataclass(frozen=True)
@@ -241,10 +260,24 @@ class SweepSpec:
     metrics: tuple[str, ...] | None = param(None, "dotted metric names (default DEFAULT_METRICS)")
     sampling: SamplingSpec | None = param(None, "random draws")
     parameters: tuple[ParameterSpec, ...] = param((), "the swept parameters")
+    model: str | None = param(
+        None,
+        "module:function of an analytic model run in place of the simulated trial (inputs by name; tests, "
+        "checks of the sampling and analysis)",
+    )
 
     def __post_init__(self) -> None:
+        if self.model is not None:
+            self._check_model()
         if not self.protocol:
             raise ConfigError("protocol is missing: name the protocol file (relative to this file)")
+        for i, p in enumerate(self.parameters):
+            if p.is_input and self.model is None:
+                raise ConfigError(
+                    f"parameters[{i}] has neither path nor scale (only a model's inputs have a name alone)"
+                )
+        if any(not p.levels_given for p in self.parameters):
+            object.__setattr__(self, "parameters", tuple(_default_range(i, p) for i, p in enumerate(self.parameters)))
         s = self.subjects
         if isinstance(s, str):
             if s != "all":
@@ -269,7 +302,7 @@ class SweepSpec:
             if not self.metrics:
                 raise ConfigError("metrics is empty (leave it out for the default set)")
             for m in self.metrics:
-                if m not in METRICS:
+                if m not in METRICS and self.model is None:
                     raise ConfigError(f"metrics: {_fmt(m)} is not a metric (known: {', '.join(METRICS)})")
             if len(set(self.metrics)) != len(self.metrics):
                 raise ConfigError("metrics lists a metric twice")
@@ -285,6 +318,24 @@ class SweepSpec:
             raise ConfigError(f"sampling.samples is missing: parameter {randoms[0].column} has a distribution")
         if self.sampling is not None and not randoms:
             raise ConfigError("[sampling] is only used with random parameters (a distribution)")
+        if self.sampling is not None and self.sampling.method == "sobol":
+            grids = [p.column for p in self.parameters if p.kind == "grid"]
+            if grids:
+                raise ConfigError(
+                    f'sampling.method = "sobol" draws every parameter (Saltelli\'s design); {grids[0]} is a grid'
+                )
+            if len(randoms) < 2:
+                raise ConfigError('sampling.method = "sobol" needs at least 2 random parameters')
+
+    def _check_model(self) -> None:
+        module, _, fn = str(self.model).partition(":")
+        if not module or not fn:
+            raise ConfigError(f"model must be module:function, not {_fmt(self.model)}")
+        for i, p in enumerate(self.parameters):
+            if not p.is_input:
+                raise ConfigError(f"parameters[{i}]: a model's inputs have a name alone (no path or scale)")
+        if not self.metrics:
+            raise ConfigError("metrics is missing: name the outcomes the model returns")
 
     @property
     def seed_list(self) -> tuple[int, ...]:
@@ -295,6 +346,26 @@ class SweepSpec:
     @property
     def metric_list(self) -> tuple[str, ...]:
         return self.metrics or DEFAULT_METRICS
+
+
+def _default_range(i: int, p: ParameterSpec) -> ParameterSpec:
+    """A parameter given without levels: uniform over design/plant.md's range of its plant key
+    (:func:`exo_cli.plant_params.plant_spread`)."""
+    if p.levels_given:
+        return p
+    from exo_cli.plant_params import plant_spread
+
+    path = str(p.path)
+    keys = path.split(".")
+    plant_key = ".".join(keys[1:]) if keys[0] == "plant" else ".".join(keys[3:]) if keys[2:3] == ["plant"] else ""
+    try:
+        lo, hi = plant_spread(plant_key)
+    except KeyError:
+        raise ConfigError(
+            f"parameters[{i}]: '{path}' has no range in design/plant.md; give its levels "
+            "(values, start/stop/num or a distribution with low and high)"
+        ) from None
+    return replace(p, distribution="uniform", low=lo, high=hi)
 
 
 # --- dotted key paths ---------------------------------------------------------------------
@@ -434,7 +505,7 @@ class ResolvedParameter:
     @property
     def dtype(self) -> str:
         """Column type in the sweep table."""
-        if self.is_scale:
+        if self.is_scale or self.spec.is_input:
             return "float64"
         return {"float": "float64", "int": "int64", "bool": "bool"}.get(self.targets[0].tp, "string")
 
@@ -445,7 +516,7 @@ class ResolvedParameter:
 
     @property
     def unit(self) -> str:
-        return "1" if self.is_scale else self.targets[0].unit
+        return "1" if self.is_scale or self.spec.is_input else self.targets[0].unit
 
     @property
     def where(self) -> str:
@@ -454,7 +525,7 @@ class ResolvedParameter:
     def convert(self, value: Any) -> Any:
         """A level as the column and the protocol hold it: ints of float keys become floats,
         draws of integer keys are rounded."""
-        tp = "float" if self.is_scale else self.targets[0].tp
+        tp = "float" if self.is_scale or self.spec.is_input else self.targets[0].tp
         if tp == "float" and isinstance(value, int) and not isinstance(value, bool):
             return float(value)
         if tp == "int" and isinstance(value, float):
@@ -463,6 +534,8 @@ class ResolvedParameter:
 
     def overrides(self, value: Any) -> dict[str, Any]:
         """The dotted-path overrides that set this parameter to ``value`` (already converted)."""
+        if self.spec.is_input:
+            return {}
         if not self.is_scale:
             return {self.targets[0].path: value}
         out: dict[str, Any] = {}
@@ -489,6 +562,8 @@ class ResolvedParameter:
             "log": self.log,
             "distribution": s.distribution,
             "spacing": s.spacing if s.distribution is None else None,
+            "low": s.low,
+            "high": s.high,
         }
 
 
@@ -506,6 +581,8 @@ def _resolve_parameter(
     i: int, p: ParameterSpec, protocol: Protocol, subjects: tuple[str, ...], source: str
 ) -> ResolvedParameter:
     where = f"{source}: parameters[{i}]"
+    if p.is_input:
+        return ResolvedParameter(i, p, (), (), subjects)
     paths = p.scale if p.scale is not None else (str(p.path),)
     leaves: list[Leaf] = []
     for path in paths:
