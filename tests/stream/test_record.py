@@ -11,7 +11,6 @@ import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
 
 import h5py
 import numpy as np
@@ -70,11 +69,12 @@ def amplifier(name: str, *, labels: list[str] = MONTAGE) -> Iterator[tuple[float
         proc.wait(10)
 
 
-def run(tmp_path: Path, rig_extra: str, progress: Any = None) -> Path:
-    """One trial on the emulated rig recording the streams of ``rig_extra``. A trial the
-    emulated rig stops for its own reasons (this machine freezes for tens of milliseconds when
-    loaded, and the drive's counter or timeout trips, as on a real rig) is run again, at most
-    :data:`ATTEMPTS` times: these tests are about the streams."""
+def run(tmp_path: Path, name: str, rig_extra: str, kill_at_tick: int | None = None) -> tuple[Path, float]:
+    """One trial on the emulated rig recording the streams of ``rig_extra``, with a fresh
+    publisher of stream ``name`` (killed at tick ``kill_at_tick``, if given); the file and the
+    publisher's t_start. A trial the emulated rig stops for its own reasons (this machine
+    freezes for tens of milliseconds when loaded, and the drive's counter or timeout trips, as on
+    a real rig) is run again, at most :data:`ATTEMPTS` times: these tests are about the streams."""
     proto_path = write_protocol(tmp_path / "short.toml", timing=TIMING, safety=RELAXED_TRIAL_SAFETY)
     proto = load_protocol(proto_path)
     subj = proto.subject("S1")
@@ -82,17 +82,25 @@ def run(tmp_path: Path, rig_extra: str, progress: Any = None) -> Path:
     for attempt in range(ATTEMPTS):
         d = tmp_path / f"attempt{attempt}"
         d.mkdir()
-        with emulated_rig(
-            d, proto, subj, limits=RELAXED_LIMITS, watchdog_s=RELAXED_WATCHDOG_S, rig_extra=rig_extra
-        ) as rig:
+        with (
+            amplifier(name) as (t_start, proc),
+            emulated_rig(
+                d, proto, subj, limits=RELAXED_LIMITS, watchdog_s=RELAXED_WATCHDOG_S, rig_extra=rig_extra
+            ) as rig,
+        ):
+
+            def kill(k: int, cycle: int, phase: int) -> None:  # the loop's progress, every 250 ticks
+                if kill_at_tick is not None and k >= kill_at_tick and proc.poll() is None:
+                    proc.kill()  # SIGKILL: no goodbye to the inlet
+
             plant = open_rig_plant(rig.rig_path, proto, subj)
             try:
-                res = run_session(proto, [subj], SessionOptions(out=d / "out"), plant=plant, progress=progress)
+                res = run_session(proto, [subj], SessionOptions(out=d / "out"), plant=plant, progress=kill)
             finally:
                 plant.close()
         out = res.outcomes[0]
         if out.status == "complete":
-            return out.path
+            return out.path, t_start
         reasons.append(out.reason)
     raise AssertionError(f"no trial completed in {ATTEMPTS} attempts: {reasons}")
 
@@ -109,8 +117,7 @@ def truth(path: Path, t_start: float) -> tuple[np.ndarray, np.ndarray, float, fl
 
 def test_every_sample_recorded_on_trial_time(tmp_path: Path) -> None:
     name = f"emg-{uuid.uuid4().hex[:8]}"
-    with amplifier(name) as (t_start, _):
-        path = run(tmp_path, f'[[streams]]\nname = "{name}"\ntype = "EMG"\nrequired = true\n')
+    path, t_start = run(tmp_path, name, f'[[streams]]\nname = "{name}"\ntype = "EMG"\nrequired = true\n')
     s = read_stream(path, "emg")
     k, true_t, t0, t1 = truth(path, t_start)
     np.testing.assert_array_equal(np.diff(k), 1)  # no sample lost or repeated
@@ -134,13 +141,7 @@ def test_every_sample_recorded_on_trial_time(tmp_path: Path) -> None:
 
 def test_a_stream_killed_mid_trial_is_an_event_and_the_trial_completes(tmp_path: Path) -> None:
     name = f"emg-{uuid.uuid4().hex[:8]}"
-    with amplifier(name) as (_, proc):
-
-        def kill_at_2s(k: int, cycle: int, phase: int) -> None:  # the loop's progress, every 250 ticks
-            if k >= 2000 and proc.poll() is None:
-                proc.kill()  # SIGKILL: no goodbye to the inlet
-
-        path = run(tmp_path, f'[[streams]]\nname = "{name}"\nrequired = true\n', kill_at_2s)
+    path, _ = run(tmp_path, name, f'[[streams]]\nname = "{name}"\nrequired = true\n', kill_at_tick=2000)
     with h5py.File(path) as f:
         assert f.attrs["status"] == "complete"
         kinds = [bytes(k).decode() for k in f["events"]["kind"]]
