@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -61,24 +62,68 @@ def _closed_files(root: Path) -> dict[Path, str]:
     return out
 
 
+def _start_and_kill(root: Path, rng: np.random.Generator, *, term: bool = False) -> subprocess.Popen[str]:
+    """Start ``exo study run`` and SIGKILL it at a random moment: mostly a random time after a
+    trial has started (inside the loop, the writer's flushes, the close, the compression, the
+    next trial's start), sometimes at any time from the start (imports, the scan of the folder)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-u", "-m", "exo_cli", "study", "run", str(root)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    started: list[Path] = []
+    event = threading.Event()
+
+    def watch() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            text = line.rstrip()
+            if text.endswith("..."):  # "P01:1:0: sub-P01_ses-1_..._exo.h5 ..."
+                row, name = text.split(": ")[0], text.split(": ")[1].split(" ")[0]
+                code, ses, _ = row.split(":")
+                started.append(root / f"sub-{code}" / f"ses-{ses}" / name)
+                event.set()
+
+    threading.Thread(target=watch, daemon=True).start()
+    sig = signal.SIGKILL
+    if term or rng.uniform() < 0.75:
+        # once the trial's file exists (its writer built, the loop about to run), a random time
+        # within the trial, its close, compression and the next trial's start
+        event.wait(timeout=60)
+        deadline = time.monotonic() + 30
+        while started and not started[-1].exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.005)
+        time.sleep(0.2 if term else float(rng.uniform(0.0, 1.5)))
+        if term or rng.uniform() < 0.15:
+            sig = signal.SIGTERM  # the trial stops safely and closes aborted; the run exits 130
+    else:
+        time.sleep(float(rng.uniform(0.3, 4.0)))
+    if proc.poll() is None:
+        os.kill(proc.pid, sig)
+    proc.wait(timeout=60)
+    return proc
+
+
 def _kill_and_resume(root: Path, kills: int, rng: np.random.Generator) -> int:
     done_kills = 0
     closed: dict[Path, str] = {}
     seen: set[Path] = set()
-    for _ in range(kills + 40):
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "exo_cli", "study", "run", str(root)],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        time.sleep(float(rng.uniform(1.0, 3.5)) if done_kills < kills else 0.0)
-        if done_kills < kills and proc.poll() is None:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=30)
-            done_kills += 1
+    for i in range(kills + 60):
+        if done_kills < kills:
+            proc = _start_and_kill(root, rng, term=i == 1)
+            if proc.returncode == -signal.SIGKILL:
+                done_kills += 1
+            if proc.returncode == 0:
+                break  # the plan ran out before the kills did
         else:
-            _, err = proc.communicate(timeout=300)
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "exo_cli", "study", "run", str(root)],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            _, err = proc.communicate(timeout=600)
             assert proc.returncode == 0, err
         files = {p for p in root.glob("sub-*/ses-*/*.h5") if not p.name.startswith(".")}
         assert seen <= files, f"files lost: {seen - files}"  # nothing is ever removed
@@ -114,9 +159,20 @@ def test_resume_after_sigkill_fast_slice(study_dir: Path) -> None:
 
 @pytest.mark.skipif(not HEAVY, reason="heavy: set EXO_HEAVY=1 (20+ kills, about 2 minutes)")
 def test_resume_after_twenty_sigkills(study_dir: Path) -> None:
-    root = _init(study_dir, 6)
+    # trials of 4 cycles (about 17 s simulated, a second or two of wall time): most kills land
+    # inside one
+    study = study_dir / "study.toml"
+    study.write_text(study.read_text().replace('"timing.cycles" = 1', '"timing.cycles" = 4'))
+    root = _init(study_dir, 4)
     kills = _kill_and_resume(root, 22, np.random.default_rng(2))
     assert kills >= 20
     _check_end(root)
-    crashed = [t for t in open_study(root).trials if t.status == "crashed"]
+    trials = open_study(root).trials
+    crashed = [t for t in trials if t.status == "crashed"]
+    aborted = [t for t in trials if t.status == "aborted"]
+    print(
+        f"{kills} SIGKILLs; {len(trials)} files: {len(crashed)} crashed, {len(aborted)} aborted (SIGTERM), "
+        f"{len(trials) - len(crashed) - len(aborted)} complete"
+    )
     assert crashed, "no kill landed inside a trial: the test did not test resuming a crashed trial"
+    assert aborted, "the SIGTERM did not stop a trial: the test did not keep an aborted file"
