@@ -272,3 +272,61 @@ def sweep_sensitivity(ctx: FigureContext) -> Figure:
             fontsize=FONT_PT,
         )
     return fig
+
+
+@register(
+    "sweep_sobol",
+    description="Sobol' sweep: first-order (S1) and total (ST) Sobol' indices of each parameter with their "
+    "bootstrap 95 % CIs, sorted by ST, per outcome (exo analyze --sensitivity)",
+    needs_trials=False,
+    needs=("sweep",),
+)
+def sweep_sobol(ctx: FigureContext) -> Figure:
+    import numpy as np
+
+    from exo_cli.analysis.sensitivity import label, sobol_indices
+    from exo_cli.errors import ExoError
+
+    table = ctx.extra.get("sweep")
+    if table is None:
+        raise FigureUnavailableError("it needs a sweep table (exo plot-figures SWEEP.parquet)")
+    try:
+        doc = sobol_indices(table)
+    except ExoError as err:
+        raise FigureUnavailableError(str(err).split(": ", 1)[-1]) from None
+    outcomes = [(o, e) for o, e in doc["outcomes"].items() if e["indices"]]
+    if not outcomes:
+        raise FigureUnavailableError("no outcome varies over the design")
+    n = len(doc["parameters"])
+    with publication_style():
+        width: Width = ctx.extra.get("width") or "double"
+        fig, axes = new_figure(width, aspect=min(1.0, 0.2 + 0.06 * n), ncols=len(outcomes), sharey=False, squeeze=False)
+        for ax, (outcome, entry) in zip(axes[0], outcomes, strict=True):
+            rows = entry["indices"][::-1]  # largest ST at the top
+            yy = np.arange(len(rows))
+            for key, off, color, name in (
+                ("ST", 0.18, COLORS["force"], "ST (total)"),
+                ("S1", -0.18, COLORS["fit"], "S1 (first order)"),
+            ):
+                val = np.array([r[key] for r in rows])
+                lo = np.array([r[f"{key}_low"] for r in rows])
+                hi = np.array([r[f"{key}_high"] for r in rows])
+                ax.barh(yy + off, val, height=0.34, color=color, label=name)
+                ax.errorbar(
+                    val, yy + off, xerr=[val - lo, hi - val], fmt="none", ecolor="black", elinewidth=0.6, capsize=1.5
+                )
+            ax.set_yticks(yy, [r["parameter"] for r in rows])
+            lab, _unit = label(outcome)
+            ax.set_xlabel(f"{lab}: Sobol' index")
+            ax.set_xlim(
+                min(0.0, min(r["S1_low"] for r in rows)) - 0.02, max(1.0, max(r["ST_high"] for r in rows)) + 0.02
+            )
+            ax.grid(False, axis="y")
+        handles, labels = axes[0][0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncols=2)
+        fig.suptitle(
+            f"{doc['name']}: Sobol' indices ({doc['base_samples']} base samples, {doc['points']} points), "
+            "bars 95 % bootstrap CIs",
+            fontsize=FONT_PT,
+        )
+    return fig

@@ -80,6 +80,9 @@ def test_ishigami_indices_through_sweep_and_analyze(tmp_path: Path, monkeypatch:
     assert [r["parameter"] for r in doc["outcomes"]["ishigami"]["indices"]] == ["x1", "x2", "x3"]
     text = _run(["analyze", str(table), "--sensitivity"])
     assert "S1 (first order)" in text and "x3" in text
+    out = tmp_path / "figs"
+    _run(["plot-figures", str(table), "--only", "sweep_sobol", "-o", str(out), "--format", "png"])
+    assert (out / "sweep_sobol.png").stat().st_size > 10_000
 
 
 def test_sensitivity_refuses_a_sweep_that_is_not_sobol(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
