@@ -41,7 +41,9 @@ def raw(path: Path) -> dict[str, Any]:
     with h5py.File(path, "r") as f:
         s = f["signals"]
         d = {k: s[k][()] for k in ("time", "trunk_angle", "force", "force_ref", "motor_current", "cycle")}
-        d["force_ref_law"] = s["force_ref_law"][()] if "force_ref_law" in s else None
+        law = s["force_ref_law"][()] if "force_ref_law" in s else None
+        # written as NaN when the writer did not know it: "unknown", as if absent (trial-format.md)
+        d["force_ref_law"] = None if law is None or np.isnan(law).all() else law
         d["status"] = f.attrs["status"]
         d["rate"] = float(f.attrs["rate_hz"])
     return d
