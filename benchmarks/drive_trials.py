@@ -137,7 +137,8 @@ def main() -> None:
     safety = {} if args.design_timeouts else RELAXED_TRIAL_SAFETY
     proto = write_protocol(folder / "stoop.toml", timing={}, safety=safety)
     rows = [run_one(p, proto, folder, args.cycles, args.seed, args.design_timeouts) for p in args.protocols.split(",")]
-    ref = next((r["rmse_n"] for r in rows if r["protocol"] == "exo-rig-v1" and "rmse_n" in r), float("nan"))
+    v1 = [r["rmse_n"] for r in rows if r["protocol"] == "exo-rig-v1" and r.get("status") == "complete"]
+    ref = float(np.mean(v1)) if v1 else float("nan")  # the mean of the complete exo-rig-v1 runs
     print(f"{args.cycles}-cycle trials, seed {args.seed}, emulator in another process (exo_unix); files in {folder}")
     head = f"{'protocol':18} {'status':9} {'samples':>8} {'rate Hz':>8} {'RMSE N':>7} {'/v1':>5} {'late':>5}"
     print(head + f" {'analyze':>7}  identity")

@@ -125,6 +125,7 @@ class Cia402Link(PolledLink):
         nid = cfg.node_id
         self.rpdo_id = 0x200 + nid
         self.tpdo_ids = [0x180 + 0x100 * k + nid for k in range(len(self.tpdo_groups))]
+        self._tpdo_k = {cob: k for k, cob in enumerate(self.tpdo_ids)}
         self.emcy_id = 0x80 + nid
         self.hb_id = 0x700 + nid
         self.sdo_tx_id = 0x580 + nid
@@ -240,11 +241,11 @@ class Cia402Link(PolledLink):
     # --- drive -> host ------------------------------------------------------------------------
     def _handle(self, msg: Any, arrival: float) -> None:
         aid = msg.arbitration_id
-        ids = self.tpdo_ids
-        if aid in ids:
-            k = ids.index(aid)
+        k = self._tpdo_k.get(aid, -1)
+        if k >= 0:
+            ids = self.tpdo_ids
             raw = self._raw
-            for slot, value in zip(self._slots[k], self._tpdo[k].unpack_from(msg.data), strict=True):
+            for slot, value in zip(self._slots[k], self._tpdo[k].unpack_from(msg.data)):  # noqa: B905
                 raw[slot] = value
             self._tpdo_at[k] = arrival
             c = self.counter

@@ -53,6 +53,8 @@ VELOCITY_PER_RAD_S = 60.0 / (2 * math.pi)  #: rpm
 POSITION_PER_RAD = 4096 / (2 * math.pi)  #: increments of a 1024-line encoder, quadrature
 RATED_CURRENT_A = 2.0  #: 6075h 2000 mA; 6078h is per mille of it: 500 units per A
 NEWTON_PER_UNIT = 0.01  #: 2100h:01 analogue input, 0.01 N per unit
+#: the objects the emulated drive's TPDOs can carry (the order of _on_sync's values)
+VALUE_OBJECTS = [(0x6041, 0), (0x606C, 0), (0x6064, 0), (0x6078, 0), (0x2100, 1), (0x6061, 0), (0x603F, 0)]
 _STRUCT = {0x1: "?", 0x2: "b", 0x3: "h", 0x4: "i", 0x5: "B", 0x6: "H", 0x7: "I", 0x8: "f"}
 
 
@@ -96,8 +98,8 @@ class Cia402Emulator(RigEmulator):
         self.host_hb_s = 0.0  #: last host heartbeat (perf_counter) while the consumer runs
         self.last_host_hb_s = 0.0  #: and the last one ever (kept when the consumer trips)
         self._entries = 0  #: entries into operation enabled this session (the first is the host's check)
-        self._tpdos: list[tuple[int, struct.Struct, list[tuple[int, int]]]] = []
-        self._rpdo_map: tuple[int, struct.Struct, list[tuple[int, int]]] | None = None
+        self._tpdos: list[tuple[int, struct.Struct, list[int]]] = []
+        self._rpdo_map: tuple[struct.Struct, int, int] | None = None
         #: when the heartbeat consumer disabled the drive (perf_counter), for the host-death test
         self.consumer_tripped_s: float | None = None
         self.consumer_gap_s = 0.0  #: how long the host's heartbeat had been missing then
@@ -253,8 +255,8 @@ class Cia402Emulator(RigEmulator):
                 elif aid == rpdo_id:
                     m = self._rpdo_map
                     if m is not None:
-                        values = dict(zip(m[2], m[1].unpack_from(msg.data), strict=True))
-                        self._rpdo = (int(values.get((0x6040, 0), 0)), int(values.get((0x60FF, 0), 0)))
+                        v = m[0].unpack_from(msg.data)
+                        self._rpdo = (int(v[m[1]]) if m[1] >= 0 else 0, int(v[m[2]]) if m[2] >= 0 else 0)
                 elif aid == 0 or aid == sdo_rx:
                     before = self.node.nmt.state
                     self.network.notify(aid, msg.data, msg.timestamp)
@@ -292,11 +294,16 @@ class Cia402Emulator(RigEmulator):
             objs = mapped(0x1A00 + k)
             if cob & 0x80000000 or not objs:
                 continue
-            tpdos.append((cob & 0x7FF, fmt(objs), objs))
+            slots = [VALUE_OBJECTS.index(o) if o in VALUE_OBJECTS else -1 for o in objs]
+            tpdos.append((cob & 0x7FF, fmt(objs), slots))
         self._tpdos = tpdos
         cob = int(sdo[0x1400][1].raw)
         objs = mapped(0x1600)
-        self._rpdo_map = (cob & 0x7FF, fmt(objs), objs) if objs and not cob & 0x80000000 else None
+        if objs and not cob & 0x80000000:
+            at = [objs.index(o) if o in objs else -1 for o in ((0x6040, 0), (0x60FF, 0))]
+            self._rpdo_map = (fmt(objs), at[0], at[1])
+        else:
+            self._rpdo_map = None
 
     def _on_sync(self, now: float) -> None:
         """Apply the last RPDO (synchronous), then answer with the TPDOs (design/drives.md)."""
@@ -325,22 +332,24 @@ class Cia402Emulator(RigEmulator):
                 self._effect("force_spike")
             else:
                 faults.pop("force_spike", None)
-        values = {
-            (0x6041, 0): self.statusword(),
-            (0x606C, 0): _int(d * vel * VELOCITY_PER_RAD_S, 31),
-            (0x6064, 0): _int(d * pos * POSITION_PER_RAD, 31),
-            (0x6078, 0): _int(d * cur / RATED_CURRENT_A * 1000.0, 15),
-            (0x2100, 1): _int(force / NEWTON_PER_UNIT, 31),
-            (0x6061, 0): self.mode,
-            (0x603F, 0): self.error_code,
-        }
+        # the values of the objects a TPDO may carry, in VALUE_OBJECTS' order (_read_mapping)
+        vals = (
+            self.statusword(),
+            _int(d * vel * VELOCITY_PER_RAD_S, 31),
+            _int(d * pos * POSITION_PER_RAD, 31),
+            _int(d * cur / RATED_CURRENT_A * 1000.0, 15),
+            _int(force / NEWTON_PER_UNIT, 31),
+            self.mode,
+            self.error_code,
+        )
         message = self._message
-        for k, (cob, fmt, objs) in enumerate(self._tpdos):
-            if k > 0 and "sensors_silent" in faults:
+        silent = "sensors_silent" in faults
+        for k, (cob, fmt, slots) in enumerate(self._tpdos):
+            if k > 0 and silent:
                 self._effect("sensors_silent")
                 break
             try:
-                data = fmt.pack(*(values.get(o, 0) for o in objs))
+                data = fmt.pack(*[vals[i] if i >= 0 else 0 for i in slots])
                 self.bus.send(message(arbitration_id=cob, data=data, is_extended_id=False))
                 self.tpdo_frames += 1
                 self.last_tpdo_s = now
