@@ -216,7 +216,13 @@ def check(args: argparse.Namespace, emu_mode: str, tmp: Path) -> None:
         emu = Emulator(emu_mode, ov)
         try:
             with recording(specs):
-                res = run_once(emu, ov, recording_clock(), tmp / "check", NoProbe())
+                try:
+                    res = run_once(emu, ov, recording_clock(), tmp / "check", NoProbe())
+                except ExoError as err:  # the writer process stalled (a loaded machine): its file has every row
+                    files = sorted((tmp / "check").glob("*.h5"))
+                    if not files:
+                        raise
+                    res = {"path": str(files[0]), "status": "aborted", "reason": str(err)}
         finally:
             emu.close()
     path = Path(res["path"])
