@@ -70,10 +70,7 @@ def arithmetic_only(p: np.ndarray, n_plants: int, n_sub: int) -> float:  # pragm
             ez = math.exp(half_mu_theta * z)
             t_motor = tension * ez
             t_exo = tension / ez
-            if u <= 0.0:
-                f_int = 0.0
-            else:
-                f_int = k_low / stiffen * (math.exp(min(stiffen * k_scale * u, 30.0)) - 1.0)
+            f_int = 0.0 if u <= 0.0 else k_low / stiffen * (math.exp(min(stiffen * k_scale * u, 30.0)) - 1.0)
             udot = (t_exo - f_int) / c_int
             u_new = u + udot * dt
             if u_new <= 0.0:
