@@ -11,7 +11,7 @@ from typing import Any, cast
 import numpy as np
 from scipy.signal import lfilter
 
-from exo_cli.twin import identify
+from exo_cli.twin import identify, regressions
 from exo_cli.twin.replay import Recording
 
 RATE_HZ = 1000.0
@@ -112,7 +112,7 @@ def test_assuming_no_interpolation_on_such_a_file_was_the_defect(monkeypatch: An
     """The old path (no interpolation, the DBC's step) on the same file: the estimate leaves
     design/plant.md's 20-50 Hz, or its interval spans more than a factor of 2."""
     rec = _interpolated(_rig_recording(jitter=False))
-    monkeypatch.setattr(identify, "force_path", lambda r, c: identify.ForcePath(0.0, 0.01, True))
+    monkeypatch.setattr(regressions, "force_path", lambda r, c: identify.ForcePath(0.0, 0.01, True))
     hz, hz_lo, hz_hi, *_ = identify.load_cell_noise(rec, [0, 1])
     assert not 20.0 <= hz <= 50.0 or hz_hi / hz_lo > 2.0, (hz, hz_lo, hz_hi)
 
