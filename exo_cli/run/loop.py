@@ -209,6 +209,9 @@ class ControlLoop:
             writer.inline = not realtime
         fast = self._fast_path(realtime, sensors, commands)
         skip_to = 0  # ticks below it were run by the compiled block (exo_cli.run.sim_block)
+        # a writer that counts the ticks between two looks at its error (the rig's writer process)
+        check_every = int(getattr(writer, "check_every_ticks", 0) or n_ticks + 1)
+        ticks_run = getattr(writer, "ticks_run", None)
         gc.collect()
         gc.freeze()
         gc.disable()
@@ -233,7 +236,7 @@ class ControlLoop:
                         break
                 if fast is not None and self._external_stop is None:
                     # the plain ticks up to the next progress report, in one compiled call
-                    k_end = min(n_ticks, room, -(-k // 250) * 250 + 1)
+                    k_end = min(n_ticks, room, -(-k // 250) * 250 + 1, k + check_every)
                     nxt, all_stopped, added = fast(k, k_end, tare, stopped, n_stopped, int(end_tick.max()))
                     tare.n += added
                     if nxt > k:
@@ -241,6 +244,8 @@ class ControlLoop:
                         if nxt - 1 >= tare_ticks:
                             rest_stage = 0
                         if writer is not None:
+                            if ticks_run is not None:
+                                ticks_run(nxt - k)
                             writer.drain_if_due()
                             if writer.error is not None and self._external_stop is None:
                                 self.request_stop(

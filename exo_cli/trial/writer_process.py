@@ -237,6 +237,14 @@ class ProcessWriter:
     def flushes(self) -> int:
         return int(self._state[_FLUSHES])
 
+    #: a loop that runs many ticks per call (exo_cli.run.sim_block) runs at most this many
+    #: between two looks at :attr:`error`, and says how many with :meth:`ticks_run`
+    check_every_ticks = LIVENESS_EVERY
+
+    def ticks_run(self, n: int) -> None:
+        """``n`` ticks ran since the loop last read :attr:`error` (the liveness check counts ticks)."""
+        self._checks += max(0, n - 1)
+
     @property
     def error(self) -> str | None:
         """Why the files are not being written (checked by the loop every tick), or None."""

@@ -49,8 +49,9 @@ def rows_in(path: Path) -> int:
 
 def test_a_disk_that_fills_during_a_trial(protocol_path: Path, tmp_path: Path) -> None:
     args = ["run-trial", str(protocol_path), "-s", "S1", "--cycles", "10", "-q"]
-    # 24 MB: the 10-cycle trial is written uncompressed (12.5 MB) and compressed when it closes
-    with tmpfs(tmp_path / "disk", "24m") as disk:
+    # 32 MB: the 10-cycle trial is written uncompressed (14 MB) and compressed when it closes; the
+    # disk-space check budgets both (25.6 MB since force_ref_law and the EMG stream)
+    with tmpfs(tmp_path / "disk", "32m") as disk:
         proc = subprocess.Popen([*EXO, *args, "--out", str(disk)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         deadline = time.monotonic() + 120
         trial = None
@@ -137,7 +138,7 @@ def test_a_disk_that_fills_under_the_writer_process(protocol_path: Path, tmp_pat
     from exo_cli.protocol import load_protocol
     from exo_cli.run.session import SessionOptions, run_session
 
-    with tmpfs(tmp_path / "disk", "24m") as disk:
+    with tmpfs(tmp_path / "disk", "32m") as disk:
         proto = load_protocol(protocol_path)
         filled: list[int] = []
 

@@ -70,14 +70,16 @@ def _peek(parts: object, q: object) -> None:
 
 def test_rows_events_and_attributes_reach_the_files(tmp_path: Path) -> None:
     pw, buffer, paths = open_writer(tmp_path)
+    buffer.end[1] = 2000  # trial 1 stops early (set before its rows past 2000 exist)
     fill(buffer, 0, 1500)
     pw.event(None, 0.5, 500, "tare", "upright tare done")
-    time.sleep(0.3)  # the child flushes on its own clock meanwhile
+    deadline = time.monotonic() + 30  # the child flushes on its own clock meanwhile (a loaded machine: later)
+    while pw.flushes < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert pw.flushes >= 2
     with h5py.File(paths[0], "r", locking=False) as f:  # readable while written (the writer locks it)
         assert f.attrs["status"] == "running" and f["signals/time"].shape[0] == 1500
     fill(buffer, 1500, 3000)
-    buffer.end[1] = 2000  # trial 1 stopped early
     pw.event(1, 1.9, 1900, "safety-stop", "force above its limit")
     pw.set_group_attrs(0, "tare", {"force_offset_n": 1.5})
     assert pw.error is None
