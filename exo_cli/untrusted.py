@@ -204,6 +204,56 @@ def check_mat_v5(path: str | Path, variables: Sequence[str], error: type[ExoErro
             )
 
 
+# --- HDF5 global heaps --------------------------------------------------------------------------
+_GCOL = b"GCOL"
+#: HDF5's global heap object header: index (2), reference count (2), reserved (4), size (8)
+_GHEAP_OBJ = 16
+
+
+def h5_global_heap_problem(path: str | Path) -> str | None:
+    """Why HDF5 would loop forever reading a variable-length string of this file, or None.
+
+    Variable-length strings (every text attribute of a trial file) live in global heap
+    collections ("GCOL", HDF5 file format spec III.E). HDF5 walks a collection's objects
+    advancing by each object's size; a damaged collection whose free-space object (index 0) has
+    size 0 never advances, and the library hangs in C code where no timeout reaches it (found
+    by benchmarks/fuzz_readers.py with a block of zeroed bytes). This walks every collection the
+    same way first, with 8-byte lengths (h5py's default), and names the one that would hang."""
+    import mmap
+
+    size = file_size(path)
+    if size == 0:
+        return None
+    with open(path, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        i = mm.find(_GCOL)
+        while i >= 0:
+            why = _walk_collection(mm, i, size)
+            if why:
+                return why
+            i = mm.find(_GCOL, i + 1)
+    return None
+
+
+def _walk_collection(mm: Any, at: int, fsize: int) -> str | None:
+    head = mm[at : at + 16]
+    if len(head) < 16 or head[4] != 1 or head[5:8] != b"\0\0\0":
+        return None  # not a collection header (version 1, 3 reserved bytes): sample data
+    (csize,) = struct.unpack_from("<Q", head, 8)
+    if csize < 16 or at + csize > fsize:
+        return None  # HDF5 refuses these itself (an error, not a hang)
+    p = 16
+    while p < csize:
+        if p + _GHEAP_OBJ > csize:
+            break  # the rest is free space
+        idx, _refs = struct.unpack_from("<HH", mm, at + p)
+        (osize,) = struct.unpack_from("<Q", mm, at + p + 8)
+        need = _GHEAP_OBJ + ((osize + 7) & ~7) if idx > 0 else osize
+        if need == 0:
+            return f"has a damaged global heap at byte {at} (an object of size 0), which HDF5 cannot read"
+        p += need
+    return None
+
+
 # --- XDF ---------------------------------------------------------------------------------------
 _XDF_FORMATS = {"float32": 4, "double64": 8, "int8": 1, "int16": 2, "int32": 4, "int64": 8, "string": 1}
 

@@ -326,6 +326,7 @@ def read_sweep(path: str | Path) -> SweepTable:
 
 def _check_sweep_frame(path: Path, frame: Any, meta: dict[str, Any]) -> None:
     """The columns a summary reads are there with their types (a file is untrusted input)."""
+    import numpy as np
     import pandas as pd
 
     from exo_cli.sweep.summary import TARGETS
@@ -341,6 +342,9 @@ def _check_sweep_frame(path: Path, frame: Any, meta: dict[str, Any]) -> None:
     for p in params:
         if p["column"] not in frame.columns:
             raise ExoError(f"{path}: the sweep table has no column '{p['column']}' for its parameter.")
+        x = frame[p["column"]]
+        if pd.api.types.is_float_dtype(x) and not np.isfinite(x.to_numpy()).all():
+            raise ExoError(f"{path}: parameter column '{p['column']}' holds values that are not finite.")
     for metric, _label, _unit in TARGETS:
         if metric in frame.columns and not (
             pd.api.types.is_numeric_dtype(frame[metric]) and not pd.api.types.is_bool_dtype(frame[metric])

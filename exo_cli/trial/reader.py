@@ -26,7 +26,13 @@ from exo_cli.trial.schema import (
     STATUS_RUNNING,
     STATUSES,
 )
-from exo_cli.untrusted import MAX_TRIAL_SAMPLES, check_h5_dataset, file_size, h5_dataset_rows
+from exo_cli.untrusted import (
+    MAX_TRIAL_SAMPLES,
+    check_h5_dataset,
+    file_size,
+    h5_dataset_rows,
+    h5_global_heap_problem,
+)
 
 
 @dataclass
@@ -185,6 +191,9 @@ def load_trial(path: str | Path, *, channels: Collection[str] | None = None, tru
         raise TrialFileError(f"{path}: cannot be read ({err.strerror or err}).") from None
     if not is_hdf5:
         raise TrialFileError(f"{path}: not an HDF5 file.")
+    heap = h5_global_heap_problem(path)  # its text attributes would hang HDF5 in C code
+    if heap is not None:
+        raise TrialFileError(f"{path}: {heap}; not read.")
     try:
         f = h5py.File(path, "r", locking=False)
     except OSError as err:

@@ -179,3 +179,18 @@ def test_rmse_law_n_against_force_ref_law(good: Path, tmp_path: Path) -> None:
     assert both["pooled"]["tracking"]["rmse_law_n"] is None
     assert both["files"][0]["tracking"]["rmse_law_n"] == pytest.approx(expected, rel=1e-9)
     assert json.loads(analyze(good).stdout)["pooled"]["tracking"]["rmse_law_n"] is None
+
+
+def test_damaged_global_heap_is_refused_not_hung(good: Path, tmp_path: Path) -> None:
+    """A zeroed object header in the global heap (where text attributes live) made HDF5 loop
+    forever in C code (found by benchmarks/fuzz_readers.py): refused before HDF5 reads it."""
+    bad = tmp_path / "heap.h5"
+    data = bytearray(good.read_bytes())
+    at = data.find(b"GCOL")
+    assert at > 0
+    data[at + 16 : at + 32] = bytes(16)  # the first object's header: index 0, size 0
+    bad.write_bytes(bytes(data))
+    with pytest.raises(TrialFileError, match="damaged global heap"):
+        load_trial(bad)
+    res = analyze(bad, json_out=False)
+    assert res.exit_code == 1 and "damaged global heap" in res.stderr
