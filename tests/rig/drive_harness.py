@@ -27,7 +27,8 @@ TPDO_IDS = {0x180 + NODE_ID, 0x280 + NODE_ID, 0x380 + NODE_ID}
 HEARTBEAT_ID = 0x700 + NODE_ID
 ODRIVE_HEARTBEAT = ODRIVE_NODE << 5 | 0x01
 ODRIVE_CYCLIC = {ODRIVE_NODE << 5 | 0x09, ODRIVE_NODE << 5 | 0x14}
-DRIVE_IDS = TPDO_IDS | {HEARTBEAT_ID, ODRIVE_HEARTBEAT} | ODRIVE_CYCLIC
+AMPLIFIER_ID = 0x300  #: the emulators' load-cell amplifier (load_cell_amplifier.dbc)
+DRIVE_IDS = TPDO_IDS | {HEARTBEAT_ID, ODRIVE_HEARTBEAT, AMPLIFIER_ID} | ODRIVE_CYCLIC
 
 
 def cia402_rig_extra(heartbeat_timeout_s: float = 0.2, heartbeat_s: float = 0.01) -> str:

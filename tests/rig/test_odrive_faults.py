@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from drive_harness import ODRIVE_NODE, emulated_drive, odrive_rig_extra
+from drive_harness import AMPLIFIER_ID, ODRIVE_CYCLIC, ODRIVE_HEARTBEAT, ODRIVE_NODE, emulated_drive, odrive_rig_extra
 from rig_harness import (
     FAULT_TIMING,
     MARGIN_S,
@@ -87,6 +87,7 @@ def test_odrive_fault_stops(
             frames = list(rig.listener.frames)
             t_inj = emu.stats.injected.get(fault)
             t_enable = emu.enables[-1] if emu.enables else None
+            listener = rig.listener
         o = result.outcomes[0]
         stops = [f for f in frames if t_enable is not None and f.t > t_enable and f.word == odrive.IDLE]
         if t_inj is None or not stops or stops[0].t < t_inj or reason not in o.reason:
@@ -97,9 +98,14 @@ def test_odrive_fault_stops(
         if latency - stall > bound_s + MARGIN_S and stall_probe.longest(t_inj - 0.001, stops[0].t) > MARGIN_S:
             notes.append(f"attempt {attempt}: {latency * 1e3:.1f} ms with a CPU stall inside")
             continue
+        # the last good frame of what went silent, as the listener received it
+        ids = {"drive_silent": ODRIVE_CYCLIC, "sensors_silent": {AMPLIFIER_ID}, "heartbeat_stop": {ODRIVE_HEARTBEAT}}
+        last = listener.last_before(ids[fault], t_inj + 1e-4) if fault in ids else None
+        good = stops[0].t - (last if last is not None else t_inj)
         print(
             f"LATENCY odrive {fault}: {latency * 1e3:.2f} ms from the injection to Set_Axis_State idle "
-            f"(net {(latency - stall) * 1e3:.2f} ms; bound {bound_s * 1e3:.1f} + {MARGIN_S * 1e3:.1f} ms; "
+            f"(net {(latency - stall) * 1e3:.2f} ms, from the last good frame {good * 1e3:.2f} ms; "
+            f"bound {bound_s * 1e3:.1f} + {MARGIN_S * 1e3:.1f} ms; "
             f"attempt {attempt})"
         )
         assert o.status == "aborted" and reason in o.reason
