@@ -5,7 +5,16 @@ recording replayed on the true plant's mean, on the same replay). Heavy (a minut
 plant on 2 cores): EXO_HEAVY=1. The fast variant is tests/twin/test_twin.py::test_fast_recovery.
 
 The seeds 201-210 were drawn for issue 25 and never used before it (issue 12's were 11-15, the
-README's 30-69)."""
+README's 30-69). Measured 2026-12-22 (the contract's floor, asserted as written): NOT met. Gaps
+to the ceiling (the worse of current and velocity) 0.92, 1.09, 0.18, -0.53, 5.37, -0.09, 0.01,
+-0.01, -2.34, 4.07: within 1 point on 7, within 2 on 8. Seed 205: its load-cell filter's
+estimate, 60.9 Hz [50.7, 73.2] (truth 45.7), lies outside design/plant.md's 20-50 Hz and is
+rejected to the nominal 30 Hz as the contract says, which costs 5.4 points of current fit. Seed
+210: every value inside its interval, the current 4.1 points below the ceiling (85.4 / 89.5 %,
+nominal 84.8): a value held nominal (not drawn into the twin) is the suspect, not yet found.
+"At least 90 % wherever the ceiling is 92 % or more" held on all ten; the old "half the
+nominal's prediction error" fails on seed 201, whose nominal plant is 4 points from the ceiling
+(85.7 / 89.8 %)."""
 
 from __future__ import annotations
 
