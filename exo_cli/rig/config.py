@@ -222,7 +222,7 @@ def load_rig_file(path: str | Path) -> RigFile:
         if config.drive.protocol == "exo-rig-v1":
             raise ConfigError(
                 f'{path}: load_cell.source "can" is for the other drive protocols; exo-rig-v1 reports the '
-                "load cell in DriveSensors (source = \"drive\")."
+                'load cell in DriveSensors (source = "drive").'
             )
     if config.load_cell.source == "drive" and config.drive.protocol == "odrive-cansimple":
         raise ConfigError(
