@@ -26,7 +26,6 @@ import math
 import numba as nb
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import brentq
 
 from exo_cli.protocol.schema import ReferenceConfig, TimingConfig
 
@@ -55,6 +54,8 @@ def chirp_stop_hz(f0_hz: float, f1_hz: float, sweep_s: float) -> float:
     lo, hi = f0_hz * (1 + 1e-9), f1_hz
     while turns(hi) < n:
         hi *= 1.5
+    from scipy.optimize import brentq  # here, not at the top: 0.5 s of every run-trial's start-up
+
     return float(brentq(lambda f: turns(f) - n, lo, hi, xtol=1e-12))
 
 
