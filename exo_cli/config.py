@@ -93,7 +93,10 @@ def _convert(value: Any, tp: Any, where: str, meta: Mapping[str, Any]) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} must be a number, not {_fmt(value)}")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # a TOML integer of hundreds of digits
+            raise ConfigError(f"{where} is a number too large for a float") from None
         if not math.isfinite(value):
             raise ConfigError(f"{where} must be a finite number, not {value}")
     elif tp is int:

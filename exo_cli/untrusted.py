@@ -36,6 +36,9 @@ from typing import Any
 
 from exo_cli.errors import ExoError, TrialFileError
 
+#: a sample beyond this magnitude in SI units (s, rad, N, A) is a broken logger's, not a measurement:
+#: no sensor of the rig reads 10^12, and squares of larger values overflow the metrics' sums
+MAX_ABS_SAMPLE = 1e12
 #: deflate's largest possible compression ratio (zlib technical details: 1032:1)
 DEFLATE_MAX_RATIO = 1032
 #: below this many bytes a dataset is read without looking further (harmless whatever it claims)

@@ -29,6 +29,7 @@ from exo_cli.analysis.hysteresis import aggregate_hysteresis, segment_hysteresis
 from exo_cli.analysis.linearity import Moments, design_stiffness, linearity_from_fits
 from exo_cli.analysis.tracking import TrackingSums, law_sums, segment_tracking
 from exo_cli.errors import ExoError, TrialFileError
+from exo_cli.untrusted import MAX_ABS_SAMPLE  # counted with the non-finite samples
 
 if TYPE_CHECKING:
     from exo_cli.trial.reader import Trial
@@ -92,9 +93,6 @@ class PreparedTrial:
 
 #: the /signals channels whose samples every figure uses: a cycle with a non-finite one is left out
 CHECKED_CHANNELS: tuple[str, ...] = ("time", "trunk_angle", "force", "force_ref", "motor_current", "force_ref_law")
-#: a sample beyond this magnitude (s, rad, N, A: no sensor of the rig reads 10^12) is a broken
-#: logger's, counted with the non-finite ones (their squares would overflow the sums otherwise)
-MAX_ABS_SAMPLE = 1e12
 
 
 def _cycle_index(

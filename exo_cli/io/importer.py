@@ -28,9 +28,10 @@ import numpy as np
 from exo_cli.errors import OutputExistsError
 from exo_cli.io import ImportInputError
 from exo_cli.io.cycle_detect import detect_cycles, phase_from_peak
-from exo_cli.io.mapping import INTEGER_SIGNALS, UNITS, ImportMap, load_map, unit_factor
+from exo_cli.io.mapping import INTEGER_SIGNALS, TARGET_UNIT, UNITS, ImportMap, load_map, unit_factor
 from exo_cli.io.sources import ColumnRef, column_key, read_csv_columns, read_mat_columns, source_format
 from exo_cli.trial.schema import REQUIRED_SIGNALS, SIGNALS
+from exo_cli.untrusted import MAX_ABS_SAMPLE
 
 #: Savitzky-Golay window for the estimated trunk velocity and acceleration (s); order 3
 DERIVATIVE_WINDOW_S = 0.051
@@ -225,7 +226,15 @@ def import_recording(source: str | Path, map_path: str | Path, out: str | Path, 
             if filled:
                 info["nan_filled_samples"] = filled
             factor, conversion = unit_factor(name, sm_.unit, sm_.gain)
-            values = factor * (values - sm_.offset)
+            with np.errstate(all="ignore"):  # an overflow becomes inf, refused just below
+                values = factor * (values - sm_.offset)
+            bad = np.flatnonzero(np.isinf(values) | (np.abs(np.nan_to_num(values)) > MAX_ABS_SAMPLE))
+            if bad.size:  # no sensor reads 10^12 SI units: a broken logger's value, which would overflow the maths
+                i = int(bad[0])
+                raise ImportInputError(
+                    f"{source}: column {what(ref)} holds {float(values[i])!r} {TARGET_UNIT[name]} at data row "
+                    f"{i + 1}, beyond 1e12 (not a measurement)."
+                )
             info["conversion"] = conversion.replace("offset", f"{sm_.offset:.12g}")
             signals[name] = np.interp(time, t_src, values) if resampled else values
         ds_attrs[name] = info

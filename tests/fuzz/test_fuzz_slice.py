@@ -83,3 +83,24 @@ def test_hand_picked_cases(fuzz: ModuleType, seeds: dict[str, dict[str, Path]], 
     fuzz.apply_text(plant, [("nest", 5000)], toml=True)
     outcome, detail = fuzz.run_case("plant", plant, seeds["plant"], 30.0)
     assert outcome == "refused" and "nested too deeply" in detail, detail
+
+
+def test_cases_the_final_campaign_found(fuzz: ModuleType, seeds: dict[str, dict[str, Path]], tmp_path: Path) -> None:
+    """A TOML integer of 400 digits for a float key (OverflowError in float()); a MAT variable of
+    1e300 degrees (an overflow warning in the importer's derivative): both one sentence now."""
+    import pandas as pd
+
+    plant = tmp_path / "plant.toml"
+    text = seeds["plant"]["file"].read_text(encoding="utf-8")
+    assert "mu = 0.13" in text
+    plant.write_text(text.replace("mu = 0.13", "mu = " + "9" * 400, 1), encoding="utf-8")
+    outcome, detail = fuzz.run_case("plant", plant, seeds["plant"], 30.0)
+    assert outcome == "refused" and "too large for a float" in detail, detail
+    frame = pd.read_csv(seeds["csv"]["file"], comment="#")
+    ctx = dict(seeds["mat5"])
+    ctx["variables"] = {c: frame[c].to_numpy(dtype=float) for c in frame.columns}
+    mat = tmp_path / "big.mat"
+    index = sorted(ctx["variables"]).index("imu_pitch_deg")
+    fuzz._mutate_mat5(mat, ([("values", index, -1e300, 0.0, 0.1)], []), ctx)
+    outcome, detail = fuzz.run_case("mat5", mat, ctx, 30.0)
+    assert outcome == "refused" and "beyond 1e12" in detail, detail
