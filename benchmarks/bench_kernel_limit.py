@@ -133,19 +133,30 @@ def main() -> None:
     floor_x = 1.0 / (floor_ns * 1e-9 * nsub * 1000.0)
     print(f"    the arithmetic's own limit: {floor_x:.0f}x real time per core (1 kHz ticks, {nsub} substeps each)")
     if a.sweep_variants:
+        from exo_cli.run import sim_block
+
         variants = [Variant(proto, s1, seed) for seed in range(a.sweep_variants)]
         run_batch(variants[:1])
-        t0 = time.process_time()
-        run_batch(variants)
-        cpu = time.process_time() - t0
         ticks = proto.body.timing.n_ticks
-        sweep_ns = cpu / (a.sweep_variants * ticks * nsub) * 1e9
-        x_real = a.sweep_variants * proto.body.timing.duration_s / cpu
-        print(
-            f"(3) run_batch, {a.sweep_variants} variants of the 10-cycle trial: {sweep_ns:.1f} ns per plant per "
-            f"substep, {a.sweep_variants / cpu:.2f} variants/s/core, {x_real:.0f}x real time per core "
-            f"({sweep_ns / floor_ns:.2f}x the arithmetic's floor)"
+        tables = {}
+        for label, enabled in (("tick by tick (before)", False), ("compiled block (after)", True)):
+            sim_block.ENABLED = enabled
+            t0 = time.process_time()
+            tables[enabled] = run_batch(variants)
+            cpu = time.process_time() - t0
+            sweep_ns = cpu / (a.sweep_variants * ticks * nsub) * 1e9
+            x_real = a.sweep_variants * proto.body.timing.duration_s / cpu
+            print(
+                f"(3) run_batch {label}, {a.sweep_variants} variants of the 10-cycle trial: {sweep_ns:.1f} ns per "
+                f"plant per substep, {a.sweep_variants / cpu:.2f} variants/s/core, {x_real:.0f}x real time per "
+                f"core ({sweep_ns / floor_ns:.2f}x the arithmetic's floor)"
+            )
+        same = all(
+            x.signals[k].tobytes() == y.signals[k].tobytes()
+            for x, y in zip(tables[False], tables[True], strict=True)
+            for k in x.signals
         )
+        print(f"    every variant's signals equal bit for bit (as stored): {same}")
 
 
 if __name__ == "__main__":

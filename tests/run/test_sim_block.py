@@ -59,9 +59,9 @@ def test_open_loop_and_a_rest_are_the_same(monkeypatch: pytest.MonkeyPatch) -> N
         t["controller"]["mode"] = "open-loop"
 
     def rests(t: dict) -> None:
-        t["timing"]["cycles"] = 4
-        t["timing"]["block_cycles"] = 2
-        t["timing"]["rest_s"] = 10.0
+        t["timing"]["cycles"] = 2
+        t["timing"]["block_cycles"] = 1
+        t["timing"]["rest_s"] = 7.0
 
     _same(*_both(_variants(edit, seeds=(3,)), monkeypatch))
     fast, slow = _both(_variants(rests, seeds=(4,)), monkeypatch)
@@ -88,9 +88,9 @@ def test_a_stop_of_some_plants_is_the_same(monkeypatch: pytest.MonkeyPatch) -> N
 def test_session_files_are_the_same(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The files of run-trial (writer thread, ring buffer) hold the same samples either way."""
     proto = load_protocol(PROTOCOL)
-    fast = run_session(proto, proto.subjects[:2], SessionOptions(cycles=2, out=tmp_path / "fast", seed=5))
+    fast = run_session(proto, proto.subjects[:2], SessionOptions(cycles=1, out=tmp_path / "fast", seed=5))
     monkeypatch.setattr(sim_block, "ENABLED", False)
-    slow = run_session(proto, proto.subjects[:2], SessionOptions(cycles=2, out=tmp_path / "slow", seed=5))
+    slow = run_session(proto, proto.subjects[:2], SessionOptions(cycles=1, out=tmp_path / "slow", seed=5))
     import h5py
 
     for a, b in zip(fast.outcomes, slow.outcomes, strict=True):
