@@ -345,11 +345,17 @@ def _check_sweep_frame(path: Path, frame: Any, meta: dict[str, Any]) -> None:
         x = frame[p["column"]]
         if pd.api.types.is_float_dtype(x) and not np.isfinite(x.to_numpy()).all():
             raise ExoError(f"{path}: parameter column '{p['column']}' holds values that are not finite.")
+    from exo_cli.untrusted import MAX_ABS_SAMPLE
+
     for metric, _label, _unit in TARGETS:
         if metric in frame.columns and not (
             pd.api.types.is_numeric_dtype(frame[metric]) and not pd.api.types.is_bool_dtype(frame[metric])
         ):
             raise ExoError(f"{path}: column '{metric}' holds {frame[metric].dtype} values, not numbers.")
+        if metric in frame.columns:  # NaN: a run that gave none; inf or beyond 1e12: not a result
+            y = frame[metric].to_numpy(dtype=float, na_value=np.nan)
+            if (np.abs(y[~np.isnan(y)]) > MAX_ABS_SAMPLE).any():
+                raise ExoError(f"{path}: column '{metric}' holds values that are infinite or beyond 1e12.")
 
 
 def figure_inputs(paths: list[Path]) -> dict[str, Any]:

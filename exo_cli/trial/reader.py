@@ -335,6 +335,8 @@ def _read_events(f: Any, path: Path) -> Any:
     return ds[()]
 
 
+#: the highest control rate a trial file may state (the loop runs at 1 kHz; a drive's current loop at 20 kHz)
+MAX_RATE_HZ = 1e6
 #: root attributes that hold numbers (trial-format.md); the others hold text
 NUMERIC_ROOT_ATTRS = ("load_kg", "rate_hz", "seed")
 
@@ -351,8 +353,10 @@ def _check_root_types(attrs: dict[str, Any], path: Path) -> None:
                 raise TrialFileError(f"{path}: root attribute '{key}' is {value!r:.60}, not a number.")
             if key == "seed" and not float(value).is_integer():
                 raise TrialFileError(f"{path}: root attribute 'seed' is {value!r}, not an integer.")
-            if key == "rate_hz" and not (math.isfinite(value) and value > 0):
-                raise TrialFileError(f"{path}: root attribute 'rate_hz' is {value!r}, not a positive rate.")
+            if key == "rate_hz" and not (math.isfinite(value) and 0 < value <= MAX_RATE_HZ):
+                raise TrialFileError(
+                    f"{path}: root attribute 'rate_hz' is {value!r}, not a rate between 0 and {MAX_RATE_HZ:g} Hz."
+                )
         elif not isinstance(value, str):
             raise TrialFileError(f"{path}: root attribute '{key}' is {value!r:.60}, not text.")
     try:
