@@ -315,7 +315,9 @@ def sweep_sobol(ctx: FigureContext) -> Figure:
                 ax.errorbar(
                     val, yy + off, xerr=[val - lo, hi - val], fmt="none", ecolor="black", elinewidth=0.6, capsize=1.5
                 )
-            ax.set_yticks(yy, [r["parameter"] for r in rows])
+            # the plant's keys without their prefix (the panels keep their width)
+            names = [r["parameter"].removeprefix("subjects.*.").removeprefix("plant.") for r in rows]
+            ax.set_yticks(yy, names)
             lab, _unit = label(outcome)
             ax.set_xlabel(f"{lab}: Sobol' index")
             ax.set_xlim(
