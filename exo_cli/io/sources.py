@@ -41,6 +41,11 @@ def column_key(ref: ColumnRef) -> str:
     return f"{ref.name}#{ref.index}"
 
 
+def _printable(name: str) -> str:
+    """A name read from a file, safe in a one-line message (control characters escaped)."""
+    return name if name.isprintable() else repr(name)
+
+
 def _what(ref: ColumnRef) -> str:
     idx = f" (index {ref.index})" if ref.index is not None else ""
     return f"'{ref.name}'{idx} ({ref.key})"
@@ -169,7 +174,7 @@ def read_mat_columns(path: Path, refs: Sequence[ColumnRef]) -> tuple[dict[str, n
         raise ImportInputError(f"{path}: not a MAT file scipy.io can read ({str(err).splitlines()[0]}).") from None
     for ref in refs:
         if ref.name.split(".")[0] not in data:
-            shown = ", ".join(sorted(name for name, _shape, _cls in scipy.io.whosmat(path))[:20])
+            shown = ", ".join(_printable(name) for name in sorted(n for n, _shape, _cls in scipy.io.whosmat(path))[:20])
             raise ImportInputError(f"{path}: has no variable '{ref.name}' ({ref.key}); its variables are {shown}.")
     out: dict[str, np.ndarray] = {}
     for ref in refs:
@@ -207,7 +212,7 @@ def _mat73_value(f: Any, path: Path, ref: ColumnRef) -> Any:
     node: Any = f
     for part in ref.name.split("."):
         if not isinstance(node, h5py.Group) or part not in node:
-            shown = ", ".join(k for k in f if not k.startswith("#"))
+            shown = ", ".join(_printable(k) for k in f if not k.startswith("#"))
             raise ImportInputError(f"{path}: has no variable '{ref.name}' ({ref.key}); its variables are {shown}.")
         node = node[part]
     if not isinstance(node, h5py.Dataset):
