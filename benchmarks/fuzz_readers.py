@@ -955,10 +955,11 @@ def campaign(
 
 def peak_rss_kb(args: list[str]) -> tuple[int, int]:
     """(exit status, peak resident memory in kB) of a subprocess (``os.wait4``'s ru_maxrss)."""
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, int(usage.ru_maxrss)
+    # posix_spawn (vfork-like): a forked child would count this (large) process's pages in its ru_maxrss
+    null = [(os.POSIX_SPAWN_OPEN, fd, os.devnull, os.O_WRONLY, 0) for fd in (1, 2)]
+    pid = os.posix_spawn(args[0], args, os.environ, file_actions=null)
+    _, status, usage = os.wait4(pid, 0)
+    return os.waitstatus_to_exitcode(status), int(usage.ru_maxrss)
 
 
 def memory(seed_file: Path, fuzzed: list[Path]) -> int:
