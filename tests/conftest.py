@@ -33,3 +33,23 @@ def sim_session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, list[Path
         res = run_session(proto, proto.subjects, SessionOptions(mode=mode, cycles=3, out=out, seed=0))
         files[mode] = [o.path for o in res.outcomes]
     return files
+
+
+# Tests that run a 1 kHz loop against an emulator in real time: they need the machine's cores to
+# themselves (their 10 ms / 20 ms drive and IMU timeouts are what they test), so the README's test
+# command runs them in a second, serial pytest run after the parallel one (-m realtime).
+_REALTIME_MODULES = ("tests/stream/test_record.py",)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers", "realtime: a real-time loop against an emulator (run serially: pytest -m realtime)"
+    )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        path = str(item.fspath).replace("\\", "/")
+        rig_slow = "/tests/rig/" in path and item.get_closest_marker("slow") is not None
+        if rig_slow or path.endswith(_REALTIME_MODULES):
+            item.add_marker(pytest.mark.realtime)

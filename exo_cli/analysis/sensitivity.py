@@ -88,9 +88,12 @@ def sobol_indices(
 ) -> dict[str, Any]:
     """First-order and total Sobol' indices with 95 % CIs per outcome (``exo-sensitivity/1``)."""
     import numpy as np
-    from SALib.analyze import sobol
 
-    names, n = sobol_design(table)
+    names, n = sobol_design(table)  # before SALib: a table of another sweep needs no SALib
+    try:
+        from SALib.analyze import sobol
+    except ModuleNotFoundError:
+        raise ExoError("Sobol' indices need SALib: pip install 'exo-cli[sweep]'.") from None
     d = len(names)
     points = n * (d + 2)
     wanted = outcomes or tuple(o for o, _, _ in OUTCOMES if o in table.frame.columns)

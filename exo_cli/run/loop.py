@@ -375,13 +375,15 @@ class ControlLoop:
         self, realtime: bool, sensors: np.ndarray, commands: np.ndarray
     ) -> Callable[[int, int, Tare, np.ndarray, int, int], tuple[int, bool, int]] | None:
         """The compiled block of plain ticks (:mod:`exo_cli.run.sim_block`) for this run, or None
-        where every tick must run here: in real time, with cues, on a plant whose kernel arrays
-        it does not know (the rig, injected faults)."""
+        where every tick must run here: in real time, paced to wall time (``--realtime``: each
+        tick waits for its moment, which a block of ticks would skip), with cues, on a plant whose
+        kernel arrays it does not know (the rig, injected faults)."""
         from exo_cli.run import sim_block
 
         arrays = getattr(self.plant, "kernel_arrays", None)
         plant_arrays = arrays() if arrays is not None else None
-        if realtime or self.cues is not None or plant_arrays is None or not sim_block.ENABLED:
+        paced = bool(getattr(self.clock, "wall_time", False))
+        if realtime or paced or self.cues is not None or plant_arrays is None or not sim_block.ENABLED:
             return None
 
         timing = self.timing

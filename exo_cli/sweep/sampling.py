@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from exo_cli.errors import ConfigError
+from exo_cli.errors import ConfigError, ExoError
 from exo_cli.sweep.spec import ResolvedParameter, SamplingSpec
 
 
@@ -66,7 +66,12 @@ def sobol_unit_design(n: int, d: int, seed: int) -> np.ndarray:
     """Saltelli's design on the unit cube: ``n x (d + 2)`` rows (SALib.sample.sobol)."""
     import warnings
 
-    from SALib.sample import sobol
+    try:
+        from SALib.sample import sobol
+    except ModuleNotFoundError:
+        raise ExoError(
+            "a Sobol' sweep ([sampling] method = \"sobol\") needs SALib: pip install 'exo-cli[sweep]'."
+        ) from None
 
     problem = {"num_vars": d, "names": [f"x{i}" for i in range(d)], "bounds": [[0.0, 1.0]] * d}
     with warnings.catch_warnings():  # SALib warns when n is not a power of 2 (the balance of the sequence)

@@ -151,7 +151,9 @@ def _check_end(root: Path) -> None:
 
 
 def test_resume_after_sigkill_fast_slice(study_dir: Path) -> None:
-    root = _init(study_dir, 2)
+    # 4 subjects (16 rows): enough rows that the plan cannot run out before the third kill on a
+    # quiet machine, where one-cycle trials finish several per kill window
+    root = _init(study_dir, 4)
     kills = _kill_and_resume(root, 3, np.random.default_rng(1))
     assert kills == 3
     _check_end(root)
