@@ -118,8 +118,8 @@ def read_csv_columns(
             i = int(bad[0])
             raise ImportInputError(
                 f"{path}: column '{ref.name}' ({ref.key}) has a value that is not a number at data row {i + 1} "
-                f"(line {i + first_data_line} without comments): '{text.iloc[i][:40]}'."
-            )
+                f"(line {i + first_data_line} without comments): {text.iloc[i][:40]!r}."
+            )  # repr: a quoted field can hold a line break, and the refusal stays one line
         out[column_key(ref)] = values
     return out, units
 

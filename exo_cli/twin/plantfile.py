@@ -144,8 +144,13 @@ def _where(path: Path, key: str) -> str:
 def _number(path: Path, key: str, value: Any, *, optional: bool = False) -> float | None:
     if value is None and optional:
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(float(value)):
-        raise ConfigError(f"{_where(path, key)} must be a finite number, not {value!r}.")
+    try:  # a TOML integer can be too large for a float (OverflowError)
+        finite = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(float(value))
+    except OverflowError:
+        finite = False
+    if not finite:
+        shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:40] + "..."
+        raise ConfigError(f"{_where(path, key)} must be a finite number, not {shown}.")
     return float(value)
 
 
