@@ -46,7 +46,7 @@ import time
 from typing import Any
 
 from exo_cli.errors import ConfigError, ExoError
-from exo_cli.plant.base import FLAG_ENABLED, FLAG_FAULT, MODE_VELOCITY
+from exo_cli.plant.base import FLAG_ENABLED, MODE_VELOCITY
 from exo_cli.rig.drives import emcy as cia
 from exo_cli.rig.drives.config import Cia402Config, parse_object, resolve
 from exo_cli.rig.drives.link import CanLoadCell, PolledLink
@@ -153,8 +153,6 @@ class Cia402Link(PolledLink):
         self.drive_hb_s = 0.0
         self.drive_nmt = -1
         self._up = False  #: start-up done: the drive's heartbeat is watched
-        self._faults: list[str] = []  #: latched, in the order they came; never cleared here
-        self._fault_flag = 0
         self._stop_since: float | None = None
         self._sdo_stop: threading.Thread | None = None
         self.emcy_frames = 0
@@ -163,14 +161,6 @@ class Cia402Link(PolledLink):
         self._armed = False
 
     # --- faults -------------------------------------------------------------------------------
-    def _latch(self, what: str) -> None:
-        if what not in self._faults:
-            self._faults.append(what)
-        self._fault_flag = FLAG_FAULT
-
-    def fault_detail(self) -> str:
-        return "; ".join(self._faults)
-
     def watch(self, now: float) -> int:
         if self._up and now - self.drive_hb_s > self._hb_timeout and "heartbeat" not in self.fault_detail():
             self._latch(

@@ -10,6 +10,7 @@ import time
 from abc import abstractmethod
 from typing import Any
 
+from exo_cli.plant.base import FLAG_FAULT
 from exo_cli.rig.drive import MAX_STAMP_CORRECTION_S
 from exo_cli.rig.drives.base import DriveBackend
 from exo_cli.rig.handover import Handover
@@ -34,6 +35,8 @@ class PolledLink(DriveBackend):
         self.received: dict[str, int] = {"status": 0, "sensors": 0, "bad": 0, "other": 0}
         self._send_lock = threading.Lock()
         self._reply_done = False
+        self._faults: list[str] = []  #: latched, in the order they came; never cleared within a trial
+        self._fault_flag = 0
         self._stop = threading.Event()
         self._handover = Handover()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
@@ -72,6 +75,15 @@ class PolledLink(DriveBackend):
     @abstractmethod
     def _handle(self, msg: Any, arrival: float) -> None:
         """Decode one frame received at ``arrival`` (perf_counter s)."""
+
+    def _latch(self, what: str) -> None:
+        """Latch a fault (once per text): the link reports FLAG_FAULT until the next start-up."""
+        if what not in self._faults:
+            self._faults.append(what)
+        self._fault_flag = FLAG_FAULT
+
+    def fault_detail(self) -> str:
+        return "; ".join(self._faults)
 
     def take_over(self, timeout_s: float = 0.1) -> bool:
         return self._handover.take_over(timeout_s)

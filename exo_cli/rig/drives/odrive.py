@@ -153,20 +153,10 @@ class OdriveLink(PolledLink):
         #: start-up checks that the axis can enter it (the keep-alive sends mode 0 meanwhile)
         self._idle_state = IDLE
         self._up = False
-        self._faults: list[str] = []
-        self._fault_flag = 0
         self.ident: dict[str, Any] = {}
         self._replies: dict[str, tuple[float, tuple[Any, ...]]] = {}
 
     # --- faults -------------------------------------------------------------------------------
-    def _latch(self, what: str) -> None:
-        if what not in self._faults:
-            self._faults.append(what)
-        self._fault_flag = FLAG_FAULT
-
-    def fault_detail(self) -> str:
-        return "; ".join(self._faults)
-
     def watch(self, now: float) -> int:
         if self._up and now - self.hb_s > self._hb_timeout and "Heartbeat" not in self.fault_detail():
             self._latch(
