@@ -59,14 +59,19 @@ def rig_text(protocol: str, channel: str, imu: Path, design: bool) -> str:
     return text
 
 
-def run_one(protocol: str, proto: Path, folder: Path, cycles: int, seed: int, design: bool) -> dict[str, Any]:
+def run_one(
+    protocol: str, proto: Path, folder: Path, cycles: int, seed: int, design: bool, emulator_priority: int = 0
+) -> dict[str, Any]:
     from exo_cli.trial.reader import load_trial
 
     channel = f"trial-{uuid.uuid4().hex[:8]}"
     imu = folder / f"imu-{channel}"
     rig = folder / f"rig-{channel}.toml"
     rig.write_text(rig_text(protocol, channel, imu, design))
-    emu_cmd = [*EXO, "emulate-rig", "--rig", str(rig), "-p", str(proto), "-s", "S1", "--seed", str(seed)]
+    # the emulator stands in for the drive's own firmware: --emulator-priority N runs it at
+    # SCHED_FIFO N (chrt, util-linux), as a drive's processor is not preempted by the host's tasks
+    chrt = ["chrt", "-f", str(emulator_priority)] if emulator_priority > 0 else []
+    emu_cmd = [*chrt, *EXO, "emulate-rig", "--rig", str(rig), "-p", str(proto), "-s", "S1", "--seed", str(seed)]
     emu_cmd += ["--imu-link", str(imu), "--drive", protocol]
     if not design:
         emu_cmd += ["--watchdog-ms", "200"]
@@ -102,9 +107,10 @@ def run_one(protocol: str, proto: Path, folder: Path, cycles: int, seed: int, de
     s = trial.signals
     inside = s["cycle"] >= 0
     err = s["force"][inside] - s["force_ref"][inside]
-    rmse = float(np.sqrt(np.mean(err**2)))
+    err = err[np.isfinite(err)]
+    rmse = float(np.sqrt(np.mean(err**2))) if err.size else float("nan")  # no cycle reached: no RMSE
     period = trial.timing["period"] if trial.timing is not None else None
-    rate = float(1.0 / np.mean(period[1:])) if period is not None and len(period) > 1 else float("nan")
+    rate = float(1.0 / np.mean(period[1:])) if period is not None and len(period) > 2 else float("nan")
     late = trial.timing_attrs.get("late_ticks", -1) if trial.timing_attrs else -1
     an = subprocess.run([*EXO, "analyze", str(files[0])], capture_output=True, text=True)
     return {
@@ -129,6 +135,9 @@ def main() -> None:
     ap.add_argument("--cycles", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--design-timeouts", action="store_true", help="rig-interface.md's timeouts, not relaxed ones")
+    ap.add_argument(
+        "--emulator-priority", type=int, default=0, help="run the emulator at SCHED_FIFO N (chrt; 0: normal)"
+    )
     ap.add_argument("--protocols", default="exo-rig-v1,cia402,odrive-cansimple,exo-rig-v1")
     args = ap.parse_args()
     from rig_harness import RELAXED_TRIAL_SAFETY, write_protocol
@@ -136,7 +145,10 @@ def main() -> None:
     folder = Path(tempfile.mkdtemp(prefix="drive-trials-"))
     safety = {} if args.design_timeouts else RELAXED_TRIAL_SAFETY
     proto = write_protocol(folder / "stoop.toml", timing={}, safety=safety)
-    rows = [run_one(p, proto, folder, args.cycles, args.seed, args.design_timeouts) for p in args.protocols.split(",")]
+    rows = [
+        run_one(p, proto, folder, args.cycles, args.seed, args.design_timeouts, args.emulator_priority)
+        for p in args.protocols.split(",")
+    ]
     v1 = [r["rmse_n"] for r in rows if r["protocol"] == "exo-rig-v1" and r.get("status") == "complete"]
     ref = float(np.mean(v1)) if v1 else float("nan")  # the mean of the complete exo-rig-v1 runs
     print(f"{args.cycles}-cycle trials, seed {args.seed}, emulator in another process (exo_unix); files in {folder}")
