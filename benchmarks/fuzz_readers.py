@@ -48,7 +48,7 @@ from hypothesis import HealthCheck, Phase, given, seed, settings
 from hypothesis import strategies as st
 
 ROOT = Path(__file__).resolve().parents[1]
-READERS = ("trial", "plant", "csv", "mat5", "mat73", "xdf", "sweep")
+READERS = ("trial", "plant", "csv", "mat5", "mat73", "xdf", "sweep", "study")
 
 # --- seeds --------------------------------------------------------------------------------------
 
@@ -202,7 +202,44 @@ def make_seeds(out: Path, readers: Sequence[str] = READERS) -> dict[str, dict[st
         if not sweep.exists():
             _make_sweep(out, sweep)
         seeds["sweep"] = {"file": sweep}
+    if "study" in readers:  # a small exo study, run (a few seconds)
+        study = out / "seed_study"
+        if not (study / "study.toml").exists():
+            _make_study(out, study)
+        seeds["study"] = {"file": study}
     return seeds
+
+
+#: the fewest trials that give `exo study analyze` its statistics: 2 subjects x 2 conditions
+#: (a paired t-test), 1 short cycle each, simulated subjects (EMG included)
+STUDY_TIMING = (
+    '"timing.cycles" = 1, "timing.flexion_s" = 2.0, "timing.extension_s" = 2.0, '
+    '"timing.lead_in_s" = 1.0, "timing.ramp_s" = 0.4, "timing.lead_out_s" = 0.2'
+)
+
+
+def _make_study(out: Path, dest: Path) -> None:
+    work = out / "study_src"
+    work.mkdir(parents=True, exist_ok=True)
+    shutil.copy(ROOT / "protocols" / "stoop-8s.toml", work / "stoop-8s.toml")
+    off = '"controller.impedance.stiffness_n" = 0.0, "controller.impedance.damping_n_s_per_rad" = 0.0'
+    (work / "study.toml").write_text(
+        'schema = "exo-study/1"\nname = "fuzz"\nprotocol = "stoop-8s.toml"\nsubjects = ["P01", "P02"]\n'
+        'outcomes = ["tracking.rmse_n", "hysteresis.loop_area_an", "model.extensor_force_mean_n", '
+        '"emg.mean_pct_mvc@LT_L1_L:cycle"]\n'
+        '[order]\ndesign = "williams"\nseed = 3\nrest_s = 0.0\n\n'
+        f'[[conditions]]\nid = "off"\nlabel = "transparent"\nset = {{ {off}, {STUDY_TIMING} }}\n'
+        f'[[conditions]]\nid = "on"\nset = {{ {STUDY_TIMING} }}\n',
+        encoding="utf-8",
+    )
+    for cmd in (["init", str(work / "study.toml"), "--out", str(dest)], ["run", str(dest)]):
+        subprocess.run([sys.executable, "-m", "exo_cli", "study", *cmd], check=True, cwd=out, capture_output=True)
+    # the operator's answers, as a rig run appends them (the simulated run asks none)
+    from exo_cli.study.folder import DECISION_COLUMNS
+
+    lines = ["\t".join(DECISION_COLUMNS)]
+    lines += [f"2026-12-22T00:00:0{i}Z\tP0{1 + i // 2}:1:{i % 2}\tP0{1 + i // 2}\tready\t" for i in range(4)]
+    (dest / "decisions.tsv").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
 def _make_sweep(out: Path, dest: Path) -> None:
@@ -662,6 +699,76 @@ def apply_sweep(path: Path, plan: Any) -> None:
     apply_bytes(path, bops)
 
 
+#: the study folder's text files (what `exo study status` and `analyze` read, or rewrite
+#: after comparing: scans.tsv), the TOML ones parsed as TOML
+STUDY_TEXT = (
+    "study.toml",
+    "protocols/stoop-8s.toml",
+    "dataset_description.json",
+    "decisions.tsv",
+    "plan.tsv",
+    "participants.tsv",
+    "sub-P01/ses-1/sub-P01_ses-1_scans.tsv",
+)
+#: the root attributes the study's folder scan reads from every trial file
+STUDY_ATTRS = ["study", "study_uid", "study_row", "condition", "run", "status", "abort_reason", "plant", "subject"]
+study_op = st.one_of(
+    st.tuples(st.just("text"), st.sampled_from(STUDY_TEXT), text_plan),
+    st.tuples(st.just("trial"), st.integers(0, 3), h5_plan),
+    st.tuples(st.just("attr"), st.integers(0, 3), st.sampled_from(STUDY_ATTRS), st.sampled_from(range(len(ATTR_VALUES)))),  # noqa: E501
+    st.tuples(st.just("attr_delete"), st.integers(0, 3), st.sampled_from(STUDY_ATTRS)),
+    st.tuples(st.just("file"), st.integers(0, 3), st.sampled_from(["delete", "empty", "stray", "rename", "text", "dir"])),  # noqa: E501
+)  # fmt: skip
+study_plan = st.lists(study_op, min_size=1, max_size=2)
+
+
+def _study_trials(root: Path) -> list[Path]:
+    return sorted(root.glob("sub-*/ses-*/*_exo.h5"))
+
+
+def apply_study(root: Path, plan: Any) -> None:
+    """Mutate a copy of the seed study folder: one of its text files (the text mutations of
+    plant and CSV files), one of its trial files (the trial mutations, or the study attributes
+    its scan reads), or the folder itself (a trial file deleted, emptied, renamed, or a stray
+    file where trial files belong)."""
+    import h5py
+
+    for op in plan:
+        trials = _study_trials(root)
+        if op[0] == "text":
+            path = root / op[1]
+            if path.exists():
+                apply_text(path, op[2], toml=path.suffix == ".toml")
+            continue
+        if not trials:
+            continue
+        trial = trials[op[1] % len(trials)]
+        if op[0] == "trial":
+            apply_h5(trial, op[2])
+        elif op[0] == "attr":
+            with h5py.File(trial, "r+") as f, contextlib.suppress(Exception):
+                f.attrs[op[2]] = ATTR_VALUES[op[3]]
+        elif op[0] == "attr_delete":
+            with h5py.File(trial, "r+") as f:
+                if op[2] in f.attrs:
+                    del f.attrs[op[2]]
+        else:  # "file"
+            kind = op[2]
+            if kind == "delete":
+                trial.unlink()
+            elif kind == "empty":
+                trial.write_bytes(b"")
+            elif kind == "stray":
+                (trial.parent / "notes.h5").write_bytes(trial.read_bytes()[:4096])
+            elif kind == "rename":
+                trial.rename(trial.with_name(trial.name.replace("_run-1_", "_run-7_")))
+            elif kind == "text":
+                trial.write_text("not an HDF5 file\n", encoding="utf-8")
+            elif kind == "dir":
+                trial.unlink()
+                trial.mkdir()
+
+
 # --- the readers --------------------------------------------------------------------------------
 
 
@@ -711,12 +818,33 @@ def read_sweep_table(path: Path, ctx: dict[str, Path]) -> None:
     json.dumps(summarize(read_sweep(path)), allow_nan=False)
 
 
+def read_study(path: Path, ctx: dict[str, Path]) -> None:
+    """What ``exo study status`` (text and --json) and ``exo study analyze`` (with its
+    figures) run on the folder."""
+    from exo_cli.study.analysis import analyze_study, report_md, stats_table
+    from exo_cli.study.status import status_doc, status_text
+
+    doc = status_doc(path)
+    json.dumps(doc, allow_nan=False)
+    status_text(doc)
+    out = path.parent / f"{path.name}-results"
+    shutil.rmtree(out, ignore_errors=True)
+    try:
+        an = analyze_study(path, out, figures=True)
+        stats_table(an.doc)
+        report_md(an.doc)
+        json.loads((out / "report.json").read_text(encoding="utf-8"))
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+
+
 @dataclass
 class Reader:
     strategy: Any
     mutate: Callable[[Path, Any, dict[str, Path]], None]
     read: Callable[[Path, dict[str, Path]], None]
-    suffix: str
+    suffix: str  #: "" for a folder (the study)
+    examples: int = 25  #: hypothesis examples a round (a study case reads 4 trial files and draws figures)
 
 
 def _mutate_mat5(path: Path, plan: Any, ctx: dict[str, Path]) -> None:
@@ -755,6 +883,7 @@ READER_TABLE: dict[str, Reader] = {
     "mat73": Reader(st.tuples(mat_plan, st.lists(h5_op, max_size=2)), _mutate_mat73, read_import, ".mat"),
     "xdf": Reader(xdf_plan, lambda p, plan, ctx: apply_xdf(p, plan), read_xdf, ".xdf"),
     "sweep": Reader(sweep_plan, lambda p, plan, ctx: apply_sweep(p, plan), read_sweep_table, ".parquet"),
+    "study": Reader(study_plan, lambda p, plan, ctx: apply_study(p, plan), read_study, "", examples=4),
 }  # fmt: skip
 
 
@@ -883,7 +1012,8 @@ def campaign(
     base_seed: int,
     max_cases: int | None = None,
 ) -> Tally:
-    """Round-robin over the readers, 25 hypothesis examples a round, until the time is up."""
+    """Round-robin over the readers, each its examples a round (25, a study 4), until the time
+    is up; with ``max_cases`` one round of about that many cases in the same proportions."""
     import pandas as pd
 
     tally = Tally()
@@ -892,6 +1022,17 @@ def campaign(
         if r in ctxs:
             frame = pd.read_csv(seeds["csv"]["file"], comment="#")
             ctxs[r]["variables"] = {c: frame[c].to_numpy(dtype=np.float64) for c in frame.columns}
+    if "study" in ctxs:  # imported once here, not in every forked case (pingouin, statsmodels, matplotlib)
+        import pingouin  # noqa: F401
+        import statsmodels.formula.api  # noqa: F401
+
+        import exo_cli.emg.report
+        import exo_cli.study.analysis
+        import exo_cli.study.status  # noqa: F401
+        from exo_cli.study.figures import _plt
+
+        _plt()
+    nominal = sum(READER_TABLE[r].examples for r in readers)  # the cases of one round
     end = time.monotonic() + seconds
     round_no = 0
     kept = 0
@@ -899,7 +1040,7 @@ def campaign(
     def run_round(reader: str, spec: Reader, ctx: dict[str, Any], round_seed: int, max_cases: int | None) -> None:
         @seed(round_seed)
         @settings(
-            max_examples=25 if max_cases is None else max(1, max_cases // len(readers)),
+            max_examples=spec.examples if max_cases is None else max(1, round(spec.examples * max_cases / nominal)),
             deadline=None,
             database=None,
             phases=[Phase.generate],
@@ -911,8 +1052,12 @@ def campaign(
             if time.monotonic() >= end:
                 return
             case = work / f"case{spec.suffix}"
-            case.unlink(missing_ok=True)
-            shutil.copy(ctx["file"], case)
+            if spec.suffix:
+                case.unlink(missing_ok=True)
+                shutil.copy(ctx["file"], case)
+            else:  # a folder
+                shutil.rmtree(case, ignore_errors=True)
+                shutil.copytree(ctx["file"], case)
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
@@ -929,7 +1074,10 @@ def campaign(
                 k = len(tally.findings)
                 keep = findings_dir / f"{reader}-{k}{spec.suffix}"
                 findings_dir.mkdir(parents=True, exist_ok=True)
-                shutil.copy(case, keep)
+                if spec.suffix:
+                    shutil.copy(case, keep)
+                else:
+                    shutil.copytree(case, keep, symlinks=True)
                 tally.findings.append(Finding(reader, outcome, detail, repr(plan)[:2000], str(keep)))
             if reader == "trial" and keep_trials is not None and kept < 400 and tally.cases[reader] % 5 == 0:
                 keep_trials.mkdir(parents=True, exist_ok=True)

@@ -89,12 +89,18 @@ def model_vs_measured(table: pd.DataFrame, ref: str) -> tuple[pd.DataFrame, str 
 
 
 def _simulated(state: StudyState) -> bool:
+    """Did the study run on the simulated plant (the first complete trial's ``plant``)?"""
     import h5py
+
+    from exo_cli.study.folder import _attr
 
     for t in state.trials:
         if t.status == "complete":
-            with h5py.File(t.path, "r", locking=False) as f:
-                return bool(f.attrs.get("plant") == "sim")
+            try:
+                with h5py.File(t.path, "r", locking=False) as f:
+                    return bool(_attr(f.attrs.get("plant", "")) == "sim")
+            except (OSError, KeyError, TypeError, ValueError, RuntimeError):
+                continue  # a damaged file: the tidy table has said so already
     return False
 
 

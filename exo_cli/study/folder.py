@@ -213,7 +213,34 @@ def open_study(root: str | Path, *, write_scans: bool = True) -> StudyState:
 
 
 def _attr(value: Any) -> Any:
-    return value.decode() if isinstance(value, bytes) else value
+    """A root attribute as text or a number; anything else (an array, a compound) as its repr,
+    so that a damaged file compares unequal instead of raising."""
+    import numpy as np
+
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, (str, int, float)):
+        return value
+    return repr(value)[:200]
+
+
+def _show(value: Any) -> str:
+    """An attribute value in a one-line refusal: repr, cut to 40 characters."""
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _run_number(value: Any) -> int | None:
+    """The ``run`` attribute as a run number, or None when it is not one."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int):
+        return value
+    if isinstance(value, str) and re.fullmatch(r"\d{1,9}", value.strip()):
+        return int(value)
+    return None
 
 
 def _runner_alive(root: Path) -> bool:
@@ -245,7 +272,16 @@ def scan_trials(root: Path, state: StudyState) -> list[TrialRecord]:
             raise ExoError(
                 f"{path}: not a trial file of this study (its name is not sub-..._run-N_exo.h5).", exit_code=2
             )
+        if not path.is_file():
+            raise ExoError(
+                f"{path}: not a file (a folder with a trial file's name); move it out of the study folder.", exit_code=2
+            )
+        from exo_cli.untrusted import h5_global_heap_problem
+
         try:
+            heap = h5_global_heap_problem(path)  # its text attributes would hang HDF5 in C code
+            if heap:
+                raise OSError(heap)
             with h5py.File(path, "r", locking=False) as f:
                 attrs = {
                     k: _attr(f.attrs[k])
@@ -253,22 +289,20 @@ def scan_trials(root: Path, state: StudyState) -> list[TrialRecord]:
                     if k in f.attrs
                 }
                 reason = str(_attr(f.attrs.get("abort_reason", "")))
-        except OSError:
-            # a file of this study's name that HDF5 cannot open: a writer killed before its first
-            # flush (the trial writer publishes only flushed files, so this is rare); kept, never
-            # touched, its run number taken, attributed to no row
+        except (OSError, KeyError, TypeError, ValueError, RuntimeError):
+            # a file of this study's name that HDF5 cannot open or whose root attributes it
+            # cannot read: a writer killed before its first flush (the trial writer publishes
+            # only flushed files, so this is rare) or a damaged file; kept, never touched, its
+            # run number taken, attributed to no row
             sub, ses = m["sub"], int(m["ses"])
-            why = "unreadable: not an HDF5 file that opens (its writer died)"
+            why = "unreadable: not an HDF5 file that opens (its writer died, or it is damaged)"
             out.append(
                 TrialRecord(path, "", sub, ses, m["acq"] or "mvc", int(m["run"]), CRASHED, why, sha256_file(path))
             )
             continue
         if attrs.get("study_uid") != state.uid:
-            which = (
-                f"another study ({attrs['study']!r}, id {str(attrs.get('study_uid', ''))[:8] or 'none'})"
-                if "study" in attrs
-                else "no study"
-            )
+            uid = _show(str(attrs.get("study_uid", ""))[:8])[1:-1] or "none"
+            which = f"another study ({_show(attrs['study'])}, id {uid})" if "study" in attrs else "no study"
             raise ExoError(
                 f"{path}: this trial file belongs to {which}, not to this one "
                 f"({state.loaded.study.name!r}, id {state.uid[:8]}); move it out of the study folder.",
@@ -280,12 +314,13 @@ def scan_trials(root: Path, state: StudyState) -> list[TrialRecord]:
             row is None
             or (row.subject, row.session, row.condition) != (sub, ses, acq)
             or attrs.get("condition") != acq
-            or int(attrs.get("run", -1)) != run
+            or _run_number(attrs.get("run")) != run
             or path.parent != session_dir(root, sub, ses)
         ):
             raise ExoError(
-                f"{path}: its attributes (row {attrs.get('study_row')}, condition {attrs.get('condition')}, run "
-                f"{attrs.get('run')}) do not match its name and place in this study's plan; move it out of the folder.",
+                f"{path}: its attributes (row {_show(attrs.get('study_row'))}, condition "
+                f"{_show(attrs.get('condition'))}, run {_show(attrs.get('run'))}) do not match its name and place "
+                "in this study's plan; move it out of the folder.",
                 exit_code=2,
             )
         status = str(attrs.get("status"))

@@ -75,6 +75,8 @@ def _pairs(means: pd.DataFrame, conditions: list[str]) -> list[dict[str, Any]]:
     import pingouin as pg
 
     wide = means.pivot(index="subject", columns="condition", values="value").dropna()
+    if wide.shape[0] < 2:
+        return []  # a paired test needs two subjects with every condition
     data = means[means["subject"].isin(wide.index)].copy()
     # the study's order of conditions (pingouin keeps a categorical's order in its pairs)
     data["condition"] = pd.Categorical(data["condition"], categories=conditions, ordered=True)
@@ -100,10 +102,10 @@ def _pairs(means: pd.DataFrame, conditions: list[str]) -> list[dict[str, Any]]:
                 "b": b,
                 "n": len(x),
                 "mean_diff": _f(np.mean(x - y)),
-                "t": _f(r["T"]),
-                "df": _f(r["dof"]),
-                "p_unc": _f(r["p_unc"]),
-                "p_holm": _f(r.get("p_corr", r["p_unc"])),
+                "t": _f(r.get("T")),
+                "df": _f(r.get("dof")),
+                "p_unc": _f(r.get("p_unc")),
+                "p_holm": _f(r.get("p_corr", r.get("p_unc"))),
                 "hedges_g_av": _f(g),
                 "g_ci95": [_f(ci[0]), _f(ci[1])],
             }
@@ -159,16 +161,30 @@ def _mixed(means: pd.DataFrame, conditions: list[str]) -> dict[str, Any]:
 
     data = means.copy()
     data["condition"] = pd.Categorical(data["condition"], categories=conditions)
+    test = "linear mixed model (statsmodels mixedlm: condition fixed, subject random intercept, REML)"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = smf.mixedlm("value ~ C(condition)", data, groups=data["subject"])
-        res = model.fit(reml=True)
-        wald = res.wald_test_terms(scalar=True)
-    table = wald.table if hasattr(wald, "table") else wald.summary_frame()
-    row = table.loc["C(condition)"]
+        try:
+            model = smf.mixedlm("value ~ C(condition)", data, groups=data["subject"])
+            res = model.fit(reml=True)
+            wald = res.wald_test_terms(scalar=True)
+            table = wald.table if hasattr(wald, "table") else wald.summary_frame()
+            row = table.loc["C(condition)"]
+        except (np.linalg.LinAlgError, ValueError, KeyError, ZeroDivisionError):
+            # too few subjects seen in more than one condition (a singular Hessian): not fitted
+            n = int(data["subject"].nunique())
+            return {
+                "test": test,
+                "wald_chi2": None,
+                "df": None,
+                "p": None,
+                "coefficients": {},
+                "reference": conditions[0],
+                "note": f"not computable on this table ({n} subjects, {len(data)} subject means)",
+            }
     coefs = {str(k): {"estimate": _f(v), "p": _f(res.pvalues[k])} for k, v in res.fe_params.items() if k != "Intercept"}
     return {
-        "test": "linear mixed model (statsmodels mixedlm: condition fixed, subject random intercept, REML)",
+        "test": test,
         "wald_chi2": _f(row["statistic"]),
         "df": _f(row["df_constraint"]) if "df_constraint" in row else None,
         "p": _f(row["pvalue"]),

@@ -36,15 +36,15 @@ def seeds(fuzz: ModuleType, tmp_path_factory: pytest.TempPathFactory) -> dict[st
     return seeds
 
 
-@pytest.mark.parametrize("reader", ["trial", "plant", "csv", "mat5", "mat73", "xdf"])
+@pytest.mark.parametrize("reader", ["trial", "plant", "csv", "mat5", "mat73", "xdf", "study"])
 def test_seed_reads_cleanly(fuzz: ModuleType, seeds: dict[str, dict[str, Path]], reader: str) -> None:
     assert fuzz.run_case(reader, seeds[reader]["file"], seeds[reader], 30.0) == ("ok", "")
 
 
 def test_fuzz_slice(fuzz: ModuleType, seeds: dict[str, dict[str, Path]], tmp_path: Path) -> None:
-    readers = ["trial", "plant", "csv", "mat5", "mat73", "xdf"]
+    readers = ["trial", "plant", "csv", "mat5", "mat73", "xdf", "study"]
     tally = fuzz.campaign(
-        seeds, readers, 90.0, tmp_path, tmp_path / "findings", None, 20.0, base_seed=2026, max_cases=30
+        seeds, readers, 90.0, tmp_path, tmp_path / "findings", None, 20.0, base_seed=2026, max_cases=26
     )
     assert all(tally.cases[r] > 0 for r in readers), tally.cases
     assert sum(tally.refused.values()) > 0  # the mutations do reach the readers' refusals
@@ -104,3 +104,41 @@ def test_cases_the_final_campaign_found(fuzz: ModuleType, seeds: dict[str, dict[
     fuzz._mutate_mat5(mat, ([("values", index, -1e300, 0.0, 0.1)], []), ctx)
     outcome, detail = fuzz.run_case("mat5", mat, ctx, 30.0)
     assert outcome == "refused" and "beyond 1e12" in detail, detail
+
+
+def test_study_cases_the_campaign_found(fuzz: ModuleType, seeds: dict[str, dict[str, Path]], tmp_path: Path) -> None:
+    """A study folder (exo study status and analyze): text or an array in a trial file's run or
+    study_uid attribute, a folder with a trial file's name (each one sentence naming the file);
+    a subject missing a condition, and every subject in one condition only (the mixed model's
+    Hessian is singular): analysed, the statistics not computed, never a traceback."""
+    import shutil
+
+    values = fuzz.ATTR_VALUES
+    refusals = [
+        ([("attr", 0, "run", values.index("aborted"))], "do not match its name"),
+        ([("attr", 1, "study_uid", next(i for i, v in enumerate(values) if hasattr(v, "shape")))], "belongs to"),
+        ([("file", 0, "dir")], "not a file"),
+    ]
+    for ops, expect in refusals:
+        case = tmp_path / "case"
+        shutil.rmtree(case, ignore_errors=True)
+        shutil.copytree(seeds["study"]["file"], case)
+        fuzz.apply_study(case, ops)
+        outcome, detail = fuzz.run_case("study", case, seeds["study"], 60.0)
+        assert outcome == "refused" and expect in detail and "\n" not in detail, (ops, outcome, detail)
+    from exo_cli.study.analysis import analyze_study
+
+    trials = [p.name for p in fuzz._study_trials(seeds["study"]["file"])]
+    assert trials[0].startswith("sub-P01") and "acq-off" in trials[0] and "acq-on" in trials[3], trials
+    for drop, method in (([0], "mixed model"), ([0, 3], "mixed model")):  # P01 off; then P02 on too
+        case = tmp_path / f"missing{len(drop)}"
+        shutil.copytree(seeds["study"]["file"], case)
+        for k in sorted(drop, reverse=True):
+            fuzz.apply_study(case, [("file", k, "delete")])
+        outcome, detail = fuzz.run_case("study", case, seeds["study"], 60.0)
+        assert outcome == "ok", (drop, outcome, detail)
+        an = analyze_study(case, tmp_path / f"res{len(drop)}", figures=False)
+        rmse = next(r for r in an.doc["outcomes"] if r["outcome"] == "tracking.rmse_n")
+        assert rmse["method"].startswith(method) and rmse["pairwise"] == [], rmse
+        if len(drop) == 2:
+            assert rmse["mixed_model"]["p"] is None and "not computable" in rmse["mixed_model"]["note"]
