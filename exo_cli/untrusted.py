@@ -171,6 +171,35 @@ def check_h5_dataset(
         raise error(f"{path}: dataset '{name}' {why}; not read.")
 
 
+#: rows of a dataset read at a time when it is streamed (hashing, copying): about this many bytes
+BLOCK_BYTES = 8 << 20
+
+
+def h5_blocks(ds: Any, block_bytes: int = BLOCK_BYTES) -> Any:
+    """Yield dataset ``ds`` (already checked with :func:`check_h5_dataset`) in blocks of rows
+    along its first axis, each about ``block_bytes``: a reader that only needs to stream a
+    dataset (a digest) never holds the whole of it. A scalar or empty dataset: one block."""
+    shape = tuple(int(n) for n in ds.shape or ())
+    if not shape or shape[0] == 0:
+        yield ds[()]
+        return
+    row = max(1, math.prod(shape[1:]) * int(ds.dtype.itemsize))
+    step = max(1, block_bytes // row)
+    for lo in range(0, shape[0], step):
+        yield ds[lo : lo + step]
+
+
+def check_h5_attribute(obj: Any, key: str, path: str | Path, fsize: int, error: type[ExoError]) -> None:
+    """Refuse an attribute that declares more bytes than the file holds (HDF5 stores an
+    attribute whole, uncompressed, in the file)."""
+    aid = obj.attrs.get_id(key)
+    shape = tuple(int(n) for n in aid.shape or ())
+    nbytes = math.prod(shape) * int(aid.dtype.itemsize)
+    if nbytes > max(SMALL_BYTES, fsize):
+        where = f"{obj.name}@{key}" if obj.name != "/" else f"@{key}"
+        raise error(f"{path}: attribute '{where}' declares {_gb(nbytes)} in a file of {_gb(fsize)}; not read.")
+
+
 def check_text_file(path: str | Path, limit: int, what: str, error: type[ExoError]) -> None:
     """Refuse a text file (CSV, TOML) larger than the format's stated ``limit``."""
     size = file_size(path)

@@ -330,16 +330,26 @@ def _plan(
 
 def digest(path: Path) -> dict[str, str]:
     """A hash of every dataset and attribute of an HDF5 file (values, dtype, shape), by path
-    (``name@attribute`` for an attribute)."""
+    (``name@attribute`` for an attribute). Bounded like every reader (issue #26): each dataset
+    is checked against what the file can hold and hashed in blocks of rows, never read whole;
+    an attribute larger than the file, or a global heap that would hang HDF5, is refused."""
+    from exo_cli.untrusted import check_h5_attribute, check_h5_dataset, file_size, h5_blocks, h5_global_heap_problem
+
+    fsize = file_size(path)
+    heap = h5_global_heap_problem(path)
+    if heap:
+        raise TrialFileError(f"{path}: {heap}; not read.")
     out: dict[str, str] = {}
 
     def attrs(name: str, obj: Any) -> None:
         for key in obj.attrs:
-            out[f"{name}@{key}"] = _hash(obj.attrs[key], obj.attrs.get_id(key).dtype)
+            check_h5_attribute(obj, key, path, fsize, TrialFileError)
+            out[f"{name}@{key}"] = _hash([obj.attrs[key]], obj.attrs.get_id(key).dtype, np.shape(obj.attrs[key]))
 
     def visit(name: str, obj: Any) -> None:
         if isinstance(obj, h5py.Dataset):
-            out[name] = _hash(obj[()], obj.dtype)
+            check_h5_dataset(obj, path, name, fsize=fsize)
+            out[name] = _hash(h5_blocks(obj), obj.dtype, obj.shape)
         attrs(name, obj)
 
     with h5py.File(path, "r") as f:
@@ -361,11 +371,13 @@ def changed_objects(before: Path, after: Path, added: Sequence[str]) -> list[str
     return sorted(k for k in set(a) | set(b) if not ours(k) and a.get(k) != b.get(k))
 
 
-def _hash(value: Any, dtype: Any) -> str:
+def _hash(blocks: Any, dtype: Any, shape: Any) -> str:
+    """sha256 of a value's dtype, shape and contents, fed block by block."""
     h = hashlib.sha256(str(dtype).encode())
-    arr = np.asarray(value)
-    h.update(str(arr.shape).encode())
-    h.update(repr(arr.tolist()).encode() if arr.dtype.hasobject else arr.tobytes())
+    h.update(str(tuple(shape or ())).encode())
+    for value in blocks:
+        arr = np.asarray(value)
+        h.update(repr(arr.tolist()).encode() if arr.dtype.hasobject else np.ascontiguousarray(arr).tobytes())
     return h.hexdigest()
 
 
