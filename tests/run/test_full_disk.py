@@ -6,6 +6,7 @@ cycles. A trial that cannot fit is refused before anything is written (exit 2)."
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import re
 import shutil
@@ -64,8 +65,15 @@ def test_a_disk_that_fills_during_a_trial(protocol_path: Path, tmp_path: Path) -
         assert trial is not None, proc.communicate()[1]
         # another program takes the disk: leave the trial a few hundred kB
         free = shutil.disk_usage(disk).free
-        with open(disk / "filler", "wb") as fill:
-            fill.write(bytes(max(0, free - 300_000)))
+        with open(disk / "filler", "wb", buffering=0) as fill:
+            want = max(0, free - 300_000)
+            try:
+                short = fill.write(bytes(want)) < want
+            except OSError as err:
+                assert err.errno == errno.ENOSPC
+                short = True
+            if short:  # the trial took more than 300 kB meanwhile (a busy machine): give them back
+                fill.truncate(max(0, os.fstat(fill.fileno()).st_size - 300_000))
         # the rows of every flush a reader sees while the writer goes on into the full disk: the
         # last good flush holds at least the last of them
         seen = 0
