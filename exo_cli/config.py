@@ -165,6 +165,9 @@ def read_toml(path: str | Path, what: str) -> tuple[dict[str, Any], str]:
         raise ConfigError(f"{path}: no such {what} file.")
     if path.is_dir():
         raise ConfigError(f"{path}: is a folder, not a {what} file.")
+    from exo_cli.untrusted import MAX_TOML_BYTES, check_text_file
+
+    check_text_file(path, MAX_TOML_BYTES, f"{what} file", ConfigError)
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError:
@@ -175,6 +178,8 @@ def read_toml(path: str | Path, what: str) -> tuple[dict[str, Any], str]:
         return tomllib.loads(text), text
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML ({err}).") from None
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise ConfigError(f"{path}: nested too deeply to be a {what} file.") from None
 
 
 def to_dict(obj: Any) -> Any:

@@ -9,6 +9,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from exo_cli.errors import ExoError
+
 if TYPE_CHECKING:
     from exo_cli.study.analysis import Analysis
     from exo_cli.study.folder import StudyState
@@ -64,17 +66,20 @@ def envelope_figure(state: StudyState, path: Path) -> bool:
     for t in complete:
         if t.condition == "mvc":
             continue
-        rec = load_recording(t.path)
-        if rec is None:
-            continue
-        labels = rec.labels
         mvc = [m.path for m in complete if m.condition == "mvc" and m.subject == t.subject and m.session == t.session]
-        env = rec.env
-        if mvc:
-            ref = mvc_reference(mvc, t.subject, labels)
-            env = 100.0 * env / np.array([ref.reference_v[x] for x in labels])
-        else:
-            env, unit = env * 1e6, "uV"
+        try:
+            rec = load_recording(t.path)
+            if rec is None:
+                continue
+            env = rec.env
+            if mvc:
+                ref = mvc_reference(mvc, t.subject, rec.labels)
+                env = 100.0 * env / np.array([ref.reference_v[x] for x in rec.labels])
+            else:
+                env, unit = env * 1e6, "uV"
+        except ExoError:
+            continue  # a damaged file: left out of the tidy table too, and named in its notes
+        labels = rec.labels
         for k in np.unique(rec.cycle[rec.cycle >= 0]):
             seg = env[rec.cycle == k]
             if seg.shape[0] < 10:

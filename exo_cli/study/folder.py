@@ -221,7 +221,13 @@ def _attr(value: Any) -> Any:
         return value.decode("utf-8", "replace")
     if isinstance(value, np.generic):
         value = value.item()
-    if isinstance(value, (str, int, float)):
+    if isinstance(value, str):
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:  # undecodable bytes h5py kept as surrogates: never written back as they are
+            return value.encode("utf-8", "replace").decode("utf-8")
+        return value
+    if isinstance(value, (int, float)):
         return value
     return repr(value)[:200]
 

@@ -3,6 +3,7 @@ reason, crashed, pending, skipped, withdrawn) and the time the rest of the plan 
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,7 @@ def status_doc(root: str | Path) -> dict[str, Any]:
     durations: dict[str, float] = {}
     left_s = 0.0
     counts: dict[str, int] = {}
+    unknown: set[str] = set()  # conditions whose protocol does not resolve: no duration
     decisions = {(d.row_id, d.action): d.reason for d in state.decisions}
     withdrawn = {d.subject: d.reason for d in state.decisions if d.action == "withdraw"}
     for row in state.plan.rows:
@@ -48,6 +50,8 @@ def status_doc(root: str | Path) -> dict[str, Any]:
             reason = last.reason if last.status == "aborted" else "the writer died; the file is kept as it is"
         if st == "pending":
             left_s += row.rest_s + _trial_s(state, row, durations)
+            if math.isnan(durations.get(row.condition, 0.0)):
+                unknown.add(row.condition)
         counts[st] = counts.get(st, 0) + 1
         rows_out.append(
             {
@@ -69,9 +73,13 @@ def status_doc(root: str | Path) -> dict[str, Any]:
         "folder": str(state.root),
         "counts": counts,
         "planned": len(state.plan.rows),
-        "time_left_s": left_s,
+        "time_left_s": None if unknown else left_s,
         "rows": rows_out,
-        "notes": state.plan.notes,
+        "notes": state.plan.notes
+        + [
+            f"condition {c}: its protocol does not resolve (exo study plan says why): its trials' duration is unknown"
+            for c in sorted(unknown)
+        ],
     }
 
 
@@ -95,6 +103,10 @@ def status_text(doc: dict[str, Any]) -> str:
             lines.append(f"  ses-{r['session']} #{r['index'] + 1} {r['condition']:<10} {r['shown']}{extra}{kept}")
     c = doc["counts"]
     summary = ", ".join(f"{c[k]} {k}" for k in ("done", "pending", "skipped", "withdrawn") if k in c)
-    lines.append(f"{summary}; time left about {doc['time_left_s'] / 60:.1f} min (trials and rests)")
+    left = doc["time_left_s"]
+    lines.append(
+        f"{summary}; "
+        + (f"time left about {left / 60:.1f} min (trials and rests)" if left is not None else "time left unknown")
+    )
     lines += [f"note: {n}" for n in doc["notes"]]
     return "\n".join(lines)

@@ -118,6 +118,7 @@ def test_study_cases_the_campaign_found(fuzz: ModuleType, seeds: dict[str, dict[
         ([("attr", 0, "run", values.index("aborted"))], "do not match its name"),
         ([("attr", 1, "study_uid", next(i for i, v in enumerate(values) if hasattr(v, "shape")))], "belongs to"),
         ([("file", 0, "dir")], "not a file"),
+        ([("text", "protocols/stoop-8s.toml", [("nest", 1207)])], "nested too deeply to be a protocol file"),
     ]
     for ops, expect in refusals:
         case = tmp_path / "case"
@@ -126,6 +127,23 @@ def test_study_cases_the_campaign_found(fuzz: ModuleType, seeds: dict[str, dict[
         fuzz.apply_study(case, ops)
         outcome, detail = fuzz.run_case("study", case, seeds["study"], 60.0)
         assert outcome == "refused" and expect in detail and "\n" not in detail, (ops, outcome, detail)
+    # read on: undecodable bytes in a status, a trial the tidy table and the figures leave out
+    # (text in its rate), a condition whose protocol no longer resolves (status: time left unknown)
+    readable = [
+        [("attr", 3, "status", values.index(b"\xff\xfe"))],
+        [("trial", 0, ([("attr", "rate_hz", values.index(""))], []))],
+        [("text", "protocols/stoop-8s.toml", [("delete_line", 0.6047091204127389)]), ("file", 0, "delete")],
+    ]
+    for ops in readable:
+        case = tmp_path / "case"
+        shutil.rmtree(case, ignore_errors=True)
+        shutil.copytree(seeds["study"]["file"], case)
+        fuzz.apply_study(case, ops)
+        assert fuzz.run_case("study", case, seeds["study"], 60.0) == ("ok", ""), ops
+    from exo_cli.study.status import status_doc
+
+    doc = status_doc(case)  # the last: P01's "off" trial pending, its protocol broken
+    assert doc["time_left_s"] is None and any("does not resolve" in n for n in doc["notes"]), doc["notes"]
     from exo_cli.study.analysis import analyze_study
 
     trials = [p.name for p in fuzz._study_trials(seeds["study"]["file"])]
