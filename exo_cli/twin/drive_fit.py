@@ -7,8 +7,11 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
+from exo_cli.plant.base import C_CURRENT_REF, C_MODE, C_VELOCITY_REF, S_MOTOR_CURRENT, S_MOTOR_VELOCITY
+from exo_cli.plant.sim import kernel as PK
 from exo_cli.plant.sim.params import SimParams
 from exo_cli.twin.assembly import params_of
 from exo_cli.twin.intervals import HELD, _cluster_robust, _t95
@@ -26,15 +29,7 @@ def drive_replay(rec: Recording, params: Sequence[SimParams], n_ticks: int) -> n
     drawn current noise would pull the fit towards the delay whose interpolation smooths it
     most). The controller is left out, so their fast part is the drive's response to the
     recorded reference, sample for sample, and not the loop's noise."""
-    from exo_cli.plant.base import (
-        C_CURRENT_REF,
-        C_MODE,
-        C_VELOCITY_REF,
-        S_MOTOR_CURRENT,
-        S_MOTOR_VELOCITY,
-        new_commands,
-        new_sensors,
-    )
+    from exo_cli.plant.base import new_commands, new_sensors
     from exo_cli.plant.sim.plant import SimElement, SimPlant
     from exo_cli.twin.replay import motion_table
 
@@ -52,6 +47,10 @@ def drive_replay(rec: Recording, params: Sequence[SimParams], n_ticks: int) -> n
     cref = np.asarray(s["current_ref"], dtype=np.float64)
     sensors, commands = new_sensors(len(params)), new_commands(len(params))
     out = np.zeros((len(params), 2, n))
+    arrays = plant.kernel_arrays()
+    if arrays is not None:  # every tick in one compiled call: the same kernel calls, in the same order
+        _playback(arrays, mode, vref, cref, sensors, commands, out)
+        return out
     for k in range(n):
         plant.read(sensors)
         out[:, 0, k] = sensors[:, S_MOTOR_VELOCITY]
@@ -62,6 +61,31 @@ def drive_replay(rec: Recording, params: Sequence[SimParams], n_ticks: int) -> n
         plant.command(commands)
         plant.advance()
     return out
+
+
+@nb.njit(cache=True)
+def _playback(
+    plant: tuple[np.ndarray, ...],
+    mode: np.ndarray,
+    vref: np.ndarray,
+    cref: np.ndarray,
+    sensors: np.ndarray,
+    commands: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """:func:`drive_replay`'s ticks in one compiled call (``SimPlant.kernel_arrays``): read, keep
+    the motor velocity and current, command, advance, exactly as the plant's methods do them
+    tick by tick (a Python loop of three calls per tick cost two thirds of identify's drive fit)."""
+    p, x, queue, starts, peaks, bends, keys, hist, rec = plant
+    for k in range(out.shape[2]):
+        PK.read_sensors(p, x, starts, peaks, keys, hist, sensors, rec)
+        out[:, 0, k] = sensors[:, S_MOTOR_VELOCITY]
+        out[:, 1, k] = sensors[:, S_MOTOR_CURRENT]
+        commands[:, C_MODE] = mode[k]
+        commands[:, C_VELOCITY_REF] = vref[k]
+        commands[:, C_CURRENT_REF] = cref[k]
+        PK.push_command(x, queue, commands)
+        PK.advance(p, x, queue, starts, peaks, bends, keys, hist, rec)
 
 
 #: held around the drive's fit: how far each, at the ends of its range, moves the drive's

@@ -116,3 +116,27 @@ def test_each_side_of_the_round_trip_stays_within_plant_md_range() -> None:
     assert share_bounds(0.0039) == pytest.approx((1.9 / 3.9, 2.0 / 3.9))
     assert share_bounds(0.005) == (0.2, 0.8)
     assert share_bounds(0.0015) == (0.2, 0.8)
+
+
+def test_the_compiled_drive_replay_is_the_tick_by_tick_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``drive_replay`` runs its ticks in one compiled call (``drive_fit._playback``) where the
+    plant hands out its kernel arrays: the same kernel calls in the same order as the plant's
+    methods tick by tick, so the motor velocity and current are the same to the last bit."""
+    import numpy as np
+
+    from exo_cli.plant.sim.plant import SimPlant
+    from exo_cli.twin.drive_fit import drive_replay
+    from exo_cli.twin.intervals import NOMINAL
+    from exo_cli.twin.replay import params_from_flat
+
+    proto = load_protocol(PROTOCOL, {"timing.cycles": 1})
+    path = run_session(proto, [proto.subjects[0]], SessionOptions(out=tmp_path, seed=3)).outcomes[0].path
+    strip(path)
+    rec = load_recording(path)
+    other = params_from_flat({"drive.velocity_bandwidth_hz": 80.0, "drive.can_delay_s": 0.0018})
+    compiled = drive_replay(rec, [NOMINAL, other], 3000)
+    monkeypatch.setattr(SimPlant, "kernel_arrays", lambda self: None)  # every tick through the methods
+    per_tick = drive_replay(rec, [NOMINAL, other], 3000)
+    assert compiled.shape == (2, 2, 3000)
+    assert np.array_equal(compiled, per_tick)
+    assert not np.array_equal(compiled[0], compiled[1])  # the two plants differ: the test can fail
