@@ -212,7 +212,9 @@ class ControlLoop:
         # a writer that counts the ticks between two looks at its error (the rig's writer process)
         check_every = int(getattr(writer, "check_every_ticks", 0) or n_ticks + 1)
         ticks_run = getattr(writer, "ticks_run", None)
-        gc.collect()
+        if realtime or getattr(clock, "wall_time", False):
+            gc.collect()  # a clean heap before a paced loop (design/engineering-notes.md); an unpaced
+            # one only needs the collector off (a full collection with numba loaded: 40-70 ms)
         gc.freeze()
         gc.disable()
         wall0 = time.perf_counter()
