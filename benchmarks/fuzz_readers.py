@@ -909,6 +909,19 @@ class Tally:
     ok: Counter[str] = field(default_factory=Counter)
     refused: Counter[str] = field(default_factory=Counter)
     findings: list[Finding] = field(default_factory=list)
+    #: the campaign process's own resident memory (kB): at the start, and its growth per reader's rounds
+    rss_start_kb: int = 0
+    rss_growth_kb: Counter[str] = field(default_factory=Counter)
+    rss_end_kb: int = 0
+
+
+def rss_kb() -> int:
+    """This process's resident memory now (kB), from /proc/self/statm (0 where there is none)."""
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") // 1024
+    except (OSError, ValueError, IndexError):
+        return 0
 
 
 def run_case(reader: str, path: Path, ctx: dict[str, Any], timeout_s: float) -> tuple[str, str]:
@@ -1016,7 +1029,7 @@ def campaign(
     is up; with ``max_cases`` one round of about that many cases in the same proportions."""
     import pandas as pd
 
-    tally = Tally()
+    tally = Tally(rss_start_kb=rss_kb())
     ctxs: dict[str, dict[str, Any]] = {r: dict(seeds[r]) for r in readers}
     for r in ("mat5", "mat73"):
         if r in ctxs:
@@ -1093,8 +1106,11 @@ def campaign(
             spec = READER_TABLE[reader]
             ctx = ctxs[reader]
 
+            before = rss_kb()
             run_round(reader, spec, ctx, base_seed * 100_003 + round_no * 17 + READERS.index(reader), max_cases)
+            tally.rss_growth_kb[reader] += rss_kb() - before
         round_no += 1
+    tally.rss_end_kb = rss_kb()
     return tally
 
 
@@ -1172,6 +1188,11 @@ def main(argv: list[str] | None = None) -> int:
     by = Counter(f.reader for f in tally.findings)
     for r in readers:
         print(f"{r:8} {tally.cases[r]:7d} {tally.ok[r]:7d} {tally.refused[r]:8d} {by[r]:9d}")
+    print(
+        f"campaign process RSS: {tally.rss_start_kb / 1024:.0f} MiB at the start, {tally.rss_end_kb / 1024:.0f} MiB "
+        "at the end; growth over each reader's rounds (MiB): "
+        + ", ".join(f"{r} {tally.rss_growth_kb[r] / 1024:+.0f}" for r in readers)
+    )
     kinds = Counter(f.kind for f in tally.findings)
     print("findings: " + (", ".join(f"{k} {v}" for k, v in sorted(kinds.items())) or "none"))
     seen: set[tuple[str, str]] = set()
