@@ -242,8 +242,11 @@ def refine_drive(
     share = float(shares[int(np.argmin(np.abs(shares - around.get("command_share", 0.5))))])
     grid_res: list[np.ndarray] = []
     for _ in range(rounds):
+        # the residual at x alone, its two perturbed points when the Jacobian is asked for there
+        # (least squares asks at an accepted step only: run with x, they were lost at every
+        # rejected one, 20 of identify's 48 drive evaluations)
         r = least_squares(
-            lambda x_, sh=share: run(points(x_), sh)[0][:n_vel],
+            lambda x_, sh=share: run([x_], sh)[0][:n_vel],
             x,
             jac=lambda x_, sh=share: jac_at(x_, sh),
             bounds=(lo, hi),

@@ -194,14 +194,13 @@ def refine(
                 cache[x.tobytes()] = np.concatenate([pf[j] for pf in per_file])
         return [cache[x.tobytes()] for x in xs]
 
-    def jac_points(x: np.ndarray) -> list[np.ndarray]:
-        return [x] + [x + step * np.eye(len(x))[i] for i in range(len(x))]
-
     def columns(x: np.ndarray) -> np.ndarray:
         return difference_columns(run, x, step, lambda p: p.tobytes() in stopped)
 
     def fun(x: np.ndarray) -> np.ndarray:
-        return run(jac_points(x))[0]  # the perturbed points come with it, in the same batch
+        # x alone: the perturbed points are run when the Jacobian is asked for there (least
+        # squares asks at accepted steps only; a batch costs its plants, however they are grouped)
+        return run([x])[0]
 
     def jac(x: np.ndarray) -> np.ndarray:
         return columns(x)
