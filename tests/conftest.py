@@ -41,10 +41,30 @@ def sim_session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, list[Path
 _REALTIME_MODULES = ("tests/stream/test_record.py",)
 
 
+# Folders and modules whose tests are each many seconds (measured with --durations): sent first.
+_LONG_FIRST = (
+    "tests/twin/",
+    "tests/study/",
+    "tests/docs/",
+    "tests/sweep/",
+    "tests/control/test_plant_tuning.py",
+    "tests/cli/test_tune_cmd.py",
+    "tests/run/test_full_disk.py",
+)
+
+
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "realtime: a real-time loop against an emulator (run serially: pytest -m realtime)"
     )
+
+
+def _uses_module_fixture(item: pytest.Item) -> bool:
+    """Whether the test uses a module- or class-scoped fixture (directly or through another)."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    return any(defs and defs[-1].scope in ("module", "class") for defs in info.name2fixturedefs.values())
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -53,3 +73,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         rig_slow = "/tests/rig/" in path and item.get_closest_marker("slow") is not None
         if rig_slow or path.endswith(_REALTIME_MODULES):
             item.add_marker(pytest.mark.realtime)
+        # Under pytest-xdist a worker runs the tests it is sent in the order sent, and pytest tears a
+        # module's fixtures down whenever the next test is from another module: a module fixture (a
+        # simulated trial, a sweep table) was built again for nearly every test of its module, on
+        # both workers. The tests of a module that shares one run on one worker, one after another
+        # (--dist loadgroup), so it is built once.
+        if item.get_closest_marker("xdist_group") is None and _uses_module_fixture(item):
+            item.add_marker(pytest.mark.xdist_group(f"module:{item.nodeid.split('::')[0]}"))
+    if hasattr(config, "workerinput"):
+        # pytest-xdist hands tests out in this order (module groups first, the largest first): the
+        # folders whose tests each run whole trials, identifications or sweeps go first, so the
+        # last minute is not one worker finishing a long test while the other waits. The same
+        # stable sort on every worker keeps their collections equal, as xdist requires.
+        items.sort(key=lambda it: not it.nodeid.startswith(_LONG_FIRST))
