@@ -189,7 +189,12 @@ def load_cell_noise(rec: Recording, cycles: Sequence[int]) -> tuple[float, float
         if pw is None:
             return nan6
         pw = pw / n_w
-        k_w = n_w / 128.0  # Welch segments averaged (256 long, half overlapping)
+        # the independent periodogram ordinates each Welch bin stands for: n_w / 256 (the band's
+        # bins then carry as many as the raw periodogram of the same samples has). Half-overlapping
+        # segments, n_w / 128 of them, count every sample twice: the in-trial band outweighed the
+        # tare twice over, and the intervals were too narrow (a 50 Hz, 0.1 N load cell's 95 %
+        # interval held it in 79 % of 200 simulated draws, 88 % now; its estimate's SD 10 -> 8 Hz)
+        k_w = n_w / 256.0
         band = (fr >= _NOISE_BAND[0]) & (fr <= _NOISE_BAND[1])
         w_t, p_t = 2.0 * math.pi * fr[band], pw[band]
     if path.interpolation_b is None:

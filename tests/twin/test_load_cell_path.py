@@ -119,3 +119,36 @@ def test_assuming_no_interpolation_on_such_a_file_was_the_defect(monkeypatch: An
 
 def test_a_real_links_force_stays_on_the_dbc_step() -> None:
     assert identify.on_step_grid(_rig_recording(jitter=True), [0, 1], 0.01) == 1.0
+
+
+def _simulated_path(seed: int, noise_n: float, lowpass_hz: float, sensor_delay_s: float) -> Recording:
+    """The simulated plant's load-cell path alone (``plant.sim.kernel``): white noise through the
+    first-order low-pass, the 16-bit ADC's step (full scale 890 N), the return transport's
+    interpolation of two ticks; a 500-tick tare and seven 8 s cycles, no motion."""
+    rng = np.random.default_rng(seed)
+    n = TARE + 7 * CYCLE
+    alpha = 1.0 - math.exp(-2.0 * math.pi * lowpass_hz / RATE_HZ)
+    lsb = 2.0 * 890.0 / 2.0**16
+    x = np.round(lfilter([alpha], [1.0, alpha - 1.0], rng.normal(0.0, noise_n, n)) / lsb) * lsb
+    frac = sensor_delay_s * RATE_HZ % 1.0
+    y = x.copy()
+    y[1:] = (1.0 - frac) * x[1:] + frac * x[:-1]
+    cycle = np.full(n, -1, dtype=np.int32)
+    cycle[TARE:] = np.repeat(np.arange(7), CYCLE)
+    rec: Any = SimpleNamespace(signals={"force": y, "cycle": cycle}, rate_hz=RATE_HZ, tare_ticks=TARE, attrs={})
+    return cast(Recording, rec)
+
+
+def test_the_filters_interval_holds_it_on_most_draws() -> None:
+    """The 95 % intervals of the filter and the noise hold the truth on at least 85 % of 60 draws
+    of a quiet, fast load cell (0.1 N, 50 Hz: the corner shows only in the tare's 490 samples).
+    While the in-trial Welch bins were each weighted as n / 128 ordinates (half-overlapping
+    segments: every sample counted twice) the filter's held it on 48 of these 60 and the noise's
+    on 49; 52 and 53 now."""
+    cover = np.zeros(2)
+    for seed in range(60):
+        _, hz_lo, hz_hi, _, n_lo, n_hi = identify.load_cell_noise(
+            _simulated_path(seed, 0.1, 50.0, 0.0012), list(range(7))
+        )
+        cover += (hz_lo <= 50.0 <= hz_hi, n_lo <= 0.1 <= n_hi)
+    assert np.all(cover >= 0.85 * 60), cover

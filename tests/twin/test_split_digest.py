@@ -22,8 +22,10 @@ from exo_cli.protocol import load_protocol
 from exo_cli.run.session import SessionOptions, run_session
 
 ROOT = Path(__file__).resolve().parents[2]
-#: taken at 55277d8 with the same trial (S1, 4 cycles, seed 2) and ``exo identify --refine 0``
-PLANT_FILE_DIGEST = "8a68054c7555e77c3eb1d17bc68549aa00f6198c966095422def9f3c719c0978"
+#: taken at 55277d8 with the same trial (S1, 4 cycles, seed 2) and ``exo identify --refine 0``;
+#: retaken when the load-cell fit's in-trial Welch bins were weighted as n / 256 ordinates, not
+#: n / 128 (issue 25: half-overlapping segments counted every sample twice)
+PLANT_FILE_DIGEST = "dba30345222755d383a27c513b0331a54559130f7af9e86dbd5e699d7ef52810"
 ANALYSIS_DIGEST = "41522da837f5a1df5abc2675ad7631c48bb1dc78eed81954309eab770030df69"
 PRINT = bool(os.environ.get("EXO_PRINT_DIGESTS"))
 
