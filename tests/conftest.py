@@ -59,6 +59,26 @@ def pytest_configure(config: pytest.Config) -> None:
     )
 
 
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Under pytest-xdist, before the workers start: one short simulated trial, analysed, so numba
+    compiles the simulation's and the analysis's kernels once into its on-disk cache (about 20 s
+    of CPU from a clean clone). Otherwise both workers, and every ``exo`` process the tests start
+    meanwhile, compile them at the same time; with a warm cache this costs a second or two."""
+    config = session.config
+    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
+        return
+    import tempfile
+
+    from exo_cli.analysis import analyze_files
+    from exo_cli.protocol import load_protocol
+    from exo_cli.run.session import SessionOptions, run_session
+
+    proto = load_protocol(PROTOCOL)
+    with tempfile.TemporaryDirectory() as out:
+        res = run_session(proto, proto.subjects[:1], SessionOptions(cycles=1, out=Path(out), seed=0))
+        analyze_files([o.path for o in res.outcomes])
+
+
 def _uses_module_fixture(item: pytest.Item) -> bool:
     """Whether the test uses a module- or class-scoped fixture (directly or through another)."""
     info = getattr(item, "_fixtureinfo", None)
