@@ -33,6 +33,37 @@ def test_the_dbc_encodes_the_documented_layout() -> None:
     assert est == (1.5, -0.25)
 
 
+def _per_axis_dbc(path: Path, axes: int) -> Path:
+    """The shipped DBC rewritten as DBC files for several axes name it: ``AxisN_<message>``, with
+    node N's identifiers (N << 5 | command)."""
+    import re
+
+    text = odrive.dbc_path().read_text()
+    head, body = text.split("BO_ ", 1)
+    blocks = ["BO_ " + b for b in ("BO_ " + body).split("BO_ ")[1:]]
+    out = [head]
+    for n in range(axes):
+        for b in blocks:
+            out.append(
+                re.sub(r"^BO_ (\d+) (\w+):", lambda m, n=n: f"BO_ {n << 5 | int(m.group(1))} Axis{n}_{m.group(2)}:", b)
+            )
+    path.write_text("".join(out))
+    return path
+
+
+def test_a_dbc_that_names_each_axis_gives_the_same_frames(tmp_path: Path) -> None:
+    shipped = odrive.load_messages()
+    per_axis = odrive.load_messages(_per_axis_dbc(tmp_path / "axes.dbc", 2))
+    assert per_axis.keys() == shipped.keys()
+    for name, m in shipped.items():
+        other = per_axis[name]
+        assert other.name == f"Axis0_{name}" and other.frame_id & odrive.COMMAND_MASK == m.frame_id
+        assert [(s.name, s.start, s.length) for s in other.signals] == [(s.name, s.start, s.length) for s in m.signals]
+    assert codec_for(per_axis["Set_Input_Vel"]).encode(-2.5, 0.25) == codec_for(shipped["Set_Input_Vel"]).encode(
+        -2.5, 0.25
+    )
+
+
 def test_axis_errors_are_decoded() -> None:
     assert odrive.describe_axis_error(0x01001000) == (
         "ODrive axis error 0x01001000 (CURRENT_LIMIT_VIOLATION, WATCHDOG_TIMER_EXPIRED)"

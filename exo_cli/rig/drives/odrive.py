@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 import time
 from importlib import resources
 from pathlib import Path
@@ -70,6 +71,10 @@ AXIS_ERRORS = {
 AXIS_STATES = {0: "UNDEFINED", 1: "IDLE", 2: "STARTUP_SEQUENCE", 8: "CLOSED_LOOP_CONTROL"}
 
 
+#: the command's bits of a CAN Simple identifier (node_id << 5 | command)
+COMMAND_MASK = 0x1F
+
+
 def dbc_path() -> Path:
     return Path(str(resources.files("exo_cli.rig").joinpath(DBC_NAME)))
 
@@ -83,13 +88,29 @@ def describe_axis_error(bits: int) -> str:
     return f"ODrive axis error 0x{bits:08X} ({', '.join(names) or 'none'})"
 
 
+#: a message name's axis prefix in DBC files that describe several axes (``Axis0_Heartbeat``)
+_AXIS_PREFIX = re.compile(r"^Axis(\d+)_")
+
+
 def load_messages(path: str | Path | None = None) -> dict[str, Any]:
-    """The DBC's messages by name (cantools), the shipped file unless ``path``."""
+    """The DBC's messages by their CAN Simple name (cantools), the shipped file unless ``path``.
+
+    A DBC that names its messages per axis (``Axis0_Heartbeat``, ``Axis1_Heartbeat``, ... with
+    the node's identifiers, as DBC files made from ODrive's message set for several axes do) gives
+    each command once: the axis prefix dropped, the lowest axis kept. Identifiers are used as
+    ``node_id << 5 | (frame_id & 0x1F)``: the command from the file, the node from the rig file."""
     import cantools
 
     p = Path(path) if path else dbc_path()
     db: Any = cantools.database.load_file(str(p), database_format="dbc", strict=True)
-    return {m.name: m for m in db.messages}
+    out: dict[str, Any] = {}
+    axis: dict[str, int] = {}
+    for m in db.messages:
+        match = _AXIS_PREFIX.match(m.name)
+        name, n = (m.name[match.end() :], int(match.group(1))) if match else (m.name, -1)
+        if name not in out or n < axis[name]:
+            out[name], axis[name] = m, n
+    return out
 
 
 class OdriveLink(PolledLink):
@@ -125,7 +146,7 @@ class OdriveLink(PolledLink):
         except Exception as err:
             raise ConfigError(f"{self.source}: cannot read the ODrive DBC {self.dbc} ({err}).") from None
         base = cfg.node_id << 5
-        self.ids = {name: base | c.frame_id for name, c in self.codecs.items()}
+        self.ids = {name: base | (c.frame_id & COMMAND_MASK) for name, c in self.codecs.items()}
         self._by_id = {v: k for k, v in self.ids.items()}
         lc = rig.config.load_cell
         self.force_from_drive = False

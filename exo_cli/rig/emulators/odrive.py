@@ -27,7 +27,7 @@ from typing import Any
 
 from exo_cli.plant.base import FLAG_FAULT
 from exo_cli.rig.dbc import codec_for
-from exo_cli.rig.drives.odrive import CLOSED_LOOP, IDLE, TWO_PI, load_messages
+from exo_cli.rig.drives.odrive import CLOSED_LOOP, COMMAND_MASK, IDLE, TWO_PI, load_messages
 from exo_cli.rig.emulator import FAULTS as RIG_FAULTS
 from exo_cli.rig.emulator import RigEmulator, _Schedule
 
@@ -71,7 +71,7 @@ class OdriveEmulator(RigEmulator):
         self.node_id = node_id
         msgs = load_messages()
         self.od = {name: codec_for(m) for name, m in msgs.items()}
-        self.ids = {name: node_id << 5 | m.frame_id for name, m in msgs.items()}
+        self.ids = {name: node_id << 5 | (m.frame_id & COMMAND_MASK) for name, m in msgs.items()}
         amp: Any = cantools.database.load_file(str(amplifier_dbc()), database_format="dbc", strict=True)
         self.amp = codec_for(amp.get_message_by_name("LoadCell"))
         self.heartbeat_s = heartbeat_ms / 1e3
