@@ -15,8 +15,14 @@ random processes of the plant that a finite recording samples:
   (it did while the fits replayed the measured angle: seed 11's held-out velocity fit was 89.7 %,
   90.4 % now). The script
   identifies again with /truth's angle as the replays' motion (which no identification has) and
-  replays that twin on the measured angle, as ``exo identify`` reports it: what is left of the
+  replays that twin as ``exo identify`` reports it (gyro-anchored): what is left of the
   error's bias is the difference between the two rows.
+
+It also replays the twin with each value identification holds nominal (``identify.HELD``: the
+viscous friction, the IMU latency, the current loop) set to its truth, one at a time, and the
+true plant with its bend at the training cycles' mean (what a twin fitted on them can know of the
+friction). Issue 25's seeds 205 and 210: the true transmission closed 4.9 and 4.0 of the 5.4 and
+4.1 points; no held value closed more than 0.2.
 
 Held-out fit % (design/digital-twin.md) on ``identify.split_cycles``' held-out cycles.
 Prints figures; it is not a test. Usage:
@@ -93,17 +99,31 @@ def measure(seed: int, cycles: int, out: Path) -> None:
     )
     with motion_from_truth(true_angle):
         twin_on_truth = identify([stripped]).plant_file.sim_params()
+    # each value the identification holds nominal (identify.HELD), set to its truth in the replay
+    held = {
+        "viscous friction": ("motor", "viscous_nm_s_per_rad"),
+        "IMU latency": ("imu", "latency_s"),
+        "current loop": ("drive", "current_bandwidth_hz"),
+    }
+    swaps = {}
+    for name, (sec, key) in held.items():
+        part = replace(getattr(twin, sec), **{key: getattr(getattr(true, sec), key)})
+        swaps[f"twin with the true {name}"] = replace(twin, **{sec: part})
+    train_mean = float(np.mean([bends[c] for c in split.train]))
     rows = {
         "twin": twin,
         "twin with the true transmission": with_true_tx,
+        **swaps,
         "twin identified on the true angle": twin_on_truth,
         "ceiling (the true plant)": true,
+        "true plant at the training cycles' bend": replace(true, cable=replace(true.cable, sheath_bend_rad=train_mean)),
     }
-    sims = rp.simulate(rec, [rp.mean_plant(p) for p in rows.values()])
-    print(f"  held-out fit %, replayed on the measured angle: {' | '.join(s.replace('motor_', '') for s in SIGNALS)}")
+    wearer, motion = rp.wearer_motion(rec)  # as every replay (and the recovery test's) has it
+    sims = rp.simulate(wearer, [rp.mean_plant(p) for p in rows.values()])
+    print(f"  held-out fit %, the wearer {motion}: {' | '.join(s.replace('motor_', '') for s in SIGNALS)}")
     for name, sm in zip(rows, sims, strict=True):
         f = rp.fits(rec.signals, sm.signals, split.hold)
-        print(f"    {name:36s} " + " | ".join(f"{f[s]:5.1f}" for s in SIGNALS), flush=True)
+        print(f"    {name:40s} " + " | ".join(f"{f[s]:5.1f}" for s in SIGNALS), flush=True)
 
 
 def main() -> None:

@@ -6,7 +6,7 @@ the identified intervals and replay fits compared with the truth. Used by the he
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -106,6 +106,15 @@ def as_rig_recording(src: Path, dst: Path) -> Path:
     return dst
 
 
+def train_bend_factor(true: SimParams, motion: Any, timing: Any, seed: int, cycles: list[int]) -> float:
+    """The mean sheath bend the cycles ``cycles`` of a trial simulated with ``seed`` drew (the
+    plant draws one per cycle from the trial's seed, subject 0), over the plant's mean bend."""
+    from exo_cli.plant.sim.plant import SimElement, SimPlant
+
+    bends = SimPlant([SimElement(true, motion, seed, 0)], timing).bends[0]
+    return float(np.mean([bends[c] for c in cycles])) / true.cable.sheath_bend_rad
+
+
 @dataclass
 class Case:
     truth: dict[str, float]
@@ -116,6 +125,13 @@ class Case:
     #: replayed): the best any twin can reach under the contract's replay
     ceiling_fit: dict[str, float]
     nominal_fit: dict[str, float]
+    #: the held-out fits of the recording replayed on the true plant with its sheath bend at the
+    #: mean of the bends the training cycles drew (``cable.sheath_bend_cycle_variation``, design/
+    #: plant.md +-20 % per cycle): what a twin fitted on those cycles can know of the friction.
+    #: Reported beside the ceiling, not judged (the contract's ceiling is the plant's mean)
+    sampled_ceiling_fit: dict[str, float]
+    #: the training cycles' mean sheath bend over the plant's (1.0: the cycles drew the mean)
+    train_bend_factor: float
     rmse_recorded_n: float
     rmse_twin_n: float
     rmse_ceiling_n: float
@@ -165,8 +181,11 @@ def run_case(protocol_path: Path, out: Path, seed: int, *, cycles: int = 10, ref
     }
     rec, _ = wearer_motion(load_recording(path))  # the replay's wearer, as the twin's fit had it
     hold = list(pf.fit.cycles)
+    train = list(pf.sources[0].cycles_used)
+    factor = train_bend_factor(true, subject.motion, proto.body.timing, seed, train)
+    sampled = replace(true, cable=replace(true.cable, sheath_bend_rad=factor * true.cable.sheath_bend_rad))
     twin_params = pf.sim_params()
-    twin_sim, ceiling_sim = simulate(rec, [mean_plant(twin_params), mean_plant(true)])
+    twin_sim, ceiling_sim, sampled_sim = simulate(rec, [mean_plant(twin_params), mean_plant(true), mean_plant(sampled)])
     return Case(
         truth={k: tl[k] for k in found if k in tl},
         identified=found,
@@ -174,6 +193,8 @@ def run_case(protocol_path: Path, out: Path, seed: int, *, cycles: int = 10, ref
         twin_fit=pf.fit.twin,
         ceiling_fit=fits(rec.signals, ceiling_sim.signals, hold),
         nominal_fit=pf.fit.nominal,
+        sampled_ceiling_fit=fits(rec.signals, sampled_sim.signals, hold),
+        train_bend_factor=factor,
         rmse_recorded_n=rmse_tracking(rec.signals, hold),
         rmse_twin_n=rmse_tracking(twin_sim.signals, hold),
         rmse_ceiling_n=rmse_tracking(ceiling_sim.signals, hold),

@@ -5,16 +5,36 @@ recording replayed on the true plant's mean, on the same replay). Heavy (a minut
 plant on 2 cores): EXO_HEAVY=1. The fast variant is tests/twin/test_twin.py::test_fast_recovery.
 
 The seeds 201-210 were drawn for issue 25 and never used before it (issue 12's were 11-15, the
-README's 30-69). Measured 2026-12-22 (the contract's floor, asserted as written): NOT met. Gaps
-to the ceiling (the worse of current and velocity) 0.92, 1.09, 0.18, -0.53, 5.37, -0.09, 0.01,
--0.01, -2.34, 4.07: within 1 point on 7, within 2 on 8. Seed 205: its load-cell filter's
-estimate, 60.9 Hz [50.7, 73.2] (truth 45.7), lies outside design/plant.md's 20-50 Hz and is
-rejected to the nominal 30 Hz as the contract says, which costs 5.4 points of current fit. Seed
-210: every value inside its interval, the current 4.1 points below the ceiling (85.4 / 89.5 %,
-nominal 84.8): a value held nominal (not drawn into the twin) is the suspect, not yet found.
-"At least 90 % wherever the ceiling is 92 % or more" held on all ten; the old "half the
-nominal's prediction error" fails on seed 201, whose nominal plant is 4 points from the ceiling
-(85.7 / 89.8 %)."""
+README's 30-69). Measured 2026-12-22 (the contract's floor, asserted as written): NOT met, 10 min
+on 2 cores. Held-out fit % twin / ceiling / nominal, current and velocity; the gap is the worse of
+the two; "sampled" is the true plant at the training cycles' mean sheath bend (x its mean), not
+judged:
+
+    seed  current            velocity      gap    sampled     bend
+    201   88.9 / 89.8 / 85.7  95.6 / 95.8   0.92   89.0 / 95.6  x1.018
+    202   90.6 / 91.6 / 68.4  96.8 / 97.1   1.09   90.5 / 96.8  x0.970
+    203   93.9 / 94.1 / 56.2  96.0 / 96.2   0.18   93.8 / 96.0  x0.993
+    204   88.7 / 87.9 / 62.0  95.5 / 95.0  -0.56   88.8 / 95.7  x1.042
+    205   78.9 / 84.2 / 41.8  86.7 / 89.8   5.37   80.2 / 86.9  x1.047
+    206   91.7 / 91.3 / 54.0  96.3 / 96.2  -0.10   91.9 / 96.4  x1.028
+    207   93.4 / 93.0 / 89.0  97.3 / 97.3   0.02   93.5 / 97.4  x0.983
+    208   95.2 / 93.6 / 49.4  97.6 / 97.6  -0.01   95.3 / 97.8  x1.074
+    209   94.7 / 91.3 / 53.4  96.1 / 93.8  -2.33   95.0 / 96.9  x1.072
+    210   85.4 / 89.5 / 84.8  94.7 / 95.9   4.10   85.7 / 95.2  x1.070
+
+Within 1 point on 7, within 2 on 8. Seeds 205 and 210 (benchmarks/twin_gap.py): the twin's
+transmission is the training cycles' own (mu Theta 0.588 and 0.509 against their mean 0.582 and
+0.507; the plant's 0.556 and 0.473: each cycle draws its bend +-20 %, and cycles 0-6 drew 4.7 %
+and 7.0 % above the mean, the held-out 7-9 15 % and 11 % below). The true transmission put into
+the twin closes 4.9 of seed 205's 5.4 points and 4.0 of seed 210's 4.1; no value held nominal
+does (the true viscous friction, IMU latency or current loop in the replay closes at most 0.2 on
+either; the true viscous friction widens the gap, in the replay and, on seed 210, in
+identification: 7.3 points). Seed 205's load-cell filter (58 Hz [47, 71], truth 45.7, outside 20-50 Hz,
+kept nominal) costs 0.1 point of current and 0.7 of velocity. Against "sampled", the gap is at
+most 1.35 (seed 205) and within 1 point on 9. "At least 90 % wherever the ceiling is 92 % or
+more" held on all ten; the old "half the nominal's prediction error" fails on seed 201, whose
+nominal plant is 4 points from the ceiling (85.7 / 89.8 %). Interval coverage: at least 7 of 10
+for every value (the damping and the load cell's two: 7)."""
 
 from __future__ import annotations
 
@@ -38,12 +58,15 @@ pytestmark = pytest.mark.skipif(not os.environ.get("EXO_HEAVY"), reason="heavy: 
 def cases(tmp_path_factory: pytest.TempPathFactory) -> list[Case]:
     out = [run_case(PROTOCOL, tmp_path_factory.mktemp(f"p{s}"), s) for s in SEEDS]
     print("\nheld-out fit % twin / ceiling (the true plant's mean replayed) / nominal")
-    print("(each seed's gap to its ceiling: the worse of current and velocity)")
+    print("(each seed's gap to its ceiling: the worse of current and velocity; beside it, not judged, the")
+    print("true plant at the training cycles' mean sheath bend, and that mean over the plant's)")
     for seed, c in zip(SEEDS, out, strict=True):
         row = "  ".join(f"{k} {c.twin_fit[k]:.1f}/{c.ceiling_fit[k]:.1f}/{c.nominal_fit[k]:.1f}" for k in c.twin_fit)
+        sampled = "/".join(f"{c.sampled_ceiling_fit[k]:.1f}" for k in SIGNALS)
         print(
             f"seed {seed}: {row}  gap {_gap(c):.2f}  RMSE recorded {c.rmse_recorded_n:.2f} N twin "
-            f"{c.rmse_twin_n:.2f} N  identify {c.wall_s:.0f} s"
+            f"{c.rmse_twin_n:.2f} N  identify {c.wall_s:.0f} s  sampled ceiling {sampled} "
+            f"(bend x{c.train_bend_factor:.3f})"
         )
     print("coverage of the 95 % intervals:", _coverage(out))
     return out
