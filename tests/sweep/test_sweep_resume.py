@@ -77,13 +77,15 @@ def test_resume_after_an_exception_redoes_no_finished_batch(
 
 
 def test_resume_after_sigkill(tiny_dir: Path, tmp_path: Path, counted: list[int]) -> None:
+    # 120 runs in 8 batches of 15 (was 240 in 8 of 30): the kill lands once the first part is on
+    # disk, whatever a batch's length; the resumed table is then compared with an uninterrupted run
     spec = tmp_path / "kill.toml"
     (tmp_path / "tiny.toml").write_bytes((tiny_dir / "tiny.toml").read_bytes())
     spec.write_text(
         (tiny_dir / "small.toml")
         .read_text()
-        .replace("seeds = [0, 5]", "replicates = 20")
-        .replace("batch_size = 4", "batch_size = 30"),
+        .replace("seeds = [0, 5]", "replicates = 10")
+        .replace("batch_size = 4", "batch_size = 15"),
         encoding="utf-8",
     )
     plan = load_plan(spec)
