@@ -75,7 +75,7 @@ def main() -> None:
     ap.add_argument("--swap", action="store_true", help="diagnose: swap each parameter group true <-> twin")
     args = ap.parse_args()
     from exo_cli.twin.recovery import run_case
-    from exo_cli.twin.replay import fits, load_recording, mean_plant, simulate
+    from exo_cli.twin.replay import fits, load_recording, mean_plant, simulate, wearer_motion
 
     protocol = ROOT / "protocols" / "stoop-8s.toml"
     cases = []
@@ -89,6 +89,11 @@ def main() -> None:
             print("  fit % on the held-out cycles, twin / ceiling / nominal:")
             for s in SIGNALS:
                 print(f"    {SHORT[s]:>9}: {c.twin_fit[s]:5.1f} / {c.ceiling_fit[s]:5.1f} / {c.nominal_fit[s]:5.1f}")
+            sampled = " / ".join(f"{c.sampled_ceiling_fit[s]:5.1f}" for s in SIGNALS)
+            print(
+                f"  the true plant at the training cycles' mean sheath bend (x{c.train_bend_factor:.3f} the "
+                f"plant's): {sampled}"
+            )
             print(
                 f"  tracking RMSE recorded {c.rmse_recorded_n:.2f} N, twin {c.rmse_twin_n:.2f} N "
                 f"({100 * (c.rmse_twin_n / c.rmse_recorded_n - 1):+.1f} %), ceiling {c.rmse_ceiling_n:.2f} N"
@@ -98,7 +103,7 @@ def main() -> None:
                     mark = "ok " if c.inside[k] else "OUT"
                     print(f"    {mark} {k:36s} {v:12.5g} [{lo:12.5g}, {hi:12.5g}]  true {c.truth[k]:12.5g}")
             if args.swap:
-                rec = load_recording(c.path)
+                rec, _ = wearer_motion(load_recording(c.path))  # as the twin's and the ceiling's fits
                 hold = c.held_out
                 twin, true = mean_plant(c.twin_params), mean_plant(c.true_params)
                 labels = ["twin", "ceiling"]
