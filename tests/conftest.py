@@ -59,6 +59,21 @@ def pytest_configure(config: pytest.Config) -> None:
     )
 
 
+def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
+    """``pytest -m realtime`` (the README's second run) collects only where real-time tests are
+    (tests/rig and the modules above): importing every other test module, to deselect all of its
+    tests, cost that run 7-10 s. Any other selection collects everything, as usual."""
+    if config.option.markexpr != "realtime" or not collection_path.is_relative_to(ROOT / "tests"):
+        return None
+    rel = collection_path.relative_to(ROOT).as_posix()
+    keep = ("tests/rig", *_REALTIME_MODULES)
+    if any(rel == k or rel.startswith(k + "/") or k.startswith(rel + "/") for k in keep) or rel == "tests":
+        return None
+    if collection_path.name == "conftest.py":
+        return None
+    return True
+
+
 def pytest_sessionstart(session: pytest.Session) -> None:
     """Under pytest-xdist, before the workers start: one short simulated trial, analysed, so numba
     compiles the simulation's and the analysis's kernels once into its on-disk cache (about 20 s
