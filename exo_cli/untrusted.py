@@ -51,6 +51,8 @@ MAX_IMPORT_ELEMENTS = 24 * 3600 * 1000
 MAX_TEXT_BYTES = 2 << 30
 #: the largest plant or protocol file (TOML; a real one is a few kB)
 MAX_TOML_BYTES = 1 << 20
+#: the largest study table read (decisions.tsv: one line of about 80 bytes per answer)
+MAX_TSV_BYTES = 16 << 20
 #: the largest XDF recording read (pyxdf holds it all in memory)
 MAX_XDF_BYTES = 4 << 30
 #: the largest sweep table: rows and cells (rows x columns)

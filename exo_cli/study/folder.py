@@ -172,9 +172,12 @@ def _read_description(root: Path) -> dict[str, Any]:
             f"{root}: not a study folder (no {DESCRIPTION} and {STUDY_FILE}; make one with exo study init).",
             exit_code=2,
         )
+    from exo_cli.untrusted import MAX_TOML_BYTES, check_text_file
+
+    check_text_file(path, MAX_TOML_BYTES, "study description", ExoError)
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
         raise ExoError(f"{path}: not a readable JSON file.", exit_code=2) from None
     exo = doc.get("exo") if isinstance(doc, dict) else None
     if not isinstance(exo, dict) or exo.get("schema") != FOLDER_SCHEMA or not exo.get("study_uid"):
@@ -340,7 +343,15 @@ def read_decisions(root: Path) -> list[Decision]:
     path = root / DECISIONS
     if not path.exists():
         return []
-    text = path.read_text(encoding="utf-8")
+    from exo_cli.untrusted import MAX_TSV_BYTES, check_text_file
+
+    check_text_file(path, MAX_TSV_BYTES, "decisions table", ExoError)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ExoError(f"{path}: not a text file (it is not UTF-8); the operator's decisions cannot be read.") from None
+    except OSError as err:
+        raise ExoError(f"{path}: cannot be read ({err.strerror or err}).") from None
     lines = text.split("\n")
     if not text.endswith("\n"):
         lines = lines[:-1]  # a line a crash cut short is not a decision

@@ -127,7 +127,7 @@ def _read_group(
         where = f"/{name}/{key}"
         if len(shape) != 1:
             raise TrialFileError(f"{path}: dataset '{where}' is not one-dimensional.")
-        if dsid.dtype.kind not in "biuf" or dsid.dtype.names is not None:
+        if dsid.dtype.kind not in "iuf" or dsid.dtype.names is not None:  # booleans are not samples either
             raise TrialFileError(f"{path}: dataset '{where}' holds {dsid.dtype} values, not numbers (trial-format.md).")
         if name == "signals" and key in INTEGER_SIGNALS and dsid.dtype.kind not in "biu":
             raise TrialFileError(

@@ -61,12 +61,14 @@ def test_hand_picked_cases(fuzz: ModuleType, seeds: dict[str, dict[str, Path]], 
 
     with h5py.File(seeds["trial"]["file"], "r") as f:
         force = fuzz._walk(f).index("signals/force")
+        time = fuzz._walk(f).index("signals/time")
     cases = [
         ("trial", [("declare", force, 10, 0.0)], "chunks they need are in the file"),
         ("trial", [("attr", "rate_hz", 1)], "not a number"),
         ("trial", [("cycle", "float")], "not integers"),
         ("trial", [("events", "huge")], "/events"),
         ("trial", [("dtype", force, "compound")], "not numbers"),
+        ("trial", [("dtype", time, "bool")], "holds bool values, not numbers"),  # the final run (seed 92)
     ]
     for reader, ops, expect in cases:
         case = tmp_path / "case.h5"
@@ -119,6 +121,7 @@ def test_study_cases_the_campaign_found(fuzz: ModuleType, seeds: dict[str, dict[
         ([("attr", 1, "study_uid", next(i for i, v in enumerate(values) if hasattr(v, "shape")))], "belongs to"),
         ([("file", 0, "dir")], "not a file"),
         ([("text", "protocols/stoop-8s.toml", [("nest", 1207)])], "nested too deeply to be a protocol file"),
+        ([("text", "decisions.tsv", [("binary", 0.176, b"\xf9l")])], "decisions.tsv: not a text file"),
     ]
     for ops, expect in refusals:
         case = tmp_path / "case"
