@@ -341,6 +341,12 @@ def _recreate(f: Any, name: str, data: Any, **kw: Any) -> None:
             ds.attrs[k] = v
 
 
+#: a mutation that reads a dataset (to reshape, retype, rewrite it) skips one larger than this: an
+#: earlier op of the plan declared it (10^12 values), and reading it would grow the campaign's own
+#: process by up to the address-space limit (the parent held 1.3 GB after one such op, and kept 0.5)
+MUTATE_MAX_ELEMENTS = 10**7
+
+
 def apply_h5(path: Path, plan: Any) -> None:
     import h5py
 
@@ -352,6 +358,11 @@ def apply_h5(path: Path, plan: Any) -> None:
                 break
             kind = op[0]
             name = names[op[1] % len(names)] if isinstance(op[1], int) else ""
+            reads = name if kind in ("declare", "shape", "dtype", "layout", "values", "text") else ""
+            if kind == "cycle":
+                reads = "signals/cycle" if "signals/cycle" in f else ""
+            if reads and f[reads].size > MUTATE_MAX_ELEMENTS:
+                continue  # declared huge by an earlier op: reading it here would be this process's memory
             if kind == "declare":
                 ds = f[name]
                 written = int(op[3] * (ds.shape[0] if ds.ndim else 1))
