@@ -15,7 +15,6 @@ each file can be closed whole with the samples of its last good flush.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import signal
 import threading
@@ -349,16 +348,6 @@ def _writer_in_process(opts: SessionOptions, plant: Plant) -> bool:
     return opts.writer == "process" or (opts.writer == "auto" and plant.kind == "rig")
 
 
-#: a simulated trial at least this long has its chunks deflated while it runs (exo_cli.trial.deflate):
-#: its loop keeps one core busy and the helper takes another; a shorter one is compressed at close
-#: (the helper's start-up, about 0.1 s of a core, is worth it from about 20 s of trial)
-DEFLATE_AHEAD_TICKS = 20_000
-
-
-def _deflate_ahead(plant: Plant, n_ticks: int) -> bool:
-    return plant.kind == "sim" and n_ticks >= DEFLATE_AHEAD_TICKS and (os.cpu_count() or 1) >= 2
-
-
 def _open_writers(
     protocol: Protocol,
     subjects: Sequence[Subject],
@@ -382,13 +371,7 @@ def _open_writers(
             attrs.update(opts.root_attrs)
             writers.append(
                 TrialWriter(
-                    p,
-                    attrs,
-                    truth="truth" in groups,
-                    timing="timing" in groups,
-                    overwrite=opts.force,
-                    fsync=opts.fsync,
-                    deflate_ahead=_deflate_ahead(plant, protocol.body.timing.n_ticks),
+                    p, attrs, truth="truth" in groups, timing="timing" in groups, overwrite=opts.force, fsync=opts.fsync
                 )
             )
     except BaseException:

@@ -1,7 +1,6 @@
 """The verified compressed copy of a closed trial file: how much room it needs
 (:func:`copy_room`), the copy written chunk by chunk with the storage's filters
-(:func:`_write_compressed`, which takes the chunks deflated while the trial was written as they
-are: :mod:`exo_cli.trial.deflate`) and its comparison with the original, sample for sample and
+(:func:`_write_compressed`) and its comparison with the original, sample for sample and
 attribute for attribute (:func:`_check_copy`). :func:`~exo_cli.trial.writer.compress_file`, which
 runs them and swaps the copy in, stays in :mod:`exo_cli.trial.writer` (tests replace these
 helpers there).
@@ -9,13 +8,11 @@ helpers there).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import h5py
 
-from exo_cli.trial.deflate import digest
 from exo_cli.trial.layout import LIBVER, RUNNING_FILTERS, Storage, _cache, _force_close, _same, _small_metadata_cache
 
 
@@ -48,19 +45,13 @@ _COPY_CHUNKS = 64
 _NO_CACHE: dict[str, Any] = {"locking": False, "rdcc_nbytes": 0}
 
 
-#: compressed whole chunks of datasets, by path (``signals/force``), from the dataset's first,
-#: each with the digest of its uncompressed bytes (:func:`exo_cli.trial.deflate.digest`): what
-#: :class:`exo_cli.trial.deflate.ChunkDeflater` made while the trial was written
-Prebuilt = Mapping[str, Sequence[tuple[bytes, bytes]]]
-
-
-def _write_compressed(src_path: Path, dst_path: Path, storage: Storage, prebuilt: Prebuilt | None = None) -> None:
+def _write_compressed(src_path: Path, dst_path: Path, storage: Storage) -> None:
     src = h5py.File(src_path, "r", **_NO_CACHE)
     try:
         _small_metadata_cache(src)
         dst = h5py.File(dst_path, "w", libver=LIBVER, **_cache(storage))
         try:
-            _copy_group(src, dst, storage, prebuilt or {})
+            _copy_group(src, dst, storage)
             dst.close()
         except BaseException:
             _force_close(dst)
@@ -75,11 +66,11 @@ def _copy_attrs(src: h5py.HLObject, dst: h5py.HLObject) -> None:
         dst.attrs.create(key, src.attrs[key], dtype=aid.dtype)
 
 
-def _copy_group(src: h5py.Group, dst: h5py.Group, storage: Storage, prebuilt: Prebuilt) -> None:
+def _copy_group(src: h5py.Group, dst: h5py.Group, storage: Storage) -> None:
     _copy_attrs(src, dst)
     for name, obj in src.items():
         if isinstance(obj, h5py.Group):
-            _copy_group(obj, dst.create_group(name), storage, prebuilt)
+            _copy_group(obj, dst.create_group(name), storage)
             continue
         if not isinstance(obj, h5py.Dataset):
             continue
@@ -90,15 +81,8 @@ def _copy_group(src: h5py.Group, dst: h5py.Group, storage: Storage, prebuilt: Pr
         ds = dst.create_dataset(
             name, shape=obj.shape, maxshape=obj.maxshape, dtype=obj.dtype, chunks=obj.chunks, **storage.filters()
         )
-        rows, start = int(obj.chunks[0]), 0
-        if obj.ndim == 1 and obj.compression is None:  # the chunks deflated while it was written
-            made = prebuilt.get(obj.name.lstrip("/"), ())
-            whole = min(len(made), int(obj.shape[0]) // rows)
-            for k in range(whole):
-                ds.id.write_direct_chunk((k * rows,), made[k][0])
-            start = whole * rows
-        step = rows * _COPY_CHUNKS
-        for i in range(start, int(obj.shape[0]), step):
+        step = int(obj.chunks[0]) * _COPY_CHUNKS
+        for i in range(0, int(obj.shape[0]), step):
             ds[i : i + step] = obj[i : i + step]
         _copy_attrs(obj, ds)
         text = ds.attrs.get("filters")
@@ -106,37 +90,16 @@ def _copy_group(src: h5py.Group, dst: h5py.Group, storage: Storage, prebuilt: Pr
             ds.attrs["filters"] = storage.closed_filters + text[len(RUNNING_FILTERS) :]
 
 
-def _check_copy(src_path: Path, dst_path: Path, prebuilt: Prebuilt | None = None) -> None:
+def _check_copy(src_path: Path, dst_path: Path) -> None:
     """Raise unless every dataset, group and attribute of ``dst_path`` equals ``src_path``'s
-    (bit for bit: a NaN equals a NaN), the ``filters`` attributes apart. A chunk of ``prebuilt``
-    (written as it is by :func:`_write_compressed`) is compared by its stored bytes, and by the
-    digest of what it inflates to (checked by the helper that made it) against the digest of the
-    original's chunk at its place."""
+    (bit for bit: a NaN equals a NaN), the ``filters`` attributes apart."""
     with h5py.File(src_path, "r", **_NO_CACHE) as a, h5py.File(dst_path, "r", **_NO_CACHE) as b:
         _small_metadata_cache(a)
         _small_metadata_cache(b)
-        _check_group(a, b, prebuilt or {})
+        _check_group(a, b)
 
 
-def _prebuilt_rows(x: h5py.Dataset, y: h5py.Dataset, prebuilt: Prebuilt) -> int:
-    """The rows of ``y`` whose chunks are ``prebuilt``'s for ``x``, checked byte for byte (raise
-    otherwise); 0 where none were."""
-    made = prebuilt.get(x.name.lstrip("/"), ()) if x.ndim == 1 and x.compression is None else ()
-    rows = int(x.chunks[0]) if x.chunks else 0
-    whole = min(len(made), int(x.shape[0]) // rows) if rows else 0
-    if not whole:
-        return 0
-    if y.compression != "gzip" or not y.shuffle or y.chunks != x.chunks:
-        raise OSError(f"the compressed copy of {x.name} has other filters")
-    for k in range(whole):
-        z, made_from = made[k]
-        mask, data = y.id.read_direct_chunk((k * rows,))
-        if mask != 0 or data != z or digest(x.id.read_direct_chunk((k * rows,))[1]) != made_from:
-            raise OSError(f"the compressed copy of {x.name} reads back different samples")
-    return whole * rows
-
-
-def _check_group(a: h5py.Group, b: h5py.Group, prebuilt: Prebuilt) -> None:
+def _check_group(a: h5py.Group, b: h5py.Group) -> None:
     if set(a.attrs) != set(b.attrs) or set(a) != set(b):
         raise OSError(f"the compressed copy of {a.name} lacks some of its objects or attributes")
     for key in a.attrs:
@@ -145,7 +108,7 @@ def _check_group(a: h5py.Group, b: h5py.Group, prebuilt: Prebuilt) -> None:
     for name, x in a.items():
         y = b[name]
         if isinstance(x, h5py.Group):
-            _check_group(x, y, prebuilt)
+            _check_group(x, y)
             continue
         if not isinstance(x, h5py.Dataset):
             continue
@@ -155,8 +118,7 @@ def _check_group(a: h5py.Group, b: h5py.Group, prebuilt: Prebuilt) -> None:
         if x.ndim == 0:
             ok = _same(x[()], y[()])
         else:
-            start = _prebuilt_rows(x, y, prebuilt)
-            ok = all(_same(x[i : i + step], y[i : i + step]) for i in range(start, int(x.shape[0]), step))
+            ok = all(_same(x[i : i + step], y[i : i + step]) for i in range(0, int(x.shape[0]), step))
         if not ok:
             raise OSError(f"the compressed copy of {x.name} reads back different samples")
         for key in x.attrs:

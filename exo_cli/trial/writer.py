@@ -40,7 +40,6 @@ from exo_cli.trial.compress import (
     _NO_CACHE,
     COPY_ROOM_BYTES,
     COPY_ROOM_FRACTION,
-    Prebuilt,
     _check_copy,
     _check_group,
     _copy_attrs,
@@ -49,7 +48,6 @@ from exo_cli.trial.compress import (
     _write_compressed,
     copy_room,
 )
-from exo_cli.trial.deflate import ChunkDeflater
 from exo_cli.trial.full_disk import (
     DISK_FULL,
     Ballast,
@@ -174,11 +172,7 @@ class TrialWriter:
         overwrite: bool = False,
         fsync: bool = False,
         storage: Storage = STORAGE,
-        deflate_ahead: bool = False,
     ) -> None:
-        """``deflate_ahead``: a helper process deflates the chunks while they are written
-        (:mod:`exo_cli.trial.deflate`), so that closing costs less; worth it for a long trial on a
-        machine with a core to spare, not for a file written at once."""
         self.path = Path(path)
         if self.path.exists() and not overwrite:
             raise OutputExistsError(f"{self.path}: the file exists; use --force to overwrite it.")
@@ -192,14 +186,14 @@ class TrialWriter:
         _small_metadata_cache(self._f)
         self.room = FileRoom(part)
         try:
-            self._build(attrs, truth, timing, storage, deflate_ahead)
+            self._build(attrs, truth, timing, storage)
             _publish(part, self.path)
         except BaseException:
             self.abandon()
             part.unlink(missing_ok=True)
             raise
 
-    def _build(self, attrs: Mapping[str, Any], truth: bool, timing: bool, storage: Storage, ahead: bool) -> None:
+    def _build(self, attrs: Mapping[str, Any], truth: bool, timing: bool, storage: Storage) -> None:
         for key, value in attrs.items():
             self._f.attrs[key] = value
         self._f.attrs["schema"] = SCHEMA
@@ -245,9 +239,6 @@ class TrialWriter:
         for key, ds in self._tracked().items():
             self.tails.start(key, ds)
         self._layout: tuple[int, int] | None = None
-        #: the chunks deflated while the trial is written (exo_cli.trial.deflate), for the copy at close
-        ahead = ahead and storage.compress
-        self._deflater = ChunkDeflater(storage.chunk_rows, storage.deflate_level) if ahead else None
         self.flush()
 
     @classmethod
@@ -282,7 +273,6 @@ class TrialWriter:
         for key, ds in self._tracked().items():
             self.tails.start(key, ds)
         self._layout = None
-        self._deflater = None  # the rig's writer process compresses at close
         return self
 
     def _tracked(self) -> dict[str, h5py.Dataset]:
@@ -294,7 +284,6 @@ class TrialWriter:
 
     def detach(self) -> None:
         """Flush and close, leaving the file ``running`` for :meth:`reopen` in another process."""
-        self._discard_deflater()
         if self._f.id.valid:
             self.flush()
             self._f.close()
@@ -337,10 +326,9 @@ class TrialWriter:
                 ds = self._ds[f"{gname}/{ch.name}"]
                 ds.resize((self.rows + n,))
                 ds[self.rows :] = block[ch.name]
-                rows: np.ndarray = np.asarray(block[ch.name], dtype=ch.dtype)
-                self.tails.appended(f"{gname}/{ch.name}", self.rows + n, chunk, rows)
-                if self._deflater is not None:
-                    self._deflater.feed(f"{gname}/{ch.name}", rows)
+                self.tails.appended(
+                    f"{gname}/{ch.name}", self.rows + n, chunk, np.asarray(block[ch.name], dtype=ch.dtype)
+                )
         self.rows += n
         return stored
 
@@ -534,18 +522,11 @@ class TrialWriter:
         if compress:
             self._compress()
 
-    def _discard_deflater(self) -> None:
-        deflater, self._deflater = getattr(self, "_deflater", None), None
-        if deflater is not None:
-            deflater.discard()
-
     def _compress(self) -> None:
         """The closed file replaced by its compressed copy (:func:`compress_file`), if its storage
         compresses; a note in :attr:`notes` if it stays uncompressed."""
-        deflater, self._deflater = getattr(self, "_deflater", None), None
         if self.storage.compress:
-            prebuilt = deflater.collect() if deflater is not None else None
-            note = compress_file(self.path, self.storage, fsync=self.fsync, prebuilt=prebuilt)
+            note = compress_file(self.path, self.storage, fsync=self.fsync)
             if note:
                 self.notes.append(note)
 
@@ -554,7 +535,6 @@ class TrialWriter:
         HDF5 may refuse to close (its cache still holds what it could not write): the datasets
         are then released first and the file closed by force, so that nothing is left for the
         garbage collector to finalise at exit (which crashed the interpreter)."""
-        self._discard_deflater()  # a salvaged or abandoned file is compressed, if at all, from scratch
         if not self._f.id.valid:
             self.room.release()
             return
@@ -567,9 +547,7 @@ class TrialWriter:
             self.room.release()
 
 
-def compress_file(
-    path: str | Path, storage: Storage = STORAGE, *, fsync: bool = False, prebuilt: Prebuilt | None = None
-) -> str | None:
+def compress_file(path: str | Path, storage: Storage = STORAGE, *, fsync: bool = False) -> str | None:
     """Replace the closed trial file ``path`` by a copy whose chunked datasets are compressed
     (``storage``'s filters, the same chunks), with everything else as it was: groups, attributes,
     events, ``/clock``. The copy is written beside it chunk by chunk (memory stays bounded), read
@@ -578,10 +556,7 @@ def compress_file(
 
     Returns None when done; otherwise the file is left as it was (uncompressed, complete and
     valid) and the one-line reason is returned and printed to stderr: a disk without room for
-    the copy, or any other failure of the copy, never fails the trial.
-
-    ``prebuilt``: chunks already deflated while the file was written (:mod:`exo_cli.trial.deflate`),
-    written into the copy as they are; the comparison checks them like the rest."""
+    the copy, or any other failure of the copy, never fails the trial."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.z.part")
     try:
@@ -590,8 +565,8 @@ def compress_file(
         # a copy that may not fit
         if shutil.disk_usage(path.parent).free < copy_room(path.stat().st_size):
             raise DiskFullError()
-        _write_compressed(path, tmp, storage, prebuilt)
-        _check_copy(path, tmp, prebuilt)
+        _write_compressed(path, tmp, storage)
+        _check_copy(path, tmp)
         if fsync:
             fd = os.open(tmp, os.O_RDONLY)
             try:

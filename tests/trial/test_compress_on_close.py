@@ -114,11 +114,11 @@ def test_a_file_that_cannot_be_compressed_is_kept_uncompressed(
 ) -> None:
     real_write = writer_mod._write_compressed
 
-    def no_room(src: Path, dst: Path, storage: writer_mod.Storage, *rest: object) -> None:
-        real_write(src, dst, storage, *rest)  # part of the copy reaches the disk, then it is full
+    def no_room(src: Path, dst: Path, storage: writer_mod.Storage) -> None:
+        real_write(src, dst, storage)  # part of the copy reaches the disk, then it is full
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    def bad_copy(a: Path, b: Path, *rest: object) -> None:
+    def bad_copy(a: Path, b: Path) -> None:
         raise OSError("the compressed copy of /signals/force reads back different samples")
 
     if failure == "no-room-to-start":  # less free than copy_room(): the copy is not started
