@@ -82,8 +82,15 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     config = session.config
     if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
         return
+    import compileall
     import tempfile
 
+    import exo_cli
+
+    # the package's bytecode, written once: where PYTHONDONTWRITEBYTECODE=1 is set (as on the
+    # development machine of issue #30) every worker and every `exo` process the tests start
+    # would otherwise compile about 200 modules from source again (0.3 s of CPU each)
+    compileall.compile_dir(str(Path(exo_cli.__file__).parent), quiet=1)
     from exo_cli.analysis import analyze_files
     from exo_cli.protocol import load_protocol
     from exo_cli.run.session import SessionOptions, run_session
