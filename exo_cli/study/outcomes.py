@@ -156,8 +156,9 @@ def trial_rows(record: TrialRecord, repetition: int, mvc_files: Sequence[Path]) 
     from exo_cli.analysis.report import analyze_trials, load_trials
 
     trials, problems = load_trials([record.path], channels=None)
-    if problems:
-        return TrialOutcomes([], [f"{record.path.name}: {problems[0]['reason']}"])
+    if problems:  # the reason as text that can be written (a damaged attribute may hold undecodable bytes)
+        reason = str(problems[0]["reason"]).encode("utf-8", "backslashreplace").decode("utf-8")
+        return TrialOutcomes([], [f"{record.path.name}: {reason}"])
     trial = trials[0]
     doc = analyze_trials(trials)
     notes: list[str] = []

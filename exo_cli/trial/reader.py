@@ -265,11 +265,11 @@ def _load_open(
         raise TrialFileError(f"{path}: an HDF5 file without a 'schema' attribute, not an {SCHEMA} file.")
     name, _, version = str(schema).partition("/")
     if name != SCHEMA_NAME:
-        raise TrialFileError(f"{path}: schema '{schema}' is not {SCHEMA}.")
+        raise TrialFileError(f"{path}: schema {schema!r} is not {SCHEMA}.")
     if version != SCHEMA_VERSION:
         newer = version.isdigit() and int(version) > int(SCHEMA_VERSION)
         what = "a newer schema than this toolkit reads" if newer else "an unknown schema version"
-        raise TrialFileError(f"{path}: schema '{schema}' is {what} ({SCHEMA}); upgrade exo-cli.")
+        raise TrialFileError(f"{path}: schema {schema!r} is {what} ({SCHEMA}); upgrade exo-cli.")
     for key in ROOT_ATTRS:
         if key not in attrs:
             raise TrialFileError(f"{path}: root attribute '{key}' is missing.")

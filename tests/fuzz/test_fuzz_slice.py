@@ -134,6 +134,7 @@ def test_study_cases_the_campaign_found(fuzz: ModuleType, seeds: dict[str, dict[
     # (text in its rate), a condition whose protocol no longer resolves (status: time left unknown)
     readable = [
         [("attr", 3, "status", values.index(b"\xff\xfe"))],
+        [("trial", 0, ([("attr", "schema", values.index(b"\xff\xfe"))], []))],  # its note in report.md (seed 92)
         [("trial", 0, ([("attr", "rate_hz", values.index(""))], []))],
         [("text", "protocols/stoop-8s.toml", [("delete_line", 0.6047091204127389)]), ("file", 0, "delete")],
     ]
