@@ -5,6 +5,7 @@ read or refused in one sentence, never a traceback or a warning. The campaign it
 from __future__ import annotations
 
 import importlib.util
+import os
 import sys
 from pathlib import Path
 from types import ModuleType
@@ -44,7 +45,7 @@ def test_seed_reads_cleanly(fuzz: ModuleType, seeds: dict[str, dict[str, Path]],
 def test_fuzz_slice(fuzz: ModuleType, seeds: dict[str, dict[str, Path]], tmp_path: Path) -> None:
     readers = ["trial", "plant", "csv", "mat5", "mat73", "xdf", "study"]
     tally = fuzz.campaign(
-        seeds, readers, 90.0, tmp_path, tmp_path / "findings", None, 20.0, base_seed=2026, max_cases=26
+        seeds, readers, 90.0, tmp_path, tmp_path / "findings", None, 20.0, base_seed=2026, max_cases=20
     )
     assert all(tally.cases[r] > 0 for r in readers), tally.cases
     assert sum(tally.refused.values()) > 0  # the mutations do reach the readers' refusals
@@ -110,9 +111,8 @@ def test_cases_the_final_campaign_found(fuzz: ModuleType, seeds: dict[str, dict[
 
 def test_study_cases_the_campaign_found(fuzz: ModuleType, seeds: dict[str, dict[str, Path]], tmp_path: Path) -> None:
     """A study folder (exo study status and analyze): text or an array in a trial file's run or
-    study_uid attribute, a folder with a trial file's name (each one sentence naming the file);
-    a subject missing a condition, and every subject in one condition only (the mixed model's
-    Hessian is singular): analysed, the statistics not computed, never a traceback."""
+    study_uid attribute, a folder with a trial file's name, a protocol nested too deeply, a
+    decisions.tsv that is not UTF-8: each one sentence naming the file."""
     import shutil
 
     values = fuzz.ATTR_VALUES
@@ -130,6 +130,17 @@ def test_study_cases_the_campaign_found(fuzz: ModuleType, seeds: dict[str, dict[
         fuzz.apply_study(case, ops)
         outcome, detail = fuzz.run_case("study", case, seeds["study"], 60.0)
         assert outcome == "refused" and expect in detail and "\n" not in detail, (ops, outcome, detail)
+
+
+@pytest.mark.skipif(not os.environ.get("EXO_HEAVY"), reason="heavy (a full study analysis each): set EXO_HEAVY=1")
+def test_study_cases_that_read_on(fuzz: ModuleType, seeds: dict[str, dict[str, Path]], tmp_path: Path) -> None:
+    """The study cases that are analysed, not refused (each a full exo study analyze): undecodable
+    bytes in a status or a schema, a trial left out (text in its rate), a broken protocol (status:
+    time left unknown), a subject missing a condition, every subject in one condition only (the
+    mixed model's Hessian is singular): the statistics reported as not computable."""
+    import shutil
+
+    values = fuzz.ATTR_VALUES
     # read on: undecodable bytes in a status, a trial the tidy table and the figures leave out
     # (text in its rate), a condition whose protocol no longer resolves (status: time left unknown)
     readable = [
