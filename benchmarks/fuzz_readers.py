@@ -1128,13 +1128,26 @@ def campaign(
 # --- peak memory --------------------------------------------------------------------------------
 
 
+#: a small process that runs the command and reports its ru_maxrss: a child exec'd straight from
+#: this (large) process starts from this process's high-water RSS (Linux keeps the old mm's peak
+#: across exec, and posix_spawn shares the mm until exec), so every file would read the same
+_MEASURE = (
+    "import os, sys\n"
+    "pid = os.fork()\n"
+    "if pid == 0:\n"
+    "    fd = os.open(os.devnull, os.O_WRONLY); os.dup2(fd, 1); os.dup2(fd, 2)\n"
+    "    os.execv(sys.argv[1], sys.argv[1:])\n"
+    "_, status, usage = os.wait4(pid, 0)\n"
+    "print(os.waitstatus_to_exitcode(status), usage.ru_maxrss)\n"
+)
+
+
 def peak_rss_kb(args: list[str]) -> tuple[int, int]:
-    """(exit status, peak resident memory in kB) of a subprocess (``os.wait4``'s ru_maxrss)."""
-    # posix_spawn (vfork-like): a forked child would count this (large) process's pages in its ru_maxrss
-    null = [(os.POSIX_SPAWN_OPEN, fd, os.devnull, os.O_WRONLY, 0) for fd in (1, 2)]
-    pid = os.posix_spawn(args[0], args, os.environ, file_actions=null)
-    _, status, usage = os.wait4(pid, 0)
-    return os.waitstatus_to_exitcode(status), int(usage.ru_maxrss)
+    """(exit status, peak resident memory in kB) of a command (``os.wait4``'s ru_maxrss, taken
+    by a small intermediate process: see :data:`_MEASURE`)."""
+    out = subprocess.run([sys.executable, "-S", "-c", _MEASURE, *args], capture_output=True, text=True, check=True)
+    rc, kb = out.stdout.split()
+    return int(rc), int(kb)
 
 
 def memory(seed_file: Path, fuzzed: list[Path]) -> int:
