@@ -165,15 +165,9 @@ def read_toml(path: str | Path, what: str) -> tuple[dict[str, Any], str]:
         raise ConfigError(f"{path}: no such {what} file.")
     if path.is_dir():
         raise ConfigError(f"{path}: is a folder, not a {what} file.")
-    from exo_cli.untrusted import MAX_TOML_BYTES, check_text_file
+    from exo_cli.untrusted import MAX_TOML_BYTES, read_text_file
 
-    check_text_file(path, MAX_TOML_BYTES, f"{what} file", ConfigError)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a text file (it is not UTF-8).") from None
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot be read ({err.strerror}).") from None
+    text = read_text_file(path, MAX_TOML_BYTES, f"{what} file", ConfigError)
     try:
         return tomllib.loads(text), text
     except tomllib.TOMLDecodeError as err:

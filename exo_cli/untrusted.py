@@ -209,6 +209,18 @@ def check_text_file(path: str | Path, limit: int, what: str, error: type[ExoErro
         raise error(f"{path}: {_gb(size)}, more than the {_gb(limit)} a {what} may be; not read.")
 
 
+def read_text_file(path: str | Path, limit: int, what: str, error: type[ExoError], *, unreadable: str = "") -> str:
+    """A UTF-8 text file of at most ``limit`` bytes (:func:`check_text_file`), read whole; one
+    sentence naming it otherwise (``unreadable`` ends the one for a file that is not UTF-8)."""
+    check_text_file(path, limit, what, error)
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a text file (it is not UTF-8){unreadable}.") from None
+    except OSError as err:
+        raise error(f"{path}: cannot be read ({err.strerror or err}).") from None
+
+
 def check_mat_v5(path: str | Path, variables: Sequence[str], error: type[ExoError]) -> None:
     """Bound a MAT v5 file's variables before ``scipy.io.loadmat``: each named variable's
     declared elements (``whosmat``) under :data:`MAX_IMPORT_ELEMENTS` and within what the file can

@@ -343,15 +343,11 @@ def read_decisions(root: Path) -> list[Decision]:
     path = root / DECISIONS
     if not path.exists():
         return []
-    from exo_cli.untrusted import MAX_TSV_BYTES, check_text_file
+    from exo_cli.untrusted import MAX_TSV_BYTES, read_text_file
 
-    check_text_file(path, MAX_TSV_BYTES, "decisions table", ExoError)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise ExoError(f"{path}: not a text file (it is not UTF-8); the operator's decisions cannot be read.") from None
-    except OSError as err:
-        raise ExoError(f"{path}: cannot be read ({err.strerror or err}).") from None
+    text = read_text_file(
+        path, MAX_TSV_BYTES, "decisions table", ExoError, unreadable="; the operator's decisions cannot be read"
+    )
     lines = text.split("\n")
     if not text.endswith("\n"):
         lines = lines[:-1]  # a line a crash cut short is not a decision

@@ -269,15 +269,10 @@ def plant_file_from_table(data: Mapping[str, Any], path: Path) -> PlantFile:
 
 
 def load_plant_file(path: str | Path) -> PlantFile:
-    """Read and validate an ``exo-plant/1`` file (ConfigError, one sentence, on any problem)."""
-    from exo_cli.untrusted import MAX_TOML_BYTES, check_text_file
-
+    """Read and validate an ``exo-plant/1`` file (ConfigError, one sentence, on any problem:
+    read_toml bounds its size and its nesting)."""
     path = Path(path)
-    check_text_file(path, MAX_TOML_BYTES, "plant file", ConfigError)
-    try:
-        data, _ = read_toml(path, "plant")
-    except RecursionError:  # tomllib recurses into nested arrays and tables
-        raise ConfigError(f"{path}: nested too deeply to be a plant file.") from None
+    data, _ = read_toml(path, "plant")
     return plant_file_from_table(data, path)
 
 
