@@ -207,12 +207,14 @@ class ControlLoop:
         room = self.buffer.room() - reserve if writer is not None else n_ticks
         if writer is not None:
             writer.inline = not realtime
-        fast = self._fast_path(realtime, sensors, commands)
+        # on the wall clock: in real time, or a simulation paced to it (--realtime)
+        paced = realtime or bool(getattr(clock, "wall_time", False))
+        fast = self._fast_path(paced, sensors, commands)
         skip_to = 0  # ticks below it were run by the compiled block (exo_cli.run.sim_block)
         # a writer that counts the ticks between two looks at its error (the rig's writer process)
         check_every = int(getattr(writer, "check_every_ticks", 0) or n_ticks + 1)
         ticks_run = getattr(writer, "ticks_run", None)
-        if realtime or getattr(clock, "wall_time", False):
+        if paced:
             gc.collect()  # a clean heap before a paced loop (design/engineering-notes.md); an unpaced
             # one only needs the collector off (a full collection with numba loaded: 40-70 ms)
         gc.freeze()
@@ -374,18 +376,17 @@ class ControlLoop:
         return result
 
     def _fast_path(
-        self, realtime: bool, sensors: np.ndarray, commands: np.ndarray
+        self, paced: bool, sensors: np.ndarray, commands: np.ndarray
     ) -> Callable[[int, int, Tare, np.ndarray, int, int], tuple[int, bool, int]] | None:
         """The compiled block of plain ticks (:mod:`exo_cli.run.sim_block`) for this run, or None
-        where every tick must run here: in real time, paced to wall time (``--realtime``: each
-        tick waits for its moment, which a block of ticks would skip), with cues, on a plant whose
-        kernel arrays it does not know (the rig, injected faults)."""
+        where every tick must run here: on the wall clock (in real time, or paced to it by
+        ``--realtime``: each tick waits for its moment, which a block of ticks would skip), with
+        cues, on a plant whose kernel arrays it does not know (the rig, injected faults)."""
         from exo_cli.run import sim_block
 
         arrays = getattr(self.plant, "kernel_arrays", None)
         plant_arrays = arrays() if arrays is not None else None
-        paced = bool(getattr(self.clock, "wall_time", False))
-        if realtime or paced or self.cues is not None or plant_arrays is None or not sim_block.ENABLED:
+        if paced or self.cues is not None or plant_arrays is None or not sim_block.ENABLED:
             return None
 
         timing = self.timing
