@@ -30,10 +30,11 @@ Two ways to build it:
   direction of motion), the drive's limits; and the controller's own discretisation beyond the
   hold (its integral lags half a tick more, a fraction of a degree at the crossover).
 
-Margins and crossover are python-control's (``control.stability_margins``) on the open loop's
-frequency response with the exact delays; the transfer-function objects (and
-:func:`step_response`) carry the delays as Pade approximations of order :data:`PADE_ORDER`, and a
-test checks that both agree where they are used. Pure functions, SI units.
+Margins and crossover are python-control's algorithm (``control.stability_margins``, evaluated
+vectorised: :func:`_margins`) on the open loop's frequency response with the exact delays; the
+transfer-function objects (and :func:`step_response`) carry the delays as Pade approximations of
+order :data:`PADE_ORDER`, and a test checks that both agree where they are used. Pure functions,
+SI units.
 """
 
 from __future__ import annotations
@@ -138,13 +139,53 @@ def _ss(sys: Any) -> Any:
 
 def _margins(response: np.ndarray, w: np.ndarray) -> tuple[float, float, float, float]:
     """(crossover rad/s, phase margin deg, gain margin dB, phase crossover rad/s) of the open
-    loop ``response`` at ``w`` by ``control.stability_margins`` (it interpolates the frequency
-    data and refines each crossing); inf where the loop never crosses."""
-    import control
+    loop ``response`` at ``w``; inf where the loop never crosses.
 
-    gm, pm, _sm, wpc, wgc, _wms = control.stability_margins(control.frd(response, w))
+    The algorithm is python-control's ``stability_margins`` for frequency data (control 0.10,
+    ``control/margins.py`` and ``FRD(smooth=True)``): an interpolating cubic parametric spline
+    through Re L and Im L over w (``scipy.interpolate.splprep``, s = 0, weights 1 / (|L| + 0.001)),
+    the sign changes of |L| - 1 and of angle(-L) on the grid (phase crossings only where Re L <= 0),
+    each refined by Brent's method on the spline, and of several crossings the one nearest to
+    |L| = 1 (gain margin) and the smallest |phase margin|. The same spline is evaluated here for
+    all frequencies at once (python-control evaluates it one frequency at a time, and computes a
+    stability margin this loop does not use: 0.37 s a call on the 3500-point grid against about
+    5 ms); tests/control/test_loop_model.py checks that both give the same margins."""
+    from scipy.interpolate import splev, splprep
+    from scipy.optimize import brentq
+
+    resp = np.asarray(response, dtype=complex).ravel()
+    w = np.asarray(w, dtype=float).ravel()
+    tck, _u = splprep(
+        u=w, x=[resp.real, resp.imag], w=1.0 / (np.abs(resp) + 0.001), s=0.0, k=3 if w.size > 3 else w.size - 1
+    )
+
+    def at(x: np.ndarray | float) -> np.ndarray:
+        re, im = splev(x, tck)
+        out: np.ndarray = np.asarray(re) + 1j * np.asarray(im)
+        return out
+
+    grid = at(w)
+    with np.errstate(all="ignore"):
+        arg_grid = np.angle(-grid)
+        idx = np.flatnonzero(np.diff(np.sign(arg_grid)))
+        idx = idx[np.real(grid[idx]) <= 0]
+        w180 = np.array([brentq(lambda x: float(np.angle(-at(x))), w[i], w[i + 1]) for i in idx])
+        gm_all = 1.0 / np.abs(at(w180)) if w180.size else np.empty(0)
+        idx = np.flatnonzero(np.diff(np.sign(np.abs(grid) - 1.0)))
+        wc = np.array([brentq(lambda x: float(np.abs(at(x)) - 1.0), w[i], w[i + 1]) for i in idx])
+        pm_all = np.remainder(np.angle(at(wc), deg=True), 360.0) - 180.0 if wc.size else np.empty(0)
+        if gm_all.size and not np.isinf(gm_all).all():
+            j = int(np.flatnonzero(np.abs(np.log(gm_all)) == np.min(np.abs(np.log(gm_all))))[0])
+            gm, wpc = float(gm_all[j]), float(w180[j])
+        else:
+            gm, wpc = math.inf, math.nan
+    if pm_all.size:
+        j = int(np.flatnonzero(np.abs(pm_all) == np.min(np.abs(pm_all)))[0])
+        pm, wgc = float(pm_all[j]), float(wc[j])
+    else:
+        pm, wgc = math.inf, math.nan
     gm_db = 20 * math.log10(gm) if np.isfinite(gm) and gm > 0 else math.inf
-    return float(wgc), float(pm), float(gm_db), float(wpc)
+    return wgc, pm, gm_db, wpc
 
 
 def build_loop(

@@ -79,6 +79,23 @@ def test_pade_loop_agrees_with_the_exact_delays(which: str) -> None:
     assert 20 * math.log10(gm) == pytest.approx(m.gain_margin_db, abs=0.05)
 
 
+@pytest.mark.parametrize("scale", [1e-7, 1e-4, 0.3, 1.0, 3.0, 30.0])
+@pytest.mark.parametrize("force_n", [20.0, 200.0])
+def test_vectorised_margins_are_python_controls(scale: float, force_n: float) -> None:
+    """lm._margins is control.stability_margins' algorithm with the spline evaluated for all
+    frequencies at once: the same crossover, margins and phase crossover, bit for bit, from a
+    loop that never reaches |L| = 1 (scale 1e-7: no crossover, an infinite phase margin) to an
+    unstable one (scale 30)."""
+    import control
+
+    w = lm.MARGIN_GRID_RAD_S
+    r = scale * lm.open_loop_response(_plant_loop(force_n=force_n), w)
+    gm, pm, _, wpc, wgc, _ = control.stability_margins(control.frd(r, w))
+    gm_db = 20 * math.log10(gm) if np.isfinite(gm) and gm > 0 else math.inf
+    ours = lm._margins(r, w)
+    np.testing.assert_array_equal(np.array(ours), np.array([wgc, pm, gm_db, wpc], dtype=float))
+
+
 def test_step_response_settles_on_the_reference() -> None:
     """Unit step: starts at 0, ends at 1 (integral action), the true force ahead of the
     measured one (the load cell's filter and return delay)."""
