@@ -62,6 +62,12 @@ def _closed_files(root: Path) -> dict[Path, str]:
     return out
 
 
+#: the last trial's length, from its "..." line to its "complete" line (s): the kills inside a
+#: trial are drawn over it, so that they land within this trial or the next whatever the
+#: machine's speed (0.2 s a trial on a quiet machine, several times that under load)
+_TRIAL_S = [0.5]
+
+
 def _start_and_kill(root: Path, rng: np.random.Generator, *, term: bool = False) -> subprocess.Popen[str]:
     """Start ``exo study run`` and SIGKILL it at a random moment: mostly a random time after a
     trial has started (inside the loop, the writer's flushes, the close, the compression, the
@@ -77,13 +83,17 @@ def _start_and_kill(root: Path, rng: np.random.Generator, *, term: bool = False)
 
     def watch() -> None:
         assert proc.stdout is not None
+        t_start = 0.0
         for line in proc.stdout:
             text = line.rstrip()
             if text.endswith("..."):  # "P01:1:0: sub-P01_ses-1_..._exo.h5 ..."
                 row, name = text.split(": ")[0], text.split(": ")[1].split(" ")[0]
                 code, ses, _ = row.split(":")
                 started.append(root / f"sub-{code}" / f"ses-{ses}" / name)
+                t_start = time.monotonic()
                 event.set()
+            elif text.endswith(" complete") and t_start:
+                _TRIAL_S[0] = time.monotonic() - t_start
 
     threading.Thread(target=watch, daemon=True).start()
     sig = signal.SIGKILL
@@ -94,11 +104,12 @@ def _start_and_kill(root: Path, rng: np.random.Generator, *, term: bool = False)
         deadline = time.monotonic() + 30
         while started and not started[-1].exists() and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.005)
-        time.sleep(0.2 if term else float(rng.uniform(0.0, 1.5)))
+        time.sleep(0.2 if term else float(rng.uniform(0.0, 1.25 * _TRIAL_S[0])))
         if term or rng.uniform() < 0.15:
             sig = signal.SIGTERM  # the trial stops safely and closes aborted; the run exits 130
     else:
-        time.sleep(float(rng.uniform(0.3, 4.0)))
+        # from the start: the imports, the folder's scan, the first trial (0.6-1 s in)
+        time.sleep(float(rng.uniform(0.3, 1.0 + 1.25 * _TRIAL_S[0])))
     if proc.poll() is None:
         os.kill(proc.pid, sig)
     proc.wait(timeout=60)
@@ -151,8 +162,8 @@ def _check_end(root: Path) -> None:
 
 
 def test_resume_after_sigkill_fast_slice(study_dir: Path) -> None:
-    # 4 subjects (16 rows): enough rows that the plan cannot run out before the third kill on a
-    # quiet machine, where one-cycle trials finish several per kill window
+    # 4 subjects (12 rows): the kills are drawn over about one trial's length (_TRIAL_S), so
+    # the plan does not run out before the third
     root = _init(study_dir, 4)
     kills = _kill_and_resume(root, 3, np.random.default_rng(1))
     assert kills == 3
