@@ -22,9 +22,11 @@ from exo_cli.protocol.schema import Subject
 from exo_cli.run.loop import ControlLoop, ProgressFn, warm_up
 from exo_cli.run.session import config_json, now_utc, trial_attrs
 from exo_cli.safety import supervisor as sup
+from exo_cli.trial.layout import STORAGE
 from exo_cli.trial.reader import Event, Trial
 from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
-from exo_cli.trial.writer import SampleBuffer, as_stored
+from exo_cli.trial.stored import precisions, quantize_rows
+from exo_cli.trial.writer import SampleBuffer
 
 
 @dataclass(frozen=True)
@@ -66,11 +68,14 @@ def run_batch(variants: Sequence[Variant], *, truth: bool = False, progress: Pro
         progress=progress,
     )
     result = loop.run()
+    if STORAGE.compress:  # rounded as the file stores them (layout.as_stored), the whole batch at once
+        for g in groups:
+            quantize_rows(buffer.data[g], result.rows, precisions(buffer.channels[g]))
     desc = plant.describe()
     created = now_utc()
     trials = []
     for b, v in enumerate(variants):
-        rows = as_stored(buffer.rows(b, 0, int(result.rows[b])))  # rounded as the file stores them
+        rows = buffer.rows(b, 0, int(result.rows[b]))
         stop = result.stops[b]
         config = config_json(v.protocol, v.subject, desc, b, v.seed, {"label": v.label})
         attrs = trial_attrs(v.protocol, v.subject, plant, b, v.seed, created, config)

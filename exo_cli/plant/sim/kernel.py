@@ -58,9 +58,15 @@ from exo_cli.plant.sim.noise import normal
     X_T, X_TICK, X_Q, X_W, X_I, X_IREF, X_VINT, X_XP, X_U, X_UDOT, X_Z, X_LCF,
     X_MODE, X_VREF, X_CREF, X_APPLIED, X_ISSUED, X_SUB, X_CYCLE_PTR,
     X_TE, X_TM, X_XE, X_FAULT_FLAGS, X_MU_THETA, X_IGNORE,
+    X_IMU_FRAME, X_IMU_ANGLE, X_IMU_RATE, X_IMU_ACC, X_TH1_T, X_TH1, X_TH1_PTR,
     N_STATE,
-) = range(26)
+) = range(33)
 # fmt: on
+# Caches of pure functions, so that a value is computed once and not again (the results are the
+# same to the bit, the arguments compared exactly; NaN: empty). X_IMU_*: the IMU's frame
+# X_IMU_FRAME as read_sensors reports it before the tick's time and age (a frame is held for
+# several ticks: 500 Hz against 1 kHz). X_TH1*: the trunk angle and motion cycle advance found
+# at the end of the last tick, at time X_TH1_T, which is usually the next tick's start.
 
 #: recorded-motion table (``SimPlant(recorded=...)``, the replay of a recorded trial): one row per
 #: tick; an empty table (0 rows) means the prescribed motion of :func:`trajectory`
@@ -174,6 +180,8 @@ def initial_state(p: np.ndarray, x: np.ndarray, bends: np.ndarray) -> None:
         x[b, X_CYCLE_PTR] = 0.0
         x[b, X_FAULT_FLAGS] = 0.0
         x[b, X_MU_THETA] = p[b, P_MU] * (bends[b, 0] if bends.shape[1] > 0 else 1.0)
+        x[b, X_IMU_FRAME] = math.nan  # the caches empty
+        x[b, X_TH1_T] = math.nan
 
 
 @nb.njit(cache=True)
@@ -253,8 +261,18 @@ def _advance_one(
         c = int(rec[min(tick, rec.shape[0] - 1), R_CYCLE])
         ptr = c if c >= 0 else ptr
     else:
-        th0, _, _, ptr = trajectory(t, starts, peaks, p, ptr)
-        th1, _, _, _ = trajectory(t + tick_dt, starts, peaks, p, ptr)
+        if x[X_TH1_T] == t:
+            # the last tick's end is this tick's start: the same call, started from the same
+            # cycle (X_CYCLE_PTR has not moved since), so the same angle and cycle
+            th0 = x[X_TH1]
+            ptr = int(x[X_TH1_PTR])
+        else:
+            th0, _, _, ptr = trajectory(t, starts, peaks, p, ptr)
+        t1 = t + tick_dt
+        th1, _, _, ptr1 = trajectory(t1, starts, peaks, p, ptr)
+        x[X_TH1_T] = t1
+        x[X_TH1] = th1
+        x[X_TH1_PTR] = ptr1
     x[X_CYCLE_PTR] = ptr
     bend = bends[min(max(ptr, 0), n_cycles - 1)] if n_cycles > 0 else 0.0
     mu_theta = p[P_MU] * bend
@@ -467,17 +485,22 @@ def read_sensors(
             sensors[b, S_TRUNK_ACCELERATION] = row[R_ACC]
             sensors[b, S_IMU_AGE] = 0.0
         else:
-            th, thd, thdd, _ = trajectory(ts, starts[b], peaks[b], p[b], 0)
-            dyn = (
-                p[b, P_DYN_A1] * math.sin(p[b, P_DYN_F1] * tj + p[b, P_DYN_P1])
-                + p[b, P_DYN_A2] * math.sin(p[b, P_DYN_F2] * tj + p[b, P_DYN_P2])
-                + p[b, P_DYN_A3] * math.sin(p[b, P_DYN_F3] * tj + p[b, P_DYN_P3])
-            )
-            # the fusion error grows with the bend (it is a dynamic error: none standing still)
-            progress = min(abs(th) / max(peaks[b, 0], 0.1), 1.5) if peaks.shape[1] > 0 else 0.0
-            sensors[b, S_TRUNK_ANGLE] = th + p[b, P_IMU_OFFSET] + dyn * progress + p[b, P_IMU_NOISE] * normal(key, 1, j)
-            sensors[b, S_TRUNK_VELOCITY] = thd + p[b, P_GYRO_NOISE] * normal(key, 2, j)
-            sensors[b, S_TRUNK_ACCELERATION] = thdd + p[b, P_ACC_NOISE] * normal(key, 3, j)
+            if x[b, X_IMU_FRAME] != j:  # a new frame (a frame is a pure function of j: cached)
+                th, thd, thdd, _ = trajectory(ts, starts[b], peaks[b], p[b], 0)
+                dyn = (
+                    p[b, P_DYN_A1] * math.sin(p[b, P_DYN_F1] * tj + p[b, P_DYN_P1])
+                    + p[b, P_DYN_A2] * math.sin(p[b, P_DYN_F2] * tj + p[b, P_DYN_P2])
+                    + p[b, P_DYN_A3] * math.sin(p[b, P_DYN_F3] * tj + p[b, P_DYN_P3])
+                )
+                # the fusion error grows with the bend (it is a dynamic error: none standing still)
+                progress = min(abs(th) / max(peaks[b, 0], 0.1), 1.5) if peaks.shape[1] > 0 else 0.0
+                x[b, X_IMU_ANGLE] = th + p[b, P_IMU_OFFSET] + dyn * progress + p[b, P_IMU_NOISE] * normal(key, 1, j)
+                x[b, X_IMU_RATE] = thd + p[b, P_GYRO_NOISE] * normal(key, 2, j)
+                x[b, X_IMU_ACC] = thdd + p[b, P_ACC_NOISE] * normal(key, 3, j)
+                x[b, X_IMU_FRAME] = j
+            sensors[b, S_TRUNK_ANGLE] = x[b, X_IMU_ANGLE]
+            sensors[b, S_TRUNK_VELOCITY] = x[b, X_IMU_RATE]
+            sensors[b, S_TRUNK_ACCELERATION] = x[b, X_IMU_ACC]
             sensors[b, S_IMU_AGE] = t - tj
         # drive-side measurements, delayed by the return transport (linear between ticks)
         age = p[b, P_SENSOR_DELAY] / p[b, P_TICK_DT]
