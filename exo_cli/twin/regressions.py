@@ -6,9 +6,11 @@ per direction of motion, and the series stiffness, pay-out and zero-stretch offs
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -149,6 +151,35 @@ def force_path(rec: Recording, cycles: Sequence[int]) -> ForcePath:
     return ForcePath(0.0, step, True, f"rig recording: real link, no interpolation; DBC step {step:g} N")
 
 
+@functools.cache
+def _linear_design(n: int) -> tuple[np.ndarray, Any, int, int, float]:
+    """``scipy.signal.detrend``'s linear design matrix for ``n`` samples and the LAPACK least
+    squares (gelsd) that ``scipy.linalg.lstsq`` calls on it, with the same workspace and cutoff."""
+    from scipy.linalg import lapack
+
+    a = np.ones((n, 2))
+    a[:, 0] = np.arange(1, n + 1, dtype=np.float64) / n
+    gelsd, gelsd_lwork = lapack.get_lapack_funcs(("gelsd", "gelsd_lwork"), (a, a))
+    cond = float(np.finfo(np.float64).eps)
+    lwork, iwork = lapack._compute_lwork(gelsd_lwork, n, 2, 1, cond)
+    return a, gelsd, int(lwork), int(iwork), cond
+
+
+def _linear_detrend(x: np.ndarray) -> np.ndarray:
+    """``scipy.signal.detrend(x, type="linear")`` of one Welch segment, the same arithmetic (the
+    same gelsd call, then x - A @ coef) without lstsq's checks: Welch's spectrum calls it once
+    per segment, and scipy's own detrend, at 0.2 ms a call, was 70 % of the load-cell fit
+    (tests/twin/test_load_cell_path.py: equal to scipy's bit for bit)."""
+    a, gelsd, lwork, iwork, cond = _linear_design(x.shape[-1])
+    b = np.array(x, dtype=np.float64).reshape(-1, 1)
+    coef, _, _, info = gelsd(a, b, lwork, iwork, cond, False, False)
+    if info != 0:  # what lstsq would raise on: let scipy's own detrend say it
+        from scipy.signal import detrend
+
+        return np.asarray(detrend(x, type="linear"))
+    return np.asarray((b - a @ coef[:2]).reshape(x.shape))
+
+
 def load_cell_noise(rec: Recording, cycles: Sequence[int]) -> tuple[float, float, float, float, float, float]:
     """Load-cell low-pass (Hz) and noise (N RMS before the filter) from the force's spectrum.
 
@@ -183,7 +214,7 @@ def load_cell_noise(rec: Recording, cycles: Sequence[int]) -> tuple[float, float
             seg = f[cyc == c]
             if seg.size < 512:
                 continue
-            fr, p_ = welch(seg, fs=1.0, nperseg=256, detrend="linear")
+            fr, p_ = welch(seg, fs=1.0, nperseg=256, detrend=_linear_detrend)  # detrend="linear"
             pw = p_ * seg.size if pw is None else pw + p_ * seg.size
             n_w += seg.size
         if pw is None:

@@ -152,3 +152,20 @@ def test_the_filters_interval_holds_it_on_most_draws() -> None:
         )
         cover += (hz_lo <= 50.0 <= hz_hi, n_lo <= 0.1 <= n_hi)
     assert np.all(cover >= 0.85 * 60), cover
+
+
+def test_the_fits_linear_detrend_is_scipys_bit_for_bit() -> None:
+    """``regressions._linear_detrend`` (Welch's per-segment detrend of the in-trial spectrum) is
+    ``scipy.signal.detrend(type="linear")``'s arithmetic without its checks: the same spectra to
+    the last bit, on the force of a simulated path and on random walks of many scales."""
+    from scipy.signal import welch
+
+    rng = np.random.default_rng(7)
+    signals = [_simulated_path(1, 0.1, 50.0, 0.0012).signals["force"][TARE : TARE + CYCLE]]
+    for _ in range(40):
+        n = int(rng.integers(512, 9000))
+        signals.append(np.cumsum(rng.normal(size=n)) * rng.uniform(0.01, 100.0) + rng.normal(size=n))
+    for x in signals:
+        f0, p0 = welch(x, fs=1.0, nperseg=256, detrend="linear")
+        f1, p1 = welch(x, fs=1.0, nperseg=256, detrend=regressions._linear_detrend)
+        assert np.array_equal(f0, f1) and np.array_equal(p0, p1)
