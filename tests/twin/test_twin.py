@@ -15,7 +15,7 @@ from exo_cli.cli.main import app
 from exo_cli.plant.sim.faults import SimFault
 from exo_cli.protocol import load_protocol
 from exo_cli.run.session import SessionOptions, run_session
-from exo_cli.twin.identify import identify, load_cell_noise, split_cycles, true_lumped
+from exo_cli.twin.identify import Identified, identify, load_cell_noise, split_cycles, true_lumped
 from exo_cli.twin.plantfile import load_plant_file
 from exo_cli.twin.recovery import strip
 from exo_cli.twin.replay import load_recording, mean_plant, simulate
@@ -34,6 +34,22 @@ def _trial(out: Path, cycles: int, faults: tuple[SimFault, ...] = ()) -> Path:
 @pytest.fixture(scope="module")
 def trial4(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _trial(tmp_path_factory.mktemp("t4"), 4)
+
+
+@pytest.fixture(scope="module")
+def identified4(trial4: Path) -> Identified:
+    """``identify([trial4], refine_nfev=0)``, once: three tests read the same identification."""
+    return identify([trial4], refine_nfev=0)
+
+
+#: the safety stop in the fifth cycle of a 6-cycle trial (a 400 N spike at 38 s)
+SPIKE = (SimFault("force-spike", at_s=38.0, value=400.0),)
+
+
+@pytest.fixture(scope="module")
+def spiked6(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The 6-cycle trial stopped in its fifth cycle, read (never written) by two tests."""
+    return _trial(tmp_path_factory.mktemp("spiked"), 6, SPIKE)
 
 
 @pytest.fixture(scope="module")
@@ -61,14 +77,14 @@ def test_identify_writes_a_valid_plant_file(plant_file: Path, trial4: Path) -> N
     pf.sim_params()  # usable as a [plant] table
 
 
-def test_identify_never_reads_truth_or_plant_values(trial4: Path, tmp_path: Path) -> None:
+def test_identify_never_reads_truth_or_plant_values(trial4: Path, identified4: Identified, tmp_path: Path) -> None:
     """The same file stripped of /truth and of the plant values gives the same plant."""
     stripped = tmp_path / "stripped.h5"
     stripped.write_bytes(trial4.read_bytes())
     strip(stripped)
     with h5py.File(stripped, "r") as f:
         assert "truth" not in f and json.loads(f.attrs["config_json"])["plant"] == {}
-    a = identify([trial4], refine_nfev=0).lumped_values
+    a = identified4.lumped_values
     b = identify([stripped], refine_nfev=0).lumped_values
     assert a == pytest.approx(b)
 
@@ -130,10 +146,10 @@ def test_a_replay_is_the_mean_plant_not_one_more_draw(trial4: Path) -> None:
     assert float(np.ptp(current)) < 1e-3  # 0.01 A RMS of noise would spread it over 0.05 A
 
 
-def test_fast_recovery(trial4: Path) -> None:
+def test_fast_recovery(identified4: Identified) -> None:
     """Direct regressions alone: the lumped transmission and the velocity loop's delay come out
     inside their intervals or close, and the twin predicts velocity better than the defaults."""
-    res = identify([trial4], refine_nfev=0)
+    res = identified4
     proto = load_protocol(PROTOCOL)
     truth = true_lumped(proto.sim_params["S1"])
     pf = res.plant_file
@@ -274,9 +290,9 @@ def test_recorded_motion_mode_reproduces_the_prescribed_run(trial4: Path, monkey
     assert np.mean(i_err <= 1e-3) > 0.9, np.percentile(i_err, [50, 90, 99, 100])
 
 
-def test_aborted_trial_with_enough_complete_cycles_is_identified(tmp_path: Path) -> None:
+def test_aborted_trial_with_enough_complete_cycles_is_identified(spiked6: Path) -> None:
     """A safety stop in the fifth cycle: the four complete cycles before it are used."""
-    path = _trial(tmp_path, 6, (SimFault("force-spike", at_s=38.0, value=400.0),))
+    path = spiked6
     rec = load_recording(path)
     assert rec.status == "aborted"
     assert rec.complete_cycles() == [0, 1, 2, 3]
@@ -298,7 +314,7 @@ def test_a_dropout_that_stopped_the_trial_is_held_not_fitted(tmp_path: Path) -> 
     assert res.plant_file.fit.twin["motor_velocity"] > res.plant_file.fit.nominal["motor_velocity"]
 
 
-def test_the_fits_and_the_held_out_replay_follow_the_gyro_anchored_angle(trial4: Path) -> None:
+def test_the_fits_and_the_held_out_replay_follow_the_gyro_anchored_angle(trial4: Path, identified4: Identified) -> None:
     """Identification's wearer follows the gyro-anchored angle (twin.motion), closer to /truth's
     than the fused one; the fit it reports is the contract's replay, which follows it too."""
     from exo_cli.twin.motion import of_recording
@@ -313,7 +329,7 @@ def test_the_fits_and_the_held_out_replay_follow_the_gyro_anchored_angle(trial4:
     err_fused = np.sqrt(np.mean((corrected_angle(rec)[lag:] - true[: rec.n - lag])[inside] ** 2))
     err_gyro = np.sqrt(np.mean((a.angle_rad[lag:] - true[: rec.n - lag])[inside] ** 2))
     assert a.used and err_gyro < 0.2 * err_fused
-    pf = identify([trial4], refine_nfev=0).plant_file
+    pf = identified4.plant_file
     assert "gyro-anchored" in pf.notes
     anchored, motion = wearer_motion(rec)
     assert motion == "gyro-anchored"
@@ -339,13 +355,13 @@ def test_a_trunk_velocity_that_is_not_the_angles_rate_keeps_the_fused_angle(tria
     assert all(np.isfinite(v) for v in res.lumped_values.values())
 
 
-def test_an_aborted_trials_last_cycle_keeps_the_fused_angle(tmp_path: Path) -> None:
+def test_an_aborted_trials_last_cycle_keeps_the_fused_angle(spiked6: Path) -> None:
     """The safety stop ends the fifth cycle mid-stoop, not upright: no anchor there, so that cycle
     keeps the fused angle, and the four complete ones are anchored."""
     from exo_cli.twin.motion import of_recording
     from exo_cli.twin.replay import corrected_angle
 
-    rec = load_recording(_trial(tmp_path, 6, (SimFault("force-spike", at_s=38.0, value=400.0),)))
+    rec = load_recording(spiked6)
     a = of_recording(rec)
     cyc = rec.signals["cycle"]
     last = cyc == 4
