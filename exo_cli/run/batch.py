@@ -15,6 +15,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from exo_cli.control.controller import Controller
 from exo_cli.plant.sim.plant import SimElement, SimPlant
 from exo_cli.protocol.load import Protocol
@@ -39,8 +41,45 @@ class Variant:
     label: str = ""
 
 
-def run_batch(variants: Sequence[Variant], *, truth: bool = False, progress: ProgressFn | None = None) -> list[Trial]:
-    """Simulate every variant as one batch; return one in-memory trial per variant."""
+#: the sample buffer of the last ``run_batch(reuse_buffer=True)``, kept for the next batch
+_SPARE: list[SampleBuffer] = []
+
+
+def sample_buffer(batch: int, ticks: int, groups: list[str], reuse: bool) -> SampleBuffer:
+    """A sample buffer for ``batch`` trials of ``ticks`` rows. ``reuse``: the last one kept, if it
+    has the groups and the rows and at least the trials (a sweep's worker runs batch after batch,
+    and mapping and zeroing a fresh gigabyte cost the kernel about a second, a twentieth of a batch
+    of a hundred 10-cycle trials); its old rows need no clearing, as the loop writes every row it
+    counts and nothing reads a row it did not count. The trials are copies (SampleBuffer.rows),
+    so no trial ever shares the buffer with the next batch."""
+    if not reuse:
+        _SPARE.clear()
+        return SampleBuffer.allocate(batch, ticks, groups)
+    old = _SPARE.pop() if _SPARE else None
+    if old is None or list(old.data) != groups or old.capacity != ticks or old.end.shape[0] < batch:
+        del old  # freed before the new one is mapped
+        spare = SampleBuffer.allocate(batch, ticks, groups)
+    else:
+        spare = old
+    _SPARE.append(spare)
+    return SampleBuffer(
+        data={g: a[:batch] for g, a in spare.data.items()},
+        channels=spare.channels,
+        capacity=ticks,
+        end=np.full(batch, np.iinfo(np.int64).max),
+    )
+
+
+def run_batch(
+    variants: Sequence[Variant],
+    *,
+    truth: bool = False,
+    progress: ProgressFn | None = None,
+    reuse_buffer: bool = False,
+) -> list[Trial]:
+    """Simulate every variant as one batch; return one in-memory trial per variant.
+    ``reuse_buffer``: run in the last such call's sample buffer (:func:`sample_buffer`), for a
+    process that runs batch after batch (a sweep's worker)."""
     if not variants:
         return []
     timing = variants[0].protocol.body.timing
@@ -57,7 +96,7 @@ def run_batch(variants: Sequence[Variant], *, truth: bool = False, progress: Pro
     controller = Controller([b.controller for b in bodies], [b.safety for b in bodies], timing.rate_hz)
     supervisor = sup.Supervisor([b.safety for b in bodies], timing.rate_hz, [b.controller.transmission for b in bodies])
     groups = ["signals", "truth"] if truth else ["signals"]
-    buffer = SampleBuffer.allocate(len(variants), timing.n_ticks, groups)
+    buffer = sample_buffer(len(variants), timing.n_ticks, groups, reuse_buffer)
     loop = ControlLoop(
         plant,
         controller,

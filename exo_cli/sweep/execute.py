@@ -104,7 +104,7 @@ def simulate_batch(task: BatchTask) -> BatchResult:
     variants = [
         Variant(protocols[pt], protocols[pt].subject(sid), seed, label=f"run-{run}") for run, pt, sid, seed in task.runs
     ]
-    trials = run_batch(variants)
+    trials = run_batch(variants, reuse_buffer=True)  # a worker runs batch after batch
     names = ("run", "point", "subject", "seed", *task.metrics, "status", "abort_reason")
     rows: dict[str, list[Any]] = {k: [] for k in names}
     for (run, pt, sid, seed), trial in zip(task.runs, trials, strict=True):
