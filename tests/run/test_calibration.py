@@ -3,6 +3,7 @@ functions: they come out of the physics and the stated PID design rule, not out 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -54,25 +55,45 @@ def test_virtual_spring_slope_near_design(session: dict[str, dict]) -> None:  # 
     assert lin["force"]["r2"] > 0.95
 
 
+#: a low and a high sheath friction (design/plant.md's range of cable.mu)
+FRICTIONS = (0.04, 0.18)
+
+
+@pytest.fixture(scope="module")
+def friction_sessions(tmp_path_factory: pytest.TempPathFactory, protocol_path: Path) -> Callable[[str], list[dict]]:  # type: ignore[type-arg]
+    """The 3 subjects x 3 cycles at each of FRICTIONS in one mode, analysed; each mode simulated
+    once in the module (the closed loop's serves both friction tests)."""
+    done: dict[str, list[dict]] = {}  # type: ignore[type-arg]
+
+    def analysed(mode: str) -> list[dict]:  # type: ignore[type-arg]
+        if mode not in done:
+            out = tmp_path_factory.mktemp(f"friction-{mode}")
+            docs = []
+            for mu in FRICTIONS:
+                proto = load_protocol(protocol_path, overrides={"plant.cable.mu": mu, **OPEN_LOOP_LIMIT})
+                res = run_session(proto, proto.subjects, SessionOptions(mode=mode, cycles=3, out=out / f"{mu}"))
+                docs.append(analyze_files([o.path for o in res.outcomes]))
+            done[mode] = docs
+        return done[mode]
+
+    return analysed
+
+
 @pytest.mark.parametrize("mode", ["closed-loop", "open-loop"])
-def test_loop_widens_with_sheath_friction(mode: str, protocol_path: Path, tmp_path: Path) -> None:
+def test_loop_widens_with_sheath_friction(mode: str, friction_sessions: Callable[[str], list[dict]]) -> None:  # type: ignore[type-arg]
     widths = []
-    for mu in (0.04, 0.18):
-        proto = load_protocol(protocol_path, overrides={"plant.cable.mu": mu, **OPEN_LOOP_LIMIT})
-        res = run_session(proto, proto.subjects, SessionOptions(mode=mode, cycles=3, out=tmp_path / f"{mu}"))
-        h = analyze_files([o.path for o in res.outcomes])["pooled"]["hysteresis"]
+    for doc in friction_sessions(mode):
+        h = doc["pooled"]["hysteresis"]
         widths.append((h["loop_area_an_mean"], h["max_branch_gap_a"]))
     assert widths[1][0] > widths[0][0]
     if mode == "closed-loop":
         assert widths[1][1] > widths[0][1]
 
 
-def test_closed_loop_error_grows_with_sheath_friction(protocol_path: Path, tmp_path: Path) -> None:
-    rmse = []
-    for mu in (0.03, 0.15):
-        proto = load_protocol(protocol_path, overrides={"plant.cable.mu": mu})
-        res = run_session(proto, proto.subjects, SessionOptions(cycles=3, out=tmp_path / f"{mu}"))
-        rmse.append(analyze_files([o.path for o in res.outcomes])["pooled"]["tracking"]["rmse_n"])
+def test_closed_loop_error_grows_with_sheath_friction(friction_sessions: Callable[[str], list[dict]]) -> None:  # type: ignore[type-arg]
+    """The closed-loop sessions of the loop test (the raised force limit is never reached there:
+    the loop holds the force near 200 N)."""
+    rmse = [doc["pooled"]["tracking"]["rmse_n"] for doc in friction_sessions("closed-loop")]
     assert rmse[1] > rmse[0]
 
 
