@@ -1,28 +1,42 @@
 """The simulated plant kernel's own limit: ns per plant per substep at batch 1000.
 
 1. ``plant.sim.kernel.advance`` on a batch of 1000 plants (S1's plant, seeds 0-999), velocity
-   commands held, ``--ticks`` ticks of 20 substeps each.
+   commands held, ``--ticks`` ticks of 20 substeps each, from rest (the wearer standing).
+1b. ``advance`` where a trial runs it: 1000 states of S1's plants (seeds 0-9), 100 times
+   evenly through a one-cycle trial after its tare (standing, flexion, extension, standing) as
+   the loop runs it, each advanced by one tick from its state (``--repeat`` times); again with the
+   drive's substep halved (40 substeps a tick from the same states): the difference is the
+   substep's own arithmetic where the trial runs (2b), the rest the per-tick work of ``advance``
+   (the trajectory, the load cell's noise and filter, the drive's sensor history).
 2. The same substep arithmetic with no memory traffic: the substep's operations (CAN queue test,
    the drive's PI once per drive period, the current lag, the capstan tension with its two
    exponentials, the stiffening interface, tanh friction and gear efficiency, the motor, the
    backlash clamp, the friction state's exponential) on values held in registers, one plant's
    parameters, as many substeps as in 1.; a checksum keeps the compiler from dropping it.
 3. A sweep's cost per plant-substep on the 10-cycle trial, from ``--sweep-variants`` variants
-   run through ``exo_cli.run.batch.run_batch`` (the loop, controller, supervisor, recording) in
-   this process, so (3) / (2) is how far the sweep engine is from the arithmetic's floor.
+   run in batches of ``--batch-size`` through ``exo_cli.run.batch.run_batch`` as a sweep's worker
+   runs them (the loop, controller, supervisor, recording, the rounding as stored; the compiled
+   block of ``exo_cli.run.sim_block``; one sample buffer for every batch, mapped once) in this
+   process, so (3) / (2) and (3) / (2b) are how far the sweep
+   engine is from the arithmetic's floor; also every tick through the loop's Python path, whose
+   signals must equal the compiled block's bit for bit.
 
-    python benchmarks/bench_kernel_limit.py [--ticks 400] [--sweep-variants 200]
+    python benchmarks/bench_kernel_limit.py [--ticks 400] [--repeat 30] [--sweep-variants 200] [--batch-size 100]
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import inspect
 import math
 import time
 from pathlib import Path
 
 import numba as nb
 import numpy as np
+
+from exo_cli.plant.sim import kernel as K
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -97,12 +111,76 @@ def arithmetic_only(p: np.ndarray, n_plants: int, n_sub: int) -> float:  # pragm
     return total
 
 
+def signals_digest(signals: dict[str, np.ndarray]) -> str:
+    """SHA-256 of a trial's signals, channel by channel (name, dtype, bytes)."""
+    h = hashlib.sha256()
+    for name, arr in signals.items():
+        h.update(name.encode())
+        h.update(str(arr.dtype).encode())
+        h.update(np.ascontiguousarray(arr).tobytes())
+    return h.hexdigest()
+
+
+def cycle_states() -> tuple[list[np.ndarray], np.ndarray]:
+    """The plant's arrays (p, x, queue, starts, peaks, bends, keys, hist, rec) of S1's plants,
+    seeds 0-9, at 100 ticks evenly through a one-cycle closed-loop trial after its tare, as the
+    loop runs it: stacked, one row per (plant, tick), 1000 rows."""
+    from exo_cli.control.controller import Controller
+    from exo_cli.plant.sim.plant import SimElement, SimPlant
+    from exo_cli.protocol import load_protocol
+    from exo_cli.run.loop import ControlLoop
+    from exo_cli.safety import supervisor as sup
+    from exo_cli.trial.writer import SampleBuffer
+
+    one = load_protocol(ROOT / "protocols" / "stoop-8s.toml", overrides={"timing.cycles": 1})
+    s1 = one.subject("S1")
+    timing = one.body.timing
+    tare_ticks = int(round(timing.tare_s * timing.rate_hz))
+    every = (timing.n_ticks - tare_ticks) // 100
+    rows: list[list[np.ndarray]] = [[] for _ in range(9)]
+
+    class Snapshots(SimPlant):
+        """The simulated plant, its arrays copied before every ``every``-th advance (a subclass:
+        the loop runs every tick through its Python path, the same calls)."""
+
+        def advance(self) -> None:
+            k = int(self.x[0, K.X_TICK])
+            if k >= tare_ticks and k % every == 0:
+                for j, a in enumerate((self.p, self.x, self.queue, self.starts, self.peaks, self.bends, self.keys,
+                                       self.hist, self.rec)):  # fmt: skip
+                    rows[j].append(a.copy())
+            super().advance()
+
+    plant = Snapshots([SimElement(one.sim_params["S1"], s1.motion, seed, 0) for seed in range(10)], timing)
+    bodies = [one.body] * plant.batch
+    controller = Controller([b.controller for b in bodies], [b.safety for b in bodies], timing.rate_hz)
+    supervisor = sup.Supervisor([b.safety for b in bodies], timing.rate_hz, [b.controller.transmission for b in bodies])
+    buffer = SampleBuffer.allocate(plant.batch, timing.n_ticks, ["signals"])
+    result = ControlLoop(plant, controller, supervisor, timing, buffer).run()
+    assert all(stop is None for stop in result.stops), "a plant of the cycle stopped"
+    arrays = [np.ascontiguousarray(np.concatenate(r)[:1000]) for r in rows]
+    return arrays, np.asarray(arrays[1][:, K.X_T])
+
+
+def time_advance(arrays: list[np.ndarray], repeat: int) -> float:
+    """CPU seconds of one ``kernel.advance`` call on ``arrays`` (each repetition from the same
+    states; the copies are not timed): the fastest of ``repeat``."""
+    best = math.inf
+    for _ in range(repeat):
+        work = [a.copy() for a in arrays]
+        t0 = time.process_time()
+        K.advance(*work)
+        best = min(best, time.process_time() - t0)
+    return best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ticks", type=int, default=400)
+    ap.add_argument("--repeat", type=int, default=30, help="advance calls on the cycle's states (1b)")
     ap.add_argument("--sweep-variants", type=int, default=200)
+    ap.add_argument("--batch-size", type=int, default=100, help="variants per batch (3), as exo sweep's default")
     a = ap.parse_args()
-    from exo_cli.plant.sim import kernel as K
     from exo_cli.plant.sim.plant import SimElement, SimPlant
     from exo_cli.protocol import load_protocol
     from exo_cli.run.batch import Variant, run_batch
@@ -132,31 +210,59 @@ def main() -> None:
     print(f"    kernel / arithmetic                 {kernel_ns / floor_ns:7.2f}x")
     floor_x = 1.0 / (floor_ns * 1e-9 * nsub * 1000.0)
     print(f"    the arithmetic's own limit: {floor_x:.0f}x real time per core (1 kHz ticks, {nsub} substeps each)")
+    states, times = cycle_states()
+    n_states = states[0].shape[0]
+    c20 = time_advance(states, a.repeat)
+    fine = [arr.copy() for arr in states]
+    fine[0][:, K.P_DRIVE_DT] *= 0.5  # the drive's loop and the substep at 40 kHz: 40 substeps a tick
+    c40 = time_advance(fine, a.repeat)
+    cycle_ns = c20 / (n_states * nsub) * 1e9
+    slope_ns = (c40 - c20) / (n_states * nsub) * 1e9
+    per_tick_ns = (c20 - (c40 - c20)) / n_states * 1e9
+    print(
+        f"(1b) kernel.advance over the cycle       {cycle_ns:7.1f} ns per plant per substep ({n_states} states, "
+        f"{times.min():.2f}-{times.max():.2f} s of the cycle, fastest of {a.repeat})"
+    )
+    print(f"(2b) the substep's arithmetic there      {slope_ns:7.1f} ns per plant per substep (40 substeps - 20)")
+    print(f"     advance's per-tick work             {per_tick_ns:7.1f} ns per plant per tick")
+    slope_x = 1.0 / (slope_ns * 1e-9 * nsub * 1000.0)
+    print(f"     the cycle's arithmetic's own limit: {slope_x:.0f}x real time per core")
     if a.sweep_variants:
+        from exo_cli.run import batch as run_batches
         from exo_cli.run import sim_block
 
         variants = [Variant(proto, s1, seed) for seed in range(a.sweep_variants)]
         run_batch(variants[:1])
+        # the sweep's worker: one sample buffer for its batches (a tree without it: a fresh one each)
+        reuse = "reuse_buffer" in inspect.signature(run_batch).parameters
         ticks = proto.body.timing.n_ticks
-        tables = {}
-        for label, enabled in (("tick by tick (before)", False), ("compiled block (after)", True)):
+        digests: dict[bool, list[str]] = {}
+        for label, enabled in (("every tick through the loop", False), ("the compiled block (exo sweep)", True)):
             sim_block.ENABLED = enabled
-            t0 = time.process_time()
-            tables[enabled] = run_batch(variants)
-            cpu = time.process_time() - t0
+            if reuse:
+                run_batches.release_buffer()  # each path maps its buffer once, as a fresh worker does
+            digests[enabled] = []
+            cpu = 0.0
+            for i in range(0, len(variants), a.batch_size):
+                chunk = variants[i : i + a.batch_size]
+                t0 = time.process_time()
+                trials = run_batch(chunk, reuse_buffer=True) if reuse else run_batch(chunk)
+                cpu += time.process_time() - t0
+                digests[enabled] += [signals_digest(t.signals) for t in trials]
+                del trials
             sweep_ns = cpu / (a.sweep_variants * ticks * nsub) * 1e9
             x_real = a.sweep_variants * proto.body.timing.duration_s / cpu
             print(
-                f"(3) run_batch {label}, {a.sweep_variants} variants of the 10-cycle trial: {sweep_ns:.1f} ns per "
-                f"plant per substep, {a.sweep_variants / cpu:.2f} variants/s/core, {x_real:.0f}x real time per "
-                f"core ({sweep_ns / floor_ns:.2f}x the arithmetic's floor)"
+                f"(3) run_batch {label}, {a.sweep_variants} variants of the 10-cycle trial in batches of "
+                f"{a.batch_size}: {sweep_ns:.1f} ns per plant per substep, "
+                f"{a.sweep_variants / cpu:.2f} variants/s/core, "
+                f"{x_real:.0f}x real time per core ({sweep_ns / floor_ns:.2f}x (2), {sweep_ns / slope_ns:.2f}x (2b))"
             )
-        same = all(
-            x.signals[k].tobytes() == y.signals[k].tobytes()
-            for x, y in zip(tables[False], tables[True], strict=True)
-            for k in x.signals
-        )
+        same = digests[False] == digests[True]
         print(f"    every variant's signals equal bit for bit (as stored): {same}")
+        print(
+            f"    digest of every variant's signals: {hashlib.sha256(''.join(digests[True]).encode()).hexdigest()[:16]}"
+        )
 
 
 if __name__ == "__main__":

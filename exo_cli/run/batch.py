@@ -70,6 +70,11 @@ def sample_buffer(batch: int, ticks: int, groups: list[str], reuse: bool) -> Sam
     )
 
 
+def release_buffer() -> None:
+    """Free the sample buffer kept by ``run_batch(reuse_buffer=True)``."""
+    _SPARE.clear()
+
+
 def run_batch(
     variants: Sequence[Variant],
     *,
