@@ -19,13 +19,15 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from exo_cli.errors import ExoError, TrialFileError
 from exo_cli.untrusted import MAX_TRIAL_SAMPLES, check_h5_dataset, check_xdf
+
+if TYPE_CHECKING:  # pandas is imported where a DataFrame is made: `exo analyze` of trial files never needs it
+    import pandas as pd
 
 
 def trial_clock(trial_path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
@@ -104,6 +106,7 @@ def xdf_on_trial_time(xdf_path: str | Path, trial_path: str | Path) -> dict[str,
     """Every stream of an XDF file as a DataFrame on the trial's time base: ``time`` (trial time,
     s), ``recorder_time`` (s) and one column per channel (named by its ``label``), or ``marker``
     for a string stream. ``df.attrs["alignment"]`` says which map was used (module docstring)."""
+    import pandas as pd
     import pyxdf
 
     xdf = Path(xdf_path)
