@@ -21,13 +21,14 @@ from exo_cli.control.controller import Controller
 from exo_cli.plant.sim.plant import SimElement, SimPlant
 from exo_cli.protocol.load import Protocol
 from exo_cli.protocol.schema import Subject
+from exo_cli.run import batch_memory
 from exo_cli.run.loop import ControlLoop, ProgressFn, warm_up
 from exo_cli.run.session import config_json, now_utc, trial_attrs
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.layout import STORAGE
 from exo_cli.trial.reader import Event, Trial
 from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
-from exo_cli.trial.stored import precisions, quantize_rows
+from exo_cli.trial.stored import precisions, stored_block
 from exo_cli.trial.writer import SampleBuffer
 
 
@@ -41,38 +42,22 @@ class Variant:
     label: str = ""
 
 
-#: the sample buffer of the last ``run_batch(reuse_buffer=True)``, kept for the next batch
-_SPARE: list[SampleBuffer] = []
-
-
-def sample_buffer(batch: int, ticks: int, groups: list[str], reuse: bool) -> SampleBuffer:
-    """A sample buffer for ``batch`` trials of ``ticks`` rows. ``reuse``: the last one kept, if it
-    has the groups and the rows and at least the trials (a sweep's worker runs batch after batch,
-    and mapping and zeroing a fresh gigabyte cost the kernel about a second, a twentieth of a batch
-    of a hundred 10-cycle trials); its old rows need no clearing, as the loop writes every row it
-    counts and nothing reads a row it did not count. The trials are copies (SampleBuffer.rows),
-    so no trial ever shares the buffer with the next batch."""
-    if not reuse:
-        _SPARE.clear()
-        return SampleBuffer.allocate(batch, ticks, groups)
-    old = _SPARE.pop() if _SPARE else None
-    if old is None or list(old.data) != groups or old.capacity != ticks or old.end.shape[0] < batch:
-        del old  # freed before the new one is mapped
-        spare = SampleBuffer.allocate(batch, ticks, groups)
-    else:
-        spare = old
-    _SPARE.append(spare)
-    return SampleBuffer(
-        data={g: a[:batch] for g, a in spare.data.items()},
-        channels=spare.channels,
-        capacity=ticks,
-        end=np.full(batch, np.iinfo(np.int64).max),
-    )
+def stored_rows(
+    buffer: SampleBuffer, group: str, b: int, rows: int, steps: np.ndarray, out: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
+    """Trial ``b``'s first ``rows`` rows of ``group`` (a buffer that has not wrapped), channel by
+    channel, each rounded to its step in ``steps`` (NaN: exact): contiguous views of one new
+    (channels, rows) block, or of ``out`` (batch_memory.trial_blocks)."""
+    channels = buffer.channels[group]
+    block = stored_block(buffer.data[group], b, rows, steps, out)
+    return {
+        ch.name: block[i] if block.dtype == ch.dtype else block[i].astype(ch.dtype) for i, ch in enumerate(channels)
+    }
 
 
 def release_buffer() -> None:
-    """Free the sample buffer kept by ``run_batch(reuse_buffer=True)``."""
-    _SPARE.clear()
+    """Free the memory kept by ``run_batch(reuse_buffer=True)`` (:mod:`exo_cli.run.batch_memory`)."""
+    batch_memory.release()
 
 
 def run_batch(
@@ -83,8 +68,9 @@ def run_batch(
     reuse_buffer: bool = False,
 ) -> list[Trial]:
     """Simulate every variant as one batch; return one in-memory trial per variant.
-    ``reuse_buffer``: run in the last such call's sample buffer (:func:`sample_buffer`), for a
-    process that runs batch after batch (a sweep's worker)."""
+    ``reuse_buffer``: run in the memory of the last such call (its sample buffer, and its trials'
+    blocks once none of its trials is alive: :mod:`exo_cli.run.batch_memory`), for a process that
+    runs batch after batch (a sweep's worker)."""
     if not variants:
         return []
     timing = variants[0].protocol.body.timing
@@ -101,7 +87,7 @@ def run_batch(
     controller = Controller([b.controller for b in bodies], [b.safety for b in bodies], timing.rate_hz)
     supervisor = sup.Supervisor([b.safety for b in bodies], timing.rate_hz, [b.controller.transmission for b in bodies])
     groups = ["signals", "truth"] if truth else ["signals"]
-    buffer = sample_buffer(len(variants), timing.n_ticks, groups, reuse_buffer)
+    buffer = batch_memory.sample_buffer(len(variants), timing.n_ticks, groups, reuse_buffer)
     loop = ControlLoop(
         plant,
         controller,
@@ -112,14 +98,22 @@ def run_batch(
         progress=progress,
     )
     result = loop.run()
-    if STORAGE.compress:  # rounded as the file stores them (layout.as_stored), the whole batch at once
-        for g in groups:
-            quantize_rows(buffer.data[g], result.rows, precisions(buffer.channels[g]))
+    # rounded as the file stores them (layout.as_stored): each channel's step, NaN where exact
+    steps = {
+        g: precisions(buffer.channels[g]) if STORAGE.compress else np.full(len(buffer.channels[g]), np.nan)
+        for g in groups
+    }
+    blocks = (
+        {g: batch_memory.trial_blocks(g, len(variants), len(buffer.channels[g]), timing.n_ticks) for g in groups}
+        if reuse_buffer
+        else {}
+    )
     desc = plant.describe()
     created = now_utc()
     trials = []
     for b, v in enumerate(variants):
-        rows = buffer.rows(b, 0, int(result.rows[b]))
+        n = int(result.rows[b])
+        rows = {g: stored_rows(buffer, g, b, n, steps[g], blocks[g][b] if blocks else None) for g in groups}
         stop = result.stops[b]
         config = config_json(v.protocol, v.subject, desc, b, v.seed, {"label": v.label})
         attrs = trial_attrs(v.protocol, v.subject, plant, b, v.seed, created, config)

@@ -1,11 +1,11 @@
-"""A whole batch's samples rounded in place as a trial file stores them, in one compiled pass.
+"""A batch's trials taken out of the sample buffer as a trial file stores them, compiled.
 
 A sweep keeps its trials in memory and rounds them as ``run-trial`` would write them
 (:func:`exo_cli.trial.layout.as_stored`, design/trial-format.md "Storage"). Through numpy that is
-half a dozen temporary arrays per channel and trial, about 12 ms for one 10-cycle trial (83 000
-rows), a twentieth of the trial's simulation; here the same arithmetic, element by element, on
-the sample buffer itself (the same IEEE operations in the same order: the same bits, see
-tests/trial/test_stored.py).
+a strided copy per channel (each reads the whole trial) and half a dozen temporary arrays per
+channel, about 20 ms for one 10-cycle trial (83 000 rows), a tenth of the trial's simulation;
+here one pass per trial does both, element by element (the same IEEE operations in the same
+order: the same bits, see tests/trial/test_stored.py).
 """
 
 from __future__ import annotations
@@ -23,18 +23,36 @@ def precisions(channels: Sequence[Channel]) -> np.ndarray:
     return np.array([np.nan if ch.precision is None else ch.precision for ch in channels], dtype=np.float64)
 
 
+def stored_block(data: np.ndarray, b: int, rows: int, step: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Trial ``b``'s first ``rows`` rows of ``data`` (batch, rows, channels) rounded as
+    :func:`exo_cli.trial.layout.quantize` rounds them (halves to even; NaN, infinities and values
+    from 2^52 x the step on unchanged; a channel whose step is NaN exact), channel by channel: a
+    (channels, rows) array, each channel one contiguous row, new or the first ``rows`` columns of
+    ``out`` (channels, at least ``rows``). One pass over the trial's rows, where a copy per channel
+    reads them all once per channel."""
+    if out is None:
+        out = np.empty((data.shape[2], rows))
+    elif out.shape[0] != data.shape[2] or out.shape[1] < rows:
+        raise ValueError("out must have a row per channel and room for the rows")
+    _stored_into(data, b, rows, step, out)
+    return out[:, :rows]
+
+
 @nb.njit(cache=True)
-def quantize_rows(data: np.ndarray, rows: np.ndarray, step: np.ndarray) -> None:  # pragma: no cover - compiled
-    """Round ``data[b, :rows[b], c]`` to the nearest multiple of ``step[c]`` in place, as
-    :func:`exo_cli.trial.layout.quantize` does: halves to even, NaN, infinities and values from
-    2^52 x ``step`` on unchanged; a channel whose step is NaN untouched."""
-    for b in range(data.shape[0]):
-        for k in range(min(rows[b], data.shape[1])):
-            row = data[b, k]
-            for c in range(data.shape[2]):
-                p = step[c]
-                if p != p:
-                    continue
-                v = row[c]
-                if abs(v) < 2.0**52 * p:
-                    row[c] = np.rint(v / p) * p
+def _stored_into(data: np.ndarray, b: int, rows: int, step: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
+    n_ch = data.shape[2]
+    row = np.empty(n_ch)
+    for k in range(rows):
+        _round_row(data[b, k], row, step)
+        for c in range(n_ch):
+            out[c, k] = row[c]
+
+
+@nb.njit(cache=True, inline="always")
+def _round_row(src: np.ndarray, dst: np.ndarray, step: np.ndarray) -> None:  # pragma: no cover - compiled
+    for c in range(src.shape[0]):
+        v = src[c]
+        p = step[c]
+        if p == p and abs(v) < 2.0**52 * p:
+            v = np.rint(v / p) * p
+        dst[c] = v

@@ -1,18 +1,22 @@
-"""run_batch(reuse_buffer=True), as a sweep's worker runs batch after batch in one sample buffer:
-each batch's trials are the same, bit for bit, as in a fresh buffer (a longer batch's rows left
-in the buffer are never read: a variant the supervisor stops mid-trial ends where it stopped),
-a smaller batch runs in the first rows of the kept buffer, and the trials already returned do
-not share the buffer (the next batch changes none of their samples)."""
+"""run_batch(reuse_buffer=True), as a sweep's worker runs batch after batch in kept memory
+(exo_cli/run/batch_memory.py): each batch's trials are the same, bit for bit, as in fresh memory,
+and so are their analyses (a longer batch's rows left in the buffer are never read: a variant the
+supervisor stops mid-trial ends where it stopped); a smaller batch runs in the first rows of the
+kept buffer; the trials' blocks are reused only once no trial of the last batch is alive, so a
+later batch changes no sample of a trial still held."""
 
 from __future__ import annotations
 
+import json
 import tomllib
+import weakref
 from pathlib import Path
 
 import numpy as np
 
+from exo_cli.analysis import analyze_trials
 from exo_cli.protocol.load import protocol_from_table
-from exo_cli.run import batch as B
+from exo_cli.run import batch_memory as M
 from exo_cli.run.batch import Variant, run_batch
 from exo_cli.trial.reader import Trial
 
@@ -36,24 +40,54 @@ def _same(a: list[Trial], b: list[Trial]) -> None:
             assert x.signals[name].tobytes() == y.signals[name].tobytes(), name
 
 
-def test_batches_in_one_buffer_are_the_same_as_in_fresh_ones() -> None:
+def test_batches_in_kept_memory_are_the_same_as_in_fresh_memory() -> None:
     first = _variants((0, 1))  # every variant runs the whole trial
     stops = _variants((5, 6), angle_max=1.9)  # the same shape; some are stopped by the supervisor
-    small = _variants((8,), angle_max=1.9)  # fewer variants: the kept buffer's first rows
+    small = _variants((8,), angle_max=1.9)  # fewer variants: the kept memory's first rows
+    want_force = run_batch(stops)[0].signals["force"].tobytes()
     a = run_batch(first, reuse_buffer=True)
-    spare = B._SPARE[0].data["signals"]
+    buffer = M._BUFFER[0].data["signals"]
     kept = [{k: v.copy() for k, v in t.signals.items()} for t in a]
-    b = run_batch(stops, reuse_buffer=True)
-    assert B._SPARE[0].data["signals"] is spare  # the same buffer ran the second batch
-    c = run_batch(small, reuse_buffer=True)
-    assert B._SPARE[0].data["signals"] is spare
+    b = run_batch(stops, reuse_buffer=True)  # a is still held: new blocks for b
+    assert M._BUFFER[0].data["signals"] is buffer  # the same sample buffer ran the second batch
+    block_b = weakref.ref(M._BLOCKS["signals"])  # weak: a reference of the test's own would count
     assert {t.attrs["status"] for t in b} == {"complete", "aborted"}, "the limit was meant to stop some"
     assert any(t.signals["time"].size < a[0].signals["time"].size for t in b)
-    for t, before in zip(a, kept, strict=True):  # the later batches changed none of the first's samples
+    for t, before in zip(a, kept, strict=True):  # b changed none of a's samples
         for k, v in before.items():
             assert t.signals[k].tobytes() == v.tobytes()
-            assert not np.shares_memory(t.signals[k], spare)
+            assert not np.shares_memory(t.signals[k], buffer) and not np.shares_memory(t.signals[k], block_b())
+    fresh_b = run_batch(stops)
+    assert not M._BUFFER and not M._BLOCKS  # a call without reuse frees the kept memory
+    _same(b, fresh_b)
+    _same_analysis(b, fresh_b)
     _same(a, run_batch(first))
-    assert not B._SPARE  # a call without reuse frees the kept buffer
-    _same(b, run_batch(stops))
-    _same(c, run_batch(small))
+    b2 = run_batch(stops, reuse_buffer=True)
+    del b, fresh_b
+    block = weakref.ref(M._BLOCKS["signals"])
+    keep_one = b2[0].signals["force"]  # one channel of one trial held: the block stays in use
+    del b2
+    c = run_batch(small, reuse_buffer=True)
+    assert M._BLOCKS["signals"] is not block()
+    assert np.shares_memory(keep_one, block()) and keep_one.tobytes() == want_force
+    del keep_one
+    block_c = weakref.ref(M._BLOCKS["signals"])
+    c_kept = [{k: v.copy() for k, v in t.signals.items()} for t in c]
+    del c
+    c2 = run_batch(small, reuse_buffer=True)  # nothing of c is alive: its block is reused
+    assert M._BLOCKS["signals"] is block_c() and np.shares_memory(c2[0].signals["force"], block_c())
+    for t, before in zip(c2, c_kept, strict=True):
+        for k, v in before.items():
+            assert t.signals[k].tobytes() == v.tobytes()
+    fresh_c = run_batch(small)
+    _same(c2, fresh_c)
+    _same_analysis(c2, fresh_c)
+
+
+def _same_analysis(a: list[Trial], b: list[Trial]) -> None:
+    """exo analyze's numbers of each trial (contiguous channels either way, aligned alike)."""
+    for x, y in zip(a, b, strict=True):
+        ax, ay = analyze_trials([x], engine="numpy"), analyze_trials([y], engine="numpy")
+        assert json.dumps(ax["files"], sort_keys=True, default=str) == json.dumps(
+            ay["files"], sort_keys=True, default=str
+        )
