@@ -248,6 +248,7 @@ def _advance_one(
     delta = p[P_DELTA]
     weps = p[P_WEPS]
     cur_gain = 1.0 - math.exp(-dt / p[P_I_TAU])
+    every_sub = nsub == 1
     tick = int(x[X_TICK])
     t = x[X_T]
     n_cycles = peaks.shape[0]
@@ -325,7 +326,7 @@ def _advance_one(
             cref = queue[slot, 2]
         active = 0 if faulted else mode
         # --- the drive's loops, once per drive period (velocity PI -> current reference)
-        if sub % nsub == 0:
+        if every_sub or sub % nsub == 0:  # (no integer division when the drive runs every substep)
             if active == 1:
                 wref = min(max(vref, -w_limit), w_limit)
                 err = wref - w
