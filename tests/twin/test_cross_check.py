@@ -25,6 +25,8 @@ ROOT = Path(__file__).resolve().parents[2]
 PROTOCOL = ROOT / "protocols" / "stoop-8s.toml"
 DISAGREE = "load cell and motor current disagree"
 runner = CliRunner()
+#: reads tests/twin/conftest.py's s1_plant4 (a session fixture) with the modules that share it
+pytestmark = pytest.mark.xdist_group("twin:S1-4-cycles-seed-2")
 
 
 def _plant_file(t_in: tuple[float, float, float], t_out: tuple[float, float, float], mu: float = 0.1) -> PlantFile:
@@ -70,14 +72,12 @@ def test_without_both_intervals_the_protocols_bounds_stay(pf: PlantFile) -> None
 
 
 @pytest.fixture(scope="module")
-def tuned(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """S1's twin from a 4-cycle trial (direct regressions), and ``exo tune``'s copy of the protocol."""
+def tuned(tmp_path_factory: pytest.TempPathFactory, s1_plant4: Path) -> Path:
+    """S1's twin from a 4-cycle trial (direct regressions: conftest's s1_plant4, ``exo identify
+    --refine 0``), and ``exo tune``'s copy of the protocol."""
     tmp = tmp_path_factory.mktemp("xc")
     proto = load_protocol(PROTOCOL)
-    trial = run_session(proto, [proto.subject("S1")], SessionOptions(cycles=4, out=tmp, seed=2)).outcomes[0].path
-    plant = tmp / "S1.toml"
-    r = runner.invoke(app, ["identify", str(trial), "--out", str(plant), "--refine", "0"])
-    assert r.exit_code == 0, r.output
+    plant = s1_plant4
     out = tmp / "tuned.toml"
     r = runner.invoke(app, ["tune", "--plant-params", str(plant), "--protocol", str(PROTOCOL), "--out", str(out)])
     assert r.exit_code == 0, r.output

@@ -18,16 +18,15 @@ import pytest
 from typer.testing import CliRunner
 
 from exo_cli.cli.main import app
-from exo_cli.protocol import load_protocol
-from exo_cli.run.session import SessionOptions, run_session
 
-ROOT = Path(__file__).resolve().parents[2]
 #: taken at 55277d8 with the same trial (S1, 4 cycles, seed 2) and ``exo identify --refine 0``;
 #: retaken when the load-cell fit's in-trial Welch bins were weighted as n / 256 ordinates, not
 #: n / 128 (issue 25: half-overlapping segments counted every sample twice)
 PLANT_FILE_DIGEST = "dba30345222755d383a27c513b0331a54559130f7af9e86dbd5e699d7ef52810"
 ANALYSIS_DIGEST = "41522da837f5a1df5abc2675ad7631c48bb1dc78eed81954309eab770030df69"
 PRINT = bool(os.environ.get("EXO_PRINT_DIGESTS"))
+#: reads tests/twin/conftest.py's s1_trial4 and s1_plant4 (session fixtures) with the modules that share them
+pytestmark = pytest.mark.xdist_group("twin:S1-4-cycles-seed-2")
 
 
 def _digest(doc: Any) -> str:
@@ -44,17 +43,14 @@ def _strip(x: Any) -> Any:
 
 
 @pytest.fixture(scope="module")
-def trial(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    proto = load_protocol(ROOT / "protocols" / "stoop-8s.toml")
-    res = run_session(proto, [proto.subject("S1")], SessionOptions(cycles=4, out=tmp_path_factory.mktemp("t"), seed=2))
-    return res.outcomes[0].path
+def trial(s1_trial4: Path) -> Path:
+    """S1, 4 cycles, seed 2 (tests/twin/conftest.py: made once for the modules that read it)."""
+    return s1_trial4
 
 
-def test_plant_file_identified_as_before_the_split(trial: Path, tmp_path: Path) -> None:
-    pf = tmp_path / "p.toml"
-    r = CliRunner().invoke(app, ["identify", str(trial), "--out", str(pf), "--refine", "0"])
-    assert r.exit_code == 0, r.output
-    doc = tomllib.loads(pf.read_text())
+def test_plant_file_identified_as_before_the_split(s1_plant4: Path) -> None:
+    """``exo identify TRIAL --out p.toml --refine 0`` on that trial (conftest's s1_plant4: exit 0)."""
+    doc = tomllib.loads(s1_plant4.read_text())
     for key in ("created_utc", "software_version", "sources"):  # sources: the trial's sha256 holds its time
         doc.pop(key, None)
     if PRINT:

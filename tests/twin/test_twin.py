@@ -23,6 +23,8 @@ from exo_cli.twin.replay import load_recording, mean_plant, simulate
 ROOT = Path(__file__).resolve().parents[2]
 PROTOCOL = ROOT / "protocols" / "stoop-8s.toml"
 runner = CliRunner()
+#: reads tests/twin/conftest.py's s1_trial4 and s1_plant4 (session fixtures) with the modules that share them
+pytestmark = pytest.mark.xdist_group("twin:S1-4-cycles-seed-2")
 
 
 def _trial(out: Path, cycles: int, faults: tuple[SimFault, ...] = ()) -> Path:
@@ -32,8 +34,9 @@ def _trial(out: Path, cycles: int, faults: tuple[SimFault, ...] = ()) -> Path:
 
 
 @pytest.fixture(scope="module")
-def trial4(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return _trial(tmp_path_factory.mktemp("t4"), 4)
+def trial4(s1_trial4: Path) -> Path:
+    """``_trial(out, 4)``: S1, 4 cycles, seed 2 (made once for the modules that read it)."""
+    return s1_trial4
 
 
 @pytest.fixture(scope="module")
@@ -53,11 +56,9 @@ def spiked6(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def plant_file(trial4: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("pf") / "S1.toml"
-    r = runner.invoke(app, ["identify", str(trial4), "--out", str(out), "--refine", "0"])
-    assert r.exit_code == 0, r.output
-    return out
+def plant_file(s1_plant4: Path) -> Path:
+    """``exo identify TRIAL4 --out S1.toml --refine 0`` (exit 0; made once, as ``trial4``)."""
+    return s1_plant4
 
 
 def _run(args: list[str]) -> tuple[int, str]:
