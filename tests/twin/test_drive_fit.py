@@ -6,6 +6,7 @@ from one side to the other keeps both sides in range: identify.share_bounds.)"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -14,30 +15,49 @@ from exo_cli.protocol import load_protocol
 from exo_cli.run.session import SessionOptions, run_session
 from exo_cli.twin.identify import refine_drive, split_cycles, true_named
 from exo_cli.twin.recovery import strip
-from exo_cli.twin.replay import load_recording
+from exo_cli.twin.replay import Recording, load_recording
 
 ROOT = Path(__file__).resolve().parents[2]
 PROTOCOL = ROOT / "protocols" / "stoop-8s.toml"
 
 
+def _overrides(can_delay_s: float, sensor_delay_s: float) -> dict[str, float]:
+    return {
+        "subjects.*.plant.drive.can_delay_s": can_delay_s,
+        "subjects.*.plant.drive.sensor_delay_s": sensor_delay_s,
+        "timing.cycles": 3,
+    }
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Callable[[float, float, int], Recording]:
+    """The first subject's 3-cycle trial with the given delays and seed, stripped, as a
+    recording: each made once in the module (the (1.9 ms, 1.1 ms) trial of seed 5 serves both
+    the one-file and the two-file test); the tests only read them."""
+    made: dict[tuple[float, float, int], Recording] = {}
+
+    def get(can_delay_s: float, sensor_delay_s: float, seed: int) -> Recording:
+        key = (can_delay_s, sensor_delay_s, seed)
+        if key not in made:
+            proto = load_protocol(PROTOCOL, _overrides(can_delay_s, sensor_delay_s))
+            out = tmp_path_factory.mktemp(f"drive-{seed}")
+            path = run_session(proto, [proto.subjects[0]], SessionOptions(out=out, seed=seed)).outcomes[0].path
+            strip(path)
+            made[key] = load_recording(path)
+        return made[key]
+
+    return get
+
+
 @pytest.mark.parametrize(("can_delay_s", "sensor_delay_s"), [(0.0012, 0.0017), (0.0019, 0.0011)])
 def test_the_drive_fit_tells_the_command_side_from_the_sensor_side(
-    tmp_path: Path, can_delay_s: float, sensor_delay_s: float
+    recording: Callable[[float, float, int], Recording], can_delay_s: float, sensor_delay_s: float
 ) -> None:
-    proto = load_protocol(
-        PROTOCOL,
-        {
-            "subjects.*.plant.drive.can_delay_s": can_delay_s,
-            "subjects.*.plant.drive.sensor_delay_s": sensor_delay_s,
-            "timing.cycles": 3,
-        },
-    )
+    proto = load_protocol(PROTOCOL, _overrides(can_delay_s, sensor_delay_s))
     subject = proto.subjects[0]
     true = proto.sim_params[subject.id]
     assert (true.drive.can_delay_s, true.drive.sensor_delay_s) == (can_delay_s, sensor_delay_s)
-    path = run_session(proto, [subject], SessionOptions(out=tmp_path, seed=5)).outcomes[0].path
-    strip(path)
-    rec = load_recording(path)
+    rec = recording(can_delay_s, sensor_delay_s, 5)
     around = true_named(true)
     share = around.pop("command_share")
     bandwidth = around["velocity_bandwidth_hz"]
@@ -49,24 +69,14 @@ def test_the_drive_fit_tells_the_command_side_from_the_sensor_side(
     assert fit.delay_s == pytest.approx(can_delay_s + sensor_delay_s, abs=1e-4)
 
 
-def test_the_drive_fit_takes_every_closed_loop_file(tmp_path: Path) -> None:
+def test_the_drive_fit_takes_every_closed_loop_file(recording: Callable[[float, float, int], Recording]) -> None:
     """Two recordings of one plant (two seeds: other noise, other sheath bends) fitted together:
     the drive is the device's, so both files' replays join one fit, and its (file, cycle)
     clusters give the intervals. The split, the bandwidth and the round trip come out as from one."""
     can_delay_s, sensor_delay_s = 0.0019, 0.0011
-    overrides = {
-        "subjects.*.plant.drive.can_delay_s": can_delay_s,
-        "subjects.*.plant.drive.sensor_delay_s": sensor_delay_s,
-        "timing.cycles": 3,
-    }
-    proto = load_protocol(PROTOCOL, overrides)
+    proto = load_protocol(PROTOCOL, _overrides(can_delay_s, sensor_delay_s))
     subject = proto.subjects[0]
-    recs = []
-    for seed in (5, 6):
-        out = tmp_path / str(seed)
-        path = run_session(proto, [subject], SessionOptions(out=out, seed=seed)).outcomes[0].path
-        strip(path)
-        recs.append(load_recording(path))
+    recs = [recording(can_delay_s, sensor_delay_s, seed) for seed in (5, 6)]
     around = true_named(proto.sim_params[subject.id])
     share = around.pop("command_share")
     bandwidth = around["velocity_bandwidth_hz"]
