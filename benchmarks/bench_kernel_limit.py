@@ -18,10 +18,12 @@
    runs them (the loop, controller, supervisor, recording, the rounding as stored; the compiled
    block of ``exo_cli.run.sim_block``; one sample buffer for every batch, mapped once) in this
    process, so (3) / (2) and (3) / (2b) are how far the sweep
-   engine is from the arithmetic's floor; also every tick through the loop's Python path, whose
-   signals must equal the compiled block's bit for bit.
+   engine is from the arithmetic's floor, and each batch's time against the floor (2) measured
+   just before it (on a shared machine the two move together); with ``--compare-loop`` also every
+   tick through the loop's Python path, whose signals must equal the compiled block's bit for bit.
 
     python benchmarks/bench_kernel_limit.py [--ticks 400] [--repeat 30] [--sweep-variants 200] [--batch-size 100]
+        [--compare-loop]
 """
 
 from __future__ import annotations
@@ -180,6 +182,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=30, help="advance calls on the cycle's states (1b)")
     ap.add_argument("--sweep-variants", type=int, default=200)
     ap.add_argument("--batch-size", type=int, default=100, help="variants per batch (3), as exo sweep's default")
+    ap.add_argument(
+        "--compare-loop", action="store_true", help="(3) also every tick through the loop's Python path, compared"
+    )
     a = ap.parse_args()
     from exo_cli.plant.sim.plant import SimElement, SimPlant
     from exo_cli.protocol import load_protocol
@@ -236,18 +241,30 @@ def main() -> None:
         # the sweep's worker: one sample buffer for its batches (a tree without it: a fresh one each)
         reuse = "reuse_buffer" in inspect.signature(run_batch).parameters
         ticks = proto.body.timing.n_ticks
+        floor_ticks = 50  # a fresh floor (2) before each batch: the ratio of the two, measured together
+
+        def floor_now() -> float:
+            t0 = time.process_time()
+            arithmetic_only(p, batch, floor_ticks * nsub)
+            return (time.process_time() - t0) / (floor_ticks * batch * nsub) * 1e9
+
         digests: dict[bool, list[str]] = {}
-        for label, enabled in (("every tick through the loop", False), ("the compiled block (exo sweep)", True)):
+        paths = [(False, "every tick through the loop")] if a.compare_loop else []
+        for enabled, label in [*paths, (True, "the compiled block (exo sweep)")]:
             sim_block.ENABLED = enabled
             if reuse:
                 run_batches.release_buffer()  # each path maps its buffer once, as a fresh worker does
             digests[enabled] = []
             cpu = 0.0
+            ratios = []
             for i in range(0, len(variants), a.batch_size):
                 chunk = variants[i : i + a.batch_size]
+                floor_i = floor_now()
                 t0 = time.process_time()
                 trials = run_batch(chunk, reuse_buffer=True) if reuse else run_batch(chunk)
-                cpu += time.process_time() - t0
+                cpu_i = time.process_time() - t0
+                cpu += cpu_i
+                ratios.append(cpu_i / (len(chunk) * ticks * nsub) * 1e9 / floor_i)
                 digests[enabled] += [signals_digest(t.signals) for t in trials]
                 del trials
             sweep_ns = cpu / (a.sweep_variants * ticks * nsub) * 1e9
@@ -258,8 +275,12 @@ def main() -> None:
                 f"{a.sweep_variants / cpu:.2f} variants/s/core, "
                 f"{x_real:.0f}x real time per core ({sweep_ns / floor_ns:.2f}x (2), {sweep_ns / slope_ns:.2f}x (2b))"
             )
-        same = digests[False] == digests[True]
-        print(f"    every variant's signals equal bit for bit (as stored): {same}")
+            print(
+                f"    each batch against a floor (2) measured just before it: "
+                f"{', '.join(f'{r:.2f}x' for r in ratios)} (median {float(np.median(ratios)):.2f}x)"
+            )
+        if a.compare_loop:
+            print(f"    every variant's signals equal bit for bit (as stored): {digests[False] == digests[True]}")
         print(
             f"    digest of every variant's signals: {hashlib.sha256(''.join(digests[True]).encode()).hexdigest()[:16]}"
         )
