@@ -76,13 +76,26 @@ _REF_SIGNALS = ("motor_current", "motor_velocity", "force", "motor_position")
 _DECIMATE = 10
 
 
+def _recorded_parts(rec: Recording) -> dict[str, np.ndarray]:
+    """The recording's signals as :func:`_residual_parts` compares them (``_lp``)."""
+    return {name: _lp(rec.signals[name], rec.rate_hz) for name in _REF_SIGNALS}
+
+
 def _residual_parts(
-    rec: Recording, sim_signals: dict[str, np.ndarray], mask: np.ndarray, scales: dict[str, float]
+    rec: Recording,
+    sim_signals: dict[str, np.ndarray],
+    mask: np.ndarray,
+    scales: dict[str, float],
+    recorded: dict[str, np.ndarray] | None = None,
 ) -> np.ndarray:
+    """A replay's residual against ``rec`` on ``mask``, signal by signal (``_REF_SIGNALS``), both
+    low-passed; ``recorded``: the recording's side, :func:`_recorded_parts` (the same for every
+    candidate: ``refine`` filters it once per file, not once per replay)."""
     parts = []
     n = mask.size
+    rec_lp = recorded if recorded is not None else _recorded_parts(rec)
     for name in _REF_SIGNALS:
-        y = _lp(rec.signals[name], rec.rate_hz)
+        y = rec_lp[name]
         yh = np.zeros(n)
         r = sim_signals[name]
         yh[: min(n, r.size)] = r[:n]
@@ -163,6 +176,7 @@ def refine(
         masks.append(keep)
         scales.append({k: float(np.std(rec.signals[k][m])) or 1.0 for k in _REF_SIGNALS})
         clusters.append(np.tile(cyc[keep], len(_REF_SIGNALS)))
+    recorded = [_recorded_parts(rec) for rec in recs]
     cache: dict[bytes, np.ndarray] = {}
     stopped: set[bytes] = set()  # the candidates whose replay the supervisor stopped
     evals = [0]
@@ -184,9 +198,9 @@ def refine(
                     d[k] = HELD[k][0] * (math.exp(float(x[len(names) + j])) if len(x) > len(names) else 1.0)
                 cands.append(params_of(d))
             per_file = []
-            for rec, end, mask, sc in zip(recs, horizon, masks, scales, strict=True):
+            for rec, end, mask, sc, rl in zip(recs, horizon, masks, scales, recorded, strict=True):
                 sims = simulate(rec, [mean_plant(c) for c in cands], n_ticks=end)
-                per_file.append([_residual_parts(rec, sm.signals, mask, sc) for sm in sims])
+                per_file.append([_residual_parts(rec, sm.signals, mask, sc, rl) for sm in sims])
                 for x, sm in zip(todo, sims, strict=True):
                     if sm.stop_reason:
                         stopped.add(x.tobytes())
