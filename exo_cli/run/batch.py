@@ -28,7 +28,7 @@ from exo_cli.safety import supervisor as sup
 from exo_cli.trial.layout import STORAGE
 from exo_cli.trial.reader import Event, Trial
 from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
-from exo_cli.trial.stored import precisions, stored_block
+from exo_cli.trial.stored import precisions, stored_channels
 from exo_cli.trial.writer import SampleBuffer
 
 
@@ -42,17 +42,12 @@ class Variant:
     label: str = ""
 
 
-def stored_rows(
-    buffer: SampleBuffer, group: str, b: int, rows: int, steps: np.ndarray, out: np.ndarray | None = None
-) -> dict[str, np.ndarray]:
+def stored_rows(buffer: SampleBuffer, group: str, b: int, rows: int, steps: np.ndarray) -> dict[str, np.ndarray]:
     """Trial ``b``'s first ``rows`` rows of ``group`` (a buffer that has not wrapped), channel by
-    channel, each rounded to its step in ``steps`` (NaN: exact): contiguous views of one new
-    (channels, rows) block, or of ``out`` (batch_memory.trial_blocks)."""
+    channel, each rounded to its step in ``steps`` (NaN: exact), in new arrays."""
     channels = buffer.channels[group]
-    block = stored_block(buffer.data[group], b, rows, steps, out)
-    return {
-        ch.name: block[i] if block.dtype == ch.dtype else block[i].astype(ch.dtype) for i, ch in enumerate(channels)
-    }
+    arrays = stored_channels(buffer.data[group], b, rows, steps)
+    return {ch.name: a if a.dtype == ch.dtype else a.astype(ch.dtype) for a, ch in zip(arrays, channels, strict=True)}
 
 
 def release_buffer() -> None:
@@ -68,9 +63,8 @@ def run_batch(
     reuse_buffer: bool = False,
 ) -> list[Trial]:
     """Simulate every variant as one batch; return one in-memory trial per variant.
-    ``reuse_buffer``: run in the memory of the last such call (its sample buffer, and its trials'
-    blocks once none of its trials is alive: :mod:`exo_cli.run.batch_memory`), for a process that
-    runs batch after batch (a sweep's worker)."""
+    ``reuse_buffer``: run in the last such call's sample buffer (:mod:`exo_cli.run.batch_memory`),
+    for a process that runs batch after batch (a sweep's worker); the trials are copies."""
     if not variants:
         return []
     timing = variants[0].protocol.body.timing
@@ -103,17 +97,12 @@ def run_batch(
         g: precisions(buffer.channels[g]) if STORAGE.compress else np.full(len(buffer.channels[g]), np.nan)
         for g in groups
     }
-    blocks = (
-        {g: batch_memory.trial_blocks(g, len(variants), len(buffer.channels[g]), timing.n_ticks) for g in groups}
-        if reuse_buffer
-        else {}
-    )
     desc = plant.describe()
     created = now_utc()
     trials = []
     for b, v in enumerate(variants):
         n = int(result.rows[b])
-        rows = {g: stored_rows(buffer, g, b, n, steps[g], blocks[g][b] if blocks else None) for g in groups}
+        rows = {g: stored_rows(buffer, g, b, n, steps[g]) for g in groups}
         stop = result.stops[b]
         config = config_json(v.protocol, v.subject, desc, b, v.seed, {"label": v.label})
         attrs = trial_attrs(v.protocol, v.subject, plant, b, v.seed, created, config)

@@ -23,29 +23,28 @@ def precisions(channels: Sequence[Channel]) -> np.ndarray:
     return np.array([np.nan if ch.precision is None else ch.precision for ch in channels], dtype=np.float64)
 
 
-def stored_block(data: np.ndarray, b: int, rows: int, step: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+def stored_channels(data: np.ndarray, b: int, rows: int, step: np.ndarray) -> list[np.ndarray]:
     """Trial ``b``'s first ``rows`` rows of ``data`` (batch, rows, channels) rounded as
     :func:`exo_cli.trial.layout.quantize` rounds them (halves to even; NaN, infinities and values
-    from 2^52 x the step on unchanged; a channel whose step is NaN exact), channel by channel: a
-    (channels, rows) array, each channel one contiguous row, new or the first ``rows`` columns of
-    ``out`` (channels, at least ``rows``). One pass over the trial's rows, where a copy per channel
-    reads them all once per channel."""
-    if out is None:
-        out = np.empty((data.shape[2], rows))
-    elif out.shape[0] != data.shape[2] or out.shape[1] < rows:
-        raise ValueError("out must have a row per channel and room for the rows")
-    _stored_into(data, b, rows, step, out)
-    return out[:, :rows]
+    from 2^52 x the step on unchanged; a channel whose step is NaN exact): one new array per
+    channel, as a copy of each channel would give them. One pass over the trial's rows, where a
+    copy per channel reads them all once per channel."""
+    outs = tuple(np.empty(rows) for _ in range(data.shape[2]))
+    if outs:
+        _stored_into(data, b, rows, step, outs)
+    return list(outs)
 
 
 @nb.njit(cache=True)
-def _stored_into(data: np.ndarray, b: int, rows: int, step: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
+def _stored_into(
+    data: np.ndarray, b: int, rows: int, step: np.ndarray, outs: tuple[np.ndarray, ...]
+) -> None:  # pragma: no cover
     n_ch = data.shape[2]
     row = np.empty(n_ch)
     for k in range(rows):
         _round_row(data[b, k], row, step)
         for c in range(n_ch):
-            out[c, k] = row[c]
+            outs[c][k] = row[c]
 
 
 @nb.njit(cache=True, inline="always")

@@ -1,9 +1,9 @@
-"""run_batch(reuse_buffer=True), as a sweep's worker runs batch after batch in kept memory
-(exo_cli/run/batch_memory.py): each batch's trials are the same, bit for bit, as in fresh memory,
-and so are their analyses (a longer batch's rows left in the buffer are never read: a variant the
-supervisor stops mid-trial ends where it stopped); a smaller batch runs in the first rows of the
-kept buffer; the trials' blocks are reused only once no trial of the last batch is alive, so a
-later batch changes no sample of a trial still held."""
+"""run_batch(reuse_buffer=True), as a sweep's worker runs batch after batch in one sample buffer
+(exo_cli/run/batch_memory.py): each batch's trials are the same, bit for bit, as in a fresh
+buffer, and so are their analyses (a longer batch's rows left in the buffer are never read: a
+variant the supervisor stops mid-trial ends where it stopped); a smaller batch runs in the first
+rows of the kept buffer; the trials are copies, so a later batch changes no sample of a trial
+still held."""
 
 from __future__ import annotations
 
@@ -40,52 +40,33 @@ def _same(a: list[Trial], b: list[Trial]) -> None:
             assert x.signals[name].tobytes() == y.signals[name].tobytes(), name
 
 
-def test_batches_in_kept_memory_are_the_same_as_in_fresh_memory() -> None:
+def test_batches_in_one_buffer_are_the_same_as_in_fresh_ones() -> None:
     first = _variants((0, 1))  # every variant runs the whole trial
     stops = _variants((5, 6), angle_max=1.9)  # the same shape; some are stopped by the supervisor
-    small = _variants((8,), angle_max=1.9)  # fewer variants: the kept memory's first rows
-    want_force = run_batch(stops)[0].signals["force"].tobytes()
+    small = _variants((8,), angle_max=1.9)  # fewer variants: the kept buffer's first rows
     a = run_batch(first, reuse_buffer=True)
-    buffer = M._BUFFER[0].data["signals"]
+    buffer = weakref.ref(M._BUFFER[0].data["signals"])
     kept = [{k: v.copy() for k, v in t.signals.items()} for t in a]
-    b = run_batch(stops, reuse_buffer=True)  # a is still held: new blocks for b
-    assert M._BUFFER[0].data["signals"] is buffer  # the same sample buffer ran the second batch
-    block_b = weakref.ref(M._BLOCKS["signals"])  # weak: a reference of the test's own would count
+    b = run_batch(stops, reuse_buffer=True)
+    assert M._BUFFER[0].data["signals"] is buffer()  # the same buffer ran the second batch
+    c = run_batch(small, reuse_buffer=True)
+    assert M._BUFFER[0].data["signals"] is buffer()
     assert {t.attrs["status"] for t in b} == {"complete", "aborted"}, "the limit was meant to stop some"
     assert any(t.signals["time"].size < a[0].signals["time"].size for t in b)
-    for t, before in zip(a, kept, strict=True):  # b changed none of a's samples
+    for t, before in zip(a, kept, strict=True):  # the later batches changed none of the first's samples
         for k, v in before.items():
             assert t.signals[k].tobytes() == v.tobytes()
-            assert not np.shares_memory(t.signals[k], buffer) and not np.shares_memory(t.signals[k], block_b())
+            assert not np.shares_memory(t.signals[k], buffer())
     fresh_b = run_batch(stops)
-    assert not M._BUFFER and not M._BLOCKS  # a call without reuse frees the kept memory
+    assert not M._BUFFER  # a call without reuse frees the kept buffer
+    _same(a, run_batch(first))
     _same(b, fresh_b)
     _same_analysis(b, fresh_b)
-    _same(a, run_batch(first))
-    b2 = run_batch(stops, reuse_buffer=True)
-    del b, fresh_b
-    block = weakref.ref(M._BLOCKS["signals"])
-    keep_one = b2[0].signals["force"]  # one channel of one trial held: the block stays in use
-    del b2
-    c = run_batch(small, reuse_buffer=True)
-    assert M._BLOCKS["signals"] is not block()
-    assert np.shares_memory(keep_one, block()) and keep_one.tobytes() == want_force
-    del keep_one
-    block_c = weakref.ref(M._BLOCKS["signals"])
-    c_kept = [{k: v.copy() for k, v in t.signals.items()} for t in c]
-    del c
-    c2 = run_batch(small, reuse_buffer=True)  # nothing of c is alive: its block is reused
-    assert M._BLOCKS["signals"] is block_c() and np.shares_memory(c2[0].signals["force"], block_c())
-    for t, before in zip(c2, c_kept, strict=True):
-        for k, v in before.items():
-            assert t.signals[k].tobytes() == v.tobytes()
-    fresh_c = run_batch(small)
-    _same(c2, fresh_c)
-    _same_analysis(c2, fresh_c)
+    _same(c, run_batch(small))
 
 
 def _same_analysis(a: list[Trial], b: list[Trial]) -> None:
-    """exo analyze's numbers of each trial (contiguous channels either way, aligned alike)."""
+    """exo analyze's numbers of each trial."""
     for x, y in zip(a, b, strict=True):
         ax, ay = analyze_trials([x], engine="numpy"), analyze_trials([y], engine="numpy")
         assert json.dumps(ax["files"], sort_keys=True, default=str) == json.dumps(

@@ -8,7 +8,7 @@ import numpy as np
 
 from exo_cli.trial.layout import as_stored, quantize
 from exo_cli.trial.schema import SIGNALS
-from exo_cli.trial.stored import precisions, stored_block
+from exo_cli.trial.stored import precisions, stored_channels
 
 
 def _values(rng: np.random.Generator, n: int, p: float) -> np.ndarray:
@@ -31,13 +31,13 @@ def test_the_same_bits_as_the_files_rounding() -> None:
     for p in (7.62939453125e-06, 0.0009765625, 6.103515625e-05, 1.0, 2.0**-30):
         v = _values(rng, 500, p)
         data = np.stack([np.zeros_like(v), v]).reshape(2, -1, 1)  # trial 1 of 2
-        out = stored_block(data, 1, v.size, np.array([p]))
-        assert out.shape == (1, v.size) and out[0].tobytes() == quantize(v, p).tobytes(), p
+        (out,) = stored_channels(data, 1, v.size, np.array([p]))
+        assert out.tobytes() == quantize(v, p).tobytes(), p
 
 
 def test_a_batch_as_stored_channel_by_channel() -> None:
     """A (batch, rows, channels) block of /signals: each trial's first rows as as_stored gives
-    them, each channel a contiguous row; the channels without a precision exact."""
+    them, each channel its own contiguous array; the channels without a precision exact."""
     rng = np.random.default_rng(3)
     data = rng.normal(0.0, 10.0, (3, 400, len(SIGNALS)))
     data[1, 17, 5] = np.nan
@@ -45,10 +45,10 @@ def test_a_batch_as_stored_channel_by_channel() -> None:
     step = precisions(SIGNALS)
     assert np.isnan(step[0])  # time: no precision, exact
     for b, n in enumerate((400, 250, 0)):
-        out = stored_block(data, b, n, step)
-        assert out.shape == (len(SIGNALS), n) and out.flags.c_contiguous
+        out = stored_channels(data, b, n, step)
+        assert len(out) == len(SIGNALS) and all(a.shape == (n,) and a.flags.owndata for a in out)
         want = as_stored({"signals": {ch.name: before[b, :n, i] for i, ch in enumerate(SIGNALS)}})["signals"]
         for i, ch in enumerate(SIGNALS):
             assert out[i].tobytes() == want[ch.name].tobytes(), (b, ch.name)
     assert data.tobytes() == before.tobytes()  # the buffer itself untouched
-    assert np.isnan(stored_block(data, 1, 250, step)[5, 17])
+    assert np.isnan(stored_channels(data, 1, 250, step)[5][17])
