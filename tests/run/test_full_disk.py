@@ -152,6 +152,11 @@ def test_a_disk_that_fills_under_the_writer_process(protocol_path: Path, tmp_pat
 
         def progress(k: int, cycle: int, phase: int) -> None:
             if k >= 30_000 and not filled:  # another program takes the disk mid-trial
+                # once the writer process has flushed some rows (unpaced, the loop can reach
+                # tick 30 000 before its first flush: the file then held none to check)
+                deadline = time.monotonic() + 10.0
+                while time.monotonic() < deadline and sum(p.stat().st_size for p in disk.glob("*.h5")) < 2_000_000:
+                    time.sleep(0.01)
                 free = shutil.disk_usage(disk).free
                 # the writer process goes on writing meanwhile: it may fill the disk first
                 with open(disk / "filler", "wb") as fill, contextlib.suppress(OSError):
