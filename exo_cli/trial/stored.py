@@ -38,20 +38,11 @@ def stored_channels(data: np.ndarray, b: int, rows: int, step: np.ndarray) -> li
 @nb.njit(cache=True)
 def _stored_into(
     data: np.ndarray, b: int, rows: int, step: np.ndarray, outs: tuple[np.ndarray, ...]
-) -> None:  # pragma: no cover
-    n_ch = data.shape[2]
-    row = np.empty(n_ch)
+) -> None:  # pragma: no cover - compiled
     for k in range(rows):
-        _round_row(data[b, k], row, step)
-        for c in range(n_ch):
-            outs[c][k] = row[c]
-
-
-@nb.njit(cache=True, inline="always")
-def _round_row(src: np.ndarray, dst: np.ndarray, step: np.ndarray) -> None:  # pragma: no cover - compiled
-    for c in range(src.shape[0]):
-        v = src[c]
-        p = step[c]
-        if p == p and abs(v) < 2.0**52 * p:
-            v = np.rint(v / p) * p
-        dst[c] = v
+        for c in range(data.shape[2]):
+            v = data[b, k, c]
+            p = step[c]
+            if p == p and abs(v) < 2.0**52 * p:
+                v = np.rint(v / p) * p
+            outs[c][k] = v

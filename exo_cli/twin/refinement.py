@@ -86,16 +86,15 @@ def _residual_parts(
     sim_signals: dict[str, np.ndarray],
     mask: np.ndarray,
     scales: dict[str, float],
-    recorded: dict[str, np.ndarray] | None = None,
+    recorded: dict[str, np.ndarray],
 ) -> np.ndarray:
     """A replay's residual against ``rec`` on ``mask``, signal by signal (``_REF_SIGNALS``), both
     low-passed; ``recorded``: the recording's side, :func:`_recorded_parts` (the same for every
     candidate: ``refine`` filters it once per file, not once per replay)."""
     parts = []
     n = mask.size
-    rec_lp = recorded if recorded is not None else _recorded_parts(rec)
     for name in _REF_SIGNALS:
-        y = rec_lp[name]
+        y = recorded[name]
         yh = np.zeros(n)
         r = sim_signals[name]
         yh[: min(n, r.size)] = r[:n]

@@ -161,8 +161,11 @@ def _linear_design(n: int) -> tuple[np.ndarray, Any, int, int, float]:
     a[:, 0] = np.arange(1, n + 1, dtype=np.float64) / n
     gelsd, gelsd_lwork = lapack.get_lapack_funcs(("gelsd", "gelsd_lwork"), (a, a))
     cond = float(np.finfo(np.float64).eps)
-    lwork, iwork = lapack._compute_lwork(gelsd_lwork, n, 2, 1, cond)
-    return a, gelsd, int(lwork), int(iwork), cond
+    # the workspace query lstsq makes (float64: the sizes come back exact, as lstsq rounds them)
+    work, iwork, info = gelsd_lwork(n, 2, 1, cond)
+    if info != 0:
+        raise ValueError(f"LAPACK's gelsd workspace query failed: {info}")
+    return a, gelsd, int(work), int(iwork), cond
 
 
 def _linear_detrend(x: np.ndarray) -> np.ndarray:
