@@ -119,7 +119,8 @@ def as_stored(
 ) -> dict[str, dict[str, np.ndarray]]:
     """``blocks`` (``{group: {channel: samples}}``) as a trial file stores them: the channels with
     a precision rounded to it (groups other than /signals and /truth, and unknown channels,
-    unchanged). Sweeps use it so that their in-memory trials equal what ``run-trial`` writes."""
+    unchanged). The writer rounds with it; a sweep's in-memory trials are rounded the same way by
+    :func:`exo_cli.trial.stored.stored_channels` (compiled, the same bits: tests/trial/test_stored.py)."""
     storage = STORAGE if storage is None else storage
     tables = {"signals": SIGNALS, "truth": TRUTH}
     out: dict[str, dict[str, np.ndarray]] = {}
