@@ -4,9 +4,10 @@ through :mod:`exo_cli.trial.streams`) and ``/truth/emg_activation``.
 :class:`SimEmgHook` is what the session hands a simulated trial's writer
 (``TrialWriter.before_close``): when the trial's last rows are in the file, it reads ``/truth``
 and ``/signals`` back, computes the EMG of the whole trial at once (:mod:`exo_cli.emg.simulate`)
-and writes it before the file's status is set and the file compressed. The control loop never
-pays for it. :func:`append_to_closed` does the same to a closed file (the separate writer
-process, which cannot take the hook).
+and writes it before the file's status is set and the file compressed (or, in a file whose
+samples are compressed as written, compressed as it writes: every block it appends is whole
+chunks but the last). The control loop never pays for it. :func:`append_to_closed` does the
+same to a closed file (the separate writer process, which cannot take the hook).
 """
 
 from __future__ import annotations
@@ -22,8 +23,9 @@ import numpy as np
 from exo_cli.emg.simulate import FS_HZ, SimEmgOptions
 from exo_cli.models.params import BodyParams
 from exo_cli.protocol.schema import ProtocolBody, Subject
+from exo_cli.trial.chunks import ChunkAppender
 from exo_cli.trial.streams import StreamAppender, StreamMeta
-from exo_cli.trial.writer import RUNNING_FILTERS
+from exo_cli.trial.writer import RUNNING_FILTERS, STORAGE
 
 STREAM_NAME = "emg"
 ACTIVATION = "truth/emg_activation"
@@ -77,27 +79,44 @@ class SimEmgHook:
         )
         c = len(self.body.emg.channels)
         # the simulated stream has no LSL clock of its own: its "LSL" stamps are trial time
-        app = StreamAppender.create(f, stream_meta(self.body, self.subject, self.seed))
+        # a file compressed as written (exo_cli.trial.chunks) has no copy at close to compress these
+        packed = f["signals/force"].compression is not None
+        app = StreamAppender.create(f, stream_meta(self.body, self.subject, self.seed), compressed=packed)
         app.set_attrs(
             {
                 "simulated": "the simulated subject's EMG (exo_cli.emg.simulate); time_lsl is trial time",
                 "description": "raw surface EMG, volts, one column per montage channel",
             }
         )
-        ds = f.create_dataset(ACTIVATION, shape=(0, c), maxshape=(None, c), dtype=np.float32, chunks=(4096, c))
+        ds = f.create_dataset(
+            ACTIVATION,
+            shape=(0, c),
+            maxshape=(None, c),
+            dtype=np.float32,
+            chunks=(4096, c),
+            **(STORAGE.filters() if packed else {}),
+        )
         ds.attrs["unit"] = "1"
         ds.attrs["description"] = (
             "activation the simulated EMG was drawn from, at /streams/emg/time "
             "(N_emg x C, columns as its channel_labels)"
         )
-        ds.attrs["filters"] = f"{RUNNING_FILTERS}; exact"
+        ds.attrs["filters"] = f"{STORAGE.closed_filters if packed else RUNNING_FILTERS}; exact"
+        act = ChunkAppender(ds, STORAGE.deflate_level) if packed else None
         i0 = 0
         for block in raw_blocks(p.activation, p.constants, p.noise_seed, self.options, BLOCK_ROWS):
             i1 = i0 + block.shape[0]
             app.append(block, p.time_s[i0:i1], p.time_s[i0:i1])
-            ds.resize(i1, axis=0)
-            ds[i0:i1] = np.repeat(p.activation[i0:i1, None], c, axis=1)
+            rows = np.repeat(p.activation[i0:i1, None], c, axis=1).astype(np.float32)
+            if act is not None:
+                act.append(rows)
+            else:
+                ds.resize(i1, axis=0)
+                ds[i0:i1] = rows
             i0 = i1
+        app.finish()
+        if act is not None:
+            act.finish()
         app.set_expected(int(p.time_s.size))
         cfg = json.loads(f.attrs["config_json"]) if "config_json" in f.attrs else {}
         cfg["emg_simulated"] = json.loads(constants_json(p.constants, self.options))

@@ -43,10 +43,13 @@ from exo_cli.run.loop import ControlLoop, LoopResult, ProgressFn, warm_up
 from exo_cli.safety import supervisor as sup
 from exo_cli.trial.schema import SIGNALS, STATUS_ABORTED, STATUS_COMPLETE, TIMING, TRUTH
 from exo_cli.trial.writer import (
+    AS_WRITTEN,
     RING_ROWS,
+    STORAGE,
     BackgroundWriter,
     Ballast,
     SampleBuffer,
+    Storage,
     TrialWriter,
     copy_room,
     is_disk_full,
@@ -293,7 +296,8 @@ def _run(
     in_process = _writer_in_process(opts, plant)
     buffer = SampleBuffer.allocate(len(subjects), min(timing.n_ticks, RING_ROWS), groups, shared=in_process)
     created = now_utc()
-    writers = _open_writers(protocol, subjects, opts, plant, paths, groups, created, extra_config)
+    storage = file_storage(plant.kind, in_process)
+    writers = _open_writers(protocol, subjects, opts, plant, paths, groups, created, extra_config, storage)
     hooks_after = file_hooks.attach(writers, body, subjects, opts.seed, plant.kind, in_process)  # the sim's EMG
     live = _live(protocol, subjects, opts, plant, paths, created, safety)
     bg = _background_writer(writers, buffer, opts, live, in_process, _record(plant, live))
@@ -341,6 +345,14 @@ def _groups(plant: Plant) -> list[str]:
     return ["signals"] + (["truth"] if plant.kind == "sim" else []) + (["timing"] if plant.kind == "rig" else [])
 
 
+def file_storage(plant_kind: str, in_process: bool) -> Storage:
+    """How the trial files are written: the simulated plant's writer thread compresses whole
+    chunks as it writes (:data:`~exo_cli.trial.layout.AS_WRITTEN`); the rig (a flush every 100
+    samples, where a whole chunk is 1 s of them) and any writer process (its files are handed
+    over) keep the uncompressed running layout and the copy at close."""
+    return STORAGE if in_process or plant_kind == "rig" else AS_WRITTEN
+
+
 def _writer_in_process(opts: SessionOptions, plant: Plant) -> bool:
     """Whether h5py runs in a process of its own (SessionOptions.writer)."""
     if opts.writer not in ("auto", "thread", "process"):
@@ -357,6 +369,7 @@ def _open_writers(
     groups: list[str],
     created: str,
     extra_config: dict[str, Any] | None,
+    storage: Storage,
 ) -> list[TrialWriter]:
     """One open trial file per subject with its root attributes; on failure none is left."""
     writers: list[TrialWriter] = []
@@ -371,7 +384,13 @@ def _open_writers(
             attrs.update(opts.root_attrs)
             writers.append(
                 TrialWriter(
-                    p, attrs, truth="truth" in groups, timing="timing" in groups, overwrite=opts.force, fsync=opts.fsync
+                    p,
+                    attrs,
+                    truth="truth" in groups,
+                    timing="timing" in groups,
+                    overwrite=opts.force,
+                    fsync=opts.fsync,
+                    storage=storage,
                 )
             )
     except BaseException:

@@ -45,6 +45,24 @@ _COPY_CHUNKS = 64
 _NO_CACHE: dict[str, Any] = {"locking": False, "rdcc_nbytes": 0}
 
 
+def _compressed_already(path: Path, storage: Storage) -> bool:
+    """Every chunked dataset of ``path`` has ``storage``'s filters already (a closed file to which
+    a hook added datasets written compressed, :mod:`exo_cli.emg.sim_stream`): a copy would be the
+    same file."""
+    if not storage.compress:
+        return False
+    want = ("gzip", storage.deflate_level, True)
+    found: list[bool] = []
+
+    def visit(_: str, obj: Any) -> None:
+        if isinstance(obj, h5py.Dataset) and obj.chunks is not None and obj.ndim >= 1:
+            found.append((obj.compression, obj.compression_opts, obj.shuffle) == want)
+
+    with h5py.File(path, "r", **_NO_CACHE) as f:
+        f.visititems(visit)
+    return all(found)
+
+
 def _write_compressed(src_path: Path, dst_path: Path, storage: Storage) -> None:
     src = h5py.File(src_path, "r", **_NO_CACHE)
     try:

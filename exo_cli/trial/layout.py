@@ -24,6 +24,13 @@ it turns a NaN into a number, and a NaN from a failed sensor is what the file mu
 running file and the closed one hold the same values; ``time``, the integer channels and
 ``/timing`` exactly. The chunk cache is a few chunks per dataset and evicts written chunks first
 (HDF5 2.0's default, up to 8 MiB per dataset, grew with the trial: 550 MB for an hour).
+
+:data:`AS_WRITTEN` is the other layout, with no copy at close: the sampled datasets declare the
+filters from the start and :class:`~exo_cli.trial.chunks.ChunkAppender` writes each chunk once,
+compressed, when it is full (nothing moves, so the hazard above does not arise); the last,
+partly filled chunk's rows wait in memory until the file closes. The simulated plant's files
+and files written at once use it (a crash there costs at most ``chunk_rows - 1`` rows more than
+a flush interval); the rig's files, where a flush interval is 100 samples, keep :data:`STORAGE`.
 """
 
 from __future__ import annotations
@@ -70,6 +77,8 @@ class Storage:
     #: one drain of the simulated plant (a few thousand rows) never evicts the chunk that holds
     #: the last flush's rows, so no chunk reaches the disk outside a flush
     cache_chunks: int | None = 16
+    #: compress whole chunks as they are written (:mod:`exo_cli.trial.chunks`), no copy at close
+    as_written: bool = False
 
     def filters(self) -> dict[str, Any]:
         """h5py ``create_dataset`` keywords of the closed file's datasets (:func:`compress_file`);
@@ -88,7 +97,7 @@ class Storage:
             if ch.precision is not None
             else "exact"
         )
-        return f"{self.closed_filters if closed else RUNNING_FILTERS}; {kept}"
+        return f"{self.closed_filters if closed or self.as_written else RUNNING_FILTERS}; {kept}"
 
     @property
     def closed_filters(self) -> str:
@@ -102,6 +111,8 @@ RUNNING_FILTERS = "none while the trial runs (compressed when it closes)"
 STORAGE = Storage()
 #: the storage before it: uncompressed 4096-row chunks, HDF5's default chunk cache (benchmarks)
 UNCOMPRESSED = Storage(chunk_rows=4096, compress=False, cache_chunks=None)
+#: :data:`STORAGE`'s chunks, filters and rounding, compressed as written (the module's docstring)
+AS_WRITTEN = Storage(as_written=True)
 
 
 def quantize(values: np.ndarray, precision: float) -> np.ndarray:
@@ -132,9 +143,14 @@ def as_stored(
 
 def written_storage(f: h5py.File) -> Storage:
     """The storage an open trial file was written with: :data:`STORAGE` since issue 11 (its
-    channels carry a ``precision``), else the first release's :data:`UNCOMPRESSED`."""
+    channels carry a ``precision``; :data:`AS_WRITTEN` if they are compressed while it is still
+    ``running``), else the first release's :data:`UNCOMPRESSED`."""
     force = f.get("signals/force")
-    return STORAGE if force is None or "precision" in force.attrs else UNCOMPRESSED
+    if force is None:
+        return STORAGE
+    if "precision" not in force.attrs:
+        return UNCOMPRESSED
+    return AS_WRITTEN if force.compression is not None and f.attrs.get("status") == "running" else STORAGE
 
 
 def _same(x: Any, y: Any) -> bool:

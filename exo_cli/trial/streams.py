@@ -36,7 +36,10 @@ API (every other module writes and reads ``/streams`` through this one)::
 Storage follows :mod:`exo_cli.trial.writer`: chunked and resizable along the rows, no filter
 while the trial runs (a flush rewrites the last chunk in place, so a kill -9 leaves the file as
 its last flush had it), shuffle + deflate when the trial file closes
-(:func:`~exo_cli.trial.writer.compress_file` copies every chunked dataset). ``data`` keeps the
+(:func:`~exo_cli.trial.writer.compress_file` copies every chunked dataset); a stream written
+whole, or into a file compressed as written, is compressed chunk by chunk as it is written
+(``compressed``, :mod:`exo_cli.trial.chunks`; :meth:`StreamAppender.finish` writes its last
+chunk). ``data`` keeps the
 stream's float32 samples exactly; times are float64, exact. ``gaps`` is recounted at every
 append (attributes are small), so a killed file's attributes match its rows up to the flush.
 
@@ -56,6 +59,7 @@ import h5py
 import numpy as np
 
 from exo_cli.errors import TrialFileError
+from exo_cli.trial.chunks import ChunkAppender
 
 GROUP = "streams"
 #: rows per chunk of a stream's datasets (2000 Hz EMG: about 2 s a chunk)
@@ -184,6 +188,9 @@ class StreamAppender:
         self.meta = meta
         self.room = room  #: reserve this many bytes before the datasets grow (TrialWriter.room.ensure)
         self._ds = {k: group[k] for k in ("data", "time_lsl", "time", "clock_offsets")}
+        #: a stream created compressed: whole chunks compressed as written (exo_cli.trial.chunks),
+        #: the rest by :meth:`finish`
+        self._packed: dict[str, ChunkAppender] = {}
         self.rows = int(self._ds["time_lsl"].shape[0])
         self.gaps = int(group.attrs.get("gaps", 0))
         self._last = float(self._ds["time_lsl"][-1]) if self.rows else None
@@ -199,7 +206,9 @@ class StreamAppender:
         compressed: bool = False,
     ) -> StreamAppender:
         """A new, empty group ``/streams/<meta.name>``; refused if it exists. ``compressed``: with
-        the closed file's filters from the start (a file written whole, not while a trial runs)."""
+        the closed file's filters from the start, each whole chunk compressed as it is written
+        (a file written whole, or compressed as written: not a rig's running file); call
+        :meth:`finish` after the last rows."""
         from exo_cli.trial.writer import STORAGE
 
         filters = STORAGE.filters() if compressed else {}
@@ -254,7 +263,10 @@ class StreamAppender:
         except BaseException:
             del parent[meta.name]
             raise
-        return cls(grp, meta, room)
+        app = cls(grp, meta, room)
+        if compressed:
+            app._packed = {k: ChunkAppender(grp[k], STORAGE.deflate_level) for k in ("time_lsl", "time", "data")}
+        return app
 
     @classmethod
     def reopen(cls, f: h5py.File | h5py.Group, name: str, *, room: RoomFn | None = None) -> StreamAppender:
@@ -273,6 +285,9 @@ class StreamAppender:
             self.room(n * (d.shape[1] * 4 + 16))
         for key, block in (("time_lsl", tl), ("time", tt), ("data", d)):
             ds = self._ds[key]
+            if self._packed:
+                self._packed[key].append(np.asarray(block, dtype=ds.dtype))
+                continue
             ds.resize(self.rows + n, axis=0)
             ds[self.rows :] = block
         new_gaps = count_gaps(tl, self.meta.nominal_rate_hz, self._last)
@@ -292,6 +307,11 @@ class StreamAppender:
         n0 = int(ds.shape[0])
         ds.resize(n0 + r.shape[0], axis=0)
         ds[n0:] = r
+
+    def finish(self) -> None:
+        """The last, partly filled chunk of a stream created ``compressed`` (nothing otherwise)."""
+        for app in self._packed.values():
+            app.finish()
 
     def set_expected(self, samples_expected: int) -> None:
         self.group.attrs["samples_expected"] = int(samples_expected)
@@ -325,6 +345,7 @@ def write_stream(
     d, tl, tt = _as_block(meta, data, time_lsl, time)
     app = StreamAppender.create(f, meta, chunk_rows=max(1, min(chunk_rows, max(tl.size, 1))), compressed=compressed)
     app.append(d, tl, tt)
+    app.finish()
     app.add_offsets(clock_offsets)
     if samples_expected is None:
         samples_expected = expected_from_span(tl, meta.nominal_rate_hz)

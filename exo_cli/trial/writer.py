@@ -35,6 +35,7 @@ import numpy as np
 from exo_cli.errors import OutputExistsError
 from exo_cli.trial.background import BackgroundWriter, ClockPair, Sink
 from exo_cli.trial.buffer import SampleBuffer
+from exo_cli.trial.chunks import ChunkAppender
 from exo_cli.trial.compress import (
     _COPY_CHUNKS,
     _NO_CACHE,
@@ -42,6 +43,7 @@ from exo_cli.trial.compress import (
     COPY_ROOM_FRACTION,
     _check_copy,
     _check_group,
+    _compressed_already,
     _copy_attrs,
     _copy_group,
     _mb,
@@ -64,6 +66,7 @@ from exo_cli.trial.full_disk import (
 from exo_cli.trial.layout import (
     _KIND_BYTES,
     _MESSAGE_BYTES,
+    AS_WRITTEN,
     CHUNK_ROWS,
     LIBVER,
     RING_ROWS,
@@ -95,6 +98,7 @@ from exo_cli.trial.schema import (
 
 #: every name this module held before the split (other modules and tests import them from here)
 __all__ = [
+    "AS_WRITTEN",
     "CHUNK_ROWS",
     "COPY_ROOM_BYTES",
     "COPY_ROOM_FRACTION",
@@ -122,6 +126,7 @@ __all__ = [
     "_cache",
     "_check_copy",
     "_check_group",
+    "_compressed_already",
     "_copy_attrs",
     "_copy_group",
     "_event_tuples",
@@ -205,6 +210,9 @@ class TrialWriter:
         if timing:
             self._groups.append(("timing", TIMING))
         self._ds: dict[str, h5py.Dataset] = {}
+        #: the sampled datasets' appenders when whole chunks are compressed as written
+        self._chunks: dict[str, ChunkAppender] = {}
+        filters = storage.filters() if storage.as_written else {}
         for gname, channels in self._groups:
             grp = self._f.create_group(gname)
             for ch in channels:
@@ -215,7 +223,10 @@ class TrialWriter:
                     maxshape=(None,),
                     dtype=ch.dtype,
                     chunks=(storage.chunk_rows,),
+                    **filters,
                 )
+                if storage.as_written:
+                    self._chunks[f"{gname}/{ch.name}"] = ChunkAppender(ds, storage.deflate_level)
                 ds.attrs["unit"] = ch.unit
                 ds.attrs["description"] = ch.description
                 if storage.compress and exact.precision is not None:
@@ -261,6 +272,11 @@ class TrialWriter:
         ]
         self._ds = {f"{g}/{ch.name}": self._f[g][ch.name] for g, chans in self._groups for ch in chans}
         self.storage = written_storage(self._f)
+        if self.storage.as_written:  # its last chunk's rows were in the other process's memory
+            self._f.close()
+            self.room.close()
+            raise ValueError(f"{self.path}: compressed as written; only the process that wrote it can append")
+        self._chunks = {}
         self.notes = []
         self._events = self._f["events"]
         # a writer killed inside an append leaves some datasets longer: keep the rows all have
@@ -284,6 +300,8 @@ class TrialWriter:
 
     def detach(self) -> None:
         """Flush and close, leaving the file ``running`` for :meth:`reopen` in another process."""
+        if self._chunks:
+            raise ValueError(f"{self.path}: compressed as written; it cannot be handed to another process")
         if self._f.id.valid:
             self.flush()
             self._f.close()
@@ -312,25 +330,41 @@ class TrialWriter:
                     raise ValueError(f"block '{gname}/{ch.name}' has {data.shape[0]} rows, not {n}")
         if not n:
             return {}
-        if self._layout is None:  # chunk rows, bytes per row of all datasets (h5py: 20 us a look-up)
-            first = next(iter(self._ds.values()))
-            self._layout = (int(first.chunks[0]), sum(ds.dtype.itemsize for ds in self._ds.values()))
-        chunk, row_bytes = self._layout
-        # the room the new rows' chunks take, set aside before HDF5 writes any of them
+        chunk, row_bytes = self._chunk_layout()
+        # the room the new rows' chunks take, set aside before HDF5 writes any of them (a
+        # compressed chunk is at most its raw size, zlib's few bytes of framing apart)
         chunks_now, chunks_after = -(-self.rows // chunk), -(-(self.rows + n) // chunk)  # ceil division
         self.room.ensure((chunks_after - chunks_now) * chunk * row_bytes)
         stored = as_stored({g: blocks[g] for g, _ in self._groups}, self.storage)
         for gname, channels in self._groups:
             block = stored[gname]
             for ch in channels:
-                ds = self._ds[f"{gname}/{ch.name}"]
+                key = f"{gname}/{ch.name}"
+                values: np.ndarray = np.asarray(block[ch.name], dtype=ch.dtype)
+                app = self._chunks.get(key)
+                if app is not None:  # whole chunks only: the file's rows stay a multiple of chunk
+                    written = app.append(values)
+                    self.tails.appended(key, app.file_rows, chunk, written)
+                    continue
+                ds = self._ds[key]
                 ds.resize((self.rows + n,))
-                ds[self.rows :] = block[ch.name]
-                self.tails.appended(
-                    f"{gname}/{ch.name}", self.rows + n, chunk, np.asarray(block[ch.name], dtype=ch.dtype)
-                )
+                ds[self.rows :] = values
+                self.tails.appended(key, self.rows + n, chunk, values)
         self.rows += n
         return stored
+
+    def _chunk_layout(self) -> tuple[int, int]:
+        """Chunk rows, and bytes per row of all sampled datasets (looked up once: h5py takes 20 us
+        a look-up)."""
+        if self._layout is None:
+            first = next(iter(self._ds.values()))
+            self._layout = (int(first.chunks[0]), sum(ds.dtype.itemsize for ds in self._ds.values()))
+        return self._layout
+
+    def _file_rows(self) -> int:
+        """Rows of every sampled dataset in the file (fewer than :attr:`rows` by the pending
+        rows of a file compressed as written)."""
+        return min(app.file_rows for app in self._chunks.values()) if self._chunks else self.rows
 
     def add_events(self, events: Sequence[tuple[float, int, str, str]]) -> None:
         if not events:
@@ -379,7 +413,7 @@ class TrialWriter:
         self._f.flush()
         if self.fsync:
             os.fsync(self._f.id.get_vfd_handle())
-        self.flushed_rows = self.rows
+        self.flushed_rows = self._file_rows()
         self.tails.commit()
 
     def unflushed_events(self) -> list[tuple[float, int, str, str]]:
@@ -402,6 +436,8 @@ class TrialWriter:
             for key, ds in self._tracked().items():
                 if not _rewrite_tail(ds, self.tails.start_row(key), self.tails.tail_of(key, ds.dtype)):
                     raise OSError(f"{self.path}: /{key} cannot be cut back to its last flush")
+            for app in self._chunks.values():
+                app.cut(self.flushed_rows)
             self.rows = self.flushed_rows
             self.add_events(events)
             self._f.attrs["status"] = STATUS_ABORTED
@@ -493,7 +529,7 @@ class TrialWriter:
             f.attrs["abort_reason"] = reason
             f.attrs["last_flush_unix_s"] = time.time()
             storage = written_storage(f)
-        if storage.compress:
+        if storage.compress and not storage.as_written:
             compress_file(path, storage)
         return n
 
@@ -504,6 +540,11 @@ class TrialWriter:
             return
         if status not in (STATUS_COMPLETE, STATUS_ABORTED):
             raise ValueError(status)
+        if self._chunks:  # the last, partly filled chunks (room for them, then each written once)
+            chunk, row_bytes = self._chunk_layout()
+            self.room.ensure(chunk * row_bytes)
+            for app in self._chunks.values():
+                app.finish()
         hook = getattr(self, "before_close", None)  # a reopened writer has none
         if hook is not None:
             self.flush()  # every row in the file before the hook reads it
@@ -525,7 +566,7 @@ class TrialWriter:
     def _compress(self) -> None:
         """The closed file replaced by its compressed copy (:func:`compress_file`), if its storage
         compresses; a note in :attr:`notes` if it stays uncompressed."""
-        if self.storage.compress:
+        if self.storage.compress and not self.storage.as_written:
             note = compress_file(self.path, self.storage, fsync=self.fsync)
             if note:
                 self.notes.append(note)
@@ -554,12 +595,16 @@ def compress_file(path: str | Path, storage: Storage = STORAGE, *, fsync: bool =
     back and compared with the original sample for sample, and only then put in its place
     (``os.replace`` in the same folder: a reader sees the whole old file or the whole new one).
 
-    Returns None when done; otherwise the file is left as it was (uncompressed, complete and
-    valid) and the one-line reason is returned and printed to stderr: a disk without room for
-    the copy, or any other failure of the copy, never fails the trial."""
+    A file whose chunked datasets all have ``storage``'s filters already is left as it is (the
+    copy would be the same file). Returns None when done; otherwise the file is left as it was
+    (uncompressed, complete and valid) and the one-line reason is returned and printed to
+    stderr: a disk without room for the copy, or any other failure of the copy, never fails the
+    trial."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.z.part")
     try:
+        if _compressed_already(path, storage):
+            return None
         inode = path.stat().st_ino
         # HDF5 that runs out of room while writing can crash the interpreter: do not start
         # a copy that may not fit
@@ -600,9 +645,14 @@ def write_trial_file(
     status: str = STATUS_COMPLETE,
     reason: str = "",
     overwrite: bool = False,
-    storage: Storage = STORAGE,
+    storage: Storage = AS_WRITTEN,
 ) -> Path:
-    """Write a whole trial at once (tests, converters, synthetic data). Same layout as the loop's."""
+    """Write a whole trial at once (tests, converters, synthetic data): compressed as written by
+    default (the layout of the simulated plant's files; no copy at close). A file left
+    ``running`` (what a writer that died after its last flush leaves) gets the uncompressed
+    running layout, every row on file, which :meth:`TrialWriter.reopen` can append to."""
+    if status == STATUS_RUNNING and storage.as_written:
+        storage = STORAGE
     w = TrialWriter(
         path, attrs, truth=truth is not None, timing=timing is not None, overwrite=overwrite, storage=storage
     )

@@ -426,7 +426,7 @@ def replay_trial(
     from exo_cli.protocol.load import load_protocol
     from exo_cli.run.session import now_utc
     from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
-    from exo_cli.trial.writer import TrialWriter
+    from exo_cli.trial.writer import AS_WRITTEN, TrialWriter
     from exo_cli.twin.plantfile import load_plant_file
 
     pf = load_plant_file(plant_path)
@@ -472,7 +472,7 @@ def replay_trial(
     attrs.pop("status", None)
     attrs.pop("abort_reason", None)
     status = STATUS_COMPLETE if not twin_run.stop_reason else STATUS_ABORTED
-    w = TrialWriter(out, attrs, truth=True, timing=False, overwrite=force)
+    w = TrialWriter(out, attrs, truth=True, timing=False, overwrite=force, storage=AS_WRITTEN)
     try:
         w.append({"signals": twin_run.signals, "truth": twin_run.truth or {}})
         w.set_group_attrs(

@@ -19,6 +19,7 @@ from exo_cli.errors import ExoError
 from exo_cli.protocol import load_protocol
 from exo_cli.run.session import SessionOptions, run_session
 from exo_cli.trial import writer as writer_mod
+from exo_cli.trial.layout import CHUNK_ROWS
 from exo_cli.trial.reader import load_trial
 
 EXO = [sys.executable, "-m", "exo_cli"]
@@ -175,8 +176,10 @@ def test_a_killed_trial_equals_the_trial_run_to_its_end(
     (f,) = tmp_path.glob("*.h5")
     with h5py.File(f, "r") as h:
         assert h.attrs["status"] == "running"
-        assert h["signals/force"].compression is None  # written uncompressed while it runs
+        # compressed as written: whole chunks only, the last one's rows were in memory
+        assert h["signals/force"].compression == "gzip"
         on_file = int(h["signals/time"].shape[0])
+        assert on_file % CHUNK_ROWS == 0
     with h5py.File(reference_s1, "r") as h:  # the trial that closed was compressed
         assert all(h[g][k].compression == "gzip" for g in ("signals", "truth") for k in h[g])
     killed, ref = load_trial(f), load_trial(reference_s1)

@@ -206,3 +206,23 @@ def test_a_timing_block_from_before_prefetch_was_recorded_is_written_with_it_unk
     tim = load_trial(path).timing
     assert tim is not None and np.all(np.isnan(tim["prefetch"]))
     assert np.array_equal(tim["compute"], timing["compute"]) and np.array_equal(tim["period"], timing["period"])
+
+
+def test_a_file_compressed_already_is_not_copied_again(tmp_path: Path) -> None:
+    """A closed file to which a hook added datasets written compressed (the simulated subject's
+    EMG on the writer process's files) is left as it is; one with a dataset added uncompressed is
+    copied, compressed."""
+    w = TrialWriter(tmp_path / "t.h5", _attrs(), truth=True, timing=False)
+    w.append(_blocks(2500))
+    w.close("complete")
+    with h5py.File(w.path, "a") as f:
+        f.create_dataset("extra/packed", data=np.arange(5000.0), chunks=(1024,), shuffle=True, compression="gzip")
+    before = w.path.stat().st_ino
+    assert writer_mod.compress_file(w.path) is None
+    assert w.path.stat().st_ino == before  # not replaced
+    with h5py.File(w.path, "a") as f:
+        f.create_dataset("extra/plain", data=np.arange(5000.0), chunks=(1024,), maxshape=(None,))
+    assert writer_mod.compress_file(w.path) is None
+    assert w.path.stat().st_ino != before
+    with h5py.File(w.path, "r") as f:
+        assert f["extra/plain"].compression == "gzip" and np.array_equal(f["extra/plain"][()], np.arange(5000.0))
