@@ -16,14 +16,17 @@
 3. A sweep's cost per plant-substep on the 10-cycle trial, from ``--sweep-variants`` variants
    run in batches of ``--batch-size`` through ``exo_cli.run.batch.run_batch`` as a sweep's worker
    runs them (the loop, controller, supervisor, recording, the rounding as stored; the compiled
-   block of ``exo_cli.run.sim_block``; one sample buffer for every batch, mapped once) in this
-   process, so (3) / (2) and (3) / (2b) are how far the sweep
+   block of ``exo_cli.run.sim_block``; the loop's ring, kept from batch to batch, and its writer
+   ``exo_cli.run.batch_sink``) in this process, so (3) / (2) and (3) / (2b) are how far the sweep
    engine is from the arithmetic's floor, and each batch's time against the floor (2) measured
-   just before it (on a shared machine the two move together); with ``--compare-loop`` also every
-   tick through the loop's Python path, whose signals must equal the compiled block's bit for bit.
+   throughout it: (2) on two plants (about 1.5 ms) at every ``--floor-every``-th progress report
+   of the loop (every 250 ticks), its CPU time taken out of the batch's (on a shared machine whole
+   runs move by 20 % from minute to minute, and the two then see the same load); with
+   ``--compare-loop`` also every tick through the loop's Python path, whose signals must equal
+   the compiled block's bit for bit.
 
     python benchmarks/bench_kernel_limit.py [--ticks 400] [--repeat 30] [--sweep-variants 200] [--batch-size 100]
-        [--compare-loop]
+        [--compare-loop] [--floor-every 1]
 """
 
 from __future__ import annotations
@@ -185,6 +188,9 @@ def main() -> None:
     ap.add_argument(
         "--compare-loop", action="store_true", help="(3) also every tick through the loop's Python path, compared"
     )
+    ap.add_argument(
+        "--floor-every", type=int, default=1, help="(3) the floor measured at every n-th progress report (250 ticks)"
+    )
     a = ap.parse_args()
     from exo_cli.plant.sim.plant import SimElement, SimPlant
     from exo_cli.protocol import load_protocol
@@ -238,15 +244,31 @@ def main() -> None:
 
         variants = [Variant(proto, s1, seed) for seed in range(a.sweep_variants)]
         run_batch(variants[:1])
-        # the sweep's worker: one sample buffer for its batches (a tree without it: a fresh one each)
+        # the sweep's worker: one sample buffer (ring) for its batches (a tree without it: a fresh one each)
         reuse = "reuse_buffer" in inspect.signature(run_batch).parameters
         ticks = proto.body.timing.n_ticks
-        floor_ticks = 50  # a fresh floor (2) before each batch: the ratio of the two, measured together
+        # the floor (2) as it ran, two of its plants (each over its --ticks x 20 substeps): about 1.5 ms
+        floor_plants, floor_subs = 2, a.ticks * nsub
+        interleave = max(1, a.floor_every)
 
-        def floor_now() -> float:
-            t0 = time.process_time()
-            arithmetic_only(p, batch, floor_ticks * nsub)
-            return (time.process_time() - t0) / (floor_ticks * batch * nsub) * 1e9
+        class Floor:
+            """The floor (2) measured throughout a batch: a short run every ``interleave``-th
+            progress report of the loop (every 250 ticks), its CPU time taken out of the batch's
+            (on a shared machine the two then see the same load, minute by minute)."""
+
+            def __init__(self) -> None:
+                self.cpu = 0.0
+                self.substeps = 0
+                self.calls = 0
+
+            def __call__(self, tick: int, cycle: int, phase: int) -> None:
+                self.calls += 1
+                if self.calls % interleave:
+                    return
+                t0 = time.process_time()
+                arithmetic_only(p, floor_plants, floor_subs)
+                self.cpu += time.process_time() - t0
+                self.substeps += floor_plants * floor_subs
 
         digests: dict[bool, list[str]] = {}
         paths = [(False, "every tick through the loop")] if a.compare_loop else []
@@ -257,13 +279,17 @@ def main() -> None:
             digests[enabled] = []
             cpu = 0.0
             ratios = []
+            floors = []
             for i in range(0, len(variants), a.batch_size):
                 chunk = variants[i : i + a.batch_size]
-                floor_i = floor_now()
+                floor = Floor()
                 t0 = time.process_time()
-                trials = run_batch(chunk, reuse_buffer=True) if reuse else run_batch(chunk)
-                cpu_i = time.process_time() - t0
+                kw = {"reuse_buffer": True} if reuse else {}
+                trials = run_batch(chunk, progress=floor, **kw)
+                cpu_i = time.process_time() - t0 - floor.cpu
                 cpu += cpu_i
+                floor_i = floor.cpu / floor.substeps * 1e9
+                floors.append(floor_i)
                 ratios.append(cpu_i / (len(chunk) * ticks * nsub) * 1e9 / floor_i)
                 digests[enabled] += [signals_digest(t.signals) for t in trials]
                 del trials
@@ -276,7 +302,8 @@ def main() -> None:
                 f"{x_real:.0f}x real time per core ({sweep_ns / floor_ns:.2f}x (2), {sweep_ns / slope_ns:.2f}x (2b))"
             )
             print(
-                f"    each batch against a floor (2) measured just before it: "
+                f"    each batch against the floor (2) measured throughout it "
+                f"({', '.join(f'{f:.1f}' for f in floors)} ns): "
                 f"{', '.join(f'{r:.2f}x' for r in ratios)} (median {float(np.median(ratios)):.2f}x)"
             )
         if a.compare_loop:

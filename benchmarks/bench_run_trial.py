@@ -24,9 +24,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
+#: (label, arguments, simulated seconds: the protocol's 3 s of tare and settling, 8 s a cycle, per
+#: subject). The one-cycle run is the control: a process's start-up (Python, numpy, numba's
+#: first call and cache loads, h5py, the CLI) with almost no trial, the floor under the others.
 CASES = (
-    ("3 subjects x 10 cycles", ["--subject", "all"], 3),
-    ("1 subject x 10 cycles", ["--subject", "S1"], 1),
+    ("3 subjects x 10 cycles", ["--subject", "all"], 3 * 83.0),
+    ("1 subject x 10 cycles", ["--subject", "S1"], 83.0),
+    ("1 subject x 1 cycle (start-up)", ["--subject", "S1", "--cycles", "1"], 11.0),
 )
 
 
@@ -57,9 +61,8 @@ def main() -> None:
     trees = {"baseline": base, "this tree": ROOT}
     for tree in trees.values():  # compile each tree's numba cache once
         run(tree, ["--subject", "S1", "--cycles", "1", "--no-stream"], tmp / "warm")
-    sim = {3: 3 * 83.0, 1: 83.0}  # simulated seconds (protocol duration per subject)
-    print(f"{'case':<34} {'tree':<10} {'wall s':>7} {'CPU s':>7} {'x real (wall)':>14}")
-    for label, args, n in CASES:
+    print(f"{'case':<42} {'tree':<10} {'wall s':>7} {'CPU s':>7} {'x real (wall)':>14}")
+    for label, args, sim_s in CASES:
         for stream in (["--no-stream"], []):
             name = f"{label}{' --no-stream' if stream else ''}"
             best: dict[str, tuple[float, float]] = {}
@@ -69,10 +72,10 @@ def main() -> None:
                     old = best.get(key)
                     best[key] = (min(w, old[0]) if old else w, min(c, old[1]) if old else c)
             for key, (w, c) in best.items():
-                print(f"{name:<34} {key:<10} {w:7.2f} {c:7.2f} {sim[n] / w:13.0f}x")
+                print(f"{name:<42} {key:<10} {w:7.2f} {c:7.2f} {sim_s / w:13.0f}x")
             bw, bc = best["baseline"]
             tw, tc = best["this tree"]
-            print(f"{'':<34} {'ratio':<10} {bw / tw:6.2f}x {bc / tc:6.2f}x  (baseline / this tree)")
+            print(f"{'':<42} {'ratio':<10} {bw / tw:6.2f}x {bc / tc:6.2f}x  (baseline / this tree)")
     shutil.rmtree(tmp, ignore_errors=True)
 
 

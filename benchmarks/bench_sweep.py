@@ -10,15 +10,21 @@ extrapolated to 1000 trials. Throughput is simulated trial-seconds per wall-seco
 
 Targets: at least 20 x the throughput of run-trial, and at most 60 s of wall time for the
 1000-variant sweep on a 2-core machine. ``--single-core`` also runs the sweep with
-``--workers 1`` (the gain of batching alone, without the second core).
+``--workers 1`` (the gain of batching alone, without the second core). ``--cycles 10``: the
+10-cycle trial (83 s simulated) instead of one cycle. The sweep's CPU time (every process of the
+command, start-up included) gives variants per CPU-second and x real time per core; ``--keep
+TABLE`` keeps the sweep's table (to compare two trees' tables column by column); ``--trials 0``
+skips run-trial.
 
-    python benchmarks/bench_sweep.py [--trials 5] [--single-core]
+    python benchmarks/bench_sweep.py [--trials 5] [--single-core] [--cycles 1] [--keep TABLE]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -33,7 +39,7 @@ EXO = [sys.executable, "-m", "exo_cli"]
 SPEC = """
 name = "bench-1000"
 protocol = "{protocol}"
-cycles = 1
+cycles = {cycles}
 subjects = ["S1", "S2"]
 replicates = 1
 
@@ -62,6 +68,12 @@ high = 0.015
 """
 
 
+def children_cpu() -> float:
+    """CPU seconds (user and system) of every waited-for child process so far."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def timed(cmd: list[str]) -> float:
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -72,16 +84,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--trials", type=int, default=5, help="run-trial calls to average (default 5)")
     ap.add_argument("--single-core", action="store_true", help="also time the sweep on one process")
+    ap.add_argument("--cycles", type=int, default=1, help="stoop cycles per trial (default 1)")
+    ap.add_argument("--keep", type=Path, default=None, help="copy the sweep's table here")
     args = ap.parse_args()
 
     from exo_cli.protocol import load_protocol
     from exo_cli.sweep.plan import load_plan
 
-    trial_s = load_protocol(PROTOCOL, overrides={"timing.cycles": 1}).body.timing.duration_s
+    trial_s = load_protocol(PROTOCOL, overrides={"timing.cycles": args.cycles}).body.timing.duration_s
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         spec = d / "bench.toml"
-        spec.write_text(SPEC.format(protocol=PROTOCOL.as_posix()), encoding="utf-8")
+        spec.write_text(SPEC.format(protocol=PROTOCOL.as_posix(), cycles=args.cycles), encoding="utf-8")
         plan = load_plan(spec)
         n = len(plan.runs)
         assert n == 1000 and plan.simulated_s == n * trial_s
@@ -102,7 +116,7 @@ def main() -> None:
                         "run-trial",
                         str(PROTOCOL),
                         "--cycles",
-                        "1",
+                        str(args.cycles),
                         "-s",
                         ["S1", "S2"][k % 2],
                         "--seed",
@@ -114,31 +128,44 @@ def main() -> None:
                 )
             )
             shutil.rmtree(out)
-        rt_wall = sum(walls) / len(walls)
+        rt_wall = sum(walls) / len(walls) if walls else math.nan
         rt_rate = trial_s / rt_wall
 
+        cpu0 = children_cpu()
         sweep_wall = timed([*EXO, "sweep", str(spec), "--out", str(d / "sweep.parquet"), "--quiet"])
+        sweep_cpu = children_cpu() - cpu0
         sweep_rate = plan.simulated_s / sweep_wall
+        if args.keep is not None:
+            shutil.copyfile(d / "sweep.parquet", args.keep)
         single = None
         if args.single_core:
             single = timed([*EXO, "sweep", str(spec), "--out", str(d / "one.parquet"), "--quiet", "--workers", "1"])
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    print(f"machine: {cores} cores; protocol {PROTOCOL.name}, timing.cycles = 1: {trial_s:g} s simulated per trial")
     print(
-        f"exo run-trial (1 trial per call, {args.trials} calls): {rt_wall:.2f} s per call "
-        f"(min {min(walls):.2f}, max {max(walls):.2f}) -> {rt_rate:.1f} simulated trial-s per wall-s; "
-        f"{n} trials would take {n * rt_wall:.0f} s"
+        f"machine: {cores} cores; protocol {PROTOCOL.name}, timing.cycles = {args.cycles}: "
+        f"{trial_s:g} s simulated per trial"
     )
+    if walls:
+        print(
+            f"exo run-trial (1 trial per call, {args.trials} calls): {rt_wall:.2f} s per call "
+            f"(min {min(walls):.2f}, max {max(walls):.2f}) -> {rt_rate:.1f} simulated trial-s per wall-s; "
+            f"{n} trials would take {n * rt_wall:.0f} s"
+        )
     print(
         f"exo sweep, {n} variants in {len(plan.batches)} batches of {plan.batch_size} on all cores: "
         f"{sweep_wall:.1f} s wall -> {sweep_rate:.0f} simulated trial-s per wall-s "
         f"({1e3 * sweep_wall / n:.1f} ms per trial)"
     )
     print(
-        f"throughput ratio sweep / run-trial: {sweep_rate / rt_rate:.0f} x   (target >= 20 x: "
-        f"{'met' if sweep_rate / rt_rate >= 20 else 'NOT met'})"
+        f"  CPU (every process, start-up included): {sweep_cpu:.1f} s -> {n / sweep_cpu:.2f} variants per CPU-second, "
+        f"{plan.simulated_s / sweep_cpu:.0f}x real time per core"
     )
+    if walls:
+        print(
+            f"throughput ratio sweep / run-trial: {sweep_rate / rt_rate:.0f} x   (target >= 20 x: "
+            f"{'met' if sweep_rate / rt_rate >= 20 else 'NOT met'})"
+        )
     print(
         f"1000-variant sweep wall time: {sweep_wall:.1f} s   (target <= 60 s: "
         f"{'met' if sweep_wall <= 60 else 'NOT met'})"

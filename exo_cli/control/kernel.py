@@ -81,74 +81,78 @@ def step(
     transmission i = F r_p / (N K_t) (mode 2), no load-cell feedback.
     """
     for b in range(q.shape[0]):
-        qb = q[b]
-        if ref[b, F_KIND] == KIND_IMPEDANCE:
-            f = impedance_force(
-                sensors[b, S_TRUNK_ANGLE], sensors[b, S_TRUNK_VELOCITY], sensors[b, S_TRUNK_ACCELERATION], qb
-            )
-        else:
-            f = reference_at(t, ref[b])
-        # clamp to [0, limit] (a cable only pulls), then ramp in; NaN maps to 0
-        if not (f > 0.0):
-            f = 0.0
-        elif f > qb[Q_F_LIMIT]:
-            f = qb[Q_F_LIMIT]
-        r[b, R_LAW] = f * min(max(ramp, 0.0), 1.0)  # force_ref_law: the law before the floor
-        if qb[Q_MODE] != MODE_OPEN_LOOP and f < qb[Q_MIN_TENSION_N]:
-            f = qb[Q_MIN_TENSION_N]  # the minimum cable tension (taut whatever the zero offset)
-        f *= min(max(ramp, 0.0), 1.0)
-        force_ref[b] = f
-        if qb[Q_MODE] == MODE_OPEN_LOOP:
-            i = f * qb[Q_RP] / (qb[Q_GEAR] * qb[Q_KT])  # f is finite and in [0, limit]
-            commands[b, C_MODE] = 2.0
-            commands[b, C_VELOCITY_REF] = 0.0
-            commands[b, C_CURRENT_REF] = min(i, qb[Q_I_LIMIT])
-            continue
-        dt = qb[Q_DT]
-        err = f - sensors[b, S_FORCE]
-        if not math.isfinite(err):
-            err = 0.0
-        rb = r[b]
-        raw_d = (err - rb[R_PREV_ERROR]) / dt if rb[R_HAS_PREV] > 0.0 else 0.0
-        # derivative through a first-order filter (backward Euler, time constant Q_D_TAU)
-        a = dt / (qb[Q_D_TAU] + dt)
-        rb[R_DERIV] += a * (qb[Q_KD] * raw_d - rb[R_DERIV])
-        rb[R_PREV_ERROR] = err
-        rb[R_HAS_PREV] = 1.0
-        lim = qb[Q_U_LIMIT]
-        # a cable cannot push: below the guard force (the slack guard, or the minimum tension as
-        # ramped in) the loop never pays cable out, so a load-cell offset smaller than the minimum
-        # tension can never make it pay the cable out into slack; with the force also above the
-        # reference (a ramp), integrating the error would only wind out slack
-        guard = max(qb[Q_SLACK_N], qb[Q_MIN_TENSION_N] * min(max(ramp, 0.0), 1.0))
-        below = sensors[b, S_FORCE] < guard
-        slack = below and err < 0.0
-        low = 0.0 if below else -lim
-        if rb[R_INTEGRAL] < low:
-            rb[R_INTEGRAL] = low  # anti-windup against the guard's limit: no stored pay-out
-        u = qb[Q_KP] * err + rb[R_INTEGRAL] + rb[R_DERIV]
-        if u > lim:
-            u = lim
-            saturated = 1.0
-        elif u < low:
-            u = low
-            saturated = -1.0
-        else:
-            saturated = 0.0
-        # anti-windup: integrate unless saturated and the error pushes further into the limit
-        if not slack and (saturated == 0.0 or saturated * err < 0.0):
-            rb[R_INTEGRAL] += qb[Q_KI] * err * dt
-            rb[R_INTEGRAL] = min(max(rb[R_INTEGRAL], low), lim)
-        if not (math.isfinite(u) and math.isfinite(rb[R_INTEGRAL]) and math.isfinite(rb[R_DERIV])):
-            # absurd inputs (the supervisor stops the trial on them): never send a non-finite
-            # command, and do not carry the poisoned state into the next tick
-            u = 0.0
-            rb[R_INTEGRAL] = 0.0
-            rb[R_DERIV] = 0.0
-            rb[R_HAS_PREV] = 0.0
-        commands[b, C_MODE] = 1.0
-        commands[b, C_VELOCITY_REF] = u
-        commands[b, C_CURRENT_REF] = 0.0
+        force_ref[b] = step_one(q[b], r[b], sensors[b], ramp, commands[b], t, ref[b])
+
+
+@nb.njit(cache=True)
+def step_one(
+    q: np.ndarray, rb: np.ndarray, sensors: np.ndarray, ramp: float, commands: np.ndarray, t: float, ref: np.ndarray
+) -> float:
+    """:func:`step` of one plant (its rows of the batch's arrays); returns its force reference."""
+    if ref[F_KIND] == KIND_IMPEDANCE:
+        f = impedance_force(sensors[S_TRUNK_ANGLE], sensors[S_TRUNK_VELOCITY], sensors[S_TRUNK_ACCELERATION], q)
+    else:
+        f = reference_at(t, ref)
+    # clamp to [0, limit] (a cable only pulls), then ramp in; NaN maps to 0
+    if not (f > 0.0):
+        f = 0.0
+    elif f > q[Q_F_LIMIT]:
+        f = q[Q_F_LIMIT]
+    rb[R_LAW] = f * min(max(ramp, 0.0), 1.0)  # force_ref_law: the law before the floor
+    if q[Q_MODE] != MODE_OPEN_LOOP and f < q[Q_MIN_TENSION_N]:
+        f = q[Q_MIN_TENSION_N]  # the minimum cable tension (taut whatever the zero offset)
+    f *= min(max(ramp, 0.0), 1.0)
+    if q[Q_MODE] == MODE_OPEN_LOOP:
+        i = f * q[Q_RP] / (q[Q_GEAR] * q[Q_KT])  # f is finite and in [0, limit]
+        commands[C_MODE] = 2.0
+        commands[C_VELOCITY_REF] = 0.0
+        commands[C_CURRENT_REF] = min(i, q[Q_I_LIMIT])
+        return f
+    dt = q[Q_DT]
+    err = f - sensors[S_FORCE]
+    if not math.isfinite(err):
+        err = 0.0
+    raw_d = (err - rb[R_PREV_ERROR]) / dt if rb[R_HAS_PREV] > 0.0 else 0.0
+    # derivative through a first-order filter (backward Euler, time constant Q_D_TAU)
+    a = dt / (q[Q_D_TAU] + dt)
+    rb[R_DERIV] += a * (q[Q_KD] * raw_d - rb[R_DERIV])
+    rb[R_PREV_ERROR] = err
+    rb[R_HAS_PREV] = 1.0
+    lim = q[Q_U_LIMIT]
+    # a cable cannot push: below the guard force (the slack guard, or the minimum tension as
+    # ramped in) the loop never pays cable out, so a load-cell offset smaller than the minimum
+    # tension can never make it pay the cable out into slack; with the force also above the
+    # reference (a ramp), integrating the error would only wind out slack
+    guard = max(q[Q_SLACK_N], q[Q_MIN_TENSION_N] * min(max(ramp, 0.0), 1.0))
+    below = sensors[S_FORCE] < guard
+    slack = below and err < 0.0
+    low = 0.0 if below else -lim
+    if rb[R_INTEGRAL] < low:
+        rb[R_INTEGRAL] = low  # anti-windup against the guard's limit: no stored pay-out
+    u = q[Q_KP] * err + rb[R_INTEGRAL] + rb[R_DERIV]
+    if u > lim:
+        u = lim
+        saturated = 1.0
+    elif u < low:
+        u = low
+        saturated = -1.0
+    else:
+        saturated = 0.0
+    # anti-windup: integrate unless saturated and the error pushes further into the limit
+    if not slack and (saturated == 0.0 or saturated * err < 0.0):
+        rb[R_INTEGRAL] += q[Q_KI] * err * dt
+        rb[R_INTEGRAL] = min(max(rb[R_INTEGRAL], low), lim)
+    if not (math.isfinite(u) and math.isfinite(rb[R_INTEGRAL]) and math.isfinite(rb[R_DERIV])):
+        # absurd inputs (the supervisor stops the trial on them): never send a non-finite
+        # command, and do not carry the poisoned state into the next tick
+        u = 0.0
+        rb[R_INTEGRAL] = 0.0
+        rb[R_DERIV] = 0.0
+        rb[R_HAS_PREV] = 0.0
+    commands[C_MODE] = 1.0
+    commands[C_VELOCITY_REF] = u
+    commands[C_CURRENT_REF] = 0.0
+    return f
 
 
 @nb.njit(cache=True)

@@ -6,30 +6,28 @@ controller, plant, supervisor and control loop as ``exo run-trial`` (a single tr
 of one of this code), and come back as in-memory :class:`~exo_cli.trial.reader.Trial` objects
 whose signals are exactly what ``run-trial`` would have written (rounded to each channel's
 storage precision, as the file stores them), so ``exo analyze``'s functions give the same numbers.
-The sample buffer is as long as the trials (sweeps run short trials, whole in memory).
+The loop records into a short ring, whose writer rounds each row into the trials' own arrays as it
+comes (:mod:`exo_cli.run.batch_sink`).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
 
 from exo_cli.control.controller import Controller
 from exo_cli.plant.sim.plant import SimElement, SimPlant
 from exo_cli.protocol.load import Protocol
 from exo_cli.protocol.schema import Subject
 from exo_cli.run import batch_memory
+from exo_cli.run.batch_sink import BatchSink, ring_rows
 from exo_cli.run.loop import ControlLoop, ProgressFn, warm_up
 from exo_cli.run.session import config_json, now_utc, trial_attrs
 from exo_cli.safety import supervisor as sup
-from exo_cli.trial.layout import STORAGE
 from exo_cli.trial.reader import Event, Trial
 from exo_cli.trial.schema import STATUS_ABORTED, STATUS_COMPLETE
-from exo_cli.trial.stored import precisions, stored_channels
-from exo_cli.trial.writer import SampleBuffer
 
 
 @dataclass(frozen=True)
@@ -40,14 +38,6 @@ class Variant:
     subject: Subject
     seed: int
     label: str = ""
-
-
-def stored_rows(buffer: SampleBuffer, group: str, b: int, rows: int, steps: np.ndarray) -> dict[str, np.ndarray]:
-    """Trial ``b``'s first ``rows`` rows of ``group`` (a buffer that has not wrapped), channel by
-    channel, each rounded to its step in ``steps`` (NaN: exact), in new arrays."""
-    channels = buffer.channels[group]
-    arrays = stored_channels(buffer.data[group], b, rows, steps)
-    return {ch.name: a if a.dtype == ch.dtype else a.astype(ch.dtype) for a, ch in zip(arrays, channels, strict=True)}
 
 
 def release_buffer() -> None:
@@ -63,8 +53,8 @@ def run_batch(
     reuse_buffer: bool = False,
 ) -> list[Trial]:
     """Simulate every variant as one batch; return one in-memory trial per variant.
-    ``reuse_buffer``: run in the last such call's sample buffer (:mod:`exo_cli.run.batch_memory`),
-    for a process that runs batch after batch (a sweep's worker); the trials are copies."""
+    ``reuse_buffer``: run in the last such call's ring (:mod:`exo_cli.run.batch_memory`), for a
+    process that runs batch after batch (a sweep's worker); the trials have arrays of their own."""
     if not variants:
         return []
     timing = variants[0].protocol.body.timing
@@ -81,28 +71,28 @@ def run_batch(
     controller = Controller([b.controller for b in bodies], [b.safety for b in bodies], timing.rate_hz)
     supervisor = sup.Supervisor([b.safety for b in bodies], timing.rate_hz, [b.controller.transmission for b in bodies])
     groups = ["signals", "truth"] if truth else ["signals"]
-    buffer = batch_memory.sample_buffer(len(variants), timing.n_ticks, groups, reuse_buffer)
+    stop_hold_s = max(b.safety.stop_hold_s for b in bodies)
+    hold_ticks = int(math.ceil(stop_hold_s * timing.rate_hz))  # as the loop counts them
+    buffer = batch_memory.sample_buffer(len(variants), ring_rows(hold_ticks), groups, reuse_buffer)
+    sink = BatchSink(buffer, timing.n_ticks)
     loop = ControlLoop(
         plant,
         controller,
         supervisor,
         timing,
         buffer,
-        stop_hold_s=max(b.safety.stop_hold_s for b in bodies),
+        writer=sink,
+        stop_hold_s=stop_hold_s,
         progress=progress,
     )
     result = loop.run()
-    # rounded as the file stores them (layout.as_stored): each channel's step, NaN where exact
-    steps = {
-        g: precisions(buffer.channels[g]) if STORAGE.compress else np.full(len(buffer.channels[g]), np.nan)
-        for g in groups
-    }
+    sink.drain_now()
     desc = plant.describe()
     created = now_utc()
     trials = []
     for b, v in enumerate(variants):
         n = int(result.rows[b])
-        rows = {g: stored_rows(buffer, g, b, n, steps[g]) for g in groups}
+        rows = {g: sink.channels(g, b, n) for g in groups}
         stop = result.stops[b]
         config = config_json(v.protocol, v.subject, desc, b, v.seed, {"label": v.label})
         attrs = trial_attrs(v.protocol, v.subject, plant, b, v.seed, created, config)

@@ -1,11 +1,10 @@
 """The sample buffer of a batch of simulated trials, kept from one batch to the next by a process
 that runs batch after batch (a sweep's worker: ``run_batch(reuse_buffer=True)``).
 
-A batch of a hundred 10-cycle trials needs 1 GB of sample buffer. Mapping and zeroing a fresh
-gigabyte costs the kernel 0.4-1.9 s of CPU (measured: first touch of np.zeros, with and without
-transparent huge pages, on a shared machine); a kept one costs nothing. The loop writes every
-row it counts and nothing reads a row it did not count, so the old rows need no clearing; the
-trials are copies (:func:`exo_cli.trial.stored.stored_channels`), so no trial shares the buffer
+The buffer is the loop's ring (:mod:`exo_cli.run.batch_sink`: about a thousand rows, 12 MB for
+100 trials); a kept one is already mapped and in the cache. The loop writes every row it counts
+and nothing reads a row it did not count, so the old rows need no clearing; the trials have
+arrays of their own (:class:`~exo_cli.run.batch_sink.BatchSink`), so no trial shares the buffer
 with the next batch.
 """
 
@@ -20,8 +19,9 @@ _BUFFER: list[SampleBuffer] = []
 
 
 def sample_buffer(batch: int, ticks: int, groups: list[str], reuse: bool) -> SampleBuffer:
-    """A sample buffer for ``batch`` trials of ``ticks`` rows; ``reuse``: the kept one, if it has
-    the groups and the rows and at least the trials (else a new one, kept in its place)."""
+    """A sample buffer for ``batch`` trials of ``ticks`` rows (a ring's capacity); ``reuse``: the
+    kept one, if it has the groups and the rows and at least the trials (else a new one, kept in
+    its place)."""
     if not reuse:
         release()
         return SampleBuffer.allocate(batch, ticks, groups)

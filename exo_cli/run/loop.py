@@ -45,6 +45,7 @@ from exo_cli.plant.base import (
 )
 from exo_cli.protocol.schema import TimingConfig
 from exo_cli.run import realtime as realtime_mod
+from exo_cli.run.batch_sink import BatchSink
 from exo_cli.run.clock import RealTimeClock, SimClock
 from exo_cli.run.cues import CueSpeaker, clock_params, cue_at, rest_at
 from exo_cli.run.lateness import LatenessStats
@@ -70,23 +71,38 @@ def record(
 ) -> None:
     """Row ``k`` of ``/signals`` for every plant, in the order of ``trial.schema.SIGNALS``."""
     for b in range(sig.shape[0]):
-        row = sig[b, k]
-        row[0] = t
-        row[1] = sensors[b, S_TRUNK_ANGLE]
-        row[2] = sensors[b, S_TRUNK_VELOCITY]
-        row[3] = sensors[b, S_TRUNK_ACCELERATION]
-        row[4] = force_ref[b]
-        row[5] = sensors[b, S_FORCE]
-        row[6] = sensors[b, S_MOTOR_CURRENT]
-        row[7] = sensors[b, S_MOTOR_VELOCITY]
-        mode = commands[b, C_MODE]
-        row[8] = commands[b, C_VELOCITY_REF] if mode == MODE_VELOCITY else 0.0
-        row[9] = commands[b, C_CURRENT_REF] if mode == MODE_CURRENT else 0.0
-        row[10] = cycle
-        row[11] = phase
-        row[12] = mode
-        row[13] = sensors[b, S_MOTOR_POSITION]
-        row[14] = math.nan  # force_ref_law: unknown unless record_law fills it
+        record_row(sig[b], k, t, sensors[b], commands[b], force_ref[b], cycle, phase)
+
+
+@nb.njit(cache=True)
+def record_row(
+    rows: np.ndarray,
+    k: int,
+    t: float,
+    sensors: np.ndarray,
+    commands: np.ndarray,
+    force_ref: float,
+    cycle: int,
+    phase: int,
+) -> None:
+    """:func:`record` of one plant: row ``k`` of its ``rows`` from its sensors, commands and force
+    reference (indexed in place: a row's view would cost two reference counts a tick)."""
+    rows[k, 0] = t
+    rows[k, 1] = sensors[S_TRUNK_ANGLE]
+    rows[k, 2] = sensors[S_TRUNK_VELOCITY]
+    rows[k, 3] = sensors[S_TRUNK_ACCELERATION]
+    rows[k, 4] = force_ref
+    rows[k, 5] = sensors[S_FORCE]
+    rows[k, 6] = sensors[S_MOTOR_CURRENT]
+    rows[k, 7] = sensors[S_MOTOR_VELOCITY]
+    mode = commands[C_MODE]
+    rows[k, 8] = commands[C_VELOCITY_REF] if mode == MODE_VELOCITY else 0.0
+    rows[k, 9] = commands[C_CURRENT_REF] if mode == MODE_CURRENT else 0.0
+    rows[k, 10] = cycle
+    rows[k, 11] = phase
+    rows[k, 12] = mode
+    rows[k, 13] = sensors[S_MOTOR_POSITION]
+    rows[k, 14] = math.nan  # force_ref_law: unknown unless record_law fills it
 
 
 @nb.njit(cache=True)
@@ -95,7 +111,13 @@ def record_law(sig: np.ndarray, k: int, r: np.ndarray, force_ref: np.ndarray) ->
     minimum tension (``control.kernel.R_LAW``); 0 where the reference was held at 0 (tare, rests,
     an MVC protocol: the controller did not run, or ran ramped to 0 and so did its law)."""
     for b in range(sig.shape[0]):
-        sig[b, k, 14] = r[b, R_LAW] if force_ref[b] != 0.0 else 0.0
+        record_law_row(sig[b], k, r[b], force_ref[b])
+
+
+@nb.njit(cache=True)
+def record_law_row(rows: np.ndarray, k: int, r: np.ndarray, force_ref: float) -> None:
+    """:func:`record_law` of one plant (row ``k`` of its ``rows``)."""
+    rows[k, 14] = r[R_LAW] if force_ref != 0.0 else 0.0
 
 
 @dataclass
@@ -130,7 +152,7 @@ class ControlLoop:
         timing: TimingConfig,
         buffer: SampleBuffer,
         *,
-        writer: BackgroundWriter | ProcessWriter | None = None,
+        writer: BackgroundWriter | ProcessWriter | BatchSink | None = None,
         clock: SimClock | RealTimeClock | None = None,
         stop_hold_s: float = 0.1,
         progress: ProgressFn | None = None,
@@ -395,7 +417,7 @@ class ControlLoop:
         ramp_ticks = max(1, int(round(timing.ramp_s * timing.rate_hz)))
         cue_clock = clock_params(timing)
         sv, ctl = self.supervisor, self.controller
-        sv_arrays = (sv.lim, sv.v, sv.detail, sv.codes, np.empty_like(sv.v))
+        sv_arrays = (sv.lim, sv.v, sv.detail, sv.codes)
         sig = self.buffer.data["signals"]
         truth = self.buffer.data.get("truth")
         has_truth = truth is not None

@@ -16,8 +16,6 @@ loop then ends the trial).
 
 from __future__ import annotations
 
-from typing import Any
-
 import numba as nb
 import numpy as np
 
@@ -25,11 +23,18 @@ from exo_cli.control import kernel as CK
 from exo_cli.plant.base import S_FORCE, S_TRUNK_ANGLE
 from exo_cli.plant.sim import kernel as PK
 from exo_cli.run.cues import cue_at, rest_at
-from exo_cli.run.tare import _apply as tare_apply
+from exo_cli.run.loop import record_law_row, record_row
+from exo_cli.run.tare import apply_one as tare_apply_one
 from exo_cli.safety import supervisor as SV
 
 #: False: every tick through the loop's Python path (tests compare the two paths)
 ENABLED = True
+
+#: the most ticks a plant runs before the next plant's (:func:`run_ticks`): the plants that ran
+#: past a supervisor finding are sent back at most this far
+SPAN_TICKS = 128
+#: the first span of a call (the loop calls again from a finding: the next is often near)
+FIRST_SPAN_TICKS = 8
 
 #: :func:`run_ticks` ran every tick it was given
 DONE = 0
@@ -37,26 +42,6 @@ DONE = 0
 NEEDS_LOOP = 1
 #: every plant has stopped and tick ``k`` - 1 was the last one the trial needs
 ALL_STOPPED = 2
-
-
-def record_fn() -> Any:
-    """The loop's row recorder (imported here, not at the top: the loop imports this module)."""
-    from exo_cli.run.loop import record
-
-    return record
-
-
-_record: Any = record_fn()
-
-
-def record_law_fn() -> Any:
-    """The loop's force_ref_law recorder (C1, issue #27: trial-format.md's force_ref_law)."""
-    from exo_cli.run.loop import record_law
-
-    return record_law
-
-
-_record_law: Any = record_law_fn()
 
 
 @nb.njit(cache=True)
@@ -77,7 +62,7 @@ def run_ticks(
     sensors: np.ndarray,
     commands: np.ndarray,
     tare: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    sv: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    sv: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     ctl: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
     stopped: np.ndarray,
     n_stopped: int,
@@ -87,64 +72,201 @@ def run_ticks(
     truth: np.ndarray,
 ) -> tuple[int, int, int]:
     """Ticks ``k0`` up to ``k1`` (exclusive) of the loop, exactly as
-    :meth:`~exo_cli.run.loop.ControlLoop.run` runs them. Returns (next tick, status, tare
-    samples added): status :data:`DONE`, :data:`NEEDS_LOOP` (tick ``next`` is not plain) or
-    :data:`ALL_STOPPED`."""
+    :meth:`~exo_cli.run.loop.ControlLoop.run` runs them, plant by plant. Returns (next tick,
+    status, tare samples added): status :data:`DONE`, :data:`NEEDS_LOOP` (tick ``next`` is not
+    plain) or :data:`ALL_STOPPED`."""
+    batch = sensors.shape[0]
+    # the ticks every plant shares: the block ends before the tare's end or a rest, or (every
+    # plant stopped) after the last tick the trial needs
+    k_end = k1
+    status = DONE
+    for k in range(k0, k1):
+        if (not tare_done and k >= tare_ticks) or (rests and k >= tare_ticks and rest_at(k, cue_clock)[0] >= 0):
+            k_end = k
+            status = NEEDS_LOOP
+            break
+    if n_stopped == batch and max(k0 + 1, end_max) <= k_end:
+        k_end = max(k0 + 1, end_max)
+        status = ALL_STOPPED
+    if k_end <= k0:
+        return k0, status, 0
+    cycle = np.empty(k_end - k0, dtype=np.int64)
+    phase = np.empty(k_end - k0, dtype=np.int64)
+    for k in range(k0, k_end):
+        cycle[k - k0], phase[k - k0] = cue_at(k, cue_clock)
+    live = (
+        plant[1], plant[2], plant[7], sensors, commands, tare[0], tare[1], tare[2], tare[3],
+        sv[1], sv[2], sv[3], ctl[1], ctl[2],
+    )  # fmt: skip
+    saved = _room(live)
+    given = np.empty(batch, dtype=np.int64)
+    over = np.zeros(batch, dtype=np.bool_)
+    # plant by plant over spans of ticks: a plant's state stays in cache for a span, and a fresh
+    # supervisor finding sends back at most one span of the plants that ran past it. The spans
+    # double from FIRST_SPAN_TICKS up to SPAN_TICKS: the loop calls again from a finding, and findings
+    # come in clusters (a gain that destabilises many plants at one phase of the cycle), where
+    # each would otherwise send half the batch back a whole span
+    s = k0
+    span = FIRST_SPAN_TICKS
+    while s < k_end:
+        e = min(s + span, k_end)
+        last_status = status if e == k_end else DONE
+        limit = e
+        for b in range(batch):
+            _copy_rows(saved, live, b)
+            given[b] = limit
+            over[b] = False
+            reached = _run_plant(
+                b, s, limit, last_status, dt, tare_ticks, ramp_ticks, tare_done, drive_enabled, cap,
+                cycle[s - k0 :], phase[s - k0 :], plant, sensors, commands, tare, sv, ctl, stopped[b], sig,
+                has_truth, truth,
+            )  # fmt: skip
+            if reached < limit:
+                over[b] = True
+                limit = reached
+        if limit < e:
+            # a fresh supervisor finding at tick ``limit`` of some plant: the plants that ran past
+            # it (those before it in this span) and those that found one, back to the span's start
+            # and on to that tick only; the others are there already. The loop runs the tick, from
+            # the supervisor's state before its check.
+            for b in range(batch):
+                if over[b] or given[b] > limit:
+                    _copy_rows(live, saved, b)
+                    _run_plant(
+                        b, s, limit, NEEDS_LOOP, dt, tare_ticks, ramp_ticks, tare_done, drive_enabled, cap,
+                        cycle[s - k0 :], phase[s - k0 :], plant, sensors, commands, tare, sv, ctl, stopped[b],
+                        sig, has_truth, truth,
+                    )  # fmt: skip
+            return limit, NEEDS_LOOP, max(0, min(limit, tare_ticks) - k0)
+        s = e
+        span = min(2 * span, SPAN_TICKS)
+    return k_end, status, max(0, min(k_end, tare_ticks) - k0)
+
+
+#: the arrays a block changes besides the recorded rows, every one indexed by plant first: the
+#: plant's state, command queue and sensor history, sensors, commands, the tare's sums and extremes, the
+#: supervisor's state, findings and codes, the controller's state and force reference
+Rows = tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+]  # fmt: skip
+
+
+@nb.njit(cache=True)
+def _room(live: Rows) -> Rows:
+    """Room for one saved state per plant, shaped as ``live`` (not filled: :func:`run_ticks` saves
+    each plant's rows with :func:`_copy_rows` before its span, and puts back only those)."""
+    return (
+        np.empty_like(live[0]), np.empty_like(live[1]), np.empty_like(live[2]), np.empty_like(live[3]),
+        np.empty_like(live[4]), np.empty_like(live[5]), np.empty_like(live[6]), np.empty_like(live[7]),
+        np.empty_like(live[8]), np.empty_like(live[9]), np.empty_like(live[10]), np.empty_like(live[11]),
+        np.empty_like(live[12]), np.empty_like(live[13]),
+    )  # fmt: skip
+
+
+@nb.njit(cache=True)
+def _copy_rows(dst: Rows, src: Rows, b: int) -> None:
+    """Plant ``b``'s rows of ``src`` into ``dst``: the live arrays saved before a span
+    (:func:`run_ticks`), or put back after a supervisor finding."""
+    dst[0][b] = src[0][b]
+    dst[1][b] = src[1][b]
+    dst[2][b] = src[2][b]
+    dst[3][b] = src[3][b]
+    dst[4][b] = src[4][b]
+    dst[5][b] = src[5][b]
+    dst[6][b] = src[6][b]
+    dst[7][b] = src[7][b]
+    dst[8][b] = src[8][b]
+    dst[9][b] = src[9][b]
+    dst[10][b] = src[10][b]
+    dst[11][b] = src[11][b]
+    dst[12][b] = src[12][b]
+    dst[13][b] = src[13][b]
+
+
+@nb.njit(cache=True)
+def _run_plant(
+    b: int,
+    k0: int,
+    k1: int,
+    status: int,
+    dt: float,
+    tare_ticks: int,
+    ramp_ticks: int,
+    tare_done: bool,
+    drive_enabled: bool,
+    cap: int,
+    cycle: np.ndarray,
+    phase: np.ndarray,
+    plant: tuple[
+        np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
+    ],
+    sensors: np.ndarray,
+    commands: np.ndarray,
+    tare: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    sv: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    ctl: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    stopped: bool,
+    sig: np.ndarray,
+    has_truth: bool,
+    truth: np.ndarray,
+) -> int:
+    """Ticks ``k0`` up to ``k1`` of plant ``b``: the loop's tick, the same calls in the same
+    order on its rows. Returns ``k1``, or the tick of a fresh supervisor finding (not run: the
+    loop stops the plant there). ``status`` :data:`ALL_STOPPED`: the last tick ends the trial
+    (not advanced, as the loop does not)."""
     p, x, queue, starts, peaks, bends, keys, hist, rec = plant
     sum_angle, sum_force, angle_min, angle_max, angle_zero, force_offset = tare
-    lim, v, detail, codes, v_save = sv
+    lim, v, detail, codes = sv
     q, r, force_ref, ref = ctl
-    batch = sensors.shape[0]
-    added = 0
+    pb, xb, queue_b, starts_b, peaks_b, bends_b, key, hist_b, rec_b = (
+        p[b], x[b], queue[b], starts[b], peaks[b], bends[b], keys[b], hist[b], rec[b]
+    )  # fmt: skip
+    sens, cmd, lim_b, v_b, q_b, r_b, ref_b, sig_b = (
+        sensors[b], commands[b], lim[b], v[b], q[b], r[b], ref[b], sig[b]
+    )  # fmt: skip
+    zero, offset = angle_zero[b], force_offset[b]
+    last = k1 - 1 if status == ALL_STOPPED else k1
+    consts = PK.advance_constants(pb)  # the same every tick
     for k in range(k0, k1):
-        if not tare_done and k >= tare_ticks:
-            return k, NEEDS_LOOP, added  # the tare ends here
-        if rests and k >= tare_ticks:
-            rest_j, _ = rest_at(k, cue_clock)
-            if rest_j >= 0:
-                return k, NEEDS_LOOP, added
-        slot = k % cap
-        cycle_k, phase_k = cue_at(k, cue_clock)
-        t_start = k * dt
-        PK.read_sensors(p, x, starts, peaks, keys, hist, sensors, rec)
+        PK.read_sensors_one(pb, xb, starts_b, peaks_b, key, hist_b, sens, rec_b)
         if tare_done:
-            tare_apply(sensors, angle_zero, force_offset)
-        v_save[:, :] = v
-        n_bad = SV.check(lim, v, sensors, detail, codes)
-        if n_bad:
-            fresh = False
-            for b in range(batch):
-                if codes[b] != SV.OK and not stopped[b]:
-                    fresh = True
-            if fresh:  # a plant to stop: the loop runs this tick, from the state before its check
-                v[:, :] = v_save
-                return k, NEEDS_LOOP, added
+            tare_apply_one(sens, zero, offset)
+        code, val = SV.check_one(lim_b, v_b, sens)
+        codes[b] = code
+        detail[b] = val
+        if code != SV.OK and not stopped:
+            return k  # a plant to stop: the loop runs this tick
         if k < tare_ticks:
-            for b in range(batch):
-                angle = sensors[b, S_TRUNK_ANGLE]
-                sum_angle[b] += angle
-                sum_force[b] += sensors[b, S_FORCE]
-                angle_min[b] = min(angle_min[b], angle)
-                angle_max[b] = max(angle_max[b], angle)
-            added += 1
-            commands[:, :] = 0.0
-            force_ref[:] = 0.0
+            angle = sens[S_TRUNK_ANGLE]
+            sum_angle[b] += angle
+            sum_force[b] += sens[S_FORCE]
+            angle_min[b] = min(angle_min[b], angle)
+            angle_max[b] = max(angle_max[b], angle)
+            _zero(cmd)
+            f = 0.0
         else:
-            CK.step(q, r, sensors, (k - tare_ticks) / ramp_ticks, commands, force_ref, k * dt, ref)
+            f = CK.step_one(q_b, r_b, sens, (k - tare_ticks) / ramp_ticks, cmd, k * dt, ref_b)
         if not drive_enabled:
-            commands[:, :] = 0.0
-            force_ref[:] = 0.0
-        if n_stopped:
-            for b in range(batch):
-                if stopped[b]:
-                    commands[b, :] = 0.0
-        PK.push_command(x, queue, commands)
-        SV.note_commands(v, commands)
-        _record(sig, slot, t_start, sensors, commands, force_ref, cycle_k, phase_k)
-        _record_law(sig, slot, r, force_ref)
+            _zero(cmd)
+            f = 0.0
+        if stopped:
+            _zero(cmd)
+        force_ref[b] = f
+        PK.push_command_one(xb, queue_b, cmd)
+        SV.note_command_one(v_b, cmd)
+        slot = k % cap
+        record_row(sig_b, slot, k * dt, sens, cmd, f, cycle[k - k0], phase[k - k0])
+        record_law_row(sig_b, slot, r_b, f)
         if has_truth:
-            PK.read_truth(p, x, starts, peaks, truth[:, slot, :], rec)
-        if n_stopped == batch and k + 1 >= end_max:
-            return k + 1, ALL_STOPPED, added
-        PK.advance(p, x, queue, starts, peaks, bends, keys, hist, rec)
-    return k1, DONE, added
+            PK.read_truth_one(pb, xb, starts_b, peaks_b, truth[b, slot], rec_b)
+        if k < last:
+            PK.advance_tick(pb, consts, xb, queue_b, starts_b, peaks_b, bends_b, key, hist_b, rec_b)
+    return k1
+
+
+@nb.njit(cache=True, inline="always")
+def _zero(commands: np.ndarray) -> None:
+    """Mode 0 and no reference: one plant's command row of zeros (element by element)."""
+    for c in range(commands.shape[0]):
+        commands[c] = 0.0

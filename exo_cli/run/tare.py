@@ -62,8 +62,14 @@ class Tare:
 @nb.njit(cache=True)
 def _apply(sensors: np.ndarray, angle_zero: np.ndarray, force_offset: np.ndarray) -> None:
     for b in range(sensors.shape[0]):
-        sensors[b, S_TRUNK_ANGLE] -= angle_zero[b]
-        sensors[b, S_FORCE] -= force_offset[b]
+        apply_one(sensors[b], angle_zero[b], force_offset[b])
+
+
+@nb.njit(cache=True)
+def apply_one(sensors: np.ndarray, angle_zero: float, force_offset: float) -> None:
+    """The tare on one plant's sensor row."""
+    sensors[S_TRUNK_ANGLE] -= angle_zero
+    sensors[S_FORCE] -= force_offset
 
 
 class Rezero:

@@ -103,127 +103,7 @@ def check(lim: np.ndarray, v: np.ndarray, sensors: np.ndarray, detail: np.ndarra
     ``detail``; return how many plants must stop."""
     n_bad = 0
     for b in range(lim.shape[0]):
-        code = OK
-        val = 0.0
-        for c in range(N_SENSORS):
-            if not math.isfinite(sensors[b, c]):
-                code = NON_FINITE
-                val = float(c)
-                break
-        if code == OK:
-            flags = int(sensors[b, S_DRIVE_FLAGS])
-            force = sensors[b, S_FORCE]
-            angle = sensors[b, S_TRUNK_ANGLE]
-            # the rate checks allow for the real time since the previous sample: after a stall
-            # of the host, one tick sees the change of several
-            ticks = max((sensors[b, S_TIME] - v[b, V_PREV_TIME]) / lim[b, L_DT], 1.0) if v[b, V_HAS_PREV] > 0.0 else 1.0
-            if sensors[b, S_DRIVE_AGE] > lim[b, L_DRIVE_TIMEOUT]:
-                code = DRIVE_TIMEOUT
-                val = sensors[b, S_DRIVE_AGE]
-            elif sensors[b, S_IMU_AGE] > lim[b, L_IMU_TIMEOUT]:
-                code = IMU_TIMEOUT
-                val = sensors[b, S_IMU_AGE]
-            elif force > lim[b, L_MAX_FORCE]:
-                code = FORCE_LIMIT
-                val = force
-            elif flags & FLAG_WATCHDOG:
-                code = WATCHDOG
-                val = float(flags)
-            elif flags & (FLAG_FAULT | FLAG_OVERCURRENT | FLAG_OVERTEMP):
-                code = DRIVE_FAULT
-                val = float(flags)
-            elif angle < lim[b, L_ANGLE_MIN] or angle > lim[b, L_ANGLE_MAX]:
-                code = ANGLE_RANGE
-                val = angle
-            elif sensors[b, S_COUNTER_LAG] > lim[b, L_COUNTER_LAG]:
-                code = COUNTER_LAG
-                val = sensors[b, S_COUNTER_LAG]
-            elif v[b, V_HAS_PREV] > 0.0 and abs(force - v[b, V_PREV_FORCE]) > lim[b, L_MAX_DF] * ticks:
-                code = FORCE_JUMP
-                val = force - v[b, V_PREV_FORCE]
-            elif abs(sensors[b, S_TRUNK_VELOCITY]) > lim[b, L_MAX_RATE]:
-                code = IMU_IMPLAUSIBLE
-                val = sensors[b, S_TRUNK_VELOCITY]
-            elif v[b, V_HAS_PREV] > 0.0 and abs(angle - v[b, V_PREV_ANGLE]) > lim[b, L_MAX_STEP] * ticks:
-                code = IMU_IMPLAUSIBLE
-                val = angle - v[b, V_PREV_ANGLE]
-            elif v[b, V_DISABLED_S] > lim[b, L_DRIVE_TIMEOUT]:
-                # commanded on, reporting off for longer than a drive timeout
-                code = DRIVE_DISABLED
-                val = float(flags)
-            else:
-                # a drive that answers but does not follow: in velocity mode, the measured
-                # velocity stays far from the reference for follow_time
-                if v[b, V_LAST_MODE] == 1.0:
-                    err = abs(v[b, V_LAST_VREF] - sensors[b, S_MOTOR_VELOCITY])
-                    if err > lim[b, L_FOLLOW_ERR]:
-                        v[b, V_FOLLOW_S] += lim[b, L_DT]
-                    else:
-                        v[b, V_FOLLOW_S] = 0.0
-                    if v[b, V_FOLLOW_S] > lim[b, L_FOLLOW_TIME]:
-                        code = NOT_FOLLOWING
-                        val = err
-                else:
-                    v[b, V_FOLLOW_S] = 0.0
-                # analytic redundancy: the load cell against the force the motor current implies
-                # through the nameplate transmission. design/plant.md's chain: k_t I = (r / N) T_e
-                # exp(mu Theta z) / eta_d + tau_c sign(w) + b w + J dw/dt reeling in (x eta_b for
-                # 1 / eta_d paying out), so the signed implied force lies within [g_min F - f,
-                # g_max F + f]: g the capstan and gear gains (force_current_gain_*), f the motor
-                # friction as cable force, up to 36 + 10 N at any force. The bare ratio (within
-                # ratio_min-ratio_max of |implied|) is sound where f is small against the force;
-                # where it is not, it misreads friction as a fault (a plant with 0.05 N m of
-                # Coulomb friction reeling in at 6 N: ratio 0.13; one paying out at 210 N: 4.2).
-                # So a reading is out only if the friction band cannot explain it either; the bare
-                # ratio alone decides nothing more than before. Inertia: force_check_time_s.
-                current_n = sensors[b, S_MOTOR_CURRENT] * lim[b, L_N_PER_A]
-                implied = abs(current_n)
-                speed = min(abs(sensors[b, S_MOTOR_VELOCITY]), lim[b, L_FRICTION_SPEED])
-                friction = lim[b, L_FRICTION_N] + lim[b, L_VISCOUS_N_S_PER_RAD] * speed
-                if v[b, V_LAST_MODE] != 0.0 and implied > lim[b, L_CHECK_MIN_N]:
-                    reads_low = (
-                        force < lim[b, L_RATIO_MIN] * implied and force * lim[b, L_GAIN_MAX] < implied - friction
-                    )
-                    reads_high = (
-                        force > lim[b, L_RATIO_MAX] * implied and current_n < force * lim[b, L_GAIN_MIN] - friction
-                    )
-                    if reads_low or reads_high:
-                        v[b, V_RATIO_S] += lim[b, L_DT]
-                    else:
-                        v[b, V_RATIO_S] = 0.0
-                else:
-                    v[b, V_RATIO_S] = 0.0
-                # a broken or unhooked cable: the motor reels in and no force comes. Slack from
-                # below L_SLACK_N until the force rises above L_TAUT_N (hysteresis: with a
-                # load-cell offset near L_SLACK_N a broken cable's reading hovers about it, and
-                # each crossing must not restart the count)
-                pos = sensors[b, S_MOTOR_POSITION]
-                if force < lim[b, L_SLACK_N]:
-                    if v[b, V_SLACK] == 0.0:
-                        v[b, V_SLACK] = 1.0
-                        v[b, V_SLACK_POS] = pos
-                elif force > lim[b, L_TAUT_N]:
-                    v[b, V_SLACK] = 0.0
-                if v[b, V_SLACK] != 0.0:
-                    v[b, V_SLACK_POS] = min(v[b, V_SLACK_POS], pos)
-                    takeup = (pos - v[b, V_SLACK_POS]) * lim[b, L_M_PER_RAD]
-                else:
-                    takeup = 0.0
-                if code == OK and v[b, V_RATIO_S] > lim[b, L_CHECK_TIME]:
-                    code = LOAD_CELL_DISAGREES
-                    val = force / implied if implied > 0 else 0.0
-                elif code == OK and takeup > lim[b, L_MAX_TAKEUP]:
-                    code = CABLE_TAKEUP
-                    val = takeup
-        if code != NON_FINITE:
-            v[b, V_PREV_ANGLE] = sensors[b, S_TRUNK_ANGLE]
-            v[b, V_PREV_FORCE] = sensors[b, S_FORCE]
-            v[b, V_PREV_TIME] = sensors[b, S_TIME]
-            v[b, V_HAS_PREV] = 1.0
-        if code != NON_FINITE and v[b, V_LAST_MODE] != 0.0 and not (int(sensors[b, S_DRIVE_FLAGS]) & FLAG_ENABLED):
-            v[b, V_DISABLED_S] += lim[b, L_DT]
-        else:
-            v[b, V_DISABLED_S] = 0.0
+        code, val = check_one(lim[b], v[b], sensors[b])
         codes[b] = code
         detail[b] = val
         if code != OK:
@@ -232,11 +112,140 @@ def check(lim: np.ndarray, v: np.ndarray, sensors: np.ndarray, detail: np.ndarra
 
 
 @nb.njit(cache=True)
+def check_one(lim: np.ndarray, v: np.ndarray, sensors: np.ndarray) -> tuple[int, float]:
+    """:func:`check` of one plant (its rows): (reason code, the offending value)."""
+    code = OK
+    val = 0.0
+    for c in range(N_SENSORS):
+        if not math.isfinite(sensors[c]):
+            code = NON_FINITE
+            val = float(c)
+            break
+    if code == OK:
+        flags = int(sensors[S_DRIVE_FLAGS])
+        force = sensors[S_FORCE]
+        angle = sensors[S_TRUNK_ANGLE]
+        # the rate checks allow for the real time since the previous sample: after a stall
+        # of the host, one tick sees the change of several
+        ticks = max((sensors[S_TIME] - v[V_PREV_TIME]) / lim[L_DT], 1.0) if v[V_HAS_PREV] > 0.0 else 1.0
+        if sensors[S_DRIVE_AGE] > lim[L_DRIVE_TIMEOUT]:
+            code = DRIVE_TIMEOUT
+            val = sensors[S_DRIVE_AGE]
+        elif sensors[S_IMU_AGE] > lim[L_IMU_TIMEOUT]:
+            code = IMU_TIMEOUT
+            val = sensors[S_IMU_AGE]
+        elif force > lim[L_MAX_FORCE]:
+            code = FORCE_LIMIT
+            val = force
+        elif flags & FLAG_WATCHDOG:
+            code = WATCHDOG
+            val = float(flags)
+        elif flags & (FLAG_FAULT | FLAG_OVERCURRENT | FLAG_OVERTEMP):
+            code = DRIVE_FAULT
+            val = float(flags)
+        elif angle < lim[L_ANGLE_MIN] or angle > lim[L_ANGLE_MAX]:
+            code = ANGLE_RANGE
+            val = angle
+        elif sensors[S_COUNTER_LAG] > lim[L_COUNTER_LAG]:
+            code = COUNTER_LAG
+            val = sensors[S_COUNTER_LAG]
+        elif v[V_HAS_PREV] > 0.0 and abs(force - v[V_PREV_FORCE]) > lim[L_MAX_DF] * ticks:
+            code = FORCE_JUMP
+            val = force - v[V_PREV_FORCE]
+        elif abs(sensors[S_TRUNK_VELOCITY]) > lim[L_MAX_RATE]:
+            code = IMU_IMPLAUSIBLE
+            val = sensors[S_TRUNK_VELOCITY]
+        elif v[V_HAS_PREV] > 0.0 and abs(angle - v[V_PREV_ANGLE]) > lim[L_MAX_STEP] * ticks:
+            code = IMU_IMPLAUSIBLE
+            val = angle - v[V_PREV_ANGLE]
+        elif v[V_DISABLED_S] > lim[L_DRIVE_TIMEOUT]:
+            # commanded on, reporting off for longer than a drive timeout
+            code = DRIVE_DISABLED
+            val = float(flags)
+        else:
+            # a drive that answers but does not follow: in velocity mode, the measured
+            # velocity stays far from the reference for follow_time
+            if v[V_LAST_MODE] == 1.0:
+                err = abs(v[V_LAST_VREF] - sensors[S_MOTOR_VELOCITY])
+                if err > lim[L_FOLLOW_ERR]:
+                    v[V_FOLLOW_S] += lim[L_DT]
+                else:
+                    v[V_FOLLOW_S] = 0.0
+                if v[V_FOLLOW_S] > lim[L_FOLLOW_TIME]:
+                    code = NOT_FOLLOWING
+                    val = err
+            else:
+                v[V_FOLLOW_S] = 0.0
+            # analytic redundancy: the load cell against the force the motor current implies
+            # through the nameplate transmission. design/plant.md's chain: k_t I = (r / N) T_e
+            # exp(mu Theta z) / eta_d + tau_c sign(w) + b w + J dw/dt reeling in (x eta_b for
+            # 1 / eta_d paying out), so the signed implied force lies within [g_min F - f,
+            # g_max F + f]: g the capstan and gear gains (force_current_gain_*), f the motor
+            # friction as cable force, up to 36 + 10 N at any force. The bare ratio (within
+            # ratio_min-ratio_max of |implied|) is sound where f is small against the force;
+            # where it is not, it misreads friction as a fault (a plant with 0.05 N m of
+            # Coulomb friction reeling in at 6 N: ratio 0.13; one paying out at 210 N: 4.2).
+            # So a reading is out only if the friction band cannot explain it either; the bare
+            # ratio alone decides nothing more than before. Inertia: force_check_time_s.
+            current_n = sensors[S_MOTOR_CURRENT] * lim[L_N_PER_A]
+            implied = abs(current_n)
+            speed = min(abs(sensors[S_MOTOR_VELOCITY]), lim[L_FRICTION_SPEED])
+            friction = lim[L_FRICTION_N] + lim[L_VISCOUS_N_S_PER_RAD] * speed
+            if v[V_LAST_MODE] != 0.0 and implied > lim[L_CHECK_MIN_N]:
+                reads_low = force < lim[L_RATIO_MIN] * implied and force * lim[L_GAIN_MAX] < implied - friction
+                reads_high = force > lim[L_RATIO_MAX] * implied and current_n < force * lim[L_GAIN_MIN] - friction
+                if reads_low or reads_high:
+                    v[V_RATIO_S] += lim[L_DT]
+                else:
+                    v[V_RATIO_S] = 0.0
+            else:
+                v[V_RATIO_S] = 0.0
+            # a broken or unhooked cable: the motor reels in and no force comes. Slack from
+            # below L_SLACK_N until the force rises above L_TAUT_N (hysteresis: with a
+            # load-cell offset near L_SLACK_N a broken cable's reading hovers about it, and
+            # each crossing must not restart the count)
+            pos = sensors[S_MOTOR_POSITION]
+            if force < lim[L_SLACK_N]:
+                if v[V_SLACK] == 0.0:
+                    v[V_SLACK] = 1.0
+                    v[V_SLACK_POS] = pos
+            elif force > lim[L_TAUT_N]:
+                v[V_SLACK] = 0.0
+            if v[V_SLACK] != 0.0:
+                v[V_SLACK_POS] = min(v[V_SLACK_POS], pos)
+                takeup = (pos - v[V_SLACK_POS]) * lim[L_M_PER_RAD]
+            else:
+                takeup = 0.0
+            if code == OK and v[V_RATIO_S] > lim[L_CHECK_TIME]:
+                code = LOAD_CELL_DISAGREES
+                val = force / implied if implied > 0 else 0.0
+            elif code == OK and takeup > lim[L_MAX_TAKEUP]:
+                code = CABLE_TAKEUP
+                val = takeup
+    if code != NON_FINITE:
+        v[V_PREV_ANGLE] = sensors[S_TRUNK_ANGLE]
+        v[V_PREV_FORCE] = sensors[S_FORCE]
+        v[V_PREV_TIME] = sensors[S_TIME]
+        v[V_HAS_PREV] = 1.0
+    if code != NON_FINITE and v[V_LAST_MODE] != 0.0 and not (int(sensors[S_DRIVE_FLAGS]) & FLAG_ENABLED):
+        v[V_DISABLED_S] += lim[L_DT]
+    else:
+        v[V_DISABLED_S] = 0.0
+    return code, val
+
+
+@nb.njit(cache=True)
 def note_commands(v: np.ndarray, commands: np.ndarray) -> None:
     """Remember what was sent (the next check compares the drive's answer with it)."""
     for b in range(v.shape[0]):
-        v[b, V_LAST_MODE] = commands[b, C_MODE]
-        v[b, V_LAST_VREF] = commands[b, C_VELOCITY_REF]
+        note_command_one(v[b], commands[b])
+
+
+@nb.njit(cache=True)
+def note_command_one(v: np.ndarray, commands: np.ndarray) -> None:
+    """:func:`note_commands` of one plant."""
+    v[V_LAST_MODE] = commands[C_MODE]
+    v[V_LAST_VREF] = commands[C_VELOCITY_REF]
 
 
 SENSOR_NAMES = (

@@ -23,10 +23,13 @@ from exo_cli.errors import ConfigError
 from exo_cli.protocol.schema import TimingConfig
 from exo_cli.sweep.sampling import count_points, grid_levels, level_bounds, point_values
 from exo_cli.sweep.spec import DEFAULT_BATCH_SIZE, LoadedSpec, ResolvedParameter, load_spec
+from exo_cli.trial.schema import SIGNALS
 
-#: run_batch's sample buffer: (batch, ticks, len(SIGNALS)) float64
-BYTES_PER_TICK = 14 * 8
-#: at most this much sample buffer per batch (each worker holds one batch at a time)
+#: a batch's samples, the trials' channels as run_batch returns them (the loop's ring beside them is
+#: a few MB): (batch, ticks, len(SIGNALS)) float64 (it was 14 * 8 when SIGNALS had
+#: 14 channels: force_ref_law made it 15, and batches then took 7 % over MAX_BATCH_BYTES)
+BYTES_PER_TICK = len(SIGNALS) * 8
+#: at most this much of samples per batch (each worker holds one batch at a time)
 MAX_BATCH_BYTES = 1 << 30
 #: a larger sweep is almost surely a typo (at ~15 ms of one core per 11 s run: days)
 MAX_RUNS = 10_000_000

@@ -88,6 +88,9 @@ def part_table(plan: SweepPlan, batch: Batch, rows: dict[str, list[Any]]) -> pa.
         "batch": batch.index,
         "batches": len(plan.batches),
         "runs": len(runs),
+        # which runs: a resumed sweep whose batches were cut otherwise must not take this part
+        "first_run": int(runs[0]) if len(runs) else -1,
+        "last_run": int(runs[-1]) if len(runs) else -1,
         "software_version": __version__,
     }
     table = pa.Table.from_pydict({f.name: data[f.name] for f in schema}, schema=schema)
@@ -220,6 +223,9 @@ class PartStore:
             if (
                 0 <= b < len(self.plan.batches)
                 and meta.get("runs") == len(self.plan.batches[b].runs)
+                and meta.get("batches") == len(self.plan.batches)
+                and (meta.get("first_run"), meta.get("last_run"))
+                == (self.plan.batches[b].runs[0].run, self.plan.batches[b].runs[-1].run)
                 and path == self.part_path(b)
             ):
                 done[b] = path

@@ -33,6 +33,7 @@ class Uncached(SimPlant):
     def _empty(self) -> None:
         self.x[:, K.X_IMU_FRAME] = math.nan
         self.x[:, K.X_TH1_T] = math.nan
+        self.x[:, K.X_EZ_ARG] = math.nan
 
     def read(self, sensors: np.ndarray) -> None:
         self._empty()
@@ -88,6 +89,7 @@ def test_a_cache_is_used_and_emptied_at_the_start() -> None:
     s = proto.subjects[0]
     plant = SimPlant([SimElement(proto.sim_params[s.id], s.motion, 3, 0)], proto.body.timing)
     assert math.isnan(plant.x[0, K.X_IMU_FRAME]) and math.isnan(plant.x[0, K.X_TH1_T])
+    assert math.isnan(plant.x[0, K.X_EZ_ARG])
     sensors = new_sensors(1)
     plant.read(sensors)
     plant.advance()

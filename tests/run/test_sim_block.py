@@ -99,3 +99,32 @@ def test_session_files_are_the_same(tmp_path: Path, monkeypatch: pytest.MonkeyPa
                 for name in fa[group]:
                     assert np.array_equal(fa[group][name][()], fb[group][name][()], equal_nan=True), name
             assert fa.attrs["status"] == fb.attrs["status"]
+
+
+def test_stops_within_one_block_are_each_plants_own(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The block runs plant by plant: here plant 0 runs past the tick where plant 1, later in the
+    batch, must stop (its trunk-angle limit a little shallower: the same subject and seed, so the
+    same bend, a few ticks earlier, in the same block of ticks). Every plant goes back to the
+    block's start and on to plant 1's tick; the loop stops plant 1 there, plant 0 at its own tick,
+    and plant 2 (no limit crossed) runs the whole trial: each as the tick-by-tick loop does, bit
+    for bit, each stopped at once (mode 0, no reference sent) and for its hold only."""
+
+    def limit(angle: float) -> Callable[[dict], None]:
+        def edit(t: dict) -> None:
+            t["safety"]["trunk_angle_max_rad"] = angle
+
+        return edit
+
+    variants = [_variants(limit(a), seeds=(0,))[0] for a in (1.02, 1.0, 3.0)]
+    fast, slow = _both(variants, monkeypatch)
+    _same(fast, slow)
+    stop0, stop1 = (t.events[0].tick for t in fast[:2])
+    assert stop1 < stop0 and (stop0 - 1) // 250 == (stop1 - 1) // 250, "the two stops in one block"
+    assert [t.attrs["status"] for t in fast] == ["aborted", "aborted", "complete"]
+    hold = int(np.ceil(variants[0].protocol.body.safety.stop_hold_s * variants[0].protocol.body.timing.rate_hz))
+    for t, k in ((fast[0], stop0), (fast[1], stop1)):
+        s = t.signals
+        assert s["time"].size == k + hold + 1  # the stop's hold, then the trial ends
+        assert np.all(s["drive_mode"][k:] == 0) and np.all(s["velocity_ref"][k:] == 0.0)
+        assert np.any(s["drive_mode"][:k] != 0)  # it was driving before
+    assert fast[2].signals["time"].size == variants[2].protocol.body.timing.n_ticks

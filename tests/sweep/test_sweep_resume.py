@@ -18,8 +18,9 @@ from typer.testing import CliRunner
 from exo_cli.cli.main import app
 from exo_cli.errors import ExoError, OutputExistsError
 from exo_cli.sweep import execute
+from exo_cli.sweep import plan as plan_mod
 from exo_cli.sweep.execute import BatchDone, run_sweep
-from exo_cli.sweep.plan import load_plan
+from exo_cli.sweep.plan import SweepPlan, load_plan
 from exo_cli.sweep.results import parts_dir
 
 
@@ -74,6 +75,40 @@ def test_resume_after_an_exception_redoes_no_finished_batch(
     assert seen_at_start == before  # the finished parts were read, not rewritten
     assert rows_of(out).equals(rows_of(small_reference))
     assert not parts_dir(out).exists()  # merged, then removed
+
+
+def test_a_part_of_batches_cut_otherwise_is_not_taken(
+    tiny_dir: Path, small_reference: Path, tmp_path: Path, counted: list[int], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The same sweep file, its batches cut at another size (the memory bound per batch changed
+    with the software): a finished part whose run count happens to equal a new batch's holds
+    other runs, and is simulated again, not merged."""
+    (tmp_path / "tiny.toml").write_bytes((tiny_dir / "tiny.toml").read_bytes())
+    spec = tmp_path / "s.toml"  # no batch_size: batches as large as the memory bound allows
+    spec.write_text((tiny_dir / "small.toml").read_text().replace("batch_size = 4\n", ""), encoding="utf-8")
+    out = tmp_path / "s.parquet"
+    ticks = load_plan(spec).batches[0].n_ticks
+
+    def plan_within(runs: int) -> SweepPlan:
+        with monkeypatch.context() as m:
+            m.setattr(plan_mod, "MAX_BATCH_BYTES", runs * ticks * plan_mod.BYTES_PER_TICK)
+            return load_plan(spec)
+
+    plan, small = plan_within(5), plan_within(4)
+    assert [len(b.runs) for b in plan.batches] == [5, 5, 5, 5, 4]
+    assert [len(b.runs) for b in small.batches] == [4] * 6 and small.spec_hash == plan.spec_hash
+
+    def stop_after_five(info: BatchDone) -> None:
+        if info.done == 5:
+            raise StopSweepError
+
+    with pytest.raises(StopSweepError):
+        run_sweep(small, out, workers=1, on_batch=stop_after_five)
+    assert len(part_times(out)) == 5  # batch 4 of these: runs 16-19
+    counted.clear()
+    result = run_sweep(plan, out, workers=1)  # its batch 4: runs 20-23, also 4 runs
+    assert sorted(counted) == [0, 1, 2, 3, 4] and result.batches_reused == 0
+    assert rows_of(out).equals(rows_of(small_reference))
 
 
 def test_resume_after_sigkill(tiny_dir: Path, tmp_path: Path, counted: list[int]) -> None:

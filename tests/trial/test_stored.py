@@ -28,7 +28,8 @@ def _values(rng: np.random.Generator, n: int, p: float) -> np.ndarray:
 
 def test_the_same_bits_as_the_files_rounding() -> None:
     rng = np.random.default_rng(7)
-    for p in (7.62939453125e-06, 0.0009765625, 6.103515625e-05, 1.0, 2.0**-30):
+    # the schema's steps (powers of two: a product by the reciprocal) and others (a division)
+    for p in (7.62939453125e-06, 0.0009765625, 6.103515625e-05, 1.0, 2.0**-30, 1e-3, 0.3, 3.0 * 2.0**-20):
         v = _values(rng, 500, p)
         data = np.stack([np.zeros_like(v), v]).reshape(2, -1, 1)  # trial 1 of 2
         (out,) = stored_channels(data, 1, v.size, np.array([p]))

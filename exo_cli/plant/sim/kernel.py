@@ -58,15 +58,17 @@ from exo_cli.plant.sim.noise import normal
     X_T, X_TICK, X_Q, X_W, X_I, X_IREF, X_VINT, X_XP, X_U, X_UDOT, X_Z, X_LCF,
     X_MODE, X_VREF, X_CREF, X_APPLIED, X_ISSUED, X_SUB, X_CYCLE_PTR,
     X_TE, X_TM, X_XE, X_FAULT_FLAGS, X_MU_THETA, X_IGNORE,
-    X_IMU_FRAME, X_IMU_ANGLE, X_IMU_RATE, X_IMU_ACC, X_TH1_T, X_TH1, X_TH1_PTR,
+    X_IMU_FRAME, X_IMU_ANGLE, X_IMU_RATE, X_IMU_ACC, X_TH1_T, X_TH1, X_TH1_PTR, X_EZ_ARG, X_EZ,
     N_STATE,
-) = range(33)
+) = range(35)
 # fmt: on
 # Caches of pure functions, so that a value is computed once and not again (the results are the
 # same to the bit, the arguments compared exactly; NaN: empty). X_IMU_*: the IMU's frame
 # X_IMU_FRAME as read_sensors reports it before the tick's time and age (a frame is held for
 # several ticks: 500 Hz against 1 kHz). X_TH1*: the trunk angle and motion cycle advance found
 # at the end of the last tick, at time X_TH1_T, which is usually the next tick's start.
+# X_EZ: the capstan factor exp(mu Theta z / 2) at the end of the last tick, of the argument
+# X_EZ_ARG, usually the next tick's first substep's.
 
 #: recorded-motion table (``SimPlant(recorded=...)``, the replay of a recorded trial): one row per
 #: tick; an empty table (0 rows) means the prescribed motion of :func:`trajectory`
@@ -77,7 +79,7 @@ QUEUE = 32  # pending drive commands in flight on the CAN link (delay <= 20 ms a
 H_FORCE, H_CURRENT, H_VELOCITY, H_POSITION, N_HIST = range(5)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")  # inlined: where only the angle is used, the rest is not computed
 def trajectory(
     t: float, starts: np.ndarray, peaks: np.ndarray, p: np.ndarray, ptr: int
 ) -> tuple[float, float, float, int]:
@@ -182,18 +184,25 @@ def initial_state(p: np.ndarray, x: np.ndarray, bends: np.ndarray) -> None:
         x[b, X_MU_THETA] = p[b, P_MU] * (bends[b, 0] if bends.shape[1] > 0 else 1.0)
         x[b, X_IMU_FRAME] = math.nan  # the caches empty
         x[b, X_TH1_T] = math.nan
+        x[b, X_EZ_ARG] = math.nan
 
 
 @nb.njit(cache=True)
 def push_command(x: np.ndarray, queue: np.ndarray, commands: np.ndarray) -> None:
     """Put this tick's command on the (delayed) CAN link of every plant."""
     for b in range(x.shape[0]):
-        k = int(x[b, X_TICK])
-        slot = k % QUEUE
-        queue[b, slot, 0] = commands[b, C_MODE]
-        queue[b, slot, 1] = commands[b, C_VELOCITY_REF]
-        queue[b, slot, 2] = commands[b, C_CURRENT_REF]
-        x[b, X_ISSUED] = k
+        push_command_one(x[b], queue[b], commands[b])
+
+
+@nb.njit(cache=True)
+def push_command_one(x: np.ndarray, queue: np.ndarray, commands: np.ndarray) -> None:
+    """:func:`push_command` of one plant."""
+    k = int(x[X_TICK])
+    slot = k % QUEUE
+    queue[slot, 0] = commands[C_MODE]
+    queue[slot, 1] = commands[C_VELOCITY_REF]
+    queue[slot, 2] = commands[C_CURRENT_REF]
+    x[X_ISSUED] = k
 
 
 @nb.njit(cache=True)
@@ -230,24 +239,56 @@ def _advance_one(
     hist: np.ndarray,
     rec: np.ndarray,
 ) -> None:
-    tick_dt = p[P_TICK_DT]
+    advance_tick(p, advance_constants(p), x, queue, starts, peaks, bends, key, hist, rec)
+
+
+#: what :func:`advance_constants` returns
+AdvanceConstants = tuple[int, float, int, float, float, float, float, float, float, float]
+
+
+@nb.njit(cache=True, error_model="numpy")
+def advance_constants(p: np.ndarray) -> AdvanceConstants:
+    """The quantities :func:`advance_tick` derives from a plant's parameters alone, the same
+    every tick: (substeps per drive period, substep, substeps per tick, the current loop's gain
+    per substep, cable metres per motor radian, cable paid out per radian of trunk flexion, the
+    velocity loop's integral gain x drive period, 1 / eta_d, 1 / J, the slack offset T0 / k_b).
+    A loop that runs many ticks of one plant takes them once (:mod:`exo_cli.run.sim_block`)."""
     drive_dt = p[P_DRIVE_DT]
     nsub = int(p[P_NSUB])
     dt = drive_dt / nsub
-    n_sub_tick = int(round(tick_dt / dt))
-    gear = p[P_GEAR]
-    rp = p[P_RP]
-    ratio = rp / gear  # cable metres per motor radian
+    n_sub_tick = int(round(p[P_TICK_DT] / dt))
+    cur_gain = 1.0 - math.exp(-dt / p[P_I_TAU])
+    ratio = p[P_RP] / p[P_GEAR]  # cable metres per motor radian
+    payout = p[P_CPB] * p[P_GAMMA]  # cable paid out per radian of trunk flexion
+    kiv_dt = p[P_KIV] * drive_dt
+    return nsub, dt, n_sub_tick, cur_gain, ratio, payout, kiv_dt, 1.0 / p[P_ETA_D], 1.0 / p[P_J], p[P_T0] / p[P_KB]
+
+
+@nb.njit(cache=True, error_model="numpy")
+def advance_tick(
+    p: np.ndarray,
+    consts: AdvanceConstants,
+    x: np.ndarray,
+    queue: np.ndarray,
+    starts: np.ndarray,
+    peaks: np.ndarray,
+    bends: np.ndarray,
+    key: np.uint64,
+    hist: np.ndarray,
+    rec: np.ndarray,
+) -> None:
+    """One plant over one control tick (:func:`advance`), ``consts`` its
+    :func:`advance_constants`."""
+    nsub, dt, n_sub_tick, cur_gain, ratio, payout, kiv_dt, inv_eta_d, inv_j, slack_offset = consts
+    tick_dt = p[P_TICK_DT]
     kb = p[P_KB]
     t0 = p[P_T0]
     bl = p[P_BACKLASH_M]
     k_low = p[P_K_LOW]
     stiffen = p[P_STIFFEN]
     c_int = p[P_C_INT]
-    payout = p[P_CPB] * p[P_GAMMA]  # cable paid out per radian of trunk flexion
     delta = p[P_DELTA]
     weps = p[P_WEPS]
-    cur_gain = 1.0 - math.exp(-dt / p[P_I_TAU])
     every_sub = nsub == 1
     tick = int(x[X_TICK])
     t = x[X_T]
@@ -284,16 +325,12 @@ def _advance_one(
     can_delay = p[P_CAN_DELAY]
     w_limit = p[P_W_LIMIT]
     kpv = p[P_KPV]
-    kiv_dt = p[P_KIV] * drive_dt
     imax = p[P_I_MAX]
     k_scale = p[P_K_SCALE]
-    inv_eta_d = 1.0 / p[P_ETA_D]
     eta_b = p[P_ETA_B]
     kt = p[P_KT]
     visc = p[P_VISC]
     coulomb = p[P_COULOMB]
-    inv_j = 1.0 / p[P_J]
-    slack_offset = t0 / kb
     ignore = x[X_IGNORE] != 0.0
     faulted = int(x[X_FAULT_FLAGS]) != 0
     # state, as locals (written back after the loop)
@@ -316,6 +353,8 @@ def _advance_one(
     xe = u - p_h
     t_exo = x[X_TE]
     t_motor = x[X_TM]
+    # the capstan factor of the first substep: the last tick's end's, unless mu Theta or z moved
+    ez = x[X_EZ] if half_mu_theta * z == x[X_EZ_ARG] else math.exp(half_mu_theta * z)
     for _ in range(n_sub_tick):
         # --- the CAN link: apply every command whose transport delay has elapsed
         while applied < issued and not ignore and (applied + 1) * tick_dt + can_delay <= t + 1e-12:
@@ -352,7 +391,6 @@ def _advance_one(
         cur += (iref - cur) * cur_gain
         # --- Bowden cable: capstan friction with a smooth friction state
         tension = cable_tension(xp, xe, kb, t0)
-        ez = math.exp(half_mu_theta * z)
         t_motor = tension * ez  # T_m = T exp(+mu Theta z / 2): reeling in, the motor pulls harder
         t_exo = tension / ez  # T_e = T exp(-mu Theta z / 2)
         # --- braces and soft tissue: massless node, c du/dt = T_e - F_spring(u)
@@ -390,6 +428,7 @@ def _advance_one(
         xp = xp_new
         xe = xe_new
         t += dt
+        ez = math.exp(half_mu_theta * z)  # the next substep's (after the last, the tick's end's)
     x[X_APPLIED] = applied
     x[X_MODE] = mode
     x[X_VREF] = vref
@@ -412,7 +451,8 @@ def _advance_one(
     t = tick * tick_dt
     x[X_T] = t
     x[X_TICK] = tick
-    ez = math.exp(0.5 * x[X_MU_THETA] * x[X_Z])
+    x[X_EZ_ARG] = half_mu_theta * z  # = 0.5 x[X_MU_THETA] x[X_Z]: ez is its exponential
+    x[X_EZ] = ez
     tension = cable_tension(x[X_XP], x[X_XE], kb, t0)
     x[X_TE] = tension / ez
     x[X_TM] = tension * ez
@@ -436,14 +476,14 @@ def record_drive_sensors(p: np.ndarray, x: np.ndarray, key: np.uint64, hist: np.
     """What the drive measures at this tick (load cell through its ADC, current, encoder),
     kept for the drive-to-host transport delay."""
     tick = int(x[X_TICK])
-    row = hist[tick % QUEUE]
+    i = tick % QUEUE
     lsb = p[P_LC_LSB]
     fs = p[P_LC_FS]
     f = round(x[X_LCF] / lsb) * lsb
-    row[H_FORCE] = min(max(f, -fs), fs)
-    row[H_CURRENT] = x[X_I] + p[P_CURRENT_NOISE] * normal(key, 4, tick)
-    row[H_VELOCITY] = x[X_W]
-    row[H_POSITION] = x[X_Q]
+    hist[i, H_FORCE] = min(max(f, -fs), fs)
+    hist[i, H_CURRENT] = x[X_I] + p[P_CURRENT_NOISE] * normal(key, 4, tick)
+    hist[i, H_VELOCITY] = x[X_W]
+    hist[i, H_POSITION] = x[X_Q]
 
 
 @nb.njit(cache=True)
@@ -468,59 +508,73 @@ def read_sensors(
     """The sensor sample every plant would report now: the IMU's latest frame, and the drive's
     measurements as they were ``P_SENSOR_DELAY`` ago (they come back over CAN)."""
     for b in range(p.shape[0]):
-        t = x[b, X_T]
-        tick = int(x[b, X_TICK])
-        key = keys[b]
-        # IMU: the latest frame j, reporting the motion ``latency`` earlier, with a mounting
-        # offset, a slowly varying fusion error and white noise on angle, rate and acceleration
-        rate = p[b, P_IMU_RATE]
-        j = int(math.floor(t * rate + 1e-9))
-        tj = j / rate
-        ts = tj - p[b, P_IMU_LAT]
-        sensors[b, S_TIME] = t
-        if rec.shape[1] > 0:
-            # recorded motion: the IMU reports what was recorded at this tick, as it was
-            row = rec[b, min(tick, rec.shape[1] - 1)]
-            sensors[b, S_TRUNK_ANGLE] = row[R_ANGLE]
-            sensors[b, S_TRUNK_VELOCITY] = row[R_RATE]
-            sensors[b, S_TRUNK_ACCELERATION] = row[R_ACC]
-            sensors[b, S_IMU_AGE] = 0.0
-        else:
-            if x[b, X_IMU_FRAME] != j:  # a new frame (a frame is a pure function of j: cached)
-                th, thd, thdd, _ = trajectory(ts, starts[b], peaks[b], p[b], 0)
-                dyn = (
-                    p[b, P_DYN_A1] * math.sin(p[b, P_DYN_F1] * tj + p[b, P_DYN_P1])
-                    + p[b, P_DYN_A2] * math.sin(p[b, P_DYN_F2] * tj + p[b, P_DYN_P2])
-                    + p[b, P_DYN_A3] * math.sin(p[b, P_DYN_F3] * tj + p[b, P_DYN_P3])
-                )
-                # the fusion error grows with the bend (it is a dynamic error: none standing still)
-                progress = min(abs(th) / max(peaks[b, 0], 0.1), 1.5) if peaks.shape[1] > 0 else 0.0
-                x[b, X_IMU_ANGLE] = th + p[b, P_IMU_OFFSET] + dyn * progress + p[b, P_IMU_NOISE] * normal(key, 1, j)
-                x[b, X_IMU_RATE] = thd + p[b, P_GYRO_NOISE] * normal(key, 2, j)
-                x[b, X_IMU_ACC] = thdd + p[b, P_ACC_NOISE] * normal(key, 3, j)
-                x[b, X_IMU_FRAME] = j
-            sensors[b, S_TRUNK_ANGLE] = x[b, X_IMU_ANGLE]
-            sensors[b, S_TRUNK_VELOCITY] = x[b, X_IMU_RATE]
-            sensors[b, S_TRUNK_ACCELERATION] = x[b, X_IMU_ACC]
-            sensors[b, S_IMU_AGE] = t - tj
-        # drive-side measurements, delayed by the return transport (linear between ticks)
-        age = p[b, P_SENSOR_DELAY] / p[b, P_TICK_DT]
-        back = int(math.floor(age))
-        frac = age - back
-        k0 = max(tick - back, 0)
-        k1 = max(k0 - 1, 0)
-        h0 = hist[b, k0 % QUEUE]
-        h1 = hist[b, k1 % QUEUE]
-        sensors[b, S_FORCE] = h0[H_FORCE] + (h1[H_FORCE] - h0[H_FORCE]) * frac
-        sensors[b, S_MOTOR_CURRENT] = h0[H_CURRENT] + (h1[H_CURRENT] - h0[H_CURRENT]) * frac
-        sensors[b, S_MOTOR_VELOCITY] = h0[H_VELOCITY] + (h1[H_VELOCITY] - h0[H_VELOCITY]) * frac
-        sensors[b, S_MOTOR_POSITION] = h0[H_POSITION] + (h1[H_POSITION] - h0[H_POSITION]) * frac
-        sensors[b, S_DRIVE_AGE] = p[b, P_SENSOR_DELAY]
-        flags = int(x[b, X_FAULT_FLAGS])
-        if int(x[b, X_MODE]) != 0 and flags == 0:
-            flags |= FLAG_ENABLED
-        sensors[b, S_DRIVE_FLAGS] = flags
-        sensors[b, S_COUNTER_LAG] = x[b, X_ISSUED] - x[b, X_APPLIED]
+        read_sensors_one(p[b], x[b], starts[b], peaks[b], keys[b], hist[b], sensors[b], rec[b])
+
+
+@nb.njit(cache=True)
+def read_sensors_one(
+    p: np.ndarray,
+    x: np.ndarray,
+    starts: np.ndarray,
+    peaks: np.ndarray,
+    key: np.uint64,
+    hist: np.ndarray,
+    sensors: np.ndarray,
+    rec: np.ndarray,
+) -> None:
+    """:func:`read_sensors` of one plant (its rows of the batch's arrays)."""
+    t = x[X_T]
+    tick = int(x[X_TICK])
+    # IMU: the latest frame j, reporting the motion ``latency`` earlier, with a mounting
+    # offset, a slowly varying fusion error and white noise on angle, rate and acceleration
+    rate = p[P_IMU_RATE]
+    j = int(math.floor(t * rate + 1e-9))
+    tj = j / rate
+    ts = tj - p[P_IMU_LAT]
+    sensors[S_TIME] = t
+    if rec.shape[0] > 0:
+        # recorded motion: the IMU reports what was recorded at this tick, as it was
+        i = min(tick, rec.shape[0] - 1)
+        sensors[S_TRUNK_ANGLE] = rec[i, R_ANGLE]
+        sensors[S_TRUNK_VELOCITY] = rec[i, R_RATE]
+        sensors[S_TRUNK_ACCELERATION] = rec[i, R_ACC]
+        sensors[S_IMU_AGE] = 0.0
+    else:
+        if x[X_IMU_FRAME] != j:  # a new frame (a frame is a pure function of j: cached)
+            th, thd, thdd, _ = trajectory(ts, starts, peaks, p, 0)
+            dyn = (
+                p[P_DYN_A1] * math.sin(p[P_DYN_F1] * tj + p[P_DYN_P1])
+                + p[P_DYN_A2] * math.sin(p[P_DYN_F2] * tj + p[P_DYN_P2])
+                + p[P_DYN_A3] * math.sin(p[P_DYN_F3] * tj + p[P_DYN_P3])
+            )
+            # the fusion error grows with the bend (it is a dynamic error: none standing still)
+            progress = min(abs(th) / max(peaks[0], 0.1), 1.5) if peaks.shape[0] > 0 else 0.0
+            x[X_IMU_ANGLE] = th + p[P_IMU_OFFSET] + dyn * progress + p[P_IMU_NOISE] * normal(key, 1, j)
+            x[X_IMU_RATE] = thd + p[P_GYRO_NOISE] * normal(key, 2, j)
+            x[X_IMU_ACC] = thdd + p[P_ACC_NOISE] * normal(key, 3, j)
+            x[X_IMU_FRAME] = j
+        sensors[S_TRUNK_ANGLE] = x[X_IMU_ANGLE]
+        sensors[S_TRUNK_VELOCITY] = x[X_IMU_RATE]
+        sensors[S_TRUNK_ACCELERATION] = x[X_IMU_ACC]
+        sensors[S_IMU_AGE] = t - tj
+    # drive-side measurements, delayed by the return transport (linear between ticks)
+    age = p[P_SENSOR_DELAY] / p[P_TICK_DT]
+    back = int(math.floor(age))
+    frac = age - back
+    k0 = max(tick - back, 0)
+    k1 = max(k0 - 1, 0)
+    i0 = k0 % QUEUE  # (rows indexed in place: a row's view costs two reference counts)
+    i1 = k1 % QUEUE
+    sensors[S_FORCE] = hist[i0, H_FORCE] + (hist[i1, H_FORCE] - hist[i0, H_FORCE]) * frac
+    sensors[S_MOTOR_CURRENT] = hist[i0, H_CURRENT] + (hist[i1, H_CURRENT] - hist[i0, H_CURRENT]) * frac
+    sensors[S_MOTOR_VELOCITY] = hist[i0, H_VELOCITY] + (hist[i1, H_VELOCITY] - hist[i0, H_VELOCITY]) * frac
+    sensors[S_MOTOR_POSITION] = hist[i0, H_POSITION] + (hist[i1, H_POSITION] - hist[i0, H_POSITION]) * frac
+    sensors[S_DRIVE_AGE] = p[P_SENSOR_DELAY]
+    flags = int(x[X_FAULT_FLAGS])
+    if int(x[X_MODE]) != 0 and flags == 0:
+        flags |= FLAG_ENABLED
+    sensors[S_DRIVE_FLAGS] = flags
+    sensors[S_COUNTER_LAG] = x[X_ISSUED] - x[X_APPLIED]
 
 
 @nb.njit(cache=True)
@@ -529,14 +583,22 @@ def read_truth(
 ) -> None:
     """The true state, in the order of ``exo_cli.trial.schema.TRUTH``."""
     for b in range(p.shape[0]):
-        if rec.shape[1] > 0:
-            th = recorded_angle(rec[b], int(x[b, X_TICK]))
-        else:
-            th, _, _, _ = trajectory(x[b, X_T], starts[b], peaks[b], p[b], 0)
-        truth[b, 0] = th
-        truth[b, 1] = x[b, X_TE]
-        truth[b, 2] = x[b, X_TM]
-        truth[b, 3] = x[b, X_XP]
-        truth[b, 4] = x[b, X_XE]
-        truth[b, 5] = x[b, X_Z]
-        truth[b, 6] = p[b, P_KT] * x[b, X_I]
+        read_truth_one(p[b], x[b], starts[b], peaks[b], truth[b], rec[b])
+
+
+@nb.njit(cache=True)
+def read_truth_one(
+    p: np.ndarray, x: np.ndarray, starts: np.ndarray, peaks: np.ndarray, truth: np.ndarray, rec: np.ndarray
+) -> None:
+    """:func:`read_truth` of one plant."""
+    if rec.shape[0] > 0:
+        th = recorded_angle(rec, int(x[X_TICK]))
+    else:
+        th, _, _, _ = trajectory(x[X_T], starts, peaks, p, 0)
+    truth[0] = th
+    truth[1] = x[X_TE]
+    truth[2] = x[X_TM]
+    truth[3] = x[X_XP]
+    truth[4] = x[X_XE]
+    truth[5] = x[X_Z]
+    truth[6] = p[P_KT] * x[X_I]
