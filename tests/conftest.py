@@ -50,12 +50,23 @@ _LONG_FIRST = (
     "tests/control/test_plant_tuning.py",
     "tests/cli/test_tune_cmd.py",
     "tests/run/test_full_disk.py",
+    # the shared_cores rig trials (about 30 s of real time, one after another on one worker)
+    "tests/rig/test_rig_emulate_cli.py",
+    "tests/rig/test_cia402.py",
+    "tests/rig/test_odrive.py",
 )
 
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "realtime: a real-time loop against an emulator (run serially: pytest -m realtime)"
+    )
+    config.addinivalue_line(
+        "markers",
+        "shared_cores: a test of a real-time module (a slow rig test, or one of _REALTIME_MODULES) whose "
+        "assertions are about the file, the bus and the messages, none about a deadline, a timeout or "
+        "lateness: it runs in the parallel run (a slow rig test in xdist group rig-realtime, one at a "
+        "time), not in the serial real-time run",
     )
 
 
@@ -112,8 +123,9 @@ def _uses_module_fixture(item: pytest.Item) -> bool:
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         path = str(item.fspath).replace("\\", "/")
+        shared = item.get_closest_marker("shared_cores") is not None
         rig_slow = "/tests/rig/" in path and item.get_closest_marker("slow") is not None
-        if rig_slow or path.endswith(_REALTIME_MODULES):
+        if (rig_slow or path.endswith(_REALTIME_MODULES)) and not shared:
             item.add_marker(pytest.mark.realtime)
         # Under pytest-xdist a worker runs the tests it is sent in the order sent, and pytest tears a
         # module's fixtures down whenever the next test is from another module: a module fixture (a

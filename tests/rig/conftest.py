@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 
@@ -32,6 +33,25 @@ def lock_probe() -> Iterator[object]:
     probe = LockProbe()
     yield probe
     probe.stop()
+
+
+@pytest.fixture(scope="session")
+def normal_rig_trial(tmp_path_factory: pytest.TempPathFactory, stall_probe: Any, lock_probe: Any) -> Any:
+    """One ``exo run-trial --plant rig`` of the end-to-end protocol (rig_harness.E2E_TIMING) on a
+    normal emulated rig, its rig file with no extra table. test_rig_end_to_end (the file, the bus,
+    the tracking), test_rig_realtime (the real-time settings the file records by default) and
+    test_rig_directions (the normal rig beside the inverted one) each check other things of
+    this same trial: it runs once, not three times (a CliTrial that completed)."""
+    from rig_harness import E2E_TIMING, RELAXED_TRIAL_SAFETY, cli_trial_on_emulated_rig, write_protocol
+
+    d = tmp_path_factory.mktemp("normal-rig-trial")
+    proto_path = write_protocol(d / "short.toml", timing=E2E_TIMING, safety=RELAXED_TRIAL_SAFETY)
+    run = cli_trial_on_emulated_rig(d, proto_path, stall_probe, lock_probe)
+    # a trial that did not complete fails the fixture, not a test: pytest-rerunfailures then runs
+    # it again for the test's rerun (it re-executes a fixture that raised, and only such a one), as
+    # each of the three tests ran its own trial again before
+    assert run.completed, "the shared emulated-rig trial did not complete:\n" + "\n".join(run.notes)
+    return run
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -150,5 +150,8 @@ def emulated_drive(
     try:
         yield EmulatedDrive(emu, listener, rig, channel)
     finally:
-        listener.close()
+        # the emulator first: the listener stops once the bus has been quiet for 10 ms (everything
+        # queued read), and an ODrive emulator's cyclic messages never left such a gap, so each
+        # close waited out the listener's 1 s join timeout
         emu.close()
+        listener.close()

@@ -13,6 +13,7 @@ disturbed before the fault was injected.
 
 from __future__ import annotations
 
+import re
 import struct
 import threading
 import time
@@ -107,15 +108,17 @@ FAULT_TIMING = {
     "ramp_s": 0.05,
     "lead_out_s": 0.2,
 }
-#: the end-to-end trial: one cycle of 2 s + 2 s
+#: the end-to-end trial: one cycle of 2 s + 2 s (a faster stoop trips the emulated rig's 250 N
+#: limit), the shortest standing periods the protocol allows around it (lead_in_s >= 0.5 s,
+#: lead_out_s >= 0.2 s: protocol/schema.py): 4.7 s in real time
 E2E_TIMING = {
     "cycles": 1,
     "flexion_s": 2.0,
     "extension_s": 2.0,
-    "lead_in_s": 0.8,
-    "tare_s": 0.3,
-    "ramp_s": 0.4,
-    "lead_out_s": 0.3,
+    "lead_in_s": 0.5,
+    "tare_s": 0.2,
+    "ramp_s": 0.25,
+    "lead_out_s": 0.2,
 }
 
 
@@ -259,6 +262,69 @@ def run_trial_cli(proto_path: Path, rig_path: Path, out: Path, subject: str = "S
 
     args = ["run-trial", str(proto_path), "--plant", "rig", "--rig", str(rig_path), "-s", subject, "-q", "-o", str(out)]
     return CliRunner().invoke(app, args)
+
+
+#: a stop that a stall of any CPU, or of this process, this long explains is repeated (the
+#: relaxed drive timeout is 0.1 s: the host ran late while its replies waited)
+DISTURBED_S = 0.04
+
+
+@dataclass
+class CliTrial:
+    """``exo run-trial --plant rig`` on a fresh emulated rig, attempt by attempt
+    (:func:`cli_trial_on_emulated_rig`): the last attempt's output, frames and emulator."""
+
+    proto_path: Path
+    result: Any  #: typer's CliRunner result of the last attempt
+    frames: list[Frame]  #: every DriveCommand of the last attempt, as the listener received it
+    sessions: int  #: the emulator's sessions in the last attempt
+    notes: list[str]  #: one line per attempt that did not complete
+    explained: bool  #: each of those was a stop (exit 3) that a stall of the machine explains
+
+    @property
+    def completed(self) -> bool:
+        return self.result.exit_code == 0 and self.explained
+
+    @property
+    def path(self) -> Path:
+        """The trial file the last attempt wrote (its ``wrote PATH (status, ...)`` line)."""
+        m = re.search(r"wrote (\S+) \(\w+", self.result.output)
+        assert m, self.result.output
+        return Path(m.group(1))
+
+
+def cli_trial_on_emulated_rig(
+    tmp_path: Path, proto_path: Path, stall_probe: Any, lock_probe: Any, *, rig_extra: str = "", attempts: int = 4
+) -> CliTrial:
+    """``exo run-trial PROTO --plant rig`` of subject S1 on a fresh emulated rig (relaxed limits
+    and watchdog), repeated (at most ``attempts`` times) only while it stops with exit 3 and the
+    stall probe or the lock probe saw a stall longer than :data:`DISTURBED_S` meanwhile; any
+    other failure is returned at once, with ``explained`` false."""
+    proto = load_protocol(proto_path)
+    subj = proto.subject("S1")
+    notes: list[str] = []
+    for attempt in range(1, attempts + 1):
+        d = tmp_path / f"attempt{attempt}"
+        d.mkdir()
+        with emulated_rig(
+            d, proto, subj, limits=RELAXED_LIMITS, watchdog_s=RELAXED_WATCHDOG_S, rig_extra=rig_extra
+        ) as rig:
+            t0 = time.perf_counter()
+            res = run_trial_cli(proto_path, rig.rig_path, d / "out")
+            t1 = time.perf_counter()
+            time.sleep(0.2)  # the plant closes itself 100 ms after the loop's last safe stop
+            run = CliTrial(proto_path, res, list(rig.listener.frames), rig.emulator.stats.sessions, notes, True)
+        if res.exit_code == 0:
+            return run
+        stall = max(stall_probe.longest(t0, t1), lock_probe.longest(t0, t1))
+        notes.append(
+            f"attempt {attempt}: exit {res.exit_code}: {res.output.strip()[-300:]} (longest stall {stall * 1e3:.0f} ms)"
+        )
+        print(notes[-1])
+        if not (res.exit_code == 3 and stall > DISTURBED_S):
+            run.explained = False
+            return run
+    return run
 
 
 class LockProbe:

@@ -2,8 +2,8 @@
 completes, and ``exo analyze`` gives the same closed-loop force bandwidth as the simulated plant
 of the same protocol, within 10 %.
 
-A shortened sweep (0.3 to 30 Hz over 20 s: Welch's 8 segments of 2.5 s resolve 0.4 Hz, against a
-bandwidth near 3 Hz) keeps the real-time run near 25 s; both sides of the comparison run the same
+A shortened sweep (0.3 to 30 Hz over 20 s: Welch's 8 segments of 4.4 s resolve 0.23 Hz, against a
+bandwidth near 3 Hz) keeps the real-time run near 22 s; both sides of the comparison run the same
 sweep, and the simulated one gives the same bandwidth within 1 % over seeds 0 and 1. The drive and IMU
 timeouts are relaxed as in ``test_rig_end_to_end`` (this machine stops every CPU for tens of
 milliseconds a few times a second); the design values are what ``test_rig_faults`` checks.
@@ -34,7 +34,10 @@ DISTURBED_S = 0.04
 
 def short_chirp(path: Path) -> Path:
     data = tomllib.loads((ROOT / "protocols" / "bench-chirp.toml").read_text(encoding="utf-8"))
-    data["timing"].update(flexion_s=10.0, extension_s=10.0)
+    # the standing periods shortened too (2.5 s + 1.5 s in the bundled protocol): the analysis
+    # takes the excitation window only (cycle 0), and the reference holds the bias for 0.3 s
+    # after its ramp before the sweep starts
+    data["timing"].update(flexion_s=10.0, extension_s=10.0, lead_in_s=1.0, tare_s=0.3, ramp_s=0.4, lead_out_s=0.5)
     data["controller"]["reference"].update(f_start_hz=0.3)
     data["safety"].update(RELAXED_TRIAL_SAFETY)
     path.write_text(dump_toml(data), encoding="utf-8")

@@ -75,6 +75,7 @@ def test_the_emulated_state_machine(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.shared_cores  # the frames, the state machine, the file: no deadline or timeout checked
 def test_a_trial_on_the_emulated_cia402_drive(tmp_path: Path) -> None:
     proto_path = write_protocol(tmp_path / "short.toml", timing=E2E_TIMING, safety=RELAXED_TRIAL_SAFETY)
     proto = load_protocol(proto_path)

@@ -72,6 +72,7 @@ def test_axis_errors_are_decoded() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.shared_cores  # the frames, the axis states, the file: no deadline or timeout checked
 def test_a_trial_on_the_emulated_odrive(tmp_path: Path) -> None:
     proto_path = write_protocol(tmp_path / "short.toml", timing=E2E_TIMING, safety=RELAXED_TRIAL_SAFETY)
     proto = load_protocol(proto_path)

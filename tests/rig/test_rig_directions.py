@@ -168,12 +168,15 @@ def _rmse(trial: Any) -> float:
 
 
 @pytest.mark.slow
-def test_an_inverted_rig_configured_as_such_tracks_like_a_normal_one(tmp_path: Path) -> None:
-    normal, normal_frames = _run_to_completion(tmp_path / "normal", emulator_direction=1, rig_extra="")
+def test_an_inverted_rig_configured_as_such_tracks_like_a_normal_one(tmp_path: Path, normal_rig_trial: Any) -> None:
+    """The normal rig's trial is conftest.normal_rig_trial (the same protocol, limits, watchdog
+    and seed as the inverted one here, through exo run-trial, which runs what _run does)."""
     inverted, inverted_frames = _run_to_completion(tmp_path / "inverted", emulator_direction=-1, rig_extra=INVERTED)
-    assert normal.status == "complete", normal.reason
+    assert normal_rig_trial.completed, "\n".join(normal_rig_trial.notes)
     assert inverted.status == "complete", inverted.reason
-    t_normal, t_inverted = load_trial(normal.path), load_trial(inverted.path)
+    normal_frames = normal_rig_trial.frames
+    t_normal, t_inverted = load_trial(normal_rig_trial.path), load_trial(inverted.path)
+    assert t_normal.status == "complete"
     rmse_normal, rmse_inverted = _rmse(t_normal), _rmse(t_inverted)
     print(f"RMSE normal rig {rmse_normal:.2f} N, inverted rig with direction = -1 {rmse_inverted:.2f} N")
     assert 0.67 <= rmse_inverted / rmse_normal <= 1.5

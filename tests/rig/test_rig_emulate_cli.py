@@ -50,6 +50,7 @@ def multicast_works(group: str) -> bool:
 
 
 @pytest.mark.slow
+@pytest.mark.shared_cores  # a trial across two processes completes: no deadline or timeout checked
 @pytest.mark.parametrize("interface", ["udp_multicast", "exo_unix"])
 def test_dry_run_in_two_processes(tmp_path: Path, stall_probe: Any, interface: str) -> None:
     if interface == "udp_multicast":

@@ -21,7 +21,6 @@ from typing import Any
 import numpy as np
 import pytest
 from rig_harness import (
-    E2E_TIMING,
     FAULT_TIMING,
     MARGIN_S,
     RELAXED_LIMITS,
@@ -32,7 +31,6 @@ from rig_harness import (
     emulated_rig,
     machine_stall_s,
     run_on_emulated_rig,
-    run_trial_cli,
     write_protocol,
 )
 
@@ -42,36 +40,15 @@ from exo_cli.trial.reader import load_trial
 
 pytestmark = pytest.mark.slow
 ATTEMPTS = 4
-#: a stop that a stall of any CPU, or of this process, this long explains is repeated (the
-#: relaxed drive timeout is 0.1 s: the host ran late while its replies waited)
-DISTURBED_S = 0.04
 
 
-def test_run_trial_on_the_emulated_rig(tmp_path: Path, stall_probe: Any, lock_probe: Any) -> None:
-    proto_path = write_protocol(tmp_path / "short.toml", timing=E2E_TIMING, safety=RELAXED_TRIAL_SAFETY)
+def test_run_trial_on_the_emulated_rig(tmp_path: Path, normal_rig_trial: Any) -> None:
+    """The shared trial of conftest.normal_rig_trial: repeated only where a stall explains a stop."""
+    run = normal_rig_trial
+    assert run.explained and run.completed, "\n".join(run.notes)
+    res, frames, proto_path = run.result, run.frames, run.proto_path
     proto = load_protocol(proto_path)
     subj = proto.subject("S1")
-    notes = []
-    for attempt in range(1, ATTEMPTS + 1):
-        d = tmp_path / f"attempt{attempt}"
-        d.mkdir()
-        with emulated_rig(d, proto, subj, limits=RELAXED_LIMITS, watchdog_s=RELAXED_WATCHDOG_S) as rig:
-            t0 = time.perf_counter()
-            res = run_trial_cli(proto_path, rig.rig_path, d / "out")
-            t1 = time.perf_counter()
-            time.sleep(0.2)  # the plant closes itself 100 ms after the loop's last safe stop
-            frames = list(rig.listener.frames)
-            emu_stats = rig.emulator.stats
-        if res.exit_code == 0:
-            break
-        stall = max(stall_probe.longest(t0, t1), lock_probe.longest(t0, t1))
-        tail = res.output.strip()[-300:]
-        notes.append(f"attempt {attempt}: exit {res.exit_code}: {tail} (longest stall {stall * 1e3:.0f} ms)")
-        print(notes[-1])
-        # repeat only a stop that a stall of the machine or of this process explains
-        assert res.exit_code == 3 and stall > DISTURBED_S, "\n".join(notes)
-    else:
-        pytest.fail("\n".join(notes))
     out = res.output
     m = re.search(r"wrote (\S+) \(complete, (\d+) samples\)", out)
     assert m, out
@@ -99,7 +76,7 @@ def test_run_trial_on_the_emulated_rig(tmp_path: Path, stall_probe: Any, lock_pr
     assert frames[-1].mode == 0
     zeros = [f for f in frames if f.mode == 0 and f.t >= max(f2.t for f2 in frames if f2.mode != 0)]
     assert zeros[-1].stamp - zeros[0].stamp >= 0.099 and tail
-    assert emu_stats.sessions == 1
+    assert run.sessions == 1
     # tracking like the simulated plant of the same protocol and seed (the rig adds real
     # transport and scheduling in place of the simulated CAN delays)
     rig_rmse, peak, _ = tracking_rmse_of(trial)

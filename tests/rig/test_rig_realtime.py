@@ -52,6 +52,8 @@ def _run_trial(tmp_path: Path, realtime_toml: str) -> tuple[Any, str]:
     return trial, res.output
 
 
+# not shared_cores: its loop runs without the real-time priority it refuses (priority = 0), so a
+# loaded machine makes it late and stops it, and it repeats (16 s, 15 s of CPU beside load 3.6)
 def test_a_refused_setting_is_one_line_and_the_trial_runs(tmp_path: Path) -> None:
     trial, out = _run_trial(
         tmp_path, "[realtime]\npriority = 0\ncpu = 4095\nlock_memory = false\ncpu_dma_latency_us = -1\n"
@@ -67,10 +69,12 @@ def test_a_refused_setting_is_one_line_and_the_trial_runs(tmp_path: Path) -> Non
     assert a["realtime_cpu_dma_latency_us"] == -1
 
 
-def test_what_was_applied_is_in_the_file(tmp_path: Path) -> None:
+def test_what_was_applied_is_in_the_file(normal_rig_trial: Any) -> None:
     """The defaults (SCHED_FIFO 80, any CPU, memory locked), or, where this machine refuses
-    them, the refusal: either way the file says which."""
-    trial, out = _run_trial(tmp_path, "")
+    them, the refusal: either way the file says which. The trial: conftest.normal_rig_trial, a
+    rig file without a [realtime] table (the defaults), shared with test_rig_end_to_end."""
+    assert normal_rig_trial.completed, "\n".join(normal_rig_trial.notes)
+    trial, out = load_trial(normal_rig_trial.path), normal_rig_trial.result.output
     assert trial.status == "complete", trial.attrs["abort_reason"]
     a = trial.timing_attrs
     assert a["realtime_requested"] == "priority=80 cpu=-1 lock_memory=true cpu_dma_latency_us=0"

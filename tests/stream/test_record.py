@@ -154,6 +154,7 @@ def test_a_stream_killed_mid_trial_is_an_event_and_the_trial_completes(tmp_path:
     np.testing.assert_array_equal(np.diff(s.data[:, 0].astype(np.int64)), 1)
 
 
+@pytest.mark.shared_cores  # refused before the rig opens: no loop runs
 def test_required_stream_absent_or_montage_label_missing_refuses_before_the_drive(tmp_path: Path) -> None:
     proto_path = write_protocol(tmp_path / "short.toml", timing=TIMING, safety=RELAXED_TRIAL_SAFETY)
     proto = load_protocol(proto_path)
@@ -178,6 +179,7 @@ def test_required_stream_absent_or_montage_label_missing_refuses_before_the_driv
         assert not rig.listener.frames
 
 
+@pytest.mark.shared_cores  # the stream lookup alone: no rig, no loop
 def test_an_optional_stream_absent_is_a_note(tmp_path: Path) -> None:
     from exo_cli.rig.config import StreamEntry
     from exo_cli.stream.record import resolve_streams

@@ -92,7 +92,9 @@ def _start_and_kill(root: Path, rng: np.random.Generator, *, term: bool = False)
                 started.append(root / f"sub-{code}" / f"ses-{ses}" / name)
                 t_start = time.monotonic()
                 event.set()
-            elif text.endswith(" complete") and t_start:
+            elif text.endswith(" complete") and t_start and len(started) > 1:
+                # not a process's first trial: that one also loads the compiled kernels (about
+                # 1 s), and a window that long ran through several rows (the plan ran out: 2 == 3)
                 _TRIAL_S[0] = time.monotonic() - t_start
 
     threading.Thread(target=watch, daemon=True).start()
