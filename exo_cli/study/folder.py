@@ -31,6 +31,15 @@ from exo_cli.errors import ConfigError, ExoError
 from exo_cli.study.plan import Plan, PlanRow, make_plan, plan_tsv, task_label
 from exo_cli.study.studyfile import LoadedStudy, load_study
 
+
+class StudyFolderError(ExoError):
+    """A study folder whose own files (its description, its decisions) cannot be used as they
+    are: too large, not text, not what ``exo study init`` wrote (exit status 2, as for every other
+    folder that is not a study)."""
+
+    exit_code = 2
+
+
 FOLDER_SCHEMA = "exo-study-folder/1"
 DESCRIPTION = "dataset_description.json"
 STUDY_FILE = "study.toml"
@@ -172,13 +181,13 @@ def _read_description(root: Path) -> dict[str, Any]:
             f"{root}: not a study folder (no {DESCRIPTION} and {STUDY_FILE}; make one with exo study init).",
             exit_code=2,
         )
-    from exo_cli.untrusted import MAX_TOML_BYTES, check_text_file
+    from exo_cli.untrusted import MAX_TOML_BYTES, read_text_file
 
-    check_text_file(path, MAX_TOML_BYTES, "study description", ExoError)
+    text = read_text_file(path, MAX_TOML_BYTES, "study description", StudyFolderError)
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
-        raise ExoError(f"{path}: not a readable JSON file.", exit_code=2) from None
+        doc = json.loads(text)
+    except (json.JSONDecodeError, RecursionError):
+        raise StudyFolderError(f"{path}: not a readable JSON file.") from None
     exo = doc.get("exo") if isinstance(doc, dict) else None
     if not isinstance(exo, dict) or exo.get("schema") != FOLDER_SCHEMA or not exo.get("study_uid"):
         raise ExoError(f"{path}: not an exo study's description (no exo.schema {FOLDER_SCHEMA!r}).", exit_code=2)
@@ -346,7 +355,11 @@ def read_decisions(root: Path) -> list[Decision]:
     from exo_cli.untrusted import MAX_TSV_BYTES, read_text_file
 
     text = read_text_file(
-        path, MAX_TSV_BYTES, "decisions table", ExoError, unreadable="; the operator's decisions cannot be read"
+        path,
+        MAX_TSV_BYTES,
+        "decisions table",
+        StudyFolderError,
+        unreadable="; the operator's decisions cannot be read",
     )
     lines = text.split("\n")
     if not text.endswith("\n"):

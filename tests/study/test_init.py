@@ -113,3 +113,30 @@ def test_wrong_schema(study_dir: Path) -> None:
     _refused(
         study_dir, study_text(subjects='["P01"]').replace("exo-study/1", "exo-study/9"), "schema must be 'exo-study/1'"
     )
+
+
+def test_a_folder_whose_own_files_cannot_be_read_is_refused_with_status_2(study_dir: Path) -> None:
+    """Like every folder that is not a study (exit status 2): a description that is too large or
+    not UTF-8, a decisions table that is not text; one sentence naming the file."""
+    from exo_cli.untrusted import MAX_TOML_BYTES
+
+    out = study_dir / "S"
+    r = runner.invoke(
+        app, ["study", "init", str(study_dir / "study.toml"), "--out", str(out), "--simulate-subjects", "2"]
+    )
+    assert r.exit_code == 0, r.output
+    desc = out / "dataset_description.json"
+    good = desc.read_bytes()
+    cases = [
+        (desc, b" " * (MAX_TOML_BYTES + 1) + good, "more than the"),
+        (desc, b"\xff\xfe" + good, "not a text file"),
+        (desc, b"[1, 2", "not a readable JSON file"),
+        (out / "decisions.tsv", b"time\tsubject\n\xf9l\n", "not a text file"),
+    ]
+    for path, data, words in cases:
+        desc.write_bytes(good)
+        (out / "decisions.tsv").unlink(missing_ok=True)
+        path.write_bytes(data)
+        s = runner.invoke(app, ["study", "status", str(out)])
+        err = s.output.strip().splitlines()
+        assert s.exit_code == 2 and len(err) == 1 and str(path) in err[0] and words in err[0], (path, s.output)
