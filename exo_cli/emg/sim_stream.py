@@ -6,8 +6,8 @@ through :mod:`exo_cli.trial.streams`) and ``/truth/emg_activation``.
 and ``/signals`` back, computes the EMG of the whole trial at once (:mod:`exo_cli.emg.simulate`)
 and writes it before the file's status is set and the file compressed (or, in a file whose
 samples are compressed as written, compressed as it writes: every block it appends is whole
-chunks but the last). The control loop never pays for it. :func:`append_to_closed` does the
-same to a closed file (the separate writer process, which cannot take the hook).
+chunks but the last). The control loop never pays for it. With the separate writer process,
+which cannot take the hook, :func:`exo_cli.run.file_hooks.run_pending` runs it on the closed file.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import zlib
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import h5py
 import numpy as np
@@ -121,12 +120,3 @@ class SimEmgHook:
         cfg = json.loads(f.attrs["config_json"]) if "config_json" in f.attrs else {}
         cfg["emg_simulated"] = json.loads(constants_json(p.constants, self.options))
         f.attrs["config_json"] = json.dumps(cfg, sort_keys=True, default=str)
-
-
-def append_to_closed(path: Path, hook: SimEmgHook) -> None:
-    """The hook on a closed trial file, then the file compressed again (its new datasets)."""
-    from exo_cli.trial.writer import compress_file
-
-    with h5py.File(path, "r+") as f:
-        hook(f)
-    compress_file(path)

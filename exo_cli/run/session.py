@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import shutil
 import signal
+import sys
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -321,7 +322,12 @@ def _run(
     result = _run_loop(loop, bg, len(writers), buffer, timing.rate_hz, speaker)
     statuses = _close_groups(bg, result, timing.tare_s, len(writers))
     _raise_write_failure(bg, ballast, statuses, paths[0].parent)
-    bg.finish(statuses)
+    try:
+        bg.finish(statuses)
+    except Exception as err:
+        if not (isinstance(bg, BackgroundWriter) and is_disk_full(err)):
+            raise
+        live.notes.append(_close_on_full_disk(bg, ballast, statuses, paths[0].parent))
     live.notes += file_hooks.run_pending(paths, hooks_after)
     outcomes = [
         TrialOutcome(subject=s.id, path=p, status=st, reason=r, rows=int(result.rows[b]))
@@ -546,6 +552,28 @@ def _close_groups(
         stop = result.stops[b]
         statuses.append((STATUS_COMPLETE, "") if stop is None else (STATUS_ABORTED, stop.reason))
     return statuses
+
+
+def _close_on_full_disk(bg: BackgroundWriter, ballast: Ballast, statuses: list[tuple[str, str]], folder: Path) -> str:
+    """The disk filled as the files closed (the trial had ended, the motor stopped): the reserve
+    set aside for that (:class:`Ballast`) is freed and the files closed again, each with every
+    sample; the note returned says so. If even that fails, the files are salvaged to their last
+    flush and the run fails in one sentence (:func:`_raise_write_failure`)."""
+    ballast.release()
+    try:
+        bg.close_files(statuses)
+    except Exception as err:
+        if not is_disk_full(err):
+            raise
+        bg.error = err
+        _raise_write_failure(bg, ballast, statuses, folder)
+    note = (
+        f"{folder}: the disk filled as the trial files closed; the room set aside for that closed "
+        f"them with every sample ({shutil.disk_usage(folder).free / 1e6:.1f} MB free: make room "
+        "before the next trial)"
+    )
+    print(f"note: {note}", file=sys.stderr)
+    return note
 
 
 def _raise_write_failure(

@@ -213,8 +213,12 @@ class BackgroundWriter:
             self._drain()
         self._close_recorders()
         self._feed("close", statuses)
-        # every file closed with its status first, then each compressed: a kill during the
-        # compression of one leaves none of them ``running``
+        self.close_files(statuses)
+
+    def close_files(self, statuses: Sequence[tuple[str, str]]) -> None:
+        """Close every file with its status, then compress each (a kill during the compression of
+        one leaves none of them ``running``). A file already closed is skipped, so after a close
+        that failed (a full disk) this can be called again once there is room."""
         for w, (status, reason) in zip(self.writers, statuses, strict=True):
             w.close(status, reason, compress=False)
         for w in self.writers:
