@@ -129,11 +129,14 @@ def run_ticks(
             # it (those before it in this span) and those that found one, back to the span's start
             # and on to that tick only; the others are there already. The loop runs the tick, from
             # the supervisor's state before its check.
+            # (the status as a variable: the constant would type as a literal, a second
+            # compilation of _run_plant of its own, about 1 s from a clean cache)
+            needs_loop = status if status == NEEDS_LOOP else NEEDS_LOOP
             for b in range(batch):
                 if over[b] or given[b] > limit:
                     _copy_rows(live, saved, b)
                     _run_plant(
-                        b, s, limit, NEEDS_LOOP, dt, tare_ticks, ramp_ticks, tare_done, drive_enabled, cap,
+                        b, s, limit, needs_loop, dt, tare_ticks, ramp_ticks, tare_done, drive_enabled, cap,
                         cycle[s - k0 :], phase[s - k0 :], plant, sensors, commands, tare, sv, ctl, stopped[b],
                         sig, has_truth, truth,
                     )  # fmt: skip
@@ -168,20 +171,31 @@ def _room(live: Rows) -> Rows:
 def _copy_rows(dst: Rows, src: Rows, b: int) -> None:
     """Plant ``b``'s rows of ``src`` into ``dst``: the live arrays saved before a span
     (:func:`run_ticks`), or put back after a supervisor finding."""
-    dst[0][b] = src[0][b]
-    dst[1][b] = src[1][b]
-    dst[2][b] = src[2][b]
-    dst[3][b] = src[3][b]
-    dst[4][b] = src[4][b]
-    dst[5][b] = src[5][b]
-    dst[6][b] = src[6][b]
-    dst[7][b] = src[7][b]
-    dst[8][b] = src[8][b]
-    dst[9][b] = src[9][b]
-    dst[10][b] = src[10][b]
-    dst[11][b] = src[11][b]
-    dst[12][b] = src[12][b]
-    dst[13][b] = src[13][b]
+    _copy_row(dst[0], src[0], b)
+    _copy_row(dst[1], src[1], b)
+    _copy_row(dst[2], src[2], b)
+    _copy_row(dst[3], src[3], b)
+    _copy_row(dst[4], src[4], b)
+    _copy_row(dst[5], src[5], b)
+    _copy_row(dst[6], src[6], b)
+    _copy_row(dst[7], src[7], b)
+    _copy_row(dst[8], src[8], b)
+    _copy_row(dst[9], src[9], b)
+    _copy_row(dst[10], src[10], b)
+    _copy_row(dst[11], src[11], b)
+    _copy_row(dst[12], src[12], b)
+    _copy_row(dst[13], src[13], b)
+
+
+@nb.njit(cache=True)
+def _copy_row(dst: np.ndarray, src: np.ndarray, b: int) -> None:
+    """Row ``b`` (the first index) of ``src`` into ``dst``, element by element: arrays of one
+    shape, C-contiguous. (``dst[b] = src[b]`` compiles numba's broadcasting assignment and its
+    error messages once per array type: 2 s of a clean cache's 20.)"""
+    d = dst.reshape(dst.shape[0], -1)
+    s = src.reshape(src.shape[0], -1)
+    for j in range(d.shape[1]):
+        d[b, j] = s[b, j]
 
 
 @nb.njit(cache=True)

@@ -490,8 +490,9 @@ def record_drive_sensors(p: np.ndarray, x: np.ndarray, key: np.uint64, hist: np.
 def init_history(p: np.ndarray, x: np.ndarray, keys: np.ndarray, hist: np.ndarray) -> None:
     for b in range(p.shape[0]):
         record_drive_sensors(p[b], x[b], keys[b], hist[b])
-        for j in range(QUEUE):
-            hist[b, j, :] = hist[b, 0, :]
+        for j in range(QUEUE):  # element by element: a slice assignment compiles numba's
+            for c in range(hist.shape[2]):  # broadcasting and its error messages (1 s cold)
+                hist[b, j, c] = hist[b, 0, c]
 
 
 @nb.njit(cache=True)
