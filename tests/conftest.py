@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -85,15 +86,41 @@ def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool 
     return True
 
 
+#: set by the controller of a parallel run for its workers: the file the warm-up writes when done
+_WARM_ENV = "EXO_TEST_WARM_DONE"
+_WARM_CODE = """
+import sys, tempfile
+from pathlib import Path
+done = Path(sys.argv[1])
+try:
+    from exo_cli.analysis import analyze_files
+    from exo_cli.protocol import load_protocol
+    from exo_cli.run.session import SessionOptions, run_session
+
+    proto = load_protocol(Path(sys.argv[2]))
+    with tempfile.TemporaryDirectory() as out:
+        res = run_session(proto, proto.subjects[:1], SessionOptions(cycles=1, out=Path(out), seed=0))
+        analyze_files([o.path for o in res.outcomes])
+    done.write_text("ok")
+except BaseException as err:
+    done.write_text(f"failed: {err!r}")
+    raise
+"""
+_warm_up: list[subprocess.Popen[bytes]] = []  # the controller's warm-up process
+
+
 def pytest_sessionstart(session: pytest.Session) -> None:
-    """Under pytest-xdist, before the workers start: one short simulated trial, analysed, so numba
-    compiles the simulation's and the analysis's kernels once into its on-disk cache (about 20 s
-    of CPU from a clean clone). Otherwise both workers, and every ``exo`` process the tests start
-    meanwhile, compile them at the same time; with a warm cache this costs a second or two."""
+    """Under pytest-xdist, as the workers start: one short simulated trial, analysed, in a process
+    of its own, so numba compiles the simulation's and the analysis's kernels once into its
+    on-disk cache (about 19 s of one core from a clean clone) while the workers import and collect
+    the tests on the other; each worker waits for it before its first test
+    (:func:`pytest_collection_finish`). Otherwise both workers, and every ``exo`` process the
+    tests start meanwhile, compile them at the same time; with a warm cache this costs a second."""
     config = session.config
     if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
         return
     import compileall
+    import sys
     import tempfile
 
     import exo_cli
@@ -102,14 +129,27 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     # development machine of issue #30) every worker and every `exo` process the tests start
     # would otherwise compile about 200 modules from source again (0.3 s of CPU each)
     compileall.compile_dir(str(Path(exo_cli.__file__).parent), quiet=1)
-    from exo_cli.analysis import analyze_files
-    from exo_cli.protocol import load_protocol
-    from exo_cli.run.session import SessionOptions, run_session
+    done = Path(tempfile.mkdtemp(prefix="exo-warm-")) / "done"
+    os.environ[_WARM_ENV] = str(done)  # the workers, spawned after this hook, inherit it
+    _warm_up.append(subprocess.Popen([sys.executable, "-c", _WARM_CODE, str(done), str(PROTOCOL)]))
 
-    proto = load_protocol(PROTOCOL)
-    with tempfile.TemporaryDirectory() as out:
-        res = run_session(proto, proto.subjects[:1], SessionOptions(cycles=1, out=Path(out), seed=0))
-        analyze_files([o.path for o in res.outcomes])
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """A worker of a parallel run waits for the controller's warm-up (:func:`pytest_sessionstart`)
+    before its first test; a warm-up that failed only costs the compilation it would have saved."""
+    done = os.environ.get(_WARM_ENV)
+    if not hasattr(session.config, "workerinput") or not done:
+        return
+    import time
+
+    deadline = time.monotonic() + 600
+    while not Path(done).exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    for proc in _warm_up:
+        proc.wait()
 
 
 def _uses_module_fixture(item: pytest.Item) -> bool:
