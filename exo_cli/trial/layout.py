@@ -173,6 +173,23 @@ def _small_metadata_cache(f: h5py.File) -> None:
     f.id.set_mdc_config(cfg)
 
 
+def index_now(ds: h5py.Dataset) -> None:
+    """Allocate the chunk index of the empty, chunked dataset ``ds`` now, as it is created (one
+    chunk written, then cut away: the index's root stays, empty), so that it reaches the disk
+    with the dataset's own flush. Otherwise the first flush that writes rows creates it, and
+    HDF5 writes the dataset's header, which then points at the new index, before the index
+    itself and before the superblock's end of file: a kill between those writes left a file
+    that opens but whose datasets do not read ("addr overflow", "wrong B-tree signature"; seen
+    on a killed 3-subject run, and at every one of the 24 writes of that flush killed in turn
+    under strace). With the index in place, a kill there leaves the file as its last flush was."""
+    rows = int(ds.chunks[0]) if ds.chunks else 0
+    if not rows or ds.shape[0] != 0:
+        return
+    ds.resize(rows, axis=0)
+    ds[0] = np.zeros(ds.shape[1:], dtype=ds.dtype)
+    ds.resize(0, axis=0)
+
+
 def _force_close(f: h5py.File) -> None:
     """Close ``f``'s datasets and then the file itself, ignoring HDF5's complaints (it cannot
     write what its cache still holds)."""

@@ -96,6 +96,12 @@ class _UnwrittenError(TrialFileError):
     writer's (``running``) file, which is then cut to the rows every dataset holds."""
 
 
+class _UnequalError(_UnwrittenError):
+    """Datasets of one trial of unequal length: refused, except in a crashed writer's file (a
+    kill inside a flush that had written some datasets' new length and not the others'), which
+    is then cut to the rows every dataset holds."""
+
+
 #: /signals datasets that hold integers (trial-format.md: cycle int32, phase int8)
 INTEGER_SIGNALS = ("cycle", "phase")
 
@@ -161,7 +167,7 @@ def _check_lengths(lengths: dict[str, int], group: str, path: Path) -> int:
     n = lengths.get("time", next(iter(lengths.values()), 0))
     for key, length in lengths.items():
         if length != n:
-            raise TrialFileError(
+            raise _UnequalError(
                 f"{path}: dataset '/{group}/{key}' has {length} samples but '/{group}/time' "
                 f"has {n}; datasets of unequal length."
             )
@@ -291,7 +297,7 @@ def _load_open(
         truth, _, truth_lengths = _read_group(f, "truth", path, limit=limit)
         n_truth = _check_lengths(truth_lengths, "truth", path) if truth else 0
         if truth and n_truth != trial.n_samples:
-            raise TrialFileError(f"{path}: '/truth' has {n_truth} samples but '/signals' has {trial.n_samples}.")
+            raise _UnequalError(f"{path}: '/truth' has {n_truth} samples but '/signals' has {trial.n_samples}.")
         trial.truth = truth
     if "timing" in f:
         trial.timing, trial.timing_attrs, _ = _read_group(f, "timing", path, limit=limit)

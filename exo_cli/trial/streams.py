@@ -60,6 +60,7 @@ import numpy as np
 
 from exo_cli.errors import TrialFileError
 from exo_cli.trial.chunks import ChunkAppender
+from exo_cli.trial.layout import index_now
 
 GROUP = "streams"
 #: rows per chunk of a stream's datasets (2000 Hz EMG: about 2 s a chunk)
@@ -253,6 +254,7 @@ class StreamAppender:
             )
             for name, shape, maxshape, dtype, chunks, unit, text in specs:
                 ds = grp.create_dataset(name, shape=shape, maxshape=maxshape, dtype=dtype, chunks=chunks, **filters)
+                index_now(ds)
                 ds.attrs["unit"] = unit
                 ds.attrs["description"] = text
                 ds.attrs["filters"] = filters_text

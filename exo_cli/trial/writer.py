@@ -79,6 +79,7 @@ from exo_cli.trial.layout import (
     _same,
     _small_metadata_cache,
     as_stored,
+    index_now,
     quantize,
     stored_event,
     written_storage,
@@ -225,6 +226,7 @@ class TrialWriter:
                     chunks=(storage.chunk_rows,),
                     **filters,
                 )
+                index_now(ds)
                 if storage.as_written:
                     self._chunks[f"{gname}/{ch.name}"] = ChunkAppender(ds, storage.deflate_level)
                 ds.attrs["unit"] = ch.unit
@@ -234,6 +236,7 @@ class TrialWriter:
                 ds.attrs["filters"] = storage.describe(exact)
                 self._ds[f"{gname}/{ch.name}"] = ds
         ev = self._f.create_dataset("events", shape=(0,), maxshape=(None,), dtype=EVENT_DTYPE, chunks=(64,))
+        index_now(ev)
         ev.attrs["description"] = "what the operator should know: stops, dropouts, faults"
         ev.attrs["time_unit"] = "s"
         self._events = ev
@@ -386,6 +389,7 @@ class TrialWriter:
             grp.attrs["description"] = "LSL clock (pylsl.local_clock) against trial time, at the start and every flush"
             for name, text in (("trial_time", "trial time, as /signals/time"), ("lsl_time", "the LSL clock then")):
                 ds = grp.create_dataset(name, shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(256,))
+                index_now(ds)
                 ds.attrs["unit"] = "s"
                 ds.attrs["description"] = text
         n0 = grp["trial_time"].shape[0]
