@@ -30,6 +30,16 @@ from exo_cli.safety import supervisor as SV
 #: False: every tick through the loop's Python path (tests compare the two paths)
 ENABLED = True
 
+#: the arrays :func:`run_ticks` takes, each indexed by plant first: the plant's (parameters,
+#: state, command queue, cycle starts, peaks, bends, noise keys, sensor history, records), the
+#: tare's sums and extremes, the supervisor's and the controller's
+PlantArrays = tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
+]
+TareArrays = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+SupervisorArrays = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+ControllerArrays = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
 #: the most ticks a plant runs before the next plant's (:func:`run_ticks`): the plants that ran
 #: past a supervisor finding are sent back at most this far
 SPAN_TICKS = 128
@@ -56,14 +66,12 @@ def run_ticks(
     rests: bool,
     cue_clock: np.ndarray,
     cap: int,
-    plant: tuple[
-        np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
-    ],
+    plant: PlantArrays,
     sensors: np.ndarray,
     commands: np.ndarray,
-    tare: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    sv: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    ctl: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    tare: TareArrays,
+    sv: SupervisorArrays,
+    ctl: ControllerArrays,
     stopped: np.ndarray,
     n_stopped: int,
     end_max: int,
@@ -212,14 +220,12 @@ def _run_plant(
     cap: int,
     cycle: np.ndarray,
     phase: np.ndarray,
-    plant: tuple[
-        np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
-    ],
+    plant: PlantArrays,
     sensors: np.ndarray,
     commands: np.ndarray,
-    tare: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    sv: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    ctl: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    tare: TareArrays,
+    sv: SupervisorArrays,
+    ctl: ControllerArrays,
     stopped: bool,
     sig: np.ndarray,
     has_truth: bool,
