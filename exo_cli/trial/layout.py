@@ -179,9 +179,10 @@ def index_now(ds: h5py.Dataset) -> None:
     with the dataset's own flush. Otherwise the first flush that writes rows creates it, and
     HDF5 writes the dataset's header, which then points at the new index, before the index
     itself and before the superblock's end of file: a kill between those writes left a file
-    that opens but whose datasets do not read ("addr overflow", "wrong B-tree signature"; seen
-    on a killed 3-subject run, and at every one of the 24 writes of that flush killed in turn
-    under strace). With the index in place, a kill there leaves the file as its last flush was."""
+    that opens but whose datasets do not read ("addr overflow"; seen on a killed 3-subject run,
+    and at every point of that flush's metadata writes where strace killed the writer:
+    tests/trial/test_kill_inside_flush.py). With the index in place, a kill there leaves the
+    file as its last flush was."""
     rows = int(ds.chunks[0]) if ds.chunks else 0
     if not rows or ds.shape[0] != 0:
         return
