@@ -7,9 +7,11 @@ outlet) and, after a failed write, salvages every file. The rig's writer process
 from __future__ import annotations
 
 import contextlib
+import os
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -219,8 +221,19 @@ class BackgroundWriter:
         """Close every file with its status, then compress each (a kill during the compression of
         one leaves none of them ``running``). A file already closed is skipped, so after a close
         that failed (a full disk) this can be called again once there is room."""
-        for w, (status, reason) in zip(self.writers, statuses, strict=True):
-            w.close(status, reason, compress=False)
+        pairs = list(zip(self.writers, statuses, strict=True))
+        workers = min(len(pairs), os.cpu_count() or 1)
+        if workers > 1:
+            # side by side: what a close computes (the simulated EMG, its compression) leaves
+            # the interpreter lock to the others; h5py itself takes one file at a time
+            with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="exo-close") as pool:
+                done = [pool.submit(w.close, status, reason, compress=False) for w, (status, reason) in pairs]
+            errors = [e for e in (f.exception() for f in done) if e is not None]
+            if errors:
+                raise errors[0]
+        else:
+            for w, (status, reason) in pairs:
+                w.close(status, reason, compress=False)
         for w in self.writers:
             w._compress()
 
