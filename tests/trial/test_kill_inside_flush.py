@@ -50,14 +50,14 @@ w.close("complete")
 """
 
 
-def _write(out: Path, storage: str, kill_at: int | None = None, trace: Path | None = None) -> None:
+def _write(out: Path, storage: str, kill_at: int | None = None, trace: Path | None = None) -> int:
     cmd = [sys.executable, "-c", WRITER, str(out), str(BLOCKS), str(BLOCK_ROWS), storage]
     strace = ["strace", "-f", "-qq", "-e", "trace=pwrite64"]
     if trace is not None:
         cmd = [*strace, "-o", str(trace), *cmd]
     elif kill_at is not None:
         cmd = [*strace, "-o", "/dev/null", "-e", f"inject=pwrite64:signal=SIGKILL:when={kill_at}", *cmd]
-    subprocess.run(cmd, capture_output=True, timeout=120)
+    return subprocess.run(cmd, capture_output=True, timeout=120).returncode
 
 
 def _flushes(trace: Path) -> list[tuple[int, int]]:
@@ -71,8 +71,11 @@ def _flushes(trace: Path) -> list[tuple[int, int]]:
 @pytest.mark.skipif(shutil.which("strace") is None or sys.platform != "linux", reason="needs strace on Linux")
 @pytest.mark.parametrize("storage", ["as_written", "running"])  # the simulated plant's; the rig's
 def test_a_kill_inside_a_flush_leaves_the_rows_of_the_last_flush(tmp_path: Path, storage: str) -> None:
+    probe = subprocess.run(["strace", "-f", "-qq", "-o", "/dev/null", "true"], capture_output=True, timeout=30)
+    if probe.returncode != 0:
+        pytest.skip(f"strace cannot trace a process here: {probe.stderr.decode().strip()[:120]}")
     ref = tmp_path / "ref.h5"
-    _write(ref, storage, trace=tmp_path / "trace.txt")
+    assert _write(ref, storage, trace=tmp_path / "trace.txt") == 0, "the writer failed without a kill"
     full = load_trial(ref)
     flushes = _flushes(tmp_path / "trace.txt")
     assert len(flushes) >= BLOCKS, flushes
