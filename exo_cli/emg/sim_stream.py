@@ -23,6 +23,7 @@ from exo_cli.emg.simulate import FS_HZ, SimEmgOptions
 from exo_cli.models.params import BodyParams
 from exo_cli.protocol.schema import ProtocolBody, Subject
 from exo_cli.trial.chunks import ChunkAppender
+from exo_cli.trial.layout import index_now
 from exo_cli.trial.streams import StreamAppender, StreamMeta
 from exo_cli.trial.writer import RUNNING_FILTERS, STORAGE
 
@@ -95,6 +96,7 @@ class SimEmgHook:
             chunks=(4096, c),
             **(STORAGE.filters() if packed else {}),
         )
+        index_now(ds)
         ds.attrs["unit"] = "1"
         ds.attrs["description"] = (
             "activation the simulated EMG was drawn from, at /streams/emg/time "

@@ -137,15 +137,14 @@ def run_ticks(
             # it (those before it in this span) and those that found one, back to the span's start
             # and on to that tick only; the others are there already. The loop runs the tick, from
             # the supervisor's state before its check.
-            # (the status as a variable: the constant would type as a literal, a second
-            # compilation of _run_plant of its own, about 1 s from a clean cache)
-            needs_loop = status if status == NEEDS_LOOP else NEEDS_LOOP
             for b in range(batch):
                 if over[b] or given[b] > limit:
                     _copy_rows(live, saved, b)
+                    # int(): the bare constant would type as a literal, a second compilation
+                    # of _run_plant of its own (about 1 s from a clean cache)
                     _run_plant(
-                        b, s, limit, needs_loop, dt, tare_ticks, ramp_ticks, tare_done, drive_enabled, cap,
-                        cycle[s - k0 :], phase[s - k0 :], plant, sensors, commands, tare, sv, ctl, stopped[b],
+                        b, s, limit, int(NEEDS_LOOP), dt, tare_ticks, ramp_ticks, tare_done, drive_enabled,
+                        cap, cycle[s - k0 :], phase[s - k0 :], plant, sensors, commands, tare, sv, ctl, stopped[b],
                         sig, has_truth, truth,
                     )  # fmt: skip
             return limit, NEEDS_LOOP, max(0, min(limit, tare_ticks) - k0)

@@ -114,7 +114,7 @@ class ChunkAppender:
         self.pending = np.array(rows[whole:], dtype=self.dtype)  # a copy: the caller reuses its buffer
         return rows[:whole]
 
-    def _write(self, rows: np.ndarray, *, padded_to: int | None = None) -> None:
+    def _write(self, rows: np.ndarray) -> None:
         """Write ``rows`` (whole chunks; or one partial chunk padded with zeros) from
         :attr:`file_rows` on, growing the extent first (a chunk lies inside it)."""
         n = rows.shape[0]
