@@ -84,10 +84,16 @@ def sobol_indices(
     outcomes: tuple[str, ...] | None = None,
     *,
     resamples: int = DEFAULT_RESAMPLES,
-    seed: int = 0,
+    seed: int = 1,
 ) -> dict[str, Any]:
-    """First-order and total Sobol' indices with 95 % CIs per outcome (``exo-sensitivity/1``)."""
+    """First-order and total Sobol' indices with 95 % CIs per outcome (``exo-sensitivity/1``).
+    ``seed``: the bootstrap's, at least 1. SALib's ``analyze`` seeds its resampling only with a
+    true seed (``if seed:``): 0, this function's former default, left the CIs to numpy's global
+    generator, so two runs on one table printed different CIs."""
     import numpy as np
+
+    if seed < 1:
+        raise ValueError(f"the bootstrap's seed must be at least 1 (SALib takes {seed} as no seed)")
 
     names, n = sobol_design(table)  # before SALib: a table of another sweep needs no SALib
     try:
@@ -114,6 +120,7 @@ def sobol_indices(
         "runs_per_point": int(len(table.frame) // max(points, 1)),
         "parameters": names,
         "resamples": resamples,
+        "bootstrap_seed": seed,
         "conf_level": 0.95,
         "outcomes": {},
     }

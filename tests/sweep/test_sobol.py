@@ -66,6 +66,8 @@ def test_ishigami_indices_through_sweep_and_analyze(tmp_path: Path, monkeypatch:
     _run(["sweep", str(spec), "--out", str(table), "--workers", "1"])
     doc = json.loads(_run(["analyze", str(table), "--sensitivity", "--json"]))
     assert doc["schema"] == "exo-sensitivity/1" and doc["points"] == 1024 * 5
+    # the bootstrap is seeded: the same table gives the same CIs
+    assert json.loads(_run(["analyze", str(table), "--sensitivity", "--json"])) == doc
     rows = {r["parameter"]: r for r in doc["outcomes"]["ishigami"]["indices"]}
     exact = exact_indices()
     for name, (s1, st) in exact.items():
