@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,15 @@ ROOT = Path(__file__).resolve().parents[1]
 PROTOCOL = ROOT / "protocols" / "stoop-8s.toml"
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# Bytecode is written for what the tests import, in this process and the ones it starts (the
+# workers, every `exo` a test runs), where PYTHONDONTWRITEBYTECODE=1 would have each of them
+# compile numba, scipy, pandas ... from source again (issue #30: the README's test command no
+# longer compiles the whole environment at install, 11 000 files in 18 s, of which the tests
+# import about 4 000; writing them as they are first imported cost the parallel run no time
+# measurable against its spread). The environment ends as `--compile-bytecode` left it, less
+# the modules nothing imports.
+sys.dont_write_bytecode = False
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 # LSL streams of the tests (every run-trial opens an outlet) are found from this machine only
 os.environ.setdefault("LSLAPICFG", str(ROOT / "tests" / "stream" / "lsl_api_local.cfg"))
 
@@ -120,14 +130,12 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
         return
     import compileall
-    import sys
     import tempfile
 
     import exo_cli
 
-    # the package's bytecode, written once: where PYTHONDONTWRITEBYTECODE=1 is set (as on the
-    # development machine of issue #30) every worker and every `exo` process the tests start
-    # would otherwise compile about 200 modules from source again (0.3 s of CPU each)
+    # the package's bytecode, written once before the workers start (they would each compile
+    # its 200 modules at the same moment otherwise; see sys.dont_write_bytecode above)
     compileall.compile_dir(str(Path(exo_cli.__file__).parent), quiet=1)
     done = Path(tempfile.mkdtemp(prefix="exo-warm-")) / "done"
     os.environ[_WARM_ENV] = str(done)  # the workers, spawned after this hook, inherit it
