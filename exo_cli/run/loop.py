@@ -327,6 +327,8 @@ class ControlLoop:
                     if not tare.done:
                         tare.finish()
                         tare.apply(sensors)
+                        # this tick was checked on the raw readings, the next is on the tared ones
+                        supervisor.rezeroed(tare.force_offset_n, tare.angle_zero_rad)
                         controller.reset()
                         # a subject who moved or was not upright gives a wrong zero: no enable
                         if supervisor.check_tare(tare.angle_zero_rad, tare.angle_range_rad):
@@ -468,6 +470,7 @@ class ControlLoop:
             self._event(None, t, k, "rest", f"rest {j + 1}/{n}: drive disabled, standing")
         elif stage == RestPlan.RAMP_IN:
             change, angle = rezero.finish(tare)
+            self.supervisor.rezeroed(change, np.zeros(self.batch))  # the next tick reads on the new zero
             rezeros.append((t, k, tare.force_offset_n.copy(), change, angle))
             for b in range(self.batch):
                 self._event(

@@ -334,6 +334,17 @@ class Supervisor:
         self.tare_max_motion_rad = np.array([s.tare_max_motion_rad for s in safety])
         self.tare_max_angle_rad = np.array([s.tare_max_angle_rad for s in safety])
 
+    def rezeroed(self, force_change_n: np.ndarray, angle_change_rad: np.ndarray) -> None:
+        """The tare (or a re-zero) moved the zero of the force by ``force_change_n`` and of the
+        angle by ``angle_change_rad`` (what it subtracts from every later reading, per plant):
+        the previous sample the rate checks compare with (FORCE_JUMP, the IMU's angle step) is
+        moved by the same, so the next check compares two readings on one zero. Without it the
+        first tick after the upright tare saw the whole load-cell offset as a jump in one tick:
+        an amplifier zero above ``max_force_rate_n_s`` / rate (15 N at the defaults) stopped
+        every trial as the drive was enabled."""
+        self.v[:, V_PREV_FORCE] -= force_change_n
+        self.v[:, V_PREV_ANGLE] -= angle_change_rad
+
     def check_tare(self, angle_mean_rad: np.ndarray, angle_range_rad: np.ndarray) -> int:
         """At the end of the upright tare, before the drive is enabled: a trunk that moved
         during it, or was not upright, would give a wrong zero of the assistance law (F = K

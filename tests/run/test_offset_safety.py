@@ -93,3 +93,65 @@ def test_a_real_slack_or_break_is_still_stopped(
     assert at_s <= stops[0].time_s <= at_s + 2.0, stops[0].time_s - at_s
     sig = trial.signals
     assert np.all(sig["drive_mode"][sig["time"] >= stops[0].time_s - 1e-9] == 0)
+
+
+#: an amplifier zero far above one tick's force step at the defaults (max_force_rate_n_s 15 kN/s
+#: at 1 kHz: 15 N), a few per cent of the 445-890 N load cells of design/plant.md
+LARGE_ZERO_N = 40.0
+
+
+#: an IMU mounted 8.6 deg off: the tare takes it (tare_max_angle_rad 20 deg), and it is above
+#: the IMU's largest plausible step between two ticks (max_angle_step_rad 0.1)
+LARGE_MOUNT_RAD = 0.15
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "attr"),
+    [
+        ("plant.load_cell.offset_n", LARGE_ZERO_N, "force_offset_n"),
+        ("subjects.*.plant.imu.mount_offset_rad", LARGE_MOUNT_RAD, "trunk_angle_zero_rad"),
+    ],
+)
+def test_a_zero_above_one_ticks_step_is_tared_without_a_stop(
+    key: str, value: float, attr: str, protocol_path: Path, tmp_path: Path
+) -> None:
+    """The upright tare takes the zero out; the first tick after it compares two readings on one
+    zero (Supervisor.rezeroed). Before, the tick after the tare saw the whole zero as a step: a
+    load-cell zero above 15 N stopped the trial as the drive was enabled ("cable force changed by
+    -16 N in one tick", at 16 N), and so did an IMU mounted more than 0.1 rad off ("implausible
+    IMU reading (-0.15 rad or rad/s)", at 0.15)."""
+    trial = run(protocol_path, tmp_path, {key: value}, cycles=1)
+    assert trial.status == "complete", trial.attrs.get("abort_reason")
+    zero = float(trial.groups["tare"][attr])
+    assert zero == pytest.approx(value, abs=2.0 if attr == "force_offset_n" else 0.02)
+    if attr == "force_offset_n":
+        assert abs(effective_offset(trial)) < 1.0
+
+
+def test_a_break_is_still_stopped_with_a_large_zero(protocol_path: Path, tmp_path: Path) -> None:
+    fault = SimFault(kind="cable-break", at_s=5.0, value=DEFAULT_VALUES.get("cable-break", 0.0))
+    trial = run(protocol_path, tmp_path, {"plant.load_cell.offset_n": LARGE_ZERO_N}, cycles=1, faults=[fault])
+    assert trial.status == "aborted"
+    assert "slipped or broke" in trial.attrs["abort_reason"], trial.attrs["abort_reason"]
+    stops = [e for e in trial.events if e.kind not in ("tare", "rest")]
+    assert len(stops) == 1 and 5.0 <= stops[0].time_s <= 5.1
+
+
+def test_the_rate_checks_compare_readings_on_one_zero() -> None:
+    """Supervisor.rezeroed on its own: a reading of 40 N, then the same force on a zero moved by
+    40 N, is no jump; without the call it is (the tare's and each rest's re-zero call it)."""
+    from exo_cli.plant.base import S_FORCE, S_TIME, new_sensors
+    from exo_cli.protocol.schema import SafetyConfig
+    from exo_cli.safety import supervisor as sup
+
+    for moved in (True, False):
+        s = sup.Supervisor([SafetyConfig()], 1000.0)
+        sensors = new_sensors(1)
+        sensors[0, S_FORCE] = LARGE_ZERO_N
+        assert s.check(sensors) == 0
+        if moved:
+            s.rezeroed(np.array([LARGE_ZERO_N]), np.zeros(1))
+        sensors[0, S_FORCE] = 0.2
+        sensors[0, S_TIME] = 1e-3
+        assert s.check(sensors) == (0 if moved else 1)
+        assert s.codes[0] == (sup.OK if moved else sup.FORCE_JUMP)
