@@ -217,7 +217,7 @@ def load_trial(path: str | Path, *, channels: Collection[str] | None = None, tru
                 if _attr(f.attrs.get("status")) != STATUS_RUNNING:
                     raise
             # a crashed file whose last flush left a tail that does not read back
-            rows, where = _readable_rows(f)
+            rows, where, short = _readable_rows(f)
             trial = _load_open(f, path, channels, truth, limit=rows)
     except _UnwrittenError as err:
         raise TrialFileError(str(err)) from None
@@ -225,22 +225,23 @@ def load_trial(path: str | Path, *, channels: Collection[str] | None = None, tru
         raise
     except (OSError, KeyError, ValueError, RuntimeError, TypeError, IndexError) as err:
         raise TrialFileError(f"{path}: damaged HDF5 content ({err}).") from None
-    note = (
-        f"{path}: the trial's writer died and '{where}' cannot be read back past sample {rows}; "
-        f"every dataset is cut to its first {rows} samples."
-    )
+    why = f"'{where}' holds only {rows} samples" if short else f"'{where}' cannot be read back past sample {rows}"
+    note = f"{path}: the trial's writer died and {why}; every dataset is cut to its first {rows} samples."
     trial.warnings.append(note)
     warnings.warn(note, TrialFileWarning, stacklevel=2)
     return trial
 
 
-def _readable_rows(f: Any) -> tuple[int, str]:
+def _readable_rows(f: Any) -> tuple[int, str, bool]:
     """Rows that every dataset of ``/signals``, ``/truth`` and ``/timing`` reads back (chunk by
-    chunk), and the first dataset that stops short of its length."""
+    chunk); the dataset with the fewest, and whether it is merely shorter than the others (a kill
+    inside a flush that had grown some datasets and not the others) rather than unreadable past
+    them."""
     import h5py
 
     rows: int | None = None
     where = ""
+    short = False
     for g in ("signals", "truth", "timing"):
         if g not in f:
             continue
@@ -258,8 +259,8 @@ def _readable_rows(f: Any) -> tuple[int, str]:
                     break
                 good = min(n, good + step)
             if rows is None or good < rows:
-                rows, where = good, ds.name
-    return rows or 0, where
+                rows, where, short = good, ds.name, good == n
+    return rows or 0, where, short
 
 
 def _load_open(

@@ -176,6 +176,25 @@ def test_a_crashed_file_with_an_unreadable_tail_is_cut_to_its_readable_rows(tmp_
     assert str(path) in str(w.message) and "/signals/force" in str(w.message) and trial.warnings == [str(w.message)]
 
 
+def test_a_crashed_file_with_datasets_of_unequal_length_is_cut_and_says_so(tmp_path: Path) -> None:
+    """A kill inside a flush can leave some datasets grown and the others not: every sample reads
+    back, and the warning says the shortest dataset holds fewer samples, not that it cannot be read
+    past them (the wording of an unreadable tail, above)."""
+    n = 2 * CHUNK_ROWS + 300
+    blocks = _blocks(n)
+    path = write_trial_file(tmp_path / "u.h5", _attrs(), blocks["signals"], truth=blocks["truth"], status="running")
+    with h5py.File(path, "r+") as f:
+        f["signals/motor_current"].resize((n - 200,))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        trial = load_trial(path)
+    assert trial.status == "running" and trial.n_samples == n - 200
+    assert all(len(v) == n - 200 for v in (*trial.signals.values(), *(trial.truth or {}).values()))
+    (w,) = [c for c in caught if issubclass(c.category, TrialFileWarning)]
+    assert f"'/signals/motor_current' holds only {n - 200} samples" in str(w.message), w.message
+    assert "read back" not in str(w.message)
+
+
 def test_a_closed_file_with_an_unreadable_chunk_is_still_refused(tmp_path: Path) -> None:
     blocks = _blocks(2 * CHUNK_ROWS)
     path = write_trial_file(tmp_path / "d.h5", _attrs(), blocks["signals"])
