@@ -3,7 +3,8 @@
 ``controller.pid.kp_rad_s_per_n = 3`` sets one key; ``plant.cable.mu`` sets the protocol-level
 plant parameter (every subject's, unless a subject overrides it again); ``subjects.*.motion.
 peak_angle_rad`` sets it for every subject and ``subjects.S2.plant.cable.mu`` for one subject.
-The result is validated like any protocol file.
+The result is validated like any protocol file. A protocol-level plant key that every subject
+sets again would change nothing: it is refused, naming the subjects' key to set instead.
 """
 
 from __future__ import annotations
@@ -27,6 +28,30 @@ def _set(table: dict[str, Any], keys: list[str], value: Any, where: str) -> None
     node[keys[-1]] = value
 
 
+def _has(table: Mapping[str, Any], keys: list[str]) -> bool:
+    node: Any = table
+    for key in keys:
+        if not isinstance(node, Mapping) or key not in node:
+            return False
+        node = node[key]
+    return True
+
+
+def _check_not_shadowed(out: Mapping[str, Any], keys: list[str], path: str, source: str) -> None:
+    """A ``plant.`` key is every subject's unless a subject sets it again: one that every subject
+    sets again (the bundled protocol's sheath bend, interface stiffness scale and IMU mounting, per
+    subject) would be silently without effect, the trial or the sweep run as if it were not
+    given."""
+    subjects = [s for s in out.get("subjects", []) if isinstance(s, Mapping)]
+    if keys[0] != "plant" or not subjects or not all(_has(s, keys) for s in subjects):
+        return
+    ids = ", ".join(str(s.get("id", "?")) for s in subjects)
+    raise ConfigError(
+        f"{source}: '{path}' would change nothing: every subject ({ids}) sets its own; "
+        f"set 'subjects.*.{path}' (or 'subjects.ID.{path}') instead."
+    )
+
+
 def apply_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any], source: str = "override") -> dict[str, Any]:
     """A deep copy of ``data`` with every ``dotted.path = value`` applied."""
     out = copy.deepcopy(dict(data))
@@ -44,6 +69,7 @@ def apply_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any], sourc
             for s in chosen:
                 _set(s, keys[2:], value, f"{source}: {path}")
         else:
+            _check_not_shadowed(out, keys, path, source)
             _set(out, keys, value, f"{source}: {path}")
     return out
 

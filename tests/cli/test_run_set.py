@@ -30,6 +30,13 @@ def test_values_are_read_as_toml() -> None:
         (["timing.bogus=1"], "bogus"),
         (["controller.pid.min_tension_n=3"], "min_tension_n must be above safety.slack_force_n"),
         (["timing.rest_s"], "KEY=VALUE"),
+        # every subject of the bundled protocol sets its own IMU mounting: the protocol-level key
+        # ran as if it were not given (the file kept each subject's own, 0.017 rad for S1)
+        (
+            ["plant.imu.mount_offset_rad=0.15"],
+            "'plant.imu.mount_offset_rad' would change nothing: every subject (S1, S2, S3) sets its own; "
+            "set 'subjects.*.plant.imu.mount_offset_rad'",
+        ),
     ],
 )
 def test_bad_overrides_are_one_sentence_and_exit_2(sets: list[str], words: str, tmp_path: Path) -> None:
@@ -40,3 +47,19 @@ def test_bad_overrides_are_one_sentence_and_exit_2(sets: list[str], words: str, 
     assert res.exit_code == 2, res.output
     assert words in res.output and "Traceback" not in res.output
     assert not list(tmp_path.iterdir())
+
+
+def test_a_protocol_level_plant_key_applies_where_no_subject_sets_it_again() -> None:
+    """The refusal is only for a key every subject sets again: one that no subject sets (the
+    load-cell zero), or that only some do, is every other subject's, as before."""
+    from exo_cli.protocol import load_protocol
+    from exo_cli.protocol.overrides import apply_overrides
+
+    proto = load_protocol(PROTOCOL, {"plant.load_cell.offset_n": 4.0, "subjects.*.plant.imu.mount_offset_rad": 0.1})
+    assert {p.load_cell.offset_n for p in proto.sim_params.values()} == {4.0}
+    assert {p.imu.mount_offset_rad for p in proto.sim_params.values()} == {0.1}
+    table = {"plant": {}, "subjects": [{"id": "A", "plant": {"cable": {"mu": 0.2}}}, {"id": "B"}]}
+    got = apply_overrides(table, {"plant.cable.mu": 0.1})
+    assert got["plant"]["cable"]["mu"] == 0.1 and got["subjects"][0]["plant"]["cable"]["mu"] == 0.2
+    with pytest.raises(ConfigError, match="every subject \\(A\\) sets its own"):
+        apply_overrides({"subjects": [{"id": "A", "plant": {"cable": {"mu": 0.2}}}]}, {"plant.cable.mu": 0.1})

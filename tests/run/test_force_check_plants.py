@@ -23,15 +23,17 @@ BARE = {"safety.force_check_coulomb_nm": 0.0, "safety.force_check_viscous_nm_s_p
 
 
 #: the plant exo_cli.twin.recovery.draw_plant drew for seed 21 when it tripped the bare ratio (its
-#: draw has grown since), set at the protocol level as it was then
+#: draw has grown since), set at the protocol level as it was then. Two of its values never took
+#: effect: S1 sets its own interface.stiffness_scale (0.8) and interface.bending_ratio (0.55), which
+#: win over the protocol's, and the draw's 1.446 and 0.569 were silently dropped; an override that
+#: every subject sets again is now refused (exo_cli.protocol.overrides), so they are left out here,
+#: and the trial is the one these tests always ran
 SEED21_PLANT = {
     "cable.mu": 0.16716763832262066,
     "cable.stiffness_n_per_m": 44233.881182838726,
     "cable.pretension_n": 15.647017856126377,
     "interface.stiffness_low_n_per_m": 2267.293618766627,
-    "interface.stiffness_scale": 1.4460716238108564,
     "interface.damping_n_s_per_m": 492.3242808897811,
-    "interface.bending_ratio": 0.5693620689439025,
     "drive.velocity_bandwidth_hz": 66.86046250210134,
     "drive.can_delay_s": 0.0019582664453658425,
     "drive.sensor_delay_s": 0.0016759821849217068,
