@@ -34,7 +34,7 @@ def run_trial_command(
     realtime: bool = False,
     reset_drive_fault: bool = False,
 ) -> int:
-    from exo_cli.protocol.overrides import parse_assignments
+    from exo_cli.protocol.overrides import check_subjects_take, parse_assignments
     from exo_cli.protocol.plant_files import protocol_with_plant_files
     from exo_cli.run.cues import stderr_cue
     from exo_cli.run.session import SessionOptions, run_session
@@ -44,6 +44,7 @@ def run_trial_command(
     overrides = parse_assignments(sets or [])
     proto = protocol_with_plant_files(protocol, plant_params or [], overrides or None)
     subjects = list(proto.subjects) if subject == "all" else [proto.subject(subject)]
+    check_subjects_take(overrides, subjects)
     from exo_cli.plant.sim.faults import parse_fault
 
     injected = [parse_fault(f) for f in faults or []]

@@ -10,10 +10,11 @@ sets again would change nothing: it is refused, naming the subjects' key to set 
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from exo_cli.errors import ConfigError
+from exo_cli.protocol.schema import Subject
 
 
 def _set(table: dict[str, Any], keys: list[str], value: Any, where: str) -> None:
@@ -72,6 +73,24 @@ def apply_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any], sourc
             _check_not_shadowed(out, keys, path, source)
             _set(out, keys, value, f"{source}: {path}")
     return out
+
+
+def check_subjects_take(overrides: Mapping[str, Any], subjects: Sequence[Subject], option: str = "--set") -> None:
+    """Refuse a protocol-level ``plant.`` override that one of ``subjects`` (those that will run)
+    sets itself, in its own plant table or its plant file: for that subject it would change
+    nothing (the sweep's rule, exo_cli.sweep.spec). :func:`apply_overrides` refuses only a key
+    that every subject of the protocol sets again; this is for a command that knows its subjects."""
+    for path in overrides:
+        keys = path.split(".")
+        if keys[0] != "plant" or len(keys) < 2:
+            continue
+        for s in subjects:
+            if _has(s.plant, keys[1:]):
+                raise ConfigError(
+                    f"{option} {path}: subject {s.id} sets {'.'.join(keys[1:])} itself (its own plant table or "
+                    f"plant file), so it would not change for {s.id}; set 'subjects.*.{path}' "
+                    f"(or 'subjects.{s.id}.{path}') instead."
+                )
 
 
 def parse_assignments(items: list[str]) -> dict[str, Any]:

@@ -63,3 +63,16 @@ def test_a_protocol_level_plant_key_applies_where_no_subject_sets_it_again() -> 
     assert got["plant"]["cable"]["mu"] == 0.1 and got["subjects"][0]["plant"]["cable"]["mu"] == 0.2
     with pytest.raises(ConfigError, match="every subject \\(A\\) sets its own"):
         apply_overrides({"subjects": [{"id": "A", "plant": {"cable": {"mu": 0.2}}}]}, {"plant.cable.mu": 0.1})
+
+
+def test_a_plant_key_a_running_subject_sets_itself_is_refused() -> None:
+    """run-trial knows which subjects run: a protocol-level plant key that one of them sets itself
+    would not change for it (the sweep's rule), so it is refused; the others' runs take it."""
+    from exo_cli.protocol.overrides import check_subjects_take
+    from exo_cli.protocol.schema import Subject
+
+    own, bare = Subject(id="S1", plant={"cable": {"mu": 0.2}}), Subject(id="S2")
+    with pytest.raises(ConfigError, match=r"subject S1 sets cable\.mu itself .* set 'subjects\.\*\.plant\.cable\.mu'"):
+        check_subjects_take({"plant.cable.mu": 0.1}, [own, bare])
+    check_subjects_take({"plant.cable.mu": 0.1}, [bare])
+    check_subjects_take({"plant.cable.stiffness_n_per_m": 5e4, "subjects.*.plant.cable.mu": 0.1}, [own, bare])
