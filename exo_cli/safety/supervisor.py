@@ -339,9 +339,9 @@ class Supervisor:
         angle by ``angle_change_rad`` (what it subtracts from every later reading, per plant):
         the previous sample the rate checks compare with (FORCE_JUMP, the IMU's angle step) is
         moved by the same, so the next check compares two readings on one zero. Without it the
-        first tick after the upright tare saw the whole load-cell offset as a jump in one tick:
-        an amplifier zero above ``max_force_rate_n_s`` / rate (15 N at the defaults) stopped
-        every trial as the drive was enabled."""
+        first tick after the upright tare saw the whole zero as a step in one tick: an amplifier
+        zero above ``max_force_rate_n_s`` / rate (15 N at the defaults), or an IMU mounted more
+        than ``max_angle_step_rad`` (0.1 rad) off, stopped every trial as the drive was enabled."""
         self.v[:, V_PREV_FORCE] -= force_change_n
         self.v[:, V_PREV_ANGLE] -= angle_change_rad
 
