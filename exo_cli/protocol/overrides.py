@@ -29,7 +29,9 @@ def _set(table: dict[str, Any], keys: list[str], value: Any, where: str) -> None
     node[keys[-1]] = value
 
 
-def _has(table: Mapping[str, Any], keys: list[str]) -> bool:
+def has_path(table: Mapping[str, Any], keys: Sequence[str]) -> bool:
+    """Whether the nested ``table`` holds the dotted path ``keys`` (a subject's own plant table
+    that sets a protocol-level key again: here and in exo_cli.sweep.spec)."""
     node: Any = table
     for key in keys:
         if not isinstance(node, Mapping) or key not in node:
@@ -44,7 +46,7 @@ def _check_not_shadowed(out: Mapping[str, Any], keys: list[str], path: str, sour
     subject) would be silently without effect, the trial or the sweep run as if it were not
     given."""
     subjects = [s for s in out.get("subjects", []) if isinstance(s, Mapping)]
-    if keys[0] != "plant" or not subjects or not all(_has(s, keys) for s in subjects):
+    if keys[0] != "plant" or not subjects or not all(has_path(s, keys) for s in subjects):
         return
     ids = ", ".join(str(s.get("id", "?")) for s in subjects)
     raise ConfigError(
@@ -85,7 +87,7 @@ def check_subjects_take(overrides: Mapping[str, Any], subjects: Sequence[Subject
         if keys[0] != "plant" or len(keys) < 2:
             continue
         for s in subjects:
-            if _has(s.plant, keys[1:]):
+            if has_path(s.plant, keys[1:]):
                 raise ConfigError(
                     f"{option} {path}: subject {s.id} sets {'.'.join(keys[1:])} itself (its own plant table or "
                     f"plant file), so it would not change for {s.id}; set 'subjects.*.{path}' "

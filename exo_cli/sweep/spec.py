@@ -63,6 +63,7 @@ from exo_cli.config import from_mapping, param, read_toml
 from exo_cli.errors import ConfigError
 from exo_cli.plant.sim.params import SimParams
 from exo_cli.protocol.load import Protocol, protocol_from_table
+from exo_cli.protocol.overrides import has_path
 from exo_cli.protocol.schema import ProtocolBody, Subject
 
 #: every number of design/metrics.md for one run (the ``files[i]`` block of ``exo-analysis/1``),
@@ -567,16 +568,6 @@ class ResolvedParameter:
         }
 
 
-def _subject_sets(leaf: Leaf, subject: Subject) -> bool:
-    """Whether ``subject``'s own plant table sets the protocol-level plant value ``leaf``."""
-    node: Any = subject.plant
-    for key in leaf.rest[1:]:
-        if not isinstance(node, dict) or key not in node:
-            return False
-        node = node[key]
-    return True
-
-
 def _resolve_parameter(
     i: int, p: ParameterSpec, protocol: Protocol, subjects: tuple[str, ...], source: str
 ) -> ResolvedParameter:
@@ -594,7 +585,7 @@ def _resolve_parameter(
             raise ConfigError(f"{where}: '{path}' sets subject {leaf.subject}, which this sweep does not run.")
         if p.scale is None and leaf.subject is None and leaf.rest[0] == "plant":
             for s in protocol.subjects:
-                if s.id in subjects and _subject_sets(leaf, s):
+                if s.id in subjects and has_path(s.plant, leaf.rest[1:]):
                     tail = ".".join(leaf.rest)
                     pf = protocol.plant_files.get(s.id)
                     there = f"its plant file {pf['path']} (or {protocol.path.name})" if pf else protocol.path.name
