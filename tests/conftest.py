@@ -46,10 +46,15 @@ def sim_session(tmp_path_factory: pytest.TempPathFactory) -> dict[str, list[Path
     return files
 
 
-# Tests that run a 1 kHz loop against an emulator in real time: they need the machine's cores to
-# themselves (their 10 ms / 20 ms drive and IMU timeouts are what they test), so the README's test
-# command runs them in a second, serial pytest run after the parallel one (-m realtime).
+# Tests that run a 1 kHz loop against an emulator in real time (their 10 ms / 20 ms drive and IMU
+# timeouts, deadlines and stops are what they test): marked realtime. In the README's one parallel
+# run they are one xdist group (REALTIME_GROUP, with the slow rig tests that check no timing), so
+# one worker runs them one after another while the other runs the rest: two 1 kHz loops never
+# share two cores, and that worker's core is not left idle for their 90 s of mostly waiting, as a
+# second, serial run after the parallel one left it (issue 30: 96 s of wall time, 1 core busy).
+# `pytest -m realtime` runs them alone, serially, on a quiet machine (a lab PC's figures).
 _REALTIME_MODULES = ("tests/stream/test_record.py",)
+REALTIME_GROUP = "realtime"
 
 
 # Folders and modules whose tests are each many seconds (measured with --durations): sent first.
@@ -70,19 +75,21 @@ _LONG_FIRST = (
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
-        "markers", "realtime: a real-time loop against an emulator (run serially: pytest -m realtime)"
+        "markers",
+        "realtime: a real-time loop against an emulator (one at a time, on one worker of a parallel run; "
+        "alone: pytest -m realtime)",
     )
     config.addinivalue_line(
         "markers",
         "shared_cores: a test of a real-time module (a slow rig test, or one of _REALTIME_MODULES) whose "
         "assertions are about the file, the bus and the messages, none about a deadline, a timeout or "
-        "lateness: it runs in the parallel run (a slow rig test in xdist group rig-realtime, one at a "
-        "time), not in the serial real-time run",
+        "lateness: not marked realtime (a slow rig test is still in xdist group realtime, one rig loop at a "
+        "time)",
     )
 
 
 def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
-    """``pytest -m realtime`` (the README's second run) collects only where real-time tests are
+    """``pytest -m realtime`` (the real-time tests alone, serially) collects only where real-time tests are
     (tests/rig and the modules above): importing every other test module, to deselect all of its
     tests, cost that run 7-10 s. Any other selection collects everything, as usual."""
     if config.option.markexpr != "realtime" or not collection_path.is_relative_to(ROOT / "tests"):
@@ -175,6 +182,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         rig_slow = "/tests/rig/" in path and item.get_closest_marker("slow") is not None
         if (rig_slow or path.endswith(_REALTIME_MODULES)) and not shared:
             item.add_marker(pytest.mark.realtime)
+        if rig_slow or item.get_closest_marker("realtime") is not None:
+            item.add_marker(pytest.mark.xdist_group(REALTIME_GROUP))
         # Under pytest-xdist a worker runs the tests it is sent in the order sent, and pytest tears a
         # module's fixtures down whenever the next test is from another module: a module fixture (a
         # simulated trial, a sweep table) was built again for nearly every test of its module, on

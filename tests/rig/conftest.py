@@ -65,7 +65,6 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if "tests/rig/" in str(item.fspath).replace("\\", "/"):
             item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=1))
-            if item.get_closest_marker("slow") is not None:
-                # under pytest-xdist (--dist loadgroup) the real-time loops run one at a time, on
-                # one worker: two 1 kHz loops with their emulators on a 2-core machine starve each other
-                item.add_marker(pytest.mark.xdist_group("rig-realtime"))
+            # the slow ones (real-time loops) are xdist group "realtime" (tests/conftest.py): one at
+            # a time, on one worker, as two 1 kHz loops with their emulators on a 2-core machine
+            # starve each other
