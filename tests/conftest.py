@@ -66,11 +66,7 @@ _LONG_FIRST = (
     "tests/control/test_plant_tuning.py",
     "tests/cli/test_tune_cmd.py",
     "tests/run/test_full_disk.py",
-    # the shared_cores rig trials (about 30 s of real time, one after another on one worker)
-    "tests/rig/test_rig_emulate_cli.py",
-    "tests/rig/test_cia402.py",
-    "tests/rig/test_odrive.py",
-)
+)  # (the slow rig trials are xdist group REALTIME_GROUP, which goes first as the largest group)
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -89,9 +85,9 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
-    """``pytest -m realtime`` (the real-time tests alone, serially) collects only where real-time tests are
-    (tests/rig and the modules above): importing every other test module, to deselect all of its
-    tests, cost that run 7-10 s. Any other selection collects everything, as usual."""
+    """``pytest -m realtime`` (the real-time tests alone, serially) collects only where real-time
+    tests are (tests/rig and the modules above): importing every other test module, to deselect
+    all of its tests, cost that run 7-10 s. Any other selection collects everything, as usual."""
     if config.option.markexpr != "realtime" or not collection_path.is_relative_to(ROOT / "tests"):
         return None
     rel = collection_path.relative_to(ROOT).as_posix()
